@@ -1,0 +1,37 @@
+"""One exception hierarchy for treecore.
+
+Every exception keeps its message as its only positional argument so that it survives
+pickling across a Celery worker (``Exception.__init__(self, message)``).
+"""
+from __future__ import annotations
+
+
+class TreecoreError(Exception):
+    """Root of all treecore errors. ``code`` is a stable machine-readable name."""
+
+    code = "treecore_error"
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class InputError(TreecoreError, ValueError):
+    """Malformed photos, cameras, arrays or parameters."""
+
+    code = "bad_input"
+
+
+class CalibrationError(TreecoreError):
+    """Structure from motion could not register enough views."""
+
+    code = "calibration_failed"
+
+
+class ConvergenceError(TreecoreError):
+    """An iterative solver stopped above its tolerance."""
+
+    code = "not_converged"

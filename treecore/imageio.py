@@ -1,0 +1,105 @@
+"""Image reading and writing through OpenImageIO.
+
+Arrays are float32 HxWxC, C-contiguous, values in [0, 1]. 8-bit files are sRGB-encoded
+colour; alpha is linear coverage and is never gamma-converted. Colour stays in the file's
+encoding (sRGB for 8-bit photos): the method blends colours, it does not relight them.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from .errors import InputError
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".webp")
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file.
+
+    Returns
+    -------
+    image : np.ndarray [shape=(h, w, c), dtype=float32, range [0, 1]], c in {1, 2, 3, 4}
+
+    Raises
+    ------
+    InputError if the file is missing, not an image, or truncated.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: image file not found")
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight (PNG-style) alpha as stored
+    inp = oiio.ImageInput.open(str(path), config)
+    if inp is None:
+        raise InputError(f"{path}: not a readable image ({_oiio_error()})")
+    try:
+        spec = inp.spec()
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        err = inp.geterror() if inp.has_error else ""
+    finally:
+        inp.close()
+    if pixels is None or err:
+        raise InputError(f"{path}: image is truncated or corrupt ({err or _oiio_error()})")
+    # 'image' keeps straight (unassociated) alpha in its last channel when c in {2, 4}
+    image = np.ascontiguousarray(np.asarray(pixels, dtype=np.float32).reshape(
+        spec.height, spec.width, spec.nchannels))
+    if not np.isfinite(image).all():
+        raise InputError(f"{path}: image holds non-finite pixel values")
+    return np.clip(image, 0.0, 1.0, out=image)
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of an image file from its header, without decoding the pixels."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: not a readable image ({_oiio_error()})")
+    try:
+        return inp.spec().width, inp.spec().height
+    finally:
+        inp.close()
+
+
+def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) -> Path:
+    """Write an image atomically (temporary name, then rename).
+
+    Parameters
+    ----------
+    image : np.ndarray [shape=(h, w) or (h, w, c), float in [0, 1]] or uint8
+    bits : 8 or 16 for integer formats; float formats (EXR) keep float32.
+    """
+    path = Path(path)
+    arr = np.asarray(image)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if arr.ndim != 3 or arr.shape[2] not in (1, 2, 3, 4):
+        raise InputError(f"{path}: cannot write an image of shape {arr.shape}")
+    if arr.dtype == np.uint8:
+        fmt = oiio.UINT8
+    else:
+        arr = np.clip(np.nan_to_num(arr.astype(np.float32), nan=0.0), 0.0, 1.0)
+        fmt = oiio.FLOAT if path.suffix.lower() == ".exr" else (oiio.UINT16 if bits == 16 else oiio.UINT8)
+    h, w, c = arr.shape
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None:
+        raise InputError(f"{path}: no image writer for this extension ({_oiio_error()})")
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    if c == 4:
+        spec.alpha_channel = 3
+        spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
+    try:
+        if not out.open(str(tmp), spec) or not out.write_image(np.ascontiguousarray(arr)):
+            raise InputError(f"{path}: could not write image ({out.geterror()})")
+    finally:
+        out.close()
+    os.replace(tmp, path)
+    return path
+
+
+def _oiio_error() -> str:
+    return oiio.geterror() or "unknown error"

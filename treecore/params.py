@@ -1,0 +1,106 @@
+"""Frozen parameter models of every stage (resolved values go into each manifest).
+
+treecore takes these as arguments only; ``worker.settings.Settings`` nests them and reads
+the environment. Unknown fields are rejected so that a typo in a params JSON is an error.
+"""
+from __future__ import annotations
+
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import InputError
+
+
+class _Params(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class GridParams(_Params):
+    level: int = Field(4, ge=1, le=5)
+    """Subdivision depth of the 3x3x3 recursive grid: level L has 3**L finest cells per axis."""
+    box_min: Optional[tuple[float, float, float]] = None
+    """Scene box corner, world units; with box_max overrides the visual-hull box."""
+    box_max: Optional[tuple[float, float, float]] = None
+    hull_resolution: int = Field(96, ge=8, le=512)
+    """Voxels per axis of the visual hull that finds the scene box."""
+    hull_padding: float = Field(0.04, ge=0.0, le=1.0)
+    """Margin added around the visual hull, as a fraction of its largest extent."""
+
+
+class ReconstructParams(_Params):
+    grid: GridParams = GridParams()
+    update: Literal["paper", "weighted"] = "paper"
+    """'paper': project Q onto sum(q) = q_p (§5); 'weighted': SART projection by path length."""
+    coarse_to_fine: bool = False
+    """Solve level 1..L in turn, children starting from their parent (beyond the paper)."""
+    carve: bool = True
+    """Cells crossed by certain-background rays are emptied once; those rays are not traced again."""
+    carve_alpha: float = Field(1.0 / 255.0, ge=0.0, lt=0.5)
+    """Pixels with alpha <= carve_alpha are certain background."""
+    cutoff: float = Field(0.94, gt=0.0, le=1.0)
+    """Transparency cutoff (§7): a cell with t above it becomes empty."""
+    t_floor: float = Field(1e-3, gt=0.0, lt=1.0)
+    """Smallest transparency of a pixel or cell: alpha 1 gives log t = log t_floor, not -inf."""
+    max_iterations: int = Field(8, ge=0, le=200)
+    tolerance: float = Field(2e-3, gt=0.0)
+    """Converged when max |change of t| over cells is below it."""
+    min_improvement: float = Field(1e-4, ge=0.0)
+    """Stop early when the fit error improves by less than this between iterations."""
+    rays_per_pixel: Literal[1, 4] = 1
+    pixels_per_cell: float = Field(2.5, ge=0.5, le=64.0)
+    """Image pyramid: reconstruct at the coarsest resolution where a finest cell still spans
+    this many pixels across (full resolution never exceeded)."""
+    parallel: bool = True
+    """numba prange over rays; the result is deterministic for a fixed thread count."""
+
+
+class TextureParams(_Params):
+    size: Literal[4, 8, 16] = 8
+    """M: every (cell, view) texture is M x M texels."""
+    mode: Literal["paper", "naive"] = "paper"
+    """'paper': the §6 selection heuristic; 'naive': projective texturing (Fig. 7 baseline)."""
+
+
+class RenderParams(_Params):
+    mode: Literal["billboards", "volume"] = "billboards"
+    background: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Colour under the tree in PNG previews (the RGBA output keeps alpha)."""
+
+
+class MatteParams(_Params):
+    trimap_suffix: str = ".trimap"
+    """A user trimap beside a photo: ``<name>.trimap.png`` (0 background, 1 foreground, grey unknown)."""
+
+
+class CalibrateParams(_Params):
+    max_image_size: int = Field(1600, ge=256)
+    """Feature extraction works on images downscaled to at most this many pixels across."""
+    exhaustive_up_to: int = Field(60, ge=2)
+    """Exhaustive matching up to this many photos; sequential matching beyond."""
+    min_registered: int = Field(3, ge=2)
+
+
+class PipelineParams(_Params):
+    """All parameters of one job (the ``params`` JSON of the API, the CLI options)."""
+
+    calibrate: CalibrateParams = CalibrateParams()
+    matte: MatteParams = MatteParams()
+    reconstruct: ReconstructParams = ReconstructParams()
+    textures: TextureParams = TextureParams()
+    render: RenderParams = RenderParams()
+    preview_size: int = Field(512, ge=16, le=4096)
+
+
+def parse_params(data: dict | str | None, model: type[_Params] = PipelineParams) -> _Params:
+    """Validate user parameters; InputError lists every offending field."""
+    if data is None or data == "":
+        return model()
+    try:
+        if isinstance(data, str):
+            return model.model_validate_json(data)
+        return model.model_validate(data)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'params'}: {e['msg']}"
+                             for e in exc.errors())
+        raise InputError(f"invalid parameters: {problems}") from None

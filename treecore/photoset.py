@@ -1,0 +1,270 @@
+"""Photo sets: calibrated views and their images (DESIGN "Inputs").
+
+A photo set is one of
+1. a folder with ``transforms.json`` (nerfstudio / instant-ngp) or ``transforms_train.json``
+   (nerf_synthetic: ``camera_angle_x``, ``file_path`` without extension);
+2. a COLMAP model (``cameras.bin/images.bin`` or ``.txt``) beside an image folder;
+3. a plain folder of photos (cameras come from calibration, see ``treecore.calibration``).
+
+Frames are matched to image files by name without folder and extension.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera
+from .errors import InputError
+from .imageio import IMAGE_EXTENSIONS, image_size, read_image
+
+log = logging.getLogger(__name__)
+
+TRANSFORMS_NAMES = ("transforms.json", "transforms_train.json")
+_INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "k1", "k2", "p1", "p2", "camera_angle_x",
+                   "camera_angle_y")
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera and the image it took (``image_path`` None for a held-out camera)."""
+
+    camera: Camera
+    image_path: Path | None
+
+
+@dataclass(frozen=True)
+class PhotoSet:
+    """Calibrated views. ``kind`` says where the cameras came from."""
+
+    root: Path
+    views: tuple[View, ...]
+    kind: str  # "transforms" | "nerf_synthetic" | "colmap" | "photos"
+
+    @property
+    def cameras(self) -> list[Camera]:
+        return [v.camera for v in self.views]
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+    def require_images(self, minimum: int = 2) -> "PhotoSet":
+        """Check every view has an image and there are at least ``minimum`` views."""
+        missing = [v.camera.name for v in self.views if v.image_path is None]
+        if missing:
+            raise InputError(f"{self.root}: no image file for frame(s) {', '.join(missing[:5])}")
+        if len(self.views) < minimum:
+            raise InputError(f"{self.root}: {len(self.views)} view(s); at least {minimum} are needed")
+        return self
+
+
+def stem(file_path: str) -> str:
+    """Frame name: ``./train/r_0`` -> ``r_0``, ``images/a.jpg`` -> ``a``."""
+    name = Path(str(file_path).replace("\\", "/")).name
+    suffix = Path(name).suffix
+    return name[: -len(suffix)] if suffix.lower() in IMAGE_EXTENSIONS else name
+
+
+def find_image(folder: Path, file_path: str) -> Path | None:
+    """The image file a frame names: the exact path, or the same name with any image extension."""
+    exact = folder / file_path
+    if exact.is_file():
+        return exact
+    base = exact if exact.suffix.lower() not in IMAGE_EXTENSIONS else exact.with_suffix("")
+    for ext in IMAGE_EXTENSIONS + tuple(e.upper() for e in IMAGE_EXTENSIONS):
+        cand = base.with_name(base.name + ext)
+        if cand.is_file():
+            return cand
+    return None
+
+
+def list_photos(folder: Path) -> list[Path]:
+    """Image files directly in ``folder``, sorted by name."""
+    return sorted(p for p in Path(folder).iterdir()
+                  if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS and not p.name.startswith("."))
+
+
+# --------------------------------------------------------------------------- transforms.json
+def load_transforms(path: str | Path, *, image_root: Path | None = None,
+                    size: tuple[int, int] | None = None, require_images: bool = True) -> PhotoSet:
+    """Read a nerfstudio / instant-ngp / nerf_synthetic transforms file.
+
+    Parameters
+    ----------
+    path : the JSON file
+    image_root : folder the frames' ``file_path`` is relative to (default: the file's folder)
+    size : (width, height) for frames whose size is neither given nor readable from an image
+    require_images : raise when a frame's image is missing (False for held-out cameras)
+    """
+    path = Path(path)
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list) or not meta["frames"]:
+        raise InputError(f"{path}: no 'frames' list")
+    root = image_root or path.parent
+    views = []
+    for k, frame in enumerate(meta["frames"]):
+        views.append(_frame_view(path, root, k, frame, meta, size, require_images))
+    names = [v.camera.name for v in views]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise InputError(f"{path}: frames share the image name(s) {', '.join(dup[:5])}")
+    kind = "nerf_synthetic" if "fl_x" not in meta and "camera_angle_x" in meta else "transforms"
+    return PhotoSet(root=root, views=tuple(views), kind=kind)
+
+
+def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
+    where = f"{path}: frame {k}"
+    if not isinstance(frame, dict) or "transform_matrix" not in frame or "file_path" not in frame:
+        raise InputError(f"{where}: needs 'file_path' and 'transform_matrix'")
+    merged = {key: meta[key] for key in _INTRINSIC_KEYS if key in meta}
+    merged.update({key: frame[key] for key in _INTRINSIC_KEYS if key in frame})
+    image = find_image(root, frame["file_path"])
+    name = stem(frame["file_path"])
+    if image is None and require_images:
+        raise InputError(f"{where}: image {frame['file_path']!r} not found under {root}")
+    file_size = image_size(image) if image is not None else None
+    try:
+        matrix = np.asarray(frame["transform_matrix"], dtype=np.float64)
+        w, h = _frame_size(merged, file_size, size, where)
+        fx, fy, cx, cy = _frame_intrinsics(merged, w, h, where)
+        dist = np.array([float(merged.get(key, 0.0)) for key in ("k1", "k2", "p1", "p2")])
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where}: malformed number ({exc})") from None
+    if file_size is not None and file_size != (w, h):
+        raise InputError(f"{image}: image is {file_size[0]}x{file_size[1]} but {path.name} "
+                         f"says {w}x{h}")
+    camera = Camera(name=name, width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy,
+                    world_from_cam=matrix, distortion=dist)
+    return View(camera=camera, image_path=image)
+
+
+def _frame_size(merged, file_size, size, where) -> tuple[int, int]:
+    if "w" in merged and "h" in merged:
+        return int(round(float(merged["w"]))), int(round(float(merged["h"])))
+    if file_size is not None:
+        return file_size
+    if size is not None:
+        return int(size[0]), int(size[1])
+    raise InputError(f"{where}: no image and no 'w'/'h' to tell its size (give --size)")
+
+
+def _frame_intrinsics(merged, w, h, where) -> tuple[float, float, float, float]:
+    if "fl_x" in merged:
+        fx = float(merged["fl_x"])
+        fy = float(merged.get("fl_y", fx))
+    elif "camera_angle_x" in merged:
+        fx = 0.5 * w / math.tan(0.5 * float(merged["camera_angle_x"]))
+        fy = 0.5 * h / math.tan(0.5 * float(merged["camera_angle_y"])) if "camera_angle_y" in merged else fx
+    else:
+        raise InputError(f"{where}: no focal length ('fl_x' or 'camera_angle_x')")
+    cx = float(merged.get("cx", w / 2))
+    cy = float(merged.get("cy", h / 2))
+    return fx, fy, cx, cy
+
+
+# --------------------------------------------------------------------------- COLMAP
+_COLMAP_MODELS = {
+    # model name -> function(params) -> (fx, fy, cx, cy, k1, k2, p1, p2)
+    "SIMPLE_PINHOLE": lambda p: (p[0], p[0], p[1], p[2], 0, 0, 0, 0),
+    "PINHOLE": lambda p: (p[0], p[1], p[2], p[3], 0, 0, 0, 0),
+    "SIMPLE_RADIAL": lambda p: (p[0], p[0], p[1], p[2], p[3], 0, 0, 0),
+    "RADIAL": lambda p: (p[0], p[0], p[1], p[2], p[3], p[4], 0, 0),
+    "OPENCV": lambda p: tuple(p[:8]),
+}
+
+
+def find_colmap_model(folder: Path) -> Path | None:
+    """A folder holding cameras.bin/images.bin (or .txt): ``folder``, ``sparse/0`` or ``sparse``."""
+    for cand in (folder, folder / "sparse" / "0", folder / "sparse", folder / "colmap" / "sparse" / "0"):
+        if any((cand / f"cameras{ext}").is_file() and (cand / f"images{ext}").is_file()
+               for ext in (".bin", ".txt")):
+            return cand
+    return None
+
+
+def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images: bool = True) -> PhotoSet:
+    """Read a COLMAP model with pycolmap; registered images become views."""
+    import pycolmap
+
+    model_dir, image_dir = Path(model_dir), Path(image_dir)
+    try:
+        rec = pycolmap.Reconstruction(str(model_dir))
+    except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
+        raise InputError(f"{model_dir}: not a readable COLMAP model ({exc})") from None
+    views = []
+    for image_id in sorted(rec.images):
+        img = rec.images[image_id]
+        if not img.has_pose:
+            continue
+        cam = rec.cameras[img.camera_id]
+        model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
+        if model not in _COLMAP_MODELS:
+            raise InputError(f"{model_dir}: camera model {model} of {img.name} is not supported; "
+                             f"use one of {', '.join(_COLMAP_MODELS)}")
+        fx, fy, cx, cy, *dist = _COLMAP_MODELS[model](list(cam.params))
+        cam_from_world = np.eye(4)
+        cam_from_world[:3, :] = img.cam_from_world().matrix()
+        world_from_cv = np.linalg.inv(cam_from_world)
+        world_from_cam = world_from_cv @ np.diag([1.0, -1.0, -1.0, 1.0])
+        path = image_dir / img.name
+        if not path.is_file():
+            if require_images:
+                raise InputError(f"{path}: image of the COLMAP model not found")
+            path = None
+        views.append(View(Camera(name=stem(img.name), width=cam.width, height=cam.height, fx=fx,
+                                 fy=fy, cx=cx, cy=cy, world_from_cam=world_from_cam,
+                                 distortion=np.array(dist, dtype=np.float64)), path))
+    if not views:
+        raise InputError(f"{model_dir}: the COLMAP model has no registered images")
+    return PhotoSet(root=image_dir, views=tuple(views), kind="colmap")
+
+
+# --------------------------------------------------------------------------- dispatch
+def open_photoset(path: str | Path, *, size: tuple[int, int] | None = None,
+                  require_images: bool = True) -> PhotoSet:
+    """Open any supported photo set (see the module docstring) or a transforms file.
+
+    Raises InputError when the set has no cameras (a plain folder of photos needs
+    calibration first: ``treecore calibrate``, or ``treecore run`` which calibrates).
+    """
+    path = Path(path)
+    if path.is_file() and path.suffix == ".json":
+        return load_transforms(path, size=size, require_images=require_images)
+    if not path.is_dir():
+        raise InputError(f"{path}: no such photo folder or transforms file")
+    for name in TRANSFORMS_NAMES:
+        if (path / name).is_file():
+            return load_transforms(path / name, size=size, require_images=require_images)
+    model = find_colmap_model(path)
+    if model is not None:
+        image_dir = path / "images" if (path / "images").is_dir() else path
+        return load_colmap(model, image_dir, require_images=require_images)
+    photos = list_photos(path)
+    if not photos:
+        raise InputError(f"{path}: no images, transforms.json or COLMAP model found")
+    raise InputError(f"{path}: {len(photos)} photos but no cameras (transforms.json or COLMAP "
+                     "model); calibrate them first")
+
+
+def read_rgba(view: View) -> tuple[np.ndarray, np.ndarray | None]:
+    """Colour and alpha of a view's image.
+
+    Returns
+    -------
+    rgb : np.ndarray [shape=(h, w, 3), dtype=float32, range [0, 1]], straight (not premultiplied)
+    alpha : np.ndarray [shape=(h, w), dtype=float32, range [0, 1]] or None when the image has none
+    """
+    if view.image_path is None:
+        raise InputError(f"frame {view.camera.name!r}: no image file")
+    img = read_image(view.image_path)
+    c = img.shape[2]
+    rgb = np.repeat(img[:, :, :1], 3, axis=2) if c <= 2 else img[:, :, :3]
+    alpha = img[:, :, c - 1] if c in (2, 4) else None
+    return np.ascontiguousarray(rgb), (None if alpha is None else np.ascontiguousarray(alpha))
