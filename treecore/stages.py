@@ -93,3 +93,26 @@ def _json_default(obj):
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+# --------------------------------------------------------------------------- the contract
+# The worker and the CLI use only these entry points.
+
+def run(name: str, job_dir: Path, params, progress: Optional[Progress] = None) -> StageResult:
+    """Run stage ``name`` (one of STAGES) on ``job_dir`` with ``PipelineParams``.
+
+    A stage the job does not need returns ``StageResult(skipped=True, reason=...)``.
+    Raises InputError for bad input (no retry makes sense), TreecoreError subclasses otherwise.
+    """
+    if name not in STAGES:
+        raise InputError(f"unknown stage {name!r}; one of {', '.join(STAGES)}")
+    job_dir = Path(job_dir)
+    start = time.perf_counter()
+    result = _STAGE_FUNCTIONS[name](job_dir, params, progress or _noop)
+    result.seconds = round(time.perf_counter() - start, 4)
+    log.info("stage %s of %s: %s in %.2f s", name, job_dir, "skipped" if result.skipped else "done",
+             result.seconds)
+    return result
+
+
+_STAGE_FUNCTIONS: dict[str, Callable[[Path, object, Progress], StageResult]] = {}
