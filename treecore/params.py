@@ -22,7 +22,7 @@ class GridParams(_Params):
     box_min: Optional[tuple[float, float, float]] = None
     """Scene box corner, world units; with box_max overrides the visual-hull box."""
     box_max: Optional[tuple[float, float, float]] = None
-    hull_resolution: int = Field(96, ge=8, le=512)
+    hull_resolution: int = Field(64, ge=8, le=512)
     """Voxels per axis of the visual hull that finds the scene box."""
     hull_padding: float = Field(0.04, ge=0.0, le=1.0)
     """Margin added around the visual hull, as a fraction of its largest extent."""
@@ -36,6 +36,9 @@ class ReconstructParams(_Params):
     """Solve level 1..L in turn, children starting from their parent (beyond the paper)."""
     carve: bool = True
     """Cells crossed by certain-background rays are emptied once; those rays are not traced again."""
+    carve_min_length: float = Field(1.0, ge=0.0, le=2.0)
+    """A background ray carves a cell only when it crosses it over at least this many cell
+    edges (a ray that grazes a corner does not)."""
     carve_alpha: float = Field(1.0 / 255.0, ge=0.0, lt=0.5)
     """Pixels with alpha <= carve_alpha are certain background."""
     cutoff: float = Field(0.94, gt=0.0, le=1.0)
@@ -76,9 +79,33 @@ class MatteParams(_Params):
 class CalibrateParams(_Params):
     max_image_size: int = Field(1600, ge=256)
     """Feature extraction works on images downscaled to at most this many pixels across."""
+    max_num_features: int = Field(4096, ge=256, le=65536)
+    """SIFT keypoints kept per photo (COLMAP's default 8192 doubles matching time for no gain here)."""
     exhaustive_up_to: int = Field(60, ge=2)
     """Exhaustive matching up to this many photos; sequential matching beyond."""
+    sequential_overlap: int = Field(10, ge=1)
+    """Sequential matching: each photo (in name order) is paired with the next this many,
+    and with photos 2**k further on (quadratic overlap)."""
+    sequential_loop: bool = True
+    """Sequential matching wraps around, so that a ring of photos around the tree closes."""
+    camera_model: Literal["SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV"] = "SIMPLE_RADIAL"
+    """COLMAP camera model refined by bundle adjustment (all map to OpenCV k1 k2 p1 p2)."""
+    single_camera: bool = True
+    """All photos share one camera (intrinsics) when they have the same size."""
     min_registered: int = Field(3, ge=2)
+    """Fewer registered photos than this is a CalibrationError."""
+    min_registered_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    """Fewer registered photos than this fraction of the set is a CalibrationError."""
+    max_num_models: int = Field(5, ge=1)
+    """Incremental mapping stops after this many separate models; the largest is kept."""
+    target_size: float = Field(2.0, gt=0.0)
+    """The normalised scene (robust box of the sparse points) spans this many units."""
+    num_threads: int = Field(-1, ge=-1)
+    """Threads of extraction, matching and mapping; -1 uses every core."""
+    seed: Optional[int] = 0
+    """COLMAP's random seed (RANSAC, mapping); None draws one."""
+    colmap_log_level: int = Field(2, ge=0, le=3)
+    """COLMAP's own log lines below this level are hidden (0 info, 1 warning, 2 error)."""
 
 
 class PipelineParams(_Params):

@@ -1,0 +1,534 @@
+"""Camera calibration of a plain folder of photos by structure from motion (paper §4).
+
+The paper calibrated its 20-30 photos by hand with markers (REALVIZ ImageModeler) and says
+"any standard algorithm can be applied for this step". We use COLMAP through pycolmap:
+
+1. SIFT features on images downscaled to ``max_image_size`` (keypoints are returned in
+   full-resolution pixels, so the intrinsics stay those of the photos);
+2. matching of an explicit pair list: every pair up to ``exhaustive_up_to`` photos, beyond
+   that a sequential window in name order (capture order) with quadratic jumps and, as a
+   photo ring around a tree closes on itself, wrap-around pairs;
+3. incremental mapping; the model with the most registered photos is kept.
+
+The scene is then normalised (:func:`normalise_scene`): world +Z is "up", the tree sits
+near the origin and spans about ``target_size`` units. The output is a nerfstudio
+``transforms.json`` (camera-to-world, OpenGL axes, ``file_path`` relative to the photo
+folder) that :func:`treecore.photoset.load_transforms` reads back with
+``image_root=photos_dir``.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import time
+from contextlib import contextmanager
+from itertools import combinations
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .camera import Camera
+from .errors import CalibrationError, InputError
+from .imageio import image_size
+from .params import CalibrateParams
+from .photoset import list_photos, load_colmap
+from .stages import Progress, write_json
+
+log = logging.getLogger(__name__)
+
+__all__ = ["calibrate_folder", "cmd_calibrate", "match_pairs", "normalise_scene"]
+
+_MIN_KEYPOINTS = 64
+"""A photo with fewer SIFT keypoints than this is reported as featureless."""
+
+
+# --------------------------------------------------------------------------- public API
+def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
+                     params: CalibrateParams | None = None,
+                     progress: Progress | None = None) -> dict:
+    """Compute the cameras of a folder of photos and write ``out_dir/transforms.json``.
+
+    Parameters
+    ----------
+    photos_dir : folder holding the photos (its direct children with an image extension)
+    out_dir : output folder (created); may be ``photos_dir`` itself. It receives
+        ``transforms.json`` (nerfstudio: per-frame ``file_path`` relative to ``photos_dir``,
+        ``transform_matrix`` camera-to-world in OpenGL axes, shared intrinsics at the top
+        level and per-frame ones where cameras differ), ``sparse/0`` (the COLMAP model,
+        before normalisation) and ``manifest.json`` (params, figures, timings).
+        Files are replaced atomically; nothing else in ``out_dir`` is touched.
+    params : :class:`treecore.params.CalibrateParams` (defaults when None)
+    progress : optional ``progress(done, total)``; ``total`` is 3 x the number of photos
+        (feature extraction, matching and registration each advance it by one per photo).
+
+    Returns
+    -------
+    report : dict with ``registered`` (int), ``total`` (int), ``unregistered`` (names),
+        ``mean_reprojection_px`` (float), ``num_points`` (int), ``pairs`` (int),
+        ``matching`` ("exhaustive" | "sequential"), ``seconds`` (dict: extract, match,
+        map, normalise, total) and ``transforms`` (path of the written file).
+
+    Raises
+    ------
+    InputError
+        fewer than two photos, an unreadable photo, or all photos identical copies.
+    CalibrationError
+        photos without features, or fewer than ``max(min_registered,
+        min_registered_fraction * total)`` photos registered; the message names the
+        photos that did not register.
+
+    Examples
+    --------
+    >>> report = calibrate_folder("photos", "calib")            # doctest: +SKIP
+    >>> ps = load_transforms("calib/transforms.json", image_root=Path("photos"))  # doctest: +SKIP
+    """
+    import pycolmap
+
+    params = params or CalibrateParams()
+    progress = progress or (lambda done, total: None)
+    photos_dir, out_dir = Path(photos_dir), Path(out_dir)
+    photos = _check_photos(photos_dir)
+    n = len(photos)
+    names = [p.name for p in photos]
+    total_steps = 3 * n
+    seconds: dict[str, float] = {}
+    start = time.perf_counter()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    work = out_dir / f".calibrate.tmp{os.getpid()}"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir()
+    try:
+        with _quiet_colmap(params.colmap_log_level):
+            if params.seed is not None:
+                pycolmap.set_random_seed(params.seed)
+            database = work / "database.db"
+            t = time.perf_counter()
+            _extract(pycolmap, database, photos_dir, names, params,
+                     lambda k: progress(k, total_steps))
+            seconds["extract"] = time.perf_counter() - t
+
+            t = time.perf_counter()
+            pairs, kind = match_pairs(names, params)
+            _match(pycolmap, database, work, pairs, params,
+                   lambda k: progress(n + k, total_steps), n)
+            seconds["match"] = time.perf_counter() - t
+
+            t = time.perf_counter()
+            rec = _map(pycolmap, database, photos_dir, work / "sparse", params, n,
+                       lambda k: progress(2 * n + k, total_steps))
+            seconds["map"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        registered = sorted(rec.images[i].name for i in rec.reg_image_ids())
+        unregistered = [name for name in names if name not in set(registered)]
+        needed = max(params.min_registered, int(np.ceil(params.min_registered_fraction * n)))
+        if len(registered) < needed:
+            raise CalibrationError(
+                f"{photos_dir}: only {len(registered)} of {n} photos registered (at least "
+                f"{needed} needed); not registered: {_names(unregistered)}. The photos need more "
+                "overlap and texture (a tree against the sky is matched on its trunk and branches).")
+        if unregistered:
+            log.warning("%s: %d of %d photos did not register: %s", photos_dir,
+                        len(unregistered), n, _names(unregistered))
+        mean_err = float(rec.compute_mean_reprojection_error())
+        model_dir = work / "model"
+        model_dir.mkdir()
+        rec.write(str(model_dir))
+        photoset = load_colmap(model_dir, photos_dir)
+        photoset_views = sorted(photoset.views, key=lambda v: v.image_path.name)
+        points = np.array([p.xyz for p in rec.points3D.values()
+                           if p.track.length() >= 3], dtype=np.float64).reshape(-1, 3)
+        if len(points) < 8:
+            points = np.array([p.xyz for p in rec.points3D.values()],
+                              dtype=np.float64).reshape(-1, 3)
+        cameras = [v.camera for v in photoset_views]
+        world_from_colmap = normalise_scene(cameras, points, target_size=params.target_size)
+        cameras = [_transformed(c, world_from_colmap) for c in cameras]
+        frames_files = [os.path.relpath(v.image_path, photos_dir) for v in photoset_views]
+        meta = _transforms_json(cameras, frames_files, world_from_colmap, unregistered)
+        seconds["normalise"] = time.perf_counter() - t
+        seconds["total"] = time.perf_counter() - start
+        seconds = {k: round(v, 3) for k, v in seconds.items()}
+        report = {"registered": len(registered), "total": n, "unregistered": unregistered,
+                  "mean_reprojection_px": round(mean_err, 4), "num_points": int(rec.num_points3D()),
+                  "pairs": len(pairs), "matching": kind, "seconds": seconds,
+                  "transforms": str(out_dir / "transforms.json")}
+        # publish: the model, then transforms.json last (its presence means "done")
+        final_model = out_dir / "sparse" / "0"
+        final_model.parent.mkdir(exist_ok=True)
+        old = final_model.with_name(f".0.old{os.getpid()}")
+        if final_model.exists():
+            os.replace(final_model, old)
+        os.replace(model_dir, final_model)
+        shutil.rmtree(old, ignore_errors=True)
+        write_json(out_dir / "manifest.json", {"stage": "calibrate", "params": params.model_dump(),
+                                               "pycolmap": pycolmap.__version__, **report})
+        write_json(out_dir / "transforms.json", meta)
+        progress(total_steps, total_steps)
+        log.info("calibrated %s: %d/%d photos registered, mean reprojection error %.3f px, "
+                 "%d points, %.1f s -> %s", photos_dir, len(registered), n, mean_err,
+                 report["num_points"], seconds["total"], out_dir / "transforms.json")
+        return report
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def cmd_calibrate(args) -> int:
+    """CLI adapter: ``treecore calibrate PHOTOS --out DIR``.
+
+    ``args`` needs ``photos`` and ``out`` (paths); optional ``max_image_size`` (int) and
+    ``params`` (JSON text of :class:`CalibrateParams` fields). Returns the exit code 0;
+    errors propagate as InputError / CalibrationError for the CLI to print.
+    """
+    from .params import parse_params
+
+    data = getattr(args, "params", None)
+    params = parse_params(data, CalibrateParams) if data else CalibrateParams()
+    size = getattr(args, "max_image_size", None)
+    if size:
+        params = params.model_copy(update={"max_image_size": int(size)})
+    calibrate_folder(Path(args.photos), Path(args.out), params,
+                     progress=getattr(args, "progress", None))
+    return 0
+
+
+def match_pairs(names: list[str], params: CalibrateParams) -> tuple[list[tuple[str, str]], str]:
+    """The image pairs to match.
+
+    All pairs up to ``params.exhaustive_up_to`` photos. Beyond, photos are taken in name
+    (capture) order: each is paired with the next ``sequential_overlap`` photos, with photos
+    2**k further on (k = log2(overlap) .. : quadratic overlap, as COLMAP's sequential
+    matcher), and, when ``sequential_loop`` is set, indices wrap around so that a ring of
+    photos around the tree closes.
+
+    Returns
+    -------
+    pairs : list of (name_a, name_b), each unordered pair once
+    kind : "exhaustive" or "sequential"
+    """
+    n = len(names)
+    if n <= params.exhaustive_up_to:
+        return list(combinations(names, 2)), "exhaustive"
+    steps = set(range(1, params.sequential_overlap + 1))
+    jump = 1
+    while jump < n:
+        if jump > params.sequential_overlap:
+            steps.add(jump)
+        jump *= 2
+    seen: set[tuple[int, int]] = set()
+    pairs = []
+    for i in range(n):
+        for s in sorted(steps):
+            j = i + s
+            if j >= n:
+                if not params.sequential_loop or s >= n:
+                    continue
+                j -= n
+            key = (min(i, j), max(i, j))
+            if i != j and key not in seen:
+                seen.add(key)
+                pairs.append((names[key[0]], names[key[1]]))
+    return pairs, "sequential"
+
+
+def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
+                    target_size: float = 2.0) -> np.ndarray:
+    """The similarity that puts the scene upright, centred and about ``target_size`` across.
+
+    Up: the normal of the best-fit plane of the camera centres (a ring of photos around a
+    tree), signed to agree with the cameras' mean image-up vector (photos are mostly taken
+    upright). When the centres do not span a plane (too few cameras, a line of cameras) or
+    the normal disagrees with the image-up vectors by more than 45 degrees, the mean
+    image-up vector is used instead. Up becomes world +Z; the first camera is turned to the
+    -Y side (looking along +Y, as Blender's front view).
+
+    Centre and size: from the sparse points, robustly: points farther from the cameras'
+    common focus than 0.9 x the median camera distance are background and dropped (when
+    enough remain); the centre is the middle of the 5-95 % percentile box of the rest and
+    its largest side becomes ``target_size``.
+
+    Parameters
+    ----------
+    cameras : registered cameras (``world_from_cam`` camera-to-world, OpenGL axes)
+    points_in_world : np.ndarray [shape=(n, 3), dtype=float64] sparse points, SfM world units
+    target_size : size of the normalised scene, world units
+
+    Returns
+    -------
+    new_from_world : np.ndarray [shape=(4, 4), dtype=float64] similarity ``s R (x - c)``
+    """
+    centres = np.array([c.centre for c in cameras])
+    ups = np.array([c.world_from_cam[:3, 1] for c in cameras])
+    fwds = np.array([c.forward for c in cameras])
+    mean_up = ups.sum(axis=0)
+    mean_up = mean_up / max(np.linalg.norm(mean_up), 1e-12)
+    up = mean_up
+    if len(centres) >= 4:
+        dev = centres - centres.mean(axis=0)
+        _, sv, vt = np.linalg.svd(dev, full_matrices=False)
+        normal = vt[2]
+        planar = sv[1] > 1e-9 and sv[2] < 0.5 * sv[1]
+        if planar:
+            normal = normal if normal @ mean_up >= 0 else -normal
+            if normal @ mean_up > np.cos(np.radians(45)):
+                up = normal
+    # rotation taking 'up' to +Z, then the first camera to the -Y side
+    rot = _rotation_between(up, np.array([0.0, 0.0, 1.0]))
+    focus = _focus_point(centres, fwds)
+    pts = np.asarray(points_in_world, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) == 0:
+        raise CalibrationError("the model has no finite 3D points to centre the scene on")
+    if focus is None:
+        focus = np.median(pts, axis=0)
+    cam_dist = np.median(np.linalg.norm(centres - focus, axis=1))
+    near = pts[np.linalg.norm(pts - focus, axis=1) < 0.9 * cam_dist]
+    if len(near) >= max(20, 0.05 * len(pts)):
+        pts = near
+    pts_rot = pts @ rot.T
+    lo, hi = np.percentile(pts_rot, 5, axis=0), np.percentile(pts_rot, 95, axis=0)
+    centre_rot = 0.5 * (lo + hi)
+    size = float(np.max(hi - lo))
+    if not np.isfinite(size) or size <= 1e-12:
+        size = float(cam_dist) if cam_dist > 0 else 1.0
+    first = rot @ centres[0] - centre_rot
+    heading = np.arctan2(first[1], first[0])  # azimuth of camera 0
+    turn = -np.pi / 2 - heading  # bring it to azimuth -90 deg (the -Y side)
+    cz, sz = np.cos(turn), np.sin(turn)
+    rot_z = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+    scale = target_size / size
+    out = np.eye(4)
+    out[:3, :3] = scale * rot_z @ rot
+    out[:3, 3] = -scale * rot_z @ centre_rot
+    return out
+
+
+# --------------------------------------------------------------------------- steps
+def _check_photos(photos_dir: Path) -> list[Path]:
+    if not photos_dir.is_dir():
+        raise InputError(f"{photos_dir}: no such photo folder")
+    photos = list_photos(photos_dir)
+    if len(photos) < 2:
+        found = f"only {photos[0].name}" if photos else "no photos"
+        raise InputError(f"{photos_dir}: {found}; calibration needs at least 2 photos of the "
+                         "tree from different viewpoints (20-30 around it)")
+    for p in photos:
+        image_size(p)  # InputError naming the file when unreadable
+    digests: dict[str, list[str]] = {}
+    for p in photos:
+        digests.setdefault(_digest(p), []).append(p.name)
+    copies = [group for group in digests.values() if len(group) > 1]
+    if len(digests) == 1:
+        raise InputError(f"{photos_dir}: all {len(photos)} photos are identical copies of "
+                         f"{photos[0].name}; calibration needs views from different positions")
+    for group in copies:
+        log.warning("%s: photos %s are identical copies; at most one of them can register",
+                    photos_dir, ", ".join(group))
+    return photos
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _extract(pycolmap, database: Path, photos_dir: Path, names: list[str],
+             params: CalibrateParams, progress) -> None:
+    """SIFT features into ``database``, a few photos per call to report progress."""
+    sizes = {image_size(photos_dir / name) for name in names}
+    single = params.single_camera and len(sizes) == 1
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = params.camera_model
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.max_image_size = params.max_image_size
+    extraction.num_threads = params.num_threads
+    extraction.sift.max_num_features = params.max_num_features
+    threads = params.num_threads if params.num_threads > 0 else (os.cpu_count() or 1)
+    chunk = max(2 * threads, -(-len(names) // 10))
+    mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.AUTO
+    done = 0
+    for start in range(0, len(names), chunk):
+        batch = names[start:start + chunk]
+        try:
+            pycolmap.extract_features(database, photos_dir, image_names=batch, camera_mode=mode,
+                                      reader_options=reader, extraction_options=extraction,
+                                      device=pycolmap.Device.cpu)
+        except Exception as exc:  # pycolmap raises RuntimeError/ValueError
+            raise CalibrationError(f"{photos_dir}: feature extraction failed on "
+                                   f"{_names(batch)} ({exc})") from None
+        if single and start == 0:  # later batches join the first batch's camera
+            db = pycolmap.Database.open(database)
+            try:
+                reader.existing_camera_id = db.read_all_cameras()[0].camera_id
+            finally:
+                db.close()
+        done += len(batch)
+        progress(done)
+    db = pycolmap.Database.open(database)
+    try:
+        counts = {im.name: db.num_keypoints_for_image(im.image_id) for im in db.read_all_images()}
+    finally:
+        db.close()
+    poor = [name for name in names if counts.get(name, 0) < _MIN_KEYPOINTS]
+    log.info("features: %d photos, median %d keypoints (max_image_size %d)", len(names),
+             int(np.median([counts.get(name, 0) for name in names])), params.max_image_size)
+    if len(names) - len(poor) < max(2, params.min_registered):
+        raise CalibrationError(
+            f"{photos_dir}: {len(poor)} of {len(names)} photos have almost no image features "
+            f"(< {_MIN_KEYPOINTS} SIFT keypoints): {_names(poor)}. Flat, blank, blurred or "
+            "overexposed photos cannot be calibrated.")
+    if poor:
+        log.warning("%s: photos with almost no features (will not register): %s", photos_dir,
+                    _names(poor))
+
+
+def _match(pycolmap, database: Path, work: Path, pairs, params: CalibrateParams, progress,
+           n_images: int) -> None:
+    """Match and geometrically verify ``pairs``, in blocks to report progress."""
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = params.num_threads
+    verification = pycolmap.TwoViewGeometryOptions()
+    block = max(64, -(-len(pairs) // 10))
+    for start in range(0, len(pairs), block):
+        batch = pairs[start:start + block]
+        pair_file = work / "pairs.txt"
+        pair_file.write_text("".join(f"{a} {b}\n" for a, b in batch))
+        pairing = pycolmap.ImportedPairingOptions()
+        pairing.match_list_path = str(pair_file)
+        pairing.block_size = len(batch)
+        try:
+            pycolmap.match_image_pairs(database, matching_options=matching,
+                                       pairing_options=pairing,
+                                       verification_options=verification,
+                                       device=pycolmap.Device.cpu)
+        except Exception as exc:
+            raise CalibrationError(f"feature matching failed ({exc})") from None
+        progress(round(n_images * min(len(pairs), start + block) / len(pairs)))
+    db = pycolmap.Database.open(database)
+    try:
+        verified = db.num_verified_image_pairs()
+    finally:
+        db.close()
+    log.info("matching: %d pairs, %d geometrically verified", len(pairs), verified)
+    if verified == 0:
+        raise CalibrationError(f"no pair of photos shares enough matching features ({len(pairs)} "
+                               "pairs tried): the photos do not overlap, or show nothing "
+                               "recognisable from one to the next")
+
+
+def _map(pycolmap, database: Path, photos_dir: Path, sparse: Path, params: CalibrateParams,
+         n_images: int, progress):
+    """Incremental mapping; the largest model."""
+    sparse.mkdir(exist_ok=True)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = params.num_threads
+    opts.min_model_size = min(opts.min_model_size, params.min_registered)
+    opts.max_num_models = params.max_num_models
+    opts.extract_colors = False
+    if params.seed is not None:
+        opts.random_seed = params.seed
+    count = [0]
+
+    def next_image():
+        count[0] += 1
+        progress(min(count[0], n_images))
+
+    try:
+        models = pycolmap.incremental_mapping(database, photos_dir, sparse, opts,
+                                              initial_image_pair_callback=next_image,
+                                              next_image_callback=next_image)
+    except Exception as exc:
+        raise CalibrationError(f"{photos_dir}: incremental mapping failed ({exc})") from None
+    if not models:
+        raise CalibrationError(
+            f"{photos_dir}: no initial pair of photos could be reconstructed (all "
+            f"{n_images} photos unregistered): the photos need a wider baseline between "
+            "viewpoints, more overlap, or more texture")
+    best = max(models.values(), key=lambda r: r.num_reg_images())
+    log.info("mapping: %d model(s), largest has %d of %d photos", len(models),
+             best.num_reg_images(), n_images)
+    return best
+
+
+# --------------------------------------------------------------------------- helpers
+def _transformed(camera: Camera, new_from_world: np.ndarray) -> Camera:
+    from dataclasses import replace
+
+    m = new_from_world @ camera.world_from_cam
+    scale = np.cbrt(np.linalg.det(new_from_world[:3, :3]))
+    m[:3, :3] /= scale
+    return replace(camera, world_from_cam=m)
+
+
+def _transforms_json(cameras: list[Camera], file_paths: list[str], new_from_colmap: np.ndarray,
+                     unregistered: list[str]) -> dict:
+    keys = ("w", "h", "fl_x", "fl_y", "cx", "cy", "k1", "k2", "p1", "p2")
+    per_frame = [c.to_json() for c in cameras]
+    shared = {k: per_frame[0][k] for k in keys if all(f[k] == per_frame[0][k] for f in per_frame)}
+    model = "OPENCV"
+    meta: dict = {"camera_model": model, **shared, "frames": []}
+    for cam_json, file_path in zip(per_frame, file_paths):
+        frame = {"file_path": file_path.replace(os.sep, "/")}
+        frame.update({k: cam_json[k] for k in keys if k not in shared})
+        frame["transform_matrix"] = cam_json["transform_matrix"]
+        meta["frames"].append(frame)
+    meta["treecore"] = {"generator": "treecore.calibration", "up": "+Z",
+                        "new_from_colmap_world": new_from_colmap.tolist(),
+                        "unregistered": unregistered}
+    return meta
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1 + 1e-12:  # opposite: turn half a circle about any axis normal to a
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def _focus_point(centres: np.ndarray, dirs: np.ndarray) -> np.ndarray | None:
+    """Least-squares closest point to all optical axes; None when ill-conditioned or behind."""
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    for c, d in zip(centres, dirs):
+        p = np.eye(3) - np.outer(d, d)
+        a += p
+        b += p @ c
+    w = np.linalg.eigvalsh(a)
+    if w[0] < 1e-3 * w[-1]:
+        return None
+    focus = np.linalg.solve(a, b)
+    in_front = np.einsum("ij,ij->i", focus - centres, dirs) > 0
+    return focus if in_front.mean() > 0.5 else None
+
+
+def _names(names: list[str], limit: int = 8) -> str:
+    if not names:
+        return "(none)"
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
+@contextmanager
+def _quiet_colmap(level: int) -> Iterator[None]:
+    """COLMAP's glog lines below ``level`` (0 info, 1 warning, 2 error) are not printed."""
+    import pycolmap
+
+    old = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = level
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = old

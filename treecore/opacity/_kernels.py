@@ -1,0 +1,188 @@
+"""numba kernels of the opacity estimation (paper §5, App. A).
+
+All kernels take flat C-contiguous arrays; the caller allocates outputs. Parallel kernels
+split rays (or cells) into ``n_chunks`` fixed contiguous ranges and give every chunk its
+own accumulator row, summed afterwards in chunk order: no races, and the same result for
+the same chunk count whatever the thread scheduling.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from ..traversal._kernels import _walk
+
+
+@nb.njit(cache=True, inline="always")
+def _project(x, y, z, P, fx, fy, cx, cy, k1, k2, p1, p2):
+    """World point -> (u, v, depth) with OpenCV distortion; P is cv_from_world (3x4)."""
+    xc = P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]
+    yc = P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]
+    zc = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+    if zc <= 0.0:
+        return 0.0, 0.0, zc
+    a = xc / zc
+    b = yc / zc
+    r2 = a * a + b * b
+    radial = 1.0 + k1 * r2 + k2 * r2 * r2
+    ad = a * radial + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a)
+    bd = b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b
+    return fx * ad + cx, fy * bd + cy, zc
+
+
+@nb.njit("void(f8[:, ::1], f8, f8[:, ::1], f8[::1], f8[::1], f8[:, :, ::1], f8, f4[:, ::1], u1[::1])",
+         cache=True, parallel=True)
+def _cell_box_means(lo, size, P, intr, dist, sat, min_visible, out, visible):
+    """Mean of each channel of an image over every cell's projected bounding box.
+
+    lo : (m, 3) lowest cell corners, world units; size: cell edge, world units
+    P : (3, 4) cv_from_world; intr: (fx, fy, cx, cy) at the image's resolution; dist: k1 k2 p1 p2
+    sat : (h + 1, w + 1, c) summed-area table of the image (float64)
+    min_visible : a box whose in-frame part is below this fraction of its area is not seen
+    out : (m, c) means; visible : (m,) 1 where the view sees the cell
+    A cell with a corner behind the camera is not seen.
+    """
+    h = sat.shape[0] - 1
+    w = sat.shape[1] - 1
+    nc = sat.shape[2]
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    k1, k2, p1, p2 = dist[0], dist[1], dist[2], dist[3]
+    for c in nb.prange(lo.shape[0]):
+        umin = np.inf
+        umax = -np.inf
+        vmin = np.inf
+        vmax = -np.inf
+        behind = False
+        for corner in range(8):
+            x = lo[c, 0] + size * (corner & 1)
+            y = lo[c, 1] + size * ((corner >> 1) & 1)
+            z = lo[c, 2] + size * ((corner >> 2) & 1)
+            u, v, depth = _project(x, y, z, P, fx, fy, cx, cy, k1, k2, p1, p2)
+            if depth <= 0.0:
+                behind = True
+                break
+            umin = min(umin, u)
+            umax = max(umax, u)
+            vmin = min(vmin, v)
+            vmax = max(vmax, v)
+        visible[c] = 0
+        for ch in range(nc):
+            out[c, ch] = 0.0
+        if behind:
+            continue
+        area = max(umax - umin, 1e-12) * max(vmax - vmin, 1e-12)
+        # integer pixel range [u0, u1) x [v0, v1) of pixels whose centres fall in the box,
+        # at least the one pixel under the box centre
+        u0 = max(int(np.floor(umin + 0.5)), 0)
+        u1 = min(int(np.floor(umax + 0.5)), w)
+        v0 = max(int(np.floor(vmin + 0.5)), 0)
+        v1 = min(int(np.floor(vmax + 0.5)), h)
+        if u1 <= u0 or v1 <= v0:
+            uc = int(np.floor(0.5 * (umin + umax)))
+            vc = int(np.floor(0.5 * (vmin + vmax)))
+            if uc < 0 or vc < 0 or uc >= w or vc >= h:
+                continue
+            u0, u1, v0, v1 = uc, uc + 1, vc, vc + 1
+        else:
+            cu0 = max(umin, 0.0)
+            cu1 = min(umax, float(w))
+            cv0 = max(vmin, 0.0)
+            cv1 = min(vmax, float(h))
+            if (cu1 - cu0) * (cv1 - cv0) < min_visible * area:
+                continue
+        npx = float((u1 - u0) * (v1 - v0))
+        visible[c] = 1
+        for ch in range(nc):
+            s = sat[v1, u1, ch] - sat[v0, u1, ch] - sat[v1, u0, ch] + sat[v0, u0, ch]
+            out[c, ch] = s / npx
+
+
+@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i8[::1], i4[::1], f4[::1], f8, u1[:, ::1])",
+         cache=True, parallel=True)
+def _carve_marks(origins, dirs, level, occ, occ_off, index, t, min_length, marks):
+    """marks[chunk, cell] = 1 for cells a background ray crosses over >= min_length (grid units)."""
+    n_chunks = marks.shape[0]
+    n = origins.shape[0]
+    cap = 4 * 3 ** level + 8
+    for ch in nb.prange(n_chunks):
+        cells = np.empty(cap, np.int32)
+        entry = np.empty(cap, np.float64)
+        length = np.empty(cap, np.float64)
+        for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
+            k = _walk(origins[r], dirs[r], level, occ, occ_off, index, t, cells, entry, length, True)
+            for i in range(k):
+                if length[i] >= min_length:
+                    marks[ch, cells[i]] = 1
+
+
+@nb.njit("void(i8[::1], i4[::1], f4[::1], f4[::1], f4[::1], f4[::1], b1, f8, "
+         "f8[:, ::1], f8[:, ::1], f8[::1])", cache=True, parallel=True)
+def _iterate(offsets, cells, coef, weight, alpha_p, t, weighted, t_floor, acc_d, acc_w, abs_err):
+    """One iteration of §5: project every ray's Q onto its plane, accumulate Eq. 13.
+
+    offsets/cells : CSR crossings of n rays; coef : (nnz,) path length in cell edges (used by
+    the weighted variant); weight : (nnz,) App. A weights; alpha_p : (n,) pixel alpha;
+    t : (m,) cell transparency (t >= 1: empty, skipped).
+    weighted=False: q'_i = q_i + (q_p - sum q) / n                     (paper)
+    weighted=True:  q'_i = q_i + a_i (q_p - sum a q) / sum a^2        (SART, a = coef)
+    acc_d, acc_w : (n_chunks, m) outputs, sum of w (t' - t) and of w per cell
+    abs_err : (n_chunks,) sum over rays of |alpha_render - alpha_p| before the update
+    """
+    n_chunks = acc_d.shape[0]
+    n = alpha_p.shape[0]
+    log_floor = np.log(t_floor)
+    for ch in nb.prange(n_chunks):
+        err = 0.0
+        for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
+            a = offsets[r]
+            b = offsets[r + 1]
+            tp = min(max(1.0 - alpha_p[r], t_floor), 1.0)
+            qp = np.log(tp)
+            sum_q = 0.0
+            sum_a2 = 0.0
+            count = 0
+            for e in range(a, b):
+                tc = t[cells[e]]
+                if tc >= 1.0:
+                    continue
+                qc = np.log(tc) if tc > t_floor else log_floor
+                if weighted:
+                    sum_q += coef[e] * qc
+                    sum_a2 += coef[e] * coef[e]
+                else:
+                    sum_q += qc
+                count += 1
+            render_alpha = 1.0 - np.exp(sum_q)
+            err += abs(render_alpha - alpha_p[r])
+            if count == 0:
+                continue
+            if weighted:
+                step = (qp - sum_q) / max(sum_a2, 1e-30)
+            else:
+                step = (qp - sum_q) / count
+            for e in range(a, b):
+                cid = cells[e]
+                tc = t[cid]
+                if tc >= 1.0:
+                    continue
+                qc = np.log(tc) if tc > t_floor else log_floor
+                q_new = qc + (coef[e] * step if weighted else step)
+                t_new = np.exp(q_new) if q_new < 0.0 else 1.0
+                acc_d[ch, cid] += weight[e] * (t_new - tc)
+                acc_w[ch, cid] += weight[e]
+        abs_err[ch] = err
+
+
+@nb.njit("void(i8[::1], i4[::1], f4[::1], f4[::1], b1, f8, f4[::1])", cache=True, parallel=True)
+def _render_alpha(offsets, cells, coef, t, weighted, t_floor, out):
+    """Pixel alpha by Eq. 8 (weighted: Beer-Lambert, t_i ** a_i) for every ray."""
+    log_floor = np.log(t_floor)
+    for r in nb.prange(out.shape[0]):
+        s = 0.0
+        for e in range(offsets[r], offsets[r + 1]):
+            tc = t[cells[e]]
+            if tc >= 1.0:
+                continue
+            qc = np.log(tc) if tc > t_floor else log_floor
+            s += coef[e] * qc if weighted else qc
+        out[r] = 1.0 - np.exp(s)

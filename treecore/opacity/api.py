@@ -1,0 +1,418 @@
+"""Opacity estimation on the recursive grid (paper §5): validated API over the kernels.
+
+Steps: scene box -> recursive initialisation (min over views of the mean alpha in each
+cell's projection, levels 1..L, empty cells never subdivided) -> optional carving by
+certain-background rays -> iterations of the per-ray projection (Eq. 9-13) with the
+transparency cutoff (§7) until the largest change of t is below the tolerance.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import cv2
+import numba
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+from ..grid import Grid, hull_box
+from ..params import ReconstructParams
+from ..traversal import RayCrossings, pixel_weights, trace_rays
+from ..traversal.api import _ray_arrays
+from . import _kernels
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[int, int], None]
+_SUBPIXEL_4 = np.array([[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]])
+
+
+@dataclass
+class ViewImages:
+    """One input view at its working (pyramid) resolution.
+
+    camera : the camera scaled to the working resolution
+    alpha : np.ndarray [shape=(h, w), dtype=float32, range [0, 1]]
+    colour : np.ndarray [shape=(h, w, 3), dtype=float32, range [0, 1]] straight foreground C_f, or None
+    """
+
+    camera: Camera
+    alpha: np.ndarray
+    colour: Optional[np.ndarray] = None
+
+
+@dataclass
+class Reconstruction:
+    """The result of ``reconstruct``.
+
+    grid : finest-level grid, empty cells dropped; grid.t the estimated transparencies
+    colour : np.ndarray [shape=(len(grid), 3), dtype=float32]: mean foreground colour per cell
+    t_init : np.ndarray [shape=(len(grid),), dtype=float32]: t of the same cells after initialisation
+    history : one dict per iteration: fit_error (mean |alpha_render - alpha_photo| over all
+        working-resolution training pixels), max_dt, cells, seconds
+    skips : what was not done because the scene did not need it (counts)
+    timings : seconds per step
+    """
+
+    grid: Grid
+    colour: np.ndarray
+    t_init: np.ndarray
+    history: list = field(default_factory=list)
+    skips: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    working_sizes: list = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------- pyramid
+def working_scale(camera: Camera, box_min: np.ndarray, side: float, level: int,
+                  pixels_per_cell: float) -> float:
+    """Image scale (<= 1) at which a finest cell at the box centre spans ``pixels_per_cell``."""
+    centre = box_min + side / 2
+    depth = max(float(np.linalg.norm(camera.centre - centre)), 1e-12)
+    cell_px = min(camera.fx, camera.fy) * (side / 3 ** level) / depth
+    return float(min(1.0, pixels_per_cell / max(cell_px, 1e-12)))
+
+
+def resample_view(camera: Camera, alpha: np.ndarray, colour: Optional[np.ndarray],
+                  scale: float) -> ViewImages:
+    """Area-average alpha (and premultiplied colour) down to ``scale`` of full resolution."""
+    if scale >= 1.0:
+        return ViewImages(camera, alpha, colour)
+    w = max(1, int(round(camera.width * scale)))
+    h = max(1, int(round(camera.height * scale)))
+    a = cv2.resize(alpha, (w, h), interpolation=cv2.INTER_AREA)
+    c = None
+    if colour is not None:
+        pre = cv2.resize(colour * alpha[:, :, None], (w, h), interpolation=cv2.INTER_AREA)
+        c = np.where(a[:, :, None] > 1e-6, pre / np.maximum(a[:, :, None], 1e-6), 0.0)
+        c = np.clip(c, 0, 1).astype(np.float32)
+    return ViewImages(camera.scaled(w, h), np.ascontiguousarray(a, dtype=np.float32), c)
+
+
+# ---------------------------------------------------------------------------- rays
+def view_rays(view: ViewImages, rays_per_pixel: int = 1):
+    """Rays of a view's pixels at its working resolution.
+
+    Returns origin (3,), dirs (h*w*N, 3) float64, alpha (h*w*N,) float32, ray_factor
+    (h*w*N,) float64 = cos^3(theta) / (fx fy N) (App. A), pixel index (h*w*N,) int64.
+    """
+    cam = view.camera
+    h, w = view.alpha.shape
+    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    centres = np.stack([jj.ravel(), ii.ravel()], 1)
+    offsets = np.zeros((1, 2)) if rays_per_pixel == 1 else _SUBPIXEL_4
+    px = (centres[:, None, :] + offsets[None]).reshape(-1, 2)
+    dirs = cam.pixel_rays(px)
+    cos = np.clip(dirs @ cam.forward, 1e-6, 1.0)
+    factor = cos ** 3 / (cam.fx * cam.fy * len(offsets))
+    pixel = np.repeat(np.arange(h * w), len(offsets))
+    return cam.centre, dirs, view.alpha.ravel()[pixel], factor, pixel
+
+
+# ---------------------------------------------------------------------------- init
+def _sat(image: np.ndarray) -> np.ndarray:
+    """Summed-area table (h+1, w+1, c) float64 of an (h, w) or (h, w, c) image."""
+    img = image[:, :, None] if image.ndim == 2 else image
+    sat = np.zeros((img.shape[0] + 1, img.shape[1] + 1, img.shape[2]), np.float64)
+    np.cumsum(np.cumsum(img, axis=0, dtype=np.float64), axis=1, out=sat[1:, 1:])
+    return sat
+
+
+def box_means(grid: Grid, camera: Camera, image: np.ndarray, min_visible: float = 0.5):
+    """Mean of ``image`` over each cell's projected bounding box in one view.
+
+    Returns means (m, c) float32 and visible (m,) bool.
+    """
+    sat = _sat(image)
+    out = np.zeros((len(grid), sat.shape[2]), np.float32)
+    vis = np.zeros(len(grid), np.uint8)
+    if len(grid):
+        intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy])
+        _kernels._cell_box_means(np.ascontiguousarray(grid.corners()), grid.cell_size,
+                                 np.ascontiguousarray(camera.cv_from_world), intr,
+                                 np.array(camera.distortion, dtype=np.float64), sat, min_visible, out, vis)
+    return out, vis.astype(bool)
+
+
+def initialise(grid: Grid, views: list[ViewImages]) -> np.ndarray:
+    """§5 initialisation: alpha_c = min over views that see c of the mean alpha in its projection.
+
+    A cell no view sees gets alpha 0 (nothing supports it). Returns t (m,) float32.
+    """
+    alpha = np.full(len(grid), np.inf, np.float32)
+    for v in views:
+        mean, vis = box_means(grid, v.camera, v.alpha)
+        alpha = np.where(vis, np.minimum(alpha, mean[:, 0]), alpha)
+    alpha[~np.isfinite(alpha)] = 0.0
+    return (1.0 - np.clip(alpha, 0.0, 1.0)).astype(np.float32)
+
+
+def cell_colours(grid: Grid, views: list[ViewImages]) -> np.ndarray:
+    """Mean foreground colour of every cell over its projections, weighted by alpha. (m, 3)."""
+    acc = np.zeros((len(grid), 3), np.float64)
+    wsum = np.zeros(len(grid), np.float64)
+    for v in views:
+        if v.colour is None:
+            continue
+        rgba = np.concatenate([v.colour * v.alpha[:, :, None], v.alpha[:, :, None]], axis=2)
+        mean, vis = box_means(grid, v.camera, rgba)
+        wgt = np.where(vis, mean[:, 3], 0.0)
+        acc += np.where(vis[:, None], mean[:, :3], 0.0)
+        wsum += wgt
+    out = np.where(wsum[:, None] > 1e-9, acc / np.maximum(wsum[:, None], 1e-9), 0.5)
+    return np.clip(out, 0, 1).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------- carving
+def carve(grid: Grid, rays: list, *, min_length: float, n_chunks: int) -> int:
+    """Empty every cell that a certain-background ray crosses over >= min_length cell edges.
+
+    ``rays``: (origin, dirs) pairs of background rays per view. Returns the count carved.
+    """
+    occ, occ_off = grid.occupancy()
+    index = grid.flat_index()
+    marks = np.zeros((n_chunks, len(grid)), np.uint8)
+    for origin, dirs in rays:
+        if len(dirs) == 0:
+            continue
+        o, d = _ray_arrays(grid, origin, dirs)
+        _kernels._carve_marks(o, d, grid.level, occ, occ_off, index, grid.t, float(min_length),
+                              marks)
+    hit = marks.any(axis=0) & (grid.t < 1.0)
+    grid.t[hit] = 1.0
+    return int(hit.sum())
+
+
+# ---------------------------------------------------------------------------- the solve
+@dataclass
+class RaySystem:
+    """All traced rays of one level: crossings, Appendix A weights, coefficients, alpha."""
+
+    crossings: RayCrossings
+    weight: np.ndarray      # (nnz,) float32
+    coef: np.ndarray        # (nnz,) float32, path length in cell edges
+    alpha: np.ndarray       # (n_rays,) float32
+    n_pixels: int           # all working-resolution rays of all views (N per pixel)
+    alpha_untraced: float   # sum of alpha_p over the rays left out of the system
+
+
+def build_system(grid: Grid, views: list[ViewImages], params: ReconstructParams) -> tuple[RaySystem, dict]:
+    """Trace the rays the solve needs once; carve first when asked."""
+    skips = {"background_rays_not_traced": 0, "rays_missing_cells": 0, "cells_carved": 0}
+    n_chunks = numba.get_num_threads() if params.parallel else 1
+    per_view = [view_rays(v, params.rays_per_pixel) for v in views]
+    n_pixels = sum(len(a) for _, _, a, _, _ in per_view)
+    background = [a <= params.carve_alpha for _, _, a, _, _ in per_view]
+    if params.carve:
+        skips["cells_carved"] = carve(grid, [(o, d[bg]) for (o, d, _, _, _), bg in zip(per_view, background)],
+                                      min_length=params.carve_min_length, n_chunks=n_chunks)
+    parts = []
+    untraced = 0.0
+    for (o, d, a, f, _), bg in zip(per_view, background):
+        keep = ~bg if params.carve else np.ones(len(a), bool)
+        skips["background_rays_not_traced"] += int((~keep).sum())
+        rc = trace_rays(grid, o, d[keep])
+        hits = np.diff(rc.offsets) > 0
+        skips["rays_missing_cells"] += int((~hits).sum())
+        untraced += float(a[keep][~hits].sum())
+        parts.append((rc, a[keep], f[keep], hits))
+    crossings, alpha, weight = _concat_hits(parts)
+    coef = crossings.length.astype(np.float32)
+    return RaySystem(crossings, weight, coef, alpha, n_pixels, untraced), skips
+
+
+def _concat_hits(parts):
+    offsets, cells, entry, length, alphas, weights = [np.zeros(1, np.int64)], [], [], [], [], []
+    base = 0
+    for rc, a, f, hits in parts:
+        counts = np.diff(rc.offsets)[hits]
+        offsets.append(base + np.cumsum(counts))
+        base += int(counts.sum())
+        cells.append(rc.cells)
+        entry.append(rc.entry)
+        length.append(rc.length)
+        alphas.append(a[hits])
+        weights.append(pixel_weights(rc, f))
+    rc = RayCrossings(np.concatenate(offsets), np.concatenate(cells).astype(np.int32),
+                      np.concatenate(entry), np.concatenate(length))
+    return rc, np.concatenate(alphas).astype(np.float32), np.concatenate(weights).astype(np.float32)
+
+
+def fit_error(grid: Grid, system: RaySystem, params: ReconstructParams) -> float:
+    """Mean |alpha_render - alpha_photo| over all working-resolution training rays."""
+    out = np.empty(system.crossings.n_rays, np.float32)
+    rc = system.crossings
+    _kernels._render_alpha(rc.offsets, rc.cells, system.coef, grid.t,
+                           params.update == "weighted", params.t_floor, out)
+    total = float(np.abs(out - system.alpha).sum()) + system.alpha_untraced
+    return total / max(system.n_pixels, 1)
+
+
+def iterate(grid: Grid, system: RaySystem, params: ReconstructParams) -> tuple[float, float]:
+    """One §5 iteration; updates grid.t in place. Returns (fit error before, max |dt|)."""
+    n_chunks = numba.get_num_threads() if params.parallel else 1
+    m = len(grid)
+    acc_d = np.zeros((n_chunks, m), np.float64)
+    acc_w = np.zeros((n_chunks, m), np.float64)
+    err = np.zeros(n_chunks, np.float64)
+    rc = system.crossings
+    weighted = params.update == "weighted"
+    _kernels._iterate(rc.offsets, rc.cells, system.coef, system.weight, system.alpha, grid.t,
+                      weighted, params.t_floor, acc_d, acc_w, err)
+    d = acc_d.sum(axis=0)
+    w = acc_w.sum(axis=0)
+    live = (w > 0) & (grid.t < 1.0)
+    t_old = grid.t.astype(np.float64)
+    t_new = t_old.copy()
+    t_new[live] = np.clip(t_old[live] + d[live] / w[live], params.t_floor, 1.0)
+    t_new[t_new > params.cutoff] = 1.0
+    max_dt = float(np.abs(t_new - t_old).max()) if m else 0.0
+    grid.t[:] = t_new.astype(np.float32)
+    error = (float(err.sum()) + system.alpha_untraced) / max(system.n_pixels, 1)
+    return error, max_dt
+
+
+def solve(grid: Grid, system: RaySystem, params: ReconstructParams,
+          progress: Optional[Progress] = None, history: Optional[list] = None) -> list:
+    """Iterate until max |dt| < tolerance, the fit stops improving, or max_iterations.
+
+    The paper's update is a heuristic and can overshoot (opaque objects): the state with
+    the lowest fit error seen is kept, so the solve never ends worse than it started.
+    """
+    history = [] if history is None else history
+    best_error, best_t = np.inf, None
+    prev = np.inf
+    for it in range(params.max_iterations):
+        start = time.perf_counter()
+        t_before = grid.t.copy()
+        error, max_dt = iterate(grid, system, params)
+        if error < best_error:
+            best_error, best_t = error, t_before
+        history.append({"level": grid.level, "iteration": it, "fit_error_before": error,
+                        "max_dt": max_dt, "cells": int((grid.t < 1).sum()),
+                        "seconds": time.perf_counter() - start})
+        log.info("level %d iteration %d: fit error %.5f, max dt %.4f, %d cells", grid.level, it,
+                 error, max_dt, history[-1]["cells"])
+        if progress:
+            progress(it + 1, params.max_iterations)
+        if max_dt < params.tolerance or prev - error < params.min_improvement:
+            break
+        prev = error
+    final_error = fit_error(grid, system, params)
+    restored = best_t is not None and best_error < final_error
+    if restored:
+        grid.t[:] = best_t
+    history.append({"level": grid.level, "iteration": "final",
+                    "fit_error": min(final_error, best_error), "restored_best": bool(restored),
+                    "cells": int((grid.t < 1).sum())})
+    return history
+
+
+# ---------------------------------------------------------------------------- whole
+def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[Optional[np.ndarray]],
+                params: ReconstructParams, progress: Optional[Progress] = None) -> Reconstruction:
+    """Estimate per-cell transparency from calibrated alpha images (paper §5).
+
+    Parameters
+    ----------
+    cameras : n calibrated views (n >= 2)
+    alphas : per view, np.ndarray [shape=(h, w), dtype=float32, range [0, 1]] at the camera's size
+    colours : per view, np.ndarray [shape=(h, w, 3), dtype=float32] straight C_f, or None
+
+    Raises
+    ------
+    InputError for fewer than 2 views, size mismatches, non-finite values, an empty hull.
+    """
+    _check_inputs(cameras, alphas, colours)
+    timings: dict = {}
+    start = time.perf_counter()
+    gp = params.grid
+    if gp.box_min is not None and gp.box_max is not None:
+        lo, hi = np.array(gp.box_min, float), np.array(gp.box_max, float)
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (hi > lo).all()):
+            raise InputError(f"box_min {gp.box_min} must be below box_max {gp.box_max}")
+        box_min, side = (lo + hi) / 2 - (hi - lo).max() / 2, float((hi - lo).max())
+    else:
+        masks = [_foreground_mask(a, params.carve_alpha) for a in alphas]
+        box_min, side = hull_box(cameras, masks, resolution=gp.hull_resolution, padding=gp.hull_padding)
+    timings["box"] = time.perf_counter() - start
+
+    history: list = []
+    skips: dict = {"cells_removed_by_init": 0, "cells_removed_by_cutoff": 0}
+    grid = Grid.root(box_min, side)
+    t_init = None
+    views: list[ViewImages] = []
+    for level in range(1, gp.level + 1):
+        step = time.perf_counter()
+        parent_t = grid.t
+        grid = grid.subdivide()
+        views = [resample_view(c, a, col, working_scale(c, box_min, side, level, params.pixels_per_cell))
+                 for c, a, col in zip(cameras, alphas, colours)]
+        fresh = initialise(grid, views)
+        final = level == gp.level
+        solve_here = final or params.coarse_to_fine
+        if params.coarse_to_fine and level > 1:
+            grid.t = np.where(fresh >= 1.0, 1.0, grid.t).astype(np.float32)  # children of the solved parent
+        else:
+            grid.t = fresh
+        if solve_here:
+            grid.t[grid.t > params.cutoff] = 1.0
+        before = len(grid)
+        grid = grid.compact()
+        skips["cells_removed_by_init"] += before - len(grid)
+        timings[f"init_level{level}"] = time.perf_counter() - step
+        if final:
+            t_init = grid.t.copy()
+        if not solve_here or len(grid) == 0:
+            continue
+        step = time.perf_counter()
+        system, sys_skips = build_system(grid, views, params)
+        for k, v in sys_skips.items():
+            skips[k] = skips.get(k, 0) + v
+        skips["crossings"] = skips.get("crossings", 0) + int(system.crossings.offsets[-1])
+        timings[f"trace_level{level}"] = time.perf_counter() - step
+        step = time.perf_counter()
+        n_before = int((grid.t < 1).sum())
+        solve(grid, system, params, progress, history)
+        skips["cells_removed_by_cutoff"] += n_before - int((grid.t < 1).sum())
+        timings[f"solve_level{level}"] = time.perf_counter() - step
+    keep = grid.t < 1.0
+    t_init = (grid.t if t_init is None else t_init)[keep]  # taken on the same cells, before the solve
+    grid = grid.compact()
+    step = time.perf_counter()
+    colour = cell_colours(grid, views)
+    timings["colour"] = time.perf_counter() - step
+    timings["total"] = time.perf_counter() - start
+    iterations = sum(1 for h in history if h["iteration"] != "final")
+    skips["iterations_saved"] = max(0, params.max_iterations * (gp.level if params.coarse_to_fine else 1) - iterations)
+    return Reconstruction(grid=grid, colour=colour, t_init=t_init.astype(np.float32), history=history,
+                          skips=skips, timings=timings,
+                          working_sizes=[list(v.alpha.shape[::-1]) for v in views])
+
+
+def _foreground_mask(alpha: np.ndarray, carve_alpha: float) -> np.ndarray:
+    """alpha > carve_alpha at <= 256 px, dilated by a pixel so the hull is conservative."""
+    scale = min(1.0, 256.0 / max(alpha.shape))
+    small = alpha if scale >= 1 else cv2.resize(alpha, (max(1, round(alpha.shape[1] * scale)),
+                                                        max(1, round(alpha.shape[0] * scale))),
+                                                interpolation=cv2.INTER_AREA)
+    mask = (small > carve_alpha * 0.5).astype(np.uint8)
+    return cv2.dilate(mask, np.ones((3, 3), np.uint8)).astype(bool)
+
+
+def _check_inputs(cameras, alphas, colours) -> None:
+    if len(cameras) < 2:
+        raise InputError(f"{len(cameras)} view(s) given; reconstruction needs at least 2")
+    if not (len(cameras) == len(alphas) == len(colours)):
+        raise InputError("cameras, alphas and colours must have one entry per view")
+    for cam, a, c in zip(cameras, alphas, colours):
+        if a.shape != (cam.height, cam.width):
+            raise InputError(f"view {cam.name!r}: alpha is {a.shape[1]}x{a.shape[0]} but the camera "
+                             f"is {cam.width}x{cam.height}")
+        if not np.isfinite(a).all():
+            raise InputError(f"view {cam.name!r}: alpha holds non-finite values")
+        if c is not None and c.shape != (cam.height, cam.width, 3):
+            raise InputError(f"view {cam.name!r}: colour has shape {c.shape}")

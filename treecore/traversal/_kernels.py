@@ -1,0 +1,142 @@
+"""numba kernels: rays through the recursive grid with empty-space skipping.
+
+Coordinates are grid units: the scene cube is [0, n)^3 with n = 3**level finest cells per
+axis, so a finest cell has side 1. Ray parameters ``s`` are distances in grid units from the
+ray origin along unit directions. The walk starts at the coarsest level at every step and
+jumps over the largest empty cell containing the current point, so empty space costs one
+step per empty macro-cell, never one per finest cell.
+
+Occupancy pyramid: ``occ`` is the concatenation of uint8 arrays for levels 0..L-1 (level k has
+(3**k)^3 entries, x fastest... see ``_flat``), ``occ_off[k]`` their offsets. ``index`` holds,
+for every finest cell, the id of its cell in the cell arrays, or -1 when empty; a cell whose
+transparency ``t`` is >= 1 counts as empty too (the solver empties cells without rebuilding).
+
+fastmath stays off: the slab test relies on exact IEEE behaviour at boundaries.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+EPS = 1e-7  # grid units; coordinates are <= 3**5, so double precision resolves ~1e-13
+
+
+@nb.njit(cache=True, inline="always")
+def _flat(i, j, k, n):
+    return (k * n + j) * n + i
+
+
+@nb.njit(cache=True)
+def _clip_to_box(ox, oy, oz, dx, dy, dz, n):
+    """Entry and exit ray parameters of the cube [0, n]^3 (s_in >= 0); s_in > s_out if missed."""
+    s_in = 0.0
+    s_out = np.inf
+    o = (ox, oy, oz)
+    d = (dx, dy, dz)
+    for a in range(3):
+        if d[a] == 0.0:
+            if o[a] < 0.0 or o[a] > n:
+                return 1.0, 0.0
+        else:
+            s0 = (0.0 - o[a]) / d[a]
+            s1 = (n - o[a]) / d[a]
+            if s0 > s1:
+                s0, s1 = s1, s0
+            if s0 > s_in:
+                s_in = s0
+            if s1 < s_out:
+                s_out = s1
+    return s_in, s_out
+
+
+@nb.njit(cache=True)
+def _cell_exit(ox, oy, oz, dx, dy, dz, lx, ly, lz, side):
+    """Ray parameter where the ray leaves the axis-aligned cube [l, l + side]^3."""
+    s = np.inf
+    if dx > 0.0:
+        s = min(s, (lx + side - ox) / dx)
+    elif dx < 0.0:
+        s = min(s, (lx - ox) / dx)
+    if dy > 0.0:
+        s = min(s, (ly + side - oy) / dy)
+    elif dy < 0.0:
+        s = min(s, (ly - oy) / dy)
+    if dz > 0.0:
+        s = min(s, (lz + side - oz) / dz)
+    elif dz < 0.0:
+        s = min(s, (lz - oz) / dz)
+    return s
+
+
+@nb.njit(cache=True)
+def _walk(o, d, level, occ, occ_off, index, t, cells_out, entry_out, length_out, write):
+    """Walk one ray; return how many non-empty finest cells it crosses.
+
+    When ``write`` is true, the i-th crossed cell's id, entry parameter and length (grid
+    units) are written to ``cells_out[i]``, ``entry_out[i]``, ``length_out[i]``.
+    """
+    n = 3 ** level
+    ox, oy, oz = o[0], o[1], o[2]
+    dx, dy, dz = d[0], d[1], d[2]
+    s, s_end = _clip_to_box(ox, oy, oz, dx, dy, dz, float(n))
+    count = 0
+    if not s < s_end:
+        return 0
+    steps = 0
+    max_steps = 8 * n * (level + 1) + 16
+    while s < s_end and steps < max_steps:
+        steps += 1
+        probe = s + EPS
+        px = ox + dx * probe
+        py = oy + dy * probe
+        pz = oz + dz * probe
+        side = float(n)
+        s_next = s_end
+        for k in range(level + 1):
+            nk = 3 ** k
+            side = float(3 ** (level - k))
+            i = min(max(int(np.floor(px / side)), 0), nk - 1)
+            j = min(max(int(np.floor(py / side)), 0), nk - 1)
+            m = min(max(int(np.floor(pz / side)), 0), nk - 1)
+            s_exit = _cell_exit(ox, oy, oz, dx, dy, dz, i * side, j * side, m * side, side)
+            if s_exit > s_end:
+                s_exit = s_end
+            if k < level:
+                if occ[occ_off[k] + _flat(i, j, m, nk)] == 0:
+                    s_next = s_exit
+                    break
+            else:
+                s_next = s_exit
+                cell = index[_flat(i, j, m, nk)]
+                if cell >= 0 and t[cell] < 1.0 and s_exit > s:
+                    if write:
+                        cells_out[count] = cell
+                        entry_out[count] = s
+                        length_out[count] = s_exit - s
+                    count += 1
+        if s_next <= s:  # numerical stall at a boundary: step past it
+            s_next = s + EPS
+        s = s_next
+    return count
+
+
+@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i8[::1], i4[::1], f4[::1], i8[::1])",
+         cache=True, parallel=True)
+def _count_crossings(origins, dirs, level, occ, occ_off, index, t, counts):
+    """counts[r] = number of non-empty cells ray r crosses. origins/dirs: (n_rays, 3)."""
+    dummy_i = np.empty(0, np.int32)
+    dummy_f = np.empty(0, np.float64)
+    for r in nb.prange(origins.shape[0]):
+        counts[r] = _walk(origins[r], dirs[r], level, occ, occ_off, index, t,
+                          dummy_i, dummy_f, dummy_f, False)
+
+
+@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i8[::1], i4[::1], f4[::1], i8[::1], "
+         "i4[::1], f8[::1], f8[::1])", cache=True, parallel=True)
+def _fill_crossings(origins, dirs, level, occ, occ_off, index, t, offsets, cells, entry, length):
+    """Write each ray's crossings at offsets[r]:offsets[r + 1] (CSR layout, from counts)."""
+    for r in nb.prange(origins.shape[0]):
+        a = offsets[r]
+        b = offsets[r + 1]
+        _walk(origins[r], dirs[r], level, occ, occ_off, index, t,
+              cells[a:b], entry[a:b], length[a:b], True)

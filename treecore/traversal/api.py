@@ -1,0 +1,102 @@
+"""Validated entry points of the ray traversal."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from ..grid import Grid
+from . import _kernels
+
+
+@dataclass
+class RayCrossings:
+    """The non-empty cells each ray crosses, front to back (CSR layout).
+
+    Attributes
+    ----------
+    offsets : np.ndarray [shape=(n_rays + 1,), dtype=int64]: ray r owns entries offsets[r]:offsets[r+1]
+    cells : np.ndarray [shape=(nnz,), dtype=int32]: cell ids
+    entry : np.ndarray [shape=(nnz,), dtype=float64]: distance from the ray origin where the
+        ray enters the cell, grid units (cell edges)
+    length : np.ndarray [shape=(nnz,), dtype=float64]: length of the ray inside the cell, grid units
+    """
+
+    offsets: np.ndarray
+    cells: np.ndarray
+    entry: np.ndarray
+    length: np.ndarray
+
+    @property
+    def n_rays(self) -> int:
+        return len(self.offsets) - 1
+
+    def ray(self, r: int) -> slice:
+        return slice(int(self.offsets[r]), int(self.offsets[r + 1]))
+
+
+def _ray_arrays(grid: Grid, origins, dirs) -> tuple[np.ndarray, np.ndarray]:
+    o = np.asarray(origins, dtype=np.float64)
+    d = np.asarray(dirs, dtype=np.float64)
+    if o.ndim == 1:
+        o = np.broadcast_to(o, d.shape)
+    if d.ndim != 2 or d.shape[1] != 3 or o.shape != d.shape:
+        raise InputError(f"origins {o.shape} and dirs {d.shape} must both be (n, 3)")
+    if not (np.isfinite(o).all() and np.isfinite(d).all()):
+        raise InputError("origins and dirs must be finite")
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    if (norm == 0).any():
+        raise InputError("dirs holds a zero-length direction")
+    o_grid = np.ascontiguousarray(grid.to_grid_units(o))
+    d_grid = np.ascontiguousarray(d / norm)  # unit in world = unit in grid units (cubic cells)
+    return o_grid, d_grid
+
+
+def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray) -> RayCrossings:
+    """Cells with t < 1 crossed by each ray, with entry distances and lengths.
+
+    Parameters
+    ----------
+    grid : the grid; cells with t >= 1 are empty and skipped
+    origins : np.ndarray [shape=(n, 3) or (3,)], world units
+    dirs : np.ndarray [shape=(n, 3)], world units, any non-zero length
+
+    Returns
+    -------
+    RayCrossings with distances in grid units (multiply by grid.cell_size for world units).
+    """
+    o_grid, d_grid = _ray_arrays(grid, origins, dirs)
+    occ, occ_off = grid.occupancy()
+    index = grid.flat_index()
+    t = np.ascontiguousarray(grid.t, dtype=np.float32)
+    n = len(o_grid)
+    counts = np.zeros(n, np.int64)
+    if n and len(grid):
+        _kernels._count_crossings(o_grid, d_grid, grid.level, occ, occ_off, index, t, counts)
+    offsets = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    nnz = int(offsets[-1])
+    cells = np.empty(nnz, np.int32)
+    entry = np.empty(nnz, np.float64)
+    length = np.empty(nnz, np.float64)
+    if nnz:
+        _kernels._fill_crossings(o_grid, d_grid, grid.level, occ, occ_off, index, t, offsets,
+                                 cells, entry, length)
+    return RayCrossings(offsets, cells, entry, length)
+
+
+def pixel_weights(crossings: RayCrossings, ray_factor: np.ndarray) -> np.ndarray:
+    """Appendix A weights w = l * A'_s / V_c for every crossing.
+
+    With A'_s = A_s d_e^2 / d_n^2 and a pinhole pixel's footprint, in grid units
+    w = l * d_e^2 * ray_factor, where ``ray_factor = cos(theta)**3 / (f_x f_y N)`` per ray:
+    theta the ray's angle to the optical axis (the pixel's solid angle shrinks off-axis),
+    f_x, f_y the focal lengths in pixels of the working resolution, N rays per pixel.
+
+    Returns
+    -------
+    w : np.ndarray [shape=(nnz,), dtype=float32]
+    """
+    per_ray = np.repeat(np.asarray(ray_factor, np.float64), np.diff(crossings.offsets))
+    return (crossings.length * crossings.entry ** 2 * per_ray).astype(np.float32)
