@@ -90,33 +90,32 @@ def _walk(o, d, level, occ, occ_off, index, t, cells_out, entry_out, length_out,
         px = ox + dx * probe
         py = oy + dy * probe
         pz = oz + dz * probe
+        # descend from the root to the first empty macro-cell, or to the finest cell
+        nk = 1
         side = float(n)
-        s_next = s_end
-        for k in range(level + 1):
-            nk = 3 ** k
-            side = float(3 ** (level - k))
-            i = min(max(int(np.floor(px / side)), 0), nk - 1)
-            j = min(max(int(np.floor(py / side)), 0), nk - 1)
-            m = min(max(int(np.floor(pz / side)), 0), nk - 1)
-            s_exit = _cell_exit(ox, oy, oz, dx, dy, dz, i * side, j * side, m * side, side)
-            if s_exit > s_end:
-                s_exit = s_end
-            if k < level:
-                if occ[occ_off[k] + _flat(i, j, m, nk)] == 0:
-                    s_next = s_exit
-                    break
-            else:
-                s_next = s_exit
-                cell = index[_flat(i, j, m, nk)]
-                if cell >= 0 and t[cell] < 1.0 and s_exit > s:
-                    if write:
-                        cells_out[count] = cell
-                        entry_out[count] = s
-                        length_out[count] = s_exit - s
-                    count += 1
-        if s_next <= s:  # numerical stall at a boundary: step past it
-            s_next = s + EPS
-        s = s_next
+        i = j = m = 0
+        k = 0
+        while True:
+            i = min(max(int(px / side), 0), nk - 1)
+            j = min(max(int(py / side), 0), nk - 1)
+            m = min(max(int(pz / side), 0), nk - 1)
+            if k == level or occ[occ_off[k] + _flat(i, j, m, nk)] == 0:
+                break
+            k += 1
+            nk *= 3
+            side /= 3.0
+        s_exit = min(_cell_exit(ox, oy, oz, dx, dy, dz, i * side, j * side, m * side, side), s_end)
+        if k == level:
+            cell = index[_flat(i, j, m, nk)]
+            if cell >= 0 and t[cell] < 1.0 and s_exit > s:
+                if write:
+                    cells_out[count] = cell
+                    entry_out[count] = s
+                    length_out[count] = s_exit - s
+                count += 1
+        if s_exit <= s:  # numerical stall at a boundary: step past it
+            s_exit = s + EPS
+        s = s_exit
     return count
 
 

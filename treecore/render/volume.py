@@ -1,0 +1,45 @@
+"""Volume render mode: cells composited by Eq. 1/2 along every pixel ray."""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..camera import Camera
+from ..grid import Grid
+from ..traversal.api import _ray_arrays
+from ._volume_kernels import _render_volume
+
+
+def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: bool = False,
+                  t_floor: float = 1e-3, rows_per_batch: int = 256) -> np.ndarray:
+    """Render the grid from ``camera`` at its size, one ray through every pixel centre.
+
+    Parameters
+    ----------
+    colour : np.ndarray [shape=(len(grid), 3), dtype=float32]: colour of each cell
+    weighted : Beer-Lambert per cell edge crossed (the 'weighted' solver's model) instead of
+        one transparency per cell crossed (the paper's Eq. 8)
+
+    Returns
+    -------
+    rgba : np.ndarray [shape=(h, w, 4), dtype=float32]: straight (un-premultiplied) colour, alpha
+    """
+    h, w = camera.height, camera.width
+    out = np.zeros((h * w, 4), np.float32)
+    if len(grid) == 0:
+        return out.reshape(h, w, 4)
+    occ, occ_off = grid.occupancy()
+    index = grid.flat_index()
+    t = np.ascontiguousarray(grid.t, np.float32)
+    col = np.ascontiguousarray(colour, np.float32)
+    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    px = np.stack([jj.ravel(), ii.ravel()], 1)
+    for start in range(0, h * w, rows_per_batch * w):  # bounded memory for large frames
+        stop = min(start + rows_per_batch * w, h * w)
+        o, d = _ray_arrays(grid, camera.centre, camera.pixel_rays(px[start:stop]))
+        _render_volume(o, d, grid.level, occ, occ_off, index, t, col, weighted, t_floor,
+                       4 * numba.get_num_threads(), out[start:stop])
+    rgba = out.reshape(h, w, 4)
+    a = rgba[:, :, 3:4]
+    rgba[:, :, :3] = np.where(a > 1e-6, rgba[:, :, :3] / np.maximum(a, 1e-6), 0.0)
+    return np.clip(rgba, 0.0, 1.0)

@@ -1,0 +1,332 @@
+"""Job records: ``<data_dir>/<id>/job.json`` on disk (the truth) and a copy in Redis.
+
+The record says where a job is (state, stage, progress, per-stage results, error,
+timestamps, the resolved parameters). Every change goes through :meth:`JobStore.update`,
+which holds an ``flock`` on the job folder, rewrites ``job.json`` atomically and then the
+Redis copy, so that workers on several hosts of one shared volume never lose an update.
+Redis is best effort: when it is down or was restarted empty, readers fall back to disk.
+
+A second Redis key, the *enqueued marker*, is set when a job's tasks are handed to the
+broker and removed when the job ends. A queued or running job without it (Redis restarted,
+keeping nothing) is one whose tasks the broker lost: ``worker.recovery`` enqueues it again.
+
+No pipeline code here: the service imports this module.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import json
+import logging
+import os
+import re
+import shutil
+import time
+import uuid
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from functools import lru_cache
+from pathlib import Path
+from typing import Callable, Iterator, Optional
+
+import redis
+
+from treecore.stages import STAGES, write_json
+
+from .settings import Settings
+
+log = logging.getLogger(__name__)
+
+STATES = ("queued", "running", "succeeded", "failed", "cancelled")
+TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
+STAGE_STATES = ("pending", "running", "done", "skipped", "failed")
+RECORD_NAME = "job.json"
+RECORD_VERSION = 1
+_JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+_REDIS_BACKOFF_S = 5.0
+
+
+class JobGone(Exception):
+    """The job folder was deleted (the job was cancelled and deleted)."""
+
+
+def new_job_id() -> str:
+    return uuid.uuid4().hex
+
+
+def is_job_id(value: str) -> bool:
+    return bool(_JOB_ID.match(value or ""))
+
+
+def now_iso() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def new_record(job_id: str, params: dict, inputs: dict) -> dict:
+    """The record of a job that was just accepted."""
+    stamp = now_iso()
+    return {
+        "version": RECORD_VERSION,
+        "id": job_id,
+        "state": "queued",
+        "stage": None,
+        "progress": 0.0,
+        "created_at": stamp,
+        "updated_at": stamp,
+        "started_at": None,
+        "finished_at": None,
+        "stages": {name: new_stage_entry() for name in STAGES},
+        "error": None,
+        "params": params,
+        "input": inputs,
+        "task_ids": [],
+        "recoveries": 0,
+    }
+
+
+def new_stage_entry() -> dict:
+    return {"state": "pending", "skipped": False, "reason": "", "seconds": None, "progress": 0.0,
+            "info": {}, "started_at": None, "finished_at": None, "attempts": 0}
+
+
+def overall_progress(record: dict) -> float:
+    """Mean over all stages; a finished or skipped stage counts 1."""
+    total = 0.0
+    for name in STAGES:
+        entry = record["stages"][name]
+        total += 1.0 if entry["state"] in ("done", "skipped") else float(entry.get("progress") or 0.0)
+    return round(min(max(total / len(STAGES), 0.0), 1.0), 4)
+
+
+def first_pending_stage(record: dict) -> Optional[str]:
+    """The first stage neither done nor skipped (None: every stage is)."""
+    for name in STAGES:
+        if record["stages"][name]["state"] not in ("done", "skipped"):
+            return name
+    return None
+
+
+@lru_cache(maxsize=8)
+def redis_client(url: str) -> redis.Redis:
+    """A client with short timeouts: a missing Redis must never hang a request or a stage."""
+    return redis.Redis.from_url(url, socket_timeout=3, socket_connect_timeout=2,
+                                health_check_interval=10)
+
+
+class JobStore:
+    """Job folders under ``settings.data_dir`` and their records (see the module docstring)."""
+
+    key_prefix = "treecore:job:"
+
+    def __init__(self, settings: Settings, client: Optional[redis.Redis] = None):
+        self.root = settings.data_root
+        self.redis = client if client is not None else redis_client(settings.redis_url)
+        self._redis_down_until = 0.0
+
+    # ------------------------------------------------------------------ paths
+    def job_dir(self, job_id: str) -> Path:
+        if not is_job_id(job_id):
+            raise JobGone(job_id)
+        return self.root / job_id
+
+    def job_ids(self) -> list[str]:
+        """Ids of every job folder (temporary upload and trash folders start with a dot)."""
+        try:
+            return sorted(p.name for p in self.root.iterdir() if is_job_id(p.name) and p.is_dir())
+        except FileNotFoundError:
+            return []
+
+    # ------------------------------------------------------------------ disk
+    def read_disk(self, job_id: str) -> Optional[dict]:
+        if not is_job_id(job_id):
+            return None
+        try:
+            return json.loads((self.root / job_id / RECORD_NAME).read_text())
+        except (FileNotFoundError, NotADirectoryError):
+            return None
+        except (OSError, ValueError) as exc:  # a torn file cannot happen (atomic writes) but be safe
+            log.warning("job %s: unreadable record (%s)", job_id, exc)
+            return None
+
+    @staticmethod
+    def write_initial(folder: Path, record: dict) -> None:
+        """Write the first record into a job folder that is not yet in place (see the service)."""
+        write_json(Path(folder) / RECORD_NAME, record)
+
+    @contextmanager
+    def _locked(self, job_id: str, name: str = ".job.lock") -> Iterator[None]:
+        try:
+            fd = os.open(self.job_dir(job_id) / name, os.O_RDWR | os.O_CREAT, 0o644)
+        except (FileNotFoundError, NotADirectoryError):
+            raise JobGone(job_id) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)  # closing releases the lock
+
+    def update(self, job_id: str, mutate: Callable[[dict], Optional[bool]]) -> Optional[dict]:
+        """Apply ``mutate(record)`` under the job lock and store the result.
+
+        ``mutate`` returns False to leave the record unchanged. Returns the record as stored,
+        or None when the job no longer exists.
+        """
+        try:
+            with self._locked(job_id):
+                record = self.read_disk(job_id)
+                if record is None:
+                    return None
+                if mutate(record) is False:
+                    return record
+                record["updated_at"] = now_iso()
+                write_json(self.root / job_id / RECORD_NAME, record)
+                self.put_redis(record)
+                return record
+        except JobGone:
+            return None
+
+    # ------------------------------------------------------------------ redis
+    def _redis_ok(self) -> bool:
+        return time.monotonic() >= self._redis_down_until
+
+    def _redis_failed(self, what: str, exc: Exception) -> None:
+        self._redis_down_until = time.monotonic() + _REDIS_BACKOFF_S
+        log.warning("redis unavailable (%s: %s); using the job folders only for %.0f s",
+                    what, exc, _REDIS_BACKOFF_S)
+
+    def put_redis(self, record: dict) -> bool:
+        if not self._redis_ok():
+            return False
+        try:
+            self.redis.set(self.key_prefix + record["id"], json.dumps(record))
+            return True
+        except redis.RedisError as exc:
+            self._redis_failed("write", exc)
+            return False
+
+    def get_redis(self, job_id: str) -> Optional[dict]:
+        if not self._redis_ok():
+            return None
+        try:
+            raw = self.redis.get(self.key_prefix + job_id)
+        except redis.RedisError as exc:
+            self._redis_failed("read", exc)
+            return None
+        return json.loads(raw) if raw else None
+
+    def get(self, job_id: str) -> Optional[dict]:
+        """The newest of the Redis copy and ``job.json``; a Redis that lost or missed an
+        update is repaired from disk. None for an unknown or deleted job."""
+        disk = self.read_disk(job_id)
+        if disk is None:
+            return None
+        cached = self.get_redis(job_id)
+        if cached is not None and cached.get("updated_at", "") >= disk.get("updated_at", ""):
+            return cached
+        if self._redis_ok():
+            self.put_redis(disk)
+        return disk
+
+    def marker_key(self, job_id: str) -> str:
+        return f"{self.key_prefix}{job_id}:enqueued"
+
+    def set_marker(self, job_id: str, *, only_if_missing: bool = False) -> bool:
+        """Mark the job's tasks as held by the broker. With ``only_if_missing``, True only
+        for the one caller that set it (workers racing to recover the same job)."""
+        try:
+            return bool(self.redis.set(self.marker_key(job_id), now_iso(), nx=only_if_missing))
+        except redis.RedisError as exc:
+            self._redis_failed("marker", exc)
+            return False
+
+    def has_marker(self, job_id: str) -> Optional[bool]:
+        """True/False, or None when Redis cannot be asked."""
+        try:
+            return bool(self.redis.exists(self.marker_key(job_id)))
+        except redis.RedisError:
+            return None
+
+    def clear_marker(self, job_id: str) -> None:
+        try:
+            self.redis.delete(self.marker_key(job_id))
+        except redis.RedisError as exc:
+            self._redis_failed("marker", exc)
+
+    def ping(self) -> bool:
+        try:
+            return bool(self.redis.ping())
+        except redis.RedisError:
+            return False
+
+    # ------------------------------------------------------------------ lifecycle
+    def delete(self, job_id: str) -> bool:
+        """Remove the job folder (renamed away first, so it vanishes at once) and its keys."""
+        folder = self.job_dir(job_id)
+        trash = self.root / f".trash-{job_id}-{uuid.uuid4().hex[:8]}"
+        try:
+            os.rename(folder, trash)
+        except FileNotFoundError:
+            return False
+        for _ in range(5):  # a worker may still be writing into it: try again briefly
+            shutil.rmtree(trash, ignore_errors=True)
+            if not trash.exists():
+                break
+            time.sleep(0.1)
+        try:
+            self.redis.delete(self.key_prefix + job_id, self.marker_key(job_id))
+        except redis.RedisError as exc:
+            self._redis_failed("delete", exc)
+        return True
+
+    def remove_leftovers(self, job_id: str) -> None:
+        """A worker that ran on after its job was deleted removes what it wrote since."""
+        folder = self.root / job_id
+        if is_job_id(job_id) and folder.is_dir() and not (folder / RECORD_NAME).exists():
+            shutil.rmtree(folder, ignore_errors=True)
+
+    @contextmanager
+    def stage_lock(self, job_id: str, name: str, *, poll_s: float = 0.5,
+                   still_wanted: Callable[[], bool] = lambda: True) -> Iterator[None]:
+        """Hold an exclusive lock while running one stage of one job, waiting for any other
+        process that runs it (a redelivered or recovered duplicate). The kernel releases it
+        when a holder dies, even by kill -9. Raises JobGone when ``still_wanted`` turns False."""
+        locks = self.job_dir(job_id) / ".locks"
+        try:
+            locks.mkdir(exist_ok=True)
+            fd = os.open(locks / f"{name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        except (FileNotFoundError, NotADirectoryError):
+            raise JobGone(job_id) from None
+        try:
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except OSError as exc:
+                    if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                        raise
+                if not still_wanted():
+                    raise JobGone(job_id)
+                time.sleep(poll_s)
+            yield
+        finally:
+            os.close(fd)
+
+
+def fail(store: JobStore, job_id: str, code: str, message: str,
+         stage: Optional[str] = None) -> Optional[dict]:
+    """Mark a job failed with ``{code, message}`` (a job already ended is left as it is)."""
+
+    def mutate(record: dict) -> Optional[bool]:
+        if record["state"] in TERMINAL:
+            return False
+        record["state"] = "failed"
+        record["error"] = {"code": code, "message": message}
+        record["finished_at"] = now_iso()
+        name = stage or record.get("stage")
+        if name in record["stages"] and record["stages"][name]["state"] == "running":
+            record["stages"][name]["state"] = "failed"
+        return None
+
+    record = store.update(job_id, mutate)
+    store.clear_marker(job_id)
+    return record

@@ -1,0 +1,128 @@
+"""Recovery loop: enqueue again the jobs the broker lost.
+
+Redis here may keep nothing on disk, so a Redis restart empties the queues, the
+unacknowledged tasks, the chord counters and the job records' Redis copies at once. The job
+folders keep everything. Every worker runs this loop in a thread beside its consumer: a job
+whose ``job.json`` says queued or running but whose *enqueued marker* (``worker.jobs``) has
+been missing from Redis for ``recovery_grace_s`` is claimed (``SET NX``, so one worker wins)
+and enqueued from its first stage that is neither done nor skipped. Duplicates that may
+still be in flight are harmless: stages are idempotent, serialised by a per-stage lock,
+and skipped once the record says done.
+
+A worker killed mid-task needs no help from here: its task was never acknowledged and the
+broker gives it to another worker after ``visibility_timeout_s``.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Optional
+
+from celery import signals
+
+from . import jobs, pipeline
+from .jobs import TERMINAL, JobStore
+from .settings import Settings, get_settings
+
+log = logging.getLogger(__name__)
+
+
+class Recovery:
+    """One scan at a time over the job folders (see the module docstring)."""
+
+    def __init__(self, store: JobStore, settings: Settings):
+        self.store = store
+        self.settings = settings
+        self.missing_since: dict[str, float] = {}
+
+    def scan(self, now: Optional[float] = None) -> list[str]:
+        """Enqueue lost jobs; returns the ids enqueued."""
+        now = time.monotonic() if now is None else now
+        enqueued = []
+        seen = set()
+        for job_id in self.store.job_ids():
+            record = self.store.read_disk(job_id)
+            if record is None or record["state"] in TERMINAL:
+                continue
+            seen.add(job_id)
+            if self.store.get_redis(job_id) is None:
+                self.store.put_redis(record)  # the Redis copy is back for the service
+            marker = self.store.has_marker(job_id)
+            if marker is None:  # Redis is away: nothing to decide now
+                return enqueued
+            if marker:
+                self.missing_since.pop(job_id, None)
+                continue
+            first = self.missing_since.setdefault(job_id, now)
+            if now - first < self.settings.recovery_grace_s:
+                continue
+            if not self.store.set_marker(job_id, only_if_missing=True):
+                continue  # another worker claimed it
+            self.missing_since.pop(job_id, None)
+            if self._recover(job_id, record):
+                enqueued.append(job_id)
+        for job_id in set(self.missing_since) - seen:
+            del self.missing_since[job_id]
+        return enqueued
+
+    def _recover(self, job_id: str, record: dict) -> bool:
+        if int(record.get("recoveries") or 0) >= self.settings.max_recoveries:
+            jobs.fail(self.store, job_id, "gave_up",
+                      f"the job was restarted {record.get('recoveries')} times without finishing")
+            return False
+
+        def count(r: dict) -> None:
+            r["recoveries"] = int(r.get("recoveries") or 0) + 1
+
+        if self.store.update(job_id, count) is None:
+            return False
+        start = jobs.first_pending_stage(record)
+        try:
+            pipeline.enqueue(self.store, job_id, start)
+        except Exception as exc:  # broker away again: the marker is gone, next scan retries
+            log.warning("job %s: could not enqueue again (%s)", job_id, exc)
+            return False
+        log.warning("job %s: lost by the broker, enqueued again from %s", job_id, start or "finish")
+        return True
+
+
+class RecoveryThread(threading.Thread):
+    def __init__(self, recovery: Recovery, interval_s: float):
+        super().__init__(name="treecore-recovery", daemon=True)
+        self.recovery = recovery
+        self.interval_s = interval_s
+        self.stopped = threading.Event()
+
+    def run(self) -> None:
+        while not self.stopped.is_set():
+            try:
+                self.recovery.scan()
+            except Exception:  # never let the loop die
+                log.exception("recovery scan failed")
+            self.stopped.wait(self.interval_s)
+
+    def stop(self) -> None:
+        self.stopped.set()
+
+
+_thread: Optional[RecoveryThread] = None
+
+
+@signals.worker_ready.connect
+def _start(**_kwargs) -> None:
+    global _thread
+    settings = get_settings()
+    if _thread is None:
+        from .tasks import get_store
+
+        _thread = RecoveryThread(Recovery(get_store(), settings), settings.recovery_interval_s)
+        _thread.start()
+        log.info("recovery loop every %.1f s over %s", settings.recovery_interval_s,
+                 settings.data_root)
+
+
+@signals.worker_shutdown.connect
+def _stop(**_kwargs) -> None:
+    if _thread is not None:
+        _thread.stop()

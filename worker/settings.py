@@ -1,0 +1,87 @@
+"""The one typed settings object of the worker and the service (environment prefix ``TREECORE_``).
+
+Nested models use ``__``: ``TREECORE_PARAMS__PREVIEW_SIZE=256`` or
+``TREECORE_PARAMS__RECONSTRUCT__GRID__LEVEL=3`` change the default parameters of every job.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Optional
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from treecore.params import PipelineParams
+
+MiB = 1024 * 1024
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TREECORE_", env_nested_delimiter="__",
+                                      extra="ignore")
+
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    """Celery broker, Celery result backend and the Redis copy of every job record."""
+    data_dir: Path = Path("./data/jobs")
+    """Job storage root (relative paths are taken from the current directory). The API and
+    every worker must see the same folder (a shared volume)."""
+    api_token: Optional[SecretStr] = None
+    """When set, every endpoint but /healthz (and the /docs pages) needs
+    ``Authorization: Bearer <token>``."""
+
+    max_files: int = Field(300, ge=1)
+    """Most photos in one job (files uploaded, or image entries of one zip)."""
+    min_files: int = Field(2, ge=1)
+    """Fewest photos a job needs."""
+    max_file_bytes: int = Field(128 * MiB, ge=1)
+    """Largest single photo or cameras file, in bytes (zip entries: uncompressed)."""
+    max_job_bytes: int = Field(4096 * MiB, ge=1)
+    """Largest upload of one job in bytes: the request body, and the uncompressed zip contents."""
+    max_pixels: int = Field(80_000_000, ge=1)
+    """Largest width x height of one photo (checked from its header before decoding)."""
+    max_preview_pixels: int = Field(4096 * 4096, ge=256)
+    """Largest width x height of an on-demand preview."""
+
+    visibility_timeout_s: int = Field(3600, ge=1)
+    """Redis broker: a task not acknowledged this long after delivery is given to another
+    worker (this is how a killed worker's task comes back, since tasks ack late). Must exceed
+    the longest stage, or a stage still running gets a second (harmless, serialised) run."""
+    unacked_restore_interval_s: int = Field(10, ge=1)
+    """How often a worker looks for such unacknowledged tasks to restore."""
+    recovery_interval_s: float = Field(30.0, gt=0)
+    """How often a worker scans the job folders for jobs the broker lost (Redis restart)."""
+    recovery_grace_s: float = Field(60.0, ge=0)
+    """A queued/running job whose Redis marker is missing this long is enqueued again."""
+    max_recoveries: int = Field(5, ge=0)
+    """A job re-enqueued this many times without finishing fails (code ``gave_up``)."""
+    lock_retry_s: float = Field(5.0, gt=0)
+    """A stage another worker is running for the same job is retried after this delay."""
+    progress_interval_s: float = Field(0.5, ge=0)
+    """Least time between two progress writes to the job record."""
+    task_max_retries: int = Field(3, ge=0)
+    """Retries of a task that hit a transient error (OSError, lost Redis connection)."""
+
+    params: PipelineParams = PipelineParams()
+    """Default pipeline parameters; a job's ``params`` JSON overrides them field by field."""
+
+    @model_validator(mode="after")
+    def _check(self) -> "Settings":
+        if self.api_token is not None and len(self.api_token.get_secret_value()) < 8:
+            raise ValueError("TREECORE_API_TOKEN must be at least 8 characters long")
+        if not self.redis_url.startswith(("redis://", "rediss://", "unix://")):
+            raise ValueError(f"TREECORE_REDIS_URL must be a redis:// URL, got {self.redis_url!r}")
+        return self
+
+    @property
+    def data_root(self) -> Path:
+        """``data_dir`` made absolute (it is created when missing)."""
+        root = self.data_dir.expanduser().resolve()
+        root.mkdir(parents=True, exist_ok=True)
+        return root
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings, read from the environment once."""
+    return Settings()

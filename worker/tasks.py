@@ -1,0 +1,283 @@
+"""One thin task per stage: resolve the job folder, call ``treecore.stages``, record the result.
+
+Tasks take a job id (and a view index), never data. They acknowledge late and are
+redelivered when their worker dies; they are idempotent because every stage writes under a
+temporary name and renames, and because a stage the job record marks done is not run again.
+Only transient errors (OSError, lost Redis connection) are retried; a ``TreecoreError``
+(``InputError``, ...) fails the job with its code and message at once.
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import kombu.exceptions
+import redis
+from celery import Task, chord
+from celery.exceptions import Ignore
+from celery.utils.log import get_task_logger
+
+from treecore import stages
+from treecore.errors import TreecoreError
+from treecore.params import parse_params
+
+from . import jobs, pipeline
+from .app import celery_app, task_name
+from .jobs import TERMINAL, JobGone, JobStore, now_iso, overall_progress
+from .settings import get_settings
+
+logger = get_task_logger(__name__)
+
+TRANSIENT = (OSError, redis.ConnectionError, redis.TimeoutError, kombu.exceptions.OperationalError)
+"""Errors worth a retry: the disk or Redis hiccuped, the input is not at fault."""
+
+
+class JobCancelled(Exception):
+    """Raised from the progress callback to stop a stage whose job was cancelled or deleted."""
+
+
+_store: Optional[JobStore] = None
+
+
+def get_store() -> JobStore:
+    global _store
+    if _store is None:
+        _store = JobStore(get_settings())
+    return _store
+
+
+class StageTask(Task):
+    """Base of every task here: late acks, retry on transient errors, failures recorded."""
+
+    acks_late = True
+    reject_on_worker_lost = True
+    autoretry_for = TRANSIENT
+    max_retries = get_settings().task_max_retries
+    retry_backoff = 2
+    retry_backoff_max = 30
+    retry_jitter = True
+
+    def on_failure(self, exc, task_id, args, kwargs, einfo):
+        job_id = args[0] if args else None
+        if not job_id:
+            return
+        store = get_store()
+        if isinstance(exc, TRANSIENT):
+            # Retries are spent, or the broker was away when the next task was sent: hand the
+            # job to the recovery loop (it enqueues jobs that have no enqueued marker).
+            logger.warning("job %s: %s gave up on a transient error (%r); left for recovery",
+                           job_id, self.name, exc)
+            store.clear_marker(job_id)
+            return
+        code = getattr(exc, "code", None) if isinstance(exc, TreecoreError) else None
+        message = str(exc) if code else f"{type(exc).__name__}: {exc}"
+        jobs.fail(store, job_id, code or "internal_error", message)
+        logger.error("job %s failed in %s: %s", job_id, self.name, message)
+
+
+def _is_active(record: Optional[dict]) -> bool:
+    return record is not None and record["state"] not in TERMINAL
+
+
+def _reporter(store: JobStore, job_id: str, name: str, view: Optional[int]) -> stages.Progress:
+    """A progress callback writing (stage, fraction) into the job record, at most every
+    ``progress_interval_s``; it raises JobCancelled once the job is cancelled or deleted."""
+    interval = get_settings().progress_interval_s
+    last = [0.0]
+
+    def mutate(record: dict, fraction: float) -> Optional[bool]:
+        if record["state"] in TERMINAL:
+            return False
+        entry = record["stages"][name]
+        if view is None:
+            entry["progress"] = round(max(float(entry.get("progress") or 0.0), fraction), 4)
+        else:
+            entry.setdefault("views", {})[str(view)] = round(fraction, 4)
+            entry["progress"] = round(_mean(entry["views"]), 4)
+        record["progress"] = overall_progress(record)
+        return None
+
+    def progress(done: int, total: int) -> None:
+        now = time.monotonic()
+        if now - last[0] < interval and done < total:
+            return
+        last[0] = now
+        fraction = min(max(done / total, 0.0), 1.0) if total else 1.0
+        record = store.update(job_id, lambda r: mutate(r, fraction))
+        if not _is_active(record):
+            raise JobCancelled(job_id)
+
+    return progress
+
+
+def _mean(views: dict) -> float:
+    return sum(views.values()) / len(views) if views else 0.0
+
+
+def _stage_done(record: dict, name: str, view: Optional[int]) -> bool:
+    entry = record["stages"][name]
+    if entry["state"] in ("done", "skipped"):
+        return True
+    return view is not None and float((entry.get("views") or {}).get(str(view), 0.0)) >= 1.0
+
+
+def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) -> str:
+    """Run stage ``name`` (or one view of the textures stage) of a job, once."""
+    store = get_store()
+    record = store.read_disk(job_id)
+    if not _is_active(record):
+        raise Ignore()  # deleted, cancelled, or already finished by a duplicate of this task
+    if _stage_done(record, name, view):
+        return job_id
+    lock = name if view is None else f"{name}_view_{view}"
+    try:
+        with store.stage_lock(job_id, lock, still_wanted=lambda: _is_active(store.read_disk(job_id))):
+            record = store.read_disk(job_id)  # a duplicate may have finished it while we waited
+            if not _is_active(record):
+                raise Ignore()
+            if _stage_done(record, name, view):
+                return job_id
+            _mark_running(store, job_id, name, view, task.request.id)
+            params = parse_params(record["params"])
+            job_dir = store.job_dir(job_id)
+            progress = _reporter(store, job_id, name, view)
+            try:
+                if view is None:
+                    result = stages.run(name, job_dir, params, progress)
+                else:
+                    result = stages.textures_view(job_dir, params, view, progress)
+            except Exception:
+                if not _is_active(store.read_disk(job_id)):
+                    raise JobCancelled(job_id) from None
+                raise
+            if store.update(job_id, lambda r: _mark_done(r, name, view, result)) is None:
+                raise JobGone(job_id)
+    except (JobGone, JobCancelled):
+        store.remove_leftovers(job_id)
+        logger.info("job %s: cancelled or deleted during %s", job_id, name)
+        raise Ignore() from None
+    logger.info("job %s: %s%s %s in %.2f s", job_id, name, "" if view is None else f"[{view}]",
+                "skipped" if result.skipped else "done", result.seconds)
+    return job_id
+
+
+def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], task_id) -> None:
+    def mutate(record: dict) -> None:
+        stamp = now_iso()
+        record["state"] = "running"
+        record["stage"] = name
+        record["started_at"] = record["started_at"] or stamp
+        entry = record["stages"][name]
+        if entry["state"] != "running" or view is None:
+            entry["started_at"] = stamp
+        entry["state"] = "running"
+        entry["attempts"] = int(entry.get("attempts") or 0) + (1 if view is None else 0)
+        if task_id:
+            record["task_ids"] = (record.get("task_ids") or [])[-40:] + [task_id]
+
+    if store.update(job_id, mutate) is None:
+        raise JobGone(job_id)
+
+
+def _mark_done(record: dict, name: str, view: Optional[int], result: stages.StageResult) -> None:
+    entry = record["stages"][name]
+    if view is not None:
+        entry.setdefault("views", {})[str(view)] = 1.0
+        entry["progress"] = round(_mean(entry["views"]), 4)
+        entry.setdefault("view_seconds", {})[str(view)] = result.seconds
+    else:
+        entry.update(state="skipped" if result.skipped else "done", skipped=result.skipped,
+                     reason=result.reason, seconds=result.seconds, info=result.info,
+                     progress=1.0, finished_at=now_iso())
+    record["progress"] = overall_progress(record)
+
+
+def _stage_task(name: str):
+    def stage_task(self: Task, job_id: str) -> str:
+        return run_stage(self, name, job_id)
+
+    stage_task.__name__ = stage_task.__qualname__ = name
+    stage_task.__doc__ = f"Run the {name} stage of a job (``treecore.stages.run({name!r}, ...)``)."
+    return celery_app.task(name=task_name(name), base=StageTask, bind=True)(stage_task)
+
+
+calibrate = _stage_task("calibrate")
+matte = _stage_task("matte")
+reconstruct = _stage_task("reconstruct")
+textures = _stage_task("textures")  # gathers what the per-view tasks left missing
+pack = _stage_task("pack")
+preview = _stage_task("preview")
+
+
+@celery_app.task(name=task_name(pipeline.VIEW), base=StageTask, bind=True)
+def textures_view(self: Task, job_id: str, view: int) -> str:
+    """Textures of one view (``treecore.stages.textures_view``): the fan-out of one job."""
+    return run_stage(self, "textures", job_id, view=int(view))
+
+
+def _can_fan_out() -> bool:
+    return hasattr(stages, "view_count") and hasattr(stages, "textures_view")
+
+
+@celery_app.task(name=task_name(pipeline.FAN_OUT), base=StageTask, bind=True)
+def textures_fanout(self: Task, job_id: str) -> str:
+    """Split the textures stage into one task per view (a chord), so that several workers
+    share one job; the chord's callback gathers them and runs the rest of the pipeline."""
+    store = get_store()
+    record = store.read_disk(job_id)
+    if not _is_active(record):
+        raise Ignore()
+    rest = pipeline.after_fan_out(job_id)
+    if _stage_done(record, "textures", None) or not _can_fan_out():
+        rest.apply_async()
+        return job_id
+    n_views = int(stages.view_count(store.job_dir(job_id)))
+
+    def mutate(r: dict) -> None:
+        entry = r["stages"]["textures"]
+        views = entry.get("views") or {}
+        entry["views"] = {str(k): float(views.get(str(k), 0.0)) for k in range(n_views)}
+        entry["progress"] = round(_mean(entry["views"]), 4)
+        if entry["state"] == "pending":
+            entry.update(state="running", started_at=now_iso())
+        r.update(state="running", stage="textures")
+        r["started_at"] = r["started_at"] or now_iso()
+
+    if store.update(job_id, mutate) is None:
+        raise Ignore()
+    header = [pipeline.signature(pipeline.VIEW, job_id, k) for k in range(n_views)]
+    if header:
+        chord(header, rest).apply_async()
+    else:
+        rest.apply_async()
+    logger.info("job %s: textures fanned out over %d views", job_id, n_views)
+    return job_id
+
+
+@celery_app.task(name=task_name(pipeline.FINISH), base=StageTask, bind=True)
+def finish(self: Task, job_id: str) -> str:
+    """Mark the job succeeded once every stage is done or skipped."""
+    store = get_store()
+    record = store.read_disk(job_id)
+    if not _is_active(record):
+        raise Ignore()
+    missing = jobs.first_pending_stage(record)
+    if missing is not None:
+        raise RuntimeError(f"stage {missing!r} did not complete")
+
+    def mutate(r: dict) -> Optional[bool]:
+        if r["state"] in TERMINAL:
+            return False
+        r.update(state="succeeded", stage=None, progress=1.0, finished_at=now_iso(), error=None)
+        return None
+
+    store.update(job_id, mutate)
+    store.clear_marker(job_id)
+    logger.info("job %s succeeded", job_id)
+    return job_id
+
+
+from . import recovery  # noqa: E402  (starts the recovery loop with the worker)
+
+__all__ = ["calibrate", "matte", "reconstruct", "textures_fanout", "textures_view", "textures",
+           "pack", "preview", "finish", "recovery"]
