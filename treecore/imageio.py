@@ -52,15 +52,21 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return np.clip(image, 0.0, 1.0, out=image)
 
 
-def image_size(path: str | os.PathLike) -> tuple[int, int]:
-    """(width, height) of an image file from its header, without decoding the pixels."""
+def image_info(path: str | os.PathLike) -> tuple[int, int, int]:
+    """(width, height, channels) of an image file from its header, without decoding pixels."""
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise InputError(f"{path}: not a readable image ({_oiio_error()})")
     try:
-        return inp.spec().width, inp.spec().height
+        spec = inp.spec()
+        return spec.width, spec.height, spec.nchannels
     finally:
         inp.close()
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of an image file from its header."""
+    return image_info(path)[:2]
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) -> Path:

@@ -28,6 +28,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional
 
+import numpy as np
+
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -115,4 +117,191 @@ def run(name: str, job_dir: Path, params, progress: Optional[Progress] = None) -
     return result
 
 
-_STAGE_FUNCTIONS: dict[str, Callable[[Path, object, Progress], StageResult]] = {}
+# --------------------------------------------------------------------------- inputs
+def input_dir(job_dir: Path) -> Path:
+    return Path(job_dir) / "input"
+
+
+def has_cameras(folder: Path) -> bool:
+    """True when the photo folder carries cameras (transforms file or COLMAP model)."""
+    from .photoset import TRANSFORMS_NAMES, find_colmap_model
+
+    folder = Path(folder)
+    return any((folder / n).is_file() for n in TRANSFORMS_NAMES) or find_colmap_model(folder) is not None
+
+
+def load_photoset(job_dir: Path) -> "PhotoSet":
+    """The job's calibrated photo set: the input's own cameras, else the calibrate stage's."""
+    from .photoset import load_transforms, open_photoset
+
+    calib = Path(job_dir) / "calibrate" / "transforms.json"
+    if not has_cameras(input_dir(job_dir)) and calib.is_file():
+        return load_transforms(calib, image_root=input_dir(job_dir)).require_images()
+    return open_photoset(input_dir(job_dir)).require_images()
+
+
+def load_views(job_dir: Path, photoset) -> tuple[list, list]:
+    """Alpha and pure-foreground colour per view: from RGBA photos, else the matte stage.
+
+    Returns alphas (h, w) float32 and colours (h, w, 3) float32 straight C_f, per view.
+    """
+    from .imageio import read_image
+    from .photoset import read_rgba
+
+    matte = Path(job_dir) / "matte"
+    alphas, colours = [], []
+    for view in photoset.views:
+        rgb, alpha = read_rgba(view)
+        if alpha is None:
+            name = view.camera.name
+            a_path, f_path = matte / f"{name}.alpha.png", matte / f"{name}.fg.png"
+            if not a_path.is_file():
+                raise InputError(f"{view.image_path}: the photo has no alpha channel and no matte "
+                                 f"({a_path.name}); run the matte stage first")
+            alpha = read_image(a_path)[:, :, 0]
+            rgb = read_image(f_path)[:, :, :3] if f_path.is_file() else rgb
+        if alpha.shape != (view.camera.height, view.camera.width):
+            raise InputError(f"{view.image_path}: alpha is {alpha.shape[1]}x{alpha.shape[0]}, "
+                             f"the camera {view.camera.width}x{view.camera.height}")
+        alphas.append(np.ascontiguousarray(alpha, np.float32))
+        colours.append(np.ascontiguousarray(rgb, np.float32))
+    return alphas, colours
+
+
+def needs_matte(photoset) -> list:
+    """Views whose image has no alpha channel."""
+    from .imageio import image_info
+
+    return [v for v in photoset.views if image_info(v.image_path)[2] not in (2, 4)]
+
+
+# --------------------------------------------------------------------------- stages
+def _calibrate(job_dir: Path, params, progress: Progress) -> StageResult:
+    folder = input_dir(job_dir)
+    if has_cameras(folder):
+        return StageResult("calibrate", skipped=True, reason="cameras given with the photos")
+    from .calibration import calibrate_folder
+
+    with atomic_dir(Path(job_dir) / "calibrate") as tmp:
+        info = calibrate_folder(folder, tmp, params.calibrate, progress=progress)
+    return StageResult("calibrate", info=info)
+
+
+def _matte(job_dir: Path, params, progress: Progress) -> StageResult:
+    photoset = load_photoset(job_dir)
+    todo = needs_matte(photoset)
+    if not todo:
+        return StageResult("matte", skipped=True, reason="photos carry alpha")
+    from .matting import matte_folder
+
+    with atomic_dir(Path(job_dir) / "matte") as tmp:
+        info = matte_folder([(v.camera.name, v.image_path) for v in todo], tmp, params.matte,
+                            progress=progress)
+    return StageResult("matte", info=info if isinstance(info, dict) else {"photos": len(todo)})
+
+
+def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
+    from .opacity import reconstruct
+
+    photoset = load_photoset(job_dir)
+    alphas, colours = load_views(job_dir, photoset)
+    rp = params.reconstruct
+    rec = reconstruct(photoset.cameras, alphas, colours, rp, progress=progress)
+    if len(rec.grid) == 0:
+        raise InputError(f"{input_dir(job_dir)}: reconstruction left no cell: the alpha images "
+                         "hold no consistent foreground")
+    with atomic_dir(Path(job_dir) / "reconstruct") as tmp:
+        rec.grid.save(tmp / "grid.npz")
+        np.save(tmp / "colour.npy", rec.colour)
+        np.save(tmp / "t_init.npy", rec.t_init)
+        final = [h for h in rec.history if h["iteration"] == "final"]
+        info = {"cells": len(rec.grid), "level": rec.grid.level,
+                "fit_error": final[-1]["fit_error"] if final else None,
+                "history": rec.history, "skips": rec.skips, "timings": rec.timings,
+                "working_sizes": rec.working_sizes, "params": rp.model_dump(mode="json")}
+        write_json(tmp / "reconstruct.json", info)
+    return StageResult("reconstruct", info={k: info[k] for k in ("cells", "level", "fit_error", "skips")})
+
+
+def load_reconstruction(job_dir: Path):
+    """(grid, colour, info) written by the reconstruct stage."""
+    from .grid import Grid
+
+    folder = Path(job_dir) / "reconstruct"
+    if not (folder / "grid.npz").is_file():
+        raise InputError(f"{job_dir}: no reconstruction yet (run the reconstruct stage)")
+    info = json.loads((folder / "reconstruct.json").read_text())
+    return Grid.load(folder / "grid.npz"), np.load(folder / "colour.npy"), info
+
+
+def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
+    from .bundle import base_manifest, write_cells
+
+    photoset = load_photoset(job_dir)
+    grid, colour, recon = load_reconstruction(job_dir)
+    manifest = base_manifest(grid, photoset.cameras)
+    manifest["reconstruct"] = {"update": recon["params"]["update"], "t_floor": recon["params"]["t_floor"],
+                               "cutoff": recon["params"]["cutoff"], "fit_error": recon["fit_error"],
+                               "history": recon["history"], "skips": recon["skips"],
+                               "timings": recon["timings"]}
+    with atomic_dir(Path(job_dir) / "bundle") as tmp:
+        write_cells(tmp, grid, colour)
+        manifest["stages"] = _stage_records(job_dir)
+        write_json(tmp / "manifest.json", manifest)
+    return StageResult("pack", info={"cells": len(grid)})
+
+
+def _stage_records(job_dir: Path) -> dict:
+    """Results of the stages run so far, as recorded in job/stages/<name>.json."""
+    folder = Path(job_dir) / "stages"
+    out = {}
+    for name in STAGES:
+        path = folder / f"{name}.json"
+        if path.is_file():
+            out[name] = json.loads(path.read_text())
+    return out
+
+
+def _preview(job_dir: Path, params, progress: Progress) -> StageResult:
+    from .imageio import write_image
+    from .render import render_preview
+
+    size = params.preview_size
+    rgba = render_preview(Path(job_dir) / "bundle", width=size, height=size)
+    with atomic_dir(Path(job_dir) / "preview") as tmp:
+        write_image(tmp / "preview.png", rgba)
+    return StageResult("preview", info={"size": [size, size]})
+
+
+def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
+    return StageResult("textures", skipped=True, reason="billboard textures are not built yet "
+                       "in this version: the bundle renders in volume mode")
+
+
+_STAGE_FUNCTIONS: dict[str, Callable[[Path, object, Progress], StageResult]] = {
+    "calibrate": _calibrate,
+    "matte": _matte,
+    "reconstruct": _reconstruct,
+    "textures": _textures,
+    "pack": _pack,
+    "preview": _preview,
+}
+
+
+def record(job_dir: Path, result: StageResult) -> None:
+    """Keep a stage's result in job/stages/<name>.json (the bundle manifest gathers them)."""
+    folder = Path(job_dir) / "stages"
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json(folder / f"{result.name}.json", result.to_json())
+
+
+def run_all(job_dir: Path, params, progress: Optional[Callable[[str, int, int], None]] = None,
+            stages: tuple = STAGES) -> list[StageResult]:
+    """Run the stages in order in-process (the CLI's ``run``); each result is recorded."""
+    results = []
+    for name in stages:
+        cb = (lambda d, t, _n=name: progress(_n, d, t)) if progress else None
+        result = run(name, job_dir, params, cb)
+        record(job_dir, result)
+        results.append(result)
+    return results

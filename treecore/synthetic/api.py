@@ -54,7 +54,7 @@ BACKLIT = 0.45
 """Fraction of the sun a leaf passes on to its unlit side (two-sided leaves)."""
 
 _BIN_PX = 4            # bins of the view's acceleration grid, pixels square
-_SUN_MAP_CELLS = 320   # sun-map cells across the tree's largest projected extent
+_SUN_MAP_CELLS = 128   # sun-map cells across the tree's largest projected extent
 _MAX_SAMPLES = 16
 
 
@@ -380,10 +380,16 @@ class _Scene:
         self.light = np.concatenate([SUN_DIR, SUN_RGB, SKY_RGB, [BACKLIT]]).astype(np.float64)
         self.shadows = bool(shadows)
         self.n_cones = nc
-        self._sun_map()
+        self.bbox = tree.bbox
         self.vis = np.ones(nc + nl, np.float32)
-        if shadows and nl:
-            self._leaf_visibility(tree)
+        if shadows:
+            self._sun_map()
+            if nl:
+                self._leaf_visibility(tree)
+        else:  # an empty sun map: the kernels never look at it
+            self.sun_proj = np.zeros(K.PROJ_WIDTH, np.float64)
+            self.sun = _Bins(np.zeros(2, np.int32), np.zeros(0, np.int32), np.zeros(nc + nl),
+                             np.zeros((nc + nl, 4)), 1, 1)
 
     def _sun_map(self) -> None:
         e3 = -SUN_DIR
@@ -392,7 +398,9 @@ class _Scene:
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(e3, e1)
         rot = np.stack([e1, e2, e3])
-        pts = self.corners.reshape(-1, 3) @ rot.T
+        blo, bhi = self.bbox
+        pts = np.array([[x, y, z] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1])
+                        for z in (blo[2], bhi[2])]) @ rot.T
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         cell = float(max(hi[0] - lo[0], hi[1] - lo[1])) / _SUN_MAP_CELLS
         if not cell > 0:

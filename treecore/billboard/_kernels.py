@@ -1,0 +1,336 @@
+"""numba kernels of the billboard texture generation (paper §6, Eq. 14).
+
+Plain C-contiguous arrays of fixed dtype in, caller-allocated buffers out; no validation,
+no logging. ``fastmath`` stays off. The kernels release the GIL (``nogil``) so that the API
+runs one view per thread: the cells of one view depend on each other (front to back), the
+views do not.
+
+Billboard geometry (shared with ``treecore.render._kernels``)
+-------------------------------------------------------------
+The billboard of a cell for a camera is the square of the cell's edge, centred on the cell
+centre, in the plane parallel to the camera's image plane (screen-aligned), with its edges
+along the camera's right and up axes. Its 4 corners are projected (with distortion) and
+their bounding rectangle ``[u0, u1) x [v0, v1)`` (pixels, x right, y down) is its footprint:
+exact for a pinhole camera, since the plane is at one depth. Texel ``(row b, column a)`` of
+the M x M texture covers ``[u0 + a du, u0 + (a + 1) du) x [v0 + b dv, ...)``, du = (u1 - u0) / M;
+row 0 is the top (+up) edge. A pixel belongs to the footprint when its centre does
+(``_pixel_range``).
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from ..opacity._kernels import _project
+
+MODE_PAPER = 0
+MODE_NAIVE = 1
+
+ALPHA_PIXEL = 0   # paper: a selected texel takes the alpha image's value
+ALPHA_SHARED = 1  # beyond the paper: 1 - t_p ** (1 / k), k = times the pixel was selected
+
+STATUS_SKIP = 0      # empty cell or (a corner) behind the camera: no part in anything
+STATUS_PARTIAL = 1   # covers pixels of the frame (stencil, t_curr) but not wholly seen: no texture
+STATUS_VISIBLE = 2   # every texel centre inside the frame: gets a texture
+
+T_CURR_MAX = 1e12    # t_curr = t_p / prod(t_c) grows past 1 where the cells over-explain a pixel
+FILL_RADIUS = 4      # largest neighbourhood (2r+1)^2 searched when filling a removed pixel
+
+
+@nb.njit(cache=True, inline="always")
+def _pixel_range(lo, hi, n):
+    """Pixels [a, b) whose centres lie in [lo, hi); at least the pixel under the middle.
+
+    Clipped to [0, n); returns (0, 0) when nothing of it is in [0, n).
+    """
+    a = int(math.floor(lo + 0.5))
+    b = int(math.floor(hi + 0.5))
+    if b <= a:
+        a = int(math.floor(0.5 * (lo + hi)))
+        b = a + 1
+    a = max(a, 0)
+    b = min(b, n)
+    if b <= a:
+        return 0, 0
+    return a, b
+
+
+@nb.njit(cache=True)
+def _footprint(x, y, z, half, right, up, P, fx, fy, cx, cy, k1, k2, p1, p2):
+    """Projected bounding rectangle of a screen-aligned square of half-edge ``half``.
+
+    Returns (u0, u1, v0, v1, ok); ok is False when a corner is behind the camera.
+    """
+    u0 = np.inf
+    u1 = -np.inf
+    v0 = np.inf
+    v1 = -np.inf
+    for corner in range(4):
+        sx = -1.0 if (corner & 1) == 0 else 1.0
+        sy = -1.0 if (corner & 2) == 0 else 1.0
+        px = x + half * (sx * right[0] + sy * up[0])
+        py = y + half * (sx * right[1] + sy * up[1])
+        pz = z + half * (sx * right[2] + sy * up[2])
+        u, v, depth = _project(px, py, pz, P, fx, fy, cx, cy, k1, k2, p1, p2)
+        if depth <= 0.0:
+            return 0.0, 0.0, 0.0, 0.0, False
+        u0 = min(u0, u)
+        u1 = max(u1, u)
+        v0 = min(v0, v)
+        v1 = max(v1, v)
+    return u0, u1, v0, v1, True
+
+
+@nb.njit("void(f8[:, ::1], f8, f4[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], i8, i8,"
+         " i8, f8[:, ::1], f8[::1], i4[:, ::1], u1[::1])", cache=True, nogil=True)
+def _footprints(centres, cell_size, t_cell, P, intr, dist, right, up, width, height, size,
+                out_rect, out_depth, out_range, out_status):
+    """Footprint, depth, pixel range and status (STATUS_*) of every cell in one view.
+
+    centres : (m, 3) world; t_cell : (m,) transparency (>= 1: empty, skipped)
+    P : (3, 4) cv_from_world; intr : fx fy cx cy; dist : k1 k2 p1 p2; right, up : (3,) world
+    out_rect : (m, 4) u0 u1 v0 v1; out_depth : (m,) camera z of the centre
+    out_range : (m, 4) pixel rows [i0, i1) and columns [j0, j1), clipped to the frame
+    size : M; a cell is STATUS_VISIBLE when the centres of all its M x M texels are in the frame
+    """
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    k1, k2, p1, p2 = dist[0], dist[1], dist[2], dist[3]
+    half = 0.5 * cell_size
+    for c in range(centres.shape[0]):
+        x, y, z = centres[c, 0], centres[c, 1], centres[c, 2]
+        out_depth[c] = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+        for k in range(4):
+            out_rect[c, k] = 0.0
+            out_range[c, k] = 0
+        out_status[c] = STATUS_SKIP
+        if not (t_cell[c] < 1.0):
+            continue
+        u0, u1, v0, v1, ok = _footprint(x, y, z, half, right, up, P, fx, fy, cx, cy, k1, k2, p1, p2)
+        if not ok or not (u1 - u0 < 1e9 and v1 - v0 < 1e9):
+            continue
+        out_rect[c, 0], out_rect[c, 1], out_rect[c, 2], out_rect[c, 3] = u0, u1, v0, v1
+        i0, i1 = _pixel_range(v0, v1, height)
+        j0, j1 = _pixel_range(u0, u1, width)
+        if i1 <= i0 or j1 <= j0:
+            continue
+        out_range[c, 0], out_range[c, 1], out_range[c, 2], out_range[c, 3] = i0, i1, j0, j1
+        hu = 0.5 * (u1 - u0) / size  # half a texel: every texel centre must be in the frame
+        hv = 0.5 * (v1 - v0) / size
+        if u0 + hu >= 0.0 and u1 - hu <= width and v0 + hv >= 0.0 and v1 - hv <= height:
+            out_status[c] = STATUS_VISIBLE
+        else:
+            out_status[c] = STATUS_PARTIAL
+
+
+@nb.njit(cache=True, inline="always")
+def _texel_pixel(lo, hi, k, size, a, b):
+    """Pixel (clamped to [a, b)) under the centre of texel k of ``size`` along [lo, hi)."""
+    p = int(math.floor(lo + (k + 0.5) * (hi - lo) / size))
+    return min(max(p, a), b - 1)
+
+
+@nb.njit(cache=True)
+def _fill(colour, alpha, stamp, c, i, j, out):
+    """Alpha-weighted mean colour of the neighbours of (i, j) not removed by cell c (stamp).
+
+    Searches growing squares up to FILL_RADIUS; leaves ``out`` untouched and returns False
+    when no neighbour with alpha > 0 is found.
+    """
+    h = alpha.shape[0]
+    w = alpha.shape[1]
+    for r in range(1, FILL_RADIUS + 1):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        sw = 0.0
+        for ii in range(max(i - r, 0), min(i + r + 1, h)):
+            for jj in range(max(j - r, 0), min(j + r + 1, w)):
+                if stamp[ii, jj] == c:
+                    continue
+                wgt = alpha[ii, jj]
+                if wgt <= 0.0:
+                    continue
+                s0 += wgt * colour[ii, jj, 0]
+                s1 += wgt * colour[ii, jj, 1]
+                s2 += wgt * colour[ii, jj, 2]
+                sw += wgt
+        if sw > 0.0:
+            out[0] = s0 / sw
+            out[1] = s1 / sw
+            out[2] = s2 / sw
+            return True
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def _u8(x):
+    v = int(x * 255.0 + 0.5)
+    return np.uint8(min(max(v, 0), 255))
+
+
+@nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"
+         " i8, f8, b1, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
+def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mode, alpha_mode, eps,
+                   skip_background, out_rgba, out_valid, out_stats):
+    """§6 texture generation for one view (Eq. 14), or naive projective texturing.
+
+    order : (k,) cells with status >= STATUS_PARTIAL, front to back (camera depth)
+    rect, prange_, status : from ``_footprints``
+    t_cell : (m,) cell transparency, in (0, 1)
+    colour : (h, w, 3) straight C_f, the working copy: MODIFIED (removed pixels are filled)
+    alpha : (h, w) the view's alpha image
+    size : M; mode : MODE_PAPER | MODE_NAIVE; alpha_mode : ALPHA_PIXEL | ALPHA_SHARED
+    eps : guard of H = 1 / (|t_curr - t_c ** N_curr| + eps)
+    skip_background : texels over pixels with alpha 0 are never selected (beyond the paper)
+    out_rgba : (m, M, M, 4) straight RGBA, written for cells with a texture, zero elsewhere
+    out_valid : (m,) 1 where the cell got a texture
+    out_stats : (6,) selected texels, pixels removed, pixels left unfilled, cells textured,
+        cells partly out of frame, pixels never selected with alpha > 0
+    """
+    h = alpha.shape[0]
+    w = alpha.shape[1]
+    mm = size * size
+    # stencil count: the non-empty billboards covering each pixel
+    n_total = np.zeros((h, w), np.int32)
+    for r in range(order.shape[0]):
+        c = order[r]
+        for i in range(prange_[c, 0], prange_[c, 1]):
+            for j in range(prange_[c, 2], prange_[c, 3]):
+                n_total[i, j] += 1
+    n_curr = n_total.copy()
+    t_curr = np.empty((h, w), np.float64)
+    for i in range(h):
+        for j in range(w):
+            t_curr[i, j] = 1.0 - alpha[i, j]
+    age = np.zeros((h, w), np.int32)
+    stamp = np.full((h, w), -1, np.int64)      # pixel selected by cell `stamp`
+    touched = np.full((h, w), -1, np.int64)    # pixel already aged / filled for cell `touched`
+    times = np.zeros((h, w), np.int32)         # how often each pixel was selected
+    tex_i = np.empty(mm, np.int32)
+    tex_j = np.empty(mm, np.int32)
+    key = np.empty(mm, np.float64)
+    chosen = np.zeros(mm, np.bool_)
+    fill = np.empty(3, np.float64)
+    n_sel = 0
+    n_removed = 0
+    n_unfilled = 0
+    n_textured = 0
+    n_partial = 0
+    for r in range(order.shape[0]):
+        c = order[r]
+        tc = min(max(float(t_cell[c]), 1e-6), 1.0 - 1e-9)
+        i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
+        u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+        if status[c] == STATUS_VISIBLE:
+            n_textured += 1
+            out_valid[c] = 1
+            for b in range(size):
+                pi = _texel_pixel(v0, v1, b, size, i0, i1)
+                for a in range(size):
+                    x = b * size + a
+                    tex_i[x] = pi
+                    tex_j[x] = _texel_pixel(u0, u1, a, size, j0, j1)
+            if mode == MODE_NAIVE:
+                for x in range(mm):
+                    pi, pj = tex_i[x], tex_j[x]
+                    nt = max(n_total[pi, pj], 1)
+                    a_px = 1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / nt)
+                    q = _u8(a_px)
+                    ti, tj = x // size, x % size
+                    if q == 0:
+                        continue
+                    out_rgba[c, ti, tj, 0] = _u8(colour[pi, pj, 0])
+                    out_rgba[c, ti, tj, 1] = _u8(colour[pi, pj, 1])
+                    out_rgba[c, ti, tj, 2] = _u8(colour[pi, pj, 2])
+                    out_rgba[c, ti, tj, 3] = q
+            else:
+                n_pick = int(math.floor((1.0 - tc) * mm + 1e-6))
+                n_avail = 0
+                for x in range(mm):
+                    pi, pj = tex_i[x], tex_j[x]
+                    chosen[x] = False
+                    if skip_background and alpha[pi, pj] <= 0.0:
+                        key[x] = np.inf  # sorted last, never picked
+                        continue
+                    n_avail += 1
+                    target = tc ** n_curr[pi, pj]
+                    hh = 1.0 / (abs(t_curr[pi, pj] - target) + eps)
+                    # older first, then larger H: age + H / (H + 1) orders lexicographically
+                    key[x] = -(age[pi, pj] + hh / (hh + 1.0))
+                n_pick = min(n_pick, n_avail)
+                idx = np.argsort(key, kind="mergesort")
+                for k in range(n_pick):
+                    x = idx[k]
+                    chosen[x] = True
+                    pi, pj = tex_i[x], tex_j[x]
+                    ti, tj = x // size, x % size
+                    q = _u8(alpha[pi, pj])
+                    if q > 0:
+                        out_rgba[c, ti, tj, 0] = _u8(colour[pi, pj, 0])
+                        out_rgba[c, ti, tj, 1] = _u8(colour[pi, pj, 1])
+                        out_rgba[c, ti, tj, 2] = _u8(colour[pi, pj, 2])
+                        out_rgba[c, ti, tj, 3] = q
+                    if stamp[pi, pj] != c:
+                        stamp[pi, pj] = c
+                        times[pi, pj] += 1
+                n_sel += n_pick
+                # remove the selected pixels: fill each from its other neighbours
+                for k in range(n_pick):
+                    x = idx[k]
+                    pi, pj = tex_i[x], tex_j[x]
+                    if touched[pi, pj] == c:
+                        continue
+                    touched[pi, pj] = c
+                    n_removed += 1
+                    if _fill(colour, alpha, stamp, c, pi, pj, fill):
+                        colour[pi, pj, 0] = fill[0]
+                        colour[pi, pj, 1] = fill[1]
+                        colour[pi, pj, 2] = fill[2]
+                    else:
+                        n_unfilled += 1
+                # the pixels of the texels left out grow older
+                for x in range(mm):
+                    pi, pj = tex_i[x], tex_j[x]
+                    if chosen[x] or stamp[pi, pj] == c or touched[pi, pj] == c:
+                        continue
+                    touched[pi, pj] = c
+                    age[pi, pj] += 1
+        elif status[c] == STATUS_PARTIAL:
+            n_partial += 1
+        # the cell is done: remove its influence over its footprint
+        for i in range(i0, i1):
+            for j in range(j0, j1):
+                t_curr[i, j] = min(t_curr[i, j] / tc, T_CURR_MAX)
+                n_curr[i, j] -= 1
+    # beyond the paper: share each pixel's opacity among the texels that selected it
+    if mode == MODE_PAPER and alpha_mode == ALPHA_SHARED:
+        for r in range(order.shape[0]):
+            c = order[r]
+            if status[c] != STATUS_VISIBLE:
+                continue
+            i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
+            u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+            for b in range(size):
+                pi = _texel_pixel(v0, v1, b, size, i0, i1)
+                for a in range(size):
+                    if out_rgba[c, b, a, 3] == 0:
+                        continue
+                    pj = _texel_pixel(u0, u1, a, size, j0, j1)
+                    k = max(times[pi, pj], 1)
+                    q = _u8(1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / k))
+                    if q == 0:
+                        q = np.uint8(1)
+                    out_rgba[c, b, a, 3] = q
+    never = 0
+    for i in range(h):
+        for j in range(w):
+            if times[i, j] == 0 and alpha[i, j] > 0.0 and n_total[i, j] > 0:
+                never += 1
+    out_stats[0] = n_sel
+    out_stats[1] = n_removed
+    out_stats[2] = n_unfilled
+    out_stats[3] = n_textured
+    out_stats[4] = n_partial
+    out_stats[5] = never

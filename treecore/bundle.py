@@ -1,0 +1,120 @@
+"""The bundle: the packed tree asset (README "Bundle format").
+
+    bundle/
+      manifest.json   format name and version, units, scene box, grid, cells, views, textures,
+                      packing table files, per-stage timings, fit errors and skip counts
+      cells.npz       coords (m,3) int32, centres (m,3) float32, opacity (m,) float32,
+                      colour (m,3) float32, size () float32 (cell edge, scene units)
+      textures/       packed atlases (when billboard textures were generated)
+      preview.png     a preview render
+
+Readers check ``format`` and ``version`` and refuse what they do not know.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .camera import Camera
+from .errors import InputError
+from .grid import Grid
+
+FORMAT = "treecore-bundle"
+VERSION = 1
+
+
+@dataclass
+class Bundle:
+    """A loaded bundle. ``grid.t = 1 - opacity``; ``colour`` (m, 3) float32 mean cell colour."""
+
+    path: Path
+    manifest: dict
+    grid: Grid
+    colour: np.ndarray
+    cameras: list[Camera] = field(default_factory=list)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.grid.box_min + self.grid.side / 2
+
+
+def write_cells(folder: Path, grid: Grid, colour: np.ndarray) -> Path:
+    """Write cells.npz for ``grid`` (non-empty cells) into ``folder``."""
+    path = Path(folder) / "cells.npz"
+    np.savez_compressed(path, coords=grid.coords.astype(np.int32),
+                        centres=grid.centres().astype(np.float32),
+                        opacity=(1.0 - grid.t).astype(np.float32),
+                        colour=np.asarray(colour, np.float32),
+                        size=np.float32(grid.cell_size))
+    return path
+
+
+def base_manifest(grid: Grid, cameras: list[Camera], *, units: str = "scene units of the input cameras") -> dict:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "units": units,
+        "up": [0.0, 0.0, 1.0],
+        "scene_box": {"min": grid.box_min.tolist(), "side": grid.side},
+        "grid": {"subdivision": 3, "level": grid.level, "cells_per_axis": grid.n,
+                 "cell_size": grid.cell_size},
+        "cell_count": len(grid),
+        "views": [c.to_json() for c in cameras],
+    }
+
+
+def load_bundle(path: str | Path) -> Bundle:
+    """Read a bundle folder; InputError names what is missing or unknown."""
+    path = Path(path)
+    mpath = path / "manifest.json"
+    if not mpath.is_file():
+        raise InputError(f"{path}: not a bundle (no manifest.json)")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"{mpath}: unreadable manifest ({exc})") from None
+    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
+        raise InputError(f"{mpath}: format {manifest.get('format')!r} version "
+                         f"{manifest.get('version')!r}; this treecore reads {FORMAT} {VERSION}")
+    try:
+        with np.load(path / "cells.npz") as f:
+            coords, opacity, colour = f["coords"], f["opacity"], f["colour"]
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"{path / 'cells.npz'}: unreadable cell arrays ({exc})") from None
+    box = manifest["scene_box"]
+    grid = Grid(np.asarray(box["min"], np.float64), float(box["side"]), int(manifest["grid"]["level"]),
+                coords.astype(np.int32), (1.0 - opacity).astype(np.float32))
+    cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
+    return Bundle(path, manifest, grid, colour.astype(np.float32), cameras)
+
+
+def orbit_camera(bundle: Bundle, *, azimuth_deg: float, elevation_deg: float,
+                 distance: Optional[float], width: int, height: int,
+                 fov_deg: Optional[float] = None) -> Camera:
+    """A camera on a sphere around the tree centre, looking at it (+Z up).
+
+    ``distance`` (scene units) defaults to the median distance of the input views; the field
+    of view defaults to the input views' median.
+    """
+    from .camera import look_at
+
+    centre = bundle.centre
+    cams = bundle.cameras
+    if distance is None:
+        distance = float(np.median([np.linalg.norm(c.centre - centre) for c in cams])) if cams \
+            else 2.5 * bundle.grid.side
+    if not (np.isfinite(distance) and distance > 0):
+        raise InputError(f"distance must be a positive number, got {distance}")
+    if fov_deg is None:
+        fov_x = float(np.median([2 * np.arctan(0.5 * c.width / c.fx) for c in cams])) if cams \
+            else np.radians(40.0)
+    else:
+        fov_x = np.radians(fov_deg)
+    az, el = np.radians(azimuth_deg), np.radians(np.clip(elevation_deg, -89.0, 89.0))
+    eye = centre + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return look_at("preview", eye, centre, [0.0, 0.0, 1.0], width=width, height=height,
+                   fov_x_rad=fov_x)

@@ -1,0 +1,264 @@
+"""The ``treecore`` command line (DESIGN "Command line").
+
+Bad input exits with status 2 and one line saying what is wrong and where; progress of
+long work goes to stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .errors import TreecoreError
+
+log = logging.getLogger("treecore")
+
+
+# ----------------------------------------------------------------------------- progress
+class ProgressLine:
+    """One updating stderr line per stage: ``[reconstruct] 3/8  1.2 s``."""
+
+    def __init__(self, stream=sys.stderr):
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.current = None
+        self.start = time.perf_counter()
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if stage != self.current:
+            self.current, self.start = stage, time.perf_counter()
+        line = f"[{stage}] {done}/{total}  {time.perf_counter() - self.start:.1f} s"
+        if self.tty:
+            self.stream.write("\r" + line.ljust(48))
+        elif done == total or done == 1:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def stage_done(self, result) -> None:
+        if self.tty:
+            self.stream.write("\r")
+        state = f"skipped ({result.reason})" if result.skipped else f"done in {result.seconds:.2f} s"
+        self.stream.write(f"[{result.name}] {state}".ljust(48) + "\n")
+        self.stream.flush()
+
+
+# ----------------------------------------------------------------------------- commands
+def _params(args):
+    from .params import PipelineParams, parse_params
+
+    data = {}
+    if getattr(args, "params", None):
+        text = Path(args.params).read_text() if Path(args.params).is_file() else args.params
+        data = json.loads(text) if text.strip() else {}
+    base = parse_params(data, PipelineParams)
+    overrides = {}
+    rec = {}
+    if getattr(args, "level", None) is not None:
+        rec["grid"] = {**base.reconstruct.grid.model_dump(), "level": args.level}
+    if getattr(args, "update", None):
+        rec["update"] = args.update
+    if getattr(args, "cutoff", None) is not None:
+        rec["cutoff"] = args.cutoff
+    if rec:
+        overrides["reconstruct"] = {**base.reconstruct.model_dump(), **rec}
+    if getattr(args, "texture_size", None):
+        overrides["textures"] = {**base.textures.model_dump(), "size": args.texture_size}
+    return parse_params({**base.model_dump(), **overrides}, PipelineParams)
+
+
+def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False,
+                 quiet: bool = False) -> list:
+    """Run every stage in-process on a photo folder; the bundle ends up in ``out``."""
+    from . import stages
+
+    input_path = Path(input_path).resolve()
+    if not input_path.is_dir():
+        raise TreecoreError(f"{input_path}: not a photo folder")
+    out = Path(out).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    job = Path(tempfile.mkdtemp(prefix=f".{out.name}.job-", dir=out.parent))
+    try:
+        (job / "input").symlink_to(input_path, target_is_directory=True)
+        bar = ProgressLine()
+        results = []
+        for name in stages.STAGES:
+            result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
+            stages.record(job, result)
+            results.append(result)
+            if not quiet:
+                bar.stage_done(result)
+        tmp_out = out.with_name(f".{out.name}.new")
+        shutil.rmtree(tmp_out, ignore_errors=True)
+        shutil.copytree(job / "bundle", tmp_out)
+        manifest = json.loads((tmp_out / "manifest.json").read_text())
+        manifest["stages"] = {r.name: r.to_json() for r in results}
+        stages.write_json(tmp_out / "manifest.json", manifest)
+        if (job / "preview" / "preview.png").is_file():
+            shutil.copy2(job / "preview" / "preview.png", tmp_out / "preview.png")
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp_out, out)
+        return results
+    finally:
+        if keep_work:
+            print(f"work directory kept: {job}", file=sys.stderr)
+        else:
+            shutil.rmtree(job, ignore_errors=True)
+
+
+def cmd_run(args) -> int:
+    params = _params(args)
+    results = run_pipeline(Path(args.input), Path(args.out), params, keep_work=args.keep_work)
+    rec = next(r for r in results if r.name == "reconstruct")
+    print(f"bundle written to {args.out}: {rec.info.get('cells')} cells, "
+          f"training fit error {rec.info.get('fit_error', float('nan')):.4f}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from .bundle import load_bundle
+    from .imageio import write_image
+    from .photoset import load_transforms
+    from .render import render_bundle
+
+    size = _parse_size(args.size) if args.size else None
+    bundle = load_bundle(args.bundle)
+    tpath = Path(args.transforms)
+    photoset = load_transforms(tpath, size=size, require_images=False)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
+    bar = ProgressLine()
+    for k, view in enumerate(photoset.views):
+        cam = view.camera if size is None else view.camera.scaled(*size)
+        rgba = render_bundle(bundle, cam, mode=mode)
+        write_image(out / f"{cam.name}.png", rgba)
+        bar("render", k + 1, len(photoset.views))
+    print(f"{len(photoset.views)} frames rendered ({mode}) to {out}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    summary = run_demo(Path(args.out), size=args.size, level=args.level)
+    print(summary)
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .calibration import calibrate_folder
+    from .params import CalibrateParams
+    from .stages import atomic_dir
+
+    out = Path(args.out)
+    bar = ProgressLine()
+    with atomic_dir(out) as tmp:
+        info = calibrate_folder(Path(args.photos), tmp, CalibrateParams(),
+                                progress=lambda d, t: bar("calibrate", d, t))
+    print(f"{out / 'transforms.json'}: {info.get('registered')}/{info.get('total')} photos registered, "
+          f"mean reprojection error {info.get('mean_reprojection_px', float('nan')):.2f} px")
+    return 0
+
+
+def cmd_matte(args) -> int:
+    from .matting import matte_folder
+    from .params import MatteParams
+    from .photoset import list_photos, load_transforms, stem, TRANSFORMS_NAMES
+
+    folder = Path(args.photos)
+    tfile = next((folder / n for n in TRANSFORMS_NAMES if (folder / n).is_file()), None)
+    if tfile is not None:
+        photos = [(v.camera.name, v.image_path) for v in load_transforms(tfile).views]
+    else:
+        photos = [(stem(p.name), p) for p in list_photos(folder) if ".trimap" not in p.name]
+    if not photos:
+        raise TreecoreError(f"{folder}: no photos to matte")
+    bar = ProgressLine()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    info = matte_folder(photos, out, MatteParams(), progress=lambda d, t: bar("matte", d, t))
+    print(f"{len(photos)} photos matted into {out}")
+    return 0
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if w < 1 or h < 1:
+            raise ValueError
+        return w, h
+    except ValueError:
+        raise TreecoreError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 800x600") from None
+
+
+# ----------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="treecore", description="Capture a tree from photographs "
+                                "as a compact billboard asset (Reche, Martin & Drettakis 2004).")
+    p.add_argument("-v", "--verbose", action="store_true", help="log every step")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="synthetic tree through the whole pipeline (no services)")
+    d.add_argument("--out", required=True, help="output folder")
+    d.add_argument("--size", type=int, default=512, help="photo size in pixels (square)")
+    d.add_argument("--level", type=int, default=4, help="grid level (3**level cells per axis)")
+    d.set_defaults(func=cmd_demo)
+
+    r = sub.add_parser("run", help="whole pipeline in-process on a photo set")
+    r.add_argument("input", help="photo folder (transforms.json, COLMAP model, or plain photos)")
+    r.add_argument("--out", required=True, help="bundle folder to write")
+    r.add_argument("--params", help="pipeline parameters: a JSON file or JSON text")
+    r.add_argument("--level", type=int, help="grid level, 1..5 (default 4)")
+    r.add_argument("--update", choices=["paper", "weighted"], help="solver update")
+    r.add_argument("--cutoff", type=float, help="transparency cutoff (default 0.94)")
+    r.add_argument("--texture-size", type=int, choices=[4, 8, 16], help="billboard texture size M")
+    r.add_argument("--keep-work", action="store_true", help="keep the job directory")
+    r.set_defaults(func=cmd_run)
+
+    v = sub.add_parser("render", help="render a bundle for the cameras of a transforms file")
+    v.add_argument("bundle")
+    v.add_argument("--transforms", required=True, help="transforms.json naming the cameras")
+    v.add_argument("--out", required=True, help="folder for one RGBA PNG per frame")
+    v.add_argument("--size", help="WIDTHxHEIGHT for every frame")
+    v.add_argument("--mode", choices=["billboards", "volume"],
+                   help="default: billboards when the bundle has textures")
+    v.set_defaults(func=cmd_render)
+
+    c = sub.add_parser("calibrate", help="structure from motion -> OUT/transforms.json")
+    c.add_argument("photos")
+    c.add_argument("--out", required=True)
+    c.set_defaults(func=cmd_calibrate)
+
+    m = sub.add_parser("matte", help="alpha + pure foreground per photo")
+    m.add_argument("photos")
+    m.add_argument("--out", required=True)
+    m.set_defaults(func=cmd_matte)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except TreecoreError as exc:
+        print(f"treecore {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, json.JSONDecodeError) as exc:
+        print(f"treecore {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"treecore {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""Renders of a bundle for a camera: the entry point of the CLI and the service."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..bundle import Bundle, load_bundle, orbit_camera
+from ..camera import Camera
+from ..errors import InputError
+from .volume import render_volume
+
+MODES = ("billboards", "volume")
+
+
+def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards") -> np.ndarray:
+    """Render ``bundle`` from ``camera``: float32 (h, w, 4) straight-alpha RGBA.
+
+    mode 'billboards' needs the bundle's textures; 'volume' composites the cells (Eq. 1/2).
+    """
+    if mode not in MODES:
+        raise InputError(f"unknown render mode {mode!r}; one of {', '.join(MODES)}")
+    if mode == "volume":
+        recon = bundle.manifest.get("reconstruct", {})
+        return render_volume(bundle.grid, bundle.colour, camera,
+                             weighted=recon.get("update") == "weighted",
+                             t_floor=float(recon.get("t_floor", 1e-3)))
+    if "textures" not in bundle.manifest:
+        raise InputError(f"{bundle.path}: the bundle has no billboard textures; use --mode volume")
+    from .billboards import render_bundle_billboards  # the billboard compositor
+
+    return render_bundle_billboards(bundle, camera)
+
+
+def render_preview(bundle_dir: str | Path, *, azimuth_deg: float = 30.0, elevation_deg: float = 15.0,
+                   distance: Optional[float] = None, width: int = 512, height: int = 512,
+                   mode: Optional[str] = None) -> np.ndarray:
+    """Render a bundle from an orbit camera (see ``bundle.orbit_camera``): (h, w, 4) float32."""
+    bundle = load_bundle(bundle_dir)
+    if not (16 <= width <= 4096 and 16 <= height <= 4096):
+        raise InputError(f"preview size {width}x{height} must be within 16..4096")
+    camera = orbit_camera(bundle, azimuth_deg=azimuth_deg, elevation_deg=elevation_deg,
+                          distance=distance, width=width, height=height)
+    if mode is None:
+        mode = "billboards" if "textures" in bundle.manifest else "volume"
+    return render_bundle(bundle, camera, mode=mode)
+
+
+def over_background(rgba: np.ndarray, background=(1.0, 1.0, 1.0)) -> np.ndarray:
+    """Straight-alpha RGBA (h, w, 4) composited over a flat colour: (h, w, 3) float32."""
+    a = rgba[:, :, 3:4]
+    return (rgba[:, :, :3] * a + np.asarray(background, np.float32) * (1 - a)).astype(np.float32)
