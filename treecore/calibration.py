@@ -199,39 +199,37 @@ def match_pairs(names: list[str], params: CalibrateParams) -> tuple[list[tuple[s
     """The image pairs to match.
 
     All pairs up to ``params.exhaustive_up_to`` photos. Beyond, photos are taken in name
-    (capture) order: each is paired with the next ``sequential_overlap`` photos, with photos
-    2**k further on (k = log2(overlap) .. : quadratic overlap, as COLMAP's sequential
-    matcher), and, when ``sequential_loop`` is set, indices wrap around so that a ring of
-    photos around the tree closes.
+    (capture) order: each is paired with the next ``sequential_overlap`` photos and with the
+    photos 2**k further on beyond that window (COLMAP's quadratic overlap, which bridges gaps
+    in the capture); when ``sequential_loop`` is set the window wraps around, so that a ring
+    of photos around the tree closes on itself.
 
     Returns
     -------
-    pairs : list of (name_a, name_b), each unordered pair once
+    pairs : list of (name_a, name_b), each unordered pair once, sorted by the first photo
     kind : "exhaustive" or "sequential"
     """
     n = len(names)
     if n <= params.exhaustive_up_to:
         return list(combinations(names, 2)), "exhaustive"
-    steps = set(range(1, params.sequential_overlap + 1))
+    window = min(params.sequential_overlap, n - 1)
+    jumps = []
     jump = 1
     while jump < n:
-        if jump > params.sequential_overlap:
-            steps.add(jump)
+        if jump > window:
+            jumps.append(jump)
         jump *= 2
     seen: set[tuple[int, int]] = set()
-    pairs = []
     for i in range(n):
-        for s in sorted(steps):
-            j = i + s
-            if j >= n:
-                if not params.sequential_loop or s >= n:
-                    continue
-                j -= n
-            key = (min(i, j), max(i, j))
-            if i != j and key not in seen:
-                seen.add(key)
-                pairs.append((names[key[0]], names[key[1]]))
-    return pairs, "sequential"
+        for step in range(1, window + 1):
+            j = i + step
+            if j >= n and not params.sequential_loop:
+                continue
+            seen.add((min(i, j % n), max(i, j % n)))
+        for step in jumps:
+            if i + step < n:
+                seen.add((i, i + step))
+    return [(names[a], names[b]) for a, b in sorted(seen) if a != b], "sequential"
 
 
 def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
@@ -394,7 +392,7 @@ def _match(pycolmap, database: Path, work: Path, pairs, params: CalibrateParams,
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = params.num_threads
     verification = pycolmap.TwoViewGeometryOptions()
-    block = max(64, -(-len(pairs) // 10))
+    block = max(256, -(-len(pairs) // 5))  # each call reloads descriptors: few blocks
     for start in range(0, len(pairs), block):
         batch = pairs[start:start + block]
         pair_file = work / "pairs.txt"

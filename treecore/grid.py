@@ -158,7 +158,7 @@ def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int 
         fg[inside] = mask[v[inside], u[inside]]
         keep &= ~inside | fg
         seen += inside
-    keep &= seen >= min(2, len(cameras))
+    keep &= seen >= max(2, (len(cameras) + 1) // 2)  # in frame for at least half the views
     if not keep.any():
         raise InputError("the visual hull of the alpha masks is empty: the views disagree on "
                          "where the tree is (check cameras and alpha)")

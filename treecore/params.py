@@ -83,9 +83,9 @@ class CalibrateParams(_Params):
     """SIFT keypoints kept per photo (COLMAP's default 8192 doubles matching time for no gain here)."""
     exhaustive_up_to: int = Field(60, ge=2)
     """Exhaustive matching up to this many photos; sequential matching beyond."""
-    sequential_overlap: int = Field(10, ge=1)
+    sequential_overlap: int = Field(5, ge=1)
     """Sequential matching: each photo (in name order) is paired with the next this many,
-    and with photos 2**k further on (quadratic overlap)."""
+    and with photos 2**k further on beyond them (quadratic overlap)."""
     sequential_loop: bool = True
     """Sequential matching wraps around, so that a ring of photos around the tree closes."""
     camera_model: Literal["SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV"] = "SIMPLE_RADIAL"

@@ -137,17 +137,18 @@ def box_means(grid: Grid, camera: Camera, image: np.ndarray, min_visible: float 
     return out, vis.astype(bool)
 
 
-def initialise(grid: Grid, views: list[ViewImages]) -> np.ndarray:
+def initialise(grid: Grid, views: list[ViewImages], t_floor: float = 1e-3) -> np.ndarray:
     """§5 initialisation: alpha_c = min over views that see c of the mean alpha in its projection.
 
-    A cell no view sees gets alpha 0 (nothing supports it). Returns t (m,) float32.
+    A cell no view sees gets alpha 0 (nothing supports it). Returns t (m,) float32 in
+    [t_floor, 1].
     """
     alpha = np.full(len(grid), np.inf, np.float32)
     for v in views:
         mean, vis = box_means(grid, v.camera, v.alpha)
         alpha = np.where(vis, np.minimum(alpha, mean[:, 0]), alpha)
     alpha[~np.isfinite(alpha)] = 0.0
-    return (1.0 - np.clip(alpha, 0.0, 1.0)).astype(np.float32)
+    return np.clip(1.0 - alpha, t_floor, 1.0).astype(np.float32)
 
 
 def cell_colours(grid: Grid, views: list[ViewImages]) -> np.ndarray:
@@ -222,6 +223,18 @@ def build_system(grid: Grid, views: list[ViewImages], params: ReconstructParams)
     crossings, alpha, weight = _concat_hits(parts)
     coef = crossings.length.astype(np.float32)
     return RaySystem(crossings, weight, coef, alpha, n_pixels, untraced), skips
+
+
+def ray_system(grid: Grid, origins: np.ndarray, dirs: np.ndarray, alpha: np.ndarray,
+               ray_factor: np.ndarray | None = None) -> RaySystem:
+    """A RaySystem from explicit rays (tests, analytic cases). ray_factor defaults to 1."""
+    alpha = np.asarray(alpha, np.float32)
+    factor = np.ones(len(alpha)) if ray_factor is None else np.asarray(ray_factor, np.float64)
+    rc = trace_rays(grid, origins, dirs)
+    hits = np.diff(rc.offsets) > 0
+    crossings, a, w = _concat_hits([(rc, alpha, factor, hits)])
+    return RaySystem(crossings, w, crossings.length.astype(np.float32), a, len(alpha),
+                     float(alpha[~hits].sum()))
 
 
 def _concat_hits(parts):
@@ -351,7 +364,7 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         grid = grid.subdivide()
         views = [resample_view(c, a, col, working_scale(c, box_min, side, level, params.pixels_per_cell))
                  for c, a, col in zip(cameras, alphas, colours)]
-        fresh = initialise(grid, views)
+        fresh = initialise(grid, views, params.t_floor)
         final = level == gp.level
         solve_here = final or params.coarse_to_fine
         if params.coarse_to_fine and level > 1:

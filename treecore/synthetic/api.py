@@ -17,6 +17,7 @@ Examples
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -552,6 +553,7 @@ def write_photoset(out_dir, *, style: str = "sparse", seed: int = 0, n_train: in
             write_json(tmp / f"transforms_{split}.json",
                        {"camera_angle_x": FOV_X_RAD, "w": width, "h": height, "frames": frames})
         info = {"generator": "treecore.synthetic", "version": 1, **tree.info(),
+                "style_params": dataclasses.asdict(STYLES[style]),
                 "n_train": len(train), "n_test": len(test), "width": width, "height": height,
                 "samples_per_pixel": n_side ** 2, "camera_angle_x": FOV_X_RAD,
                 "camera_distance": float(np.linalg.norm(train[0].centre - tree.centre)),

@@ -1,0 +1,127 @@
+"""The §5 solver: analytic cases, the numpy reference, determinism, numerics."""
+import numpy as np
+import pytest
+
+from treecore.camera import look_at
+from treecore.errors import InputError
+from treecore.grid import Grid
+from treecore.opacity import api, reconstruct
+from treecore.params import GridParams, ReconstructParams
+from tests.reference.opacity import iterate_reference
+
+
+def _single_cell_grid(level=1, cells=((1, 1, 1),), t=0.5):
+    coords = np.array(cells, np.int32)
+    return Grid(np.zeros(3), 3.0 ** level, level, coords, np.full(len(coords), t, np.float32))
+
+
+def test_one_cell_one_ray_converges_to_pixel_transparency():
+    g = _single_cell_grid()
+    system = api.ray_system(g, np.array([[-5, 1.5, 1.5]]), np.array([[1.0, 0, 0]]), [0.3])
+    p = ReconstructParams(max_iterations=5, parallel=False)
+    api.iterate(g, system, p)
+    assert g.t[0] == pytest.approx(0.7, abs=1e-6)
+    assert api.fit_error(g, system, p) == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("update", ["paper", "weighted"])
+def test_two_cells_two_views(update):
+    """A and B in a row along x; the x ray crosses both, the y ray only A."""
+    g = _single_cell_grid(cells=((0, 1, 1), (1, 1, 1)), t=0.5)
+    origins = np.array([[-5, 1.5, 1.5], [0.5, -5, 1.5]])
+    dirs = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    t_a, t_b = 0.6, 0.5
+    system = api.ray_system(g, origins, dirs, [1 - t_a * t_b, 1 - t_a])
+    p = ReconstructParams(update=update, max_iterations=200, tolerance=1e-7, min_improvement=0,
+                          parallel=False)
+    api.solve(g, system, p)
+    np.testing.assert_allclose(g.t, [t_a, t_b], atol=2e-3)
+
+
+@pytest.mark.parametrize("update", ["paper", "weighted"])
+def test_kernel_matches_numpy_reference(update):
+    g = Grid.root(np.zeros(3), 1.0).subdivide().subdivide()
+    rng = np.random.default_rng(0)
+    g.t = rng.uniform(0.2, 1.0, len(g)).astype(np.float32)
+    g.t[rng.random(len(g)) < 0.3] = 1.0
+    o = rng.uniform(-1, 2, (300, 3))
+    d = rng.uniform(0.1, 0.9, (300, 3)) - o
+    alpha = rng.choice([0.0, 1.0, 0.3, 0.7], 300).astype(np.float32)
+    system = api.ray_system(g, o, d, alpha, rng.uniform(0.5, 2, 300))
+    p = ReconstructParams(update=update, cutoff=0.94, parallel=True)
+    want_t, want_err = iterate_reference(system, g.t.copy(), weighted=update == "weighted",
+                                         t_floor=p.t_floor, cutoff=p.cutoff)
+    err, _ = api.iterate(g, system, p)
+    np.testing.assert_allclose(g.t, want_t, atol=1e-5)
+    assert err == pytest.approx(want_err, rel=1e-5)
+
+
+def _ring_views(size=24, n=8, alpha_fn=None):
+    cams = [look_at(f"v{k}", [3 * np.cos(a), 3 * np.sin(a), 0.8], [0, 0, 0], [0, 0, 1],
+                    width=size, height=size, fov_x_rad=0.8)
+            for k, a in enumerate(np.linspace(0, 2 * np.pi, n, endpoint=False))]
+    yy, xx = np.mgrid[0:size, 0:size]
+    r = np.hypot(xx - size / 2 + 0.5, yy - size / 2 + 0.5)
+    disc = (r < size / 5).astype(np.float32)
+    alphas = [alpha_fn(disc, k) if alpha_fn else disc * 0.6 for k in range(n)]
+    return cams, alphas
+
+
+def _box_params(**kw):
+    return ReconstructParams(grid=GridParams(level=2, box_min=(-1, -1, -1), box_max=(1, 1, 1)), **kw)
+
+
+@pytest.mark.parametrize("case", ["zeros", "ones", "binary", "contradictory"])
+def test_extreme_alpha_stays_finite(case):
+    def alpha_fn(disc, k):
+        if case == "zeros":
+            return np.zeros_like(disc)
+        if case == "ones":
+            return np.ones_like(disc)
+        if case == "binary":
+            return disc
+        return disc if k % 2 else 1 - disc  # views that cannot all be right
+    cams, alphas = _ring_views(alpha_fn=alpha_fn)
+    rec = reconstruct(cams, alphas, [None] * len(cams), _box_params())
+    if case == "zeros":  # all background: every cell is carved away
+        assert len(rec.grid) == 0
+    else:
+        assert len(rec.grid) > 0
+    assert np.isfinite(rec.grid.t).all() and ((rec.grid.t > 0) & (rec.grid.t <= 1)).all()
+    assert all(np.isfinite(h.get("fit_error", h.get("fit_error_before", 0))) for h in rec.history)
+
+
+def test_results_are_deterministic():
+    cams, alphas = _ring_views()
+    a = reconstruct(cams, alphas, [None] * len(cams), _box_params())
+    b = reconstruct(cams, alphas, [None] * len(cams), _box_params())
+    np.testing.assert_array_equal(a.grid.coords, b.grid.coords)
+    np.testing.assert_array_equal(a.grid.t, b.grid.t)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e4])
+def test_tiny_and_huge_scenes_give_the_same_grid(scale):
+    cams, alphas = _ring_views()
+    big = [look_at(c.name, c.centre * scale, [0, 0, 0], [0, 0, 1], width=c.width, height=c.height,
+                   fov_x_rad=0.8) for c in cams]
+    p1 = _box_params()
+    ps = ReconstructParams(grid=GridParams(level=2, box_min=(-scale,) * 3, box_max=(scale,) * 3))
+    a = reconstruct(cams, alphas, [None] * len(cams), p1)
+    b = reconstruct(big, alphas, [None] * len(cams), ps)
+    np.testing.assert_array_equal(a.grid.coords, b.grid.coords)
+    np.testing.assert_allclose(a.grid.t, b.grid.t, atol=1e-4)
+
+
+def test_one_view_is_refused():
+    cams, alphas = _ring_views(n=1)
+    with pytest.raises(InputError, match="at least 2"):
+        reconstruct(cams, alphas, [None], _box_params())
+
+
+def test_hull_box_encloses_the_object():
+    cams, alphas = _ring_views(size=48, n=8)
+    rec = reconstruct(cams, alphas, [None] * 8, ReconstructParams(grid=GridParams(level=2)))
+    g = rec.grid
+    # the disc in every view is a sphere-ish blob around the origin: the box holds the origin
+    assert np.all(g.box_min < 0) and np.all(g.box_min + g.side > 0)
+    assert g.side < 3.0

@@ -1,0 +1,177 @@
+"""Loading photo sets and the camera model, against hand-computed projections."""
+import json
+import math
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from treecore.camera import Camera, look_at
+from treecore.errors import InputError
+from treecore.imageio import read_image, write_image
+from treecore.photoset import load_colmap, load_transforms, open_photoset, read_rgba, stem
+
+
+def _hand_project(world_from_cam, fx, fy, cx, cy, point):
+    """Blender camera: x right, y up, looking down -z; image y grows downwards."""
+    r, c = np.asarray(world_from_cam)[:3, :3], np.asarray(world_from_cam)[:3, 3]
+    x, y, z = r.T @ (np.asarray(point) - c)
+    return np.array([fx * x / -z + cx, fy * -y / -z + cy])
+
+
+def test_nerf_synthetic_layout(lego):
+    ps = open_photoset(lego)
+    assert ps.kind == "nerf_synthetic" and len(ps) == 25
+    meta = json.loads((lego / "transforms_train.json").read_text())
+    f = 0.5 * 800 / math.tan(0.5 * meta["camera_angle_x"])
+    frame = meta["frames"][0]
+    cam = ps.views[0].camera
+    assert cam.name == stem(frame["file_path"]) == "r_0"
+    assert (cam.width, cam.height) == (800, 800)
+    assert cam.fx == pytest.approx(f) and cam.cx == 400 and cam.cy == 400
+    for point in ([0, 0, 0], [0.5, -0.3, 0.2], [-1, 1, 0.5]):
+        px, depth = cam.project(np.array([point], float))
+        assert depth[0] > 0
+        np.testing.assert_allclose(px[0], _hand_project(frame["transform_matrix"], f, f, 400, 400, point),
+                                   atol=1e-6)
+    # the lego cameras all look at the origin: it projects to the image centre
+    for v in ps.views:
+        px, _ = v.camera.project(np.zeros((1, 3)))
+        np.testing.assert_allclose(px[0], [400, 400], atol=2.0)
+
+
+def test_rgba_gives_alpha_and_colour(lego):
+    rgb, alpha = read_rgba(open_photoset(lego).views[0])
+    assert rgb.shape == (800, 800, 3) and alpha.shape == (800, 800)
+    assert alpha.dtype == np.float32 and 0 < alpha.mean() < 1
+    assert ((alpha > 0) & (alpha < 1)).any()
+
+
+def test_transforms_with_distortion_matches_opencv(fox):
+    ps = open_photoset(fox)
+    assert ps.kind == "transforms" and len(ps) == 67
+    meta = json.loads((fox / "transforms.json").read_text())
+    cam = ps.views[0].camera
+    assert (cam.width, cam.height) == (1080, 1920)
+    np.testing.assert_allclose(cam.distortion, [meta["k1"], meta["k2"], meta["p1"], meta["p2"]])
+    rng = np.random.default_rng(1)
+    pts = cam.centre + 3 * cam.forward + rng.uniform(-0.8, 0.8, (50, 3))
+    px, depth = cam.project(pts)
+    p = cam.cv_from_world
+    ref, _ = cv2.projectPoints(pts, cv2.Rodrigues(p[:, :3])[0], p[:, 3], cam.K, cam.distortion)
+    np.testing.assert_allclose(px, ref.reshape(-1, 2), atol=1e-6)
+    # rays through the projected pixels point back at the points
+    dirs = cam.pixel_rays(px)
+    expect = (pts - cam.centre) / np.linalg.norm(pts - cam.centre, axis=1, keepdims=True)
+    np.testing.assert_allclose(dirs, expect, atol=1e-5)
+
+
+def test_per_frame_intrinsics_override_global(tmp_path):
+    img = np.zeros((20, 30, 4), np.float32)
+    write_image(tmp_path / "a.png", img)
+    write_image(tmp_path / "b.png", img)
+    pose = np.eye(4).tolist()
+    meta = {"fl_x": 10, "fl_y": 11, "cx": 15, "cy": 10, "w": 30, "h": 20,
+            "frames": [{"file_path": "a.png", "transform_matrix": pose},
+                       {"file_path": "b", "transform_matrix": pose, "fl_x": 40, "cx": 14}]}
+    (tmp_path / "transforms.json").write_text(json.dumps(meta))
+    a, b = open_photoset(tmp_path).cameras
+    assert (a.fx, a.fy, a.cx) == (10, 11, 15) and (b.fx, b.fy, b.cx) == (40, 11, 14)
+
+
+def _one_frame_set(tmp_path, matrix=None, w=30, h=20, image_shape=(20, 30, 4), fname="a.png"):
+    if image_shape is not None:
+        write_image(tmp_path / fname, np.zeros(image_shape, np.float32))
+    frame = {"file_path": "a", "transform_matrix": matrix if matrix is not None else np.eye(4).tolist()}
+    meta = {"fl_x": 10, "cx": 15, "cy": 10, "w": w, "h": h, "frames": [frame]}
+    (tmp_path / "transforms.json").write_text(json.dumps(meta))
+    return tmp_path / "transforms.json"
+
+
+@pytest.mark.parametrize("case, match", [
+    ("missing", "not found"),
+    ("size", "image is 30x20 but transforms.json says 40x20"),
+    ("nan", "non-finite"),
+    ("singular", "singular"),
+    ("truncated", "truncated|not a readable image"),
+    ("not_json", "not a readable JSON"),
+])
+def test_bad_photo_sets_name_file_and_reason(tmp_path, case, match):
+    if case == "missing":
+        path = _one_frame_set(tmp_path, image_shape=None)
+    elif case == "size":
+        path = _one_frame_set(tmp_path, w=40)
+    elif case == "nan":
+        m = np.eye(4)
+        m[0, 3] = np.nan
+        path = _one_frame_set(tmp_path, matrix=m.tolist())
+    elif case == "singular":
+        m = np.eye(4)
+        m[:3, :3] = 0
+        path = _one_frame_set(tmp_path, matrix=m.tolist())
+    elif case == "truncated":
+        path = _one_frame_set(tmp_path)
+        data = (tmp_path / "a.png").read_bytes()
+        (tmp_path / "a.png").write_bytes(data[: len(data) // 2])
+        with pytest.raises(InputError, match=match):
+            read_image(tmp_path / "a.png")
+        return
+    else:
+        path = tmp_path / "transforms.json"
+        path.write_text("{frames: [")
+    with pytest.raises(InputError, match=match):
+        load_transforms(path)
+
+
+def test_held_out_cameras_without_images_take_their_size(tmp_path):
+    meta = {"camera_angle_x": 0.7, "frames": [{"file_path": "./test/r_3", "transform_matrix": np.eye(4).tolist()}]}
+    (tmp_path / "t.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="no image and no 'w'/'h'"):
+        load_transforms(tmp_path / "t.json", require_images=False)
+    ps = load_transforms(tmp_path / "t.json", size=(64, 48), require_images=False)
+    assert ps.views[0].camera.name == "r_3" and ps.views[0].image_path is None
+    assert (ps.views[0].camera.width, ps.views[0].camera.height) == (64, 48)
+
+
+def test_plain_photos_without_cameras_is_a_clear_error(tmp_path):
+    write_image(tmp_path / "a.jpg", np.zeros((8, 8, 3), np.float32))
+    with pytest.raises(InputError, match="no cameras"):
+        open_photoset(tmp_path)
+
+
+def test_colmap_text_model_round_trip(tmp_path):
+    """A COLMAP text model written by hand is read by pycolmap into our cameras."""
+    cams = [look_at(f"v{k}", [3 * math.cos(k), 3 * math.sin(k), 1.0], [0, 0, 0], [0, 0, 1],
+                    width=64, height=48, fov_x_rad=0.9) for k in range(3)]
+    model = tmp_path / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text(f"1 PINHOLE 64 48 {cams[0].fx} {cams[0].fy} 32 24\n")
+    lines = []
+    for k, c in enumerate(cams):
+        p = c.cv_from_world
+        qw, qx, qy, qz = _quat(p[:, :3])
+        lines.append(f"{k + 1} {qw} {qx} {qy} {qz} {p[0, 3]} {p[1, 3]} {p[2, 3]} 1 v{k}.png\n\n")
+        write_image(tmp_path / "images" / f"v{k}.png", np.zeros((48, 64, 3), np.float32))
+    (model / "images.txt").write_text("".join(lines))
+    (model / "points3D.txt").write_text("")
+    ps = open_photoset(tmp_path)
+    assert ps.kind == "colmap" and [v.camera.name for v in ps.views] == ["v0", "v1", "v2"]
+    for got, want in zip(ps.cameras, cams):
+        np.testing.assert_allclose(got.world_from_cam, want.world_from_cam, atol=1e-9)
+        assert got.fx == pytest.approx(want.fx)
+
+
+def _quat(r):
+    w = math.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    if w > 1e-6:
+        return w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)
+    x = math.sqrt(max(0.0, 1 + r[0, 0] - r[1, 1] - r[2, 2])) / 2
+    return (r[2, 1] - r[1, 2]) / (4 * x), x, (r[0, 1] + r[1, 0]) / (4 * x), (r[0, 2] + r[2, 0]) / (4 * x)
+
+
+def test_camera_rejects_bad_intrinsics():
+    with pytest.raises(InputError, match="focal"):
+        Camera("x", 10, 10, 0.0, 1.0, 5, 5, np.eye(4))
+    with pytest.raises(InputError, match="empty"):
+        Camera("x", 0, 10, 1.0, 1.0, 5, 5, np.eye(4))

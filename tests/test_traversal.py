@@ -1,0 +1,119 @@
+"""Traversal kernel against dense sampling; grazing rays; origins inside the box."""
+import numpy as np
+import pytest
+
+from treecore.errors import InputError
+from treecore.grid import Grid
+from treecore.traversal import pixel_weights, trace_rays
+from tests.reference.traversal import dense_crossings
+
+
+def _grid(level, fill=0.5, seed=0, box_min=(0, 0, 0), side=1.0):
+    g = Grid.root(box_min, side)
+    for _ in range(level):
+        g = g.subdivide()
+    rng = np.random.default_rng(seed)
+    g.t[rng.random(len(g)) > fill] = 1.0
+    return g.compact()
+
+
+def _as_dict(rc, r):
+    sl = rc.ray(r)
+    return dict(zip(rc.cells[sl].tolist(), rc.length[sl].tolist()))
+
+
+def _compare(g, origins, dirs, step=2e-4):
+    rc = trace_rays(g, origins, dirs)
+    for r in range(len(dirs)):
+        ref = dense_crossings(g, origins[r], dirs[r], step)
+        got = _as_dict(rc, r)
+        # cells crossed for less than the sampling step may be missed by the reference
+        big_ref = {k for k, v in ref.items() if v > 3 * step}
+        assert big_ref <= set(got), (r, big_ref - set(got))
+        for k, v in got.items():
+            assert abs(v - ref.get(k, 0.0)) <= 3 * step, (r, k, v, ref.get(k))
+        # front to back
+        assert np.all(np.diff(rc.entry[rc.ray(r)]) > 0)
+    return rc
+
+
+@pytest.mark.parametrize("level", [1, 2, 3])
+def test_random_rays_match_dense_sampling(level):
+    g = _grid(level, seed=level)
+    rng = np.random.default_rng(10 + level)
+    n = 40
+    origins = rng.uniform(-1, 2, (n, 3))
+    targets = rng.uniform(0.1, 0.9, (n, 3))  # aim at the box so most rays hit
+    _compare(g, origins, targets - origins, step=1e-4 * 3 ** level / 3)
+
+
+def test_segments_sum_to_clipped_chord_in_a_full_grid():
+    g = _grid(2, fill=1.1)  # every cell non-empty
+    rng = np.random.default_rng(3)
+    origins = rng.uniform(-1, 2, (200, 3))
+    dirs = rng.uniform(0.2, 0.8, (200, 3)) - origins
+    rc = trace_rays(g, origins, dirs)
+    for r in range(200):
+        o = g.to_grid_units(origins[r][None])[0]
+        d = dirs[r] / np.linalg.norm(dirs[r])
+        s0, s1 = (0 - o) / d, (g.n - o) / d  # random dirs: no zero component
+        s_in = max(np.minimum(s0, s1).max(), 0.0)
+        chord = max(0.0, np.maximum(s0, s1).min() - s_in)
+        assert rc.length[rc.ray(r)].sum() == pytest.approx(chord, abs=1e-9)
+
+
+@pytest.mark.parametrize("origin, direction", [
+    ((-1, 1 / 3, 0.5), (1, 0, 0)),            # along a face between cells (x axis)
+    ((0.5, -1, 2 / 3), (0, 1, 0)),            # along a face (y axis)
+    ((-1, 1 / 3, 2 / 3), (1, 0, 0)),          # along an edge shared by four cells
+    ((-1, -1, -1), (1, 1, 1)),                # through cell corners, main diagonal
+    ((-1, 0.0, 0.5), (1, 0, 0)),              # on the box's own face
+    ((1 / 3, 1 / 3, -1), (0, 0, 1)),          # along an edge, z axis
+    ((0.5, 0.5, 0.5), (0.3, -0.2, 1)),        # origin inside the box
+    ((0.99, 0.01, 0.5), (-1, 1, 0)),          # inside, diagonal through edges
+])
+def test_grazing_rays(origin, direction):
+    g = _grid(1, fill=1.1)
+    rc = _compare(g, np.array([origin], float), np.array([direction], float), step=1e-4)
+    assert np.isfinite(rc.length).all() and (rc.length > 0).all()
+
+
+def test_empty_space_is_skipped_not_stepped():
+    """A ray through a nearly empty level-4 grid visits only the one non-empty cell."""
+    g = _grid(4, fill=0.0)
+    g = Grid(g.box_min, g.side, 4, np.array([[40, 40, 40]], np.int32), np.array([0.5], np.float32))
+    c = g.centres()[0]
+    rc = trace_rays(g, np.array([[-5, c[1], c[2]]]), np.array([[1.0, 0, 0]]))
+    assert rc.cells.tolist() == [0]
+    assert rc.length[0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e4])
+def test_scale_invariance(scale):
+    g1 = _grid(3, seed=5)
+    g2 = Grid(g1.box_min * scale, g1.side * scale, 3, g1.coords, g1.t)
+    rng = np.random.default_rng(4)
+    o = rng.uniform(-1, 2, (100, 3))
+    d = rng.uniform(0.2, 0.8, (100, 3)) - o
+    a, b = trace_rays(g1, o, d), trace_rays(g2, o * scale, d)
+    np.testing.assert_array_equal(a.offsets, b.offsets)
+    np.testing.assert_array_equal(a.cells, b.cells)
+    np.testing.assert_allclose(a.length, b.length, atol=1e-6)
+
+
+def test_weights_follow_appendix_a():
+    g = _grid(1, fill=1.1)
+    o = np.array([[-2.0, 0.5, 0.5]])
+    rc = trace_rays(g, o, np.array([[1.0, 0, 0]]))
+    w = pixel_weights(rc, np.array([0.01]))
+    # w = l * d_e^2 * factor, grid units: entries at 6, 7, 8 cell edges from the origin
+    np.testing.assert_allclose(rc.entry, [6, 7, 8])
+    np.testing.assert_allclose(w, np.array([36, 49, 64]) * 0.01, rtol=1e-6)
+
+
+def test_bad_rays_rejected():
+    g = _grid(1)
+    with pytest.raises(InputError, match="finite"):
+        trace_rays(g, np.array([[np.nan, 0, 0]]), np.array([[1.0, 0, 0]]))
+    with pytest.raises(InputError, match="zero-length"):
+        trace_rays(g, np.zeros((1, 3)), np.zeros((1, 3)))

@@ -1,0 +1,320 @@
+"""Billboard texture generation (paper §6): one M x M RGBA texture per (cell, view).
+
+For each input view the cells are visited front to back (camera depth of the centre). The
+billboard of a cell is the square of the cell's edge centred on the cell centre, parallel
+to the view's image plane, edges along the camera's right and up axes; texel x samples the
+pixel under its centre. Per pixel the kernel keeps the stencil count N (non-empty billboards
+covering it), the remaining count N_curr, t_curr (initialised to t_p = 1 - alpha_p) and an age.
+Per cell: importance H = 1 / (|t_curr - t_c ** N_curr| + eps) (Eq. 14), texels ordered by age
+(older first) then H, the first floor(alpha_c M M) selected and given (C[p], alpha_p), the
+selected pixels removed from the working copy C and filled from their neighbours, the others
+aged; then t_curr /= t_c and N_curr -= 1 over the footprint.
+
+Resampling (ALGORITHM.md **choice**): each view is first resampled to a working resolution at
+which a billboard at the median cell depth spans ``pixels_per_texel * M`` pixels (area average
+of premultiplied colour when shrinking, bilinear when enlarging), so that texels and pixels
+correspond about one to one; a texel then takes the single pixel under its centre (nearest).
+Several texels on one pixel share its state and the pixel is removed / aged once per cell.
+``pixels_per_texel=None`` keeps the photo's own resolution.
+
+Filling removed pixels: the alpha-weighted mean of the neighbours not removed by the same cell
+in the smallest square (3x3 up to 9x9) that holds any, inside the kernel. Measured against
+``cv2.inpaint`` (Telea) per cell in ``benchmarks/bench_billboards.py``.
+
+Visibility: a cell with a billboard corner behind the camera is skipped; a cell whose texel
+centres are not all inside the frame counts in the stencil and t_curr but gets no texture
+for that view (``valid`` False). Empty cells (t >= 1) take part in nothing.
+
+Naive mode (Fig. 7 baseline): every texel of a visible billboard takes the pixel under it,
+colour C_f and alpha 1 - t_p ** (1 / N): the pixel's opacity shared evenly among the N
+billboards covering it, so that the input view re-renders its own alpha; the same image
+content is repeated on every billboard of a pixel (the blurring of Fig. 7).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Optional, Sequence
+
+import cv2
+import numba
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+from ..grid import Grid
+from ..params import TextureParams
+from . import _kernels
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[int, int], None]
+AlphaMode = Literal["pixel", "shared"]
+_ALPHA_MODES = {"pixel": _kernels.ALPHA_PIXEL, "shared": _kernels.ALPHA_SHARED}
+_MODES = {"paper": _kernels.MODE_PAPER, "naive": _kernels.MODE_NAIVE}
+STATS_NAMES = ("texels_selected", "pixels_removed", "pixels_unfilled", "cells_textured",
+               "cells_partly_out_of_frame", "pixels_never_selected")
+
+
+@dataclass
+class ViewTextures:
+    """The textures of every cell for one view.
+
+    rgba : np.ndarray [shape=(m, M, M, 4), dtype=uint8], straight RGBA; row 0 is the billboard's
+        top (the camera's +up side), column 0 its left; alpha 0 on texels not selected
+    valid : np.ndarray [shape=(m,), dtype=bool]: the cell has a texture for this view
+    stats : counts (``STATS_NAMES``, plus cells_behind_or_empty), working_size (w, h), seconds
+    """
+
+    rgba: np.ndarray
+    valid: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+
+@dataclass
+class Textures:
+    """Billboard textures of all (view, cell) pairs.
+
+    rgba : np.ndarray [shape=(n_views, m, M, M, 4), dtype=uint8], straight RGBA (see ViewTextures)
+    valid : np.ndarray [shape=(n_views, m), dtype=bool]: False where the view cannot see the cell
+        (behind the camera, out of frame) or the cell is empty; such textures are all zero
+    mode : "paper" | "naive"
+    stats : per view, the ViewTextures stats
+    """
+
+    rgba: np.ndarray
+    valid: np.ndarray
+    mode: str = "paper"
+    stats: list = field(default_factory=list)
+
+    @property
+    def size(self) -> int:
+        return int(self.rgba.shape[2])
+
+    @property
+    def n_views(self) -> int:
+        return int(self.rgba.shape[0])
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.rgba.shape[1])
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the valid textures, uncompressed RGBA (the paper's 'texture memory')."""
+        return int(self.valid.sum()) * self.size * self.size * 4
+
+    @classmethod
+    def stack(cls, views: Sequence[ViewTextures], mode: str = "paper") -> "Textures":
+        """Assemble per-view results (e.g. from the worker's per-view tasks), in view order."""
+        if not views:
+            raise InputError("no view textures to stack")
+        shapes = {v.rgba.shape for v in views}
+        if len(shapes) != 1:
+            raise InputError(f"view textures disagree in shape: {sorted(shapes)}")
+        return cls(np.ascontiguousarray(np.stack([v.rgba for v in views])),
+                   np.stack([np.asarray(v.valid, bool) for v in views]), mode,
+                   [dict(v.stats) for v in views])
+
+
+# ---------------------------------------------------------------------------- helpers
+def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optional[float]) -> float:
+    """Image scale at which a billboard at the median cell depth spans pixels_per_texel * M px."""
+    if pixels_per_texel is None or len(grid) == 0:
+        return 1.0
+    cv = camera.cv_from_world
+    depth = grid.centres() @ cv[2, :3] + cv[2, 3]
+    depth = depth[(depth > 0) & (grid.t < 1)]
+    if len(depth) == 0:
+        return 1.0
+    billboard_px = np.sqrt(camera.fx * camera.fy) * grid.cell_size / float(np.median(depth))
+    return float(np.clip(pixels_per_texel * size / max(billboard_px, 1e-9), 1.0 / 64.0, 4.0))
+
+
+def resample_view(camera: Camera, colour: np.ndarray, alpha: np.ndarray, scale: float):
+    """(camera, colour, alpha) at ``scale`` of the photo's size; colour resampled premultiplied.
+
+    Returns the scaled camera, colour (h', w', 3) float32 straight (a fresh array: the
+    kernel modifies it) and alpha (h', w') float32.
+    """
+    if abs(scale - 1.0) < 1e-9:
+        return camera, np.array(colour, np.float32, order="C", copy=True), alpha
+    w = max(1, int(round(camera.width * scale)))
+    h = max(1, int(round(camera.height * scale)))
+    interp = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
+    a = cv2.resize(alpha, (w, h), interpolation=interp)
+    pre = cv2.resize(colour * alpha[:, :, None], (w, h), interpolation=interp)
+    keep = a[:, :, None] > 1e-6
+    col = np.where(keep, pre / np.maximum(a[:, :, None], 1e-6), 0.0)
+    return (camera.scaled(w, h), np.ascontiguousarray(np.clip(col, 0.0, 1.0), np.float32),
+            np.ascontiguousarray(np.clip(a, 0.0, 1.0), np.float32))
+
+
+def _check_view(camera: Camera, colour: np.ndarray, alpha: np.ndarray, where: str):
+    if not isinstance(camera, Camera):
+        raise InputError(f"{where}: camera must be a treecore Camera, got {type(camera).__name__}")
+    alpha = np.asarray(alpha)
+    colour = np.asarray(colour)
+    if alpha.shape != (camera.height, camera.width):
+        raise InputError(f"{where}: alpha has shape {alpha.shape}, the camera is "
+                         f"{camera.width}x{camera.height} (expected ({camera.height}, {camera.width}))")
+    if colour.shape != (camera.height, camera.width, 3):
+        raise InputError(f"{where}: colour has shape {colour.shape}, expected "
+                         f"({camera.height}, {camera.width}, 3)")
+    alpha = np.ascontiguousarray(alpha, np.float32)
+    colour = np.ascontiguousarray(colour, np.float32)
+    if not (np.isfinite(alpha).all() and np.isfinite(colour).all()):
+        raise InputError(f"{where}: colour or alpha holds non-finite values")
+    return np.clip(colour, 0.0, 1.0), np.clip(alpha, 0.0, 1.0)
+
+
+def _check_grid(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(grid, Grid):
+        raise InputError(f"grid must be a treecore Grid, got {type(grid).__name__}")
+    t = np.ascontiguousarray(grid.t, np.float32)
+    if t.ndim != 1 or len(t) != len(grid.coords):
+        raise InputError(f"grid.t has shape {t.shape}, expected ({len(grid.coords)},)")
+    if not np.isfinite(t).all():
+        raise InputError("grid.t holds non-finite transparencies")
+    if not (np.isfinite(grid.box_min).all() and np.isfinite(grid.side) and grid.side > 0):
+        raise InputError(f"grid box is not finite / positive: box_min {grid.box_min}, side {grid.side}")
+    return np.ascontiguousarray(grid.centres(), np.float64), np.clip(t, 0.0, 1.0)
+
+
+# ---------------------------------------------------------------------------- one view
+def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha: np.ndarray,
+                           params: TextureParams = TextureParams(), *,
+                           pixels_per_texel: Optional[float] = 1.0, alpha_mode: AlphaMode = "pixel",
+                           skip_background: bool = False, eps: float = 1e-6) -> ViewTextures:
+    """The §6 textures of every cell of ``grid`` for one view (run one per worker task).
+
+    Parameters
+    ----------
+    grid : the reconstructed grid; grid.t [shape=(m,), float32] cell transparency (1: empty)
+    camera : the view's camera at the photo's size
+    colour : np.ndarray [shape=(h, w, 3), dtype=float32, range [0, 1]], straight pure
+        foreground C_f (Eq. 3); for RGBA photos the straight colour
+    alpha : np.ndarray [shape=(h, w), dtype=float32, range [0, 1]]
+    params : TextureParams: size M in {4, 8, 16}, mode "paper" | "naive"
+    pixels_per_texel : working resolution (module docstring); None keeps the photo's
+    alpha_mode : "pixel" (paper): a selected texel takes alpha_p; "shared" (beyond the paper):
+        1 - t_p ** (1 / k), k the number of cells that selected the pixel in this view
+    skip_background : never select texels over alpha-0 pixels (beyond the paper)
+    eps : guard of Eq. 14, H = 1 / (|t_curr - t_c ** N_curr| + eps)
+
+    Returns
+    -------
+    ViewTextures: rgba [shape=(m, M, M, 4), uint8], valid [shape=(m,), bool], stats
+
+    Raises
+    ------
+    InputError on shape mismatches, non-finite values, unknown modes.
+
+    Examples
+    --------
+    >>> from treecore.camera import look_at
+    >>> g = Grid(np.zeros(3), 1.0, 0, np.zeros((1, 3), np.int32), np.full(1, 0.5, np.float32))
+    >>> cam = look_at("v", [0.5, 0.5, 4.0], [0.5, 0.5, 0.5], [0, 1, 0], width=32, height=32, fov_x_rad=0.6)
+    >>> out = generate_view_textures(g, cam, np.ones((32, 32, 3), np.float32),
+    ...                              np.full((32, 32), 0.5, np.float32), pixels_per_texel=None)
+    >>> int((out.rgba[0, :, :, 3] > 0).sum()), bool(out.valid[0])   # floor(0.5 * 8 * 8) texels
+    (32, True)
+    """
+    start = time.perf_counter()
+    if params.mode not in _MODES:
+        raise InputError(f"unknown texture mode {params.mode!r}; one of {', '.join(_MODES)}")
+    if alpha_mode not in _ALPHA_MODES:
+        raise InputError(f"unknown alpha_mode {alpha_mode!r}; one of {', '.join(_ALPHA_MODES)}")
+    if pixels_per_texel is not None and not (np.isfinite(pixels_per_texel) and pixels_per_texel > 0):
+        raise InputError(f"pixels_per_texel must be positive or None, got {pixels_per_texel}")
+    if not (np.isfinite(eps) and eps > 0):
+        raise InputError(f"eps must be positive, got {eps}")
+    colour, alpha = _check_view(camera, colour, alpha, f"view {getattr(camera, 'name', '?')!r}")
+    centres, t = _check_grid(grid)
+    size = int(params.size)
+    m = len(t)
+    rgba = np.zeros((m, size, size, 4), np.uint8)
+    valid = np.zeros(m, np.uint8)
+    stats_arr = np.zeros(len(STATS_NAMES), np.int64)
+    scale = working_scale(grid, camera, size, pixels_per_texel)
+    cam, col, alp = resample_view(camera, colour, alpha, scale)
+    if m:
+        rect = np.zeros((m, 4), np.float64)
+        depth = np.zeros(m, np.float64)
+        prange_ = np.zeros((m, 4), np.int32)
+        status = np.zeros(m, np.uint8)
+        intr = np.array([cam.fx, cam.fy, cam.cx, cam.cy], np.float64)
+        right = np.ascontiguousarray(cam.world_from_cam[:3, 0], np.float64)
+        up = np.ascontiguousarray(cam.world_from_cam[:3, 1], np.float64)
+        _kernels._footprints(centres, float(grid.cell_size), t, np.ascontiguousarray(cam.cv_from_world),
+                             intr, np.array(cam.distortion, np.float64), right, up, cam.width,
+                             cam.height, size, rect, depth, prange_, status)
+        live = np.flatnonzero(status >= _kernels.STATUS_PARTIAL)
+        order = live[np.argsort(depth[live], kind="stable")].astype(np.int64)
+        _kernels._view_textures(order, rect, prange_, status, t, col, alp, size, _MODES[params.mode],
+                                _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background), rgba,
+                                valid, stats_arr)
+    stats = {k: int(v) for k, v in zip(STATS_NAMES, stats_arr)}
+    stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"])
+    stats["working_size"] = [cam.width, cam.height]
+    stats["seconds"] = round(time.perf_counter() - start, 4)
+    log.info("textures of view %r: %d of %d cells textured at %dx%d, %d texels selected",
+             camera.name, stats["cells_textured"], m, cam.width, cam.height, stats["texels_selected"])
+    return ViewTextures(rgba, valid.astype(bool), stats)
+
+
+# ---------------------------------------------------------------------------- all views
+def generate_textures(grid: Grid, cameras: Sequence[Camera], colours: Sequence[np.ndarray],
+                      alphas: Sequence[np.ndarray], params: TextureParams = TextureParams(),
+                      view_indices: Optional[Sequence[int]] = None,
+                      progress: Optional[Progress] = None, *, parallel: bool = True,
+                      **options) -> Textures:
+    """§6 textures of every (view, cell), views in parallel (one thread per view, GIL released).
+
+    Parameters
+    ----------
+    grid : the reconstructed grid (m cells)
+    cameras, colours, alphas : per input view, as in ``generate_view_textures``
+    params : TextureParams
+    view_indices : the views to texture (default all), in output order
+    progress : progress(done, total) after each view
+    parallel : threads over views (numba.get_num_threads() of them); off: one after another
+    options : passed to ``generate_view_textures`` (pixels_per_texel, alpha_mode, ...)
+
+    Returns
+    -------
+    Textures: rgba [shape=(n_views, m, M, M, 4), uint8], valid [shape=(n_views, m), bool]
+    """
+    if not (len(cameras) == len(colours) == len(alphas)):
+        raise InputError(f"cameras ({len(cameras)}), colours ({len(colours)}) and alphas "
+                         f"({len(alphas)}) must have one entry per view")
+    indices = list(range(len(cameras))) if view_indices is None else [int(i) for i in view_indices]
+    bad = [i for i in indices if not 0 <= i < len(cameras)]
+    if bad:
+        raise InputError(f"view_indices {bad} out of range 0..{len(cameras) - 1}")
+    if not indices:
+        raise InputError("no views to texture")
+    total = len(indices)
+    results: list = [None] * total
+
+    def one(k: int) -> ViewTextures:
+        i = indices[k]
+        return generate_view_textures(grid, cameras[i], colours[i], alphas[i], params, **options)
+
+    workers = min(total, max(1, numba.get_num_threads())) if parallel else 1
+    if workers > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(one, k): k for k in range(total)}
+            for done, fut in enumerate(as_completed(futures), 1):
+                results[futures[fut]] = fut.result()
+                if progress:
+                    progress(done, total)
+    else:
+        for k in range(total):
+            results[k] = one(k)
+            if progress:
+                progress(k + 1, total)
+    return Textures.stack(results, params.mode)
+

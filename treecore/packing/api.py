@@ -1,0 +1,315 @@
+"""Texture packing (paper §6): alpha dissociated from RGB, disjoint RGB textures share a slot.
+
+Every non-empty texture keeps its own alpha slot (M x M, one channel). Its RGB is needed
+only where its alpha is > 0 (its *support*), so textures with pairwise disjoint supports
+can share one RGB slot, each texel holding the RGB of the one texture that uses it. The
+paper pairs two textures per slot; here any number may share one: greedy first fit,
+largest supports first, over a window of the most recently opened slots (the paper's
+greedy pairing is the special case of at most two). Textures with no texel of alpha > 0
+get no slot at all (table -1); invisible (cell, view) pairs neither.
+
+On disk (``write_packed``) the slots are tiled into atlas pages of at most
+``MAX_ATLAS_SIDE`` pixels: ``rgb_<p>.png`` (8-bit RGB) and ``alpha_<p>.png`` (8-bit grey),
+slot k at page k // per_page, row (k % per_page) // columns, column k % columns; the table
+(slot per (view, cell) and the valid flags) goes to ``packing.npz``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from ..billboard.api import Textures
+from ..errors import InputError
+from ..imageio import read_image, write_image
+from . import _kernels
+
+log = logging.getLogger(__name__)
+
+MAX_ATLAS_SIDE = 4096
+"""Largest atlas page side, pixels (what every WebGL implementation accepts)."""
+TABLE_FILE = "packing.npz"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Packed:
+    """Packed billboard textures.
+
+    rgb : np.ndarray [shape=(n_rgb, M, M, 3), dtype=uint8]: RGB slots (the RGB atlas)
+    alpha : np.ndarray [shape=(n_alpha, M, M), dtype=uint8]: alpha slots (the alpha atlas)
+    rgb_slot : np.ndarray [shape=(n_views, m), dtype=int32]: RGB slot of each texture, -1 for none
+    alpha_slot : np.ndarray [shape=(n_views, m), dtype=int32]: alpha slot, -1 for none
+        (invisible, or visible but with no texel of alpha > 0)
+    valid : np.ndarray [shape=(n_views, m), dtype=bool]: as Textures.valid
+    mode : the texture mode ("paper" | "naive")
+    stats : packing figures (slots, seconds, ...)
+    """
+
+    rgb: np.ndarray
+    alpha: np.ndarray
+    rgb_slot: np.ndarray
+    alpha_slot: np.ndarray
+    valid: np.ndarray
+    mode: str = "paper"
+    stats: dict | None = None
+
+    @property
+    def size(self) -> int:
+        return int(self.alpha.shape[1]) if self.alpha.ndim == 3 else 0
+
+    @property
+    def n_views(self) -> int:
+        return int(self.valid.shape[0])
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.valid.shape[1])
+
+    @property
+    def nbytes(self) -> int:
+        """Texel bytes of the two atlases."""
+        return int(self.rgb.nbytes + self.alpha.nbytes)
+
+    @property
+    def unpacked_nbytes(self) -> int:
+        """Bytes of the valid textures as unpacked RGBA."""
+        return int(self.valid.sum()) * self.size * self.size * 4
+
+    @property
+    def packed_fraction(self) -> float:
+        """Packed bytes / unpacked bytes (atlas texels only; the paper reports about 0.45)."""
+        return self.nbytes / max(self.unpacked_nbytes, 1)
+
+
+def pack(textures: Textures, *, window: int = 512,
+         order: Literal["size", "view"] = "size", max_per_slot: int = 0) -> Packed:
+    """Pack textures into an RGB atlas and an alpha atlas.
+
+    Parameters
+    ----------
+    textures : Textures, rgba [shape=(n_views, m, M, M, 4), uint8], valid [shape=(n_views, m)]
+    window : open slots tried per texture (more: tighter and slower)
+    order : "size": largest supports first (first-fit decreasing); "view": view by view,
+        front to back, as generated
+    max_per_slot : 0 for any number of textures per RGB slot; 2 is the paper's pairing
+
+    Returns
+    -------
+    Packed; ``unpack(pack(t))`` equals ``t`` on every texel with alpha > 0, and in alpha everywhere.
+    """
+    start = time.perf_counter()
+    rgba = np.asarray(textures.rgba)
+    if rgba.dtype != np.uint8 or rgba.ndim != 5 or rgba.shape[4] != 4 or rgba.shape[2] != rgba.shape[3]:
+        raise InputError(f"textures.rgba must be uint8 (n_views, m, M, M, 4), got {rgba.dtype} {rgba.shape}")
+    valid = np.asarray(textures.valid, bool)
+    if valid.shape != rgba.shape[:2]:
+        raise InputError(f"textures.valid has shape {valid.shape}, expected {rgba.shape[:2]}")
+    if window < 1:
+        raise InputError(f"window must be >= 1, got {window}")
+    if order not in ("size", "view"):
+        raise InputError(f"unknown order {order!r}; one of size, view")
+    if max_per_slot < 0 or max_per_slot == 1:
+        raise InputError(f"max_per_slot must be 0 (any) or >= 2, got {max_per_slot}")
+    n_views, m, size = rgba.shape[0], rgba.shape[1], rgba.shape[2]
+    mm = size * size
+    flat = rgba.reshape(n_views * m, mm, 4)
+    alpha = np.ascontiguousarray(flat[:, :, 3])
+    alpha[~valid.reshape(-1)] = 0                      # an invalid texture holds nothing
+    n_words = (mm + 63) // 64
+    masks = np.zeros((len(alpha), n_words), np.uint64)
+    count = np.zeros(len(alpha), np.int64)
+    if len(alpha):
+        _kernels._support_masks(alpha, masks, count)
+    used = np.flatnonzero(count > 0)                   # textures that need slots
+    n_used = len(used)
+    alpha_slot = np.full(n_views * m, -1, np.int32)
+    alpha_slot[used] = np.arange(n_used, dtype=np.int32)
+    if order == "size":
+        visit = np.argsort(-count[used], kind="stable").astype(np.int64)
+    else:
+        visit = np.arange(n_used, dtype=np.int64)
+    slot_of = np.zeros(n_used, np.int32)
+    full_bits = mm
+    sub_masks = np.ascontiguousarray(masks[used])
+    sub_count = np.ascontiguousarray(count[used])
+    if max_per_slot == 2:
+        n_rgb = _pair(sub_masks, sub_count, visit, window, slot_of)
+    elif n_used:
+        scratch = np.zeros((n_used, n_words), np.uint64)
+        n_rgb = int(_kernels._first_fit(sub_masks, sub_count, visit, int(window), full_bits, slot_of,
+                                        scratch))
+    else:
+        n_rgb = 0
+    rgb_slot = np.full(n_views * m, -1, np.int32)
+    rgb_slot[used] = slot_of
+    # fill the atlases: texel x of texture k goes to slot rgb_slot[k] where its alpha > 0
+    rgb_atlas = np.zeros((n_rgb, mm, 3), np.uint8)
+    alpha_atlas = np.ascontiguousarray(alpha[used])
+    k_idx, x_idx = np.nonzero(alpha_atlas > 0)
+    rgb_atlas[slot_of[k_idx], x_idx] = flat[used[k_idx], x_idx, :3]
+    packed = Packed(rgb=rgb_atlas.reshape(n_rgb, size, size, 3),
+                    alpha=alpha_atlas.reshape(n_used, size, size),
+                    rgb_slot=rgb_slot.reshape(n_views, m), alpha_slot=alpha_slot.reshape(n_views, m),
+                    valid=valid.copy(), mode=getattr(textures, "mode", "paper"))
+    packed.stats = {"textures_valid": int(valid.sum()), "textures_with_texels": n_used,
+                    "rgb_slots": n_rgb, "alpha_slots": n_used,
+                    "textures_per_rgb_slot": round(n_used / max(n_rgb, 1), 3),
+                    "packed_fraction": round(packed.packed_fraction, 4),
+                    "seconds": round(time.perf_counter() - start, 4)}
+    log.info("packed %d textures (%d with texels) into %d RGB + %d alpha slots: %.1f%% of %d bytes",
+             int(valid.sum()), n_used, n_rgb, n_used, 100 * packed.packed_fraction,
+             packed.unpacked_nbytes)
+    return packed
+
+
+def _pair(masks, count, visit, window, out_slot) -> int:
+    """The paper's level: at most two textures per RGB slot (first fit over ``window`` partners)."""
+    n = len(visit)
+    if n == 0:
+        return 0
+    # first fit with a slot capacity of two textures: a slot closes once it holds two
+    scratch = np.zeros_like(masks)
+    one_left = np.zeros(len(masks), np.int64) + masks.shape[1] * 64  # sentinel sizes
+    del one_left
+    n_slots = 0
+    open_slots: list[int] = []
+    owner = np.zeros(n, np.int64)
+    for k in visit:
+        placed = False
+        for q in range(len(open_slots) - 1, max(len(open_slots) - 1 - window, -1), -1):
+            s = open_slots[q]
+            if not (scratch[s] & masks[k]).any():
+                scratch[s] |= masks[k]
+                out_slot[k] = s
+                open_slots.pop(q)
+                placed = True
+                break
+        if not placed:
+            scratch[n_slots] = masks[k]
+            out_slot[k] = n_slots
+            owner[n_slots] = k
+            open_slots.append(n_slots)
+            n_slots += 1
+    return n_slots
+
+
+def unpack(packed: Packed) -> Textures:
+    """The textures back: rgba [shape=(n_views, m, M, M, 4), uint8], RGB 0 where alpha is 0."""
+    size = packed.size
+    n_views, m = packed.n_views, packed.n_cells
+    mm = size * size
+    out = np.zeros((n_views * m, mm, 4), np.uint8)
+    a_slot = packed.alpha_slot.reshape(-1)
+    r_slot = packed.rgb_slot.reshape(-1)
+    has = np.flatnonzero(a_slot >= 0)
+    if len(has):
+        alpha = packed.alpha.reshape(-1, mm)[a_slot[has]]
+        out[has, :, 3] = alpha
+        k_idx, x_idx = np.nonzero(alpha > 0)
+        out[has[k_idx], x_idx, :3] = packed.rgb.reshape(-1, mm, 3)[r_slot[has[k_idx]], x_idx]
+    return Textures(out.reshape(n_views, m, size, size, 4), packed.valid.copy(), packed.mode)
+
+
+# ---------------------------------------------------------------------------- files
+def _layout(n_slots: int, size: int) -> dict:
+    cols_max = max(1, MAX_ATLAS_SIDE // size)
+    columns = int(min(cols_max, max(1, math.ceil(math.sqrt(max(n_slots, 1))))))
+    rows_per_page = cols_max
+    return {"slots": int(n_slots), "columns": columns, "rows_per_page": rows_per_page,
+            "per_page": columns * rows_per_page}
+
+
+def _tile(slots: np.ndarray, layout: dict) -> list[np.ndarray]:
+    """(n, M, M, c) slots -> atlas pages (h, w, c), slot order row-major."""
+    n, size = slots.shape[0], slots.shape[1]
+    c = slots.shape[3]
+    cols, per_page = layout["columns"], layout["per_page"]
+    pages = []
+    for p0 in range(0, max(n, 1), per_page):
+        chunk = slots[p0:p0 + per_page]
+        rows = max(1, math.ceil(len(chunk) / cols))
+        padded = np.zeros((rows * cols, size, size, c), np.uint8)
+        padded[:len(chunk)] = chunk
+        page = padded.reshape(rows, cols, size, size, c).transpose(0, 2, 1, 3, 4)
+        pages.append(np.ascontiguousarray(page.reshape(rows * size, cols * size, c)))
+    return pages
+
+
+def _untile(pages: list[np.ndarray], layout: dict, size: int, c: int) -> np.ndarray:
+    n, cols = layout["slots"], layout["columns"]
+    out = []
+    for page in pages:
+        rows = page.shape[0] // size
+        s = page.reshape(rows, size, cols, size, c).transpose(0, 2, 1, 3, 4).reshape(-1, size, size, c)
+        out.append(s)
+    allslots = np.concatenate(out) if out else np.zeros((0, size, size, c), np.uint8)
+    return np.ascontiguousarray(allslots[:n])
+
+
+def write_packed(packed: Packed, folder: str | Path) -> dict:
+    """Write the atlases as PNG pages and the table as ``packing.npz`` into ``folder``.
+
+    Returns the manifest entry: file names (relative to ``folder``), layout, texture size,
+    counts and packed_fraction. Pass it to ``read_packed``.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    size = packed.size
+    entry = {"format_version": FORMAT_VERSION, "texture_size": size, "mode": packed.mode,
+             "n_views": packed.n_views, "n_cells": packed.n_cells,
+             "packed_fraction": round(packed.packed_fraction, 6),
+             "packed_bytes": packed.nbytes, "unpacked_bytes": packed.unpacked_nbytes,
+             "table": TABLE_FILE}
+    for name, slots in (("rgb", packed.rgb), ("alpha", packed.alpha[..., None])):
+        layout = _layout(len(slots), size)
+        files = []
+        if len(slots):
+            for p, page in enumerate(_tile(slots, layout)):
+                fname = f"{name}_{p}.png"
+                write_image(folder / fname, page)
+                files.append(fname)
+        entry[name] = {**layout, "files": files}
+    tmp = folder / f".{TABLE_FILE}.tmp.npz"
+    np.savez_compressed(tmp, rgb_slot=packed.rgb_slot.astype(np.int32),
+                        alpha_slot=packed.alpha_slot.astype(np.int32), valid=packed.valid.astype(bool))
+    tmp.replace(folder / TABLE_FILE)
+    return entry
+
+
+def read_packed(folder: str | Path, table: dict) -> Packed:
+    """Read what ``write_packed`` wrote; ``table`` is the entry it returned (from the manifest).
+
+    Raises InputError when a file is missing or disagrees with the entry.
+    """
+    folder = Path(folder)
+    try:
+        size = int(table["texture_size"])
+        with np.load(folder / table.get("table", TABLE_FILE)) as f:
+            rgb_slot, alpha_slot, valid = f["rgb_slot"], f["alpha_slot"], f["valid"]
+    except (KeyError, OSError, ValueError, TypeError) as exc:
+        raise InputError(f"{folder}: unreadable packing table ({exc})") from None
+    slots = {}
+    for name, c in (("rgb", 3), ("alpha", 1)):
+        info = table.get(name) or {}
+        pages = []
+        for fname in info.get("files", []):
+            img = read_image(folder / fname)
+            if img.shape[2] < c:
+                raise InputError(f"{folder / fname}: {img.shape[2]} channel(s), expected {c}")
+            pages.append(np.rint(img[:, :, :c] * 255.0).astype(np.uint8))
+        s = _untile(pages, info, size, c) if pages else np.zeros((0, size, size, c), np.uint8)
+        if len(s) != int(info.get("slots", 0)):
+            raise InputError(f"{folder}: {name} atlas holds {len(s)} slots, the table says {info.get('slots')}")
+        slots[name] = s
+    n_rgb, n_alpha = len(slots["rgb"]), len(slots["alpha"])
+    if rgb_slot.max(initial=-1) >= n_rgb or alpha_slot.max(initial=-1) >= n_alpha:
+        raise InputError(f"{folder}: the packing table points past the atlases")
+    return Packed(rgb=slots["rgb"], alpha=np.ascontiguousarray(slots["alpha"][..., 0]),
+                  rgb_slot=rgb_slot.astype(np.int32), alpha_slot=alpha_slot.astype(np.int32),
+                  valid=valid.astype(bool), mode=str(table.get("mode", "paper")))
