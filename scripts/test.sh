@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Install what the tests need, start what they need, run the whole suite.
+# Usage: bash scripts/test.sh [extra pytest args]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
+
+# The integration tests need a real Redis on 127.0.0.1:6379: use the machine's, else start one.
+redis_up() { python3 -c "import redis,sys; redis.Redis(host='127.0.0.1', port=6379, socket_timeout=2).ping()" 2>/dev/null; }
+if ! redis_up; then
+  if ! command -v redis-server >/dev/null 2>&1; then
+    echo "redis-server not found: installing it from Debian's packages" >&2
+    (apt-get update -qq && apt-get install -y -qq redis-server) >/dev/null
+  fi
+  redis-server --daemonize yes --bind 127.0.0.1 --port 6379 --save "" --appendonly no
+  for _ in $(seq 50); do redis_up && break; sleep 0.1; done
+  redis_up || { echo "could not start redis-server on 127.0.0.1:6379" >&2; exit 1; }
+fi
+
+# On 2 cores BLAS threads fight numba's (scipy's lsqr ran 2.5x slower): one BLAS thread.
+export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+exec python3 -m pytest -m "not slow" "$@" tests

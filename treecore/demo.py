@@ -1,0 +1,65 @@
+"""``treecore demo``: the synthetic tree through the whole pipeline, with pictures and errors."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .imageio import write_image
+from .metrics import alpha_mae, over_white, psnr_over_white
+
+
+def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n_test: int = 6) -> str:
+    """Write photos, bundle, held-out renders, a side-by-side image and summary.txt into ``out``.
+
+    Returns the summary text.
+    """
+    from .bundle import load_bundle
+    from .cli import run_pipeline
+    from .params import GridParams, PipelineParams, ReconstructParams
+    from .photoset import load_transforms, read_rgba
+    from .render import render_bundle
+    from .synthetic import write_photoset
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    photos = write_photoset(out / "photos", style="sparse", seed=0, n_train=n_train, n_test=n_test,
+                            width=size, height=size)
+    t_photos = time.perf_counter() - start
+    params = PipelineParams(reconstruct=ReconstructParams(grid=GridParams(level=level)))
+    t0 = time.perf_counter()
+    results = run_pipeline(photos, out / "bundle", params)
+    t_run = time.perf_counter() - t0
+    bundle = load_bundle(out / "bundle")
+    test = load_transforms(photos / "transforms_test.json")
+    modes = ["billboards", "volume"] if "textures" in bundle.manifest else ["volume"]
+    rows, errors = [], {m: [] for m in modes}
+    for k, view in enumerate(test.views):
+        rgb, alpha = read_rgba(view)
+        photo = np.concatenate([rgb, alpha[:, :, None]], axis=2)
+        renders = []
+        for mode in modes:
+            img = render_bundle(bundle, view.camera, mode=mode)
+            write_image(out / "renders" / mode / f"{view.camera.name}.png", img)
+            errors[mode].append((psnr_over_white(img, photo), alpha_mae(img, photo)))
+            renders.append(img)
+        if k < 2:
+            rows.append(np.concatenate([over_white(photo)] + [over_white(r) for r in renders], axis=1))
+    write_image(out / "side_by_side.png", np.concatenate(rows, axis=0).astype(np.float32))
+    rec = next(r for r in results if r.name == "reconstruct")
+    lines = [
+        f"treecore demo: synthetic sparse tree, {n_train} training + {n_test} held-out views at {size}x{size}",
+        f"photos rendered in {t_photos:.1f} s; pipeline (treecore run) in {t_run:.1f} s",
+        "stages: " + ", ".join(f"{r.name} {'skipped' if r.skipped else f'{r.seconds:.2f} s'}" for r in results),
+        f"grid level {level}: {rec.info['cells']} cells, training fit error {rec.info['fit_error']:.4f}",
+    ]
+    for mode in modes:
+        psnr, mae = np.array(errors[mode]).mean(axis=0)
+        lines.append(f"held-out views, {mode} render: RGB PSNR over white {psnr:.2f} dB, alpha MAE {mae:.4f}")
+    lines.append(f"side by side (photo | {' | '.join(modes)}): {out / 'side_by_side.png'}")
+    lines.append(f"bundle: {out / 'bundle'}   renders: {out / 'renders'}")
+    summary = "\n".join(lines)
+    (out / "summary.txt").write_text(summary + "\n")
+    return summary
