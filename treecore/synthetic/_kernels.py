@@ -139,8 +139,7 @@ def _cone_normal(g, part, hx, hy, hz):
 
 
 # --------------------------------------------------------------------------- binning
-@njit("void(f8[:, :, ::1], f8[::1], i8, f8, f8, f8[::1], f8[:, ::1], u1[::1])",
-      cache=True, parallel=True)
+@njit("void(f8[:, :, ::1], f8[::1], i8, f8, f8, f8[::1], f8[:, ::1], u1[::1])", cache=True)
 def _project_prims(corners, proj, perspective, width, height, out_zmin, out_box, out_keep):
     """Project each primitive's 8 bounding corners (n, 8, 3) onto the plane of ``proj``.
 
@@ -149,7 +148,7 @@ def _project_prims(corners, proj, perspective, width, height, out_zmin, out_box,
     straddling), ``out_keep[p]`` 1 when the box meets the ``width x height`` plane.
     """
     n = corners.shape[0]
-    for p in prange(n):
+    for p in range(n):  # serial: ~1 ms for 30k primitives, less than a parallel launch
         zmin = _INF
         zmax = -_INF
         xmin = _INF
@@ -204,10 +203,11 @@ def _project_prims(corners, proj, perspective, width, height, out_zmin, out_box,
 
 @njit(cache=True)
 def _bin_range(lo, hi, bin_size, n_bins, extent):
+    """First and last bin that the interval [lo, hi] (clipped to [0, extent]) touches."""
     lo = max(lo, 0.0)
     hi = min(hi, extent)
-    b0 = int(lo // bin_size)
-    b1 = min(int(hi // bin_size), n_bins - 1)
+    b0 = int(math.floor(lo / bin_size))
+    b1 = min(int(math.floor(hi / bin_size)), n_bins - 1)
     return b0, b1
 
 
@@ -346,9 +346,12 @@ def _render_row(i, width, n_side, cam, kind, geo, rgb, vis, bin_size, nbx, b_sta
             if b_box[p, 0] > x1 or b_box[p, 1] < x0 or b_box[p, 2] > y1 or b_box[p, 3] < y0:
                 continue
             g = geo[p]
+            zp = b_zmin[p]
             changed = False
             if kind[p] == KIND_LEAF:
                 for s in range(ns):
+                    if best_t[s] <= zp:
+                        continue  # this sample already hit something nearer than p can be
                     t = _hit_leaf(g, ox, oy, oz, dirs[s, 0], dirs[s, 1], dirs[s, 2], 0.0)
                     if t < best_t[s]:
                         best_t[s] = t
@@ -356,6 +359,8 @@ def _render_row(i, width, n_side, cam, kind, geo, rgb, vis, bin_size, nbx, b_sta
                         changed = True
             else:
                 for s in range(ns):
+                    if best_t[s] <= zp:
+                        continue
                     t, part = _hit_cone(g, ox, oy, oz, dirs[s, 0], dirs[s, 1], dirs[s, 2], 0.0)
                     if t < best_t[s]:
                         best_t[s] = t
@@ -410,20 +415,25 @@ def _render_row(i, width, n_side, cam, kind, geo, rgb, vis, bin_size, nbx, b_sta
 
 @njit("void(f8[::1], i8, i4[::1], f8[:, ::1], f4[:, ::1], f4[::1], i8, i8, i4[::1], i4[::1], "
       "f8[::1], f8[:, ::1], f8[::1], i8, f8[::1], i4[::1], i4[::1], f8[::1], f8[:, ::1], i8, i8, "
-      "f4[:, :, ::1])", cache=True, parallel=True)
+      "i8, f4[:, :, ::1])", cache=True, parallel=True)
 def _render_view(cam, n_side, kind, geo, rgb, vis, bin_size, nbx, b_start, b_items, b_zmin, b_box,
-                 light, shadows, sproj, s_start, s_items, s_zmin, s_box, s_nbx, s_nby, out):
+                 light, shadows, sproj, s_start, s_items, s_zmin, s_box, s_nbx, s_nby, row_stride,
+                 out):
     """Ray trace one view into ``out`` (h, w, 4): sRGB straight colour and coverage alpha.
 
     ``cam`` (``CAM_WIDTH``) is the camera, ``n_side`` the samples per pixel side, the ``b_*``
     arrays the view's bins (``bin_size`` pixels square, ``nbx`` per row), the ``s_*`` arrays
     the sun's bins for shadow rays (used when ``shadows`` != 0), ``vis[p]`` the sun
-    visibility of leaf ``p`` in [0, 1], ``rgb[p]`` its linear albedo.
+    visibility of leaf ``p`` in [0, 1], ``rgb[p]`` its linear albedo. Rows are visited in
+    the order ``(k * row_stride) % h`` (``row_stride`` coprime with h), which spreads the
+    tree's rows evenly over the threads' static shares; every pixel is independent, so the
+    result does not depend on the order or the thread count.
     """
     h = out.shape[0]
     w = out.shape[1]
     ns = n_side * n_side
-    for i in prange(h):
+    for k in prange(h):
+        i = (k * row_stride) % h
         dirs = np.empty((ns, 3), np.float64)
         best_t = np.empty(ns, np.float64)
         best_p = np.empty(ns, np.int64)

@@ -437,8 +437,17 @@ class _Scene:
         s = self.sun
         K._render_view(cam_arr, n_side, self.kind, self.geo, self.rgb, self.vis, _BIN_PX, bins.nbx,
                        bins.start, bins.items, bins.zmin, bins.box, self.light, int(self.shadows),
-                       self.sun_proj, s.start, s.items, s.zmin, s.box, s.nbx, s.nby, out)
+                       self.sun_proj, s.start, s.items, s.zmin, s.box, s.nbx, s.nby,
+                       _row_stride(cam.height), out)
         return out
+
+
+def _row_stride(h: int) -> int:
+    """A stride coprime with ``h`` near ``0.618 h``: visits rows in a well-mixed order."""
+    stride = max(1, int(round(0.6180339887 * h)))
+    while math.gcd(stride, h) != 1:
+        stride += 1
+    return stride
 
 
 def render_views(tree: Tree, cameras: Sequence[Camera], *, samples: int = 4,
