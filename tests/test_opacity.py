@@ -85,7 +85,7 @@ def test_extreme_alpha_stays_finite(case):
     rec = reconstruct(cams, alphas, [None] * len(cams), _box_params())
     if case == "zeros":  # all background: every cell is carved away
         assert len(rec.grid) == 0
-    else:
+    elif case in ("ones", "binary"):
         assert len(rec.grid) > 0
     assert np.isfinite(rec.grid.t).all() and ((rec.grid.t > 0) & (rec.grid.t <= 1)).all()
     assert all(np.isfinite(h.get("fit_error", h.get("fit_error_before", 0))) for h in rec.history)

@@ -12,8 +12,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import Camera
-from .errors import InputError
 
 
 @dataclass
@@ -121,64 +119,3 @@ class Grid:
         with np.load(path) as f:
             return cls(f["box_min"], float(f["side"]), int(f["level"]),
                        f["coords"].astype(np.int32), f["t"].astype(np.float32))
-
-
-def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int = 96,
-             padding: float = 0.04) -> tuple[np.ndarray, float]:
-    """Scene cube from the visual hull of the foreground masks.
-
-    The search region is a cube around the point nearest to every optical axis, as large
-    as the views' fields of view allow; a voxel is kept when every view that sees it sees
-    foreground there. Returns the cube (box_min, side) around the kept voxels, padded.
-
-    Parameters
-    ----------
-    masks : per camera, bool (h, w) at any resolution: True where alpha > 0 (dilated)
-    """
-    centres = np.array([c.centre for c in cameras])
-    dirs = np.array([c.forward for c in cameras])
-    target = _nearest_point_to_lines(centres, dirs)
-    dist = np.linalg.norm(centres - target, axis=1)
-    half_fov = np.array([np.arctan(0.5 * max(c.width / c.fx, c.height / c.fy)) for c in cameras])
-    radius = float(min(np.median(dist * np.tan(half_fov)) * 1.5, 0.98 * dist.min()))
-    if not np.isfinite(radius) or radius <= 0:
-        raise InputError("cannot find the scene box: the cameras do not look at a common region "
-                         "(give box_min/box_max)")
-    lin = (np.arange(resolution) + 0.5) / resolution * 2 - 1
-    pts = target + radius * np.stack(np.meshgrid(lin, lin, lin, indexing="ij"), -1).reshape(-1, 3)
-    keep = np.ones(len(pts), bool)
-    seen = np.zeros(len(pts), np.int32)
-    for cam, mask in zip(cameras, masks):
-        px, depth = cam.project(pts)
-        sx, sy = mask.shape[1] / cam.width, mask.shape[0] / cam.height
-        u = np.floor(px[:, 0] * sx).astype(np.int64)
-        v = np.floor(px[:, 1] * sy).astype(np.int64)
-        inside = (depth > 0) & (u >= 0) & (v >= 0) & (u < mask.shape[1]) & (v < mask.shape[0])
-        fg = np.zeros(len(pts), bool)
-        fg[inside] = mask[v[inside], u[inside]]
-        keep &= ~inside | fg
-        seen += inside
-    keep &= seen >= max(2, (len(cameras) + 1) // 2)  # in frame for at least half the views
-    if not keep.any():
-        raise InputError("the visual hull of the alpha masks is empty: the views disagree on "
-                         "where the tree is (check cameras and alpha)")
-    voxel = 2 * radius / resolution
-    lo = pts[keep].min(0) - voxel
-    hi = pts[keep].max(0) + voxel
-    side = float((hi - lo).max() * (1 + 2 * padding))
-    mid = 0.5 * (lo + hi)
-    return mid - side / 2, side
-
-
-def _nearest_point_to_lines(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """Least-squares point closest to the lines points + s dirs (dirs unit)."""
-    eye = np.eye(3)
-    a = np.zeros((3, 3))
-    b = np.zeros(3)
-    for p, d in zip(points, dirs):
-        proj = eye - np.outer(d, d)
-        a += proj
-        b += proj @ p
-    if np.linalg.cond(a) > 1e8:  # parallel axes: fall back to the centroid in front of them
-        return points.mean(0) + dirs.mean(0) * np.linalg.norm(points - points.mean(0), axis=1).mean()
-    return np.linalg.solve(a, b)

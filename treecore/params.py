@@ -36,9 +36,9 @@ class ReconstructParams(_Params):
     """Solve level 1..L in turn, children starting from their parent (beyond the paper)."""
     carve: bool = True
     """Cells crossed by certain-background rays are emptied once; those rays are not traced again."""
-    carve_min_length: float = Field(1.0, ge=0.0, le=2.0)
-    """A background ray carves a cell only when it crosses it over at least this many cell
-    edges (a ray that grazes a corner does not)."""
+    carve_core: float = Field(0.5, gt=0.0, le=1.0)
+    """A view carves a cell when the projection of the cell's central cube of this fraction
+    of the edge falls on certain background only (1: the whole cell)."""
     carve_alpha: float = Field(1.0 / 255.0, ge=0.0, lt=0.5)
     """Pixels with alpha <= carve_alpha are certain background."""
     cutoff: float = Field(0.94, gt=0.0, le=1.0)
@@ -81,6 +81,9 @@ class CalibrateParams(_Params):
     """Feature extraction works on images downscaled to at most this many pixels across."""
     max_num_features: int = Field(4096, ge=256, le=65536)
     """SIFT keypoints kept per photo (COLMAP's default 8192 doubles matching time for no gain here)."""
+    first_octave: Optional[int] = Field(None, ge=-1, le=2)
+    """SIFT's first octave: -1 doubles the image first (finds small features, ~2x slower).
+    None: -1 when the working image is under 1000 pixels across, else 0."""
     exhaustive_up_to: int = Field(60, ge=2)
     """Exhaustive matching up to this many photos; sequential matching beyond."""
     sequential_overlap: int = Field(5, ge=1)
@@ -96,6 +99,13 @@ class CalibrateParams(_Params):
     """Fewer registered photos than this is a CalibrationError."""
     min_registered_fraction: float = Field(0.5, ge=0.0, le=1.0)
     """Fewer registered photos than this fraction of the set is a CalibrationError."""
+    ba_global_ratio: float = Field(1.3, ge=1.01)
+    """Global bundle adjustment runs when the model has grown by this factor (COLMAP: 1.1);
+    local adjustments run after every photo, and a final global one at the end."""
+    ba_global_max_iterations: int = Field(25, ge=1)
+    """Iterations of each global bundle adjustment but the last (COLMAP: 50)."""
+    ba_ignore_redundant_points: bool = True
+    """Global bundle adjustment skips 3D points that add no constraint (COLMAP 3.12+)."""
     max_num_models: int = Field(5, ge=1)
     """Incremental mapping stops after this many separate models; the largest is kept."""
     target_size: float = Field(2.0, gt=0.0)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..traversal._kernels import _walk
 
 
 @nb.njit(cache=True, inline="always")
@@ -97,22 +96,28 @@ def _cell_box_means(lo, size, P, intr, dist, sat, min_visible, out, visible):
             out[c, ch] = s / npx
 
 
-@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i8[::1], i4[::1], f4[::1], f8, u1[:, ::1])",
+@nb.njit("void(f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8, f8, u1[:, ::1], u1[::1], i4[::1])",
          cache=True, parallel=True)
-def _carve_marks(origins, dirs, level, occ, occ_off, index, t, min_length, marks):
-    """marks[chunk, cell] = 1 for cells a background ray crosses over >= min_length (grid units)."""
-    n_chunks = marks.shape[0]
-    n = origins.shape[0]
-    cap = 4 * 3 ** level + 8
-    for ch in nb.prange(n_chunks):
-        cells = np.empty(cap, np.int32)
-        entry = np.empty(cap, np.float64)
-        length = np.empty(cap, np.float64)
-        for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
-            k = _walk(origins[r], dirs[r], level, occ, occ_off, index, t, cells, entry, length, True)
-            for i in range(k):
-                if length[i] >= min_length:
-                    marks[ch, cells[i]] = 1
+def _hull_votes(points, P, intr, dist, sx, sy, mask, keep, seen):
+    """Visual-hull test of points in one view: keep[i] = 0 where the view sees background.
+
+    points : (n, 3) world; P, intr, dist : the camera (full resolution); sx, sy : mask scale
+    mask : (h, w) 1 where foreground; seen[i] += 1 where the point is in frame and in front
+    """
+    h, w = mask.shape
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    for i in nb.prange(points.shape[0]):
+        u, v, depth = _project(points[i, 0], points[i, 1], points[i, 2], P, fx, fy, cx, cy,
+                               dist[0], dist[1], dist[2], dist[3])
+        if depth <= 0.0:
+            continue
+        col = int(np.floor(u * sx))
+        row = int(np.floor(v * sy))
+        if col < 0 or row < 0 or col >= w or row >= h:
+            continue
+        seen[i] += 1
+        if mask[row, col] == 0:
+            keep[i] = 0
 
 
 @nb.njit("void(i8[::1], i4[::1], f4[::1], f4[::1], f4[::1], f4[::1], b1, f8, "

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError
-from ..grid import Grid, hull_box
+from ..grid import Grid
 from ..params import ReconstructParams
 from ..traversal import RayCrossings, pixel_weights, trace_rays
 from ..traversal.api import _ray_arrays
@@ -64,6 +64,64 @@ class Reconstruction:
     skips: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     working_sizes: list = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------- scene box
+def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int = 96,
+             padding: float = 0.04) -> tuple[np.ndarray, float]:
+    """Scene cube from the visual hull of the foreground masks.
+
+    The search region is a cube around the point nearest to every optical axis, as large
+    as the views' fields of view allow; a voxel is kept when every view that sees it sees
+    foreground there. Returns the cube (box_min, side) around the kept voxels, padded.
+
+    Parameters
+    ----------
+    masks : per camera, bool (h, w) at any resolution: True where alpha > 0 (dilated)
+    """
+    centres = np.array([c.centre for c in cameras])
+    dirs = np.array([c.forward for c in cameras])
+    target = _nearest_point_to_lines(centres, dirs)
+    dist = np.linalg.norm(centres - target, axis=1)
+    half_fov = np.array([np.arctan(0.5 * max(c.width / c.fx, c.height / c.fy)) for c in cameras])
+    radius = float(min(np.median(dist * np.tan(half_fov)) * 1.5, 0.98 * dist.min()))
+    if not np.isfinite(radius) or radius <= 0:
+        raise InputError("cannot find the scene box: the cameras do not look at a common region "
+                         "(give box_min/box_max)")
+    lin = (np.arange(resolution) + 0.5) / resolution * 2 - 1
+    pts = target + radius * np.stack(np.meshgrid(lin, lin, lin, indexing="ij"), -1).reshape(-1, 3)
+    pts = np.ascontiguousarray(pts)
+    keep = np.ones(len(pts), np.uint8)
+    seen = np.zeros(len(pts), np.int32)
+    for cam, mask in zip(cameras, masks):
+        intr = np.array([cam.fx, cam.fy, cam.cx, cam.cy])
+        _kernels._hull_votes(pts, np.ascontiguousarray(cam.cv_from_world), intr,
+                             np.array(cam.distortion, dtype=np.float64), mask.shape[1] / cam.width,
+                             mask.shape[0] / cam.height, np.ascontiguousarray(mask, np.uint8), keep, seen)
+    keep = keep.astype(bool) & (seen >= max(2, (len(cameras) + 1) // 2))  # in frame for at least half the views
+    if not keep.any():
+        raise InputError("the visual hull of the alpha masks is empty: the views disagree on "
+                         "where the tree is (check cameras and alpha)")
+    voxel = 2 * radius / resolution
+    lo = pts[keep].min(0) - voxel
+    hi = pts[keep].max(0) + voxel
+    side = float((hi - lo).max() * (1 + 2 * padding))
+    mid = 0.5 * (lo + hi)
+    return mid - side / 2, side
+
+
+def _nearest_point_to_lines(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Least-squares point closest to the lines points + s dirs (dirs unit)."""
+    eye = np.eye(3)
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    for p, d in zip(points, dirs):
+        proj = eye - np.outer(d, d)
+        a += proj
+        b += proj @ p
+    if np.linalg.cond(a) > 1e8:  # parallel axes: fall back to the centroid in front of them
+        return points.mean(0) + dirs.mean(0) * np.linalg.norm(points - points.mean(0), axis=1).mean()
+    return np.linalg.solve(a, b)
 
 
 # ---------------------------------------------------------------------------- pyramid
@@ -121,9 +179,11 @@ def _sat(image: np.ndarray) -> np.ndarray:
     return sat
 
 
-def box_means(grid: Grid, camera: Camera, image: np.ndarray, min_visible: float = 0.5):
+def box_means(grid: Grid, camera: Camera, image: np.ndarray, min_visible: float = 0.5,
+              lo: Optional[np.ndarray] = None, size: Optional[float] = None):
     """Mean of ``image`` over each cell's projected bounding box in one view.
 
+    ``lo``/``size`` replace the cells' cubes (lowest corners (m, 3), edge) when given.
     Returns means (m, c) float32 and visible (m,) bool.
     """
     sat = _sat(image)
@@ -131,7 +191,9 @@ def box_means(grid: Grid, camera: Camera, image: np.ndarray, min_visible: float 
     vis = np.zeros(len(grid), np.uint8)
     if len(grid):
         intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy])
-        _kernels._cell_box_means(np.ascontiguousarray(grid.corners()), grid.cell_size,
+        lo = grid.corners() if lo is None else lo
+        size = grid.cell_size if size is None else size
+        _kernels._cell_box_means(np.ascontiguousarray(lo, dtype=np.float64), float(size),
                                  np.ascontiguousarray(camera.cv_from_world), intr,
                                  np.array(camera.distortion, dtype=np.float64), sat, min_visible, out, vis)
     return out, vis.astype(bool)
@@ -168,23 +230,24 @@ def cell_colours(grid: Grid, views: list[ViewImages]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- carving
-def carve(grid: Grid, rays: list, *, min_length: float, n_chunks: int) -> int:
-    """Empty every cell that a certain-background ray crosses over >= min_length cell edges.
+def carve(grid: Grid, views: list[ViewImages], *, carve_alpha: float, core: float) -> int:
+    """Empty every cell that some view sees as certain background.
 
-    ``rays``: (origin, dirs) pairs of background rays per view. Returns the count carved.
+    A view sees a cell as certain background when every pixel under the projection of the
+    cell's central core (a cube of ``core`` times the cell edge) has alpha <= carve_alpha.
+    This is the ray-carving rule of space carving evaluated in image space with summed-area
+    tables (O(cells x views), no ray is traced). Returns the number of cells carved.
     """
-    occ, occ_off = grid.occupancy()
-    index = grid.flat_index()
-    marks = np.zeros((n_chunks, len(grid)), np.uint8)
-    for origin, dirs in rays:
-        if len(dirs) == 0:
-            continue
-        o, d = _ray_arrays(grid, origin, dirs)
-        _kernels._carve_marks(o, d, grid.level, occ, occ_off, index, grid.t, float(min_length),
-                              marks)
-    hit = marks.any(axis=0) & (grid.t < 1.0)
-    grid.t[hit] = 1.0
-    return int(hit.sum())
+    inset = 0.5 * (1.0 - core) * grid.cell_size
+    carved = np.zeros(len(grid), bool)
+    for v in views:
+        foreground = (v.alpha > carve_alpha).astype(np.float32)
+        count, vis = box_means(grid, v.camera, foreground, min_visible=1.0,
+                               lo=grid.corners() + inset, size=core * grid.cell_size)
+        carved |= vis & (count[:, 0] == 0.0)
+    carved &= grid.t < 1.0
+    grid.t[carved] = 1.0
+    return int(carved.sum())
 
 
 # ---------------------------------------------------------------------------- the solve
@@ -203,13 +266,11 @@ class RaySystem:
 def build_system(grid: Grid, views: list[ViewImages], params: ReconstructParams) -> tuple[RaySystem, dict]:
     """Trace the rays the solve needs once; carve first when asked."""
     skips = {"background_rays_not_traced": 0, "rays_missing_cells": 0, "cells_carved": 0}
-    n_chunks = numba.get_num_threads() if params.parallel else 1
+    if params.carve:
+        skips["cells_carved"] = carve(grid, views, carve_alpha=params.carve_alpha, core=params.carve_core)
     per_view = [view_rays(v, params.rays_per_pixel) for v in views]
     n_pixels = sum(len(a) for _, _, a, _, _ in per_view)
     background = [a <= params.carve_alpha for _, _, a, _, _ in per_view]
-    if params.carve:
-        skips["cells_carved"] = carve(grid, [(o, d[bg]) for (o, d, _, _, _), bg in zip(per_view, background)],
-                                      min_length=params.carve_min_length, n_chunks=n_chunks)
     parts = []
     untraced = 0.0
     for (o, d, a, f, _), bg in zip(per_view, background):

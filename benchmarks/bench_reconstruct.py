@@ -1,0 +1,85 @@
+"""Reconstruction against its bars (issue 2) and against a scipy lsqr peer.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_reconstruct.py [--size 512] [--repeats 3]
+
+Prints: treecore reconstruction wall time (median, JIT warm), ray-cell steps per second,
+held-out alpha MAE of the volume render; the same for the lsqr peer on the same grid.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import lsqr
+
+from common import heldout_volume_error, load_set, synthetic_set, timed
+
+from treecore.opacity import api, reconstruct
+from treecore.params import GridParams, ReconstructParams
+
+
+def lsqr_peer(cams, alphas, colours, params, iter_lims, test):
+    """What a user might write: the same grid after init and carving, the log-linear system
+    q_p = sum_i q_i (Eq. 9) solved by least squares; q clipped to [log t_floor, 0]."""
+    t0 = time.perf_counter()
+    start = reconstruct(cams, alphas, colours, params.model_copy(update={"max_iterations": 0}))
+    grid = start.grid
+    views = [api.resample_view(c, a, col, api.working_scale(c, grid.box_min, grid.side, grid.level,
+                                                            params.pixels_per_cell))
+             for c, a, col in zip(cams, alphas, colours)]
+    system, _ = api.build_system(grid, views, params)
+    rc = system.crossings
+    rows = np.repeat(np.arange(rc.n_rays), np.diff(rc.offsets))
+    a = sp.csr_matrix((np.ones(len(rc.cells)), (rows, rc.cells)), shape=(rc.n_rays, len(grid)))
+    b = np.log(np.clip(1 - system.alpha.astype(np.float64), params.t_floor, 1))
+    setup = time.perf_counter() - t0
+    best = None
+    for it in iter_lims:
+        t1 = time.perf_counter()
+        q = lsqr(a, b, iter_lim=it, x0=np.log(np.maximum(grid.t, params.t_floor)))[0]
+        solve = time.perf_counter() - t1
+        g = type(grid)(grid.box_min, grid.side, grid.level, grid.coords,
+                       np.exp(np.clip(q, np.log(params.t_floor), 0)).astype(np.float32))
+        g.t[g.t > params.cutoff] = 1.0
+        g = g.compact()
+        colour = api.cell_colours(g, views)
+        mae, psnr = heldout_volume_error(g, colour, *test)
+        row = {"iter_lim": it, "seconds": setup + solve, "mae": mae, "psnr": psnr, "cells": len(g)}
+        print(f"  lsqr iter_lim {it:4d}: {row['seconds']:.2f} s (setup {setup:.2f}), "
+              f"held-out alpha MAE {mae:.4f}, cells {len(g)}")
+        if best is None or mae < best["mae"]:
+            best = row
+    return best
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--level", type=int, default=4)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    path = synthetic_set(size=args.size)
+    cams, alphas, colours, _ = load_set(path, "train")
+    tc, ta, tcol, _ = load_set(path, "test")
+    params = ReconstructParams(grid=GridParams(level=args.level))
+    reconstruct(cams, alphas, colours, params)  # warm the JIT cache
+    seconds, rec = timed(lambda: reconstruct(cams, alphas, colours, params), args.repeats)
+    trace = sum(v for k, v in rec.timings.items() if k.startswith("trace"))
+    steps = rec.skips["crossings"]
+    mae, psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol)
+    print(f"synthetic sparse tree, {len(cams)} views at {args.size}px, level {args.level}")
+    print(f"treecore: reconstruction {seconds:.2f} s (median of {args.repeats}), {len(rec.grid)} cells, "
+          f"{steps / max(trace, 1e-9) / 1e6:.1f} M ray-cell steps/s in tracing, "
+          f"held-out alpha MAE {mae:.4f}, PSNR {psnr:.2f} dB")
+    print("  timings:", {k: round(v, 3) for k, v in rec.timings.items()})
+    print("  skips:", rec.skips)
+    peer = lsqr_peer(cams, alphas, colours, params, [5, 10, 20, 50, 100], (tc, ta, tcol))
+    print(f"lsqr peer (best iter_lim {peer['iter_lim']}): {peer['seconds']:.2f} s, held-out alpha MAE "
+          f"{peer['mae']:.4f}")
+    print(f"ratio: treecore is {peer['seconds'] / seconds:.1f}x faster; alpha MAE {mae:.4f} vs {peer['mae']:.4f}")
+
+
+if __name__ == "__main__":
+    main()
