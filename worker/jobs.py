@@ -284,6 +284,20 @@ class JobStore:
         if is_job_id(job_id) and folder.is_dir() and not (folder / RECORD_NAME).exists():
             shutil.rmtree(folder, ignore_errors=True)
 
+    def stage_lock_free(self, job_id: str, name: str) -> bool:
+        """True when no process holds the lock of stage ``name`` (probed without waiting)."""
+        try:
+            fd = os.open(self.job_dir(job_id) / ".locks" / f"{name}.lock", os.O_RDWR)
+        except (FileNotFoundError, NotADirectoryError, JobGone):
+            return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except OSError:
+            return False
+        finally:
+            os.close(fd)
+
     @contextmanager
     def stage_lock(self, job_id: str, name: str, *, poll_s: float = 0.5,
                    still_wanted: Callable[[], bool] = lambda: True) -> Iterator[None]:

@@ -53,6 +53,8 @@ class Recovery:
                 return enqueued
             if marker:
                 self.missing_since.pop(job_id, None)
+                if self.settings.recover_orphans and self._orphan(job_id, record, now, seen):
+                    enqueued.append(job_id)
                 continue
             first = self.missing_since.setdefault(job_id, now)
             if now - first < self.settings.recovery_grace_s:
@@ -60,13 +62,50 @@ class Recovery:
             if not self.store.set_marker(job_id, only_if_missing=True):
                 continue  # another worker claimed it
             self.missing_since.pop(job_id, None)
-            if self._recover(job_id, record):
+            if self._recover(job_id, record, "lost by the broker"):
                 enqueued.append(job_id)
         for job_id in set(self.missing_since) - seen:
             del self.missing_since[job_id]
         return enqueued
 
-    def _recover(self, job_id: str, record: dict) -> bool:
+    def _orphan(self, job_id: str, record: dict, now: float, seen: set) -> bool:
+        """Enqueue again a job whose running stage no process runs (its worker died).
+
+        A task takes the stage lock before it marks the stage running and marks it done before
+        it lets go, so "running" with a free lock, seen twice ``recovery_grace_s`` apart, is a
+        dead worker. (The textures fan-out is left to the broker's redelivery: its entry is
+        running while view tasks wait in the queue, holding no lock.)
+        """
+        if record["state"] != "running":
+            return False
+        for name, entry in record["stages"].items():
+            if entry["state"] != "running" or "views" in entry:
+                continue
+            key = f"{job_id}:{name}"
+            seen.add(key)
+            if not self.store.stage_lock_free(job_id, name):
+                self.missing_since.pop(key, None)
+                continue
+            first = self.missing_since.setdefault(key, now)
+            if now - first < self.settings.recovery_grace_s:
+                continue
+            self.missing_since.pop(key, None)
+
+            def claim(r: dict, name=name):
+                e = r["stages"][name]
+                if r["state"] != "running" or e["state"] != "running" or \
+                        not self.store.stage_lock_free(job_id, name):
+                    return False  # finished meanwhile, or another worker claimed it
+                e["state"] = "pending"
+                return None
+
+            claimed = self.store.update(job_id, claim)
+            if claimed is None or claimed["stages"][name]["state"] != "pending":
+                continue
+            return self._recover(job_id, claimed, f"stage {name} was left running by a lost worker")
+        return False
+
+    def _recover(self, job_id: str, record: dict, why: str) -> bool:
         if int(record.get("recoveries") or 0) >= self.settings.max_recoveries:
             jobs.fail(self.store, job_id, "gave_up",
                       f"the job was restarted {record.get('recoveries')} times without finishing")
@@ -83,7 +122,7 @@ class Recovery:
         except Exception as exc:  # broker away again: the marker is gone, next scan retries
             log.warning("job %s: could not enqueue again (%s)", job_id, exc)
             return False
-        log.warning("job %s: lost by the broker, enqueued again from %s", job_id, start or "finish")
+        log.warning("job %s: %s; enqueued again from %s", job_id, why, start or "finish")
         return True
 
 

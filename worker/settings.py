@@ -9,7 +9,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Optional
 
-from pydantic import Field, SecretStr, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from treecore.params import PipelineParams
@@ -53,6 +53,11 @@ class Settings(BaseSettings):
     """How often a worker scans the job folders for jobs the broker lost (Redis restart)."""
     recovery_grace_s: float = Field(60.0, ge=0)
     """A queued/running job whose Redis marker is missing this long is enqueued again."""
+    recover_orphans: bool = True
+    """Also enqueue again a job whose record shows a stage running that no process runs (its
+    worker was killed: the stage lock is free), instead of waiting for the broker to redeliver
+    the task after ``visibility_timeout_s``. Needs storage with working ``flock`` (a local or
+    Docker volume; not every NFS mount)."""
     max_recoveries: int = Field(5, ge=0)
     """A job re-enqueued this many times without finishing fails (code ``gave_up``)."""
     lock_retry_s: float = Field(5.0, gt=0)
@@ -64,6 +69,11 @@ class Settings(BaseSettings):
 
     params: PipelineParams = PipelineParams()
     """Default pipeline parameters; a job's ``params`` JSON overrides them field by field."""
+
+    @field_validator("api_token", mode="before")
+    @classmethod
+    def _empty_token_is_none(cls, value):
+        return None if value is None or (isinstance(value, str) and not value.strip()) else value
 
     @model_validator(mode="after")
     def _check(self) -> "Settings":

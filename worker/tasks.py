@@ -146,10 +146,14 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
                     result = stages.run(name, job_dir, params, progress)
                 else:
                     result = stages.textures_view(job_dir, params, view, progress)
-            except Exception:
+            except Exception as exc:
                 if not _is_active(store.read_disk(job_id)):
                     raise JobCancelled(job_id) from None
+                if isinstance(exc, TRANSIENT):  # a retry follows: not running meanwhile
+                    _mark_pending(store, job_id, name, view)
                 raise
+            if view is None and hasattr(stages, "record"):
+                stages.record(job_dir, result)  # job/stages/<name>.json, gathered by pack
             if store.update(job_id, lambda r: _mark_done(r, name, view, result)) is None:
                 raise JobGone(job_id)
     except (JobGone, JobCancelled):
@@ -177,6 +181,19 @@ def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], 
 
     if store.update(job_id, mutate) is None:
         raise JobGone(job_id)
+
+
+def _mark_pending(store: JobStore, job_id: str, name: str, view: Optional[int]) -> None:
+    def mutate(record: dict) -> Optional[bool]:
+        if view is not None or record["stages"][name]["state"] != "running":
+            return False
+        record["stages"][name]["state"] = "pending"
+        return None
+
+    try:
+        store.update(job_id, mutate)
+    except OSError:
+        pass
 
 
 def _mark_done(record: dict, name: str, view: Optional[int], result: stages.StageResult) -> None:

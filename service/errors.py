@@ -1,0 +1,80 @@
+"""Errors of the API: every one is answered as ``{"error": {"code", "message"}}``, never a 500
+for bad input."""
+from __future__ import annotations
+
+import logging
+from typing import Optional
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from treecore.errors import InputError, TreecoreError
+
+log = logging.getLogger(__name__)
+
+_HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
+               405: "method_not_allowed", 409: "not_finished", 411: "length_required",
+               413: "too_large", 415: "unsupported_media_type", 422: "bad_input",
+               501: "not_implemented", 503: "unavailable"}
+
+
+class ApiError(Exception):
+    """An error answered to the client: HTTP ``status``, a stable ``code`` and a message
+    saying what was wrong and where."""
+
+    def __init__(self, status: int, code: str, message: str, headers: Optional[dict] = None):
+        super().__init__(message)
+        self.status = status
+        self.code = code
+        self.message = message
+        self.headers = headers
+
+    def __str__(self) -> str:
+        return f"{self.status} {self.code}: {self.message}"
+
+
+def error_body(code: str, message: str) -> dict:
+    return {"error": {"code": code, "message": message}}
+
+
+def error_response(status: int, code: str, message: str, headers: Optional[dict] = None):
+    return JSONResponse(error_body(code, message), status_code=status, headers=headers)
+
+
+ERROR_RESPONSES = {
+    status: {"description": code.replace("_", " "),
+             "content": {"application/json": {"example": error_body(code, "what was wrong")}}}
+    for status, code in ((401, "unauthorized"), (404, "not_found"))
+}
+
+
+def install(app: FastAPI) -> None:
+    """Map every exception to the JSON error shape at the edge of the app."""
+
+    @app.exception_handler(ApiError)
+    async def _api_error(request: Request, exc: ApiError):
+        return error_response(exc.status, exc.code, exc.message, exc.headers)
+
+    @app.exception_handler(TreecoreError)
+    async def _treecore_error(request: Request, exc: TreecoreError):
+        status = 422 if isinstance(exc, InputError) else 500
+        return error_response(status, exc.code, str(exc))
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError):
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e.get('loc', ()))}: {e.get('msg', 'invalid')}"
+            for e in exc.errors())
+        return error_response(422, "bad_request", problems or "invalid request")
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException):
+        code = _HTTP_CODES.get(exc.status_code, "http_error")
+        return error_response(exc.status_code, code, str(exc.detail), getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return error_response(500, "internal_error", f"unexpected {type(exc).__name__}; see the API log")

@@ -1,0 +1,94 @@
+"""Serving job outputs: the bundle as a streamed zip, previews rendered on demand and cached."""
+from __future__ import annotations
+
+import importlib
+import inspect
+import io
+import logging
+import zipfile
+from pathlib import Path
+from typing import Iterator, Optional
+
+from .errors import ApiError
+
+log = logging.getLogger(__name__)
+
+_STORED = {".png", ".jpg", ".jpeg", ".webp", ".exr", ".npz", ".glb", ".ktx2", ".zip"}
+"""Already compressed: stored as they are."""
+_CHUNK = 1 << 20
+
+
+class _Sink(io.RawIOBase):
+    """A write-only stream collecting what zipfile writes, drained by the response generator."""
+
+    def __init__(self):
+        super().__init__()
+        self.parts: list[bytes] = []
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data) -> int:
+        self.parts.append(bytes(data))
+        return len(data)
+
+    def drain(self) -> bytes:
+        out = b"".join(self.parts)
+        self.parts.clear()
+        return out
+
+
+def bundle_files(folder: Path) -> list[tuple[Path, str]]:
+    """(file, name in the zip) of every file of a bundle folder, in a stable order."""
+    return sorted(((p, p.relative_to(folder).as_posix()) for p in folder.rglob("*")
+                   if p.is_file() and not p.name.startswith(".")), key=lambda t: t[1])
+
+
+def iter_zip(folder: Path) -> Iterator[bytes]:
+    """Zip ``folder`` on the fly: memory stays at about one chunk whatever the bundle size."""
+    sink = _Sink()
+    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+        for path, name in bundle_files(folder):
+            info = zipfile.ZipInfo.from_file(path, name)
+            info.compress_type = (zipfile.ZIP_STORED if path.suffix.lower() in _STORED
+                                  else zipfile.ZIP_DEFLATED)
+            with open(path, "rb") as src, zf.open(info, "w", force_zip64=info.file_size > 2**31) as dst:
+                while chunk := src.read(_CHUNK):
+                    dst.write(chunk)
+                    data = sink.drain()
+                    if data:
+                        yield data
+            data = sink.drain()
+            if data:
+                yield data
+    yield sink.drain()
+
+
+def preview_name(azimuth: float, elevation: float, distance: Optional[float], width: int,
+                 height: int) -> str:
+    d = "auto" if distance is None else f"{distance:.4g}"
+    return f"az{azimuth:.3f}_el{elevation:.3f}_d{d}_{width}x{height}.png"
+
+
+def render_preview_png(bundle_dir: Path, out: Path, *, azimuth: float, elevation: float,
+                       distance: Optional[float], width: int, height: int) -> Path:
+    """Render with ``treecore.render.render_preview`` and write an RGBA PNG (straight alpha)."""
+    try:
+        render = importlib.import_module("treecore.render")
+        render_preview = render.render_preview
+    except (ImportError, AttributeError):
+        raise ApiError(501, "not_implemented", "previews need treecore.render.render_preview, "
+                       "which this server does not have yet") from None
+    from treecore.imageio import write_image
+
+    kwargs = dict(azimuth_deg=azimuth, elevation_deg=elevation, width=width, height=height)
+    if distance is not None:
+        kwargs["distance"] = distance
+    else:
+        param = inspect.signature(render_preview).parameters.get("distance")
+        if param is not None and param.default is inspect.Parameter.empty:
+            kwargs["distance"] = None  # the renderer frames the scene box itself
+    rgba = render_preview(bundle_dir, **kwargs)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_image(out, rgba)
+    return out

@@ -1,0 +1,209 @@
+"""/jobs: upload a photo set, follow its job, download the bundle and previews, delete it."""
+from __future__ import annotations
+
+import io
+import logging
+from typing import Optional
+
+from celery import Celery
+from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, StreamingResponse
+from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from worker import pipeline
+from worker.jobs import TERMINAL, JobStore, now_iso
+from worker.settings import Settings
+
+from .. import files, uploads
+from ..deps import get_celery, get_settings, get_store, job_record, require_token
+from ..errors import ERROR_RESPONSES, ApiError
+from ..schemas import ErrorResponse, JobOut, job_out
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Depends(require_token)],
+                   responses=ERROR_RESPONSES)
+
+FIELDS = ("photos", "cameras", "params")
+
+_UPLOAD_DOC = {
+    "requestBody": {
+        "required": True,
+        "content": {"multipart/form-data": {"schema": {
+            "type": "object",
+            "required": ["photos"],
+            "properties": {
+                "photos": {"type": "array", "items": {"type": "string", "format": "binary"},
+                           "description": "the photos (PNG, JPEG, TIFF, EXR, ...), or one zip "
+                                          "of them (it may hold the cameras file too)"},
+                "cameras": {"type": "string", "format": "binary",
+                            "description": "optional transforms.json / transforms_train.json, "
+                                           "or a zipped COLMAP model"},
+                "params": {"type": "string", "description": "optional JSON object of "
+                                                            "treecore.params.PipelineParams"},
+            }}}},
+    }
+}
+
+
+def _error_doc(*pairs: tuple[int, str]) -> dict:
+    return {status: {"model": ErrorResponse, "description": text} for status, text in pairs}
+
+
+@router.post("", status_code=202, response_model=JobOut, openapi_extra=_UPLOAD_DOC,
+             responses=_error_doc((400, "malformed request"), (411, "no Content-Length"),
+                                  (413, "too many or too large files"),
+                                  (422, "bad photos, cameras or params")))
+async def create_job(request: Request, response: Response,
+                     settings: Settings = Depends(get_settings),
+                     store: JobStore = Depends(get_store),
+                     celery: Celery = Depends(get_celery)) -> JobOut:
+    """Upload a photo set; the job is queued and its record returned (202)."""
+    content_type = request.headers.get("content-type", "")
+    if not content_type.lower().startswith("multipart/form-data"):
+        raise ApiError(400, "bad_request", "send multipart/form-data with the fields photos "
+                       "(files or one zip), cameras (optional file) and params (optional JSON)")
+    length = request.headers.get("content-length")
+    if length is None or not length.isdigit():
+        raise ApiError(411, "length_required", "the upload needs a Content-Length header")
+    if int(length) > settings.max_job_bytes:
+        raise ApiError(413, "job_too_large", f"the upload is {length} bytes, more than "
+                       f"{settings.max_job_bytes} (TREECORE_MAX_JOB_BYTES)")
+    try:
+        form = await request.form(max_files=settings.max_files + 2, max_fields=16,
+                                  max_part_size=1024 * 1024)
+    except StarletteHTTPException as exc:
+        detail = str(exc.detail)
+        if "Too many files" in detail:
+            raise ApiError(413, "too_many_files", f"more than {settings.max_files} files "
+                           "(TREECORE_MAX_FILES)") from None
+        raise ApiError(400, "bad_request", f"malformed multipart body ({detail})") from None
+    try:
+        unknown = sorted(set(form.keys()) - set(FIELDS))
+        if unknown:
+            raise ApiError(400, "bad_request", f"unknown field(s) {', '.join(unknown)}; "
+                           f"expected {', '.join(FIELDS)}")
+        photos = []
+        for k, value in enumerate(form.getlist("photos")):
+            if not isinstance(value, UploadFile):
+                raise ApiError(400, "bad_request", f"photos[{k}] is text, not a file")
+            photos.append(uploads.Incoming(value.filename or "", value.file))
+        cameras_values = form.getlist("cameras")
+        if len(cameras_values) > 1:
+            raise ApiError(400, "bad_request", "more than one 'cameras' field")
+        cameras = None
+        if cameras_values:
+            value = cameras_values[0]
+            if isinstance(value, UploadFile):
+                cameras = uploads.Incoming(value.filename or "cameras", value.file)
+            else:
+                cameras = uploads.Incoming("cameras.json", io.BytesIO(value.encode()))
+        params_values = form.getlist("params")
+        if len(params_values) > 1:
+            raise ApiError(400, "bad_request", "more than one 'params' field")
+        params_text = None
+        if params_values:
+            value = params_values[0]
+            if isinstance(value, UploadFile):
+                raw = await value.read(1024 * 1024 + 1)
+                if len(raw) > 1024 * 1024:
+                    raise ApiError(413, "file_too_large", "params: larger than 1 MiB")
+                try:
+                    params_text = raw.decode("utf-8-sig")
+                except UnicodeDecodeError:
+                    raise ApiError(422, "bad_params", "params is not UTF-8 text") from None
+            else:
+                params_text = value
+        job_id = await run_in_threadpool(uploads.accept, photos, cameras, params_text, settings,
+                                         store)
+    finally:
+        await form.close()
+    record = store.get(job_id)
+    try:
+        await run_in_threadpool(pipeline.enqueue, store, job_id, "calibrate", celery)
+    except Exception as exc:  # the job is safe on disk; the workers' recovery loop enqueues it
+        log.warning("job %s: broker unavailable (%s); left for the recovery loop", job_id, exc)
+    record = store.get(job_id) or record
+    response.headers["Location"] = f"/jobs/{job_id}"
+    return job_out(record)
+
+
+@router.get("/{job_id}", response_model=JobOut)
+def get_job(record: dict = Depends(job_record)) -> JobOut:
+    """State (queued, running, succeeded, failed, cancelled), stage, progress, stage timings."""
+    return job_out(record)
+
+
+def _require_succeeded(record: dict, what: str) -> None:
+    if record["state"] != "succeeded":
+        extra = ""
+        if record["state"] == "failed" and record.get("error"):
+            extra = f": {record['error'].get('code')}: {record['error'].get('message')}"
+        raise ApiError(409, "not_finished", f"job {record['id']} is {record['state']}{extra}; "
+                       f"its {what} exists once it has succeeded")
+
+
+@router.get("/{job_id}/bundle", response_class=StreamingResponse,
+            responses={200: {"content": {"application/zip": {}}, "description": "the bundle"},
+                       **_error_doc((409, "the job has not succeeded"))})
+def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get_store)):
+    """The packed tree asset as a zip (streamed; ``manifest.json`` at its root)."""
+    _require_succeeded(record, "bundle")
+    folder = store.job_dir(record["id"]) / "bundle"
+    if not folder.is_dir():
+        raise ApiError(409, "not_finished", f"job {record['id']} has no bundle folder")
+    return StreamingResponse(files.iter_zip(folder), media_type="application/zip", headers={
+        "Content-Disposition": f'attachment; filename="tree-{record["id"]}.zip"'})
+
+
+@router.get("/{job_id}/preview", response_class=FileResponse,
+            responses={200: {"content": {"image/png": {}}, "description": "RGBA PNG"},
+                       **_error_doc((409, "the job has not succeeded"),
+                                    (501, "no renderer on this server"))})
+def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
+                settings: Settings = Depends(get_settings),
+                azimuth: float = Query(30.0, ge=-360.0, le=360.0, description="degrees about +Z"),
+                elevation: float = Query(15.0, ge=-89.0, le=89.0, description="degrees"),
+                distance: Optional[float] = Query(None, gt=0.0, le=1e6,
+                                                  description="camera distance from the scene "
+                                                              "centre (default: frames the tree)"),
+                width: int = Query(512, ge=16, le=4096),
+                height: int = Query(512, ge=16, le=4096)):
+    """A PNG render of the bundle from a camera on a sphere around it; cached per parameters."""
+    _require_succeeded(record, "preview")
+    if width * height > settings.max_preview_pixels:
+        raise ApiError(413, "too_many_pixels", f"{width}x{height}: more than "
+                       f"{settings.max_preview_pixels} pixels (TREECORE_MAX_PREVIEW_PIXELS)")
+    job_dir = store.job_dir(record["id"])
+    cached = job_dir / "previews" / files.preview_name(azimuth, elevation, distance, width, height)
+    if not cached.is_file():
+        files.render_preview_png(job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation,
+                                 distance=distance, width=width, height=height)
+    return FileResponse(cached, media_type="image/png")
+
+
+@router.delete("/{job_id}", response_model=JobOut)
+def delete_job(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
+               celery: Celery = Depends(get_celery)) -> JobOut:
+    """Cancel the job (its queued tasks are revoked, a running stage stops at its next progress
+    report) and delete its folder. Returns the last record; the job is unknown afterwards."""
+    job_id = record["id"]
+
+    def cancel(r: dict):
+        if r["state"] in TERMINAL:
+            return False
+        r.update(state="cancelled", finished_at=now_iso())
+        return None
+
+    final = store.update(job_id, cancel) or record
+    task_ids = final.get("task_ids") or []
+    if final["state"] == "cancelled" and task_ids:
+        try:
+            celery.control.revoke(task_ids)
+        except Exception as exc:  # tasks check the record anyway
+            log.warning("job %s: revoke failed (%s)", job_id, exc)
+    store.delete(job_id)
+    return job_out(final, deleted=True)
+

@@ -1,0 +1,154 @@
+"""Upload to download through the real parts: Redis, a Celery worker process, the HTTP API."""
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from .conftest import (Stack, cameras_bytes, leftovers, photo_files, tail, upload, wait_for,
+                       zipped_photoset)
+
+pytestmark = pytest.mark.integration
+
+
+def _open_bundle(content: bytes) -> tuple[zipfile.ZipFile, dict]:
+    zf = zipfile.ZipFile(io.BytesIO(content))
+    assert zf.testzip() is None
+    return zf, json.loads(zf.read("manifest.json"))
+
+
+def test_upload_poll_download(stack: Stack, photoset):
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset),
+               params=json.dumps({"reconstruct": {"max_iterations": 4}}))
+    assert r.status_code == 202, r.text
+    body = r.json()
+    job_id = body["id"]
+    assert body["state"] in ("queued", "running")
+    assert r.headers["location"] == f"/jobs/{job_id}"
+    assert [s["name"] for s in body["stages"]] == ["calibrate", "matte", "reconstruct", "textures",
+                                                   "pack", "preview"]
+
+    # while it is not finished, nothing to download
+    early = stack.client.get(f"/jobs/{job_id}/bundle")
+    if early.status_code != 200:
+        assert early.status_code == 409 and early.json()["error"]["code"] == "not_finished"
+
+    job = stack.wait_done(job_id)
+    assert job["progress"] == 1.0 and job["error"] is None and job["finished_at"]
+    stages = {s["name"]: s for s in job["stages"]}
+    assert stages["calibrate"]["skipped"] and stages["calibrate"]["reason"]  # cameras were given
+    assert stages["matte"]["skipped"]  # RGBA photos carry alpha
+    for name in ("reconstruct", "pack", "preview"):
+        assert stages[name]["state"] == "done" and stages[name]["seconds"] > 0, stages[name]
+    assert all(s["state"] in ("done", "skipped") for s in job["stages"])
+
+    r = stack.client.get(f"/jobs/{job_id}/bundle")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
+    assert job_id in r.headers["content-disposition"]
+    zf, manifest = _open_bundle(r.content)
+    assert len(manifest["views"]) == 6
+    if "cell_count" in manifest:
+        assert manifest["cell_count"] > 0
+    assert len(zf.namelist()) >= 2
+
+    r = stack.client.get(f"/jobs/{job_id}/preview", params={"azimuth": 60, "elevation": 10,
+                                                            "width": 48, "height": 32})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    assert r.content[:8] == b"\x89PNG\r\n\x1a\n"
+    path = stack.data_dir / "preview.png"
+    path.write_bytes(r.content)
+    spec = oiio.ImageInput.open(str(path)).spec()
+    assert (spec.width, spec.height, spec.nchannels) == (48, 32, 4)
+    cached = list((stack.data_dir / job_id / "previews").glob("*.png"))
+    assert len(cached) == 1
+    again = stack.client.get(f"/jobs/{job_id}/preview", params={"azimuth": 60, "elevation": 10,
+                                                                "width": 48, "height": 32})
+    assert again.content == r.content
+    path.unlink()
+
+    bad = stack.client.get(f"/jobs/{job_id}/preview", params={"width": 5})
+    assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_request"
+
+    r = stack.client.delete(f"/jobs/{job_id}")
+    assert r.status_code == 200 and r.json()["deleted"] and r.json()["state"] == "succeeded"
+    assert stack.client.get(f"/jobs/{job_id}").status_code == 404
+    assert not (stack.data_dir / job_id).exists()
+
+
+def test_five_jobs_at_once_on_two_workers(stack: Stack, photoset):
+    """Five jobs, three upload forms, two workers sharing the queue."""
+    extra = stack.start_worker("second")
+    photos = photo_files(photoset)
+    forms = [
+        lambda: upload(stack.client, photos, cameras_bytes(photoset)),
+        lambda: upload(stack.client, [("tree.zip", zipped_photoset(photoset))]),
+        lambda: upload(stack.client, [("photos.zip", zipped_photoset(photoset))],
+                       cameras_bytes(photoset), cameras_name="transforms.json"),
+        lambda: upload(stack.client, photos, cameras_bytes(photoset), params='{"preview_size": 32}'),
+        lambda: upload(stack.client, [("tree.zip", zipped_photoset(photoset))]),
+    ]
+    with ThreadPoolExecutor(5) as pool:
+        responses = list(pool.map(lambda f: f(), forms))
+    assert [r.status_code for r in responses] == [202] * 5, [r.text for r in responses]
+    ids = [r.json()["id"] for r in responses]
+    assert len(set(ids)) == 5
+    jobs = [stack.wait_done(job_id, timeout=180) for job_id in ids]
+    for job in jobs:
+        assert job["input"]["photos"] == 6 and job["input"]["cameras"] == "transforms"
+    bundles = [_open_bundle(stack.client.get(f"/jobs/{i}/bundle").content)[1] for i in ids]
+    assert all(len(m["views"]) == 6 for m in bundles)
+    # both workers took part
+    logs = [tail(w.log, 2000) for w in (stack.workers[0], extra)]
+    assert all("succeeded" in log for log in logs), "a worker ran no task"
+    for job_id in ids:
+        assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
+
+
+def test_cancel_running_job(stack: Stack, photoset):
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset),
+               params=json.dumps({"reconstruct": {"grid": {"level": 4}}}))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    stack.wait_job(job_id, lambda j: j["state"] == "running", 60, "to run")
+    r = stack.client.delete(f"/jobs/{job_id}")
+    assert r.status_code == 200, r.text
+    assert r.json()["state"] in ("cancelled", "succeeded") and r.json()["deleted"]
+    assert stack.client.get(f"/jobs/{job_id}").status_code == 404
+    assert stack.client.get(f"/jobs/{job_id}/bundle").status_code == 404
+    # the worker stops at its next progress report and removes what it wrote since
+    wait_for(lambda: not (stack.data_dir / job_id).exists(), 60, "the job folder to go",
+             stack.logs)
+    # and takes the next job as usual
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+    next_id = r.json()["id"]
+    stack.wait_done(next_id)
+    stack.client.delete(f"/jobs/{next_id}")
+    assert [p for p in leftovers(stack.data_dir) if not p.endswith("preview.png")] == []
+
+
+def test_failing_job_reports_its_error(stack: Stack, photoset):
+    """A job whose photos hold no foreground fails with the stage's error code, no retry."""
+    blank = []
+    for name, _ in photo_files(photoset):
+        path = stack.data_dir.parent / name
+        out = oiio.ImageOutput.create(str(path))
+        out.open(str(path), oiio.ImageSpec(80, 80, 4, oiio.UINT8))
+        out.write_image(np.zeros((80, 80, 4), np.uint8))
+        out.close()
+        blank.append((name, path.read_bytes()))
+    r = upload(stack.client, blank, cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    job = stack.wait_job(job_id, lambda j: j["state"] in ("succeeded", "failed"), 120, "to end")
+    assert job["state"] == "failed", job
+    assert job["error"]["code"] == "bad_input" and job["error"]["message"]
+    failed = [s for s in job["stages"] if s["state"] == "failed"]
+    assert len(failed) == 1 and failed[0]["attempts"] == 1
+    r = stack.client.get(f"/jobs/{job_id}/bundle")
+    assert r.status_code == 409 and "failed" in r.json()["error"]["message"]
+    stack.client.delete(f"/jobs/{job_id}")

@@ -1,0 +1,259 @@
+"""Every bad upload gets a 4xx JSON error and leaves nothing in the data dir.
+
+These run the FastAPI app in-process (TestClient) against the real Redis (database 14, no
+worker: an accepted job just waits in the queue) with small limits.
+"""
+from __future__ import annotations
+
+import io
+import json
+import stat
+import zipfile
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+import redis
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.deps import get_settings
+from worker.settings import Settings
+
+from .conftest import (cameras_bytes, leftovers, photo_files, upload, wait_for, zip_of,
+                       zipped_photoset)
+
+pytestmark = pytest.mark.integration
+
+REDIS_URL = "redis://127.0.0.1:6379/14"
+LIMITS = dict(max_files=8, max_file_bytes=200_000, max_job_bytes=1_000_000, max_pixels=200 * 200)
+
+
+@pytest.fixture(scope="module")
+def redis_db(main_redis):
+    client = redis.Redis.from_url(REDIS_URL)
+    client.flushdb()
+    yield client
+    client.flushdb()
+
+
+@pytest.fixture
+def api(redis_db, tmp_path):
+    settings = Settings(redis_url=REDIS_URL, data_dir=tmp_path / "jobs", **LIMITS)
+    app = create_app()
+    app.dependency_overrides[get_settings] = lambda: settings
+    with TestClient(app) as client:
+        client.data_dir = settings.data_root
+        yield client
+
+
+def png(width: int, height: int, channels: int = 4, ext: str = ".png", noise: bool = True) -> bytes:
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"x{ext}"
+        out = oiio.ImageOutput.create(str(path))
+        out.open(str(path), oiio.ImageSpec(width, height, channels, oiio.UINT8))
+        rng = np.random.default_rng(width * height)
+        pixels = rng.integers(0, 255, (height, width, channels), dtype=np.uint8) if noise else \
+            np.full((height, width, channels), 128, np.uint8)
+        out.write_image(pixels)
+        out.close()
+        return path.read_bytes()
+
+
+def _symlink_zip(target: str) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        info = zipfile.ZipInfo("train/r_0.png")
+        info.external_attr = (stat.S_IFLNK | 0o777) << 16
+        zf.writestr(info, target)
+    return buf.getvalue()
+
+
+def _frames(photoset) -> dict:
+    return json.loads(cameras_bytes(photoset))
+
+
+def _cases(photoset) -> dict:
+    """name -> (request kwargs for `upload`, status, error code)."""
+    photos = photo_files(photoset)
+    cams = cameras_bytes(photoset)
+    meta = _frames(photoset)
+    first5 = dict(meta, frames=meta["frames"][:5])
+    wrong_size = dict(meta, w=81, h=81)
+    r0 = photos[0][1]
+    return {
+        "text_as_png": (dict(photos=[("a.png", b"hello, not an image")] + photos[1:]), 422, "not_an_image"),
+        "text_file": (dict(photos=photos + [("notes.txt", b"some notes")]), 422, "not_an_image"),
+        "empty_file": (dict(photos=[("r_0.png", b"")] + photos[1:], cameras=cams), 422, "not_an_image"),
+        "truncated_png": (dict(photos=[("r_0.png", r0[: len(r0) // 2])] + photos[1:], cameras=cams),
+                          422, "corrupt_image"),
+        "too_many_files": (dict(photos=[(f"p{k}.png", r0) for k in range(9)]), 413, "too_many_files"),
+        "file_too_large": (dict(photos=photos[:2] + [("big.png", b"\0" * 250_000)]), 413, "file_too_large"),
+        "job_too_large": (dict(photos=[(f"p{k}.png", b"\1" * 190_000) for k in range(6)]), 413,
+                          "job_too_large"),
+        "too_many_pixels": (dict(photos=photos[:2] + [("huge.png", png(300, 300, noise=False))]), 413,
+                            "too_many_pixels"),
+        "zip_slip": (dict(photos=[("a.zip", zip_of({"../evil.png": r0, "r_1.png": r0}))]), 422,
+                     "unsafe_zip"),
+        "zip_slip_backslash": (dict(photos=[("a.zip", zip_of({"train\\..\\..\\evil.png": r0}))]), 422,
+                               "unsafe_zip"),
+        "zip_absolute_path": (dict(photos=[("a.zip", zip_of({"/tmp/evil.png": r0}))]), 422, "unsafe_zip"),
+        "zip_symlink": (dict(photos=[("a.zip", _symlink_zip("/etc/passwd"))]), 422, "unsafe_zip"),
+        "zip_corrupt": (dict(photos=[("a.zip", b"PK\x03\x04 this is not really a zip")]), 422, "bad_zip"),
+        "zip_bomb": (dict(photos=[("a.zip", zip_of({"r_0.png": r0, "bomb.bin": b"\0" * 3_000_000}))]),
+                     413, "job_too_large"),
+        "zip_and_files": (dict(photos=[("a.zip", zipped_photoset(photoset))] + photos[:1]), 400,
+                          "bad_request"),
+        "duplicate_name": (dict(photos=photos + photos[:1], cameras=cams), 422, "duplicate_name"),
+        "duplicate_stem": (dict(photos=photos + [("r_0.jpg", png(80, 80, 3, ".jpg"))]), 422,
+                           "duplicate_name"),
+        "duplicate_in_zip": (dict(photos=[("a.zip", zip_of({"a/r_0.png": r0, "b/r_0.png": r0}))]),
+                             422, "duplicate_name"),
+        "missing_photo": (dict(photos=photos[:4], cameras=cams), 422, "missing_photo"),
+        "unmatched_photo": (dict(photos=photos, cameras=json.dumps(first5).encode()), 422,
+                            "unmatched_photo"),
+        "cameras_not_json": (dict(photos=photos, cameras=b"{frames: oops"), 422, "bad_cameras"),
+        "cameras_no_frames": (dict(photos=photos, cameras=b'{"camera_angle_x": 0.7}'), 422, "bad_cameras"),
+        "cameras_bad_frame": (dict(photos=photos, cameras=json.dumps(
+            dict(meta, frames=[{"file_path": "./train/r_0"}])).encode()), 422, "bad_cameras"),
+        "cameras_wrong_size": (dict(photos=photos, cameras=json.dumps(wrong_size).encode()), 422,
+                               "bad_cameras"),
+        "colmap_garbage": (dict(photos=photos, cameras=zip_of({"sparse/0/cameras.bin": b"junk",
+                                                               "sparse/0/images.bin": b"junk"}),
+                                cameras_name="model.zip"), 422, "bad_cameras"),
+        "params_not_json": (dict(photos=photos, cameras=cams, params="{level: 3"), 422, "bad_params"),
+        "params_not_object": (dict(photos=photos, cameras=cams, params="[1, 2]"), 422, "bad_params"),
+        "params_unknown_field": (dict(photos=photos, cameras=cams, params='{"colour": "green"}'), 422,
+                                 "bad_params"),
+        "params_out_of_range": (dict(photos=photos, cameras=cams,
+                                     params='{"reconstruct": {"grid": {"level": 99}}}'), 422, "bad_params"),
+        "one_photo": (dict(photos=photos[:1]), 422, "too_few_photos"),
+        "no_photos": (dict(photos=[], cameras=cams), 400, "no_photos"),
+        "hidden_name": (dict(photos=photos[:2] + [(".hidden.png", r0)]), 422, "bad_name"),
+    }
+
+
+CASES = ["text_as_png", "text_file", "empty_file", "truncated_png", "too_many_files", "file_too_large",
+         "job_too_large", "too_many_pixels", "zip_slip", "zip_slip_backslash", "zip_absolute_path",
+         "zip_symlink", "zip_corrupt", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
+         "duplicate_in_zip", "missing_photo", "unmatched_photo", "cameras_not_json",
+         "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "colmap_garbage",
+         "params_not_json", "params_not_object", "params_unknown_field", "params_out_of_range",
+         "one_photo", "no_photos", "hidden_name"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bad_upload(api, photoset, case):
+    kwargs, status, code = _cases(photoset)[case]
+    r = upload(api, **kwargs)
+    assert r.status_code == status, r.text
+    body = r.json()
+    assert body["error"]["code"] == code, body
+    assert body["error"]["message"]
+    assert leftovers(api.data_dir) == []
+
+
+def test_not_multipart(api):
+    r = api.post("/jobs", json={"photos": []})
+    assert r.status_code == 400 and r.json()["error"]["code"] == "bad_request"
+    assert leftovers(api.data_dir) == []
+
+
+def test_unknown_field(api, photoset):
+    r = api.post("/jobs", files=[("photos", ("r_0.png", photo_files(photoset)[0][1]))],
+                 data={"colour": "green"})
+    assert r.status_code == 400 and "colour" in r.json()["error"]["message"]
+    assert leftovers(api.data_dir) == []
+
+
+def test_unknown_and_malformed_job_ids(api):
+    for path in ("/jobs/0123456789abcdef0123456789abcdef", "/jobs/../../etc", "/jobs/nope/bundle",
+                 "/jobs/nope/preview"):
+        r = api.get(path)
+        assert r.status_code == 404, (path, r.text)
+        assert r.json()["error"]["code"] == "not_found"
+    assert api.delete("/jobs/0123456789abcdef0123456789abcdef").status_code == 404
+
+
+def test_accepted_job_layout_and_409_until_finished(api, photoset, redis_db):
+    """A valid zip upload (cameras inside) is laid out for the stages; nothing to download
+    until it has run; delete removes it everywhere."""
+    r = upload(api, [("tree.zip", zipped_photoset(photoset))], params='{"preview_size": 32}')
+    assert r.status_code == 202, r.text
+    job = r.json()
+    job_id = job["id"]
+    assert job["state"] == "queued" and job["input"]["photos"] == 6
+    folder = api.data_dir / job_id
+    names = sorted(p.name for p in (folder / "input").iterdir())
+    assert names == sorted([n for n, _ in photo_files(photoset)] + ["transforms.json"])
+    meta = json.loads((folder / "input" / "transforms.json").read_text())
+    assert {f["file_path"] for f in meta["frames"]} == {n for n, _ in photo_files(photoset)}
+    record = json.loads((folder / "job.json").read_text())
+    assert record["params"]["preview_size"] == 32 and record["state"] == "queued"
+    assert json.loads(redis_db.get(f"treecore:job:{job_id}"))["id"] == job_id
+    assert redis_db.exists(f"treecore:job:{job_id}:enqueued")
+    for path in (f"/jobs/{job_id}/bundle", f"/jobs/{job_id}/preview"):
+        r = api.get(path)
+        assert r.status_code == 409 and r.json()["error"]["code"] == "not_finished", r.text
+    # the service answers from disk when Redis lost the record
+    redis_db.delete(f"treecore:job:{job_id}")
+    assert api.get(f"/jobs/{job_id}").json()["state"] == "queued"
+    r = api.delete(f"/jobs/{job_id}")
+    assert r.status_code == 200 and r.json()["state"] == "cancelled" and r.json()["deleted"]
+    assert api.get(f"/jobs/{job_id}").status_code == 404
+    assert leftovers(api.data_dir) == []
+    assert not redis_db.exists(f"treecore:job:{job_id}", f"treecore:job:{job_id}:enqueued")
+
+
+def test_bearer_token(redis_db, tmp_path, photoset):
+    settings = Settings(redis_url=REDIS_URL, data_dir=tmp_path / "jobs", api_token="s3cret-token")
+    app = create_app()
+    app.dependency_overrides[get_settings] = lambda: settings
+    with TestClient(app) as client:
+        assert client.get("/healthz").status_code == 200  # no token needed
+        job = "/jobs/0123456789abcdef0123456789abcdef"
+        for headers in ({}, {"Authorization": "Bearer wrong-token"}, {"Authorization": "s3cret-token"},
+                        {"Authorization": "Basic czNjcmV0LXRva2Vu"}):
+            r = client.get(job, headers=headers)
+            assert r.status_code == 401, (headers, r.text)
+            assert r.json()["error"]["code"] == "unauthorized"
+            assert r.headers["www-authenticate"] == "Bearer"
+        r = upload(client, photo_files(photoset), cameras_bytes(photoset))
+        assert r.status_code == 401
+        assert leftovers(settings.data_root) == []
+        ok = {"Authorization": "Bearer s3cret-token"}
+        assert client.get(job, headers=ok).status_code == 404
+        assert client.delete(job, headers=ok).status_code == 404
+
+
+def test_healthz_reports_redis_down(tmp_path):
+    settings = Settings(redis_url="redis://127.0.0.1:1/0", data_dir=tmp_path / "jobs")
+    app = create_app()
+    app.dependency_overrides[get_settings] = lambda: settings
+    with TestClient(app) as client:
+        r = client.get("/healthz")
+        assert r.status_code == 503
+        assert r.json() == {"status": "degraded", "redis": False, "storage": True}
+
+
+def test_docs(api):
+    assert api.get("/docs").status_code == 200
+    paths = api.get("/openapi.json").json()["paths"]
+    assert {"/jobs", "/jobs/{job_id}", "/jobs/{job_id}/bundle", "/jobs/{job_id}/preview",
+            "/healthz"} <= set(paths)
+    assert "multipart/form-data" in paths["/jobs"]["post"]["requestBody"]["content"]
+
+
+def test_no_500_for_garbage_bodies(api):
+    cases = [
+        dict(content=b"--x\r\nnot a real multipart body", headers={"content-type": "multipart/form-data; boundary=x"}),
+        dict(content=b"", headers={"content-type": "multipart/form-data"}),
+    ]
+    for kwargs in cases:
+        r = api.post("/jobs", **kwargs)
+        assert 400 <= r.status_code < 500, r.text
+        assert "error" in r.json()
+    assert wait_for(lambda: leftovers(api.data_dir) == [], 2, "no leftovers")
