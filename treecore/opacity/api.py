@@ -429,10 +429,11 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         final = level == gp.level
         solve_here = final or params.coarse_to_fine
         if params.coarse_to_fine and level > 1:
-            grid.t = np.where(fresh >= 1.0, 1.0, grid.t).astype(np.float32)  # children of the solved parent
+            # children start from their solved parent, never more opaque than their own views allow
+            grid.t = np.maximum(grid.t, fresh).astype(np.float32)
         else:
             grid.t = fresh
-        if solve_here:
+        if final:
             grid.t[grid.t > params.cutoff] = 1.0
         before = len(grid)
         grid = grid.compact()
@@ -450,7 +451,9 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         timings[f"trace_level{level}"] = time.perf_counter() - step
         step = time.perf_counter()
         n_before = int((grid.t < 1).sum())
-        solve(grid, system, params, progress, history)
+        # a coarse cell's opacity is diluted over its volume: the cutoff applies at the finest level only
+        level_params = params if final else params.model_copy(update={"cutoff": 1.0})
+        solve(grid, system, level_params, progress, history)
         skips["cells_removed_by_cutoff"] += n_before - int((grid.t < 1).sum())
         timings[f"solve_level{level}"] = time.perf_counter() - step
     keep = grid.t < 1.0

@@ -1,0 +1,119 @@
+"""End to end on the synthetic tree: held-out alpha within a bound we can justify."""
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from treecore.metrics import alpha_mae
+from treecore.opacity import reconstruct
+from treecore.params import GridParams, ReconstructParams
+from treecore.photoset import load_transforms, read_rgba
+from treecore.render import render_volume
+from treecore.synthetic import write_photoset
+
+
+@pytest.fixture(scope="module")
+def tree128(tmp_path_factory):
+    return write_photoset(tmp_path_factory.mktemp("syn") / "tree", style="sparse", seed=1,
+                          n_train=18, n_test=3, width=128, height=128)
+
+
+def _load(path, split):
+    ps = load_transforms(path / f"transforms_{split}.json")
+    rgba = [read_rgba(v) for v in ps.views]
+    return ps.cameras, [a for _, a in rgba], [c for c, _ in rgba]
+
+
+def _cell_resolution_floor(alpha, cell_px):
+    """MAE of the best image a grid of cell_px-pixel cells could show: alpha box-filtered
+    to the cell footprint and interpolated back. No per-cell model can beat it by much."""
+    h, w = alpha.shape
+    small = cv2.resize(alpha, (max(1, round(w / cell_px)), max(1, round(h / cell_px))),
+                       interpolation=cv2.INTER_AREA)
+    return float(np.abs(cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR) - alpha).mean())
+
+
+def test_held_out_alpha_close_to_the_cell_resolution_floor(tree128):
+    cams, alphas, colours = _load(tree128, "train")
+    level = 3
+    rec = reconstruct(cams, alphas, colours, ReconstructParams(grid=GridParams(level=level)))
+    assert len(rec.grid) > 50
+    test_cams, test_alphas, _ = _load(tree128, "test")
+    cell_px = test_cams[0].fx * rec.grid.cell_size / np.linalg.norm(test_cams[0].centre)
+    for cam, alpha in zip(test_cams, test_alphas):
+        img = render_volume(rec.grid, rec.colour, cam)
+        assert np.isfinite(img).all()
+        mae = alpha_mae(img, alpha)
+        floor = _cell_resolution_floor(alpha, cell_px)
+        # within 15% of the floor (measured: 0.97x, 0.88x, 0.90x of it), and far better than nothing
+        print(f"held-out alpha MAE {mae:.4f}, cell-resolution floor {floor:.4f}")
+        assert mae <= 1.15 * floor + 0.003, (mae, floor)
+        assert mae < 0.5 * alpha.mean()
+
+
+def test_iterations_improve_the_fit_over_initialisation(tree128):
+    cams, alphas, colours = _load(tree128, "train")
+    rec = reconstruct(cams, alphas, colours,
+                      ReconstructParams(grid=GridParams(level=3), min_improvement=0, max_iterations=4))
+    errors = [h["fit_error_before"] for h in rec.history if h["iteration"] != "final"]
+    final = [h for h in rec.history if h["iteration"] == "final"][-1]["fit_error"]
+    assert final < errors[0]  # the solve improves on the §5 initialisation
+
+
+def test_cli_run_and_render(tree128, tmp_path):
+    out = tmp_path / "bundle"
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),
+                        "--level", "3"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["format"] == "treecore-bundle" and manifest["cell_count"] > 0
+    assert manifest["stages"]["calibrate"]["skipped"] and manifest["stages"]["matte"]["skipped"]
+    assert manifest["reconstruct"]["history"] and "timings" in manifest["reconstruct"]
+    # held-out cameras: their images need not exist; --size sets the frame size
+    frames = json.loads((tree128 / "transforms_test.json").read_text())
+    for f in frames["frames"]:
+        f["file_path"] = "./missing/" + f["file_path"].split("/")[-1]
+    (tmp_path / "t.json").write_text(json.dumps(frames))
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", "render", str(out), "--transforms",
+                        str(tmp_path / "t.json"), "--out", str(tmp_path / "r"), "--size", "64x48",
+                        "--mode", "volume"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    from treecore.imageio import read_image
+    img = read_image(tmp_path / "r" / "r_0.png")
+    assert img.shape == (48, 64, 4) and img[..., 3].max() > 0.2
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "/nonexistent/photos", "--out", "OUT"], "not a photo folder"),
+    (["render", "/nonexistent/bundle", "--transforms", "t.json", "--out", "OUT"], "not a bundle"),
+    (["run", "PHOTOS", "--out", "OUT", "--cutoff", "7"], "cutoff"),
+])
+def test_cli_errors_are_one_clear_line(tree128, tmp_path, args, message):
+    args = [a.replace("PHOTOS", str(tree128)).replace("OUT", str(tmp_path / "o")) for a in args]
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", *args], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 2
+    lines = [l for l in r.stderr.strip().splitlines() if l]
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr
+
+
+def test_photos_without_alpha_say_so(tmp_path, tree128):
+    """Until a matte exists, RGB photos are refused with the file named."""
+    from treecore import stages
+    from treecore.imageio import write_image
+    photos = tmp_path / "job" / "input"
+    photos.mkdir(parents=True)
+    meta = json.loads((tree128 / "transforms_train.json").read_text())
+    for f in meta["frames"][:3]:
+        name = f["file_path"].split("/")[-1]
+        rgb, _ = read_rgba(load_transforms(tree128 / "transforms_train.json").views[0])
+        write_image(photos / f"{name}.png", rgb)
+        f["file_path"] = name
+    meta["frames"] = meta["frames"][:3]
+    (photos / "transforms.json").write_text(json.dumps(meta))
+    ps = stages.load_photoset(tmp_path / "job")
+    with pytest.raises(Exception, match="no alpha channel"):
+        stages.load_views(tmp_path / "job", ps)
