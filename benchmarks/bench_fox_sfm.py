@@ -67,7 +67,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="output folder (default: a temp dir)")
     ap.add_argument("--max-image-size", type=int, default=1000)
     ap.add_argument("--max-num-features", type=int, default=4096)
-    ap.add_argument("--overlap", type=int, default=10)
+    ap.add_argument("--overlap", type=int, default=CalibrateParams().sequential_overlap)
     ap.add_argument("--camera-model", default="OPENCV")
     args = ap.parse_args(argv)
     if not DATA.is_dir():

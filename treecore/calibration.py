@@ -347,6 +347,9 @@ def _extract(pycolmap, database: Path, photos_dir: Path, names: list[str],
     extraction.max_image_size = params.max_image_size
     extraction.num_threads = params.num_threads
     extraction.sift.max_num_features = params.max_num_features
+    working = min(params.max_image_size, max(max(wh) for wh in sizes))
+    extraction.sift.first_octave = (params.first_octave if params.first_octave is not None
+                                    else (-1 if working < 1000 else 0))
     threads = params.num_threads if params.num_threads > 0 else (os.cpu_count() or 1)
     chunk = max(2 * threads, -(-len(names) // 10))
     mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.AUTO
@@ -429,6 +432,10 @@ def _map(pycolmap, database: Path, photos_dir: Path, sparse: Path, params: Calib
     opts.min_model_size = min(opts.min_model_size, params.min_registered)
     opts.max_num_models = params.max_num_models
     opts.extract_colors = False
+    opts.ba_global_frames_ratio = params.ba_global_ratio
+    opts.ba_global_points_ratio = params.ba_global_ratio
+    opts.ba_global_max_num_iterations = params.ba_global_max_iterations
+    opts.mapper.ba_global_ignore_redundant_points3D = params.ba_ignore_redundant_points
     if params.seed is not None:
         opts.random_seed = params.seed
     count = [0]

@@ -74,6 +74,36 @@ class RenderParams(_Params):
 class MatteParams(_Params):
     trimap_suffix: str = ".trimap"
     """A user trimap beside a photo: ``<name>.trimap.png`` (0 background, 1 foreground, grey unknown)."""
+    method: Literal["unmix", "closed_form"] = "unmix"
+    """'unmix': per-pixel unmixing against the smooth background model (fast); 'closed_form':
+    Levin et al.'s closed-form matting on the same trimap (pymatting; the slow baseline)."""
+    stats_size: int = Field(512, ge=64, le=4096)
+    """Colour statistics and the background fit work on the photo resized to this many pixels across."""
+    bg_clusters: int = Field(6, ge=2, le=32)
+    """LAB k-means clusters among which the background seed is chosen."""
+    bg_texture_l: float = Field(2.0, gt=0.0)
+    """Texture scale (std of L in 5x5 windows, LAB units) that halves a cluster's background score."""
+    bg_poly_degree: int = Field(4, ge=0, le=8)
+    """Degree of the polynomial in (x, y) fitted to the background (gradient, vignetting)."""
+    bg_smoothing: float = Field(0.06, gt=0.0, le=1.0)
+    """Blur (fraction of the image size) of the background residual the polynomial misses."""
+    bg_threshold: float = Field(2.5, gt=0.0)
+    """Certain background: dE to the background model below this many times the noise level."""
+    min_delta_e: float = Field(1.0, ge=0.0)
+    """Floor of the certain-background threshold, LAB units (noise-free images)."""
+    fg_threshold: float = Field(0.5, gt=0.0, le=1.0)
+    """Certain foreground: dE above this fraction of the median dE of clearly foreground pixels..."""
+    erode_px: int = Field(1, ge=0, le=16)
+    """...eroded by this many pixels, so that edge pixels stay unknown."""
+    fg_clusters: int = Field(6, ge=1, le=32)
+    """LAB k-means clusters of the certain foreground: image-wide candidates for C_f."""
+    cluster_penalty: float = Field(2e-4, ge=0.0)
+    """Squared RGB residual added to image-wide candidates so that the local one wins ties."""
+    fg_regularisation: float = Field(0.05, gt=0.0)
+    """lambda of C_f = (a (C - (1 - a) C_b) + lambda F) / (a^2 + lambda): pulls C_f of faint pixels
+    towards the candidate colour F instead of amplifying noise by 1 / a."""
+    parallel: bool = True
+    """numba prange over pixels (deterministic: pixels are independent)."""
 
 
 class CalibrateParams(_Params):
