@@ -186,7 +186,7 @@ class JobStore:
             return None
 
     # ------------------------------------------------------------------ redis
-    def _redis_ok(self) -> bool:
+    def redis_ok(self) -> bool:
         return time.monotonic() >= self._redis_down_until
 
     def _redis_failed(self, what: str, exc: Exception) -> None:
@@ -195,7 +195,7 @@ class JobStore:
                     what, exc, _REDIS_BACKOFF_S)
 
     def put_redis(self, record: dict) -> bool:
-        if not self._redis_ok():
+        if not self.redis_ok():
             return False
         try:
             self.redis.set(self.key_prefix + record["id"], json.dumps(record))
@@ -205,7 +205,7 @@ class JobStore:
             return False
 
     def get_redis(self, job_id: str) -> Optional[dict]:
-        if not self._redis_ok():
+        if not self.redis_ok():
             return None
         try:
             raw = self.redis.get(self.key_prefix + job_id)
@@ -223,7 +223,7 @@ class JobStore:
         cached = self.get_redis(job_id)
         if cached is not None and cached.get("updated_at", "") >= disk.get("updated_at", ""):
             return cached
-        if self._redis_ok():
+        if self.redis_ok():
             self.put_redis(disk)
         return disk
 
@@ -277,6 +277,26 @@ class JobStore:
         except redis.RedisError as exc:
             self._redis_failed("delete", exc)
         return True
+
+    def sweep(self, upload_expiry_s: float) -> int:
+        """Remove deleted jobs' trash and uploads abandoned (API killed mid-upload) for longer
+        than ``upload_expiry_s``. Returns the count of folders removed."""
+        removed = 0
+        now = time.time()
+        try:
+            entries = list(self.root.iterdir())
+        except FileNotFoundError:
+            return 0
+        for p in entries:
+            try:
+                stale = p.name.startswith(".trash-") or (
+                    p.name.startswith(".upload-") and now - p.stat().st_mtime > upload_expiry_s)
+            except FileNotFoundError:
+                continue
+            if stale and p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+                removed += 1
+        return removed
 
     def remove_leftovers(self, job_id: str) -> None:
         """A worker that ran on after its job was deleted removes what it wrote since."""

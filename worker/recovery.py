@@ -41,6 +41,7 @@ class Recovery:
         now = time.monotonic() if now is None else now
         enqueued = []
         seen = set()
+        self.store.sweep(self.settings.upload_expiry_s)
         for job_id in self.store.job_ids():
             record = self.store.read_disk(job_id)
             if record is None or record["state"] in TERMINAL:

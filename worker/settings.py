@@ -60,8 +60,9 @@ class Settings(BaseSettings):
     Docker volume; not every NFS mount)."""
     max_recoveries: int = Field(5, ge=0)
     """A job re-enqueued this many times without finishing fails (code ``gave_up``)."""
-    lock_retry_s: float = Field(5.0, gt=0)
-    """A stage another worker is running for the same job is retried after this delay."""
+    upload_expiry_s: float = Field(6 * 3600.0, gt=0)
+    """An upload folder (``.upload-*``) older than this was abandoned by a killed API process
+    and is removed by the recovery scan."""
     progress_interval_s: float = Field(0.5, ge=0)
     """Least time between two progress writes to the job record."""
     task_max_retries: int = Field(3, ge=0)

@@ -79,9 +79,11 @@ def _is_active(record: Optional[dict]) -> bool:
     return record is not None and record["state"] not in TERMINAL
 
 
-def _reporter(store: JobStore, job_id: str, name: str, view: Optional[int]) -> stages.Progress:
-    """A progress callback writing (stage, fraction) into the job record, at most every
-    ``progress_interval_s``; it raises JobCancelled once the job is cancelled or deleted."""
+def _reporter(task: Task, store: JobStore, job_id: str, name: str,
+              view: Optional[int]) -> stages.Progress:
+    """A progress callback writing (stage, fraction) into the job record (what the service
+    reads) and the task state, at most every ``progress_interval_s``; it raises JobCancelled
+    once the job is cancelled or deleted."""
     interval = get_settings().progress_interval_s
     last = [0.0]
 
@@ -106,6 +108,12 @@ def _reporter(store: JobStore, job_id: str, name: str, view: Optional[int]) -> s
         record = store.update(job_id, lambda r: mutate(r, fraction))
         if not _is_active(record):
             raise JobCancelled(job_id)
+        if not task.request.called_directly and store.redis_ok():
+            try:
+                task.update_state(state="PROGRESS", meta={"job": job_id, "stage": name,
+                                                          "view": view, "done": done, "total": total})
+            except Exception:  # the result backend is a convenience; the record is the truth
+                pass
 
     return progress
 
@@ -140,7 +148,7 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
             _mark_running(store, job_id, name, view, task.request.id)
             params = parse_params(record["params"])
             job_dir = store.job_dir(job_id)
-            progress = _reporter(store, job_id, name, view)
+            progress = _reporter(task, store, job_id, name, view)
             try:
                 if view is None:
                     result = stages.run(name, job_dir, params, progress)

@@ -12,7 +12,7 @@ import time
 import pytest
 import redis
 
-from .conftest import cameras_bytes, photo_files, tail, upload, wait_for
+from .conftest import cameras_bytes, photo_files, tail, upload
 
 pytestmark = pytest.mark.integration
 

@@ -152,3 +152,24 @@ def test_failing_job_reports_its_error(stack: Stack, photoset):
     r = stack.client.get(f"/jobs/{job_id}/bundle")
     assert r.status_code == 409 and "failed" in r.json()["error"]["message"]
     stack.client.delete(f"/jobs/{job_id}")
+
+
+def test_textures_fan_out_over_workers(own_stack, photoset):
+    """The textures stage runs as one task per view (a chord) that several workers share.
+
+    Until treecore.stages has ``view_count``/``textures_view``, the worker runs stand-in
+    stages for this test (``TREECORE_IT_FAKE_STAGES``), which checks the task graph only.
+    """
+    from treecore import stages
+
+    real = hasattr(stages, "view_count") and hasattr(stages, "textures_view")
+    stack = own_stack(TREECORE_IT_FAKE_STAGES="0" if real else "1")
+    workers = [stack.start_worker("a"), stack.start_worker("b")]
+    stack.start_api()
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job = stack.wait_done(r.json()["id"])
+    textures = next(s for s in job["stages"] if s["name"] == "textures")
+    assert textures["state"] == "done" and textures["views_done"] == textures["views_total"] == 6
+    per_worker = [tail(w.log, 5000).count("treecore.textures_view[") for w in workers]
+    assert sum(per_worker) >= 12 and all(n > 0 for n in per_worker), per_worker  # received+succeeded

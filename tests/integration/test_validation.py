@@ -208,6 +208,37 @@ def test_accepted_job_layout_and_409_until_finished(api, photoset, redis_db):
     assert not redis_db.exists(f"treecore:job:{job_id}", f"treecore:job:{job_id}:enqueued")
 
 
+def _colmap_model(names: list[str], size: int = 80) -> bytes:
+    """A zipped COLMAP text model: one pinhole camera, the images on a small arc."""
+    images = "".join(f"{k + 1} 1 0 0 0 {0.1 * k} 0 4 1 {name}\n\n" for k, name in enumerate(names))
+    return zip_of({"sparse/0/cameras.txt": f"1 PINHOLE {size} {size} 70 70 {size / 2} {size / 2}\n".encode(),
+                   "sparse/0/images.txt": images.encode(), "sparse/0/points3D.txt": b""})
+
+
+def test_colmap_cameras(api, photoset):
+    """A zipped COLMAP model is laid out as input/sparse/0 + input/images at the model's names;
+    a model naming a photo that was not uploaded is refused."""
+    photos = photo_files(photoset)
+    names = [f"cam/{n.replace('.png', '.jpg')}" for n, _ in photos]  # other folder, other extension
+    r = upload(api, photos, _colmap_model(names), cameras_name="sparse.zip")
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert job["input"]["cameras"] == "colmap"
+    folder = api.data_dir / job["id"] / "input"
+    assert sorted(p.name for p in (folder / "sparse" / "0").iterdir()) == [
+        "cameras.txt", "images.txt", "points3D.txt"]
+    assert sorted(p.relative_to(folder / "images").as_posix() for p in (folder / "images").rglob("*.jpg")) \
+        == sorted(names)
+    assert api.delete(f"/jobs/{job['id']}").status_code == 200
+
+    r = upload(api, photos[:3], _colmap_model(names[:4]), cameras_name="sparse.zip")
+    assert r.status_code == 422 and r.json()["error"]["code"] == "missing_photo", r.text
+    r = upload(api, photos[:3], _colmap_model(["../../etc/r_0.png", "r_1.png", "r_2.png"]),
+               cameras_name="sparse.zip")
+    assert r.status_code == 422 and r.json()["error"]["code"] == "bad_cameras", r.text
+    assert leftovers(api.data_dir) == []
+
+
 def test_bearer_token(redis_db, tmp_path, photoset):
     settings = Settings(redis_url=REDIS_URL, data_dir=tmp_path / "jobs", api_token="s3cret-token")
     app = create_app()
