@@ -57,6 +57,25 @@ def _pixel_range(lo, hi, n):
     return a, b
 
 
+@nb.njit(cache=True, inline="always")
+def _half_edge(x, y, z, half, eye, area):
+    """Half the billboard edge of a cell centred at (x, y, z) seen from ``eye``.
+
+    area False (paper): the cell's half edge. area True: scaled by sqrt(|d_x| + |d_y| + |d_z|),
+    d the unit direction to the eye, so that the square has the area of the cell's (parallel)
+    projection, and a pixel is covered by as many billboards as its ray crosses cells (Eq. 8).
+    """
+    if not area:
+        return half
+    dx = eye[0] - x
+    dy = eye[1] - y
+    dz = eye[2] - z
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if n <= 0.0:
+        return half
+    return half * math.sqrt((abs(dx) + abs(dy) + abs(dz)) / n)
+
+
 @nb.njit(cache=True)
 def _footprint(x, y, z, half, right, up, P, fx, fy, cx, cy, k1, k2, p1, p2):
     """Projected bounding rectangle of a screen-aligned square of half-edge ``half``.
@@ -83,14 +102,15 @@ def _footprint(x, y, z, half, right, up, P, fx, fy, cx, cy, k1, k2, p1, p2):
     return u0, u1, v0, v1, True
 
 
-@nb.njit("void(f8[:, ::1], f8, f4[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], i8, i8,"
-         " i8, f8[:, ::1], f8[::1], i4[:, ::1], u1[::1])", cache=True, nogil=True)
-def _footprints(centres, cell_size, t_cell, P, intr, dist, right, up, width, height, size,
+@nb.njit("void(f8[:, ::1], f8, f4[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], b1,"
+         " i8, i8, i8, f8[:, ::1], f8[::1], i4[:, ::1], u1[::1])", cache=True, nogil=True)
+def _footprints(centres, cell_size, t_cell, P, intr, dist, right, up, eye, area, width, height, size,
                 out_rect, out_depth, out_range, out_status):
     """Footprint, depth, pixel range and status (STATUS_*) of every cell in one view.
 
     centres : (m, 3) world; t_cell : (m,) transparency (>= 1: empty, skipped)
     P : (3, 4) cv_from_world; intr : fx fy cx cy; dist : k1 k2 p1 p2; right, up : (3,) world
+    eye : (3,) camera centre; area : billboard edge rule (``_half_edge``)
     out_rect : (m, 4) u0 u1 v0 v1; out_depth : (m,) camera z of the centre
     out_range : (m, 4) pixel rows [i0, i1) and columns [j0, j1), clipped to the frame
     size : M; a cell is STATUS_VISIBLE when the centres of all its M x M texels are in the frame
@@ -107,7 +127,8 @@ def _footprints(centres, cell_size, t_cell, P, intr, dist, right, up, width, hei
         out_status[c] = STATUS_SKIP
         if not (t_cell[c] < 1.0):
             continue
-        u0, u1, v0, v1, ok = _footprint(x, y, z, half, right, up, P, fx, fy, cx, cy, k1, k2, p1, p2)
+        hb = _half_edge(x, y, z, half, eye, area)
+        u0, u1, v0, v1, ok = _footprint(x, y, z, hb, right, up, P, fx, fy, cx, cy, k1, k2, p1, p2)
         if not ok or not (u1 - u0 < 1e9 and v1 - v0 < 1e9):
             continue
         out_rect[c, 0], out_rect[c, 1], out_rect[c, 2], out_rect[c, 3] = u0, u1, v0, v1
@@ -171,9 +192,9 @@ def _u8(x):
 
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"
-         " i8, f8, b1, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
+         " i8, f8, b1, i8[::1], b1, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
 def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mode, alpha_mode, eps,
-                   skip_background, out_rgba, out_valid, out_stats):
+                   skip_background, tie_order, do_fill, out_rgba, out_valid, out_stats):
     """§6 texture generation for one view (Eq. 14), or naive projective texturing.
 
     order : (k,) cells with status >= STATUS_PARTIAL, front to back (camera depth)
@@ -184,6 +205,8 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     size : M; mode : MODE_PAPER | MODE_NAIVE; alpha_mode : ALPHA_PIXEL | ALPHA_SHARED
     eps : guard of H = 1 / (|t_curr - t_c ** N_curr| + eps)
     skip_background : texels over pixels with alpha 0 are never selected (beyond the paper)
+    tie_order : (M*M,) permutation of the texels: equal (age, H) are taken in this order
+    do_fill : fill removed pixels from their neighbours (False: they keep their colour)
     out_rgba : (m, M, M, 4) straight RGBA, written for cells with a texture, zero elsewhere
     out_valid : (m,) 1 where the cell got a texture
     out_stats : (6,) selected texels, pixels removed, pixels left unfilled, cells textured,
@@ -211,6 +234,8 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     tex_i = np.empty(mm, np.int32)
     tex_j = np.empty(mm, np.int32)
     key = np.empty(mm, np.float64)
+    key_t = np.empty(mm, np.float64)
+    idx = np.empty(mm, np.int64)
     chosen = np.zeros(mm, np.bool_)
     fill = np.empty(3, np.float64)
     n_sel = 0
@@ -260,7 +285,11 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
                     # older first, then larger H: age + H / (H + 1) orders lexicographically
                     key[x] = -(age[pi, pj] + hh / (hh + 1.0))
                 n_pick = min(n_pick, n_avail)
-                idx = np.argsort(key, kind="mergesort")
+                for x in range(mm):  # stable sort in tie order: ties keep that order
+                    key_t[x] = key[tie_order[x]]
+                srt = np.argsort(key_t, kind="mergesort")
+                for x in range(mm):
+                    idx[x] = tie_order[srt[x]]
                 for k in range(n_pick):
                     x = idx[k]
                     chosen[x] = True
@@ -284,6 +313,8 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
                         continue
                     touched[pi, pj] = c
                     n_removed += 1
+                    if not do_fill:
+                        continue
                     if _fill(colour, alpha, stamp, c, pi, pj, fill):
                         colour[pi, pj, 0] = fill[0]
                         colour[pi, pj, 1] = fill[1]

@@ -52,6 +52,8 @@ log = logging.getLogger(__name__)
 
 Progress = Callable[[int, int], None]
 AlphaMode = Literal["pixel", "shared"]
+BillboardRule = Literal["cell", "area"]
+BILLBOARD_RULES = ("cell", "area")
 _ALPHA_MODES = {"pixel": _kernels.ALPHA_PIXEL, "shared": _kernels.ALPHA_SHARED}
 _MODES = {"paper": _kernels.MODE_PAPER, "naive": _kernels.MODE_NAIVE}
 STATS_NAMES = ("texels_selected", "pixels_removed", "pixels_unfilled", "cells_textured",
@@ -66,11 +68,13 @@ class ViewTextures:
         top (the camera's +up side), column 0 its left; alpha 0 on texels not selected
     valid : np.ndarray [shape=(m,), dtype=bool]: the cell has a texture for this view
     stats : counts (``STATS_NAMES``, plus cells_behind_or_empty), working_size (w, h), seconds
+    billboard : "cell" | "area", the billboard edge rule the textures were made for
     """
 
     rgba: np.ndarray
     valid: np.ndarray
     stats: dict = field(default_factory=dict)
+    billboard: str = "cell"
 
 
 @dataclass
@@ -82,12 +86,16 @@ class Textures:
         (behind the camera, out of frame) or the cell is empty; such textures are all zero
     mode : "paper" | "naive"
     stats : per view, the ViewTextures stats
+    billboard : "cell" (paper: the billboard's edge is the cell's) | "area" (the edge is scaled
+        by sqrt(|d_x| + |d_y| + |d_z|), d the unit direction from the cell to the camera, so the
+        square has the area of the cell's projection); the compositor must use the same rule
     """
 
     rgba: np.ndarray
     valid: np.ndarray
     mode: str = "paper"
     stats: list = field(default_factory=list)
+    billboard: str = "cell"
 
     @property
     def size(self) -> int:
@@ -114,22 +122,47 @@ class Textures:
         shapes = {v.rgba.shape for v in views}
         if len(shapes) != 1:
             raise InputError(f"view textures disagree in shape: {sorted(shapes)}")
+        rules = {v.billboard for v in views}
+        if len(rules) != 1:
+            raise InputError(f"view textures were made for different billboards: {sorted(rules)}")
         return cls(np.ascontiguousarray(np.stack([v.rgba for v in views])),
                    np.stack([np.asarray(v.valid, bool) for v in views]), mode,
-                   [dict(v.stats) for v in views])
+                   [dict(v.stats) for v in views], rules.pop())
 
 
 # ---------------------------------------------------------------------------- helpers
-def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optional[float]) -> float:
-    """Image scale at which a billboard at the median cell depth spans pixels_per_texel * M px."""
+def bayer(size: int) -> np.ndarray:
+    """Ordered-dither (Bayer) matrix of side ``size`` (a power of 2): ranks 0..size**2-1, int64."""
+    b = np.zeros((1, 1), np.int64)
+    while b.shape[0] < size:
+        b = np.block([[4 * b, 4 * b + 2], [4 * b + 3, 4 * b + 1]])
+    return b
+
+
+def tie_order(size: int, ties: str = "dither") -> np.ndarray:
+    """Texels (row-major ids) in the order that breaks ties of (age, H): (M*M,) int64."""
+    if ties == "index":
+        return np.arange(size * size, dtype=np.int64)
+    return np.ascontiguousarray(np.argsort(bayer(size).ravel(), kind="stable"), np.int64)
+
+
+def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optional[float],
+                  billboard: str = "cell") -> float:
+    """Image scale at which the median billboard spans ``pixels_per_texel * M`` pixels."""
     if pixels_per_texel is None or len(grid) == 0:
         return 1.0
     cv = camera.cv_from_world
-    depth = grid.centres() @ cv[2, :3] + cv[2, 3]
-    depth = depth[(depth > 0) & (grid.t < 1)]
-    if len(depth) == 0:
+    centres = grid.centres()
+    depth = centres @ cv[2, :3] + cv[2, 3]
+    keep = (depth > 0) & (grid.t < 1)
+    if not keep.any():
         return 1.0
-    billboard_px = np.sqrt(camera.fx * camera.fy) * grid.cell_size / float(np.median(depth))
+    edge = np.full(int(keep.sum()), grid.cell_size)
+    if billboard == "area":
+        d = camera.centre - centres[keep]
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+        edge = edge * np.sqrt(np.abs(d).sum(axis=1))
+    billboard_px = np.sqrt(camera.fx * camera.fy) * float(np.median(edge / depth[keep]))
     return float(np.clip(pixels_per_texel * size / max(billboard_px, 1e-9), 1.0 / 64.0, 4.0))
 
 
@@ -187,7 +220,10 @@ def _check_grid(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
 def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha: np.ndarray,
                            params: TextureParams = TextureParams(), *,
                            pixels_per_texel: Optional[float] = 1.0, alpha_mode: AlphaMode = "pixel",
-                           skip_background: bool = False, eps: float = 1e-6) -> ViewTextures:
+                           skip_background: bool = False, eps: float = 1e-6,
+                           billboard: BillboardRule = "cell",
+                           ties: Literal["dither", "index"] = "dither",
+                           fill: bool = True) -> ViewTextures:
     """The §6 textures of every cell of ``grid`` for one view (run one per worker task).
 
     Parameters
@@ -203,6 +239,10 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         1 - t_p ** (1 / k), k the number of cells that selected the pixel in this view
     skip_background : never select texels over alpha-0 pixels (beyond the paper)
     eps : guard of Eq. 14, H = 1 / (|t_curr - t_c ** N_curr| + eps)
+    billboard : "cell" (paper) or "area" (see ``Textures``)
+    ties : order among texels of equal (age, H): "dither" (ordered-dither rank of the texel,
+        so any number selected is spread over the billboard) or "index" (row-major)
+    fill : fill removed pixels from their neighbours (paper); False leaves them as they were
 
     Returns
     -------
@@ -229,6 +269,10 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         raise InputError(f"unknown alpha_mode {alpha_mode!r}; one of {', '.join(_ALPHA_MODES)}")
     if pixels_per_texel is not None and not (np.isfinite(pixels_per_texel) and pixels_per_texel > 0):
         raise InputError(f"pixels_per_texel must be positive or None, got {pixels_per_texel}")
+    if billboard not in BILLBOARD_RULES:
+        raise InputError(f"unknown billboard rule {billboard!r}; one of {', '.join(BILLBOARD_RULES)}")
+    if ties not in ("dither", "index"):
+        raise InputError(f"unknown ties {ties!r}; one of dither, index")
     if not (np.isfinite(eps) and eps > 0):
         raise InputError(f"eps must be positive, got {eps}")
     colour, alpha = _check_view(camera, colour, alpha, f"view {getattr(camera, 'name', '?')!r}")
@@ -238,7 +282,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     rgba = np.zeros((m, size, size, 4), np.uint8)
     valid = np.zeros(m, np.uint8)
     stats_arr = np.zeros(len(STATS_NAMES), np.int64)
-    scale = working_scale(grid, camera, size, pixels_per_texel)
+    scale = working_scale(grid, camera, size, pixels_per_texel, billboard)
     cam, col, alp = resample_view(camera, colour, alpha, scale)
     if m:
         rect = np.zeros((m, 4), np.float64)
@@ -249,20 +293,21 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         right = np.ascontiguousarray(cam.world_from_cam[:3, 0], np.float64)
         up = np.ascontiguousarray(cam.world_from_cam[:3, 1], np.float64)
         _kernels._footprints(centres, float(grid.cell_size), t, np.ascontiguousarray(cam.cv_from_world),
-                             intr, np.array(cam.distortion, np.float64), right, up, cam.width,
+                             intr, np.array(cam.distortion, np.float64), right, up,
+                             np.ascontiguousarray(cam.centre), billboard == "area", cam.width,
                              cam.height, size, rect, depth, prange_, status)
         live = np.flatnonzero(status >= _kernels.STATUS_PARTIAL)
         order = live[np.argsort(depth[live], kind="stable")].astype(np.int64)
         _kernels._view_textures(order, rect, prange_, status, t, col, alp, size, _MODES[params.mode],
-                                _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background), rgba,
-                                valid, stats_arr)
+                                _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background),
+                                tie_order(size, ties), bool(fill), rgba, valid, stats_arr)
     stats = {k: int(v) for k, v in zip(STATS_NAMES, stats_arr)}
     stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"])
     stats["working_size"] = [cam.width, cam.height]
     stats["seconds"] = round(time.perf_counter() - start, 4)
     log.info("textures of view %r: %d of %d cells textured at %dx%d, %d texels selected",
              camera.name, stats["cells_textured"], m, cam.width, cam.height, stats["texels_selected"])
-    return ViewTextures(rgba, valid.astype(bool), stats)
+    return ViewTextures(rgba, valid.astype(bool), stats, billboard)
 
 
 # ---------------------------------------------------------------------------- all views

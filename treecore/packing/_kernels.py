@@ -33,14 +33,15 @@ def _support_masks(alpha, out_masks, out_count):
         out_count[k] = cnt
 
 
-@nb.njit("i8(u8[:, ::1], i8[::1], i8[::1], i8, i8, i4[::1], u8[:, ::1])", cache=True)
-def _first_fit(masks, count, order, window, full_bits, out_slot, slot_mask):
+@nb.njit("i8(u8[:, ::1], i8[::1], i8[::1], i8, i8, i8, i4[::1], u8[:, ::1])", cache=True)
+def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, slot_mask):
     """Greedy first fit: each texture (in ``order``) joins an open slot it does not intersect.
 
     masks : (n, W) supports; count : (n,) their popcounts; order : (n,) visiting order
     window : how many open slots are tried, most recently opened first
     full_bits : texels per slot (M * M); a slot that cannot take the smallest texture left
         is closed
+    max_per_slot : 0 for no limit; 2 is the paper's pairing
     out_slot : (n,) the slot of every texture; slot_mask : (n, W) scratch, the union per slot
     Returns the number of slots used.
     """
@@ -48,6 +49,7 @@ def _first_fit(masks, count, order, window, full_bits, out_slot, slot_mask):
     n_words = masks.shape[1]
     open_ids = np.empty(max(n, 1), np.int64)
     fill = np.zeros(max(n, 1), np.int64)
+    members = np.zeros(max(n, 1), np.int64)
     n_open = 0
     n_slots = 0
     smallest = full_bits
@@ -84,8 +86,9 @@ def _first_fit(masks, count, order, window, full_bits, out_slot, slot_mask):
         for w in range(n_words):
             slot_mask[found, w] |= masks[k, w]
         fill[found] += count[k]
+        members[found] += 1
         out_slot[k] = found
-        if fill[found] + smallest > full_bits:  # closed: drop it from the open list
+        if fill[found] + smallest > full_bits or (max_per_slot > 0 and members[found] >= max_per_slot):  # closed: drop it from the open list
             for q in range(pos, n_open - 1):
                 open_ids[q] = open_ids[q + 1]
             n_open -= 1

@@ -49,6 +49,7 @@ class Packed:
     valid : np.ndarray [shape=(n_views, m), dtype=bool]: as Textures.valid
     mode : the texture mode ("paper" | "naive")
     stats : packing figures (slots, seconds, ...)
+    billboard : the billboard edge rule of the textures ("cell" | "area", see Textures)
     """
 
     rgb: np.ndarray
@@ -58,6 +59,7 @@ class Packed:
     valid: np.ndarray
     mode: str = "paper"
     stats: dict | None = None
+    billboard: str = "cell"
 
     @property
     def size(self) -> int:
@@ -138,14 +140,11 @@ def pack(textures: Textures, *, window: int = 512,
     full_bits = mm
     sub_masks = np.ascontiguousarray(masks[used])
     sub_count = np.ascontiguousarray(count[used])
-    if max_per_slot == 2:
-        n_rgb = _pair(sub_masks, sub_count, visit, window, slot_of)
-    elif n_used:
+    n_rgb = 0
+    if n_used:
         scratch = np.zeros((n_used, n_words), np.uint64)
-        n_rgb = int(_kernels._first_fit(sub_masks, sub_count, visit, int(window), full_bits, slot_of,
-                                        scratch))
-    else:
-        n_rgb = 0
+        n_rgb = int(_kernels._first_fit(sub_masks, sub_count, visit, int(window), full_bits,
+                                        int(max_per_slot), slot_of, scratch))
     rgb_slot = np.full(n_views * m, -1, np.int32)
     rgb_slot[used] = slot_of
     # fill the atlases: texel x of texture k goes to slot rgb_slot[k] where its alpha > 0
@@ -156,7 +155,8 @@ def pack(textures: Textures, *, window: int = 512,
     packed = Packed(rgb=rgb_atlas.reshape(n_rgb, size, size, 3),
                     alpha=alpha_atlas.reshape(n_used, size, size),
                     rgb_slot=rgb_slot.reshape(n_views, m), alpha_slot=alpha_slot.reshape(n_views, m),
-                    valid=valid.copy(), mode=getattr(textures, "mode", "paper"))
+                    valid=valid.copy(), mode=getattr(textures, "mode", "paper"),
+                    billboard=getattr(textures, "billboard", "cell"))
     packed.stats = {"textures_valid": int(valid.sum()), "textures_with_texels": n_used,
                     "rgb_slots": n_rgb, "alpha_slots": n_used,
                     "textures_per_rgb_slot": round(n_used / max(n_rgb, 1), 3),
@@ -166,37 +166,6 @@ def pack(textures: Textures, *, window: int = 512,
              int(valid.sum()), n_used, n_rgb, n_used, 100 * packed.packed_fraction,
              packed.unpacked_nbytes)
     return packed
-
-
-def _pair(masks, count, visit, window, out_slot) -> int:
-    """The paper's level: at most two textures per RGB slot (first fit over ``window`` partners)."""
-    n = len(visit)
-    if n == 0:
-        return 0
-    # first fit with a slot capacity of two textures: a slot closes once it holds two
-    scratch = np.zeros_like(masks)
-    one_left = np.zeros(len(masks), np.int64) + masks.shape[1] * 64  # sentinel sizes
-    del one_left
-    n_slots = 0
-    open_slots: list[int] = []
-    owner = np.zeros(n, np.int64)
-    for k in visit:
-        placed = False
-        for q in range(len(open_slots) - 1, max(len(open_slots) - 1 - window, -1), -1):
-            s = open_slots[q]
-            if not (scratch[s] & masks[k]).any():
-                scratch[s] |= masks[k]
-                out_slot[k] = s
-                open_slots.pop(q)
-                placed = True
-                break
-        if not placed:
-            scratch[n_slots] = masks[k]
-            out_slot[k] = n_slots
-            owner[n_slots] = k
-            open_slots.append(n_slots)
-            n_slots += 1
-    return n_slots
 
 
 def unpack(packed: Packed) -> Textures:
@@ -213,7 +182,8 @@ def unpack(packed: Packed) -> Textures:
         out[has, :, 3] = alpha
         k_idx, x_idx = np.nonzero(alpha > 0)
         out[has[k_idx], x_idx, :3] = packed.rgb.reshape(-1, mm, 3)[r_slot[has[k_idx]], x_idx]
-    return Textures(out.reshape(n_views, m, size, size, 4), packed.valid.copy(), packed.mode)
+    return Textures(out.reshape(n_views, m, size, size, 4), packed.valid.copy(), packed.mode,
+                    billboard=packed.billboard)
 
 
 # ---------------------------------------------------------------------------- files
@@ -262,6 +232,7 @@ def write_packed(packed: Packed, folder: str | Path) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     size = packed.size
     entry = {"format_version": FORMAT_VERSION, "texture_size": size, "mode": packed.mode,
+             "billboard": packed.billboard,
              "n_views": packed.n_views, "n_cells": packed.n_cells,
              "packed_fraction": round(packed.packed_fraction, 6),
              "packed_bytes": packed.nbytes, "unpacked_bytes": packed.unpacked_nbytes,
@@ -312,4 +283,5 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
         raise InputError(f"{folder}: the packing table points past the atlases")
     return Packed(rgb=slots["rgb"], alpha=np.ascontiguousarray(slots["alpha"][..., 0]),
                   rgb_slot=rgb_slot.astype(np.int32), alpha_slot=alpha_slot.astype(np.int32),
-                  valid=valid.astype(bool), mode=str(table.get("mode", "paper")))
+                  valid=valid.astype(bool), mode=str(table.get("mode", "paper")),
+                  billboard=str(table.get("billboard", "cell")))

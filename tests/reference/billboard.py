@@ -1,0 +1,202 @@
+"""Plain-numpy references of §6: texture generation for one view, and the compositor.
+
+Slow and literal (Python loops over cells, texels and pixels), written from ALGORITHM.md
+and the module docstrings rather than from the kernels; compared with them on tiny scenes.
+Billboards are screen-aligned squares of the cell's edge (``billboard="cell"``) or of the
+cell's projected area (``"area"``), footprint = bounding box of the 4 projected corners.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from treecore.billboard.api import tie_order
+
+
+def _half(centre, half, eye, billboard):
+    if billboard == "cell":
+        return half
+    d = np.asarray(eye, float) - centre
+    d = d / np.linalg.norm(d)
+    return half * math.sqrt(np.abs(d).sum())
+
+
+def footprint(camera, centre, half):
+    """(u0, u1, v0, v1) of the camera-facing square, or None when a corner is behind."""
+    right, up = camera.world_from_cam[:3, 0], camera.world_from_cam[:3, 1]
+    corners = np.array([centre + half * (sx * right + sy * up) for sy in (-1, 1) for sx in (-1, 1)])
+    px, depth = camera.project(corners)
+    if (depth <= 0).any():
+        return None
+    return px[:, 0].min(), px[:, 0].max(), px[:, 1].min(), px[:, 1].max()
+
+
+def pixel_range(lo, hi, n):
+    a, b = math.floor(lo + 0.5), math.floor(hi + 0.5)
+    if b <= a:
+        a = math.floor(0.5 * (lo + hi))
+        b = a + 1
+    a, b = max(a, 0), min(b, n)
+    return (a, b) if b > a else (0, 0)
+
+
+def view_textures(centres, cell_size, t, camera, colour, alpha, size, *, mode="paper", eps=1e-6,
+                  ties="dither", billboard="cell"):
+    """§6 textures of one view at the camera's own resolution (pixels_per_texel=None).
+
+    Returns rgba (m, M, M, 4) uint8 and valid (m,) bool.
+    """
+    h, w = alpha.shape
+    m = len(t)
+    colour = colour.astype(np.float64).copy()
+    alpha = alpha.astype(np.float64)
+    rgba = np.zeros((m, size, size, 4), np.uint8)
+    valid = np.zeros(m, bool)
+    cells = []
+    for c in range(m):
+        if t[c] >= 1:
+            continue
+        fp = footprint(camera, centres[c], _half(centres[c], cell_size / 2, camera.centre, billboard))
+        if fp is None:
+            continue
+        u0, u1, v0, v1 = fp
+        i0, i1 = pixel_range(v0, v1, h)
+        j0, j1 = pixel_range(u0, u1, w)
+        if i1 <= i0 or j1 <= j0:
+            continue
+        hu, hv = (u1 - u0) / (2 * size), (v1 - v0) / (2 * size)
+        seen = u0 + hu >= 0 and u1 - hu <= w and v0 + hv >= 0 and v1 - hv <= h
+        depth = camera.cv_from_world[2, :3] @ centres[c] + camera.cv_from_world[2, 3]
+        cells.append((depth, c, fp, (i0, i1, j0, j1), seen))
+    cells.sort(key=lambda e: e[0])  # front to back; Python's sort is stable (ties: cell id)
+    n_total = np.zeros((h, w), int)
+    for _, _, _, (i0, i1, j0, j1), _ in cells:
+        n_total[i0:i1, j0:j1] += 1
+    n_curr = n_total.copy()
+    t_curr = 1.0 - alpha
+    age = np.zeros((h, w), int)
+    ties_order = list(tie_order(size, ties))
+    for _, c, (u0, u1, v0, v1), (i0, i1, j0, j1), seen in cells:
+        tc = min(max(float(t[c]), 1e-6), 1 - 1e-9)
+        if seen:
+            valid[c] = True
+            pix = {}
+            for b in range(size):
+                for a in range(size):
+                    pi = min(max(math.floor(v0 + (b + 0.5) * (v1 - v0) / size), i0), i1 - 1)
+                    pj = min(max(math.floor(u0 + (a + 0.5) * (u1 - u0) / size), j0), j1 - 1)
+                    pix[b * size + a] = (pi, pj)
+            if mode == "naive":
+                for x, (pi, pj) in pix.items():
+                    a_px = 1 - (1 - alpha[pi, pj]) ** (1 / max(n_total[pi, pj], 1))
+                    q = int(a_px * 255 + 0.5)
+                    if q:
+                        rgba[c, x // size, x % size] = [*(int(v * 255 + 0.5) for v in colour[pi, pj]), q]
+            else:
+                def rank(x):
+                    pi, pj = pix[x]
+                    hh = 1 / (abs(t_curr[pi, pj] - tc ** n_curr[pi, pj]) + eps)
+                    return (-age[pi, pj], -hh, ties_order.index(x))
+                ranked = sorted(range(size * size), key=rank)
+                k = math.floor((1 - tc) * size * size + 1e-6)
+                chosen = ranked[:k]
+                removed = {pix[x] for x in chosen}
+                for x in chosen:
+                    pi, pj = pix[x]
+                    q = int(alpha[pi, pj] * 255 + 0.5)
+                    if q:
+                        rgba[c, x // size, x % size] = [*(int(v * 255 + 0.5) for v in colour[pi, pj]), q]
+                fills = {}
+                for (pi, pj) in removed:
+                    for r in range(1, 5):
+                        ii = slice(max(pi - r, 0), min(pi + r + 1, h))
+                        jj = slice(max(pj - r, 0), min(pj + r + 1, w))
+                        wgt = alpha[ii, jj].copy()
+                        for (qi, qj) in removed:
+                            if ii.start <= qi < ii.stop and jj.start <= qj < jj.stop:
+                                wgt[qi - ii.start, qj - jj.start] = 0
+                        if wgt.sum() > 0:
+                            fills[(pi, pj)] = (wgt[:, :, None] * colour[ii, jj]).sum((0, 1)) / wgt.sum()
+                            break
+                for p, col in fills.items():
+                    colour[p] = col
+                for p in {pix[x] for x in range(size * size)} - removed:
+                    age[p] += 1
+        t_curr[i0:i1, j0:j1] = np.minimum(t_curr[i0:i1, j0:j1] / tc, 1e12)
+        n_curr[i0:i1, j0:j1] -= 1
+    return rgba, valid
+
+
+# ---------------------------------------------------------------------------- compositor
+def _bilinear(tex, s, t):
+    """Premultiplied bilinear sample (clamp to edge) of a straight RGBA uint8 texture (M, M, 4)."""
+    size = tex.shape[0]
+    pre = np.concatenate([tex[..., :3] / 255.0 * (tex[..., 3:] / 255.0), tex[..., 3:] / 255.0], -1)
+    fs, ft = s - 0.5, t - 0.5
+    x0, y0 = math.floor(fs), math.floor(ft)
+    ax, ay = fs - x0, ft - y0
+    cl = lambda k: min(max(k, 0), size - 1)  # noqa: E731
+    return ((1 - ax) * (1 - ay) * pre[cl(y0), cl(x0)] + ax * (1 - ay) * pre[cl(y0), cl(x0 + 1)]
+            + (1 - ax) * ay * pre[cl(y0 + 1), cl(x0)] + ax * ay * pre[cl(y0 + 1), cl(x0 + 1)])
+
+
+def view_weights(origin, eye, eyes, has):
+    """Two closest textured views by angle from ``origin`` and their ULR weights."""
+    def unit(v):
+        return v / np.linalg.norm(v)
+    n = unit(np.asarray(eye, float) - origin)
+    ang = [(math.acos(np.clip(n @ unit(e - origin), -1, 1)), v) for v, e in enumerate(eyes) if has[v]]
+    ang.sort()
+    if not ang:
+        return []
+    if len(ang) == 1 or ang[0][0] < 1e-7:
+        return [(ang[0][1], 1.0)]
+    (p1, v1), (p2, v2) = ang[0], ang[1]
+    if len(ang) == 2:
+        r1, r2 = 1 / p1, 1 / p2
+    else:
+        p3 = ang[2][0]
+        r1, r2 = max(1 - p1 / p3, 0) / p1, max(1 - p2 / p3, 0) / p2
+    if r1 + r2 <= 0:
+        return [(v1, 0.5), (v2, 0.5)]
+    return [(v1, r1 / (r1 + r2)), (v2, r2 / (r1 + r2))]
+
+
+def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboard="cell",
+              view_selection="tree", supersample=4):
+    """Back-to-front over of camera-facing billboards: (h, w, 4) float64 premultiplied RGBA."""
+    h, w = camera.height, camera.width
+    out = np.zeros((h, w, 4))
+    size = rgba.shape[2]
+    eyes = [c.centre for c in input_cameras]
+    tree = centres.mean(0)
+    cells = []
+    for c in range(len(centres)):
+        fp = footprint(camera, centres[c], _half(centres[c], cell_size / 2, camera.centre, billboard))
+        if fp is None:
+            continue
+        u0, u1, v0, v1 = fp
+        if not (u1 > 0 and u0 < w and v1 > 0 and v0 < h):
+            continue
+        depth = camera.cv_from_world[2, :3] @ centres[c] + camera.cv_from_world[2, 3]
+        cells.append((-depth, c, fp))
+    cells.sort(key=lambda e: e[0])  # back to front
+    for _, c, (u0, u1, v0, v1) in cells:
+        origin = centres[c] if view_selection == "cell" else tree
+        picks = view_weights(origin, camera.centre, eyes, valid[:, c])
+        su, sv = size / (u1 - u0), size / (v1 - v0)
+        ns, nt = min(max(math.ceil(su - 1e-9), 1), supersample), min(max(math.ceil(sv - 1e-9), 1), supersample)
+        i0, i1 = pixel_range(v0, v1, h)
+        j0, j1 = pixel_range(u0, u1, w)
+        for i in range(i0, i1):
+            for j in range(j0, j1):
+                src = np.zeros(4)
+                for a in range(nt):
+                    t = (i + (a + 0.5) / nt - v0) * sv
+                    for b in range(ns):
+                        s = (j + (b + 0.5) / ns - u0) * su
+                        for v, wgt in picks:
+                            src += wgt / (ns * nt) * _bilinear(rgba[v, c], s, t)
+                out[i, j] = src + (1 - src[3]) * out[i, j]
+    return out

@@ -1,0 +1,133 @@
+"""The billboard compositor against the plain-numpy reference, view choice, packed input."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from treecore.billboard import Textures
+from treecore.camera import look_at
+from treecore.errors import InputError
+from treecore.packing import pack
+from treecore.render.billboards import render_billboards
+
+from .reference.billboard import composite as reference_composite
+from .reference.billboard import view_weights
+
+
+def ring(n, radius=6.0, z=1.0, size=24, name="c"):
+    return [look_at(f"{name}{k}", [radius * np.cos(a), radius * np.sin(a), z], [0, 0, 0], [0, 0, 1],
+                    width=size, height=size - 2, fov_x_rad=0.45)
+            for k, a in enumerate(np.linspace(0, 2 * np.pi, n, endpoint=False))]
+
+
+def random_textures(rng, n_views, m, size, p_valid=0.8, density=0.5):
+    rgba = rng.integers(0, 256, (n_views, m, size, size, 4)).astype(np.uint8)
+    rgba[..., 3] = np.where(rng.uniform(size=rgba.shape[:-1]) < density, rgba[..., 3], 0)
+    rgba[rgba[..., 3] == 0] = 0
+    valid = rng.uniform(size=(n_views, m)) < p_valid
+    rgba[~valid] = 0
+    return Textures(rgba, valid)
+
+
+def premultiplied(rgba):
+    return np.concatenate([rgba[..., :3] * rgba[..., 3:], rgba[..., 3:]], axis=-1)
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("billboard,selection,ss", [("cell", "tree", 4), ("area", "cell", 4), ("cell", "tree", 1)])
+def test_compositor_matches_the_numpy_reference(seed, billboard, selection, ss):
+    rng = np.random.default_rng(seed)
+    m, size = 7, 4
+    centres = rng.uniform(-0.6, 0.6, (m, 3))
+    inputs = ring(5)
+    tex = random_textures(rng, len(inputs), m, size)
+    az = rng.uniform(0, 2 * np.pi)
+    cam = look_at("new", [5 * np.cos(az), 5 * np.sin(az), 1.5], [0, 0, 0], [0, 0, 1], width=26,
+                  height=22, fov_x_rad=0.5)
+    got = render_billboards(centres, 0.4, tex, inputs, cam, billboard=billboard,
+                            view_selection=selection, supersample=ss)
+    want = reference_composite(centres, 0.4, tex.rgba, tex.valid, inputs, cam, billboard=billboard,
+                               view_selection=selection, supersample=ss)
+    assert got.shape == (22, 26, 4) and got.dtype == np.float32
+    assert want[..., 3].max() > 0.3  # the billboards are on screen
+    np.testing.assert_allclose(premultiplied(got.astype(np.float64)), want, atol=2e-5)
+
+
+def test_an_input_view_is_rendered_from_its_own_textures_only():
+    rng = np.random.default_rng(1)
+    inputs = ring(4)
+    tex = random_textures(rng, 4, 3, 4, p_valid=1.0)
+    centres = rng.uniform(-0.3, 0.3, (3, 3))
+    only = Textures(np.where(np.arange(4)[:, None, None, None, None] == 2, tex.rgba, 0), tex.valid)
+    a = render_billboards(centres, 0.3, tex, inputs, inputs[2])
+    b = render_billboards(centres, 0.3, only, inputs, inputs[2])
+    np.testing.assert_array_equal(a, b)
+    assert a[..., 3].max() > 0
+
+
+def test_ulr_weights_vanish_when_a_third_view_takes_over():
+    eyes = np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0]])
+    # the new view is at 30 deg from view 0, 60 deg from view 1, 150 deg from view 2
+    eye = np.array([np.cos(np.pi / 6), np.sin(np.pi / 6), 0])
+    picks = dict(view_weights(np.zeros(3), eye, eyes, [True] * 3))
+    p1, p2, p3 = np.pi / 6, np.pi / 3, 5 * np.pi / 6
+    r1, r2 = (1 - p1 / p3) / p1, (1 - p2 / p3) / p2
+    assert picks[0] == pytest.approx(r1 / (r1 + r2)) and picks[1] == pytest.approx(r2 / (r1 + r2))
+    # halfway between views 0 and 1 with the third at the same angle as both: equal weights
+    assert dict(view_weights(np.zeros(3), [1, 1, 0], eyes[:2], [True, True])) == \
+        pytest.approx({0: 0.5, 1: 0.5})
+
+
+def test_a_cell_missing_a_texture_uses_the_next_closest_view():
+    inputs = ring(4)
+    centres = np.zeros((1, 3))
+    rgba = np.zeros((4, 1, 4, 4, 4), np.uint8)
+    rgba[1, 0] = [255, 0, 0, 255]   # view 1 red, view 3 blue; views 0 and 2 lack the cell
+    rgba[3, 0] = [0, 0, 255, 255]
+    valid = np.array([[False], [True], [False], [True]])
+    out = render_billboards(centres, 0.5, Textures(rgba, valid), inputs, inputs[0])
+    inside = out[..., 3] > 0.99
+    assert inside.sum() > 4
+    # views 1 and 3 are both 90 degrees away: an even blend
+    np.testing.assert_allclose(out[inside][:, :3], [[0.5, 0, 0.5]] * int(inside.sum()), atol=1e-6)
+    none = Textures(rgba, np.zeros_like(valid))
+    assert (render_billboards(centres, 0.5, none, inputs, inputs[0]) == 0).all()
+
+
+def test_packed_and_unpacked_render_the_same():
+    rng = np.random.default_rng(4)
+    inputs = ring(6)
+    tex = random_textures(rng, 6, 20, 8, density=0.2)
+    centres = rng.uniform(-0.7, 0.7, (20, 3))
+    cam = look_at("n", [4, 3, 2], [0, 0, 0], [0, 0, 1], width=40, height=30, fov_x_rad=0.6)
+    a = render_billboards(centres, 0.3, tex, inputs, cam)
+    b = render_billboards(centres, 0.3, pack(tex), inputs, cam)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_background_and_parallel_bands():
+    rng = np.random.default_rng(5)
+    inputs = ring(3)
+    tex = random_textures(rng, 3, 10, 4)
+    centres = rng.uniform(-0.5, 0.5, (10, 3))
+    cam = inputs[1]
+    straight = render_billboards(centres, 0.3, tex, inputs, cam)
+    serial = render_billboards(centres, 0.3, tex, inputs, cam, parallel=False)
+    np.testing.assert_array_equal(straight, serial)
+    on_grey = render_billboards(centres, 0.3, tex, inputs, cam, background=(0.5, 0.5, 0.5))
+    a = straight[..., 3:]
+    np.testing.assert_allclose(on_grey[..., :3], straight[..., :3] * a + 0.5 * (1 - a), atol=1e-5)
+    np.testing.assert_array_equal(on_grey[..., 3], straight[..., 3])
+
+
+def test_bad_inputs_are_rejected():
+    inputs = ring(2)
+    tex = Textures(np.zeros((2, 3, 4, 4, 4), np.uint8), np.ones((2, 3), bool))
+    with pytest.raises(InputError, match="cells"):
+        render_billboards(np.zeros((4, 3)), 0.1, tex, inputs, inputs[0])
+    with pytest.raises(InputError, match="views"):
+        render_billboards(np.zeros((3, 3)), 0.1, tex, inputs[:1], inputs[0])
+    with pytest.raises(InputError, match="cell_size"):
+        render_billboards(np.zeros((3, 3)), 0.0, tex, inputs, inputs[0])
+    with pytest.raises(InputError, match="view_selection"):
+        render_billboards(np.zeros((3, 3)), 0.1, tex, inputs, inputs[0], view_selection="x")

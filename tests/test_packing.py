@@ -1,0 +1,108 @@
+"""Texture packing: lossless round trip, disjoint supports per RGB slot, atlas files."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from treecore.billboard import Textures
+from treecore.errors import InputError
+from treecore.packing import Packed, pack, read_packed, unpack, write_packed
+from treecore.packing import api as packing_api
+
+
+def sparse_textures(seed=0, n_views=3, m=40, size=8, density=0.2):
+    rng = np.random.default_rng(seed)
+    rgba = rng.integers(1, 256, (n_views, m, size, size, 4)).astype(np.uint8)
+    keep = rng.uniform(size=(n_views, m, size, size)) < rng.uniform(0, 2 * density, (n_views, m, 1, 1))
+    rgba[~keep] = 0
+    valid = rng.uniform(size=(n_views, m)) < 0.9
+    rgba[~valid] = 0
+    return Textures(rgba, valid)
+
+
+def assert_round_trip(tex, packed):
+    back = unpack(packed)
+    a = tex.rgba[..., 3] > 0
+    np.testing.assert_array_equal(back.rgba[..., 3], tex.rgba[..., 3])      # alpha everywhere
+    np.testing.assert_array_equal(back.rgba[a], tex.rgba[a])                # RGB where alpha > 0
+    np.testing.assert_array_equal(back.valid, tex.valid)
+
+
+def supports_per_slot(tex, packed):
+    """{rgb slot: [support masks]}"""
+    out = {}
+    for v, c in zip(*np.nonzero(packed.rgb_slot >= 0)):
+        out.setdefault(int(packed.rgb_slot[v, c]), []).append(tex.rgba[v, c, :, :, 3] > 0)
+    return out
+
+
+@pytest.mark.parametrize("kw", [{}, {"max_per_slot": 2}, {"order": "view"}, {"window": 1}])
+def test_round_trip_is_exact_and_slots_hold_disjoint_supports(kw):
+    tex = sparse_textures()
+    packed = pack(tex, **kw)
+    assert_round_trip(tex, packed)
+    slots = supports_per_slot(tex, packed)
+    for masks in slots.values():
+        assert (np.sum(masks, axis=0) <= 1).all()
+        if kw.get("max_per_slot") == 2:
+            assert len(masks) <= 2
+    assert len(slots) == packed.rgb.shape[0]
+    assert packed.alpha.shape[0] == int((tex.rgba[..., 3] > 0).any(axis=(2, 3)).sum())
+
+
+def test_sharing_beats_one_slot_per_texture_and_the_fraction_is_reported():
+    tex = sparse_textures(density=0.1)
+    packed = pack(tex)
+    n = packed.alpha.shape[0]
+    assert packed.rgb.shape[0] < n / 2
+    unpacked = int(tex.valid.sum()) * 8 * 8 * 4
+    assert packed.unpacked_nbytes == unpacked
+    assert packed.packed_fraction == pytest.approx((packed.rgb.nbytes + packed.alpha.nbytes) / unpacked)
+    assert packed.stats["rgb_slots"] == packed.rgb.shape[0]
+
+
+def test_empty_and_invalid_textures_take_no_slot():
+    rgba = np.zeros((2, 3, 4, 4, 4), np.uint8)
+    rgba[0, 1, 0, 0] = [10, 20, 30, 40]
+    rgba[1, 2] = 99                                   # flagged invalid below: ignored
+    valid = np.array([[True, True, False], [True, True, False]])
+    packed = pack(Textures(rgba, valid))
+    assert packed.alpha_slot.tolist() == [[-1, 0, -1], [-1, -1, -1]]
+    assert packed.rgb.shape[0] == 1
+    back = unpack(packed)
+    assert (back.rgba[1, 2] == 0).all() and back.rgba[0, 1, 0, 0].tolist() == [10, 20, 30, 40]
+    nothing = pack(Textures(np.zeros((1, 2, 4, 4, 4), np.uint8), np.zeros((1, 2), bool)))
+    assert nothing.rgb.shape[0] == 0 and (unpack(nothing).rgba == 0).all()
+
+
+def test_atlas_files_round_trip(tmp_path, monkeypatch):
+    tex = sparse_textures(m=60)
+    packed = pack(tex)
+    monkeypatch.setattr(packing_api, "MAX_ATLAS_SIDE", 64)   # force several pages
+    entry = write_packed(packed, tmp_path)
+    assert len(entry["alpha"]["files"]) > 1
+    for name in entry["rgb"]["files"] + entry["alpha"]["files"] + [entry["table"]]:
+        assert (tmp_path / name).is_file()
+    back = read_packed(tmp_path, entry)
+    for field in ("rgb", "alpha", "rgb_slot", "alpha_slot", "valid"):
+        np.testing.assert_array_equal(getattr(back, field), getattr(packed, field))
+    assert_round_trip(tex, back)
+    import json
+    json.dumps(entry)  # goes into the manifest as it is
+
+
+def test_read_packed_reports_a_missing_file(tmp_path):
+    entry = write_packed(pack(sparse_textures()), tmp_path)
+    (tmp_path / entry["rgb"]["files"][0]).unlink()
+    with pytest.raises(InputError, match="not found"):
+        read_packed(tmp_path, entry)
+
+
+def test_bad_textures_are_rejected():
+    with pytest.raises(InputError, match="uint8"):
+        pack(Textures(np.zeros((1, 2, 4, 4, 4), np.float32), np.ones((1, 2), bool)))
+    with pytest.raises(InputError, match="valid"):
+        pack(Textures(np.zeros((1, 2, 4, 4, 4), np.uint8), np.ones((2, 2), bool)))
+    with pytest.raises(InputError, match="max_per_slot"):
+        pack(sparse_textures(), max_per_slot=1)
+    assert isinstance(pack(sparse_textures(m=2)), Packed)

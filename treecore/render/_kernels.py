@@ -1,0 +1,210 @@
+"""numba kernels of the billboard compositor (paper §6, "View-dependent rendering").
+
+Billboards are those of ``treecore.billboard._kernels``: a screen-aligned square of the cell's
+edge centred on the cell centre, its footprint the bounding rectangle of its 4 projected
+corners, texel row 0 on the camera's +up side. A cell is splatted over the pixels whose
+centres lie in its footprint (one rectangle per cell, no per-pixel search over cells), back
+to front, with the over operator on premultiplied RGBA.
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from ..billboard._kernels import _footprint, _half_edge, _pixel_range
+
+
+@nb.njit("void(f8[:, ::1], f8, f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], b1, i8, i8,"
+         " f8[:, ::1], f8[::1], u1[::1])", cache=True, parallel=True)
+def _screen_rects(centres, cell_size, P, intr, dist, right, up, eye, area, width, height, out_rect,
+                  out_depth, out_ok):
+    """Footprint (u0, u1, v0, v1), camera depth and on-screen flag of every cell's billboard.
+
+    eye : (3,) camera centre; area : billboard edge rule (``billboard._kernels._half_edge``)
+    """
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    k1, k2, p1, p2 = dist[0], dist[1], dist[2], dist[3]
+    half = 0.5 * cell_size
+    for c in nb.prange(centres.shape[0]):
+        x, y, z = centres[c, 0], centres[c, 1], centres[c, 2]
+        out_depth[c] = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+        hb = _half_edge(x, y, z, half, eye, area)
+        u0, u1, v0, v1, ok = _footprint(x, y, z, hb, right, up, P, fx, fy, cx, cy, k1, k2, p1, p2)
+        out_rect[c, 0], out_rect[c, 1], out_rect[c, 2], out_rect[c, 3] = u0, u1, v0, v1
+        ok = ok and u1 > 0.0 and u0 < width and v1 > 0.0 and v0 < height
+        ok = ok and (u1 - u0) < 4.0 * width + 16.0 and (v1 - v0) < 4.0 * height + 16.0
+        out_ok[c] = 1 if ok else 0
+
+
+@nb.njit("void(f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], b1, u1[:, ::1], i4[:, ::1], f4[:, ::1])",
+         cache=True, parallel=True)
+def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, out_view, out_weight):
+    """The two input views closest in direction to the new view, per cell, and their weights.
+
+    Directions are unit vectors from the tree centre (per_cell False) or from the cell centre
+    (per_cell True) to the camera centres; the angle between the new view's direction and an
+    input view's is the penalty p (unstructured lumigraph, Buehler et al. 2001, k = 2): with
+    p1 <= p2 <= p3 the three closest views that have a texture for the cell,
+    r_i = (1 - p_i / p3) / p_i, w_i = r_i / (r_1 + r_2); an exact input view (p1 = 0) takes
+    weight 1. With only two textured views r_i = 1 / p_i; with one, weight 1.
+
+    view_eyes : (n_views, 3) input camera centres; has_texture : (n_views, m)
+    out_view : (m, 2) view ids (-1: none); out_weight : (m, 2)
+    """
+    n_views = view_eyes.shape[0]
+    m = centres.shape[0]
+    for c in nb.prange(m):
+        if per_cell:
+            ox, oy, oz = centres[c, 0], centres[c, 1], centres[c, 2]
+        else:
+            ox, oy, oz = tree_centre[0], tree_centre[1], tree_centre[2]
+        nx, ny, nz = eye[0] - ox, eye[1] - oy, eye[2] - oz
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nn > 0.0:
+            nx, ny, nz = nx / nn, ny / nn, nz / nn
+        best0, best1, best2 = -1, -1, -1
+        a0, a1, a2 = np.inf, np.inf, np.inf
+        for v in range(n_views):
+            if has_texture[v, c] == 0:
+                continue
+            dx, dy, dz = view_eyes[v, 0] - ox, view_eyes[v, 1] - oy, view_eyes[v, 2] - oz
+            dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if dn > 0.0:
+                dx, dy, dz = dx / dn, dy / dn, dz / dn
+            cosang = min(max(nx * dx + ny * dy + nz * dz, -1.0), 1.0)
+            ang = math.acos(cosang)
+            if ang < a0:
+                best2, a2 = best1, a1
+                best1, a1 = best0, a0
+                best0, a0 = v, ang
+            elif ang < a1:
+                best2, a2 = best1, a1
+                best1, a1 = v, ang
+            elif ang < a2:
+                best2, a2 = v, ang
+        out_view[c, 0] = best0
+        out_view[c, 1] = best1
+        out_weight[c, 0] = 0.0
+        out_weight[c, 1] = 0.0
+        if best0 < 0:
+            continue
+        if best1 < 0 or a0 < 1e-7:
+            out_weight[c, 0] = 1.0
+            out_view[c, 1] = -1
+            continue
+        if best2 < 0:
+            r0 = 1.0 / a0
+            r1 = 1.0 / a1
+        else:
+            r0 = max(1.0 - a0 / a2, 0.0) / a0
+            r1 = max(1.0 - a1 / a2, 0.0) / a1
+        s = r0 + r1
+        if s <= 0.0:  # p1 = p2 = p3: no preference
+            out_weight[c, 0] = 0.5
+            out_weight[c, 1] = 0.5
+        else:
+            out_weight[c, 0] = r0 / s
+            out_weight[c, 1] = r1 / s
+
+
+@nb.njit(cache=True, inline="always")
+def _tap(rgb, alpha, rs, as_, y, x, acc, w):
+    a = alpha[as_, y, x] * (1.0 / 255.0)
+    if a > 0.0:
+        k = w * a * (1.0 / 255.0)
+        acc[0] += k * rgb[rs, y, x, 0]
+        acc[1] += k * rgb[rs, y, x, 1]
+        acc[2] += k * rgb[rs, y, x, 2]
+        acc[3] += w * a
+
+
+@nb.njit(cache=True)
+def _sample(rgb, alpha, rs, as_, s, t, size, wgt, acc):
+    """acc += wgt * bilinear premultiplied RGBA of texture (rs, as_) at texel coords (s, t).
+
+    Texel centres sit at (x + 0.5, y + 0.5); clamp to edge.
+    """
+    fs = s - 0.5
+    ft = t - 0.5
+    x0 = int(math.floor(fs))
+    y0 = int(math.floor(ft))
+    ax = fs - x0
+    ay = ft - y0
+    x1 = min(max(x0 + 1, 0), size - 1)
+    y1 = min(max(y0 + 1, 0), size - 1)
+    x0 = min(max(x0, 0), size - 1)
+    y0 = min(max(y0, 0), size - 1)
+    _tap(rgb, alpha, rs, as_, y0, x0, acc, wgt * (1.0 - ax) * (1.0 - ay))
+    _tap(rgb, alpha, rs, as_, y0, x1, acc, wgt * ax * (1.0 - ay))
+    _tap(rgb, alpha, rs, as_, y1, x0, acc, wgt * (1.0 - ax) * ay)
+    _tap(rgb, alpha, rs, as_, y1, x1, acc, wgt * ax * ay)
+
+
+@nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], f4[:, ::1], i4[:, ::1], i4[:, ::1], u1[:, :, :, :],"
+         " u1[:, :, :], i8, i8, f4[:, :, ::1])", cache=True, parallel=True)
+def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, max_ss, n_bands, out):
+    """Splat the billboards of ``order`` (back to front) over ``out`` with the over operator.
+
+    rect : (m, 4) footprints in the new camera; view_of, weight : (m, 2) from _choose_views
+    rgb_slot, alpha_slot : (n_views, m) slot of each texture (-1: none)
+    rgb : (n_rgb, M, M, 3) uint8; alpha : (n_alpha, M, M) uint8 (any strides)
+    max_ss : where a pixel spans more than one texel (minification), the pixel averages up to
+        max_ss x max_ss bilinear samples spread over it (a box filter); 1: one bilinear sample
+    out : (h, w, 4) premultiplied RGBA, composited in place (start from zeros or a background)
+    Rows are split into n_bands bands composited in parallel, each in the same cell order.
+    """
+    h = out.shape[0]
+    w = out.shape[1]
+    size = alpha.shape[1]
+    for band in nb.prange(n_bands):
+        r0 = band * h // n_bands
+        r1 = (band + 1) * h // n_bands
+        acc = np.zeros(4, np.float64)
+        for q in range(order.shape[0]):
+            c = order[q]
+            u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+            i0, i1 = _pixel_range(v0, v1, h)
+            i0 = max(i0, r0)
+            i1 = min(i1, r1)
+            if i1 <= i0:
+                continue
+            j0, j1 = _pixel_range(u0, u1, w)
+            if j1 <= j0:
+                continue
+            va, vb = view_of[c, 0], view_of[c, 1]
+            wa, wb = float(weight[c, 0]), float(weight[c, 1])
+            ra = rgb_slot[va, c] if va >= 0 else -1
+            aa = alpha_slot[va, c] if va >= 0 else -1
+            rb = rgb_slot[vb, c] if vb >= 0 else -1
+            ab = alpha_slot[vb, c] if vb >= 0 else -1
+            if aa < 0 and ab < 0:
+                continue
+            su = size / max(u1 - u0, 1e-12)   # texels per pixel
+            sv = size / max(v1 - v0, 1e-12)
+            # minified (a pixel spans > 1 texel): average ns x nt bilinear samples over the pixel
+            ns = min(max(int(math.ceil(su - 1e-9)), 1), max_ss)
+            nt = min(max(int(math.ceil(sv - 1e-9)), 1), max_ss)
+            inv = 1.0 / (ns * nt)
+            for i in range(i0, i1):
+                for j in range(j0, j1):
+                    acc[0] = 0.0
+                    acc[1] = 0.0
+                    acc[2] = 0.0
+                    acc[3] = 0.0
+                    for a_ in range(nt):
+                        t = (i + (a_ + 0.5) / nt - v0) * sv
+                        for b_ in range(ns):
+                            s = (j + (b_ + 0.5) / ns - u0) * su
+                            if aa >= 0 and wa > 0.0:
+                                _sample(rgb, alpha, ra, aa, s, t, size, wa * inv, acc)
+                            if ab >= 0 and wb > 0.0:
+                                _sample(rgb, alpha, rb, ab, s, t, size, wb * inv, acc)
+                    if acc[3] <= 0.0:
+                        continue
+                    keep = 1.0 - acc[3]
+                    out[i, j, 0] = acc[0] + keep * out[i, j, 0]
+                    out[i, j, 1] = acc[1] + keep * out[i, j, 1]
+                    out[i, j, 2] = acc[2] + keep * out[i, j, 2]
+                    out[i, j, 3] = acc[3] + keep * out[i, j, 3]

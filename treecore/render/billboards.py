@@ -1,0 +1,178 @@
+"""Billboard compositor (paper §6, "View-dependent rendering"): offline CPU, numba.
+
+Cells are sorted back to front for the new camera (camera depth of the centre). Each gets
+a camera-facing billboard: the square of the cell's edge centred on the cell centre,
+parallel to the new camera's image plane (edges along its right and up axes, as in texture
+generation), splatted over the pixels whose centres fall in its projected rectangle. Its
+colour blends the textures of the two input views closest in direction to the new view.
+
+View choice (ALGORITHM.md **choice**): by default the directions are taken from the tree
+centre (the mean of the cell centres) to the camera centres, as one would pick the two
+closest cameras for the whole tree (Debevec et al. 1996); ``view_selection="cell"`` takes
+them from each cell's centre instead. The weights are the unstructured lumigraph's
+(Buehler et al. 2001) with k = 2 and angles as penalties: r_i = (1 - p_i / p_3) / p_i over
+the three closest views, normalised, so an input view is reproduced exactly and a view
+leaves the blend with weight 0 when a third one overtakes it. A cell without a texture for
+a view (out of that view's frame) uses the next closest view that has one.
+
+Texels are sampled bilinearly (clamp to edge) in premultiplied RGBA; the two samples are
+blended premultiplied; cells are composited with the over operator. The output is straight
+RGBA float32.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Literal, Optional, Sequence, Union
+
+import numba
+import numpy as np
+
+from ..billboard.api import Textures
+from ..camera import Camera
+from ..errors import InputError
+from ..packing.api import Packed
+from . import _kernels
+
+log = logging.getLogger(__name__)
+
+ViewSelection = Literal["tree", "cell"]
+
+
+def _tables(tex: Union[Textures, Packed]):
+    """(rgb, alpha, rgb_slot, alpha_slot, has_texture) for the kernels, without copying texels."""
+    if isinstance(tex, Packed):
+        rgb, alpha = tex.rgb, tex.alpha
+        if rgb.dtype != np.uint8 or alpha.dtype != np.uint8:
+            raise InputError("packed atlases must be uint8")
+        rgb_slot = np.ascontiguousarray(tex.rgb_slot, np.int32)
+        alpha_slot = np.ascontiguousarray(tex.alpha_slot, np.int32)
+        valid = np.asarray(tex.valid, bool)
+        size = tex.size
+        if len(alpha) == 0:  # nothing to draw: a dummy slot keeps the kernel's shapes valid
+            rgb = np.zeros((1, max(size, 1), max(size, 1), 3), np.uint8)
+            alpha = np.zeros((1, max(size, 1), max(size, 1)), np.uint8)
+    elif isinstance(tex, Textures):
+        rgba = np.asarray(tex.rgba)
+        if rgba.dtype != np.uint8 or rgba.ndim != 5 or rgba.shape[4] != 4:
+            raise InputError(f"textures.rgba must be uint8 (n_views, m, M, M, 4), got {rgba.dtype} {rgba.shape}")
+        n_views, m, size = rgba.shape[0], rgba.shape[1], rgba.shape[2]
+        flat = rgba.reshape(n_views * m, size, size, 4)
+        rgb, alpha = flat[..., :3], flat[..., 3]
+        valid = np.asarray(tex.valid, bool)
+        ids = np.arange(n_views * m, dtype=np.int32).reshape(n_views, m)
+        rgb_slot = np.where(valid, ids, -1).astype(np.int32)
+        alpha_slot = rgb_slot
+        if n_views * m == 0:
+            rgb = np.zeros((1, size, size, 3), np.uint8)
+            alpha = np.zeros((1, size, size), np.uint8)
+    else:
+        raise InputError(f"textures must be Textures or Packed, got {type(tex).__name__}")
+    return rgb, alpha, rgb_slot, alpha_slot, np.ascontiguousarray(valid, np.uint8)
+
+
+def render_billboards(cells_centres: np.ndarray, cell_size: float,
+                      textures_or_packed: Union[Textures, Packed], input_cameras: Sequence[Camera],
+                      camera: Camera, background: Optional[Sequence[float]] = None, *,
+                      view_selection: ViewSelection = "tree", billboard: Optional[str] = None,
+                      supersample: int = 4, parallel: bool = True) -> np.ndarray:
+    """Render the billboards of the cells from ``camera``.
+
+    Parameters
+    ----------
+    cells_centres : np.ndarray [shape=(m, 3)], world units: the cells' centres (grid.centres())
+    cell_size : float, world units: the cells' edge (grid.cell_size)
+    textures_or_packed : Textures [shape=(n_views, m, M, M, 4)] or Packed, the same m cells
+    input_cameras : the n_views cameras the textures were generated from (their centres are used)
+    camera : the new camera; the output is camera.height x camera.width
+    background : None for transparent; an RGB triple in [0, 1] composites the tree over it
+    view_selection : "tree" (directions from the tree centre) or "cell" (from each cell)
+    billboard : "cell" | "area" billboard edge rule; default: the one the textures were made for
+    supersample : a pixel that spans more than one texel (minified billboard) averages up to
+        supersample x supersample bilinear samples over its area, one per texel spanned;
+        1 takes a single bilinear sample at the pixel centre
+    parallel : numba threads over bands of rows (same result either way)
+
+    Returns
+    -------
+    np.ndarray [shape=(h, w, 4), dtype=float32, range [0, 1]]: straight-alpha RGBA; with a
+        background, RGB is composited over it and alpha keeps the tree's coverage
+
+    Raises
+    ------
+    InputError on mismatched shapes, non-finite centres, a bad view_selection.
+    """
+    centres = np.ascontiguousarray(cells_centres, np.float64)
+    if centres.ndim != 2 or centres.shape[1] != 3:
+        raise InputError(f"cells_centres has shape {centres.shape}, expected (m, 3)")
+    if not np.isfinite(centres).all():
+        raise InputError("cells_centres holds non-finite values")
+    if not (np.isfinite(cell_size) and cell_size > 0):
+        raise InputError(f"cell_size must be a positive number, got {cell_size}")
+    if not (isinstance(supersample, (int, np.integer)) and 1 <= supersample <= 16):
+        raise InputError(f"supersample must be an integer in 1..16, got {supersample!r}")
+    if view_selection not in ("tree", "cell"):
+        raise InputError(f"unknown view_selection {view_selection!r}; one of tree, cell")
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a treecore Camera, got {type(camera).__name__}")
+    rgb, alpha, rgb_slot, alpha_slot, has_tex = _tables(textures_or_packed)
+    if billboard is None:
+        billboard = getattr(textures_or_packed, "billboard", "cell")
+    if billboard not in ("cell", "area"):
+        raise InputError(f"unknown billboard rule {billboard!r}; one of cell, area")
+    n_views, m = has_tex.shape
+    if m != len(centres):
+        raise InputError(f"textures are for {m} cells, cells_centres holds {len(centres)}")
+    if len(input_cameras) != n_views:
+        raise InputError(f"textures are for {n_views} views, {len(input_cameras)} input cameras given")
+    bg = None
+    if background is not None:
+        bg = np.asarray(background, np.float32).reshape(-1)
+        if bg.shape != (3,) or not np.isfinite(bg).all():
+            raise InputError(f"background must be an RGB triple, got {background!r}")
+    h, w = camera.height, camera.width
+    out = np.zeros((h, w, 4), np.float32)
+    if m and n_views:
+        rect = np.empty((m, 4), np.float64)
+        depth = np.empty(m, np.float64)
+        ok = np.empty(m, np.uint8)
+        intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy], np.float64)
+        right = np.ascontiguousarray(camera.world_from_cam[:3, 0], np.float64)
+        up = np.ascontiguousarray(camera.world_from_cam[:3, 1], np.float64)
+        _kernels._screen_rects(centres, float(cell_size), np.ascontiguousarray(camera.cv_from_world),
+                               intr, np.array(camera.distortion, np.float64), right, up,
+                               np.ascontiguousarray(camera.centre), billboard == "area", w, h,
+                               rect, depth, ok)
+        eyes = np.ascontiguousarray([c.centre for c in input_cameras], np.float64)
+        view_of = np.empty((m, 2), np.int32)
+        weight = np.empty((m, 2), np.float32)
+        _kernels._choose_views(centres, eyes, centres.mean(axis=0), np.ascontiguousarray(camera.centre),
+                               view_selection == "cell", has_tex, view_of, weight)
+        live = np.flatnonzero((ok == 1) & (view_of[:, 0] >= 0))
+        order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
+        n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
+        _kernels._composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
+                            int(supersample), n_bands, out)
+    a = out[:, :, 3:4]
+    if bg is not None:
+        rgbo = out[:, :, :3] + (1.0 - a) * bg
+        return np.ascontiguousarray(np.concatenate([np.clip(rgbo, 0, 1), np.clip(a, 0, 1)], axis=2),
+                                    np.float32)
+    straight = np.where(a > 1e-8, out[:, :, :3] / np.maximum(a, 1e-8), 0.0)
+    return np.ascontiguousarray(np.concatenate([np.clip(straight, 0, 1), np.clip(a, 0, 1)], axis=2),
+                                np.float32)
+
+
+def render_bundle_billboards(bundle, camera: Camera, *, view_selection: ViewSelection = "tree") -> np.ndarray:
+    """Render a loaded ``treecore.bundle.Bundle`` with its packed textures.
+
+    ``bundle.manifest["textures"]`` is the entry ``treecore.packing.write_packed`` returned,
+    for the folder ``bundle.path / entry.get("folder", "textures")``.
+    """
+    from ..packing.api import read_packed
+
+    entry = bundle.manifest.get("textures")
+    if not isinstance(entry, dict):
+        raise InputError(f"{bundle.path}: the bundle has no billboard textures")
+    packed = read_packed(bundle.path / entry.get("folder", "textures"), entry)
+    return render_billboards(bundle.grid.centres(), bundle.grid.cell_size, packed, bundle.cameras,
+                             camera, view_selection=view_selection)
