@@ -22,7 +22,11 @@ from treecore.params import GridParams, ReconstructParams
 
 def lsqr_peer(cams, alphas, colours, params, iter_lims, test):
     """What a user might write: the same grid after init and carving, the log-linear system
-    q_p = sum_i q_i (Eq. 9) solved by least squares; q clipped to [log t_floor, 0]."""
+    q_p = sum_i q_i (Eq. 9) solved by least squares; q clipped to [log t_floor, 0].
+
+    Generous to the peer: it gets treecore's initialisation, carving and traversal kernel
+    to build its matrix (its set-up time is ours up to the solve), then scipy does the rest.
+    """
     t0 = time.perf_counter()
     start = reconstruct(cams, alphas, colours, params.model_copy(update={"max_iterations": 0}))
     grid = start.grid
@@ -46,7 +50,7 @@ def lsqr_peer(cams, alphas, colours, params, iter_lims, test):
         g = g.compact()
         colour = api.cell_colours(g, views)
         mae, psnr = heldout_volume_error(g, colour, *test)
-        row = {"iter_lim": it, "seconds": setup + solve, "mae": mae, "psnr": psnr, "cells": len(g)}
+        row = {"iter_lim": it, "seconds": setup + solve, "solve": solve, "mae": mae, "psnr": psnr, "cells": len(g)}
         print(f"  lsqr iter_lim {it:4d}: {row['seconds']:.2f} s (setup {setup:.2f}), "
               f"held-out alpha MAE {mae:.4f}, cells {len(g)}")
         if best is None or mae < best["mae"]:
@@ -79,6 +83,8 @@ def main():
     print(f"lsqr peer (best iter_lim {peer['iter_lim']}): {peer['seconds']:.2f} s, held-out alpha MAE "
           f"{peer['mae']:.4f}")
     print(f"ratio: treecore is {peer['seconds'] / seconds:.1f}x faster; alpha MAE {mae:.4f} vs {peer['mae']:.4f}")
+    solve = sum(v for k, v in rec.timings.items() if k.startswith("solve"))
+    print(f"solve alone: treecore {solve:.2f} s vs lsqr {peer['solve']:.2f} s")
 
 
 if __name__ == "__main__":

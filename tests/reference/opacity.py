@@ -30,6 +30,7 @@ def iterate_reference(system, t, *, weighted, t_floor, cutoff):
         np.add.at(w, cells, wt)
     out = t.astype(float).copy()
     live = (w > 0) & (t < 1)
-    out[live] = np.clip(out[live] + d[live] / w[live], t_floor, 1)
+    out[live] = out[live] + d[live] / w[live]
+    out = np.clip(out, t_floor, 1)
     out[out > cutoff] = 1
     return out, (err + system.alpha_untraced) / system.n_pixels

@@ -341,7 +341,8 @@ def iterate(grid: Grid, system: RaySystem, params: ReconstructParams) -> tuple[f
     live = (w > 0) & (grid.t < 1.0)
     t_old = grid.t.astype(np.float64)
     t_new = t_old.copy()
-    t_new[live] = np.clip(t_old[live] + d[live] / w[live], params.t_floor, 1.0)
+    t_new[live] = t_old[live] + d[live] / w[live]
+    np.clip(t_new, params.t_floor, 1.0, out=t_new)  # every cell, updated or not, stays in range
     t_new[t_new > params.cutoff] = 1.0
     max_dt = float(np.abs(t_new - t_old).max()) if m else 0.0
     grid.t[:] = t_new.astype(np.float32)
@@ -441,7 +442,7 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         timings[f"init_level{level}"] = time.perf_counter() - step
         if final:
             t_init = grid.t.copy()
-        if not solve_here or len(grid) == 0:
+        if not solve_here or len(grid) == 0 or params.max_iterations == 0:
             continue
         step = time.perf_counter()
         system, sys_skips = build_system(grid, views, params)
