@@ -7,6 +7,7 @@ encoding (sRGB for 8-bit photos): the method blends colours, it does not relight
 from __future__ import annotations
 
 import os
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -90,7 +91,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         fmt = oiio.FLOAT if path.suffix.lower() == ".exr" else (oiio.UINT16 if bits == 16 else oiio.UINT8)
     h, w, c = arr.shape
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}{path.suffix}")
     out = oiio.ImageOutput.create(str(tmp))
     if out is None:
         raise InputError(f"{path}: no image writer for this extension ({_oiio_error()})")
