@@ -243,6 +243,7 @@ def load_reconstruction(job_dir: Path):
 
 def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     from .bundle import base_manifest, write_cells
+    from .report import write_report
 
     photoset = load_photoset(job_dir)
     grid, colour, recon = load_reconstruction(job_dir)
@@ -251,8 +252,10 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
                                "cutoff": recon["params"]["cutoff"], "fit_error": recon["fit_error"],
                                "history": recon["history"], "skips": recon["skips"],
                                "timings": recon["timings"]}
+    t_init = np.load(Path(job_dir) / "reconstruct" / "t_init.npy")
     with atomic_dir(Path(job_dir) / "bundle") as tmp:
         write_cells(tmp, grid, colour)
+        manifest["report"] = write_report(tmp / "report", grid, t_init, recon["history"])
         manifest["stages"] = _stage_records(job_dir)
         write_json(tmp / "manifest.json", manifest)
     return StageResult("pack", info={"cells": len(grid)})
