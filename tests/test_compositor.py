@@ -34,10 +34,12 @@ def premultiplied(rgba):
 
 
 @pytest.mark.parametrize("seed", range(3))
-@pytest.mark.parametrize("billboard,selection,ss", [("cell", "tree", 4), ("area", "cell", 4), ("cell", "tree", 1)])
-def test_compositor_matches_the_numpy_reference(seed, billboard, selection, ss):
+@pytest.mark.parametrize("billboard,selection,filt,size", [
+    ("cell", "tree", "area", 4), ("area", "cell", "area", 8), ("cell", "tree", "bilinear", 8)])
+def test_compositor_matches_the_numpy_reference(seed, billboard, selection, filt, size):
+    # 4 texels over ~4 pixels and 8 over ~4 pixels: magnified, about 1:1 and minified billboards
     rng = np.random.default_rng(seed)
-    m, size = 7, 4
+    m = 7
     centres = rng.uniform(-0.6, 0.6, (m, 3))
     inputs = ring(5)
     tex = random_textures(rng, len(inputs), m, size)
@@ -45,9 +47,9 @@ def test_compositor_matches_the_numpy_reference(seed, billboard, selection, ss):
     cam = look_at("new", [5 * np.cos(az), 5 * np.sin(az), 1.5], [0, 0, 0], [0, 0, 1], width=26,
                   height=22, fov_x_rad=0.5)
     got = render_billboards(centres, 0.4, tex, inputs, cam, billboard=billboard,
-                            view_selection=selection, supersample=ss)
+                            view_selection=selection, texel_filter=filt)
     want = reference_composite(centres, 0.4, tex.rgba, tex.valid, inputs, cam, billboard=billboard,
-                               view_selection=selection, supersample=ss)
+                               view_selection=selection, texel_filter=filt)
     assert got.shape == (22, 26, 4) and got.dtype == np.float32
     assert want[..., 3].max() > 0.3  # the billboards are on screen
     np.testing.assert_allclose(premultiplied(got.astype(np.float64)), want, atol=2e-5)

@@ -129,16 +129,31 @@ def view_textures(centres, cell_size, t, camera, colour, alpha, size, *, mode="p
 
 
 # ---------------------------------------------------------------------------- compositor
-def _bilinear(tex, s, t):
-    """Premultiplied bilinear sample (clamp to edge) of a straight RGBA uint8 texture (M, M, 4)."""
+def taps(s, scale, size, area):
+    """1-D (texel, weight) pairs of a pixel centred at texel coordinate s, ``scale`` texels wide.
+
+    Bilinear (texel centres at k + 0.5, clamp to edge) when magnified or area is False; else
+    the pixel's footprint [s - scale/2, s + scale/2] integrated over the texel squares, with
+    any part beyond the texture given to the edge texel.
+    """
+    if not area or scale <= 1:
+        k = math.floor(s - 0.5)
+        a = s - 0.5 - k
+        return [(min(max(k, 0), size - 1), 1 - a), (min(max(k + 1, 0), size - 1), a)]
+    out = []
+    s0, s1 = s - scale / 2, s + scale / 2
+    for k in range(math.floor(s0) - 1, math.ceil(s1) + 1):
+        overlap = min(k + 1, s1) - max(k, s0)
+        if overlap > 0:
+            out.append((min(max(k, 0), size - 1), overlap / scale))
+    return out
+
+
+def filtered(tex, s, t, su, sv, area):
+    """Premultiplied RGBA of a straight RGBA uint8 texture (M, M, 4), filtered at (s, t)."""
     size = tex.shape[0]
     pre = np.concatenate([tex[..., :3] / 255.0 * (tex[..., 3:] / 255.0), tex[..., 3:] / 255.0], -1)
-    fs, ft = s - 0.5, t - 0.5
-    x0, y0 = math.floor(fs), math.floor(ft)
-    ax, ay = fs - x0, ft - y0
-    cl = lambda k: min(max(k, 0), size - 1)  # noqa: E731
-    return ((1 - ax) * (1 - ay) * pre[cl(y0), cl(x0)] + ax * (1 - ay) * pre[cl(y0), cl(x0 + 1)]
-            + (1 - ax) * ay * pre[cl(y0 + 1), cl(x0)] + ax * ay * pre[cl(y0 + 1), cl(x0 + 1)])
+    return sum(wy * wx * pre[y, x] for y, wy in taps(t, sv, size, area) for x, wx in taps(s, su, size, area))
 
 
 def view_weights(origin, eye, eyes, has):
@@ -164,7 +179,7 @@ def view_weights(origin, eye, eyes, has):
 
 
 def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboard="cell",
-              view_selection="tree", supersample=4):
+              view_selection="tree", texel_filter="area"):
     """Back-to-front over of camera-facing billboards: (h, w, 4) float64 premultiplied RGBA."""
     h, w = camera.height, camera.width
     out = np.zeros((h, w, 4))
@@ -186,17 +201,13 @@ def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboa
         origin = centres[c] if view_selection == "cell" else tree
         picks = view_weights(origin, camera.centre, eyes, valid[:, c])
         su, sv = size / (u1 - u0), size / (v1 - v0)
-        ns, nt = min(max(math.ceil(su - 1e-9), 1), supersample), min(max(math.ceil(sv - 1e-9), 1), supersample)
         i0, i1 = pixel_range(v0, v1, h)
         j0, j1 = pixel_range(u0, u1, w)
         for i in range(i0, i1):
             for j in range(j0, j1):
+                s, t = (j + 0.5 - u0) * su, (i + 0.5 - v0) * sv
                 src = np.zeros(4)
-                for a in range(nt):
-                    t = (i + (a + 0.5) / nt - v0) * sv
-                    for b in range(ns):
-                        s = (j + (b + 0.5) / ns - u0) * su
-                        for v, wgt in picks:
-                            src += wgt / (ns * nt) * _bilinear(rgba[v, c], s, t)
+                for v, wgt in picks:
+                    src += wgt * filtered(rgba[v, c], s, t, su, sv, texel_filter == "area")
                 out[i, j] = src + (1 - src[3]) * out[i, j]
     return out

@@ -43,13 +43,16 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
         is closed
     max_per_slot : 0 for no limit; 2 is the paper's pairing
     out_slot : (n,) the slot of every texture; slot_mask : (n, W) scratch, the union per slot
+        (kept in open-list order, so that the scan reads memory in sequence)
     Returns the number of slots used.
     """
     n = masks.shape[0]
     n_words = masks.shape[1]
-    open_ids = np.empty(max(n, 1), np.int64)
-    fill = np.zeros(max(n, 1), np.int64)
-    members = np.zeros(max(n, 1), np.int64)
+    cap = max(n, 1)
+    open_ids = np.empty(cap, np.int64)     # slot id at each open-list position
+    open_fill = np.empty(cap, np.int64)    # texels taken, per open-list position
+    open_members = np.empty(cap, np.int64)
+    free_hist = np.zeros(full_bits + 1, np.int64)  # open slots per number of free texels
     n_open = 0
     n_slots = 0
     smallest = full_bits
@@ -57,39 +60,53 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
         smallest = min(smallest, count[r])
     for r in range(n):
         k = order[r]
-        found = -1
+        need = count[k]
         pos = -1
-        q = n_open - 1
-        tried = 0
-        while q >= 0 and tried < window:
-            s = open_ids[q]
-            if fill[s] + count[k] <= full_bits:
-                ok = True
-                for w in range(n_words):
-                    if (slot_mask[s, w] & masks[k, w]) != np.uint64(0):
-                        ok = False
+        # no open slot has room for it: skip the scan
+        room = False
+        for f in range(need, full_bits + 1):
+            if free_hist[f] > 0:
+                room = True
+                break
+        if room:
+            q = n_open - 1
+            stop = max(n_open - window, 0)
+            while q >= stop:
+                if open_fill[q] + need <= full_bits:
+                    ok = True
+                    for w in range(n_words):
+                        if (slot_mask[q, w] & masks[k, w]) != np.uint64(0):
+                            ok = False
+                            break
+                    if ok:
+                        pos = q
                         break
-                if ok:
-                    found = s
-                    pos = q
-                    break
-            tried += 1
-            q -= 1
-        if found < 0:
-            found = n_slots
-            n_slots += 1
-            for w in range(n_words):
-                slot_mask[found, w] = np.uint64(0)
-            open_ids[n_open] = found
+                q -= 1
+        if pos < 0:
             pos = n_open
             n_open += 1
+            open_ids[pos] = n_slots
+            open_fill[pos] = 0
+            open_members[pos] = 0
+            for w in range(n_words):
+                slot_mask[pos, w] = np.uint64(0)
+            n_slots += 1
+        else:
+            free_hist[full_bits - open_fill[pos]] -= 1
         for w in range(n_words):
-            slot_mask[found, w] |= masks[k, w]
-        fill[found] += count[k]
-        members[found] += 1
-        out_slot[k] = found
-        if fill[found] + smallest > full_bits or (max_per_slot > 0 and members[found] >= max_per_slot):  # closed: drop it from the open list
+            slot_mask[pos, w] |= masks[k, w]
+        open_fill[pos] += need
+        open_members[pos] += 1
+        out_slot[k] = open_ids[pos]
+        if open_fill[pos] + smallest > full_bits or (max_per_slot > 0 and open_members[pos] >= max_per_slot):
+            # closed: drop it from the open list
             for q in range(pos, n_open - 1):
                 open_ids[q] = open_ids[q + 1]
+                open_fill[q] = open_fill[q + 1]
+                open_members[q] = open_members[q + 1]
+                for w in range(n_words):
+                    slot_mask[q, w] = slot_mask[q + 1, w]
             n_open -= 1
+        else:
+            free_hist[full_bits - open_fill[pos]] += 1
     return n_slots

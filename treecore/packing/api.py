@@ -89,7 +89,7 @@ class Packed:
         return self.nbytes / max(self.unpacked_nbytes, 1)
 
 
-def pack(textures: Textures, *, window: int = 512,
+def pack(textures: Textures, *, window: int = 16384,
          order: Literal["size", "view"] = "size", max_per_slot: int = 0) -> Packed:
     """Pack textures into an RGB atlas and an alpha atlas.
 

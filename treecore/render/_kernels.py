@@ -109,49 +109,78 @@ def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, o
             out_weight[c, 1] = r1 / s
 
 
-@nb.njit(cache=True, inline="always")
-def _tap(rgb, alpha, rs, as_, y, x, acc, w):
-    a = alpha[as_, y, x] * (1.0 / 255.0)
-    if a > 0.0:
-        k = w * a * (1.0 / 255.0)
-        acc[0] += k * rgb[rs, y, x, 0]
-        acc[1] += k * rgb[rs, y, x, 1]
-        acc[2] += k * rgb[rs, y, x, 2]
-        acc[3] += w * a
+@nb.njit(cache=True)
+def _taps(s, scale, size, area, out_idx, out_w):
+    """1-D texel taps of a pixel whose centre is at texel coordinate ``s``; returns their count.
+
+    scale : texels per pixel. Magnified (scale <= 1) or area False: bilinear, texel centres at
+    k + 0.5, clamp to edge. Minified with area True: the box filter of the pixel's footprint
+    [s - scale / 2, s + scale / 2] over the texel squares [k, k + 1) (clamp to edge: a part
+    of the footprint beyond the texture goes to the edge texel). Weights sum to 1.
+    """
+    if not area or scale <= 1.0:
+        fs = s - 0.5
+        k0 = int(math.floor(fs))
+        a = fs - k0
+        out_idx[0] = min(max(k0, 0), size - 1)
+        out_w[0] = 1.0 - a
+        out_idx[1] = min(max(k0 + 1, 0), size - 1)
+        out_w[1] = a
+        return 2
+    s0 = s - 0.5 * scale
+    s1 = s + 0.5 * scale
+    inv = 1.0 / scale
+    n = 0
+    c0 = min(max(s0, 0.0), float(size))
+    c1 = min(max(s1, 0.0), float(size))
+    if c0 > s0:                          # beyond the low edge
+        out_idx[n] = 0
+        out_w[n] = (c0 - s0) * inv
+        n += 1
+    k = int(math.floor(c0))
+    while k < size and k < c1:
+        lo = max(float(k), c0)
+        hi = min(float(k + 1), c1)
+        if hi > lo:
+            out_idx[n] = k
+            out_w[n] = (hi - lo) * inv
+            n += 1
+        k += 1
+    if s1 > c1:                          # beyond the high edge
+        out_idx[n] = size - 1
+        out_w[n] = (s1 - c1) * inv
+        n += 1
+    return n
 
 
 @nb.njit(cache=True)
-def _sample(rgb, alpha, rs, as_, s, t, size, wgt, acc):
-    """acc += wgt * bilinear premultiplied RGBA of texture (rs, as_) at texel coords (s, t).
-
-    Texel centres sit at (x + 0.5, y + 0.5); clamp to edge.
-    """
-    fs = s - 0.5
-    ft = t - 0.5
-    x0 = int(math.floor(fs))
-    y0 = int(math.floor(ft))
-    ax = fs - x0
-    ay = ft - y0
-    x1 = min(max(x0 + 1, 0), size - 1)
-    y1 = min(max(y0 + 1, 0), size - 1)
-    x0 = min(max(x0, 0), size - 1)
-    y0 = min(max(y0, 0), size - 1)
-    _tap(rgb, alpha, rs, as_, y0, x0, acc, wgt * (1.0 - ax) * (1.0 - ay))
-    _tap(rgb, alpha, rs, as_, y0, x1, acc, wgt * ax * (1.0 - ay))
-    _tap(rgb, alpha, rs, as_, y1, x0, acc, wgt * (1.0 - ax) * ay)
-    _tap(rgb, alpha, rs, as_, y1, x1, acc, wgt * ax * ay)
+def _accumulate(rgb, alpha, rs, as_, wgt, ty, wy, nty, tx, wx, ntx, acc):
+    """acc += wgt * the premultiplied RGBA of texture (rs, as_) filtered by the taps."""
+    for p in range(nty):
+        y = ty[p]
+        for q in range(ntx):
+            x = tx[q]
+            a = alpha[as_, y, x]
+            if a == 0:
+                continue
+            k = wgt * wy[p] * wx[q] * (1.0 / 255.0)
+            ka = k * (a * (1.0 / 255.0))
+            acc[0] += ka * rgb[rs, y, x, 0]
+            acc[1] += ka * rgb[rs, y, x, 1]
+            acc[2] += ka * rgb[rs, y, x, 2]
+            acc[3] += k * a
 
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], f4[:, ::1], i4[:, ::1], i4[:, ::1], u1[:, :, :, :],"
-         " u1[:, :, :], i8, i8, f4[:, :, ::1])", cache=True, parallel=True)
-def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, max_ss, n_bands, out):
+         " u1[:, :, :], b1, i8, f4[:, :, ::1])", cache=True, parallel=True)
+def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, n_bands, out):
     """Splat the billboards of ``order`` (back to front) over ``out`` with the over operator.
 
     rect : (m, 4) footprints in the new camera; view_of, weight : (m, 2) from _choose_views
     rgb_slot, alpha_slot : (n_views, m) slot of each texture (-1: none)
     rgb : (n_rgb, M, M, 3) uint8; alpha : (n_alpha, M, M) uint8 (any strides)
-    max_ss : where a pixel spans more than one texel (minification), the pixel averages up to
-        max_ss x max_ss bilinear samples spread over it (a box filter); 1: one bilinear sample
+    area : minified billboards (a pixel spans more than a texel) are box filtered over each
+        pixel's footprint (``_taps``); False: one bilinear sample at the pixel centre
     out : (h, w, 4) premultiplied RGBA, composited in place (start from zeros or a background)
     Rows are split into n_bands bands composited in parallel, each in the same cell order.
     """
@@ -162,6 +191,11 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, m
         r0 = band * h // n_bands
         r1 = (band + 1) * h // n_bands
         acc = np.zeros(4, np.float64)
+        col_n = np.empty(w, np.int64)
+        col_i = np.empty((w, size + 2), np.int64)
+        col_w = np.empty((w, size + 2), np.float64)
+        row_i = np.empty(size + 2, np.int64)
+        row_w = np.empty(size + 2, np.float64)
         for q in range(order.shape[0]):
             c = order[q]
             u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
@@ -179,28 +213,27 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, m
             aa = alpha_slot[va, c] if va >= 0 else -1
             rb = rgb_slot[vb, c] if vb >= 0 else -1
             ab = alpha_slot[vb, c] if vb >= 0 else -1
-            if aa < 0 and ab < 0:
+            use_a = aa >= 0 and wa > 0.0
+            use_b = ab >= 0 and wb > 0.0
+            if not (use_a or use_b):
                 continue
             su = size / max(u1 - u0, 1e-12)   # texels per pixel
             sv = size / max(v1 - v0, 1e-12)
-            # minified (a pixel spans > 1 texel): average ns x nt bilinear samples over the pixel
-            ns = min(max(int(math.ceil(su - 1e-9)), 1), max_ss)
-            nt = min(max(int(math.ceil(sv - 1e-9)), 1), max_ss)
-            inv = 1.0 / (ns * nt)
+            for j in range(j0, j1):
+                col_n[j] = _taps((j + 0.5 - u0) * su, su, size, area, col_i[j], col_w[j])
             for i in range(i0, i1):
+                nr = _taps((i + 0.5 - v0) * sv, sv, size, area, row_i, row_w)
                 for j in range(j0, j1):
                     acc[0] = 0.0
                     acc[1] = 0.0
                     acc[2] = 0.0
                     acc[3] = 0.0
-                    for a_ in range(nt):
-                        t = (i + (a_ + 0.5) / nt - v0) * sv
-                        for b_ in range(ns):
-                            s = (j + (b_ + 0.5) / ns - u0) * su
-                            if aa >= 0 and wa > 0.0:
-                                _sample(rgb, alpha, ra, aa, s, t, size, wa * inv, acc)
-                            if ab >= 0 and wb > 0.0:
-                                _sample(rgb, alpha, rb, ab, s, t, size, wb * inv, acc)
+                    if use_a:
+                        _accumulate(rgb, alpha, ra, aa, wa, row_i, row_w, nr, col_i[j], col_w[j],
+                                    col_n[j], acc)
+                    if use_b:
+                        _accumulate(rgb, alpha, rb, ab, wb, row_i, row_w, nr, col_i[j], col_w[j],
+                                    col_n[j], acc)
                     if acc[3] <= 0.0:
                         continue
                     keep = 1.0 - acc[3]

@@ -15,9 +15,11 @@ the three closest views, normalised, so an input view is reproduced exactly and 
 leaves the blend with weight 0 when a third one overtakes it. A cell without a texture for
 a view (out of that view's frame) uses the next closest view that has one.
 
-Texels are sampled bilinearly (clamp to edge) in premultiplied RGBA; the two samples are
-blended premultiplied; cells are composited with the over operator. The output is straight
-RGBA float32.
+Texels are sampled bilinearly (clamp to edge) in premultiplied RGBA where a billboard is
+magnified; where it is minified (a pixel spans more than one texel) the pixel takes the box
+filter of its footprint over the texel squares, which bilinear sampling alone would alias.
+The two samples are blended premultiplied; cells are composited with the over operator.
+The output is straight RGBA float32.
 """
 from __future__ import annotations
 
@@ -74,7 +76,8 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
                       textures_or_packed: Union[Textures, Packed], input_cameras: Sequence[Camera],
                       camera: Camera, background: Optional[Sequence[float]] = None, *,
                       view_selection: ViewSelection = "tree", billboard: Optional[str] = None,
-                      supersample: int = 4, parallel: bool = True) -> np.ndarray:
+                      texel_filter: Literal["area", "bilinear"] = "area",
+                      parallel: bool = True) -> np.ndarray:
     """Render the billboards of the cells from ``camera``.
 
     Parameters
@@ -87,9 +90,10 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
     background : None for transparent; an RGB triple in [0, 1] composites the tree over it
     view_selection : "tree" (directions from the tree centre) or "cell" (from each cell)
     billboard : "cell" | "area" billboard edge rule; default: the one the textures were made for
-    supersample : a pixel that spans more than one texel (minified billboard) averages up to
-        supersample x supersample bilinear samples over its area, one per texel spanned;
-        1 takes a single bilinear sample at the pixel centre
+    texel_filter : "area": bilinear where the billboard is magnified, the box filter of the
+        pixel's footprint over the texels where it is minified (a pixel spans more than one
+        texel, as at the input views' distance with M = 8); "bilinear": one bilinear sample
+        at the pixel centre everywhere (aliases when minified)
     parallel : numba threads over bands of rows (same result either way)
 
     Returns
@@ -108,8 +112,8 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         raise InputError("cells_centres holds non-finite values")
     if not (np.isfinite(cell_size) and cell_size > 0):
         raise InputError(f"cell_size must be a positive number, got {cell_size}")
-    if not (isinstance(supersample, (int, np.integer)) and 1 <= supersample <= 16):
-        raise InputError(f"supersample must be an integer in 1..16, got {supersample!r}")
+    if texel_filter not in ("area", "bilinear"):
+        raise InputError(f"unknown texel_filter {texel_filter!r}; one of area, bilinear")
     if view_selection not in ("tree", "cell"):
         raise InputError(f"unknown view_selection {view_selection!r}; one of tree, cell")
     if not isinstance(camera, Camera):
@@ -151,7 +155,7 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         _kernels._composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
-                            int(supersample), n_bands, out)
+                            texel_filter == "area", n_bands, out)
     a = out[:, :, 3:4]
     if bg is not None:
         rgbo = out[:, :, :3] + (1.0 - a) * bg

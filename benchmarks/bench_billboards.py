@@ -1,0 +1,158 @@
+"""Billboard textures (§6), packing and the compositor on the synthetic sparse tree (issue 3).
+
+    python benchmarks/bench_billboards.py [--level 4] [--size 8] [--repeats 3] [--json OUT]
+
+Reconstructs the 24-view 512x512 sparse synthetic tree with the default ReconstructParams,
+then prints, JIT warm, times as medians of ``--repeats`` runs:
+
+* texture generation time for all 24 views (target <= 10 s), pack time (<= 3 s), packed
+  fraction (packed atlas bytes / unpacked RGBA bytes; the paper: 45 %), one 512x512 render
+  (<= 0.3 s);
+* held-out test-view RGB PSNR over white (>= 25 dB) and alpha MAE (<= 0.03), and the same
+  on re-rendered training views (>= 30 dB), for the §6 billboards and the naive projective
+  baseline (Fig. 7), each with the paper's billboards (edge = cell edge) and with
+  ``billboard="area"`` (the square has the cell's projected area);
+* context: the volume render of the same grid (what the reconstruction alone explains) and
+  the ground truth blurred by a Gaussian of 1 and 2 pixels (what a few pixels of blur cost).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import statistics
+import time
+
+import cv2
+import numpy as np
+
+from common import load_set, synthetic_set, timed
+
+from treecore.billboard import generate_textures
+from treecore.metrics import alpha_mae, psnr_over_white
+from treecore.opacity import reconstruct
+from treecore.packing import pack
+from treecore.params import GridParams, ReconstructParams, TextureParams
+from treecore.render import render_billboards, render_volume
+
+
+def scores(grid, source, train_cams, cams, alphas, colours, **kw):
+    """Mean PSNR over white and alpha MAE of billboard renders against photos."""
+    psnrs, maes = [], []
+    for cam, a, c in zip(cams, alphas, colours):
+        img = render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
+        ref = np.concatenate([c, a[:, :, None]], axis=2)
+        psnrs.append(psnr_over_white(img, ref))
+        maes.append(alpha_mae(img, ref))
+    return float(np.mean(psnrs)), float(np.mean(maes))
+
+
+def blurred_reference(alphas, colours, sigma):
+    """PSNR / MAE of the ground truth blurred (premultiplied) against itself."""
+    psnrs, maes = [], []
+    for a, c in zip(alphas, colours):
+        pre = cv2.GaussianBlur(c * a[:, :, None], (0, 0), sigma)
+        ab = cv2.GaussianBlur(a, (0, 0), sigma)
+        img = np.concatenate([np.where(ab[:, :, None] > 1e-6, pre / np.maximum(ab[:, :, None], 1e-6), 0),
+                              ab[:, :, None]], axis=2)
+        ref = np.concatenate([c, a[:, :, None]], axis=2)
+        psnrs.append(psnr_over_white(img, ref))
+        maes.append(alpha_mae(img, ref))
+    return float(np.mean(psnrs)), float(np.mean(maes))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--level", type=int, default=4)
+    ap.add_argument("--size", type=int, default=8, choices=[4, 8, 16])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", help="also write the figures to this JSON file")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
+
+    data = synthetic_set("sparse", size=512, n_train=24, n_test=6)
+    cams, alphas, colours, _ = load_set(data, "train")
+    test_cams, test_alphas, test_colours, _ = load_set(data, "test")
+    t0 = time.perf_counter()
+    rec = reconstruct(cams, alphas, colours, ReconstructParams(grid=GridParams(level=args.level)))
+    grid = rec.grid
+    print(f"data {data}: {len(cams)} train + {len(test_cams)} test views, "
+          f"{cams[0].width}x{cams[0].height}")
+    print(f"reconstruction (default params, level {args.level}): {len(grid)} cells in "
+          f"{time.perf_counter() - t0:.1f} s")
+
+    params = {mode: TextureParams(size=args.size, mode=mode) for mode in ("paper", "naive")}
+    rows, figures = [], {"cells": len(grid), "level": args.level, "texture_size": args.size}
+    generate_textures(grid, cams[:2], colours[:2], alphas[:2], params["paper"])  # JIT warm-up
+    for mode in ("paper", "naive"):
+        for billboard in ("cell", "area"):
+            repeats = args.repeats if billboard == "cell" else 1
+            t_tex, tex = timed(lambda: generate_textures(grid, cams, colours, alphas, params[mode],
+                                                         billboard=billboard), repeats)
+            t_pack, packed = timed(lambda: pack(tex), repeats)
+            pairs = pack(tex, max_per_slot=2)
+            render_billboards(grid.centres(), grid.cell_size, packed, cams, test_cams[0])
+            t_render, _ = timed(lambda: render_billboards(grid.centres(), grid.cell_size, packed, cams,
+                                                          test_cams[0]), 5)
+            test = scores(grid, packed, cams, test_cams, test_alphas, test_colours)
+            train = scores(grid, packed, cams, cams, alphas, colours)
+            name = f"{mode}/{billboard}"
+            figures[name] = {"texture_s": t_tex, "pack_s": t_pack, "render_s": t_render,
+                             "packed_fraction": packed.packed_fraction,
+                             "packed_fraction_pairs": pairs.packed_fraction,
+                             "textures_per_rgb_slot": packed.stats["textures_per_rgb_slot"],
+                             "test_psnr": test[0], "test_alpha_mae": test[1],
+                             "train_psnr": train[0], "train_alpha_mae": train[1]}
+            rows.append((name, figures[name]))
+
+    vol_test = [render_volume(grid, rec.colour, c) for c in test_cams]
+    vol_train = [render_volume(grid, rec.colour, c) for c in cams]
+    vt = [(psnr_over_white(i, np.concatenate([c, a[:, :, None]], 2)),
+           alpha_mae(i, np.concatenate([c, a[:, :, None]], 2)))
+          for i, a, c in zip(vol_test, test_alphas, test_colours)]
+    vr = [(psnr_over_white(i, np.concatenate([c, a[:, :, None]], 2)),
+           alpha_mae(i, np.concatenate([c, a[:, :, None]], 2)))
+          for i, a, c in zip(vol_train, alphas, colours)]
+    figures["volume"] = {"test_psnr": statistics.mean(p for p, _ in vt),
+                         "test_alpha_mae": statistics.mean(m for _, m in vt),
+                         "train_psnr": statistics.mean(p for p, _ in vr),
+                         "train_alpha_mae": statistics.mean(m for _, m in vr)}
+    for sigma in (1.0, 2.0):
+        p, m = blurred_reference(test_alphas, test_colours, sigma)
+        figures[f"gt_blur_{sigma:g}px"] = {"test_psnr": p, "test_alpha_mae": m}
+
+    print(f"\n{'variant':<14}{'tex s':>7}{'pack s':>8}{'render s':>9}{'packed':>8}{'pairs':>7}"
+          f"{'test dB':>9}{'test MAE':>9}{'train dB':>9}{'train MAE':>10}")
+    for name, f in rows:
+        print(f"{name:<14}{f['texture_s']:>7.2f}{f['pack_s']:>8.2f}{f['render_s']:>9.3f}"
+              f"{100 * f['packed_fraction']:>7.1f}%{100 * f['packed_fraction_pairs']:>6.1f}%"
+              f"{f['test_psnr']:>9.2f}{f['test_alpha_mae']:>9.4f}{f['train_psnr']:>9.2f}"
+              f"{f['train_alpha_mae']:>10.4f}")
+    v = figures["volume"]
+    print(f"{'volume':<14}{'':>39}{v['test_psnr']:>9.2f}{v['test_alpha_mae']:>9.4f}"
+          f"{v['train_psnr']:>9.2f}{v['train_alpha_mae']:>10.4f}")
+    for sigma in (1.0, 2.0):
+        g = figures[f"gt_blur_{sigma:g}px"]
+        print(f"{f'GT blur {sigma:g}px':<14}{'':>39}{g['test_psnr']:>9.2f}{g['test_alpha_mae']:>9.4f}")
+
+    main_row = figures["paper/cell"]
+    checks = [("texture time <= 10 s", main_row["texture_s"] <= 10),
+              ("pack time <= 3 s", main_row["pack_s"] <= 3),
+              ("render <= 0.3 s", main_row["render_s"] <= 0.3),
+              ("packed fraction (paper 45%)", main_row["packed_fraction"] <= 0.45),
+              ("test PSNR >= 25 dB", main_row["test_psnr"] >= 25),
+              ("test alpha MAE <= 0.03", main_row["test_alpha_mae"] <= 0.03),
+              ("train PSNR >= 30 dB", main_row["train_psnr"] >= 30),
+              ("billboards beat naive (test PSNR)",
+               main_row["test_psnr"] > figures["naive/cell"]["test_psnr"])]
+    print("\npaper/cell against the targets:")
+    for text, ok in checks:
+        print(f"  {'PASS' if ok else 'MISS'}  {text}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(figures, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()
