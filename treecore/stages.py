@@ -147,17 +147,19 @@ def load_photoset(job_dir: Path) -> "PhotoSet":
     return open_photoset(input_dir(job_dir)).require_images()
 
 
-def load_views(job_dir: Path, photoset) -> tuple[list, list]:
+def load_views(job_dir: Path, photoset, indices: Optional[list] = None) -> tuple[list, list]:
     """Alpha and pure-foreground colour per view: from RGBA photos, else the matte stage.
 
-    Returns alphas (h, w) float32 and colours (h, w, 3) float32 straight C_f, per view.
+    Returns alphas (h, w) float32 and colours (h, w, 3) float32 straight C_f, for the views
+    ``indices`` (default all).
     """
     from .imageio import read_image
     from .photoset import read_rgba
 
     matte = Path(job_dir) / "matte"
     alphas, colours = [], []
-    for view in photoset.views:
+    chosen = photoset.views if indices is None else [photoset.views[k] for k in indices]
+    for view in chosen:
         rgb, alpha = read_rgba(view)
         if alpha is None:
             name = view.camera.name
@@ -243,6 +245,7 @@ def load_reconstruction(job_dir: Path):
 
 def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     from .bundle import base_manifest, write_cells
+    from .packing import pack, write_packed
     from .report import write_report
 
     photoset = load_photoset(job_dir)
@@ -253,12 +256,21 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
                                "history": recon["history"], "skips": recon["skips"],
                                "timings": recon["timings"]}
     t_init = np.load(Path(job_dir) / "reconstruct" / "t_init.npy")
+    textures = load_textures(job_dir, len(photoset))
+    packed = pack(textures)
+    progress(1, 2)
+    invisible = int((~textures.valid).sum())
+    manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
     with atomic_dir(Path(job_dir) / "bundle") as tmp:
         write_cells(tmp, grid, colour)
+        manifest["textures"] = {**write_packed(packed, tmp / "textures"), "folder": "textures",
+                                "pairs_without_texture": invisible}
         manifest["report"] = write_report(tmp / "report", grid, t_init, recon["history"])
         manifest["stages"] = _stage_records(job_dir)
         write_json(tmp / "manifest.json", manifest)
-    return StageResult("pack", info={"cells": len(grid)})
+    progress(2, 2)
+    return StageResult("pack", info={"cells": len(grid), "packed_fraction": packed.packed_fraction,
+                                     "atlas_bytes": packed.nbytes})
 
 
 def _stage_records(job_dir: Path) -> dict:
@@ -283,9 +295,73 @@ def _preview(job_dir: Path, params, progress: Progress) -> StageResult:
     return StageResult("preview", info={"size": [size, size]})
 
 
+def view_count(job_dir: Path) -> int:
+    """Number of input views of the job (the worker fans textures out over them)."""
+    return len(load_photoset(job_dir))
+
+
+def _texture_path(job_dir: Path, k: int) -> Path:
+    return Path(job_dir) / "textures" / f"view_{k:04d}.npz"
+
+
+def _save_view_textures(job_dir: Path, k: int, vt) -> None:
+    path = _texture_path(job_dir, k)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{_unique()}.npz")
+    np.savez(tmp, rgba=vt.rgba, valid=vt.valid, billboard=vt.billboard,
+             stats=json.dumps(vt.stats))
+    os.replace(tmp, path)
+
+
+def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Progress] = None) -> StageResult:
+    """§6 textures of every cell for one input view: textures/view_<k>.npz (one worker task)."""
+    from .billboard import generate_view_textures
+
+    start = time.perf_counter()
+    photoset = load_photoset(job_dir)
+    if not 0 <= view_index < len(photoset):
+        raise InputError(f"view index {view_index} out of range 0..{len(photoset) - 1}")
+    grid, _, _ = load_reconstruction(job_dir)
+    alphas, colours = load_views(job_dir, photoset, [view_index])
+    vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures)
+    _save_view_textures(job_dir, view_index, vt)
+    if progress:
+        progress(1, 1)
+    return StageResult(f"textures[{view_index}]", seconds=round(time.perf_counter() - start, 4),
+                       info={"cells_textured": int(vt.valid.sum())})
+
+
 def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
-    return StageResult("textures", skipped=True, reason="billboard textures are not built yet "
-                       "in this version: the bundle renders in volume mode")
+    """Textures of the views not done yet (all of them in-process; the rest after a fan-out)."""
+    from .billboard import generate_textures
+
+    photoset = load_photoset(job_dir)
+    missing = [k for k in range(len(photoset)) if not _texture_path(job_dir, k).is_file()]
+    if missing:
+        grid, _, _ = load_reconstruction(job_dir)
+        alphas, colours = load_views(job_dir, photoset, missing)
+        tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
+                                params.textures, progress=progress)
+        for i, k in enumerate(missing):
+            from .billboard.api import ViewTextures
+
+            _save_view_textures(job_dir, k, ViewTextures(tex.rgba[i], tex.valid[i], tex.stats[i],
+                                                         tex.billboard))
+    return StageResult("textures", info={"views": len(photoset), "views_computed_here": len(missing)})
+
+
+def load_textures(job_dir: Path, n_views: int):
+    """Stack the per-view textures of the textures stage into one ``Textures``."""
+    from .billboard.api import Textures, ViewTextures
+
+    views = []
+    for k in range(n_views):
+        path = _texture_path(job_dir, k)
+        if not path.is_file():
+            raise InputError(f"{job_dir}: textures of view {k} are missing (run the textures stage)")
+        with np.load(path) as f:
+            views.append(ViewTextures(f["rgba"], f["valid"], json.loads(str(f["stats"])), str(f["billboard"])))
+    return Textures.stack(views)
 
 
 _STAGE_FUNCTIONS: dict[str, Callable[[Path, object, Progress], StageResult]] = {
