@@ -241,7 +241,7 @@ def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
     upright). When the centres do not span a plane (too few cameras, a line of cameras) or
     the normal disagrees with the image-up vectors by more than 45 degrees, the mean
     image-up vector is used instead. Up becomes world +Z; the first camera is turned to the
-    -Y side (looking along +Y, as Blender's front view).
+    -Y side of the points' median (looking along +Y, as Blender's front view).
 
     Centre and size: from the sparse points, robustly: points farther from the cameras'
     common focus than 0.9 x the median camera distance are background and dropped (when
@@ -286,21 +286,21 @@ def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
     near = pts[np.linalg.norm(pts - focus, axis=1) < 0.9 * cam_dist]
     if len(near) >= max(20, 0.05 * len(pts)):
         pts = near
+    # heading from a first centre estimate, then the box in the final axes
+    first = rot @ (centres[0] - np.median(pts, axis=0))
+    turn = -np.pi / 2 - np.arctan2(first[1], first[0])  # camera 0 to azimuth -90 deg
+    cz, sz = np.cos(turn), np.sin(turn)
+    rot = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]]) @ rot
     pts_rot = pts @ rot.T
     lo, hi = np.percentile(pts_rot, 5, axis=0), np.percentile(pts_rot, 95, axis=0)
     centre_rot = 0.5 * (lo + hi)
     size = float(np.max(hi - lo))
     if not np.isfinite(size) or size <= 1e-12:
         size = float(cam_dist) if cam_dist > 0 else 1.0
-    first = rot @ centres[0] - centre_rot
-    heading = np.arctan2(first[1], first[0])  # azimuth of camera 0
-    turn = -np.pi / 2 - heading  # bring it to azimuth -90 deg (the -Y side)
-    cz, sz = np.cos(turn), np.sin(turn)
-    rot_z = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
     scale = target_size / size
     out = np.eye(4)
-    out[:3, :3] = scale * rot_z @ rot
-    out[:3, 3] = -scale * rot_z @ centre_rot
+    out[:3, :3] = scale * rot
+    out[:3, 3] = -scale * centre_rot
     return out
 
 

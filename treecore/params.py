@@ -77,7 +77,7 @@ class MatteParams(_Params):
     method: Literal["unmix", "closed_form"] = "unmix"
     """'unmix': per-pixel unmixing against the smooth background model (fast); 'closed_form':
     Levin et al.'s closed-form matting on the same trimap (pymatting; the slow baseline)."""
-    stats_size: int = Field(512, ge=64, le=4096)
+    stats_size: int = Field(128, ge=64, le=4096)
     """Colour statistics and the background fit work on the photo resized to this many pixels across."""
     bg_clusters: int = Field(6, ge=2, le=32)
     """LAB k-means clusters among which the background seed is chosen."""
@@ -87,14 +87,17 @@ class MatteParams(_Params):
     """Degree of the polynomial in (x, y) fitted to the background (gradient, vignetting)."""
     bg_smoothing: float = Field(0.06, gt=0.0, le=1.0)
     """Blur (fraction of the image size) of the background residual the polynomial misses."""
-    bg_threshold: float = Field(2.5, gt=0.0)
-    """Certain background: dE to the background model below this many times the noise level."""
-    min_delta_e: float = Field(1.0, ge=0.0)
-    """Floor of the certain-background threshold, LAB units (noise-free images)."""
-    fg_threshold: float = Field(0.5, gt=0.0, le=1.0)
-    """Certain foreground: dE above this fraction of the median dE of clearly foreground pixels..."""
+    bg_threshold: float = Field(4.0, gt=0.0)
+    """Certain background: the residual to the background model is within this many standard
+    deviations of the photo's noise (Mahalanobis, noise covariance measured on the background)."""
+    fg_threshold: float = Field(0.3, gt=0.0, le=1.0)
+    """Certain foreground: distance to the background above this fraction of the median
+    distance of clearly foreground pixels..."""
     erode_px: int = Field(1, ge=0, le=16)
     """...eroded by this many pixels, so that edge pixels stay unknown."""
+    fill_block: int = Field(4, ge=1, le=16)
+    """The local foreground colours are gathered on tiles of this many pixels across, then
+    filled outwards by push-pull (finer tiles follow colour changes closer, at more cost)."""
     fg_clusters: int = Field(6, ge=1, le=32)
     """LAB k-means clusters of the certain foreground: image-wide candidates for C_f."""
     cluster_penalty: float = Field(2e-4, ge=0.0)

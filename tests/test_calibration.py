@@ -1,0 +1,160 @@
+"""Calibration by structure from motion (paper §4): pycolmap on a plain folder of photos."""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from treecore.calibration import calibrate_folder, match_pairs, normalise_scene
+from treecore.camera import Camera, look_at
+from treecore.errors import CalibrationError, InputError
+from treecore.imageio import write_image
+from treecore.params import CalibrateParams
+from treecore.photoset import load_transforms
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _kermit() -> Path:
+    path = DATA / "kermit"
+    if not path.is_dir():
+        pytest.skip(f"third-party data {path} is absent (it lives beside the checkout, not in it)")
+    return path
+
+
+def test_kermit_registers_and_its_transforms_load_back(tmp_path):
+    photos = _kermit()
+    calls = []
+    start = time.perf_counter()
+    report = calibrate_folder(photos, tmp_path / "calib", CalibrateParams(),
+                              progress=lambda done, total: calls.append((done, total)))
+    seconds = time.perf_counter() - start
+    assert seconds < 60
+    assert report["total"] == 11 and report["registered"] >= 8  # Bundler registered 9
+    assert report["matching"] == "exhaustive" and report["pairs"] == 55
+    assert 0 < report["mean_reprojection_px"] < 2.0
+    assert set(report["seconds"]) >= {"extract", "match", "map", "total"}
+    done = [d for d, _ in calls]
+    assert done == sorted(done) and calls[-1] == (33, 33)
+    # nerfstudio transforms.json, file_path relative to the photo folder
+    meta = json.loads((tmp_path / "calib" / "transforms.json").read_text())
+    assert {"fl_x", "fl_y", "cx", "cy", "w", "h", "k1"} <= set(meta)  # one shared camera
+    assert all(not Path(f["file_path"]).is_absolute() for f in meta["frames"])
+    photoset = load_transforms(tmp_path / "calib" / "transforms.json", image_root=photos)
+    assert len(photoset) == report["registered"]
+    assert all(v.image_path.parent == photos for v in photoset.views)
+    assert (tmp_path / "calib" / "sparse" / "0").is_dir()
+    assert not list((tmp_path / "calib").glob(".calibrate.tmp*"))
+    # normalised: +Z up in the images, cameras a few units from the scene at the origin
+    cams = photoset.cameras
+    ups = np.array([c.world_from_cam[:3, 1] for c in cams])
+    assert (ups @ [0, 0, 1]).mean() > 0.5
+    dist = np.array([np.linalg.norm(c.centre) for c in cams])
+    assert 0.5 < np.median(dist) < 20
+    # the cameras see the origin
+    pixels, depth = zip(*(c.project(np.zeros((1, 3))) for c in cams))
+    assert all(d[0] > 0 for d in depth)
+    inside = [0 <= p[0, 0] <= c.width and 0 <= p[0, 1] <= c.height for p, c in zip(pixels, cams)]
+    assert np.mean(inside) > 0.8
+
+
+def test_one_photo_is_an_input_error(tmp_path):
+    photos = _kermit()
+    (tmp_path / "one").mkdir()
+    shutil.copy(photos / "kermit000.jpg", tmp_path / "one")
+    with pytest.raises(InputError, match="only kermit000.jpg.*at least 2 photos"):
+        calibrate_folder(tmp_path / "one", tmp_path / "out")
+    (tmp_path / "none").mkdir()
+    with pytest.raises(InputError, match="no photos"):
+        calibrate_folder(tmp_path / "none", tmp_path / "out")
+    with pytest.raises(InputError, match="no such photo folder"):
+        calibrate_folder(tmp_path / "missing", tmp_path / "out")
+
+
+def test_identical_photos_are_an_input_error(tmp_path):
+    photos = _kermit()
+    (tmp_path / "same").mkdir()
+    for k in range(4):
+        shutil.copy(photos / "kermit003.jpg", tmp_path / "same" / f"copy{k}.jpg")
+    with pytest.raises(InputError, match="all 4 photos are identical copies of copy0.jpg"):
+        calibrate_folder(tmp_path / "same", tmp_path / "out")
+
+
+def test_photos_of_nothing_are_a_calibration_error(tmp_path):
+    (tmp_path / "grey").mkdir()
+    for k in range(5):
+        write_image(tmp_path / "grey" / f"grey{k}.png", np.full((120, 160, 3), 0.3 + 0.1 * k,
+                                                                np.float32))
+    with pytest.raises(CalibrationError, match=r"5 of 5 photos have almost no image features.*"
+                                               r"grey0.png, grey1.png"):
+        calibrate_folder(tmp_path / "grey", tmp_path / "out")
+    # textured but unrelated photos: features, no matches
+    (tmp_path / "noise").mkdir()
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        write_image(tmp_path / "noise" / f"n{k}.png", rng.random((120, 160, 3)).astype(np.float32))
+    with pytest.raises(CalibrationError, match="n0.png|no pair|registered"):
+        calibrate_folder(tmp_path / "noise", tmp_path / "out")
+    assert not (tmp_path / "out" / "transforms.json").exists()
+
+
+def test_an_unreadable_photo_is_named(tmp_path):
+    (tmp_path / "bad").mkdir()
+    write_image(tmp_path / "bad" / "a.png", np.zeros((8, 8, 3), np.float32))
+    (tmp_path / "bad" / "b.jpg").write_bytes(b"definitely not a jpeg")
+    with pytest.raises(InputError, match="b.jpg"):
+        calibrate_folder(tmp_path / "bad", tmp_path / "out")
+
+
+def test_match_pairs_exhaustive_then_sequential_ring():
+    names = [f"{k:03d}.jpg" for k in range(20)]
+    pairs, kind = match_pairs(names, CalibrateParams(exhaustive_up_to=20))
+    assert kind == "exhaustive" and len(pairs) == 190
+    params = CalibrateParams(exhaustive_up_to=10, sequential_overlap=3)
+    pairs, kind = match_pairs(names, params)
+    assert kind == "sequential"
+    assert len(set(pairs)) == len(pairs) and all(a < b for a, b in pairs)
+    assert ("000.jpg", "001.jpg") in pairs and ("000.jpg", "003.jpg") in pairs
+    assert ("000.jpg", "004.jpg") in pairs and ("000.jpg", "016.jpg") in pairs  # 2**k jumps
+    assert ("000.jpg", "019.jpg") in pairs and ("002.jpg", "019.jpg") in pairs  # ring closes
+    assert ("000.jpg", "005.jpg") not in pairs
+    open_ring = match_pairs(names, params.model_copy(update={"sequential_loop": False}))[0]
+    assert ("000.jpg", "019.jpg") not in open_ring
+
+
+def test_normalise_scene_recovers_up_centre_and_size():
+    rng = np.random.default_rng(0)
+    cams = [look_at(f"c{k}", [4 * math.cos(a), 4 * math.sin(a), 1.2], [0, 0, 0.2], [0, 0, 1],
+                    width=64, height=48, fov_x_rad=0.8)
+            for k, a in enumerate(np.linspace(0, 2 * math.pi, 16, endpoint=False))]
+    points = rng.normal([0, 0, 0.2], [0.4, 0.4, 0.6], (500, 3))
+    # the SfM frame: an arbitrary similarity of the true one
+    angle = 0.7
+    rot = np.array([[1, 0, 0], [0, math.cos(angle), -math.sin(angle)],
+                    [0, math.sin(angle), math.cos(angle)]]) @ \
+        np.array([[math.cos(1.1), -math.sin(1.1), 0], [math.sin(1.1), math.cos(1.1), 0], [0, 0, 1]])
+    sfm_from_true = np.eye(4)
+    sfm_from_true[:3, :3] = 3.7 * rot
+    sfm_from_true[:3, 3] = [5.0, -2.0, 9.0]
+    sfm_cams = []
+    for c in cams:
+        m = sfm_from_true @ c.world_from_cam
+        m[:3, :3] /= 3.7
+        sfm_cams.append(Camera(c.name, c.width, c.height, c.fx, c.fy, c.cx, c.cy, m))
+    sfm_points = points @ sfm_from_true[:3, :3].T + sfm_from_true[:3, 3]
+    new_from_sfm = normalise_scene(sfm_cams, sfm_points, target_size=2.0)
+    new_from_true = new_from_sfm @ sfm_from_true
+    scale = np.cbrt(np.linalg.det(new_from_true[:3, :3]))
+    rot_new = new_from_true[:3, :3] / scale
+    np.testing.assert_allclose(rot_new @ [0, 0, 1], [0, 0, 1], atol=1e-6)  # up is +Z
+    pts = points @ new_from_true[:3, :3].T + new_from_true[:3, 3]
+    lo, hi = np.percentile(pts, 5, axis=0), np.percentile(pts, 95, axis=0)
+    np.testing.assert_allclose(0.5 * (lo + hi), 0, atol=1e-6)
+    assert abs(np.max(hi - lo) - 2.0) < 1e-6
+    first = new_from_true @ np.append(cams[0].centre, 1)
+    assert abs(math.atan2(first[1], first[0]) + math.pi / 2) < 0.05  # camera 0 on the -Y side

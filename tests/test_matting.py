@@ -1,0 +1,173 @@
+"""Matting (paper §4, Eq. 3): alpha of a synthetic tree composited over a sky and a sheet."""
+from __future__ import annotations
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from tests.reference.matting import classify_reference, matte_reference
+from tests.scenes import composite, sheet, sky, tree_rgba
+from treecore.errors import InputError
+from treecore.imageio import read_image, write_image
+from treecore.matting import auto_trimap, background_model, matte_folder, matte_image, read_trimap
+from treecore.matting._kernels import _classify, _matte
+from treecore.params import MatteParams
+
+W, H = 320, 240
+
+
+@pytest.fixture(scope="module")
+def trees():
+    """(fg, alpha) of two synthetic trees: the whole tree (ring view) and a crown close-up."""
+    return {framing: tree_rgba(W, H, seed=1, framing=framing) for framing in ("ring", "crown")}
+
+
+# Measured at 320x240 on seeds 0-3, both framings, sigma 0.01 noise, 8-bit: all-pixel MAE
+# 0.005-0.012, unknown-band MAE 0.021-0.049, C_f error on alpha > 0.5 pixels 0.013-0.029.
+# The bounds leave ~1.7x room; a hard 0/1 segmentation of the same photos scores 2-4x worse.
+MAE_BOUND = 0.02
+BAND_BOUND = 0.07
+FG_BOUND = 0.05
+
+
+@pytest.mark.parametrize("framing", ["ring", "crown"])
+@pytest.mark.parametrize("background", ["sky", "sheet"])
+def test_alpha_matches_the_exact_coverage(trees, framing, background):
+    fg, alpha = trees[framing]
+    bg = (sky if background == "sky" else sheet)(W, H, seed=1)
+    photo = composite(fg, alpha, bg, noise=0.01, seed=1)
+    matte = matte_image(photo)
+    assert matte.alpha.shape == (H, W) and matte.alpha.dtype == np.float32
+    assert matte.foreground.shape == (H, W, 3) and matte.foreground.dtype == np.float32
+    assert 0 <= matte.alpha.min() and matte.alpha.max() <= 1
+    err = np.abs(matte.alpha - alpha)
+    band = matte.classes == 1
+    assert err.mean() <= MAE_BOUND
+    assert err[band].mean() <= BAND_BOUND
+    # fractional coverage is estimated, not thresholded: far better than a hard matte
+    hard = (matte.classes > 0).astype(np.float32)
+    assert err.mean() < 0.5 * np.abs(hard - alpha).mean()
+    # the pure foreground colour of Eq. 3 where the tree covers most of the pixel
+    opaque = alpha > 0.5
+    assert np.abs(matte.foreground - fg)[opaque].mean() <= FG_BOUND
+    # the background model reproduces the sky / sheet under the tree
+    assert np.abs(matte.background - bg).mean() < 0.01
+
+
+def test_flat_background_and_square(tmp_path):
+    rgb = np.full((48, 64, 3), 0.8, np.float32)
+    rgb[20:30, 25:35] = (0.2, 0.4, 0.1)
+    m = matte_image(rgb)
+    assert m.alpha[22:28, 27:33].min() == 1.0 and m.alpha[:10].max() == 0.0
+    assert np.allclose(m.foreground[22:28, 27:33], (0.2, 0.4, 0.1))
+    tri = auto_trimap(rgb)
+    assert set(np.unique(tri)) <= {0.0, 0.5, 1.0}
+    bg, noise = background_model(rgb)
+    assert np.allclose(bg, 0.8, atol=1e-3) and noise < 0.01
+
+
+def test_user_trimap_overrides_the_automatic_one(trees, tmp_path):
+    fg, alpha = trees["crown"]
+    photo = composite(fg, alpha, sky(W, H, seed=1), noise=0.01, seed=1)
+    auto = matte_image(photo)
+    left = np.zeros((H, W), bool)
+    left[:, : W // 3] = True
+    assert auto.alpha[left].max() > 0.5  # the tree reaches into the left third
+    user = np.full((H, W), 0.5, np.float32)
+    user[left] = 0.0  # "that is background", although the tree is there
+    user[(alpha == 0) & ~left] = 0.0
+    square = (slice(100, 110), slice(150, 160))
+    user[square] = 1.0
+    m = matte_image(photo, user)
+    assert m.alpha[left].max() == 0.0
+    assert m.alpha[square].min() == 1.0
+    assert m.info["user_trimap"]
+    rest = ~left & (user == 0.5)
+    assert np.abs(m.alpha - alpha)[rest].mean() < BAND_BOUND
+    # the same through files: <name>.trimap.png beside the photo (0, grey, 255)
+    write_image(tmp_path / "tree.png", photo)
+    write_image(tmp_path / "tree.trimap.png", user)
+    assert np.array_equal(read_trimap(tmp_path / "tree.trimap.png", (H, W)), user)
+    report = matte_folder([("tree", tmp_path / "tree.png")], tmp_path / "out")
+    assert report["photos"]["tree"]["trimap"].endswith("tree.trimap.png")
+    out = read_image(tmp_path / "out" / "tree.alpha.png")[:, :, 0]
+    assert out[left].max() == 0.0 and out[square].min() == 1.0
+
+
+def test_photos_with_alpha_are_skipped_and_outputs_are_16_bit(tmp_path):
+    fg, alpha = tree_rgba(96, 72, seed=2)
+    photo = composite(fg, alpha, sky(96, 72), noise=0.01)
+    write_image(tmp_path / "plain.png", photo)
+    write_image(tmp_path / "matted.png", np.dstack([fg, alpha]))
+    calls = []
+    report = matte_folder([("plain", tmp_path / "plain.png"), ("matted", tmp_path / "matted.png")],
+                          tmp_path / "out", progress=lambda d, t: calls.append((d, t)))
+    assert report["matted"] == ["plain"]
+    assert report["skipped"] == {"matted": "already has alpha"}
+    assert calls[-1] == (2, 2)
+    out = tmp_path / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "plain.alpha.png",
+                                                     "plain.fg.png"]
+    spec = oiio.ImageInput.open(str(out / "plain.alpha.png")).spec()
+    assert spec.format == oiio.UINT16 and spec.nchannels == 1
+    back = read_image(out / "plain.alpha.png")[:, :, 0]
+    direct = matte_image(photo).alpha
+    assert np.abs(back - direct).max() <= 1 / 65535 + 1e-6
+
+
+def test_bad_inputs_are_input_errors(tmp_path):
+    with pytest.raises(InputError, match="shape"):
+        matte_image(np.zeros((10, 10), np.float32))
+    with pytest.raises(InputError, match="dtype"):
+        matte_image(np.zeros((16, 16, 3), np.float64))
+    nan = np.zeros((16, 16, 3), np.float32)
+    nan[3, 3, 1] = np.nan
+    with pytest.raises(InputError, match="non-finite"):
+        matte_image(nan)
+    noise = np.random.default_rng(0).random((64, 64, 3)).astype(np.float32)
+    with pytest.raises(InputError, match="no smooth background"):
+        matte_image(noise)
+    photo = np.full((32, 32, 3), 0.7, np.float32)
+    write_image(tmp_path / "p.png", photo)
+    write_image(tmp_path / "p.trimap.png", np.zeros((16, 16), np.float32))
+    with pytest.raises(InputError, match=r"p\.trimap\.png.*16x16.*32x32"):
+        matte_folder([("p", tmp_path / "p.png")], tmp_path / "out")
+    write_image(tmp_path / "q.png", photo)
+    write_image(tmp_path / "q.trimap.png", np.ones((32, 32), np.float32))
+    with pytest.raises(InputError, match="no background"):
+        matte_folder([("q", tmp_path / "q.png")], tmp_path / "out")
+    (tmp_path / "broken.png").write_bytes(b"not an image")
+    with pytest.raises(InputError, match="broken.png"):
+        matte_folder([("broken", tmp_path / "broken.png")], tmp_path / "out")
+
+
+def test_kernels_match_the_numpy_reference():
+    rng = np.random.default_rng(3)
+    h, w = 9, 11
+    rgb = rng.random((h, w, 3), dtype=np.float32)
+    bg = np.ascontiguousarray(np.clip(rgb + rng.normal(0, 0.05, (h, w, 3)), 0, 1), np.float32)
+    bg[::3] = rng.random((3, w, 3))
+    inv_cov = np.ascontiguousarray(np.linalg.inv(np.diag([1e-3, 2e-3, 1.5e-3])), np.float32)
+    cls = np.empty((h, w), np.uint8)
+    dist = np.empty((h, w), np.float32)
+    _classify(rgb, bg, inv_cov, np.float32(16.0), np.float32(0.3), cls, dist)
+    ref_cls, ref_dist = classify_reference(rgb, bg, inv_cov, 16.0, 0.3)
+    assert np.array_equal(cls, ref_cls)
+    np.testing.assert_allclose(dist, ref_dist, rtol=1e-5, atol=1e-6)
+    assert set(np.unique(cls)) == {0, 1, 2}
+    fill = rng.random((h, w, 3), dtype=np.float32)
+    clusters = rng.random((4, 3), dtype=np.float32)
+    alpha = np.empty((h, w), np.float32)
+    fg = np.empty((h, w, 3), np.float32)
+    _matte(rgb, bg, fill, cls, clusters, np.float32(2e-4), np.float32(0.05), alpha, fg)
+    ref_alpha, ref_fg = matte_reference(rgb, bg, fill, cls, clusters, 2e-4, 0.05)
+    np.testing.assert_allclose(alpha, ref_alpha, atol=1e-5)
+    np.testing.assert_allclose(fg, ref_fg, atol=1e-4)
+
+
+def test_serial_and_parallel_agree(trees):
+    fg, alpha = trees["ring"]
+    photo = composite(fg, alpha, sheet(W, H), noise=0.01)
+    a = matte_image(photo, params=MatteParams(parallel=True))
+    b = matte_image(photo, params=MatteParams(parallel=False))
+    assert np.array_equal(a.alpha, b.alpha) and np.array_equal(a.foreground, b.foreground)
