@@ -215,3 +215,15 @@ def test_bad_inputs_are_rejected_with_the_argument_named():
         generate_view_textures(g, cam, good_c, good_a, alpha_mode="bogus")
     with pytest.raises(InputError, match="one entry per view"):
         generate_textures(g, [cam], [good_c], [])
+
+
+def test_view_textures_file_round_trip(tmp_path):
+    g, cam, colour, alpha = _random_scene(2)
+    out = generate_view_textures(g, cam, colour, alpha, TextureParams(size=4), billboard="area")
+    back = type(out).load(out.save(tmp_path / "view_0.npz"))
+    np.testing.assert_array_equal(back.rgba, out.rgba)
+    np.testing.assert_array_equal(back.valid, out.valid)
+    assert back.stats == out.stats and back.billboard == "area"
+    assert Textures.stack([back, out]).billboard == "area"
+    with pytest.raises(InputError, match="view-textures"):
+        type(out).load(tmp_path / "missing.npz")

@@ -133,3 +133,24 @@ def test_bad_inputs_are_rejected():
         render_billboards(np.zeros((3, 3)), 0.0, tex, inputs, inputs[0])
     with pytest.raises(InputError, match="view_selection"):
         render_billboards(np.zeros((3, 3)), 0.1, tex, inputs, inputs[0], view_selection="x")
+
+
+def test_a_bundle_renders_from_its_packed_atlases(tmp_path):
+    from types import SimpleNamespace
+
+    from treecore.grid import Grid
+    from treecore.packing import write_packed
+    from treecore.render.billboards import render_bundle_billboards
+
+    rng = np.random.default_rng(6)
+    inputs = ring(3)
+    grid = Grid(np.full(3, -0.75), 1.5, 1, np.array([[0, 1, 1], [1, 1, 1], [2, 1, 2]], np.int32),
+                np.full(3, 0.5, np.float32))
+    tex = random_textures(rng, 3, 3, 4)
+    entry = write_packed(pack(tex), tmp_path / "textures")
+    bundle = SimpleNamespace(path=tmp_path, manifest={"textures": entry}, grid=grid, cameras=inputs)
+    want = render_billboards(grid.centres(), grid.cell_size, tex, inputs, inputs[0])
+    np.testing.assert_array_equal(render_bundle_billboards(bundle, inputs[0]), want)
+    np.testing.assert_array_equal(render_bundle_billboards(bundle, inputs[0]), want)  # cached
+    with pytest.raises(InputError, match="no billboard textures"):
+        render_bundle_billboards(SimpleNamespace(path=tmp_path, manifest={}), inputs[0])

@@ -18,12 +18,22 @@ Several texels on one pixel share its state and the pixel is removed / aged once
 ``pixels_per_texel=None`` keeps the photo's own resolution.
 
 Filling removed pixels: the alpha-weighted mean of the neighbours not removed by the same cell
-in the smallest square (3x3 up to 9x9) that holds any, inside the kernel. Measured against
-``cv2.inpaint`` (Telea) per cell in ``benchmarks/bench_billboards.py``.
+in the smallest square (3x3 up to 9x9) that holds any, inside the kernel (``fill=False``
+leaves them as they were). On the synthetic tree filling or not changes held-out PSNR by
+less than 0.01 dB (an opaque pixel's first, front selection hides the later copies), while
+``cv2.inpaint`` (Telea) costs ~80 us per call: one per cell, ~10^4 cells a view, 24 views
+would be ~25 s, beyond the whole texture budget, so the fill stays in the kernel.
 
 Visibility: a cell with a billboard corner behind the camera is skipped; a cell whose texel
 centres are not all inside the frame counts in the stencil and t_curr but gets no texture
 for that view (``valid`` False). Empty cells (t >= 1) take part in nothing.
+
+Ties of (age, H), frequent where alpha is exactly 0 or 1, are broken in ordered-dither (Bayer)
+rank, so that any number of selected texels is spread over the billboard (``ties="index"``:
+row-major, which draws lines). Options beyond the paper, measured in
+``benchmarks/bench_billboards.py``: ``billboard="area"`` (the square has the cell's projected
+area, so a pixel is covered by as many billboards as its ray crosses cells: +0.5 dB held-out,
++1.2 dB on the input views), ``alpha_mode="shared"``, ``skip_background`` (both within 0.1 dB).
 
 Naive mode (Fig. 7 baseline): every texel of a visible billboard takes the pixel under it,
 colour C_f and alpha 1 - t_p ** (1 / N): the pixel's opacity shared evenly among the N
@@ -32,10 +42,13 @@ content is repeated on every billboard of a pixel (the blurring of Fig. 7).
 """
 from __future__ import annotations
 
+import json
 import logging
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Literal, Optional, Sequence
 
 import cv2
@@ -75,6 +88,25 @@ class ViewTextures:
     valid: np.ndarray
     stats: dict = field(default_factory=dict)
     billboard: str = "cell"
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write one view's textures as an .npz (atomically: a temporary name, then a rename)."""
+        path = Path(path)
+        tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.npz")
+        np.savez_compressed(tmp, rgba=self.rgba, valid=self.valid, billboard=np.str_(self.billboard),
+                            stats=np.str_(json.dumps(self.stats)))
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ViewTextures":
+        """Read what ``save`` wrote; InputError when the file is missing or not one."""
+        try:
+            with np.load(path) as f:
+                return cls(f["rgba"].astype(np.uint8), f["valid"].astype(bool),
+                           json.loads(str(f["stats"])), str(f["billboard"]))
+        except (OSError, KeyError, ValueError) as exc:
+            raise InputError(f"{path}: not a view-textures file ({exc})") from None
 
 
 @dataclass

@@ -5,8 +5,11 @@ only where its alpha is > 0 (its *support*), so textures with pairwise disjoint 
 can share one RGB slot, each texel holding the RGB of the one texture that uses it. The
 paper pairs two textures per slot; here any number may share one: greedy first fit,
 largest supports first, over a window of the most recently opened slots (the paper's
-greedy pairing is the special case of at most two). Textures with no texel of alpha > 0
-get no slot at all (table -1); invisible (cell, view) pairs neither.
+greedy pairing is the special case of at most two, ``max_per_slot=2``). Textures with no
+texel of alpha > 0 get no slot at all (table -1); invisible (cell, view) pairs neither. On the
+synthetic sparse tree (level 4, M = 8, supports of 14 texels median) first fit puts 2.2-2.3
+textures in an RGB slot: 53-55 % of the unpacked bytes, against 63 % for pairs; the alpha
+atlas alone is 25 %.
 
 On disk (``write_packed``) the slots are tiled into atlas pages of at most
 ``MAX_ATLAS_SIDE`` pixels: ``rgb_<p>.png`` (8-bit RGB) and ``alpha_<p>.png`` (8-bit grey),
@@ -20,7 +23,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Optional
 
 import numpy as np
 
@@ -89,14 +92,19 @@ class Packed:
         return self.nbytes / max(self.unpacked_nbytes, 1)
 
 
-def pack(textures: Textures, *, window: int = 16384,
+SCAN_BUDGET = 2e9
+"""Default window: about this many slot tests in all (window = budget / textures, clamped to
+[256, 16384]): about a second whatever the number of textures."""
+
+
+def pack(textures: Textures, *, window: Optional[int] = None,
          order: Literal["size", "view"] = "size", max_per_slot: int = 0) -> Packed:
     """Pack textures into an RGB atlas and an alpha atlas.
 
     Parameters
     ----------
     textures : Textures, rgba [shape=(n_views, m, M, M, 4), uint8], valid [shape=(n_views, m)]
-    window : open slots tried per texture (more: tighter and slower)
+    window : open slots tried per texture (more: tighter and slower); None: SCAN_BUDGET
     order : "size": largest supports first (first-fit decreasing); "view": view by view,
         front to back, as generated
     max_per_slot : 0 for any number of textures per RGB slot; 2 is the paper's pairing
@@ -112,7 +120,7 @@ def pack(textures: Textures, *, window: int = 16384,
     valid = np.asarray(textures.valid, bool)
     if valid.shape != rgba.shape[:2]:
         raise InputError(f"textures.valid has shape {valid.shape}, expected {rgba.shape[:2]}")
-    if window < 1:
+    if window is not None and window < 1:
         raise InputError(f"window must be >= 1, got {window}")
     if order not in ("size", "view"):
         raise InputError(f"unknown order {order!r}; one of size, view")
@@ -130,6 +138,8 @@ def pack(textures: Textures, *, window: int = 16384,
         _kernels._support_masks(alpha, masks, count)
     used = np.flatnonzero(count > 0)                   # textures that need slots
     n_used = len(used)
+    if window is None:
+        window = int(np.clip(SCAN_BUDGET / max(n_used, 1), 256, 16384))
     alpha_slot = np.full(n_views * m, -1, np.int32)
     alpha_slot[used] = np.arange(n_used, dtype=np.int32)
     if order == "size":
@@ -159,7 +169,7 @@ def pack(textures: Textures, *, window: int = 16384,
                     billboard=getattr(textures, "billboard", "cell"))
     packed.stats = {"textures_valid": int(valid.sum()), "textures_with_texels": n_used,
                     "rgb_slots": n_rgb, "alpha_slots": n_used,
-                    "textures_per_rgb_slot": round(n_used / max(n_rgb, 1), 3),
+                    "textures_per_rgb_slot": round(n_used / max(n_rgb, 1), 3), "window": int(window),
                     "packed_fraction": round(packed.packed_fraction, 4),
                     "seconds": round(time.perf_counter() - start, 4)}
     log.info("packed %d textures (%d with texels) into %d RGB + %d alpha slots: %.1f%% of %d bytes",

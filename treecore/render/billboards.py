@@ -23,7 +23,9 @@ The output is straight RGBA float32.
 """
 from __future__ import annotations
 
+import json
 import logging
+from pathlib import Path
 from typing import Literal, Optional, Sequence, Union
 
 import numba
@@ -166,17 +168,37 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
                                 np.float32)
 
 
-def render_bundle_billboards(bundle, camera: Camera, *, view_selection: ViewSelection = "tree") -> np.ndarray:
-    """Render a loaded ``treecore.bundle.Bundle`` with its packed textures.
+_PACKED_CACHE: dict = {}
+
+
+def bundle_packed(bundle) -> Packed:
+    """The packed textures of a loaded bundle (the atlases are read once per bundle folder).
 
     ``bundle.manifest["textures"]`` is the entry ``treecore.packing.write_packed`` returned,
     for the folder ``bundle.path / entry.get("folder", "textures")``.
     """
-    from ..packing.api import read_packed
+    from ..packing.api import TABLE_FILE, read_packed
 
     entry = bundle.manifest.get("textures")
     if not isinstance(entry, dict):
         raise InputError(f"{bundle.path}: the bundle has no billboard textures")
-    packed = read_packed(bundle.path / entry.get("folder", "textures"), entry)
+    folder = Path(bundle.path) / entry.get("folder", "textures")
+    table = folder / entry.get("table", TABLE_FILE)
+    try:
+        stamp = table.stat().st_mtime_ns
+    except OSError:
+        raise InputError(f"{table}: packing table not found") from None
+    key = (str(folder.resolve()), stamp, json.dumps(entry, sort_keys=True, default=str))
+    packed = _PACKED_CACHE.get(key)
+    if packed is None:
+        packed = read_packed(folder, entry)
+        _PACKED_CACHE.clear()  # one bundle at a time: the atlases can be large
+        _PACKED_CACHE[key] = packed
+    return packed
+
+
+def render_bundle_billboards(bundle, camera: Camera, *, view_selection: ViewSelection = "tree") -> np.ndarray:
+    """Render a loaded ``treecore.bundle.Bundle`` with its packed textures (see ``bundle_packed``)."""
+    packed = bundle_packed(bundle)
     return render_billboards(bundle.grid.centres(), bundle.grid.cell_size, packed, bundle.cameras,
                              camera, view_selection=view_selection)
