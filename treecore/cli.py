@@ -135,13 +135,36 @@ def cmd_render(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
     bar = ProgressLine()
+    errors = []
     for k, view in enumerate(photoset.views):
         cam = view.camera if size is None else view.camera.scaled(*size)
         rgba = render_bundle(bundle, cam, mode=mode)
         write_image(out / f"{cam.name}.png", rgba)
+        errors.append(_frame_error(view, rgba))
         bar("render", k + 1, len(photoset.views))
     print(f"{len(photoset.views)} frames rendered ({mode}) to {out}")
+    scored = [e for e in errors if e is not None]
+    if scored:
+        mae, psnr = (sum(v) / len(scored) for v in zip(*scored))
+        print(f"against the {len(scored)} frames' own images: alpha MAE {mae:.4f}, "
+              f"RGB PSNR over white {psnr:.2f} dB")
     return 0
+
+
+def _frame_error(view, rgba):
+    """(alpha MAE, PSNR) of a render against the frame's own RGBA image, when it has one."""
+    from .metrics import alpha_mae, psnr_over_white
+    from .photoset import read_rgba
+
+    if view.image_path is None:
+        return None
+    rgb, alpha = read_rgba(view)
+    if alpha is None or alpha.shape != rgba.shape[:2]:
+        return None
+    import numpy as np
+
+    ref = np.concatenate([rgb, alpha[:, :, None]], axis=2)
+    return alpha_mae(rgba, ref), psnr_over_white(rgba, ref)
 
 
 def cmd_demo(args) -> int:
@@ -150,6 +173,26 @@ def cmd_demo(args) -> int:
     summary = run_demo(Path(args.out), size=args.size, level=args.level)
     print(summary)
     return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    lego = Path(args.lego) if args.lego else _default_lego()
+    bar = ProgressLine()
+    rows = run_bench(Path(args.out), quick=args.quick, lego=lego,
+                     progress=lambda d, t: bar("bench", d, t))
+    print(f"{len(rows)} points: {Path(args.out) / 'bench.md'}, bench.csv, bench.png")
+    return 0
+
+
+def _default_lego() -> Path | None:
+    """lego-25 from the shared third-party data beside the checkout, when present."""
+    for base in (Path.cwd(), Path(__file__).resolve().parents[1]):
+        cand = base.parent / "shared" / "data" / "lego-25"
+        if (cand / "transforms_train.json").is_file():
+            return cand
+    return None
 
 
 def cmd_calibrate(args) -> int:
@@ -230,6 +273,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--mode", choices=["billboards", "volume"],
                    help="default: billboards when the bundle has textures")
     v.set_defaults(func=cmd_render)
+
+    b = sub.add_parser("bench", help="run time against error table + plot")
+    b.add_argument("--out", required=True)
+    b.add_argument("--quick", action="store_true", help="256 px, fewer points (under 3 minutes)")
+    b.add_argument("--lego", help="lego-25 folder (default: ../shared/data/lego-25 when present)")
+    b.set_defaults(func=cmd_bench)
 
     c = sub.add_parser("calibrate", help="structure from motion -> OUT/transforms.json")
     c.add_argument("photos")
