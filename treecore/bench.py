@@ -62,6 +62,7 @@ def _points(quick: bool) -> list[tuple[str, str, dict]]:
     pts += [("level", str(v), {"reconstruct": {"grid": {"level": v}}}) for v in levels]
     pts += [("texture M", str(v), {"textures": {"size": v}}) for v in ([4, 16] if not quick else [4])]
     pts += [("texture mode", "naive", {"textures": {"mode": "naive"}})]
+    pts += [("billboard", "cell (paper)", {"textures": {"billboard": "cell"}})]
     pts += [("update", "weighted", {"reconstruct": {"update": "weighted"}})]
     pts += [("coarse-to-fine", "on", {"reconstruct": {"coarse_to_fine": True}})]
     pts += [("carving", "off", {"reconstruct": {"carve": False}})]
@@ -101,7 +102,8 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     row["seconds_reconstruct"] = time.perf_counter() - t0
     grid = rec.grid
     t0 = time.perf_counter()
-    tex = generate_textures(grid, scene.cameras, scene.colours, scene.alphas, params.textures)
+    tex = generate_textures(grid, scene.cameras, scene.colours, scene.alphas, params.textures,
+                            billboard=params.textures.billboard)
     row["seconds_textures"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     packed = pack(tex)

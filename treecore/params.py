@@ -30,8 +30,11 @@ class GridParams(_Params):
 
 class ReconstructParams(_Params):
     grid: GridParams = GridParams()
-    update: Literal["paper", "weighted"] = "paper"
-    """'paper': project Q onto sum(q) = q_p (§5); 'weighted': SART projection by path length."""
+    update: Literal["paper", "weighted"] = "weighted"
+    """'paper': project Q onto sum(q) = q_p (§5, Eq. 9); 'weighted': project onto
+    sum(a q) = q_p with a the path length in cell edges (SART; Beer-Lambert per cell). The
+    benchmark decided the default: 'weighted' fits the training views better and wins on
+    held-out views (README, Benchmarks); 'paper' stays available."""
     coarse_to_fine: bool = False
     """Solve level 1..L in turn, children starting from their parent (beyond the paper)."""
     carve: bool = True
@@ -63,6 +66,10 @@ class TextureParams(_Params):
     """M: every (cell, view) texture is M x M texels."""
     mode: Literal["paper", "naive"] = "paper"
     """'paper': the §6 selection heuristic; 'naive': projective texturing (Fig. 7 baseline)."""
+    billboard: Literal["cell", "area"] = "area"
+    """Billboard edge: 'cell' (the paper: the cell's edge) or 'area' (scaled so the square has
+    the area of the cell's projection). 'area' measured better on held-out and training views
+    of the synthetic tree (README, Benchmarks), so it is the default."""
 
 
 class RenderParams(_Params):

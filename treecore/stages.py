@@ -323,7 +323,8 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
         raise InputError(f"view index {view_index} out of range 0..{len(photoset) - 1}")
     grid, _, _ = load_reconstruction(job_dir)
     alphas, colours = load_views(job_dir, photoset, [view_index])
-    vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures)
+    vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
+                                billboard=params.textures.billboard)
     _save_view_textures(job_dir, view_index, vt)
     if progress:
         progress(1, 1)
@@ -341,7 +342,7 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
         grid, _, _ = load_reconstruction(job_dir)
         alphas, colours = load_views(job_dir, photoset, missing)
         tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
-                                params.textures, progress=progress)
+                                params.textures, progress=progress, billboard=params.textures.billboard)
         for i, k in enumerate(missing):
             from .billboard.api import ViewTextures
 
