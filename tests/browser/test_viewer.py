@@ -1,0 +1,116 @@
+"""The WebGL2 viewer in headless Chromium (software GL) against the CPU compositor."""
+from __future__ import annotations
+
+import json
+from urllib.parse import urlencode
+
+import numpy as np
+import pytest
+
+from treecore.bundle import load_bundle, orbit_camera
+from treecore.imageio import read_image
+from treecore.lod import bundle_lod, render_lod, select_cells
+from treecore.render.billboards import bundle_packed, render_billboards
+
+from .conftest import Served, make_big_bundle, psnr
+
+pytestmark = pytest.mark.browser
+
+BG = (0.5, 0.55, 0.6)
+
+
+def _url(base: str, **params) -> str:
+    params.setdefault("hud", 0)
+    params.setdefault("bg", ",".join(str(v) for v in BG))
+    return base + "?" + urlencode(params)
+
+
+def _shot(browser, url: str, out, w: int, h: int) -> tuple[np.ndarray, dict]:
+    result = browser({"url": url, "task": "viewer", "out": str(out), "width": w + 40, "height": h + 40})
+    img = read_image(out)[:, :, :3] * 255.0
+    assert img.shape[:2] == (h, w), img.shape
+    return img, result
+
+
+def _finest(bundle, cam) -> np.ndarray:
+    """The CPU compositor (finest cells) over BG."""
+    return render_billboards(bundle.grid.centres(), bundle.grid.cell_size, bundle_packed(bundle),
+                             bundle.cameras, cam, background=BG)
+
+
+def _cpu(rgba: np.ndarray) -> np.ndarray:
+    """The compositor's float RGBA over BG as 8-bit values."""
+    return np.rint(np.clip(rgba[:, :, :3], 0, 1) * 255.0)
+
+
+@pytest.mark.parametrize("az, el, dist", [(30.0, 15.0, None), (115.0, 40.0, 2.6)])
+def test_viewer_matches_cpu_compositor(browser, viewer_url, small_bundle, tmp_path, az, el, dist):
+    bundle = load_bundle(small_bundle)
+    w, h = 256, 192
+    params = {"az": az, "el": el, "w": w, "h": h, "lod": 0}
+    if dist is not None:
+        params["dist"] = dist
+    gl, result = _shot(browser, _url(viewer_url, **params), tmp_path / "gl.png", w, h)
+    cam = orbit_camera(bundle, azimuth_deg=az, elevation_deg=el, distance=dist, width=w, height=h)
+    ref = _cpu(_finest(bundle, cam))
+    value = psnr(gl, ref)
+    print(f"viewer vs CPU compositor az={az} el={el} dist={dist}: PSNR {value:.1f} dB, "
+          f"max |diff| {np.abs(gl - ref).max():.0f}/255, stats {json.dumps(result['stats'])}")
+    assert value >= 30.0
+    assert result["stats"]["cells"] > 0.9 * len(bundle.grid)
+
+
+def test_viewer_lod_matches_cpu_lod(browser, viewer_url, small_bundle, tmp_path):
+    """From far away the viewer and treecore.lod.render_lod pick the same coarse cells."""
+    bundle = load_bundle(small_bundle)
+    lod = bundle_lod(bundle)
+    w = h = 200
+    cam = orbit_camera(bundle, azimuth_deg=-40, elevation_deg=20, distance=14.0, width=w, height=h)
+    picks = select_cells(lod, cam)
+    counts = {lv.level: len(p) for lv, p in zip(lod.levels, picks)}
+    assert counts[lod.levels[0].level] == 0 and sum(counts.values()) > 0, counts  # coarse only
+    gl, result = _shot(browser, _url(viewer_url, az=-40, el=20, dist=14.0, w=w, h=h),
+                       tmp_path / "lod.png", w, h)
+    assert {int(k): v for k, v in result["stats"]["levels"].items()} == counts
+    ref = _cpu(render_lod(bundle, cam, lod=lod, background=BG))
+    full = _cpu(_finest(bundle, cam))
+    value, vs_full = psnr(gl, ref), psnr(ref, full)
+    print(f"LOD far view: levels {counts}; viewer vs CPU LOD PSNR {value:.1f} dB; CPU LOD vs CPU "
+          f"finest {vs_full:.1f} dB")
+    assert value >= 30.0
+    assert vs_full >= 25.0   # the coarse level stands for its children
+
+
+def test_viewer_explicit_camera_and_errors(browser, viewer_url, small_bundle, tmp_path):
+    """?camera= takes a nerfstudio frame (an input view here); a bad parameter is reported."""
+    bundle = load_bundle(small_bundle)
+    frame = bundle.manifest["views"][3]
+    w, h = frame["w"], frame["h"]
+    gl, _ = _shot(browser, _url(viewer_url, camera=json.dumps(frame), w=w, h=h, lod=0),
+                  tmp_path / "input.png", w, h)
+    ref = _cpu(_finest(bundle, bundle.cameras[3]))
+    assert psnr(gl, ref) >= 30.0
+    bad = browser({"url": _url(viewer_url, filter="nearest"), "task": "viewer", "expect_error": True})
+    assert "filter=nearest" in bad["error"]
+
+
+def test_frame_time_50k_cells(browser, tmp_path_factory):
+    """Frame time of 50,000 cells at 1024 x 1024 in software GL (printed; no bound asserted)."""
+    from treecore.viewer import make_server
+
+    folder = make_big_bundle(tmp_path_factory.mktemp("big") / "bundle", n_cells=50_000)
+    served = Served(make_server(folder, port=0, lod=False))
+    try:
+        out = {}
+        for mode in ("pulled", "instanced"):
+            r = browser({"url": _url(served.url, w=1024, h=1024, draw=mode), "task": "viewer",
+                         "width": 1100, "height": 1100, "benchmark": 5, "timeout_ms": 600000},
+                        timeout=900)
+            out[mode] = r["benchmark"]
+        for mode, b in out.items():
+            print(f"viewer frame time, {b['cells']} cells at {b['width']}x{b['height']}, {mode} "
+                  f"({b['framebuffer']}, {b['renderer']}): median {b['median_ms']:.0f} ms, "
+                  f"min {b['min_ms']:.0f} ms over {b['frames']} frames")
+            assert b["cells"] == 50_000 and b["width"] == 1024
+    finally:
+        served.close()

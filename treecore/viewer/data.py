@@ -1,0 +1,200 @@
+"""What the WebGL viewer loads: one JSON header, one binary table per level, the atlas pages.
+
+    header.json        format "treecore-viewer" 1: scene box, cameras (centres), tree centre,
+                       orbit defaults, texture size, billboard rule, LOD rule, per level the
+                       byte layout of its table and its atlas pages
+    level_<k>.bin      little-endian: coords int32 (m, 3) | parent int32 (m,) |
+                       rgb_slot int32 (n_views, m) | alpha_slot int32 (n_views, m) | valid uint8 (n_views, m)
+    tex/<k>/<file>     the bundle's atlas PNG pages of level k (``treecore.packing`` layout)
+
+The viewer recomputes cell centres as ``box_min + (coords + 0.5) * side / 3**level`` in float64,
+as ``Grid.centres`` does, so that its back-to-front order and view choice are the CPU
+compositor's.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Union
+
+import numpy as np
+
+from ..bundle import Bundle, load_bundle
+from ..errors import InputError
+from ..lod import DEFAULT_TEXEL_PX, Lod, build_lod, bundle_lod
+from ..packing.api import write_packed
+
+log = logging.getLogger(__name__)
+
+FORMAT = "treecore-viewer"
+VERSION = 1
+CONTENT_TYPES = {".json": "application/json", ".bin": "application/octet-stream",
+                 ".png": "image/png", ".html": "text/html; charset=utf-8",
+                 ".js": "text/javascript; charset=utf-8", ".css": "text/css; charset=utf-8"}
+STATIC_DIR = Path(__file__).with_name("static")
+STATIC_FILES = ("index.html", "viewer.js")
+
+
+def _pages(info: dict, size: int) -> list[dict]:
+    """Width and height of every atlas page of one ``write_packed`` layout entry."""
+    out = []
+    left = int(info.get("slots", 0))
+    cols, per_page = int(info["columns"]), int(info["per_page"])
+    for fname in info.get("files", []):
+        chunk = min(left, per_page)
+        rows = max(1, math.ceil(chunk / cols))
+        out.append({"file": fname, "width": cols * size, "height": rows * size})
+        left -= chunk
+    return out
+
+
+@dataclass
+class ViewerData:
+    """The viewer's files for one bundle: ``header`` and ``file(name)``."""
+
+    bundle_dir: Path
+    header: dict
+    blobs: dict = field(default_factory=dict)     # name -> bytes
+    files: dict = field(default_factory=dict)     # name -> Path
+    tmp_dir: Optional[Path] = None
+
+    def file(self, name: str) -> tuple[Union[bytes, Path], str]:
+        """(bytes or path, content type) of ``name``; InputError for a name it does not serve."""
+        ctype = CONTENT_TYPES.get(Path(name).suffix, "application/octet-stream")
+        if name == "header.json":
+            return json.dumps(self.header).encode(), ctype
+        if name in self.blobs:
+            return self.blobs[name], ctype
+        if name in self.files:
+            return self.files[name], ctype
+        raise InputError(f"no viewer file {name!r}")
+
+    def close(self) -> None:
+        if self.tmp_dir is not None:
+            shutil.rmtree(self.tmp_dir, ignore_errors=True)
+            self.tmp_dir = None
+
+
+def _orbit_defaults(bundle: Bundle) -> tuple[float, float]:
+    """(distance, horizontal field of view in degrees) as ``bundle.orbit_camera`` defaults them."""
+    centre = bundle.centre
+    cams = bundle.cameras
+    distance = float(np.median([np.linalg.norm(c.centre - centre) for c in cams])) if cams \
+        else 2.5 * bundle.grid.side
+    fov_x = float(np.median([2 * np.arctan(0.5 * c.width / c.fx) for c in cams])) if cams \
+        else np.radians(40.0)
+    return distance, float(np.degrees(fov_x))
+
+
+def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -> ViewerData:
+    """Build the viewer's files for a bundle folder.
+
+    Parameters
+    ----------
+    bundle_dir : a bundle with billboard textures (``manifest["textures"]``)
+    lod : True: the bundle's LOD levels (``manifest["lod"]``, else built in memory and their
+        atlases written to a temporary folder, removed by ``ViewerData.close``); False: the
+        finest level only; or a ``treecore.lod.Lod`` to use
+
+    Raises
+    ------
+    InputError when the folder is not a bundle or has no textures.
+    """
+    bundle = load_bundle(bundle_dir)
+    entry = bundle.manifest.get("textures")
+    if not isinstance(entry, dict):
+        raise InputError(f"{bundle.path}: the bundle has no billboard textures; the viewer needs them")
+    if lod is True:
+        lod_obj = bundle_lod(bundle)
+    elif lod is False:
+        lod_obj = build_lod(bundle.grid, _packed(bundle), bundle.cameras, coarse_levels=0)
+    else:
+        lod_obj = lod
+    lod_entry = bundle.manifest.get("lod") if isinstance(bundle.manifest.get("lod"), dict) else None
+    data = ViewerData(Path(bundle.path), {})
+    levels = []
+    size = int(entry["texture_size"])
+    for k, lv in enumerate(lod_obj.levels):
+        m = len(lv)
+        pk = lv.packed
+        parts = [np.ascontiguousarray(lv.coords, "<i4"), np.ascontiguousarray(lv.parent, "<i4"),
+                 np.ascontiguousarray(pk.rgb_slot, "<i4"), np.ascontiguousarray(pk.alpha_slot, "<i4"),
+                 np.ascontiguousarray(pk.valid, np.uint8)]
+        offsets, off = [], 0
+        for p in parts:
+            offsets.append(off)
+            off += p.nbytes
+        name = f"level_{lv.level}.bin"
+        data.blobs[name] = b"".join(p.tobytes() for p in parts)
+        # atlas pages: the bundle's files when they exist, else written to a temporary folder
+        if k == 0:
+            folder, tex_entry = Path(bundle.path) / entry.get("folder", "textures"), entry
+        elif lod_entry is not None and lod is True:
+            tex_entry = lod_entry["levels"][k]["textures"]
+            folder = Path(bundle.path) / tex_entry["folder"]
+        else:
+            if data.tmp_dir is None:
+                data.tmp_dir = Path(tempfile.mkdtemp(prefix="treecore-viewer-"))
+            folder = data.tmp_dir / f"level_{lv.level}"
+            tex_entry = write_packed(pk, folder)
+        atlases = {}
+        for kind in ("rgb", "alpha"):
+            pages = _pages(tex_entry[kind], size)
+            for pg in pages:
+                url = f"tex/{lv.level}/{pg['file']}"
+                data.files[url] = folder / pg["file"]
+                pg["url"] = url
+            atlases[kind] = {"columns": int(tex_entry[kind]["columns"]),
+                             "per_page": int(tex_entry[kind]["per_page"]), "pages": pages}
+        levels.append({"level": lv.level, "cells": m, "cell_size": lv.cell_size, "table": name,
+                       "offsets": {"coords": offsets[0], "parent": offsets[1], "rgb_slot": offsets[2],
+                                   "alpha_slot": offsets[3], "valid": offsets[4]},
+                       "bytes": off, "atlas": atlases})
+    distance, fov_deg = _orbit_defaults(bundle)
+    grid = bundle.grid
+    data.header = {
+        "format": FORMAT, "version": VERSION,
+        "box_min": [float(v) for v in grid.box_min], "side": float(grid.side),
+        "centre": [float(v) for v in bundle.centre], "up": bundle.manifest.get("up", [0.0, 0.0, 1.0]),
+        "tree_centre": [float(v) for v in lod_obj.tree_centre],
+        "default_distance": distance, "default_fov_deg": fov_deg,
+        "texture_size": size, "billboard": str(entry.get("billboard", "cell")),
+        "texel_px": float(getattr(lod_obj, "texel_px", DEFAULT_TEXEL_PX)),
+        "n_views": len(bundle.cameras),
+        "views": [{"name": c.name, "eye": [float(v) for v in c.centre], "width": c.width,
+                   "height": c.height, "fx": c.fx} for c in bundle.cameras],
+        "levels": levels,
+    }
+    log.info("viewer data for %s: %s", bundle.path, ", ".join(f"level {lv['level']}: {lv['cells']} cells"
+                                                               for lv in levels))
+    return data
+
+
+def _packed(bundle):
+    from ..render.billboards import bundle_packed
+    return bundle_packed(bundle)
+
+
+def static_file(name: str) -> Path:
+    """One of the viewer's static files (``STATIC_FILES``); InputError for any other name."""
+    if name not in STATIC_FILES:
+        raise InputError(f"no viewer static file {name!r}")
+    return STATIC_DIR / name
+
+
+def index_html(static_base: str, data_base: str, *, title: str = "treecore viewer") -> bytes:
+    """The viewer page with its static and data URL prefixes filled in (each ends with '/')."""
+    text = (STATIC_DIR / "index.html").read_text()
+    for key, value in (("__STATIC__", static_base), ("__DATA__", data_base), ("__TITLE__", title)):
+        text = text.replace(key, _attr(value))
+    return text.encode()
+
+
+def _attr(value: str) -> str:
+    return (value.replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
+            .replace(">", "&gt;"))
