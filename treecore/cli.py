@@ -231,6 +231,24 @@ def cmd_matte(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from .export_gltf import export_glb
+
+    info = export_glb(Path(args.bundle), Path(args.glb))
+    print(f"{args.glb}: {info['cells']} billboards (EXT_mesh_gpu_instancing), {info['bytes']} bytes")
+    return 0
+
+
+def cmd_view(args) -> int:
+    from .viewer import serve
+
+    def ready(url: str) -> None:
+        print(f"treecore viewer of {args.bundle}: {url}  (Ctrl-C stops it)", flush=True)
+
+    serve(Path(args.bundle), port=args.port, host=args.host, lod=not args.no_lod, ready=ready)
+    return 0
+
+
 def _parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -279,6 +297,18 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="256 px, fewer points (under 3 minutes)")
     b.add_argument("--lego", help="lego-25 folder (default: ../shared/data/lego-25 when present)")
     b.set_defaults(func=cmd_bench)
+
+    e = sub.add_parser("export", help="glTF 2.0 binary (.glb) of a bundle for engines")
+    e.add_argument("bundle")
+    e.add_argument("--glb", required=True, help="the .glb file to write")
+    e.set_defaults(func=cmd_export)
+
+    w = sub.add_parser("view", help="serve the interactive WebGL viewer of a bundle")
+    w.add_argument("bundle")
+    w.add_argument("--port", type=int, default=8000, help="port (0: any free one; default 8000)")
+    w.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    w.add_argument("--no-lod", action="store_true", help="finest cells only (no levels of detail)")
+    w.set_defaults(func=cmd_view)
 
     c = sub.add_parser("calibrate", help="structure from motion -> OUT/transforms.json")
     c.add_argument("photos")

@@ -1,0 +1,294 @@
+"""glTF 2.0 (binary .glb) export of a bundle for engines (docs/viewer.md "GLB layout").
+
+Layout
+------
+* One quad mesh (4 vertices, 2 triangles, TEXCOORD_0 spanning one atlas tile), drawn once per
+  cell with ``EXT_mesh_gpu_instancing``: per instance ``TRANSLATION`` (the cell centre),
+  ``SCALE`` (the billboard edge, uniform) and ``_TEXCOORD_OFFSET`` (vec2: added to TEXCOORD_0,
+  it selects the cell's tile in the atlas). glTF has no per-instance texture coordinates: an
+  engine shows each cell's own texture by adding ``_TEXCOORD_OFFSET`` in its vertex shader
+  (three.js: docs/viewer.md); without it every instance shows tile 0.
+* The quad is static (glTF has no camera-facing primitive): it faces the *front* direction,
+  the horizontal direction of the input view closest to the horizontal plane (smallest
+  |elevation| seen from the tree centre; ties: lowest index), +up the bundle's up.
+* Default material (view-independent set): per cell the texture of the front view, or, where
+  the cell has none with texels for it, of the input view closest to the front direction that
+  has one (``extras.treecore.default_view``). Unlit (``KHR_materials_unlit``: the textures carry
+  the photos' lighting), alpha BLEND, double sided, linear filtering without mipmaps (every tile
+  has a 1-texel gutter of its edge texels). Instances are ordered back to front as seen from
+  the front direction.
+* The view-dependent sets (every input view's textures, paper §6) ride along in the root's
+  ``extras.treecore``: the packed RGB and alpha atlas pages as PNG images of the GLB, the packing
+  table (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8) and the input cameras,
+  for a renderer that blends the two closest views as ``treecore view`` does.
+* Axes: glTF is +Y up; a bundle point (x, y, z) (+Z up) is stored as (x, z, -y). Units: the
+  bundle's scene units (metres when the cameras were metric).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import struct
+import tempfile
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from .bundle import load_bundle
+from .errors import InputError
+from .imageio import write_image
+
+log = logging.getLogger(__name__)
+
+MAX_ATLAS_SIDE = 4096
+GLTF_FROM_SCENE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+"""(x, y, z) with +Z up -> glTF's +Y up: (x, z, -y)."""
+EXTRAS_FORMAT = "treecore-gltf-extras"
+EXTRAS_VERSION = 1
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    with tempfile.TemporaryDirectory(prefix="treecore-glb-") as tmp:
+        path = Path(tmp) / "page.png"
+        write_image(path, image)
+        return path.read_bytes()
+
+
+class _Bin:
+    """The GLB's binary chunk: bufferViews appended 8-byte aligned."""
+
+    def __init__(self):
+        self.parts: list[bytes] = []
+        self.size = 0
+        self.views: list[dict] = []
+
+    def add(self, data: bytes, target: int | None = None) -> int:
+        pad = (-self.size) % 8
+        if pad:
+            self.parts.append(b"\0" * pad)
+            self.size += pad
+        view = {"buffer": 0, "byteOffset": self.size, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        self.parts.append(data)
+        self.size += len(data)
+        self.views.append(view)
+        return len(self.views) - 1
+
+    def blob(self) -> bytes:
+        out = b"".join(self.parts)
+        return out + b"\0" * ((-len(out)) % 4)
+
+
+def _accessor(accessors: list, view: int, array: np.ndarray, type_: str, *, minmax: bool = False,
+              normalized: bool = False) -> int:
+    comp = {np.dtype(np.float32): 5126, np.dtype(np.uint16): 5123, np.dtype(np.uint32): 5125}[array.dtype]
+    n_comp = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[type_]
+    acc = {"bufferView": view, "componentType": comp, "count": int(len(array)), "type": type_}
+    if normalized:
+        acc["normalized"] = True
+    if minmax:
+        a = array.reshape(len(array), n_comp)
+        acc["min"] = [float(v) for v in a.min(axis=0)]
+        acc["max"] = [float(v) for v in a.max(axis=0)]
+    accessors.append(acc)
+    return len(accessors) - 1
+
+
+def _front(centre: np.ndarray, eyes: np.ndarray, up: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """(front view index, unit horizontal front direction, order of views by angle to it)."""
+    d = eyes - centre
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    elev = np.abs(np.arcsin(np.clip(d @ up, -1.0, 1.0)))
+    front = int(np.argmin(elev))                           # first of the smallest
+    f = d[front] - (d[front] @ up) * up
+    if np.linalg.norm(f) < 1e-9:                           # every view looks straight down
+        f = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    f /= np.linalg.norm(f)
+    ang = np.arccos(np.clip(d @ f, -1.0, 1.0))
+    return front, f, np.argsort(ang, kind="stable")
+
+
+def _gutter_tiles(tex: np.ndarray) -> np.ndarray:
+    """(m, M, M, 4) -> (m, M + 2, M + 2, 4): each tile framed by copies of its edge texels."""
+    return np.pad(tex, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="edge")
+
+
+def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict:
+    """Write the bundle as a binary glTF 2.0 file (layout: the module docstring).
+
+    Parameters
+    ----------
+    bundle_dir : a bundle with billboard textures
+    out_path : the .glb to write (atomically: temporary name, then rename)
+
+    Returns
+    -------
+    dict: cells, pages, front_view, bytes
+
+    Raises
+    ------
+    InputError when the folder is not a bundle with textures.
+    """
+    from .render.billboards import bundle_packed
+
+    bundle = load_bundle(bundle_dir)
+    if not isinstance(bundle.manifest.get("textures"), dict):
+        raise InputError(f"{bundle.path}: the bundle has no billboard textures to export")
+    packed = bundle_packed(bundle)
+    grid = bundle.grid
+    m, n_views, size = len(grid), packed.n_views, packed.size
+    if m == 0:
+        raise InputError(f"{bundle.path}: the bundle has no cells to export")
+    up = np.asarray(bundle.manifest.get("up", [0.0, 0.0, 1.0]), np.float64)
+    up /= np.linalg.norm(up)
+    centres = grid.centres()
+    tree_centre = centres.mean(axis=0)
+    eyes = np.array([c.centre for c in bundle.cameras], np.float64).reshape(-1, 3)
+    front, f, by_angle = _front(tree_centre, eyes, up) if n_views else (-1, np.array([1.0, 0, 0]), [])
+
+    # the default (view-independent) texture of every cell: the front-most view with texels
+    has = packed.alpha_slot >= 0
+    default_view = np.full(m, -1, np.int32)
+    for v in by_angle[::-1]:                               # the closest view written last wins
+        default_view[has[v]] = v
+    tex = np.zeros((m, size, size, 4), np.uint8)
+    ok = default_view >= 0
+    if ok.any():                                           # as packing.unpack, for these pairs only
+        cells_ok = np.flatnonzero(ok)
+        a = packed.alpha[packed.alpha_slot[default_view[ok], cells_ok]]
+        rgb = packed.rgb[packed.rgb_slot[default_view[ok], cells_ok]]
+        tex[ok, :, :, 3] = a
+        tex[ok, :, :, :3] = np.where(a[..., None] > 0, rgb, 0)
+    right = np.cross(up, f)
+    right /= np.linalg.norm(right)
+    edge = float(grid.cell_size)
+    if packed.billboard == "area":                         # projected-area billboard seen from f
+        edge *= math.sqrt(abs(f[0]) + abs(f[1]) + abs(f[2]))
+    # instances back to front seen from the front direction (farthest along -f first)
+    order = np.argsort((centres - tree_centre) @ f, kind="stable").astype(np.int32)
+
+    tile = size + 2
+    per_side = MAX_ATLAS_SIDE // tile
+    per_page = per_side * per_side
+    n_pages = math.ceil(m / per_page)
+    out = _Bin()
+    accessors: list = []
+    images: list = []
+    textures: list = []
+    materials: list = []
+    meshes: list = []
+    nodes: list = []
+
+    # the quad: corners (-r -u), (+r -u), (-r +u), (+r +u); uv (0, 0) at the top-left texel
+    sx = np.array([-0.5, 0.5, -0.5, 0.5])
+    sy = np.array([-0.5, -0.5, 0.5, 0.5])
+    pos_scene = sx[:, None] * right[None] + sy[:, None] * up[None]
+    pos = (pos_scene @ GLTF_FROM_SCENE.T).astype(np.float32)
+    v_pos = out.add(pos.tobytes(), 34962)
+    a_pos = _accessor(accessors, v_pos, pos, "VEC3", minmax=True)
+    idx = np.array([0, 1, 2, 2, 1, 3], np.uint16)
+    v_idx = out.add(idx.tobytes(), 34963)
+    a_idx = _accessor(accessors, v_idx, idx, "SCALAR")
+    samplers = [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}]
+    for p in range(n_pages):
+        cells = order[p * per_page:(p + 1) * per_page]
+        k = len(cells)
+        cols = min(per_side, max(1, math.ceil(math.sqrt(k))))
+        rows = math.ceil(k / cols)
+        w_px, h_px = cols * tile, rows * tile
+        tiles = _gutter_tiles(tex[cells])
+        padded = np.zeros((rows * cols, tile, tile, 4), np.uint8)
+        padded[:k] = tiles
+        atlas = padded.reshape(rows, cols, tile, tile, 4).transpose(0, 2, 1, 3, 4).reshape(h_px, w_px, 4)
+        img = out.add(_png_bytes(atlas))
+        images.append({"bufferView": img, "mimeType": "image/png", "name": f"default_atlas_{p}"})
+        textures.append({"sampler": 0, "source": len(images) - 1})
+        materials.append({"name": f"billboards_{p}", "doubleSided": True, "alphaMode": "BLEND",
+                          "pbrMetallicRoughness": {"baseColorTexture": {"index": len(textures) - 1},
+                                                   "metallicFactor": 0.0, "roughnessFactor": 1.0},
+                          "extensions": {"KHR_materials_unlit": {}}})
+        uv = np.stack([(1 + (sx + 0.5) * size) / w_px, (1 + (0.5 - sy) * size) / h_px], 1).astype(np.float32)
+        v_uv = out.add(uv.tobytes(), 34962)
+        a_uv = _accessor(accessors, v_uv, uv, "VEC2")
+        meshes.append({"name": f"billboard_quad_{p}", "primitives": [{
+            "attributes": {"POSITION": a_pos, "TEXCOORD_0": a_uv}, "indices": a_idx,
+            "material": len(materials) - 1, "mode": 4}]})
+        slot = np.arange(k)
+        offset = np.stack([(slot % cols) * tile / w_px, (slot // cols) * tile / h_px], 1).astype(np.float32)
+        trans = (centres[cells] @ GLTF_FROM_SCENE.T).astype(np.float32)
+        scale = np.full((k, 3), edge, np.float32)
+        attrs = {}
+        for name, arr, typ, mm in (("TRANSLATION", trans, "VEC3", True), ("SCALE", scale, "VEC3", False),
+                                   ("_TEXCOORD_OFFSET", offset, "VEC2", False)):
+            attrs[name] = _accessor(accessors, out.add(arr.tobytes()), arr, typ, minmax=mm)
+        nodes.append({"name": f"tree_billboards_{p}", "mesh": len(meshes) - 1,
+                      "extensions": {"EXT_mesh_gpu_instancing": {"attributes": attrs}},
+                      "extras": {"cells": f"instance i is cell cell_order[{p * per_page} + i]"}})
+
+    # view-dependent sets: the packed atlas pages and the table, for a view-dependent renderer
+    entry = bundle.manifest["textures"]
+    folder = Path(bundle.path) / entry.get("folder", "textures")
+    vd_pages = {}
+    for kind in ("rgb", "alpha"):
+        ids = []
+        for fname in entry[kind].get("files", []):
+            ids.append(len(images))
+            images.append({"bufferView": out.add((folder / fname).read_bytes()), "mimeType": "image/png",
+                           "name": f"view_{kind}_{fname}"})
+        vd_pages[kind] = {"images": ids, "columns": int(entry[kind]["columns"]),
+                          "per_page": int(entry[kind]["per_page"]), "slots": int(entry[kind]["slots"])}
+    views_json = []
+    for cam in bundle.cameras:
+        d = cam.to_json()
+        d["eye_gltf"] = [float(v) for v in GLTF_FROM_SCENE @ cam.centre]
+        views_json.append(d)
+    extras = {
+        "format": EXTRAS_FORMAT, "version": EXTRAS_VERSION,
+        "axes": "glTF (x, y, z) = bundle (x, z, -y); bundle up is +Z",
+        "units": bundle.manifest.get("units"),
+        "cell_count": m, "cell_size": float(grid.cell_size), "texture_size": size,
+        "billboard": packed.billboard, "front_view": front,
+        "front_direction_gltf": [float(v) for v in GLTF_FROM_SCENE @ f],
+        "tree_centre_gltf": [float(v) for v in GLTF_FROM_SCENE @ tree_centre],
+        "cell_order": out.add(order.astype("<i4").tobytes()),
+        "default_view": out.add(default_view.astype("<i4").tobytes()),
+        "view_dependent": {
+            "about": "every input view's M x M texture per cell (paper §6): slot k of an atlas "
+                     "is at page k // per_page, row (k % per_page) // columns, column k % columns; "
+                     "blend the two views closest in direction (from tree_centre) with the "
+                     "unstructured lumigraph weights, as docs/viewer.md describes",
+            "rgb": vd_pages["rgb"], "alpha": vd_pages["alpha"],
+            "rgb_slot": out.add(packed.rgb_slot.astype("<i4").tobytes()),
+            "alpha_slot": out.add(packed.alpha_slot.astype("<i4").tobytes()),
+            "valid": out.add(packed.valid.astype(np.uint8).tobytes()),
+            "table_shape": [n_views, m], "views": views_json},
+        "buffer_views": "integers under cell_order, default_view, rgb_slot, alpha_slot, valid are "
+                        "bufferView indices (little-endian int32, valid uint8)",
+    }
+    binary = out.blob()
+    gltf = {
+        "asset": {"version": "2.0", "generator": "treecore export_glb"},
+        "extensionsUsed": ["EXT_mesh_gpu_instancing", "KHR_materials_unlit"],
+        "extensionsRequired": ["EXT_mesh_gpu_instancing"],
+        "scene": 0, "scenes": [{"name": "tree", "nodes": list(range(len(nodes)))}],
+        "nodes": nodes, "meshes": meshes, "materials": materials, "textures": textures,
+        "images": images, "samplers": samplers, "accessors": accessors,
+        "bufferViews": out.views, "buffers": [{"byteLength": len(binary)}],
+        "extras": {"treecore": extras},
+    }
+    js = json.dumps(gltf, separators=(",", ":")).encode()
+    js += b" " * ((-len(js)) % 4)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    data = b"".join([struct.pack("<III", 0x46546C67, 2, total), struct.pack("<II", len(js), 0x4E4F534A), js,
+                     struct.pack("<II", len(binary), 0x004E4942), binary])
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_name(f".{out_path.name}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(out_path)
+    log.info("GLB %s: %d cells, %d default atlas page(s), front view %d, %d bytes", out_path, m,
+             n_pages, front, len(data))
+    return {"cells": m, "pages": n_pages, "front_view": front, "bytes": len(data)}
