@@ -424,10 +424,12 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         step = time.perf_counter()
         parent_t = grid.t
         grid = grid.subdivide()
-        views = [resample_view(c, a, col, working_scale(c, box_min, side, level, params.pixels_per_cell))
+        final = level == gp.level
+        # colour is needed at the finest level only (cell colours); coarser levels resample alpha
+        views = [resample_view(c, a, col if final else None,
+                               working_scale(c, box_min, side, level, params.pixels_per_cell))
                  for c, a, col in zip(cameras, alphas, colours)]
         fresh = initialise(grid, views, params.t_floor)
-        final = level == gp.level
         solve_here = final or params.coarse_to_fine
         if params.coarse_to_fine and level > 1:
             # children start from their solved parent, never more opaque than their own views allow
