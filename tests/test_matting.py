@@ -1,6 +1,7 @@
 """Matting (paper §4, Eq. 3): alpha of a synthetic tree composited over a sky and a sheet."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import OpenImageIO as oiio
 import pytest
@@ -10,7 +11,8 @@ from tests.scenes import composite, sheet, sky, tree_rgba
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.matting import auto_trimap, background_model, matte_folder, matte_image, read_trimap
-from treecore.matting._kernels import _classify, _matte
+from treecore.matting._kernels import NO_CONSTRAINT, _classify, _final_classes, _matte
+from treecore.matting.api import _tile_sums
 from treecore.params import MatteParams
 
 W, H = 320, 240
@@ -145,24 +147,42 @@ def test_kernels_match_the_numpy_reference():
     rng = np.random.default_rng(3)
     h, w = 9, 11
     rgb = rng.random((h, w, 3), dtype=np.float32)
-    bg = np.ascontiguousarray(np.clip(rgb + rng.normal(0, 0.05, (h, w, 3)), 0, 1), np.float32)
-    bg[::3] = rng.random((3, w, 3))
+    bg = np.ascontiguousarray(np.clip(rgb + rng.normal(0, 0.2, (h, w, 3)), 0, 1), np.float32)
+    bg[::3] = rgb[::3] + 0.01  # some pixels within the noise
     inv_cov = np.ascontiguousarray(np.linalg.inv(np.diag([1e-3, 2e-3, 1.5e-3])), np.float32)
     cls = np.empty((h, w), np.uint8)
-    dist = np.empty((h, w), np.float32)
-    _classify(rgb, bg, inv_cov, np.float32(16.0), np.float32(0.3), cls, dist)
-    ref_cls, ref_dist = classify_reference(rgb, bg, inv_cov, 16.0, 0.3)
+    _classify(rgb, bg, inv_cov, np.float32(16.0), np.float32(0.3), cls)
+    ref_cls, _ = classify_reference(rgb, bg, inv_cov, 16.0, 0.3)
     assert np.array_equal(cls, ref_cls)
-    np.testing.assert_allclose(dist, ref_dist, rtol=1e-5, atol=1e-6)
     assert set(np.unique(cls)) == {0, 1, 2}
+    # final classes: 3x3 erosion of the foreground, user classes win
+    user = np.full((h, w), NO_CONSTRAINT, np.uint8)
+    user[0, 0], user[1, 1], user[2, 2] = 0, 2, 1
+    final = np.empty_like(cls)
+    sums = np.empty((5, 6, 3), np.float32)
+    weights = np.empty((5, 6), np.float32)
+    _final_classes(rgb, cls, user, True, True, 2, final, sums, weights)
+    eroded = cv2.erode((cls == 2).astype(np.uint8), np.ones((3, 3), np.uint8),
+                       borderType=cv2.BORDER_REPLICATE)
+    expect = np.where((cls == 2) & (eroded == 0), 1, cls)
+    expect[0, 0], expect[1, 1] = 0, 2
+    if expect[2, 2] == 2:
+        expect[2, 2] = 1
+    assert np.array_equal(final, expect)
+    ref_sums, ref_weights = _tile_sums(rgb, final == 2, 2)
+    np.testing.assert_allclose(sums, ref_sums, atol=1e-6)
+    np.testing.assert_allclose(weights, ref_weights, atol=1e-6)
+    # unmixing
     fill = rng.random((h, w, 3), dtype=np.float32)
     clusters = rng.random((4, 3), dtype=np.float32)
-    alpha = np.empty((h, w), np.float32)
-    fg = np.empty((h, w, 3), np.float32)
-    _matte(rgb, bg, fill, cls, clusters, np.float32(2e-4), np.float32(0.05), alpha, fg)
-    ref_alpha, ref_fg = matte_reference(rgb, bg, fill, cls, clusters, 2e-4, 0.05)
-    np.testing.assert_allclose(alpha, ref_alpha, atol=1e-5)
-    np.testing.assert_allclose(fg, ref_fg, atol=1e-4)
+    for good_fit in (0.0, 0.01):
+        alpha = np.zeros((h, w), np.float32)
+        fg = fill.copy()
+        _matte(rgb, bg, cls, clusters, np.float32(2e-4), np.float32(good_fit), np.float32(0.05),
+               alpha, fg)
+        ref_alpha, ref_fg = matte_reference(rgb, bg, fill, cls, clusters, 2e-4, 0.05, good_fit)
+        np.testing.assert_allclose(alpha, ref_alpha, atol=1e-5)
+        np.testing.assert_allclose(fg, ref_fg, atol=1e-4)
 
 
 def test_serial_and_parallel_agree(trees):

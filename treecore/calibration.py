@@ -33,8 +33,8 @@ import numpy as np
 from .camera import Camera
 from .errors import CalibrationError, InputError
 from .imageio import image_size
-from .params import CalibrateParams
-from .photoset import list_photos, load_colmap
+from .params import CalibrateParams, MatteParams
+from .photoset import list_photos, load_colmap, stem
 from .stages import Progress, write_json
 
 log = logging.getLogger(__name__)
@@ -53,7 +53,8 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
 
     Parameters
     ----------
-    photos_dir : folder holding the photos (its direct children with an image extension)
+    photos_dir : folder holding the photos (its direct children with an image extension,
+        user trimaps ``<name>.trimap.png`` excepted)
     out_dir : output folder (created); may be ``photos_dir`` itself. It receives
         ``transforms.json`` (nerfstudio: per-frame ``file_path`` relative to ``photos_dir``,
         ``transform_matrix`` camera-to-world in OpenGL axes, shared intrinsics at the top
@@ -69,7 +70,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     report : dict with ``registered`` (int), ``total`` (int), ``unregistered`` (names),
         ``mean_reprojection_px`` (float), ``num_points`` (int), ``pairs`` (int),
         ``matching`` ("exhaustive" | "sequential"), ``seconds`` (dict: extract, match,
-        map, normalise, total) and ``transforms`` (path of the written file).
+        map, normalise, total) and ``transforms`` (the file written, relative to ``out_dir``).
 
     Raises
     ------
@@ -123,7 +124,8 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
 
         t = time.perf_counter()
         registered = sorted(rec.images[i].name for i in rec.reg_image_ids())
-        unregistered = [name for name in names if name not in set(registered)]
+        registered_set = set(registered)
+        unregistered = [name for name in names if name not in registered_set]
         needed = max(params.min_registered, int(np.ceil(params.min_registered_fraction * n)))
         if len(registered) < needed:
             raise CalibrationError(
@@ -155,7 +157,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         report = {"registered": len(registered), "total": n, "unregistered": unregistered,
                   "mean_reprojection_px": round(mean_err, 4), "num_points": int(rec.num_points3D()),
                   "pairs": len(pairs), "matching": kind, "seconds": seconds,
-                  "transforms": str(out_dir / "transforms.json")}
+                  "transforms": "transforms.json"}
         # publish: the model, then transforms.json last (its presence means "done")
         final_model = out_dir / "sparse" / "0"
         final_model.parent.mkdir(exist_ok=True)
@@ -308,7 +310,8 @@ def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
 def _check_photos(photos_dir: Path) -> list[Path]:
     if not photos_dir.is_dir():
         raise InputError(f"{photos_dir}: no such photo folder")
-    photos = list_photos(photos_dir)
+    trimap_suffix = MatteParams().trimap_suffix  # <name>.trimap.png beside a photo: not a photo
+    photos = [p for p in list_photos(photos_dir) if not stem(p.name).endswith(trimap_suffix)]
     if len(photos) < 2:
         found = f"only {photos[0].name}" if photos else "no photos"
         raise InputError(f"{photos_dir}: {found}; calibration needs at least 2 photos of the "

@@ -13,8 +13,9 @@ def classify_reference(rgb, bg, inv_cov, t_bg2, t_fg):
     return cls, dist
 
 
-def matte_reference(rgb, bg, fill, cls, clusters, penalty, lam):
-    """Alpha and C_f per pixel: the best of the candidates {fill, clusters} by residual."""
+def matte_reference(rgb, bg, fill, cls, clusters, penalty, lam, good_fit=0.0):
+    """Alpha and C_f per pixel: the best of the candidates {fill, clusters} by residual;
+    the fill alone when its residual is below ``good_fit``."""
     h, w = cls.shape
     alpha = np.zeros((h, w))
     fg = np.zeros((h, w, 3))
@@ -35,6 +36,8 @@ def matte_reference(rgb, bg, fill, cls, clusters, penalty, lam):
                 res = np.sum((c - b - a * e) ** 2) + (penalty if k > 0 else 0.0)
                 if best is None or res < best[0]:
                     best = (res, a, cand)
+                if best[0] < good_fit:
+                    break
             _, a, cand = best
             alpha[i, j] = a
             fg[i, j] = np.clip((a * (c - (1 - a) * b) + lam * cand) / (a * a + lam), 0, 1)

@@ -18,7 +18,9 @@ and exploit what the capture guarantees: the background (sky, a sheet) is *smoot
    edge pixel stays certain. The rest is unknown. A user trimap ``<name>.trimap.png``
    beside the photo (0 background, 1 foreground, grey unknown) overrides it: its background
    seeds the model, its certain pixels are kept, and only its unknown pixels are estimated
-   (those within the noise of the background still get alpha 0).
+   (those within the noise of the background still get alpha 0). Whatever is neither
+   sky nor sheet (the ground, a building) is foreground to the automatic trimap: paint
+   it black in a trimap.
 3. **Unmixing.** For each unknown pixel C_b is known, and C_f is taken among candidates: a
    local estimate (certain-foreground colours nearby, filled outwards by push-pull) and the
    image-wide foreground clusters (LAB k-means of the certain foreground). Alpha is the
@@ -51,8 +53,8 @@ from ..imageio import IMAGE_EXTENSIONS, read_image, write_image
 from ..params import MatteParams
 from ..photoset import list_photos, stem
 from ..stages import Progress, write_json
-from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, _classify,
-                       _block_masked, _matte)
+from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, NO_CONSTRAINT,
+                       _classify, _final_classes, _matte)
 
 log = logging.getLogger(__name__)
 
@@ -63,11 +65,10 @@ BACKGROUND, UNKNOWN, FOREGROUND = 0.0, 0.5, 1.0
 """Trimap values of our arrays (files: 0, grey, 255)."""
 
 _TRIMAP_OF_CLASS = np.array([BACKGROUND, UNKNOWN, FOREGROUND], np.float32)
-_SEED_ONLY = 3
-"""Internal class: an unknown pixel that also seeds the foreground colours (used when the
-photo has no certain foreground at all, only thin structures)."""
 _NOISE_SAMPLES = 20_000
 """Full-resolution pixels (a regular subsample) that measure the noise and the thresholds."""
+_MIN_SEEDS = 32
+"""Fewer certain-foreground pixels than this: the clearest unknown pixels seed the colours."""
 
 
 @dataclass(frozen=True)
@@ -80,8 +81,8 @@ class Matte:
     foreground : np.ndarray [shape=(h, w, 3), dtype=float32, range [0, 1]] pure foreground
         colour C_f of Eq. 3 at every pixel (the nearby foreground colour where alpha = 0)
     classes : np.ndarray [shape=(h, w), dtype=uint8] 0 background, 1 unknown, 2 foreground
-    background : np.ndarray [shape=(h, w, 3), dtype=float32, range [0, 1]] the smooth model
-        of C_b
+    background : np.ndarray [shape=(h, w, 3), dtype=float32, range [0, 1]] the smooth
+        model of C_b
     info : figures (noise level, fractions of the trimap, seconds)
     """
 
@@ -127,31 +128,22 @@ def matte_image(rgb: np.ndarray, trimap: np.ndarray | None = None,
     """
     params = params or MatteParams()
     rgb = _as_rgb(rgb)
-    h, w = rgb.shape[:2]
-    if trimap is not None:
-        trimap = np.asarray(trimap, dtype=np.float32)
-        if trimap.shape != (h, w):
-            raise InputError(f"trimap has shape {trimap.shape}, expected {(h, w)} as the photo")
-        trimap = _quantise_trimap(trimap)
+    user = _user_classes(trimap, rgb.shape[:2])
     with _threads(params.parallel):
         t0 = time.perf_counter()
-        user_bg = None if trimap is None else trimap == BACKGROUND
-        bg_small, inliers_small, info = _background_small(rgb, user_bg, params)
-        bg = _upsample(bg_small, h, w)
-        inv_cov, noise_rms, t_fg = _noise_and_thresholds(rgb, bg, inliers_small, user_bg,
-                                                         params)
-        classes = _classes(rgb, bg, inv_cov, t_fg, params, trimap)
+        model = _Model.fit(rgb, user, params)
+        classes, sums, weights = _classes(rgb, model, params, user)
         t1 = time.perf_counter()
         if params.method == "closed_form":
-            classes[classes == _SEED_ONLY] = CLASS_UNKNOWN
             alpha, fg = _closed_form(rgb, _TRIMAP_OF_CLASS[classes])
         else:
-            alpha, fg = _unmix(rgb, bg, classes, params)
+            alpha, fg = _unmix(rgb, model, classes, sums, weights, params)
     sub = classes[::4, ::4]
     counts = np.bincount(sub.ravel(), minlength=3) / sub.size
+    info = dict(model.info)
     info.update(
-        noise_rgb=round(float(noise_rms), 5),
-        t_fg_rgb=round(float(t_fg), 4),
+        noise_rgb=round(float(model.noise_rms), 5),
+        t_fg_rgb=round(float(model.t_fg), 4),
         background=round(float(counts[0]), 4),
         unknown=round(float(counts[1]), 4),
         foreground=round(float(counts[2]), 4),
@@ -159,7 +151,7 @@ def matte_image(rgb: np.ndarray, trimap: np.ndarray | None = None,
         seconds_trimap=round(t1 - t0, 4),
         seconds_alpha=round(time.perf_counter() - t1, 4),
     )
-    return Matte(alpha=alpha, foreground=fg, classes=classes, background=bg, info=info)
+    return Matte(alpha=alpha, foreground=fg, classes=classes, background=model.bg, info=info)
 
 
 def auto_trimap(rgb: np.ndarray, params: MatteParams | None = None) -> np.ndarray:
@@ -176,11 +168,8 @@ def auto_trimap(rgb: np.ndarray, params: MatteParams | None = None) -> np.ndarra
     params = params or MatteParams()
     rgb = _as_rgb(rgb)
     with _threads(params.parallel):
-        bg_small, inliers_small, _ = _background_small(rgb, None, params)
-        bg = _upsample(bg_small, *rgb.shape[:2])
-        inv_cov, _, t_fg = _noise_and_thresholds(rgb, bg, inliers_small, None, params)
-        classes = _classes(rgb, bg, inv_cov, t_fg, params, None)
-    classes[classes == _SEED_ONLY] = CLASS_UNKNOWN
+        model = _Model.fit(rgb, None, params)
+        classes, _, _ = _classes(rgb, model, params, None)
     return _TRIMAP_OF_CLASS[classes]
 
 
@@ -203,25 +192,48 @@ def background_model(rgb: np.ndarray, seeds: np.ndarray | None = None,
     params = params or MatteParams()
     rgb = _as_rgb(rgb)
     h, w = rgb.shape[:2]
+    user = None
     if seeds is not None:
         seeds = np.asarray(seeds, dtype=bool)
         if seeds.shape != (h, w):
             raise InputError(f"seeds has shape {seeds.shape}, expected {(h, w)} as the photo")
-    bg_small, inliers_small, _ = _background_small(rgb, seeds, params)
-    bg = _upsample(bg_small, h, w)
-    _, noise, _ = _noise_and_thresholds(rgb, bg, inliers_small, seeds, params)
-    return bg, float(noise)
+        user = np.where(seeds, np.uint8(CLASS_BACKGROUND), np.uint8(NO_CONSTRAINT))
+    model = _Model.fit(rgb, user, params)
+    return model.bg, float(model.noise_rms)
 
 
 # --------------------------------------------------------------------------- steps
+@dataclass
+class _Model:
+    """Background model and thresholds of one photo."""
+
+    bg_small: np.ndarray   # [sh, sw, 3] float32
+    bg: np.ndarray         # [h, w, 3] float32, bg_small resampled to the photo
+    inv_cov: np.ndarray    # [3, 3] float32 inverse noise covariance
+    noise_rms: float       # RMS noise per channel (RGB units)
+    t_fg: float            # certain-foreground distance (RGB units)
+    info: dict
+
+    @classmethod
+    def fit(cls, rgb, user, params) -> "_Model":
+        h, w = rgb.shape[:2]
+        user_bg = None if user is None else user == CLASS_BACKGROUND
+        bg_small, inliers, info = _background_small(rgb, user_bg, params)
+        bg = _upsample(bg_small, h, w)
+        inv_cov, noise_rms, t_fg = _noise_and_thresholds(rgb, bg, inliers, user_bg, params)
+        return cls(bg_small, bg, inv_cov, noise_rms, t_fg, info)
+
+
 def _background_small(rgb, seeds, params) -> tuple[np.ndarray, np.ndarray, dict]:
     """The background model at stats size: (bg_small [sh, sw, 3], inliers [sh, sw], info)."""
     h, w = rgb.shape[:2]
     scale = min(1.0, params.stats_size / max(h, w))
     sw, sh = max(8, round(w * scale)), max(8, round(h * scale))
-    small = cv2.resize(rgb, (sw, sh), interpolation=cv2.INTER_AREA)
+    step = max(1, int(1 / scale) // 2)  # a strided view first, then a 2x2+ area average
+    small = cv2.resize(np.ascontiguousarray(rgb[::step, ::step]), (sw, sh),
+                       interpolation=cv2.INTER_AREA)
     if seeds is not None:
-        seed_small = cv2.resize(seeds.astype(np.float32), (sw, sh),
+        seed_small = cv2.resize(seeds[::step, ::step].astype(np.float32), (sw, sh),
                                 interpolation=cv2.INTER_AREA) > 0.999
         if seed_small.sum() < 16:
             raise InputError("the trimap marks (almost) no background pixels (value 0)")
@@ -237,11 +249,11 @@ def _background_small(rgb, seeds, params) -> tuple[np.ndarray, np.ndarray, dict]
     inliers = seed_flat.copy()
     # robust fit, from a plane up to the full degree: low degrees extrapolate tamely under
     # the tree while the inliers grow over the image; outliers (a trunk) are trimmed
-    degrees = list(range(min(1, params.bg_poly_degree), params.bg_poly_degree + 1))
-    for degree in degrees + [params.bg_poly_degree]:
+    top = params.bg_poly_degree
+    degrees = sorted({min(1, top), min(2, top), top}) + [top]
+    for degree in degrees:
         cols = (degree + 1) * (degree + 2) // 2
         fit = np.flatnonzero(inliers)
-        fit = fit[:: max(1, len(fit) // 12000)]  # a smooth surface: 12k points are plenty
         a = design[fit, :cols]
         coef = np.linalg.solve(a.T @ a + 1e-9 * np.eye(cols), a.T @ values[fit])
         pred = design[:, :cols] @ coef
@@ -320,13 +332,14 @@ def _noise_and_thresholds(rgb, bg, inliers_small, user_bg, params):
         seeds &= user_bg[grid].ravel()
     floor = np.eye(3) * (1.0 / 255) ** 2 / 12  # 8-bit quantisation
     r = resid[seeds] if seeds.sum() >= 16 else resid
-    cov = np.cov(r.T, bias=True) + floor
+    r = r - r.mean(axis=0)
+    cov = r.T @ r / len(r) + floor
     for _ in range(3):  # trim what is not noise (mixed pixels): chi2(3) 99.9 % at d2 = 16.3
-        d2 = np.einsum("ij,jk,ik->i", r, np.linalg.inv(cov), r)
+        d2 = ((r @ np.linalg.inv(cov)) * r).sum(axis=1)
         kept = r[d2 < 16.27]
         if len(kept) < 16:
             break
-        cov = np.cov(kept.T, bias=True) / 0.9733 + floor  # 0.9733: variance kept by the trim
+        cov = kept.T @ kept / len(kept) / 0.9733 + floor  # 0.9733: variance kept by the trim
     noise_rms = float(np.sqrt(np.trace(cov) / 3))
     dist = np.sqrt((resid ** 2).sum(axis=1))
     clear = dist > 8 * params.bg_threshold * noise_rms
@@ -335,66 +348,67 @@ def _noise_and_thresholds(rgb, bg, inliers_small, user_bg, params):
     return np.ascontiguousarray(np.linalg.inv(cov), np.float32), noise_rms, float(t_fg)
 
 
-def _classes(rgb, bg, inv_cov, t_fg, params, user) -> np.ndarray:
-    """0 background, 1 unknown, 2 foreground (3: unknown seeding the colours), uint8 [h, w]."""
+def _classes(rgb, model: _Model, params, user):
+    """Classes (uint8 [h, w]: 0 background, 1 unknown, 2 foreground) and the foreground
+    colours on tiles (sums [bh, bw, 3], weights [bh, bw]) that seed the fill."""
     h, w = rgb.shape[:2]
-    cls = np.empty((h, w), np.uint8)
-    dist = np.empty((h, w), np.float32)
-    _classify(rgb, bg, inv_cov, np.float32(params.bg_threshold ** 2), np.float32(t_fg),
-              cls, dist)
-    fg = cls == CLASS_FOREGROUND
-    if params.erode_px > 0:
-        core = cv2.erode(fg.view(np.uint8), np.ones((3, 3), np.uint8),
-                         iterations=params.erode_px, borderType=cv2.BORDER_REPLICATE)
-        cls[fg & (core == 0)] = CLASS_UNKNOWN
-    if user is not None:  # the user's certain pixels win; their unknown stays ours to decide
-        cls[(user == UNKNOWN) & (cls == CLASS_FOREGROUND)] = CLASS_UNKNOWN
-        cls[user == BACKGROUND] = CLASS_BACKGROUND
-        cls[user == FOREGROUND] = CLASS_FOREGROUND
-    if np.count_nonzero(cls == CLASS_FOREGROUND) < 32:
-        unknown = cls == CLASS_UNKNOWN
-        if unknown.any():  # only thin structures: the clearest unknown pixels seed colours
-            cls[unknown & (dist >= np.percentile(dist[unknown], 90))] = _SEED_ONLY
-    return cls
-
-
-def _unmix(rgb, bg, classes, params) -> tuple[np.ndarray, np.ndarray]:
-    h, w = classes.shape
-    seed_class = _SEED_ONLY if np.count_nonzero(classes == CLASS_FOREGROUND) < 32 \
-        else CLASS_FOREGROUND
-    seeds = classes == seed_class
-    classes[classes == _SEED_ONLY] = CLASS_UNKNOWN
-    if not seeds.any():
-        log.warning("no foreground found: the photo shows only background")
-        return np.zeros((h, w), np.float32), np.ascontiguousarray(rgb.copy())
-    seed_map = seeds.view(np.uint8) * np.uint8(CLASS_FOREGROUND)
+    raw = np.empty((h, w), np.uint8)
+    _classify(rgb, model.bg, model.inv_cov, np.float32(params.bg_threshold ** 2),
+              np.float32(model.t_fg), raw)
+    erode = params.erode_px
+    if erode > 1:  # the kernel erodes once; the rest here
+        fg = raw == CLASS_FOREGROUND
+        core = cv2.erode(fg.view(np.uint8), np.ones((3, 3), np.uint8), iterations=erode - 1,
+                         borderType=cv2.BORDER_REPLICATE)
+        raw[fg & (core == 0)] = CLASS_UNKNOWN
     block = params.fill_block
     bh, bw = -(-h // block), -(-w // block)
     sums = np.empty((bh, bw, 3), np.float32)
     weights = np.empty((bh, bw), np.float32)
-    _block_masked(rgb, np.ascontiguousarray(seed_map), block, sums, weights)
-    fill = _push_pull(sums, weights)
-    # tile (a, b) covers pixels [block a, block (a + 1)): resample it onto the pixel grid
-    fill = cv2.resize(fill, (bw * block, bh * block), interpolation=cv2.INTER_LINEAR)
-    fill = np.ascontiguousarray(fill[:h, :w])
-    clusters = _foreground_clusters(rgb, seeds, params)
-    alpha = np.empty((h, w), np.float32)
-    fg = np.empty((h, w, 3), np.float32)
-    _matte(rgb, bg, fill, classes, clusters, np.float32(params.cluster_penalty),
-           np.float32(params.fg_regularisation), alpha, fg)
+    classes = np.empty((h, w), np.uint8)
+    has_user = user is not None
+    _final_classes(rgb, raw, user if has_user else np.zeros((1, 1), np.uint8), has_user,
+                   erode > 0, block, classes, sums, weights)
+    return classes, sums, weights
+
+
+def _unmix(rgb, model: _Model, classes, sums, weights, params):
+    h, w = classes.shape
+    block = params.fill_block
+    if weights.sum() * block * block < _MIN_SEEDS:
+        # only thin structures, no certain foreground: the clearest unknown pixels seed
+        unknown = classes == CLASS_UNKNOWN
+        if not unknown.any():
+            log.warning("no foreground found: the photo shows only background")
+            return np.zeros((h, w), np.float32), np.ascontiguousarray(rgb.copy())
+        dist = np.linalg.norm(rgb - model.bg, axis=2)
+        seeds = unknown & (dist >= np.percentile(dist[unknown], 90))
+        sums, weights = _tile_sums(rgb, seeds, block)
+    bh, bw = weights.shape
+    # tile (a, b) covers pixels [block a, block (a + 1)): resampled onto the pixel grid, it
+    # is the C_f of the background pixels and the local candidate of the unknown ones
+    fg = cv2.resize(_push_pull(sums, weights), (bw * block, bh * block),
+                    interpolation=cv2.INTER_LINEAR)
+    if fg.shape[:2] != (h, w):
+        fg = fg[:h, :w]
+    fg = np.ascontiguousarray(fg, dtype=np.float32)
+    clusters = _foreground_clusters(sums, weights, params)
+    alpha = np.zeros((h, w), np.float32)
+    good_fit = 9.0 * model.noise_rms ** 2  # 3 x the mean residual of pure noise, chi2(3)
+    _matte(rgb, model.bg, classes, clusters, np.float32(params.cluster_penalty),
+           np.float32(good_fit), np.float32(params.fg_regularisation), alpha, fg)
     return alpha, fg
 
 
-def _foreground_clusters(rgb, seeds, params) -> np.ndarray:
-    """Mean RGB of the LAB k-means clusters of the foreground seeds, [k, 3] float32."""
-    h, w = seeds.shape
-    step = max(1, int(np.sqrt(h * w / 400_000)))
-    colours = rgb[::step, ::step][seeds[::step, ::step]]
-    if len(colours) < 200 and step > 1:
-        colours = rgb[seeds]
+def _foreground_clusters(sums, weights, params) -> np.ndarray:
+    """Mean RGB of the LAB k-means clusters of the foreground tiles' colours, [k, 3] float32."""
+    full = weights >= 0.5
+    if full.sum() < 16:
+        full = weights > 0
+    colours = (sums[full] / weights[full][:, None]).astype(np.float32)
     rng = np.random.default_rng(1)
-    if len(colours) > 8000:
-        colours = colours[rng.choice(len(colours), 8000, replace=False)]
+    if len(colours) > 2000:
+        colours = colours[rng.choice(len(colours), 2000, replace=False)]
     lab = cv2.cvtColor(np.ascontiguousarray(colours[None]), cv2.COLOR_RGB2Lab)[0]
     k = max(1, min(params.fg_clusters, len(colours) // 8))
     centres = _kmeans(lab, k)
@@ -568,6 +582,34 @@ def _threads(parallel: bool) -> Iterator[None]:
         numba.set_num_threads(old)
 
 
+def _user_classes(trimap, shape) -> np.ndarray | None:
+    """A user trimap as classes (uint8 [h, w]: 0 background, 1 unknown, 2 foreground)."""
+    if trimap is None:
+        return None
+    tri = np.asarray(trimap, dtype=np.float32)
+    if tri.shape != tuple(shape):
+        raise InputError(f"trimap has shape {tri.shape}, expected {tuple(shape)} as the photo")
+    if not np.isfinite(tri).all():
+        raise InputError("trimap holds non-finite values")
+    user = np.full(tri.shape, CLASS_UNKNOWN, np.uint8)
+    user[tri < 0.1] = CLASS_BACKGROUND
+    user[tri > 0.9] = CLASS_FOREGROUND
+    return user
+
+
+def _tile_sums(rgb, mask, block) -> tuple[np.ndarray, np.ndarray]:
+    """Premultiplied mean colour of ``mask`` pixels and their fraction per block-wide tile."""
+    h, w = mask.shape
+    bh, bw = -(-h // block), -(-w // block)
+    m = np.zeros((bh * block, bw * block), np.float32)
+    m[:h, :w] = mask
+    c = np.zeros((bh * block, bw * block, 3), np.float32)
+    c[:h, :w] = rgb * mask[:, :, None]
+    weights = m.reshape(bh, block, bw, block).mean(axis=(1, 3))
+    sums = c.reshape(bh, block, bw, block, 3).mean(axis=(1, 3))
+    return np.ascontiguousarray(sums, np.float32), np.ascontiguousarray(weights, np.float32)
+
+
 def _quantise_trimap(grey: np.ndarray) -> np.ndarray:
     tri = np.full(grey.shape, UNKNOWN, np.float32)
     tri[grey < 0.1] = BACKGROUND
@@ -606,7 +648,8 @@ def _kmeans(samples: np.ndarray, k: int) -> np.ndarray:
 
 
 def _nearest(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    d = ((points[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    """Index of the nearest centre of each point (|p|^2 is common to all: left out)."""
+    d = (centres * centres).sum(axis=1)[None, :] - 2.0 * (points @ centres.T)
     return np.argmin(d, axis=1)
 
 
