@@ -202,57 +202,48 @@ flat in vec4 v_rect;
 flat in vec2 v_w;
 flat in ivec4 v_ta, v_tb;
 out vec4 o_color;
-const int MAXT = 18;                      // M + 2 taps at most (M <= 16)
-int ci[MAXT]; float cw[MAXT]; int ri[MAXT]; float rw[MAXT];
-
-// 1-D taps of _kernels._taps: bilinear (clamp) when magnified, else the footprint's box filter
-int tapsCol(float s, float sc) {
+// 1-D texel taps of _kernels._taps without arrays: the weight of texel k, for k in [lo, hi].
+// Magnified (or filter "bilinear"): bilinear at texel centres k + 0.5, clamp to edge. Minified:
+// the box filter of the pixel's footprint [s - sc/2, s + sc/2] over the texel squares [k, k + 1),
+// the parts beyond the texture going to the edge texels.
+struct Taps { int lo; int hi; bool box; float a; int k0; int k1; float c0; float c1; float e0; float e1; float inv; };
+Taps taps(float s, float sc) {
+  Taps t;
   int size = u_M;
-  if (!u_areaFilter || sc <= 1.0) {
-    float fs = s - 0.5; float k0 = floor(fs); float a = fs - k0; int k = int(k0);
-    ci[0] = clamp(k, 0, size - 1); cw[0] = 1.0 - a; ci[1] = clamp(k + 1, 0, size - 1); cw[1] = a;
-    return 2;
+  t.box = u_areaFilter && sc > 1.0;
+  if (!t.box) {
+    float fs = s - 0.5; float f0 = floor(fs); t.a = fs - f0; int k = int(f0);
+    t.k0 = clamp(k, 0, size - 1); t.k1 = clamp(k + 1, 0, size - 1);
+    t.lo = min(t.k0, t.k1); t.hi = max(t.k0, t.k1);
+    return t;
   }
-  float s0 = s - 0.5 * sc, s1 = s + 0.5 * sc, inv = 1.0 / sc;
-  float c0 = clamp(s0, 0.0, float(size)), c1 = clamp(s1, 0.0, float(size));
-  int n = 0;
-  if (c0 > s0) { ci[n] = 0; cw[n] = (c0 - s0) * inv; n++; }
-  for (int k = int(floor(c0)); k < size && float(k) < c1; k++) {
-    float lo = max(float(k), c0), hi = min(float(k + 1), c1);
-    if (hi > lo) { ci[n] = k; cw[n] = (hi - lo) * inv; n++; }
-  }
-  if (s1 > c1) { ci[n] = size - 1; cw[n] = (s1 - c1) * inv; n++; }
-  return n;
+  float s0 = s - 0.5 * sc, s1 = s + 0.5 * sc;
+  t.inv = 1.0 / sc;
+  t.c0 = clamp(s0, 0.0, float(size)); t.c1 = clamp(s1, 0.0, float(size));
+  t.e0 = (t.c0 - s0) * t.inv; t.e1 = (s1 - t.c1) * t.inv;
+  t.lo = min(int(floor(t.c0)), size - 1);
+  t.hi = min(int(ceil(t.c1)) - 1, size - 1);
+  t.hi = max(t.hi, t.lo);
+  return t;
 }
-int tapsRow(float s, float sc) {
-  int size = u_M;
-  if (!u_areaFilter || sc <= 1.0) {
-    float fs = s - 0.5; float k0 = floor(fs); float a = fs - k0; int k = int(k0);
-    ri[0] = clamp(k, 0, size - 1); rw[0] = 1.0 - a; ri[1] = clamp(k + 1, 0, size - 1); rw[1] = a;
-    return 2;
-  }
-  float s0 = s - 0.5 * sc, s1 = s + 0.5 * sc, inv = 1.0 / sc;
-  float c0 = clamp(s0, 0.0, float(size)), c1 = clamp(s1, 0.0, float(size));
-  int n = 0;
-  if (c0 > s0) { ri[n] = 0; rw[n] = (c0 - s0) * inv; n++; }
-  for (int k = int(floor(c0)); k < size && float(k) < c1; k++) {
-    float lo = max(float(k), c0), hi = min(float(k + 1), c1);
-    if (hi > lo) { ri[n] = k; rw[n] = (hi - lo) * inv; n++; }
-  }
-  if (s1 > c1) { ri[n] = size - 1; rw[n] = (s1 - c1) * inv; n++; }
-  return n;
+float tapWeight(Taps t, int k) {
+  if (!t.box) return (k == t.k0 ? 1.0 - t.a : 0.0) + (k == t.k1 ? t.a : 0.0);
+  float w = max(min(float(k + 1), t.c1) - max(float(k), t.c0), 0.0) * t.inv;
+  if (k == 0) w += t.e0;
+  if (k == u_M - 1) w += t.e1;
+  return w;
 }
-vec4 filtered(ivec4 t, int nr, int nc) {
+vec4 filtered(ivec4 t, Taps tr, Taps tc) {
   ivec3 rb = ivec3(t.x & 0xFFFF, t.y, t.x >> 16);
   ivec3 ab = ivec3(t.z & 0xFFFF, t.w, t.z >> 16);
   vec4 acc = vec4(0.0);
-  for (int p = 0; p < nr; p++) {
-    for (int qq = 0; qq < nc; qq++) {
-      ivec2 d = ivec2(ci[qq], ri[p]);
-      float a = texelFetch(u_alpha, ab + ivec3(d, 0), 0).r;
-      if (a == 0.0) continue;
-      float k = rw[p] * cw[qq] * a;
-      acc.rgb += k * texelFetch(u_rgb, rb + ivec3(d, 0), 0).rgb;
+  for (int y = tr.lo; y <= tr.hi; y++) {
+    float wy = tapWeight(tr, y);
+    for (int x = tc.lo; x <= tc.hi; x++) {
+      float a = texelFetch(u_alpha, ab + ivec3(x, y, 0), 0).r;
+      float k = wy * tapWeight(tc, x) * a;
+      if (k == 0.0) continue;
+      acc.rgb += k * texelFetch(u_rgb, rb + ivec3(x, y, 0), 0).rgb;
       acc.a += k;
     }
   }
@@ -263,11 +254,11 @@ void main() {
   float i = u_height - 1.0 - floor(gl_FragCoord.y);
   float su = float(u_M) / max(v_rect.y - v_rect.x, 1e-12);
   float sv = float(u_M) / max(v_rect.w - v_rect.z, 1e-12);
-  int nc = tapsCol((j + 0.5 - v_rect.x) * su, su);
-  int nr = tapsRow((i + 0.5 - v_rect.z) * sv, sv);
+  Taps tc = taps((j + 0.5 - v_rect.x) * su, su);
+  Taps tr = taps((i + 0.5 - v_rect.z) * sv, sv);
   vec4 acc = vec4(0.0);
-  if (v_w.x > 0.0) acc += v_w.x * filtered(v_ta, nr, nc);
-  if (v_w.y > 0.0) acc += v_w.y * filtered(v_tb, nr, nc);
+  if (v_w.x > 0.0) acc += v_w.x * filtered(v_ta, tr, tc);
+  if (v_w.y > 0.0) acc += v_w.y * filtered(v_tb, tr, tc);
   if (acc.a <= 0.0) discard;
   o_color = acc;
 }`;
