@@ -266,6 +266,9 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
         manifest["textures"] = {**write_packed(packed, tmp / "textures"), "folder": "textures",
                                 "pairs_without_texture": invisible}
         manifest["report"] = write_report(tmp / "report", grid, t_init, recon["history"])
+        # levels of detail (treecore.lod, issue 7): coarser billboards for distant views, lod/
+        from .lod import build_lod, write_lod
+        manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras))
         manifest["stages"] = _stage_records(job_dir)
         write_json(tmp / "manifest.json", manifest)
     progress(2, 2)

@@ -1,0 +1,93 @@
+"""Levels of detail (treecore.lod): parent opacity, the switching rule, the mixed-level compositor."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from treecore.bundle import load_bundle, orbit_camera
+from treecore.errors import InputError
+from treecore.grid import Grid
+from treecore.lod import build_lod, bundle_lod, merge_transparency, read_lod, render_lod, select_cells
+from treecore.render.billboards import bundle_packed, render_bundle_billboards
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    from treecore.cli import run_pipeline
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    base = tmp_path_factory.mktemp("lod")
+    photos = write_photoset(base / "photos", n_train=8, n_test=0, width=96, height=96, samples=1)
+    run_pipeline(photos, base / "bundle", parse_params({"reconstruct": {"grid": {"level": 3}}},
+                                                       PipelineParams), quiet=True)
+    return load_bundle(base / "bundle")
+
+
+def test_merge_inverts_subdivide():
+    g = Grid(np.zeros(3), 1.0, 1, np.array([[0, 0, 0], [2, 1, 0]], np.int32),
+             np.array([0.3, 0.8], np.float32))
+    fine = g.subdivide()
+    parent_of = np.repeat([0, 1], 27)
+    np.testing.assert_allclose(merge_transparency(fine.t, parent_of, 2), g.t, rtol=1e-5)
+    # empty children count t = 1: one child of t alone gives t ** (1/9)
+    np.testing.assert_allclose(merge_transparency(np.array([0.5], np.float32), np.array([0]), 1),
+                               [0.5 ** (1 / 9)], rtol=1e-6)
+
+
+def test_levels_are_read_back_from_the_bundle(bundle):
+    lod = read_lod(bundle)
+    assert lod is not None, "the pack stage writes lod/"
+    built = build_lod(bundle.grid, bundle_packed(bundle), bundle.cameras)
+    assert [lv.level for lv in lod.levels] == [lv.level for lv in built.levels] == [3, 2, 1]
+    for a, b in zip(lod.levels, built.levels):
+        np.testing.assert_array_equal(a.coords, b.coords)
+        np.testing.assert_array_equal(a.parent, b.parent)
+        np.testing.assert_array_equal(a.packed.valid, b.packed.valid)
+        assert np.all((a.t > 0) & (a.t <= 1))
+    finest, parent = lod.levels[0], lod.levels[1]
+    np.testing.assert_array_equal(parent.coords[finest.parent], finest.coords // 3)
+
+
+def test_every_finest_cell_is_drawn_once(bundle):
+    lod = bundle_lod(bundle)
+    for dist in (None, 6.0, 12.0, 40.0):
+        cam = orbit_camera(bundle, azimuth_deg=20, elevation_deg=10, distance=dist, width=128, height=128)
+        picks = select_cells(lod, cam)
+        count = np.zeros(len(lod.levels[0]), int)
+        for k, idx in enumerate(picks):
+            anc = idx
+            for j in range(k, 0, -1):       # map level-k cells down to their finest descendants
+                anc = np.flatnonzero(np.isin(lod.levels[j - 1].parent, anc))
+            np.add.at(count, anc, 1)
+        assert (count == 1).all(), (dist, [len(p) for p in picks])
+    near = select_cells(lod, orbit_camera(bundle, azimuth_deg=0, elevation_deg=0, distance=None,
+                                          width=256, height=256))
+    far = select_cells(lod, orbit_camera(bundle, azimuth_deg=0, elevation_deg=0, distance=40.0,
+                                         width=128, height=128))
+    assert len(near[0]) == len(lod.levels[0]) and len(far[0]) == 0 and len(far[-1]) > 0
+    with pytest.raises(InputError, match="texel_px"):
+        select_cells(lod, orbit_camera(bundle, azimuth_deg=0, elevation_deg=0, distance=None,
+                                       width=16, height=16), texel_px=-1)
+
+
+def test_render_lod_is_the_compositor_at_full_detail(bundle):
+    cam = orbit_camera(bundle, azimuth_deg=35, elevation_deg=12, distance=None, width=96, height=80)
+    a = render_lod(bundle, cam, texel_px=0.0)
+    np.testing.assert_array_equal(a, render_bundle_billboards(bundle, cam))
+
+
+def test_coarse_levels_look_like_the_finest_from_afar(bundle):
+    cam = orbit_camera(bundle, azimuth_deg=-50, elevation_deg=20, distance=14.0, width=160, height=160)
+    lod = bundle_lod(bundle)
+    assert len(select_cells(lod, cam)[0]) == 0
+    bg = (1.0, 1.0, 1.0)
+    coarse = render_lod(bundle, cam, lod=lod, background=bg)[..., :3]
+    finest = render_lod(bundle, cam, lod=lod, texel_px=0.0, background=bg)[..., :3]
+    mse = float(np.mean((coarse - finest) ** 2))
+    psnr = 10 * math.log10(1.0 / max(mse, 1e-12))
+    print(f"far view ({[len(p) for p in select_cells(lod, cam)]} cells per level): "
+          f"LOD vs finest PSNR {psnr:.1f} dB")
+    assert psnr >= 28.0
