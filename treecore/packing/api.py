@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
@@ -247,15 +249,18 @@ def write_packed(packed: Packed, folder: str | Path) -> dict:
              "packed_fraction": round(packed.packed_fraction, 6),
              "packed_bytes": packed.nbytes, "unpacked_bytes": packed.unpacked_nbytes,
              "table": TABLE_FILE}
+    pages = []
     for name, slots in (("rgb", packed.rgb), ("alpha", packed.alpha[..., None])):
         layout = _layout(len(slots), size)
         files = []
         if len(slots):
             for p, page in enumerate(_tile(slots, layout)):
-                fname = f"{name}_{p}.png"
-                write_image(folder / fname, page)
-                files.append(fname)
+                files.append(f"{name}_{p}.png")
+                pages.append((folder / files[-1], page))
         entry[name] = {**layout, "files": files}
+    # PNG encoding dominates packing; OpenImageIO releases the GIL, so pages encode in parallel
+    with ThreadPoolExecutor(max_workers=max(1, min(len(pages), os.cpu_count() or 1))) as pool:
+        list(pool.map(lambda item: write_image(*item), pages))
     tmp = folder / f".{TABLE_FILE}.tmp.npz"
     np.savez_compressed(tmp, rgb_slot=packed.rgb_slot.astype(np.int32),
                         alpha_slot=packed.alpha_slot.astype(np.int32), valid=packed.valid.astype(bool))
