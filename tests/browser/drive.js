@@ -46,6 +46,20 @@ async function main() {
       await waitViewer(page, timeout);
       result.stats = await page.evaluate(() => window.treecoreViewer.render());
       if (spec.out) await page.locator('#view').screenshot({ path: spec.out });
+      if (spec.drag) {   // orbit with the mouse, zoom with the wheel, toggle LOD with the keyboard
+        const box = await page.locator('#view').boundingBox();
+        const x = box.x + box.width / 2, y = box.y + box.height / 2;
+        await page.mouse.move(x, y);
+        await page.mouse.down();
+        await page.mouse.move(x + spec.drag[0], y + spec.drag[1], { steps: 5 });
+        await page.mouse.up();
+        await page.mouse.wheel(0, spec.wheel || 0);
+        if (spec.key) await page.keyboard.press(spec.key);
+        await page.waitForTimeout(300);
+        await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+        result.after = await page.evaluate(() => ({ orbit: window.treecoreViewer.state.orbit,
+          lod: window.treecoreViewer.state.lod, url: location.search, frames: window.treecoreViewer.frames }));
+      }
       if (spec.benchmark) {
         await page.evaluate(() => window.treecoreViewer.benchmark(3));   // warm up
         result.benchmark = await page.evaluate((n) => window.treecoreViewer.benchmark(n), spec.benchmark);

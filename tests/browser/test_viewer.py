@@ -97,6 +97,17 @@ def test_viewer_explicit_camera_and_errors(browser, viewer_url, small_bundle, tm
     assert "filter=nearest" in bad["error"]
 
 
+def test_orbit_zoom_and_keys(browser, viewer_url):
+    r = browser({"url": _url(viewer_url, az=30, el=15, dist=4.0, w=200, h=200), "task": "viewer",
+                 "drag": [50, -25], "wheel": 200, "key": "l", "width": 300, "height": 300})
+    after = r["after"]
+    assert after["orbit"]["az"] == pytest.approx(30 - 0.4 * 50, abs=0.5)
+    assert after["orbit"]["el"] == pytest.approx(15 - 0.4 * 25, abs=0.5)
+    assert after["orbit"]["dist"] == pytest.approx(4.0 * np.exp(0.2), rel=0.05)
+    assert after["lod"] is False and after["frames"] > 1
+    assert "az=10" in after["url"]
+
+
 def test_frame_time_50k_cells(browser, tmp_path_factory):
     """Frame time of 50,000 cells at 1024 x 1024 in software GL (printed; no bound asserted)."""
     from treecore.viewer import make_server

@@ -1,0 +1,80 @@
+"""``treecore view`` and ``treecore export`` from the command line (no browser needed)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory) -> Path:
+    from treecore.cli import run_pipeline
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    base = tmp_path_factory.mktemp("cli-view")
+    photos = write_photoset(base / "photos", n_train=6, n_test=0, width=64, height=64, samples=1)
+    run_pipeline(photos, base / "bundle", parse_params({"reconstruct": {"grid": {"level": 2}}},
+                                                       PipelineParams), quiet=True)
+    return base / "bundle"
+
+
+def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "treecore.cli", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300, **kw)
+
+
+def test_view_serves_the_bundle(bundle):
+    p = subprocess.Popen([sys.executable, "-m", "treecore.cli", "view", str(bundle), "--port", "0"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        line = p.stdout.readline()
+        assert "http://127.0.0.1:" in line, line
+        url = next(w for w in line.split() if w.startswith("http://"))
+        with httpx.Client(base_url=url, timeout=60) as c:
+            page = c.get("/")
+            assert page.status_code == 200 and "/static/viewer.js" in page.text
+            assert 'data-data="/data/"' in page.text
+            assert c.get("/static/viewer.js").headers["content-type"].startswith("text/javascript")
+            header = c.get("/data/header.json").json()
+            assert header["format"] == "treecore-viewer" and header["n_views"] == 6
+            lv = header["levels"][0]
+            table = c.get("/data/" + lv["table"])
+            assert len(table.content) == lv["bytes"]
+            coords = np.frombuffer(table.content, "<i4", 3 * lv["cells"], lv["offsets"]["coords"])
+            assert coords.min() >= 0 and coords.max() < 3 ** lv["level"]
+            page0 = lv["atlas"]["alpha"]["pages"][0]["url"]
+            assert c.get("/data/" + page0).content[:8] == b"\x89PNG\r\n\x1a\n"
+            assert c.get("/bundle.glb").content[:4] == b"glTF"
+            missing = c.get("/data/../manifest.json")
+            assert missing.status_code == 404 and "error" in missing.json()
+    finally:
+        os.killpg(p.pid, signal.SIGTERM)
+        p.wait(10)
+        p.stdout.close()
+        p.stderr.close()
+
+
+def test_view_and_export_errors(tmp_path, bundle):
+    r = _cli("view", str(tmp_path / "nothing"))
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+    assert "treecore view: error:" in r.stderr and "not a bundle" in r.stderr
+    r = _cli("export", str(tmp_path / "nothing"), "--glb", str(tmp_path / "x.glb"))
+    assert r.returncode == 2 and "treecore export: error:" in r.stderr
+    out = tmp_path / "tree.glb"
+    r = _cli("export", str(bundle), "--glb", str(out))
+    assert r.returncode == 0 and out.read_bytes()[:4] == b"glTF", r.stderr
+    n_json = int.from_bytes(out.read_bytes()[12:16], "little")
+    gltf = json.loads(out.read_bytes()[20:20 + n_json])
+    assert gltf["asset"]["version"] == "2.0"
