@@ -18,12 +18,13 @@ from .errors import InputError
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".webp")
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
+def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     """Read an image file.
 
     Returns
     -------
-    image : np.ndarray [shape=(h, w, c), dtype=float32, range [0, 1]], c in {1, 2, 3, 4}
+    image : np.ndarray [shape=(h, w, c), dtype=float32, range [0, 1]], c in {1, 2, 3, 4};
+        with ``uint8`` the stored 8-bit values as uint8 (atlases: no float round trip)
 
     Raises
     ------
@@ -39,15 +40,17 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         raise InputError(f"{path}: not a readable image ({_oiio_error()})")
     try:
         spec = inp.spec()
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.UINT8 if uint8 else oiio.FLOAT)
         err = inp.geterror() if inp.has_error else ""
     finally:
         inp.close()
     if pixels is None or err:
         raise InputError(f"{path}: image is truncated or corrupt ({err or _oiio_error()})")
     # 'image' keeps straight (unassociated) alpha in its last channel when c in {2, 4}
-    image = np.ascontiguousarray(np.asarray(pixels, dtype=np.float32).reshape(
-        spec.height, spec.width, spec.nchannels))
+    shape = (spec.height, spec.width, spec.nchannels)
+    if uint8:
+        return np.ascontiguousarray(np.asarray(pixels, dtype=np.uint8).reshape(shape))
+    image = np.ascontiguousarray(np.asarray(pixels, dtype=np.float32).reshape(shape))
     if not np.isfinite(image).all():
         raise InputError(f"{path}: image holds non-finite pixel values")
     return np.clip(image, 0.0, 1.0, out=image)

@@ -281,14 +281,17 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
     except (KeyError, OSError, ValueError, TypeError) as exc:
         raise InputError(f"{folder}: unreadable packing table ({exc})") from None
     slots = {}
+    names = [fname for name in ("rgb", "alpha") for fname in (table.get(name) or {}).get("files", [])]
+    with ThreadPoolExecutor(max_workers=max(1, min(len(names), os.cpu_count() or 1))) as pool:
+        decoded = dict(zip(names, pool.map(lambda f: read_image(folder / f, uint8=True), names)))
     for name, c in (("rgb", 3), ("alpha", 1)):
         info = table.get(name) or {}
         pages = []
         for fname in info.get("files", []):
-            img = read_image(folder / fname)
+            img = decoded[fname]
             if img.shape[2] < c:
                 raise InputError(f"{folder / fname}: {img.shape[2]} channel(s), expected {c}")
-            pages.append(np.rint(img[:, :, :c] * 255.0).astype(np.uint8))
+            pages.append(np.ascontiguousarray(img[:, :, :c]))
         s = _untile(pages, info, size, c) if pages else np.zeros((0, size, size, c), np.uint8)
         if len(s) != int(info.get("slots", 0)):
             raise InputError(f"{folder}: {name} atlas holds {len(s)} slots, the table says {info.get('slots')}")
