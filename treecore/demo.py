@@ -20,6 +20,7 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     from .params import GridParams, PipelineParams, ReconstructParams
     from .photoset import load_transforms, read_rgba
     from .render import render_bundle
+    from .render.billboards import render_billboards
     from .synthetic import write_photoset
 
     out = Path(out)
@@ -34,14 +35,19 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     t_run = time.perf_counter() - t0
     bundle = load_bundle(out / "bundle")
     test = load_transforms(photos / "transforms_test.json")
-    modes = ["billboards", "volume"] if "textures" in bundle.manifest else ["volume"]
+    naive = _naive_textures(bundle, photos, params)
+    modes = ["billboards", "naive", "volume"]
     rows, errors = [], {m: [] for m in modes}
     for k, view in enumerate(test.views):
         rgb, alpha = read_rgba(view)
         photo = np.concatenate([rgb, alpha[:, :, None]], axis=2)
         renders = []
         for mode in modes:
-            img = render_bundle(bundle, view.camera, mode=mode)
+            if mode == "naive":
+                img = render_billboards(bundle.grid.centres(), bundle.grid.cell_size, naive,
+                                        bundle.cameras, view.camera)
+            else:
+                img = render_bundle(bundle, view.camera, mode=mode)
             write_image(out / "renders" / mode / f"{view.camera.name}.png", img)
             errors[mode].append((psnr_over_white(img, photo), alpha_mae(img, photo)))
             renders.append(img)
@@ -57,9 +63,23 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     ]
     for mode in modes:
         psnr, mae = np.array(errors[mode]).mean(axis=0)
-        lines.append(f"held-out views, {mode} render: RGB PSNR over white {psnr:.2f} dB, alpha MAE {mae:.4f}")
+        label = {"billboards": "§6 billboards", "naive": "naive projective textures (Fig. 7)",
+                 "volume": "volume render"}[mode]
+        lines.append(f"held-out views, {label}: RGB PSNR over white {psnr:.2f} dB, alpha MAE {mae:.4f}")
     lines.append(f"side by side (photo | {' | '.join(modes)}): {out / 'side_by_side.png'}")
     lines.append(f"bundle: {out / 'bundle'}   renders: {out / 'renders'}")
     summary = "\n".join(lines)
     (out / "summary.txt").write_text(summary + "\n")
     return summary
+
+
+def _naive_textures(bundle, photos: Path, params):
+    """The baseline of Fig. 7 on the bundle's cells: projective textures of every view."""
+    from .billboard import generate_textures
+    from .photoset import load_transforms, read_rgba
+
+    train = load_transforms(photos / "transforms_train.json")
+    rgba = [read_rgba(v) for v in train.views]
+    naive = params.textures.model_copy(update={"mode": "naive"})
+    return generate_textures(bundle.grid, train.cameras, [c for c, _ in rgba], [a for _, a in rgba],
+                             naive, billboard=naive.billboard)
