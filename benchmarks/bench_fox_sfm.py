@@ -69,6 +69,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-num-features", type=int, default=4096)
     ap.add_argument("--overlap", type=int, default=CalibrateParams().sequential_overlap)
     ap.add_argument("--camera-model", default="OPENCV")
+    ap.add_argument("--fixed-principal-point", action="store_true",
+                    help="keep cx, cy at the image centre (COLMAP's default)")
     args = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"fox data not found at {DATA}", file=sys.stderr)
@@ -76,7 +78,8 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     params = CalibrateParams(max_image_size=args.max_image_size,
                              max_num_features=args.max_num_features,
-                             sequential_overlap=args.overlap, camera_model=args.camera_model)
+                             sequential_overlap=args.overlap, camera_model=args.camera_model,
+                             refine_principal_point=False if args.fixed_principal_point else None)
     out = args.out or Path(tempfile.mkdtemp(prefix="fox_sfm_"))
     photos = DATA / "images"
     t = time.perf_counter()

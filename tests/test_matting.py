@@ -185,6 +185,14 @@ def test_kernels_match_the_numpy_reference():
         np.testing.assert_allclose(fg, ref_fg, atol=1e-4)
 
 
+@pytest.mark.parametrize("erode_px", [0, 2])
+def test_other_erosions(trees, erode_px):
+    fg, alpha = trees["crown"]
+    photo = composite(fg, alpha, sky(W, H, seed=1), noise=0.01, seed=1)
+    m = matte_image(photo, params=MatteParams(erode_px=erode_px))
+    assert np.abs(m.alpha - alpha).mean() <= 2 * MAE_BOUND
+
+
 def test_serial_and_parallel_agree(trees):
     fg, alpha = trees["ring"]
     photo = composite(fg, alpha, sheet(W, H), noise=0.01)

@@ -439,6 +439,8 @@ def _map(pycolmap, database: Path, photos_dir: Path, sparse: Path, params: Calib
     opts.ba_global_points_ratio = params.ba_global_ratio
     opts.ba_global_max_num_iterations = params.ba_global_max_iterations
     opts.mapper.ba_global_ignore_redundant_points3D = params.ba_ignore_redundant_points
+    refine_pp = params.refine_principal_point
+    opts.ba_refine_principal_point = n_images >= 20 if refine_pp is None else refine_pp
     if params.seed is not None:
         opts.random_seed = params.seed
     count = [0]

@@ -146,6 +146,10 @@ class CalibrateParams(_Params):
     """Iterations of each global bundle adjustment but the last (COLMAP: 50)."""
     ba_ignore_redundant_points: bool = True
     """Global bundle adjustment skips 3D points that add no constraint (COLMAP 3.12+)."""
+    refine_principal_point: Optional[bool] = None
+    """Bundle adjustment refines cx, cy too (COLMAP keeps them at the image centre: an offset
+    principal point then turns every camera by the same small angle; on fox 0.67 -> 0.06 deg).
+    None: refine when there are at least 20 photos, enough to constrain it."""
     max_num_models: int = Field(5, ge=1)
     """Incremental mapping stops after this many separate models; the largest is kept."""
     target_size: float = Field(2.0, gt=0.0)

@@ -65,7 +65,7 @@ BACKGROUND, UNKNOWN, FOREGROUND = 0.0, 0.5, 1.0
 """Trimap values of our arrays (files: 0, grey, 255)."""
 
 _TRIMAP_OF_CLASS = np.array([BACKGROUND, UNKNOWN, FOREGROUND], np.float32)
-_NOISE_SAMPLES = 20_000
+_NOISE_SAMPLES = 10_000
 """Full-resolution pixels (a regular subsample) that measure the noise and the thresholds."""
 _MIN_SEEDS = 32
 """Fewer certain-foreground pixels than this: the clearest unknown pixels seed the colours."""
@@ -352,23 +352,23 @@ def _classes(rgb, model: _Model, params, user):
     """Classes (uint8 [h, w]: 0 background, 1 unknown, 2 foreground) and the foreground
     colours on tiles (sums [bh, bw, 3], weights [bh, bw]) that seed the fill."""
     h, w = rgb.shape[:2]
-    raw = np.empty((h, w), np.uint8)
-    _classify(rgb, model.bg, model.inv_cov, np.float32(params.bg_threshold ** 2),
-              np.float32(model.t_fg), raw)
-    erode = params.erode_px
-    if erode > 1:  # the kernel erodes once; the rest here
-        fg = raw == CLASS_FOREGROUND
-        core = cv2.erode(fg.view(np.uint8), np.ones((3, 3), np.uint8), iterations=erode - 1,
-                         borderType=cv2.BORDER_REPLICATE)
-        raw[fg & (core == 0)] = CLASS_UNKNOWN
     block = params.fill_block
     bh, bw = -(-h // block), -(-w // block)
     sums = np.empty((bh, bw, 3), np.float32)
     weights = np.empty((bh, bw), np.float32)
     classes = np.empty((h, w), np.uint8)
     has_user = user is not None
-    _final_classes(rgb, raw, user if has_user else np.zeros((1, 1), np.uint8), has_user,
-                   erode > 0, block, classes, sums, weights)
+    user = user if has_user else np.zeros((1, 1), np.uint8)
+    t_bg2, t_fg = np.float32(params.bg_threshold ** 2), np.float32(model.t_fg)
+    erode = params.erode_px
+    raw = np.empty((h, w), np.uint8)
+    _classify(rgb, model.bg, model.inv_cov, t_bg2, t_fg, raw)
+    if erode > 1:  # the kernel below erodes once; the rest here
+        fg = raw == CLASS_FOREGROUND
+        core = cv2.erode(fg.view(np.uint8), np.ones((3, 3), np.uint8), iterations=erode - 1,
+                         borderType=cv2.BORDER_REPLICATE)
+        raw[fg & (core == 0)] = CLASS_UNKNOWN
+    _final_classes(rgb, raw, user, has_user, erode > 0, block, classes, sums, weights)
     return classes, sums, weights
 
 
