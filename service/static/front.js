@@ -32,8 +32,15 @@
     if (cameras && cameras.name.endsWith('.json')) {
       try {
         const meta = JSON.parse(await cameras.text());
-        const wanted = new Set((meta.frames || []).map((fr) => stem(String(fr.file_path || ''))));
-        if (wanted.size) images = images.filter((f) => wanted.has(stem(f.name)));
+        const paths = (meta.frames || []).map((fr) => String(fr.file_path || ''));
+        // by path inside the folder first (train/r_0 and test/r_0 differ), else by name alone
+        const noExt = (p) => p.replace(/^\.\//, '').replace(/\.[^./]*$/, '');
+        const rel = (f) => noExt((f.webkitRelativePath || f.name).split('/').slice(1).join('/') || f.name);
+        const byPath = new Set(paths.map(noExt));
+        const matched = images.filter((f) => byPath.has(rel(f)));
+        const byName = new Set(paths.map(stem));
+        if (matched.length) images = matched;
+        else if (byName.size) images = images.filter((f) => byName.has(stem(f.name)));
       } catch (e) { throw new Error(`${cameras.name}: not JSON (${e.message})`); }
     }
     return { images, cameras };

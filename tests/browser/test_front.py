@@ -5,7 +5,8 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from tests.integration.conftest import Stack, main_redis, make_photoset, start_api, upload, photo_files, cameras_bytes  # noqa: F401
+from tests.integration.conftest import (Stack, cameras_bytes, main_redis, photo_files,  # noqa: F401
+                                       start_api, upload)
 
 pytestmark = [pytest.mark.browser, pytest.mark.integration]
 
@@ -26,7 +27,12 @@ def front_stack(main_redis, tmp_path_factory):  # noqa: F811
 
 @pytest.fixture(scope="module")
 def front_photos(tmp_path_factory):
-    return make_photoset(tmp_path_factory.mktemp("front-photos") / "tree", n=6, size=96)
+    """A nerf_synthetic folder as users have it: train/r_k.png, test/r_k.png (the same names:
+    the page must send only the frames of transforms_train.json), transforms_*.json, tree.json."""
+    from treecore.synthetic import write_photoset
+
+    return write_photoset(tmp_path_factory.mktemp("front-photos") / "tree", n_train=6, n_test=2,
+                          width=96, height=96, samples=1)
 
 
 def test_front_page_upload_to_viewer(browser, front_stack, front_photos, tmp_path):
@@ -46,6 +52,7 @@ def test_front_page_upload_to_viewer(browser, front_stack, front_photos, tmp_pat
     assert links["bundle-link"] == f"/jobs/{job_id}/bundle" and links["glb-link"] == f"/jobs/{job_id}/glb"
     assert result["stats"]["cells"] > 0
     c = front_stack.client
+    assert front_stack.job(job_id)["input"]["photos"] == 6   # train/ only, not test/
     glb = c.get(links["glb-link"])
     assert glb.status_code == 200 and glb.headers["content-type"] == "model/gltf-binary"
     assert glb.content[:4] == b"glTF"
