@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import tempfile
 import time
@@ -97,7 +98,8 @@ def main(argv=None) -> int:
     print(f"centre error    median {100 * errors['centre_err_median_frac']:.3f} % "
           f"max {100 * errors['centre_err_max_frac']:.3f} % of scene size "
           f"{errors['scene_size']:.3f}")
-    print(f"seconds {report['seconds']}  wall {wall:.1f} s")
+    print(f"seconds {report['seconds']}  wall {wall:.1f} s  (load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     ok = (report["registered"] >= 60 and errors["rot_err_deg_median"] <= 1.0
           and errors["centre_err_median_frac"] <= 0.02 and wall <= 120)
     print("PASS" if ok else "FAIL")

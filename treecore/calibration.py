@@ -533,7 +533,7 @@ def _names(names: list[str], limit: int = 8) -> str:
 
 @contextmanager
 def _quiet_colmap(level: int) -> Iterator[None]:
-    """COLMAP's glog lines below ``level`` (0 info, 1 warning, 2 error) are not printed."""
+    """COLMAP's glog lines below ``level`` (0 info, 1 warning, 2 error, 3 fatal) are hidden."""
     import pycolmap
 
     old = pycolmap.logging.minloglevel

@@ -158,8 +158,9 @@ class CalibrateParams(_Params):
     """Threads of extraction, matching and mapping; -1 uses every core."""
     seed: Optional[int] = 0
     """COLMAP's random seed (RANSAC, mapping); None draws one."""
-    colmap_log_level: int = Field(2, ge=0, le=3)
-    """COLMAP's own log lines below this level are hidden (0 info, 1 warning, 2 error)."""
+    colmap_log_level: int = Field(3, ge=0, le=3)
+    """COLMAP's own log lines below this level are hidden (0 info, 1 warning, 2 error, 3 fatal):
+    treecore reports failures itself, as CalibrationError."""
 
 
 class PipelineParams(_Params):
