@@ -24,20 +24,23 @@ log = logging.getLogger("treecore")
 class ProgressLine:
     """One updating stderr line per stage: ``[reconstruct] 3/8  1.2 s``."""
 
-    def __init__(self, stream=sys.stderr):
+    def __init__(self, stream=sys.stderr, log_every_s: float = 5.0):
         self.stream = stream
         self.tty = stream.isatty()
         self.current = None
-        self.start = time.perf_counter()
+        self.start = self.last = time.perf_counter()
+        self.log_every_s = log_every_s
 
     def __call__(self, stage: str, done: int, total: int) -> None:
+        now = time.perf_counter()
         if stage != self.current:
-            self.current, self.start = stage, time.perf_counter()
-        line = f"[{stage}] {done}/{total}  {time.perf_counter() - self.start:.1f} s"
+            self.current, self.start, self.last = stage, now, -1e9
+        line = f"[{stage}] {done}/{total}  {now - self.start:.1f} s"
         if self.tty:
             self.stream.write("\r" + line.ljust(48))
-        elif done == total or done == 1:
+        elif done == total or now - self.last >= self.log_every_s:  # logs: a line every few s
             self.stream.write(line + "\n")
+            self.last = now
         self.stream.flush()
 
     def stage_done(self, result) -> None:
