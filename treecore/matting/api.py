@@ -250,7 +250,7 @@ def _background_small(rgb, seeds, params) -> tuple[np.ndarray, np.ndarray, dict]
     # robust fit, from a plane up to the full degree: low degrees extrapolate tamely under
     # the tree while the inliers grow over the image; outliers (a trunk) are trimmed
     top = params.bg_poly_degree
-    degrees = sorted({min(1, top), min(2, top), top}) + [top]
+    degrees = list(range(min(1, top), top + 1)) + [top]
     for degree in degrees:
         cols = (degree + 1) * (degree + 2) // 2
         fit = np.flatnonzero(inliers)
