@@ -42,6 +42,7 @@ import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Iterator
 
@@ -241,9 +242,7 @@ def _background_small(rgb, seeds, params) -> tuple[np.ndarray, np.ndarray, dict]
     else:
         seed_small = _background_seeds(cv2.cvtColor(small, cv2.COLOR_RGB2Lab), params)
         grow = True
-    yy, xx = np.mgrid[0:sh, 0:sw]
-    design = _poly_design(xx.ravel() / max(sw - 1, 1), yy.ravel() / max(sh - 1, 1),
-                          params.bg_poly_degree)
+    design = _grid_design(sh, sw, params.bg_poly_degree)
     values = small.reshape(-1, 3).astype(np.float64)
     seed_flat = seed_small.ravel()
     inliers = seed_flat.copy()
@@ -254,6 +253,7 @@ def _background_small(rgb, seeds, params) -> tuple[np.ndarray, np.ndarray, dict]
     for degree in degrees:
         cols = (degree + 1) * (degree + 2) // 2
         fit = np.flatnonzero(inliers)
+        fit = fit[:: max(1, len(fit) // 6000)]  # a smooth surface: a few thousand points do
         a = design[fit, :cols]
         coef = np.linalg.solve(a.T @ a + 1e-9 * np.eye(cols), a.T @ values[fit])
         pred = design[:, :cols] @ coef
@@ -623,6 +623,15 @@ def _upsample(grid: np.ndarray, h: int, w: int) -> np.ndarray:
         return np.ascontiguousarray(grid, dtype=np.float32)
     return np.ascontiguousarray(cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR),
                                 dtype=np.float32)
+
+
+@lru_cache(maxsize=8)
+def _grid_design(sh: int, sw: int, degree: int) -> np.ndarray:
+    """:func:`_poly_design` of the pixel grid of a (sh, sw) image (cached, read-only)."""
+    yy, xx = np.mgrid[0:sh, 0:sw]
+    design = _poly_design(xx.ravel() / max(sw - 1, 1), yy.ravel() / max(sh - 1, 1), degree)
+    design.setflags(write=False)
+    return design
 
 
 def _poly_design(x: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
