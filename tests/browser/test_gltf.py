@@ -12,7 +12,6 @@ import threading
 import pytest
 
 from treecore.bundle import load_bundle
-from treecore.export_gltf import export_glb
 
 from .conftest import HERE, ROOT, node
 

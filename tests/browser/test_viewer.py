@@ -108,7 +108,7 @@ def test_orbit_zoom_and_keys(browser, viewer_url):
     assert "az=10" in after["url"]
 
 
-def test_frame_time_50k_cells(browser, tmp_path_factory):
+def test_frame_time_50k_cells(browser, tmp_path_factory, capsys):
     """Frame time of 50,000 cells at 1024 x 1024 in software GL (printed; no bound asserted)."""
     from treecore.viewer import make_server
 
@@ -122,9 +122,10 @@ def test_frame_time_50k_cells(browser, tmp_path_factory):
                         timeout=900)
             out[mode] = r["benchmark"]
         for mode, b in out.items():
-            print(f"viewer frame time, {b['cells']} cells at {b['width']}x{b['height']}, {mode} "
-                  f"({b['framebuffer']}, {b['renderer']}): median {b['median_ms']:.0f} ms, "
-                  f"min {b['min_ms']:.0f} ms over {b['frames']} frames")
+            with capsys.disabled():   # shown in the CI log even when the test passes
+                print(f"\nviewer frame time, {b['cells']} cells at {b['width']}x{b['height']}, {mode} "
+                      f"({b['framebuffer']}, {b['renderer']}): median {b['median_ms']:.0f} ms, "
+                      f"min {b['min_ms']:.0f} ms over {b['frames']} frames")
             assert b["cells"] == 50_000 and b["width"] == 1024
     finally:
         served.close()
