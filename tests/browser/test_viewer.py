@@ -32,10 +32,11 @@ def _shot(browser, url: str, out, w: int, h: int) -> tuple[np.ndarray, dict]:
     return img, result
 
 
-def _finest(bundle, cam, texel_filter: str = "area") -> np.ndarray:
+def _finest(bundle, cam, texel_filter: str = "area", views: str = "tree") -> np.ndarray:
     """The CPU compositor (finest cells) over BG."""
     return render_billboards(bundle.grid.centres(), bundle.grid.cell_size, bundle_packed(bundle),
-                             bundle.cameras, cam, background=BG, texel_filter=texel_filter)
+                             bundle.cameras, cam, background=BG, texel_filter=texel_filter,
+                             view_selection=views)
 
 
 def _cpu(rgba: np.ndarray) -> np.ndarray:
@@ -43,21 +44,22 @@ def _cpu(rgba: np.ndarray) -> np.ndarray:
     return np.rint(np.clip(rgba[:, :, :3], 0, 1) * 255.0)
 
 
-@pytest.mark.parametrize("az, el, dist, texel_filter", [(30.0, 15.0, None, "area"),
-                                                       (115.0, 40.0, 2.6, "area"),
-                                                       (-60.0, 5.0, 3.2, "bilinear")])
+@pytest.mark.parametrize("az, el, dist, texel_filter, views", [(30.0, 15.0, None, "area", "tree"),
+                                                              (115.0, 40.0, 2.6, "area", "tree"),
+                                                              (-60.0, 5.0, 3.2, "bilinear", "tree"),
+                                                              (200.0, 25.0, 3.0, "area", "cell")])
 def test_viewer_matches_cpu_compositor(browser, viewer_url, small_bundle, tmp_path, az, el, dist,
-                                       texel_filter):
+                                       texel_filter, views):
     bundle = load_bundle(small_bundle)
     w, h = 256, 192
-    params = {"az": az, "el": el, "w": w, "h": h, "lod": 0, "filter": texel_filter}
+    params = {"az": az, "el": el, "w": w, "h": h, "lod": 0, "filter": texel_filter, "views": views}
     if dist is not None:
         params["dist"] = dist
     gl, result = _shot(browser, _url(viewer_url, **params), tmp_path / "gl.png", w, h)
     cam = orbit_camera(bundle, azimuth_deg=az, elevation_deg=el, distance=dist, width=w, height=h)
-    ref = _cpu(_finest(bundle, cam, texel_filter))
+    ref = _cpu(_finest(bundle, cam, texel_filter, views))
     value = psnr(gl, ref)
-    print(f"viewer vs CPU compositor az={az} el={el} dist={dist} {texel_filter}: PSNR {value:.1f} dB, "
+    print(f"viewer vs CPU compositor az={az} el={el} dist={dist} {texel_filter} views={views}: PSNR {value:.1f} dB, "
           f"max |diff| {np.abs(gl - ref).max():.0f}/255, stats {json.dumps(result['stats'])}")
     assert value >= 30.0
     assert result["stats"]["cells"] > 0.9 * len(bundle.grid)
