@@ -44,25 +44,27 @@ def _cpu(rgba: np.ndarray) -> np.ndarray:
     return np.rint(np.clip(rgba[:, :, :3], 0, 1) * 255.0)
 
 
-@pytest.mark.parametrize("az, el, dist, texel_filter, views", [(30.0, 15.0, None, "area", "tree"),
-                                                              (115.0, 40.0, 2.6, "area", "tree"),
-                                                              (-60.0, 5.0, 3.2, "bilinear", "tree"),
-                                                              (200.0, 25.0, 3.0, "area", "cell")])
+@pytest.mark.parametrize("az, el, dist, texel_filter, views, draw", [
+    (30.0, 15.0, None, "area", "tree", "pulled"),
+    (115.0, 40.0, 2.6, "area", "tree", "instanced"),
+    (-60.0, 5.0, 3.2, "bilinear", "tree", "pulled"),
+    (200.0, 25.0, 3.0, "area", "cell", "pulled")])
 def test_viewer_matches_cpu_compositor(browser, viewer_url, small_bundle, tmp_path, az, el, dist,
-                                       texel_filter, views):
+                                       texel_filter, views, draw):
     bundle = load_bundle(small_bundle)
     w, h = 256, 192
-    params = {"az": az, "el": el, "w": w, "h": h, "lod": 0, "filter": texel_filter, "views": views}
+    params = {"az": az, "el": el, "w": w, "h": h, "lod": 0, "filter": texel_filter, "views": views,
+              "draw": draw}
     if dist is not None:
         params["dist"] = dist
     gl, result = _shot(browser, _url(viewer_url, **params), tmp_path / "gl.png", w, h)
     cam = orbit_camera(bundle, azimuth_deg=az, elevation_deg=el, distance=dist, width=w, height=h)
     ref = _cpu(_finest(bundle, cam, texel_filter, views))
     value = psnr(gl, ref)
-    print(f"viewer vs CPU compositor az={az} el={el} dist={dist} {texel_filter} views={views}: PSNR {value:.1f} dB, "
+    print(f"viewer vs CPU compositor az={az} el={el} dist={dist} {texel_filter} views={views} draw={draw}: PSNR {value:.1f} dB, "
           f"max |diff| {np.abs(gl - ref).max():.0f}/255, stats {json.dumps(result['stats'])}")
     assert value >= 30.0
-    assert result["stats"]["cells"] > 0.9 * len(bundle.grid)
+    assert result["stats"]["cells"] > 0.9 * len(bundle.grid) and result["stats"]["draw"] == draw
 
 
 def test_viewer_lod_matches_cpu_lod(browser, viewer_url, small_bundle, tmp_path):
