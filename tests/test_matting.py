@@ -68,6 +68,24 @@ def test_flat_background_and_square(tmp_path):
     assert np.allclose(bg, 0.8, atol=1e-3) and noise < 0.01
 
 
+def test_thin_twigs_only_and_empty_sky():
+    """No certain foreground at all (sub-pixel twigs) still mattes; an empty sky gives 0."""
+    h, w = 96, 128
+    hi = np.zeros((h * 4, w * 4), np.float32)
+    for k in range(6):  # 1 px wide at 4x: a quarter-pixel twig
+        cv2.line(hi, (40 + 70 * k, 20), (10 + 75 * k, 370), 1.0, 1)
+    alpha = cv2.resize(hi, (w, h), interpolation=cv2.INTER_AREA)
+    assert 0 < alpha.max() < 0.9
+    bark = np.broadcast_to(np.array([0.30, 0.22, 0.12], np.float32), (h, w, 3))
+    photo = composite(bark, alpha, sky(w, h), noise=0.004)
+    m = matte_image(photo)
+    assert (m.classes != 2).all()
+    assert np.abs(m.alpha - alpha).mean() < 0.02
+    assert m.alpha[alpha > 0.2].mean() > 0.1
+    empty = matte_image(composite(bark, np.zeros((h, w), np.float32), sky(w, h), noise=0.004))
+    assert empty.alpha.max() == 0.0
+
+
 def test_user_trimap_overrides_the_automatic_one(trees, tmp_path):
     fg, alpha = trees["crown"]
     photo = composite(fg, alpha, sky(W, H, seed=1), noise=0.01, seed=1)

@@ -381,8 +381,14 @@ def _unmix(rgb, model: _Model, classes, sums, weights, params):
         if not unknown.any():
             log.warning("no foreground found: the photo shows only background")
             return np.zeros((h, w), np.float32), np.ascontiguousarray(rgb.copy())
-        dist = np.linalg.norm(rgb - model.bg, axis=2)
-        seeds = unknown & (dist >= np.percentile(dist[unknown], 90))
+        resid = rgb - model.bg
+        dist = np.linalg.norm(resid, axis=2)
+        d2 = np.einsum("ijk,kl,ijl->ij", resid, model.inv_cov, resid)
+        clear = unknown & (d2 >= (2 * params.bg_threshold) ** 2)  # not a noise outlier
+        if not clear.any():
+            log.warning("no foreground found: the photo shows only background")
+            return np.zeros((h, w), np.float32), np.ascontiguousarray(rgb.copy())
+        seeds = clear & (dist >= np.percentile(dist[clear], 90))
         sums, weights = _tile_sums(rgb, seeds, block)
     bh, bw = weights.shape
     # tile (a, b) covers pixels [block a, block (a + 1)): resampled onto the pixel grid, it
@@ -405,7 +411,7 @@ def _foreground_clusters(sums, weights, params) -> np.ndarray:
     full = weights >= 0.5
     if full.sum() < 16:
         full = weights > 0
-    colours = (sums[full] / weights[full][:, None]).astype(np.float32)
+    colours = (sums[full] / weights[full][:, None]).astype(np.float32).reshape(-1, 3)
     rng = np.random.default_rng(1)
     if len(colours) > 2000:
         colours = colours[rng.choice(len(colours), 2000, replace=False)]
@@ -648,12 +654,14 @@ def _poly_design(x: np.ndarray, y: np.ndarray, degree: int) -> np.ndarray:
 
 
 def _kmeans(samples: np.ndarray, k: int) -> np.ndarray:
-    data = np.ascontiguousarray(samples, dtype=np.float32)
-    k = max(1, min(k, len(data)))
+    """k-means centres [k', 3] of samples [n, 3] (k' <= k; the mean when n < 2 k)."""
+    data = np.ascontiguousarray(samples, dtype=np.float32).reshape(-1, 3)
+    if len(data) < 2 * k:
+        return data.mean(axis=0, keepdims=True)
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
     cv2.setRNGSeed(0)
     _, _, centres = cv2.kmeans(data, k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
-    return centres.astype(np.float32)
+    return centres.astype(np.float32).reshape(-1, 3)
 
 
 def _nearest(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
