@@ -71,7 +71,8 @@ def job_out(record: dict, *, deleted: bool = False) -> JobOut:
             views_total=None if views is None else len(views), info=entry.get("info") or {}))
     job_id = record["id"]
     links = {} if deleted else {"self": f"/jobs/{job_id}", "bundle": f"/jobs/{job_id}/bundle",
-                                "preview": f"/jobs/{job_id}/preview"}
+                                "preview": f"/jobs/{job_id}/preview", "viewer": f"/jobs/{job_id}/viewer",
+                                "glb": f"/jobs/{job_id}/glb"}
     return JobOut(id=job_id, state=record["state"], stage=record.get("stage"),
                   progress=float(record.get("progress") or 0.0), created_at=record["created_at"],
                   updated_at=record["updated_at"], started_at=record.get("started_at"),

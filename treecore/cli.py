@@ -141,7 +141,7 @@ def cmd_render(args) -> int:
     errors = []
     for k, view in enumerate(photoset.views):
         cam = view.camera if size is None else view.camera.scaled(*size)
-        rgba = render_bundle(bundle, cam, mode=mode)
+        rgba = render_bundle(bundle, cam, mode=mode, lod=args.lod)
         write_image(out / f"{cam.name}.png", rgba)
         errors.append(_frame_error(view, rgba))
         bar("render", k + 1, len(photoset.views))
@@ -293,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--size", help="WIDTHxHEIGHT for every frame")
     v.add_argument("--mode", choices=["billboards", "volume"],
                    help="default: billboards when the bundle has textures")
+    v.add_argument("--lod", action="store_true",
+                   help="levels of detail: coarser billboards where texels fall below a pixel")
     v.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bench", help="run time against error table + plot")

@@ -14,10 +14,13 @@ from .volume import render_volume
 MODES = ("billboards", "volume")
 
 
-def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards") -> np.ndarray:
+def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards",
+                  lod: bool = False) -> np.ndarray:
     """Render ``bundle`` from ``camera``: float32 (h, w, 4) straight-alpha RGBA.
 
     mode 'billboards' needs the bundle's textures; 'volume' composites the cells (Eq. 1/2).
+    ``lod``: billboards switch to coarser levels where their texels fall below a pixel
+    (``treecore.lod``; the bundle must carry ``lod/``).
     """
     if mode not in MODES:
         raise InputError(f"unknown render mode {mode!r}; one of {', '.join(MODES)}")
@@ -28,6 +31,10 @@ def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards") -
                              t_floor=float(recon.get("t_floor", 1e-3)))
     if "textures" not in bundle.manifest:
         raise InputError(f"{bundle.path}: the bundle has no billboard textures; use --mode volume")
+    if lod and "lod" in bundle.manifest:
+        from ..lod import render_lod
+
+        return render_lod(bundle, camera)
     from .billboards import render_bundle_billboards  # the billboard compositor
 
     return render_bundle_billboards(bundle, camera)
@@ -36,7 +43,10 @@ def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards") -
 def render_preview(bundle_dir: str | Path, *, azimuth_deg: float = 30.0, elevation_deg: float = 15.0,
                    distance: Optional[float] = None, width: int = 512, height: int = 512,
                    mode: Optional[str] = None) -> np.ndarray:
-    """Render a bundle from an orbit camera (see ``bundle.orbit_camera``): (h, w, 4) float32."""
+    """Render a bundle from an orbit camera (see ``bundle.orbit_camera``): (h, w, 4) float32.
+
+    Billboards use the levels of detail when the bundle has them (distant previews draw
+    coarse cells where fine ones would be below a pixel)."""
     bundle = load_bundle(bundle_dir)
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise InputError(f"preview size {width}x{height} must be within 16..4096")
@@ -44,7 +54,7 @@ def render_preview(bundle_dir: str | Path, *, azimuth_deg: float = 30.0, elevati
                           distance=distance, width=width, height=height)
     if mode is None:
         mode = "billboards" if "textures" in bundle.manifest else "volume"
-    return render_bundle(bundle, camera, mode=mode)
+    return render_bundle(bundle, camera, mode=mode, lod=True)
 
 
 def over_background(rgba: np.ndarray, background=(1.0, 1.0, 1.0)) -> np.ndarray:
