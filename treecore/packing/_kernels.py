@@ -110,3 +110,40 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
         else:
             free_hist[full_bits - open_fill[pos]] += 1
     return n_slots
+
+
+@nb.njit("void(u1[:, :, ::1], i8[::1], i4[::1], u1[:, :, ::1])", cache=True)
+def _fill_rgb(flat, used, slot_of, out_rgb):
+    """out_rgb[slot_of[k], x] = flat[used[k], x, :3] wherever that texel's alpha > 0.
+
+    flat : (n, M*M, 4) all textures; used : (k,) the textures with texels; out_rgb : (n_rgb, M*M, 3).
+    Serial: textures sharing a slot write disjoint texels, but a loop in order stays simple
+    and memory-bound anyway.
+    """
+    mm = flat.shape[1]
+    for k in range(used.shape[0]):
+        src = used[k]
+        dst = slot_of[k]
+        for x in range(mm):
+            if flat[src, x, 3] > 0:
+                out_rgb[dst, x, 0] = flat[src, x, 0]
+                out_rgb[dst, x, 1] = flat[src, x, 1]
+                out_rgb[dst, x, 2] = flat[src, x, 2]
+
+
+@nb.njit("void(u1[:, :, ::1], u1[:, ::1], i4[::1], i4[::1], u1[:, :, ::1])", cache=True)
+def _unpack_rgba(rgb, alpha, rgb_slot, alpha_slot, out):
+    """out[k] = RGBA of texture k from its slots (k with alpha_slot >= 0); out : (n, M*M, 4)."""
+    mm = alpha.shape[1]
+    for k in range(alpha_slot.shape[0]):
+        a = alpha_slot[k]
+        if a < 0:
+            continue
+        r = rgb_slot[k]
+        for x in range(mm):
+            v = alpha[a, x]
+            if v > 0:
+                out[k, x, 0] = rgb[r, x, 0]
+                out[k, x, 1] = rgb[r, x, 1]
+                out[k, x, 2] = rgb[r, x, 2]
+                out[k, x, 3] = v

@@ -160,10 +160,10 @@ def pack(textures: Textures, *, window: Optional[int] = None,
     rgb_slot = np.full(n_views * m, -1, np.int32)
     rgb_slot[used] = slot_of
     # fill the atlases: texel x of texture k goes to slot rgb_slot[k] where its alpha > 0
+    # (a kernel: index arrays of every texel would take 16 bytes each, 27 GiB at level 5)
     rgb_atlas = np.zeros((n_rgb, mm, 3), np.uint8)
     alpha_atlas = np.ascontiguousarray(alpha[used])
-    k_idx, x_idx = np.nonzero(alpha_atlas > 0)
-    rgb_atlas[slot_of[k_idx], x_idx] = flat[used[k_idx], x_idx, :3]
+    _kernels._fill_rgb(np.ascontiguousarray(flat), used.astype(np.int64), slot_of, rgb_atlas)
     packed = Packed(rgb=rgb_atlas.reshape(n_rgb, size, size, 3),
                     alpha=alpha_atlas.reshape(n_used, size, size),
                     rgb_slot=rgb_slot.reshape(n_views, m), alpha_slot=alpha_slot.reshape(n_views, m),
@@ -188,12 +188,11 @@ def unpack(packed: Packed) -> Textures:
     out = np.zeros((n_views * m, mm, 4), np.uint8)
     a_slot = packed.alpha_slot.reshape(-1)
     r_slot = packed.rgb_slot.reshape(-1)
-    has = np.flatnonzero(a_slot >= 0)
-    if len(has):
-        alpha = packed.alpha.reshape(-1, mm)[a_slot[has]]
-        out[has, :, 3] = alpha
-        k_idx, x_idx = np.nonzero(alpha > 0)
-        out[has[k_idx], x_idx, :3] = packed.rgb.reshape(-1, mm, 3)[r_slot[has[k_idx]], x_idx]
+    if len(a_slot):
+        _kernels._unpack_rgba(np.ascontiguousarray(packed.rgb.reshape(-1, mm, 3)),
+                              np.ascontiguousarray(packed.alpha.reshape(-1, mm)),
+                              np.ascontiguousarray(r_slot, np.int32), np.ascontiguousarray(a_slot, np.int32),
+                              out)
     return Textures(out.reshape(n_views, m, size, size, 4), packed.valid.copy(), packed.mode,
                     billboard=packed.billboard)
 
