@@ -91,7 +91,10 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
         bar = ProgressLine()
         results = []
         for name in stages.STAGES:
-            result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
+            try:
+                result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
+            except TreecoreError as exc:  # name the user's folder, not the job directory's link to it
+                raise type(exc)(str(exc).replace(str(job / "input"), str(input_path))) from None
             stages.record(job, result)
             results.append(result)
             if not quiet:
