@@ -66,9 +66,14 @@ def test_iterations_improve_the_fit_over_initialisation(tree128):
 def test_cli_run_and_render(tree128, tmp_path):
     out = tmp_path / "bundle"
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),
-                        "--level", "3"], capture_output=True, text=True, timeout=600)
+                        "--level", "3", "--cutoff-strip"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     manifest = json.loads((out / "manifest.json").read_text())
+    from treecore.imageio import read_image
+    for name in ("opacity_slices", "fit_error", "cutoff_strip"):
+        assert (out / "report" / f"{name}.png").is_file() and name in manifest["report"]
+    strip = read_image(out / "report" / "cutoff_strip.png")
+    assert strip.shape[1] == 3 * 128 and strip.shape[0] == 128  # three cutoffs side by side
     assert manifest["format"] == "treecore-bundle" and manifest["cell_count"] > 0
     assert manifest["stages"]["calibrate"]["skipped"] and manifest["stages"]["matte"]["skipped"]
     assert manifest["reconstruct"]["history"] and "timings" in manifest["reconstruct"]

@@ -72,6 +72,8 @@ def _params(args):
         overrides["reconstruct"] = {**base.reconstruct.model_dump(), **rec}
     if getattr(args, "texture_size", None):
         overrides["textures"] = {**base.textures.model_dump(), "size": args.texture_size}
+    if getattr(args, "cutoff_strip", False):
+        overrides["cutoff_strip"] = True
     return parse_params({**base.model_dump(), **overrides}, PipelineParams)
 
 
@@ -124,6 +126,9 @@ def cmd_run(args) -> int:
     rec = next(r for r in results if r.name == "reconstruct")
     print(f"bundle written to {args.out}: {rec.info.get('cells')} cells, "
           f"training fit error {rec.info.get('fit_error', float('nan')):.4f}")
+    report = Path(args.out) / "report"
+    if report.is_dir():
+        print(f"report: {', '.join(str(p) for p in sorted(report.glob('*.png')))}")
     return 0
 
 
@@ -287,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cutoff", type=float, help="transparency cutoff (default 0.94)")
     r.add_argument("--texture-size", type=int, choices=[4, 8, 16], help="billboard texture size M")
     r.add_argument("--keep-work", action="store_true", help="keep the job directory")
+    r.add_argument("--cutoff-strip", action="store_true",
+                   help="add the Fig. 10 cutoff comparison (0.9, 0.94, 1.0) to the report")
     r.set_defaults(func=cmd_run)
 
     v = sub.add_parser("render", help="render a bundle for the cameras of a transforms file")

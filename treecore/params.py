@@ -172,6 +172,9 @@ class PipelineParams(_Params):
     textures: TextureParams = TextureParams()
     render: RenderParams = RenderParams()
     preview_size: int = Field(512, ge=16, le=4096)
+    cutoff_strip: bool = False
+    """Add report/cutoff_strip.png: the tree reconstructed with the cutoffs 0.9, 0.94 and 1.0
+    and rendered from the first view (the paper's Fig. 10); costs three more reconstructions."""
 
 
 def parse_params(data: dict | str | None, model: type[_Params] = PipelineParams) -> _Params:

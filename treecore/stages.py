@@ -229,7 +229,24 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
                 "history": rec.history, "skips": rec.skips, "timings": rec.timings,
                 "working_sizes": rec.working_sizes, "params": rp.model_dump(mode="json")}
         write_json(tmp / "reconstruct.json", info)
+        if params.cutoff_strip:
+            write_cutoff_strip(tmp / "cutoff_strip.png", photoset.cameras, alphas, colours, rp)
     return StageResult("reconstruct", info={k: info[k] for k in ("cells", "level", "fit_error", "skips")})
+
+
+def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0.94, 1.0)) -> None:
+    """Fig. 10: volume renders of the first view (over white) at each transparency cutoff."""
+    from .imageio import write_image
+    from .opacity import reconstruct
+    from .render import over_background, render_volume
+
+    tiles = []
+    for cutoff in cutoffs:
+        rec = reconstruct(cameras, alphas, colours, rp.model_copy(update={"cutoff": cutoff}))
+        rgba = render_volume(rec.grid, rec.colour, cameras[0], weighted=rp.update == "weighted",
+                             t_floor=rp.t_floor)
+        tiles.append(over_background(rgba))
+    write_image(path, np.concatenate(tiles, axis=1))
 
 
 def load_reconstruction(job_dir: Path):
@@ -266,6 +283,10 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
         manifest["textures"] = {**write_packed(packed, tmp / "textures"), "folder": "textures",
                                 "pairs_without_texture": invisible}
         manifest["report"] = write_report(tmp / "report", grid, t_init, recon["history"])
+        strip = Path(job_dir) / "reconstruct" / "cutoff_strip.png"
+        if strip.is_file():
+            shutil.copy2(strip, tmp / "report" / "cutoff_strip.png")
+            manifest["report"]["cutoff_strip"] = "report/cutoff_strip.png (cutoffs 0.9, 0.94, 1.0)"
         # levels of detail (treecore.lod, issue 7): coarser billboards for distant views, lod/
         from .lod import build_lod, write_lod
         manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras))
