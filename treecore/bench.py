@@ -196,8 +196,9 @@ def run_bench(out: Path, *, quick: bool = False, lego: Optional[Path] = None,
         lego_scene = load_scene("lego-25 training views", Path(lego) / "transforms_train.json", None)
         jobs.append((lego_scene, "baseline", "defaults", {}, "treecore"))
         if not quick:
+            # level 5 of the opaque lego holds ~10x the cells of level 4: minutes and GBs of textures
             jobs += [(lego_scene, "level", str(v), {"reconstruct": {"grid": {"level": v}}}, "treecore")
-                     for v in (3, 5)]
+                     for v in (2, 3)]
     # warm the JIT caches so the first point is not charged for compilation
     run_point(scenes[0], PipelineParams.model_validate(_merge(PipelineParams().model_dump(),
                                                                {"reconstruct": {"grid": {"level": 2}}})))
