@@ -19,7 +19,7 @@ import numpy as np
 
 from common import load_set, synthetic_set
 
-from treecore.billboard import generate_textures
+from treecore.billboard import generate_textures, texture_options
 from treecore.opacity import reconstruct
 from treecore.params import GridParams, ReconstructParams, TextureParams
 
@@ -33,7 +33,7 @@ def point(views, size, level):
     rec = reconstruct(cams, alphas, colours, params)
     t_rec = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tex = generate_textures(rec.grid, cams, colours, alphas, TextureParams(), billboard="area")
+    tex = generate_textures(rec.grid, cams, colours, alphas, TextureParams(), **texture_options(TextureParams()))
     t_tex = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
     tracemalloc.stop()

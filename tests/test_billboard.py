@@ -227,3 +227,18 @@ def test_view_textures_file_round_trip(tmp_path):
     assert Textures.stack([back, out]).billboard == "area"
     with pytest.raises(InputError, match="view-textures"):
         type(out).load(tmp_path / "missing.npz")
+
+
+def test_completion_gives_unselected_pixels_to_the_front_most_billboard():
+    """Beyond the paper: a nearly empty cell selects no texel, yet its pixels hold alpha 0.6;
+    with ``complete`` the front cell takes them all, the back cell none, and alpha is kept."""
+    grid = cells([[1, 1, 2], [1, 1, 1]], [0.995, 0.995])  # (1, 1, 2) is nearer the camera
+    alpha = region(np.full((8, 8), 0.6))
+    plain = run(grid, alpha)
+    assert (plain.rgba[..., 3] == 0).all()  # floor(0.005 * 64) = 0 texels each
+    done = run(grid, alpha, complete=True)
+    front, back = done.rgba[0], done.rgba[1]
+    assert (front[..., 3] == round(0.6 * 255)).sum() > 0
+    assert (back[..., 3] == 0).all()
+    # the front billboard covers its footprint fully where the photo has alpha
+    assert (front[..., 3] > 0).mean() > 0.5

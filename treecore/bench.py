@@ -63,6 +63,7 @@ def _points(quick: bool) -> list[tuple[str, str, dict]]:
     pts += [("texture M", str(v), {"textures": {"size": v}}) for v in ([4, 16] if not quick else [4])]
     pts += [("texture mode", "naive", {"textures": {"mode": "naive"}})]
     pts += [("billboard", "cell (paper)", {"textures": {"billboard": "cell"}})]
+    pts += [("textures", "paper alpha, no completion", {"textures": {"alpha": "pixel", "complete": False}})]
     pts += [("update", "weighted", {"reconstruct": {"update": "weighted"}})]
     pts += [("coarse-to-fine", "on", {"reconstruct": {"coarse_to_fine": True}})]
     pts += [("carving", "off", {"reconstruct": {"carve": False}})]
@@ -86,7 +87,7 @@ def _merge(base: dict, over: dict) -> dict:
 
 def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore") -> dict:
     """Reconstruct, texture, pack and render one configuration; returns its figures."""
-    from .billboard import generate_textures
+    from .billboard import generate_textures, texture_options
     from .opacity import reconstruct
     from .packing import pack
     from .render.billboards import render_billboards
@@ -103,7 +104,7 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     grid = rec.grid
     t0 = time.perf_counter()
     tex = generate_textures(grid, scene.cameras, scene.colours, scene.alphas, params.textures,
-                            billboard=params.textures.billboard)
+                            **texture_options(params.textures))
     row["seconds_textures"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     packed = pack(tex)

@@ -75,11 +75,11 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
 
 def _naive_textures(bundle, photos: Path, params):
     """The baseline of Fig. 7 on the bundle's cells: projective textures of every view."""
-    from .billboard import generate_textures
+    from .billboard import generate_textures, texture_options
     from .photoset import load_transforms, read_rgba
 
     train = load_transforms(photos / "transforms_train.json")
     rgba = [read_rgba(v) for v in train.views]
     naive = params.textures.model_copy(update={"mode": "naive"})
     return generate_textures(bundle.grid, train.cameras, [c for c, _ in rgba], [a for _, a in rgba],
-                             naive, billboard=naive.billboard)
+                             naive, **texture_options(naive))

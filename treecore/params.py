@@ -70,6 +70,13 @@ class TextureParams(_Params):
     """Billboard edge: 'cell' (the paper: the cell's edge) or 'area' (scaled so the square has
     the area of the cell's projection). 'area' measured better on held-out and training views
     of the synthetic tree (README, Benchmarks), so it is the default."""
+    complete: bool = True
+    """Beyond the paper: a pixel with alpha > 0 that no billboard selected goes to the
+    front-most billboard over it, so the textures keep all of the view's opacity."""
+    alpha: Literal["pixel", "shared"] = "shared"
+    """Texel alpha: 'pixel' (the paper: the alpha image's value) or 'shared' (1 - t_p^(1/k),
+    k the billboards that selected the pixel, so their composite is the pixel's alpha).
+    complete + shared: training views 19.9 -> 24.8 dB, held-out 17.9 -> 18.6 dB (README)."""
 
 
 class RenderParams(_Params):

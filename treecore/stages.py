@@ -339,7 +339,7 @@ def _save_view_textures(job_dir: Path, k: int, vt) -> None:
 
 def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Progress] = None) -> StageResult:
     """§6 textures of every cell for one input view: textures/view_<k>.npz (one worker task)."""
-    from .billboard import generate_view_textures
+    from .billboard import generate_view_textures, texture_options
 
     start = time.perf_counter()
     photoset = load_photoset(job_dir)
@@ -348,7 +348,7 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
     grid, _, _ = load_reconstruction(job_dir)
     alphas, colours = load_views(job_dir, photoset, [view_index])
     vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
-                                billboard=params.textures.billboard)
+                                **texture_options(params.textures))
     _save_view_textures(job_dir, view_index, vt)
     if progress:
         progress(1, 1)
@@ -358,7 +358,7 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
 
 def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
     """Textures of the views not done yet (all of them in-process; the rest after a fan-out)."""
-    from .billboard import generate_textures
+    from .billboard import generate_textures, texture_options
 
     photoset = load_photoset(job_dir)
     missing = [k for k in range(len(photoset)) if not _texture_path(job_dir, k).is_file()]
@@ -366,7 +366,7 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
         grid, _, _ = load_reconstruction(job_dir)
         alphas, colours = load_views(job_dir, photoset, missing)
         tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
-                                params.textures, progress=progress, billboard=params.textures.billboard)
+                                params.textures, progress=progress, **texture_options(params.textures))
         for i, k in enumerate(missing):
             from .billboard.api import ViewTextures
 

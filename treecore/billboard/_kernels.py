@@ -192,9 +192,9 @@ def _u8(x):
 
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"
-         " i8, f8, b1, i8[::1], b1, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
+         " i8, f8, b1, i8[::1], b1, b1, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
 def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mode, alpha_mode, eps,
-                   skip_background, tie_order, do_fill, out_rgba, out_valid, out_stats):
+                   skip_background, tie_order, do_fill, complete, out_rgba, out_valid, out_stats):
     """§6 texture generation for one view (Eq. 14), or naive projective texturing.
 
     order : (k,) cells with status >= STATUS_PARTIAL, front to back (camera depth)
@@ -207,6 +207,8 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     skip_background : texels over pixels with alpha 0 are never selected (beyond the paper)
     tie_order : (M*M,) permutation of the texels: equal (age, H) are taken in this order
     do_fill : fill removed pixels from their neighbours (False: they keep their colour)
+    complete : beyond the paper: a pixel with alpha > 0 that no billboard selected goes to the
+        front-most billboard over it (its texels there take the pixel), so no opacity is lost
     out_rgba : (m, M, M, 4) straight RGBA, written for cells with a texture, zero elsewhere
     out_valid : (m,) 1 where the cell got a texture
     out_stats : (6,) selected texels, pixels removed, pixels left unfilled, cells textured,
@@ -335,6 +337,33 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
             for j in range(j0, j1):
                 t_curr[i, j] = min(t_curr[i, j] / tc, T_CURR_MAX)
                 n_curr[i, j] -= 1
+    # beyond the paper: the pixels nobody selected go to the front-most billboard over them
+    if mode == MODE_PAPER and complete:
+        for r in range(order.shape[0]):
+            c = order[r]
+            if status[c] != STATUS_VISIBLE:
+                continue
+            i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
+            u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+            for b in range(size):
+                pi = _texel_pixel(v0, v1, b, size, i0, i1)
+                for a in range(size):
+                    pj = _texel_pixel(u0, u1, a, size, j0, j1)
+                    if out_rgba[c, b, a, 3] > 0 or alpha[pi, pj] <= 0.0:
+                        continue
+                    if times[pi, pj] > 0 and stamp[pi, pj] != -(c + 2):
+                        continue
+                    q = _u8(alpha[pi, pj])
+                    if q == 0:
+                        continue
+                    out_rgba[c, b, a, 0] = _u8(colour[pi, pj, 0])
+                    out_rgba[c, b, a, 1] = _u8(colour[pi, pj, 1])
+                    out_rgba[c, b, a, 2] = _u8(colour[pi, pj, 2])
+                    out_rgba[c, b, a, 3] = q
+                    if times[pi, pj] == 0:
+                        times[pi, pj] = 1
+                        stamp[pi, pj] = -(c + 2)  # claimed by c: its other texels there may take it
+                        n_sel += 1
     # beyond the paper: share each pixel's opacity among the texels that selected it
     if mode == MODE_PAPER and alpha_mode == ALPHA_SHARED:
         for r in range(order.shape[0]):

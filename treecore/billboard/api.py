@@ -248,6 +248,11 @@ def _check_grid(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(grid.centres(), np.float64), np.clip(t, 0.0, 1.0)
 
 
+def texture_options(params: TextureParams) -> dict:
+    """The keyword options of ``generate_view_textures`` that ``TextureParams`` chooses."""
+    return {"billboard": params.billboard, "alpha_mode": params.alpha, "complete": params.complete}
+
+
 # ---------------------------------------------------------------------------- one view
 def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha: np.ndarray,
                            params: TextureParams = TextureParams(), *,
@@ -255,7 +260,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
                            skip_background: bool = False, eps: float = 1e-6,
                            billboard: BillboardRule = "cell",
                            ties: Literal["dither", "index"] = "dither",
-                           fill: bool = True) -> ViewTextures:
+                           fill: bool = True, complete: bool = False) -> ViewTextures:
     """The §6 textures of every cell of ``grid`` for one view (run one per worker task).
 
     Parameters
@@ -275,6 +280,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     ties : order among texels of equal (age, H): "dither" (ordered-dither rank of the texel,
         so any number selected is spread over the billboard) or "index" (row-major)
     fill : fill removed pixels from their neighbours (paper); False leaves them as they were
+    complete : beyond the paper: pixels with alpha > 0 that no billboard selected are given to
+        the front-most billboard over them, so the textures keep all of the view's opacity
 
     Returns
     -------
@@ -332,7 +339,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         order = live[np.argsort(depth[live], kind="stable")].astype(np.int64)
         _kernels._view_textures(order, rect, prange_, status, t, col, alp, size, _MODES[params.mode],
                                 _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background),
-                                tie_order(size, ties), bool(fill), rgba, valid, stats_arr)
+                                tie_order(size, ties), bool(fill), bool(complete), rgba, valid,
+                                stats_arr)
     stats = {k: int(v) for k, v in zip(STATS_NAMES, stats_arr)}
     stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"])
     stats["working_size"] = [cam.width, cam.height]
