@@ -64,7 +64,7 @@ def _points(quick: bool) -> list[tuple[str, str, dict]]:
     pts += [("texture mode", "naive", {"textures": {"mode": "naive"}})]
     pts += [("billboard", "cell (paper)", {"textures": {"billboard": "cell"}})]
     pts += [("textures", "paper alpha, no completion", {"textures": {"alpha": "pixel", "complete": False}})]
-    pts += [("update", "weighted", {"reconstruct": {"update": "weighted"}})]
+    pts += [("update", "paper", {"reconstruct": {"update": "paper"}})]
     pts += [("coarse-to-fine", "on", {"reconstruct": {"coarse_to_fine": True}})]
     pts += [("carving", "off", {"reconstruct": {"carve": False}})]
     pts += [("cutoff", str(v), {"reconstruct": {"cutoff": v}}) for v in (0.9, 1.0)]
