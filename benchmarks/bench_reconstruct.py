@@ -58,6 +58,61 @@ def lsqr_peer(cams, alphas, colours, params, iter_lims, test):
     return best
 
 
+def numpy_system(grid, views, params, step=0.5, chunk=20000):
+    """The matrix a user would build without our kernel: rays sampled every ``step`` cell
+    edges in numpy, samples binned into cells, one entry per (ray, cell). Rays of certain
+    background are left out, as after carving. Returns (csr matrix, b)."""
+    index = grid.flat_index()
+    n = grid.n
+    rows_all, cols_all, b_all = [], [], []
+    base = 0
+    for v in views:
+        origin, dirs, alpha, _, _ = api.view_rays(v)
+        keep = alpha > params.carve_alpha
+        dirs, alpha = dirs[keep], alpha[keep]
+        o = grid.to_grid_units(origin[None])[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s0, s1 = (0 - o) / dirs, (n - o) / dirs
+        s_in = np.clip(np.nanmax(np.minimum(s0, s1), axis=1), 0, None)
+        s_out = np.nanmin(np.maximum(s0, s1), axis=1)
+        for c0 in range(0, len(dirs), chunk):
+            sl = slice(c0, c0 + chunk)
+            k = int(np.ceil(np.max(s_out[sl] - s_in[sl], initial=0) / step)) + 1
+            s = s_in[sl, None] + (np.arange(k) + 0.5) * step
+            inside = s < s_out[sl, None]
+            p = o + s[..., None] * dirs[sl, None, :]
+            ijk = np.clip(np.floor(p).astype(np.int64), 0, n - 1)
+            cell = index[(ijk[..., 2] * n + ijk[..., 1]) * n + ijk[..., 0]]
+            ok = inside & (cell >= 0)
+            ray = np.broadcast_to(np.arange(c0, min(c0 + chunk, len(dirs)))[:, None], ok.shape)
+            pairs = np.unique((ray[ok] + base) * len(grid) + cell[ok])
+            rows_all.append(pairs // len(grid))
+            cols_all.append(pairs % len(grid))
+        b_all.append(np.log(np.clip(1 - alpha.astype(np.float64), params.t_floor, 1)))
+        base += len(dirs)
+    rows, cols = np.concatenate(rows_all), np.concatenate(cols_all)
+    a = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(base, len(grid)))
+    return a, np.concatenate(b_all)
+
+
+def lsqr_own_tracer(cams, alphas, colours, params, test, iter_lim):
+    """The lsqr peer with its own numpy ray sampler (no treecore kernel in its matrix)."""
+    t0 = time.perf_counter()
+    start = reconstruct(cams, alphas, colours, params.model_copy(update={"max_iterations": 0}))
+    grid = start.grid
+    views = [api.resample_view(c, a, col, api.working_scale(c, grid.box_min, grid.side, grid.level,
+                                                            params.pixels_per_cell))
+             for c, a, col in zip(cams, alphas, colours)]
+    a, b = numpy_system(grid, views, params)
+    q = lsqr(a, b, iter_lim=iter_lim, x0=np.log(np.maximum(grid.t, params.t_floor)))[0]
+    seconds = time.perf_counter() - t0
+    grid.t = np.exp(np.clip(q, np.log(params.t_floor), 0)).astype(np.float32)
+    grid.t[grid.t > params.cutoff] = 1.0
+    g = grid.compact()
+    mae, _ = heldout_volume_error(g, api.cell_colours(g, views), *test)
+    return seconds, mae
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=512)
@@ -72,7 +127,8 @@ def main():
     seconds, rec = timed(lambda: reconstruct(cams, alphas, colours, params), args.repeats)
     trace = sum(v for k, v in rec.timings.items() if k.startswith("trace"))
     steps = rec.skips["crossings"]
-    mae, psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol)
+    mae, psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol,
+                                     weighted=params.update == "weighted", t_floor=params.t_floor)
     print(f"synthetic sparse tree, {len(cams)} views at {args.size}px, level {args.level}")
     print(f"treecore: reconstruction {seconds:.2f} s (median of {args.repeats}), {len(rec.grid)} cells, "
           f"{steps / max(trace, 1e-9) / 1e6:.1f} M ray-cell steps/s in tracing, "
@@ -85,6 +141,9 @@ def main():
     print(f"ratio: treecore is {peer['seconds'] / seconds:.1f}x faster; alpha MAE {mae:.4f} vs {peer['mae']:.4f}")
     solve = sum(v for k, v in rec.timings.items() if k.startswith("solve"))
     print(f"solve alone: treecore {solve:.2f} s vs lsqr {peer['solve']:.2f} s")
+    own_s, own_mae = lsqr_own_tracer(cams, alphas, colours, params, (tc, ta, tcol), peer["iter_lim"])
+    print(f"lsqr peer with its own numpy ray sampler (every half cell): {own_s:.2f} s, held-out "
+          f"alpha MAE {own_mae:.4f}; treecore is {own_s / seconds:.1f}x faster")
 
 
 if __name__ == "__main__":

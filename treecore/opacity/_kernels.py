@@ -136,6 +136,10 @@ def _iterate(offsets, cells, coef, weight, alpha_p, t, weighted, t_floor, acc_d,
     n_chunks = acc_d.shape[0]
     n = alpha_p.shape[0]
     log_floor = np.log(t_floor)
+    # q = log t once per cell, not once per crossing (a crossing then costs one exp)
+    q = np.empty(t.shape[0], np.float64)
+    for c in nb.prange(t.shape[0]):
+        q[c] = np.log(t[c]) if t[c] > t_floor else log_floor
     for ch in nb.prange(n_chunks):
         err = 0.0
         for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
@@ -150,7 +154,7 @@ def _iterate(offsets, cells, coef, weight, alpha_p, t, weighted, t_floor, acc_d,
                 tc = t[cells[e]]
                 if tc >= 1.0:
                     continue
-                qc = np.log(tc) if tc > t_floor else log_floor
+                qc = q[cells[e]]
                 if weighted:
                     sum_q += coef[e] * qc
                     sum_a2 += coef[e] * coef[e]
@@ -170,8 +174,7 @@ def _iterate(offsets, cells, coef, weight, alpha_p, t, weighted, t_floor, acc_d,
                 tc = t[cid]
                 if tc >= 1.0:
                     continue
-                qc = np.log(tc) if tc > t_floor else log_floor
-                q_new = qc + (coef[e] * step if weighted else step)
+                q_new = q[cid] + (coef[e] * step if weighted else step)
                 t_new = np.exp(q_new) if q_new < 0.0 else 1.0
                 acc_d[ch, cid] += weight[e] * (t_new - tc)
                 acc_w[ch, cid] += weight[e]
