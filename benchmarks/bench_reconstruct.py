@@ -28,11 +28,8 @@ def lsqr_peer(cams, alphas, colours, params, iter_lims, test):
     to build its matrix (its set-up time is ours up to the solve), then scipy does the rest.
     """
     t0 = time.perf_counter()
-    start = reconstruct(cams, alphas, colours, params.model_copy(update={"max_iterations": 0}))
+    start, views = api.initial_state(cams, alphas, colours, params)
     grid = start.grid
-    views = [api.resample_view(c, a, col, api.working_scale(c, grid.box_min, grid.side, grid.level,
-                                                            params.pixels_per_cell))
-             for c, a, col in zip(cams, alphas, colours)]
     system, _ = api.build_system(grid, views, params)
     rc = system.crossings
     rows = np.repeat(np.arange(rc.n_rays), np.diff(rc.offsets))
@@ -98,11 +95,8 @@ def numpy_system(grid, views, params, step=0.5, chunk=20000):
 def lsqr_own_tracer(cams, alphas, colours, params, test, iter_lim):
     """The lsqr peer with its own numpy ray sampler (no treecore kernel in its matrix)."""
     t0 = time.perf_counter()
-    start = reconstruct(cams, alphas, colours, params.model_copy(update={"max_iterations": 0}))
+    start, views = api.initial_state(cams, alphas, colours, params)
     grid = start.grid
-    views = [api.resample_view(c, a, col, api.working_scale(c, grid.box_min, grid.side, grid.level,
-                                                            params.pixels_per_cell))
-             for c, a, col in zip(cams, alphas, colours)]
     a, b = numpy_system(grid, views, params)
     q = lsqr(a, b, iter_lim=iter_lim, x0=np.log(np.maximum(grid.t, params.t_floor)))[0]
     seconds = time.perf_counter() - t0

@@ -33,7 +33,7 @@ def point(views, size, level):
     rec = reconstruct(cams, alphas, colours, params)
     t_rec = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tex = generate_textures(rec.grid, cams, colours, alphas, TextureParams(), **texture_options(TextureParams()))
+    generate_textures(rec.grid, cams, colours, alphas, TextureParams(), **texture_options(TextureParams()))
     t_tex = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
     tracemalloc.stop()

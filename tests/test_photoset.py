@@ -1,7 +1,6 @@
 """Loading photo sets and the camera model, against hand-computed projections."""
 import json
 import math
-import shutil
 
 import cv2
 import numpy as np
@@ -10,7 +9,7 @@ import pytest
 from treecore.camera import Camera, look_at
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
-from treecore.photoset import load_colmap, load_transforms, open_photoset, read_rgba, stem
+from treecore.photoset import load_transforms, open_photoset, read_rgba, stem
 
 
 def _hand_project(world_from_cam, fx, fy, cx, cy, point):

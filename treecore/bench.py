@@ -140,13 +140,10 @@ def _lsqr_reconstruct(scene: Scene, rp):
     import scipy.sparse as sp
     from scipy.sparse.linalg import lsqr
 
-    from .opacity import api, reconstruct
+    from .opacity import api
 
-    start = reconstruct(scene.cameras, scene.alphas, scene.colours, rp.model_copy(update={"max_iterations": 0}))
+    start, views = api.initial_state(scene.cameras, scene.alphas, scene.colours, rp)
     grid = start.grid
-    views = [api.resample_view(c, a, col, api.working_scale(c, grid.box_min, grid.side, grid.level,
-                                                            rp.pixels_per_cell))
-             for c, a, col in zip(scene.cameras, scene.alphas, scene.colours)]
     system, _ = api.build_system(grid, views, rp)
     rc = system.crossings
     rows = np.repeat(np.arange(rc.n_rays), np.diff(rc.offsets))

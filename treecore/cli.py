@@ -238,7 +238,10 @@ def cmd_matte(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     info = matte_folder(photos, out, MatteParams(), progress=lambda d, t: bar("matte", d, t))
-    print(f"{len(photos)} photos matted into {out}")
+    skipped = info.get("skipped") or {}
+    print(f"{len(photos) - len(skipped)} photos matted into {out}"
+          + (f"; {len(skipped)} skipped ({', '.join(f'{k}: {v}' for k, v in list(skipped.items())[:3])})"
+             if skipped else ""))
     return 0
 
 

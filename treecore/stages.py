@@ -137,8 +137,8 @@ def has_cameras(folder: Path) -> bool:
     return any((folder / n).is_file() for n in TRANSFORMS_NAMES) or find_colmap_model(folder) is not None
 
 
-def load_photoset(job_dir: Path) -> "PhotoSet":
-    """The job's calibrated photo set: the input's own cameras, else the calibrate stage's."""
+def load_photoset(job_dir: Path):
+    """The job's calibrated ``PhotoSet``: the input's own cameras, else the calibrate stage's."""
     from .photoset import load_transforms, open_photoset
 
     calib = Path(job_dir) / "calibrate" / "transforms.json"

@@ -21,7 +21,6 @@ from ..errors import InputError
 from ..grid import Grid
 from ..params import ReconstructParams
 from ..traversal import RayCrossings, pixel_weights, trace_rays
-from ..traversal.api import _ray_arrays
 from . import _kernels
 
 log = logging.getLogger(__name__)
@@ -422,7 +421,6 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     views: list[ViewImages] = []
     for level in range(1, gp.level + 1):
         step = time.perf_counter()
-        parent_t = grid.t
         grid = grid.subdivide()
         final = level == gp.level
         # colour is needed at the finest level only (cell colours); coarser levels resample alpha
@@ -471,6 +469,16 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     return Reconstruction(grid=grid, colour=colour, t_init=t_init.astype(np.float32), history=history,
                           skips=skips, timings=timings,
                           working_sizes=[list(v.alpha.shape[::-1]) for v in views])
+
+
+def initial_state(cameras, alphas, colours, params: ReconstructParams) -> tuple[Reconstruction, list]:
+    """The finest grid after the §5 initialisation, before any iteration, and the views at
+    its working resolution: the starting point of solver studies and of the lsqr peers."""
+    start = reconstruct(cameras, alphas, colours, params.model_copy(update={"max_iterations": 0}))
+    g = start.grid
+    views = [resample_view(c, a, col, working_scale(c, g.box_min, g.side, g.level, params.pixels_per_cell))
+             for c, a, col in zip(cameras, alphas, colours)]
+    return start, views
 
 
 def _foreground_mask(alpha: np.ndarray, carve_alpha: float) -> np.ndarray:
