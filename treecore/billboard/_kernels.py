@@ -191,6 +191,18 @@ def _u8(x):
     return np.uint8(min(max(v, 0), 255))
 
 
+@nb.njit(cache=True, inline="always")
+def _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j):
+    """Pixel (row tex_i[x], column tex_j[x]) under texel x = b * size + a of cell c."""
+    i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
+    u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+    for b in range(size):
+        pi = _texel_pixel(v0, v1, b, size, i0, i1)
+        for a in range(size):
+            tex_i[b * size + a] = pi
+            tex_j[b * size + a] = _texel_pixel(u0, u1, a, size, j0, j1)
+
+
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"
          " i8, f8, b1, i8[::1], b1, b1, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
 def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mode, alpha_mode, eps,
@@ -249,16 +261,10 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
         c = order[r]
         tc = min(max(float(t_cell[c]), 1e-6), 1.0 - 1e-9)
         i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
-        u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
         if status[c] == STATUS_VISIBLE:
             n_textured += 1
             out_valid[c] = 1
-            for b in range(size):
-                pi = _texel_pixel(v0, v1, b, size, i0, i1)
-                for a in range(size):
-                    x = b * size + a
-                    tex_i[x] = pi
-                    tex_j[x] = _texel_pixel(u0, u1, a, size, j0, j1)
+            _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
             if mode == MODE_NAIVE:
                 for x in range(mm):
                     pi, pj = tex_i[x], tex_j[x]
@@ -343,46 +349,42 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
             c = order[r]
             if status[c] != STATUS_VISIBLE:
                 continue
-            i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
-            u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
-            for b in range(size):
-                pi = _texel_pixel(v0, v1, b, size, i0, i1)
-                for a in range(size):
-                    pj = _texel_pixel(u0, u1, a, size, j0, j1)
-                    if out_rgba[c, b, a, 3] > 0 or alpha[pi, pj] <= 0.0:
-                        continue
-                    if times[pi, pj] > 0 and stamp[pi, pj] != -(c + 2):
-                        continue
-                    q = _u8(alpha[pi, pj])
-                    if q == 0:
-                        continue
-                    out_rgba[c, b, a, 0] = _u8(colour[pi, pj, 0])
-                    out_rgba[c, b, a, 1] = _u8(colour[pi, pj, 1])
-                    out_rgba[c, b, a, 2] = _u8(colour[pi, pj, 2])
-                    out_rgba[c, b, a, 3] = q
-                    if times[pi, pj] == 0:
-                        times[pi, pj] = 1
-                        stamp[pi, pj] = -(c + 2)  # claimed by c: its other texels there may take it
-                        n_sel += 1
+            _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
+            for x in range(mm):
+                b, a = x // size, x % size
+                pi, pj = tex_i[x], tex_j[x]
+                if out_rgba[c, b, a, 3] > 0 or alpha[pi, pj] <= 0.0:
+                    continue
+                if times[pi, pj] > 0 and stamp[pi, pj] != -(c + 2):
+                    continue
+                q = _u8(alpha[pi, pj])
+                if q == 0:
+                    continue
+                out_rgba[c, b, a, 0] = _u8(colour[pi, pj, 0])
+                out_rgba[c, b, a, 1] = _u8(colour[pi, pj, 1])
+                out_rgba[c, b, a, 2] = _u8(colour[pi, pj, 2])
+                out_rgba[c, b, a, 3] = q
+                if times[pi, pj] == 0:
+                    times[pi, pj] = 1
+                    stamp[pi, pj] = -(c + 2)  # claimed by c: its other texels there may take it
+                    n_sel += 1
     # beyond the paper: share each pixel's opacity among the texels that selected it
     if mode == MODE_PAPER and alpha_mode == ALPHA_SHARED:
         for r in range(order.shape[0]):
             c = order[r]
             if status[c] != STATUS_VISIBLE:
                 continue
-            i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
-            u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
-            for b in range(size):
-                pi = _texel_pixel(v0, v1, b, size, i0, i1)
-                for a in range(size):
-                    if out_rgba[c, b, a, 3] == 0:
-                        continue
-                    pj = _texel_pixel(u0, u1, a, size, j0, j1)
-                    k = max(times[pi, pj], 1)
-                    q = _u8(1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / k))
-                    if q == 0:
-                        q = np.uint8(1)
-                    out_rgba[c, b, a, 3] = q
+            _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
+            for x in range(mm):
+                b, a = x // size, x % size
+                if out_rgba[c, b, a, 3] == 0:
+                    continue
+                pi, pj = tex_i[x], tex_j[x]
+                k = max(times[pi, pj], 1)
+                q = _u8(1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / k))
+                if q == 0:
+                    q = np.uint8(1)
+                out_rgba[c, b, a, 3] = q
     never = 0
     for i in range(h):
         for j in range(w):
