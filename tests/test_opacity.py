@@ -125,3 +125,10 @@ def test_hull_box_encloses_the_object():
     # the disc in every view is a sphere-ish blob around the origin: the box holds the origin
     assert np.all(g.box_min < 0) and np.all(g.box_min + g.side > 0)
     assert g.side < 3.0
+
+
+def test_views_without_foreground_are_named():
+    cams, alphas = _ring_views(size=32, n=4)
+    alphas[2] = np.zeros_like(alphas[2])
+    with pytest.raises(InputError, match=r"1 of 4 views hold no foreground.*v2"):
+        reconstruct(cams, alphas, [None] * 4, ReconstructParams(grid=GridParams(level=2)))

@@ -411,6 +411,12 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         box_min, side = (lo + hi) / 2 - (hi - lo).max() / 2, float((hi - lo).max())
     else:
         masks = [_foreground_mask(a, params.carve_alpha) for a in alphas]
+        empty = [c.name for c, m in zip(cameras, masks) if not m.any()]
+        if empty:  # one view without foreground empties the hull: say which
+            raise InputError(f"{len(empty)} of {len(cameras)} views hold no foreground (alpha > "
+                             f"{params.carve_alpha:.4f}): {', '.join(empty[:8])}"
+                             + (" ..." if len(empty) > 8 else "")
+                             + "; check their mattes, or leave those photos out")
         box_min, side = hull_box(cameras, masks, resolution=gp.hull_resolution, padding=gp.hull_padding)
     timings["box"] = time.perf_counter() - start
 
