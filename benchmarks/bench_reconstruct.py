@@ -16,6 +16,7 @@ from scipy.sparse.linalg import lsqr
 
 from common import heldout_volume_error, load_set, synthetic_set, timed
 
+from treecore.bench import lsqr_problem, transparency_from_log
 from treecore.opacity import api, reconstruct
 from treecore.params import GridParams, ReconstructParams
 
@@ -28,13 +29,8 @@ def lsqr_peer(cams, alphas, colours, params, iter_lims, test):
     to build its matrix (its set-up time is ours up to the solve), then scipy does the rest.
     """
     t0 = time.perf_counter()
-    start, views = api.initial_state(cams, alphas, colours, params)
+    start, views, a, b = lsqr_problem(cams, alphas, colours, params)
     grid = start.grid
-    system, _ = api.build_system(grid, views, params)
-    rc = system.crossings
-    rows = np.repeat(np.arange(rc.n_rays), np.diff(rc.offsets))
-    a = sp.csr_matrix((np.ones(len(rc.cells)), (rows, rc.cells)), shape=(rc.n_rays, len(grid)))
-    b = np.log(np.clip(1 - system.alpha.astype(np.float64), params.t_floor, 1))
     setup = time.perf_counter() - t0
     best = None
     for it in iter_lims:
@@ -42,9 +38,7 @@ def lsqr_peer(cams, alphas, colours, params, iter_lims, test):
         q = lsqr(a, b, iter_lim=it, x0=np.log(np.maximum(grid.t, params.t_floor)))[0]
         solve = time.perf_counter() - t1
         g = type(grid)(grid.box_min, grid.side, grid.level, grid.coords,
-                       np.exp(np.clip(q, np.log(params.t_floor), 0)).astype(np.float32))
-        g.t[g.t > params.cutoff] = 1.0
-        g = g.compact()
+                       transparency_from_log(q, params)).compact()
         colour = api.cell_colours(g, views)
         mae, psnr = heldout_volume_error(g, colour, *test)
         row = {"iter_lim": it, "seconds": setup + solve, "solve": solve, "mae": mae, "psnr": psnr, "cells": len(g)}
@@ -100,8 +94,7 @@ def lsqr_own_tracer(cams, alphas, colours, params, test, iter_lim):
     a, b = numpy_system(grid, views, params)
     q = lsqr(a, b, iter_lim=iter_lim, x0=np.log(np.maximum(grid.t, params.t_floor)))[0]
     seconds = time.perf_counter() - t0
-    grid.t = np.exp(np.clip(q, np.log(params.t_floor), 0)).astype(np.float32)
-    grid.t[grid.t > params.cutoff] = 1.0
+    grid.t = transparency_from_log(q, params)
     g = grid.compact()
     mae, _ = heldout_volume_error(g, api.cell_colours(g, views), *test)
     return seconds, mae

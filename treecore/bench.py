@@ -135,27 +135,45 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     return row
 
 
-def _lsqr_reconstruct(scene: Scene, rp):
-    """The peer a user might write: treecore's grid, carving and rays, scipy lsqr on Eq. 9."""
+def lsqr_problem(cameras, alphas, colours, rp):
+    """The least-squares form of Eq. 9 on treecore's grid, carving and rays (the lsqr peer).
+
+    Returns (start, views, a, b): the initialised state and working views
+    (``opacity.api.initial_state``), the ray x cell matrix of ones (scipy CSR) and log t_p.
+    """
     import scipy.sparse as sp
+
+    from .opacity import api
+
+    start, views = api.initial_state(cameras, alphas, colours, rp)
+    system, _ = api.build_system(start.grid, views, rp)
+    rc = system.crossings
+    rows = np.repeat(np.arange(rc.n_rays), np.diff(rc.offsets))
+    a = sp.csr_matrix((np.ones(len(rc.cells)), (rows, rc.cells)), shape=(rc.n_rays, len(start.grid)))
+    b = np.log(np.clip(1 - system.alpha.astype(np.float64), rp.t_floor, 1))
+    return start, views, a, b
+
+
+def transparency_from_log(q: np.ndarray, rp) -> np.ndarray:
+    """t = exp(q) clipped to [t_floor, 1], float32, with the cutoff applied (t = 1: empty)."""
+    t = np.exp(np.clip(q, np.log(rp.t_floor), 0)).astype(np.float32)
+    t[t > rp.cutoff] = 1.0
+    return t
+
+
+def _lsqr_reconstruct(scene: Scene, rp, iter_lim: int = 10):
+    """The peer a user might write: treecore's grid, carving and rays, scipy lsqr on Eq. 9."""
     from scipy.sparse.linalg import lsqr
 
     from .opacity import api
 
-    start, views = api.initial_state(scene.cameras, scene.alphas, scene.colours, rp)
+    start, views, a, b = lsqr_problem(scene.cameras, scene.alphas, scene.colours, rp)
     grid = start.grid
-    system, _ = api.build_system(grid, views, rp)
-    rc = system.crossings
-    rows = np.repeat(np.arange(rc.n_rays), np.diff(rc.offsets))
-    a = sp.csr_matrix((np.ones(len(rc.cells)), (rows, rc.cells)), shape=(rc.n_rays, len(grid)))
-    b = np.log(np.clip(1 - system.alpha.astype(np.float64), rp.t_floor, 1))
-    q = lsqr(a, b, iter_lim=10, x0=np.log(np.maximum(grid.t, rp.t_floor)))[0]
-    grid.t = np.exp(np.clip(q, np.log(rp.t_floor), 0)).astype(np.float32)
-    grid.t[grid.t > rp.cutoff] = 1.0
-    keep = grid.t < 1.0
+    q = lsqr(a, b, iter_lim=iter_lim, x0=np.log(np.maximum(grid.t, rp.t_floor)))[0]
+    grid.t = transparency_from_log(q, rp)
+    start.t_init = start.t_init[grid.t < 1.0]  # taken on the same cells, before the solve
     start.grid = grid.compact()
     start.colour = api.cell_colours(start.grid, views)
-    start.t_init = start.t_init[keep] if len(start.t_init) == len(keep) else start.grid.t
     return start
 
 

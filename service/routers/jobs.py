@@ -48,6 +48,14 @@ _UPLOAD_DOC = {
 }
 
 
+def _one_field(form, name: str):
+    """The single value of multipart field ``name`` (None when absent); 400 when repeated."""
+    values = form.getlist(name)
+    if len(values) > 1:
+        raise ApiError(400, "bad_request", f"more than one {name!r} field")
+    return values[0] if values else None
+
+
 def _error_doc(*pairs: tuple[int, str]) -> dict:
     return {status: {"model": ErrorResponse, "description": text} for status, text in pairs}
 
@@ -90,22 +98,16 @@ async def create_job(request: Request, response: Response,
             if not isinstance(value, UploadFile):
                 raise ApiError(400, "bad_request", f"photos[{k}] is text, not a file")
             photos.append(uploads.Incoming(value.filename or "", value.file))
-        cameras_values = form.getlist("cameras")
-        if len(cameras_values) > 1:
-            raise ApiError(400, "bad_request", "more than one 'cameras' field")
         cameras = None
-        if cameras_values:
-            value = cameras_values[0]
+        value = _one_field(form, "cameras")
+        if value is not None:
             if isinstance(value, UploadFile):
                 cameras = uploads.Incoming(value.filename or "cameras", value.file)
             else:
                 cameras = uploads.Incoming("cameras.json", io.BytesIO(value.encode()))
-        params_values = form.getlist("params")
-        if len(params_values) > 1:
-            raise ApiError(400, "bad_request", "more than one 'params' field")
         params_text = None
-        if params_values:
-            value = params_values[0]
+        value = _one_field(form, "params")
+        if value is not None:
             if isinstance(value, UploadFile):
                 raw = await value.read(1024 * 1024 + 1)
                 if len(raw) > 1024 * 1024:
