@@ -104,6 +104,39 @@ def test_naive_mode_shares_the_pixel_opacity_between_its_billboards():
 
 
 # ---------------------------------------------------------------------------- visibility
+def layers_and_one_behind(t_layer, t_back, n_layers=2):
+    """3 x 3 layers of unit cells at z = 1 (pixels [2.7, 29.3)^2) and z = 0 ([4, 28)^2), and
+    one cell behind their middle at z = -1."""
+    layers = [[x, y, z] for z in (2, 1)[:n_layers] for x in range(3) for y in range(3)]
+    return cells(layers + [[1, 1, 0]], [t_layer] * len(layers) + [t_back])
+
+
+def test_a_texture_hidden_behind_opaque_billboards_is_culled():
+    # an opaque cell takes floor(0.999 * 64) = 63 texels: the layer behind the first takes its
+    # one hole, so two layers hide the last cell
+    g = layers_and_one_behind(1e-3, 0.5)
+    opaque = np.ones((W, W), np.float32)
+    kept = run(g, opaque, complete=True)
+    assert kept.valid.all() and (kept.rgba[18, :, :, 3] > 0).any()   # §6 textures it all the same
+    culled = run(g, opaque, complete=True, cull_below=0.002)
+    gone = ~culled.valid
+    assert culled.valid[:9].all() and gone[18]          # the first layer shows, the last cell not
+    assert culled.stats["cells_occluded"] == gone.sum() < 9   # most of the second shows through holes
+    assert (culled.rgba[gone] == 0).all()
+    np.testing.assert_array_equal(culled.rgba[~gone], kept.rgba[~gone])   # the rest is untouched
+
+
+def test_a_texture_seen_through_translucent_billboards_is_kept():
+    # alpha_p = 0.75: the layers leave pixels open
+    g = layers_and_one_behind(0.5, 0.5)
+    out = run(g, np.full((W, W), 0.75, np.float32), cull_below=0.002)
+    assert out.valid.all() and out.stats["cells_occluded"] == 0
+    # one opaque layer leaves a hole (63 of 64 texels) the last cell shows through
+    one = run(layers_and_one_behind(1e-3, 0.5, n_layers=1), np.ones((W, W), np.float32),
+              complete=True, cull_below=0.002)
+    assert one.valid.all() and one.stats["cells_occluded"] == 0
+
+
 def test_cells_the_view_cannot_see_get_no_texture():
     # behind the camera (z = 13 > D), out of frame (x = 13), partly out of frame (x = 2 pixels
     # from the edge), and one fully in view

@@ -91,3 +91,28 @@ def test_coarse_levels_look_like_the_finest_from_afar(bundle):
     print(f"far view ({[len(p) for p in select_cells(lod, cam)]} cells per level): "
           f"LOD vs finest PSNR {psnr:.1f} dB")
     assert psnr >= 28.0
+
+
+def test_children_hidden_in_a_view_leave_their_parent_whole_there(bundle):
+    from treecore.packing import unpack
+
+    tex = unpack(bundle_packed(bundle))
+    base = build_lod(bundle.grid, tex, bundle.cameras, coarse_levels=1)
+    parent_of = base.levels[0].parent
+    whole = base.levels[1].packed.valid[0]
+    # a parent whole in view 0 with at least two textured children
+    kids_of = {p: np.flatnonzero(parent_of == p) for p in np.flatnonzero(whole)}
+    p, kids = next((p, k) for p, k in kids_of.items() if tex.valid[0, k].sum() >= 2)
+    child = kids[tex.valid[0, kids]][0]
+
+    def without(cells, hidden):
+        t = unpack(bundle_packed(bundle))
+        t.valid[0, cells] = False
+        t.rgba[0, cells] = 0
+        t.occluded[0, cells] = hidden
+        return build_lod(bundle.grid, t, bundle.cameras, coarse_levels=1).levels[1].packed
+
+    assert without([child], hidden=True).valid[0, p]            # hidden: accounted for
+    assert not without([child], hidden=False).valid[0, p]       # missing: the parent is not whole
+    all_hidden = without(kids, hidden=True)
+    assert all_hidden.occluded[0, p] and not all_hidden.valid[0, p]

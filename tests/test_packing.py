@@ -61,6 +61,23 @@ def test_sharing_beats_one_slot_per_texture_and_the_fraction_is_reported():
     assert packed.stats["rgb_slots"] == packed.rgb.shape[0]
 
 
+def test_textures_culled_as_occluded_count_in_the_unpacked_size(tmp_path):
+    tex = sparse_textures(density=0.1)
+    tex.occluded = ~tex.valid & (np.arange(tex.valid.shape[1]) % 2 == 0)
+    n = int(tex.occluded.sum())
+    assert n > 0
+    packed = pack(tex)
+    assert packed.stats["textures_occluded"] == n
+    np.testing.assert_array_equal(unpack(packed).occluded, tex.occluded)
+    n_units = int(tex.valid.sum()) + n
+    assert packed.unpacked_nbytes == n_units * 8 * 8 * 4
+    assert packed.packed_fraction < packed.sharing_fraction
+    assert packed.sharing_fraction == pytest.approx(packed.nbytes / (int(tex.valid.sum()) * 8 * 8 * 4))
+    back = read_packed(tmp_path, write_packed(packed, tmp_path))
+    np.testing.assert_array_equal(back.occluded, tex.occluded)
+    assert back.packed_fraction == pytest.approx(packed.packed_fraction)
+
+
 def test_empty_and_invalid_textures_take_no_slot():
     rgba = np.zeros((2, 3, 4, 4, 4), np.uint8)
     rgba[0, 1, 0, 0] = [10, 20, 30, 40]

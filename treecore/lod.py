@@ -19,7 +19,9 @@ Parent textures
     geometry as texture generation and the compositor) are splatted back to front with the
     over operator onto a 3M x 3M canvas spanning the parent's billboard, then box filtered
     3 x 3 (premultiplied) to M x M. A parent has a texture for a view when every drawable
-    child has one (else, for a parent that no view sees whole, when any child has one).
+    child has one or is hidden in that view (its texture culled as occluded), and at least one
+    has one (else, for a parent that no view sees whole, when any child has one); it is hidden
+    itself when all its children are.
     Level k - 2 is built from level k - 1 the same way.
 
 Switching rule (shared by the CPU compositor ``render_lod`` and the WebGL viewer)
@@ -164,10 +166,15 @@ def _coarser(child: LodLevel, child_tex: Textures, cameras: Sequence[Camera]) ->
         _parent_textures(c_rect, c_depth, c_ok, np.ascontiguousarray(child_tex.valid[v], np.uint8),
                          np.ascontiguousarray(child_tex.rgba[v]), p_rect, p_ok, start, kids,
                          rgba[v], n_valid[v], n_kids[v])
-    whole = (n_valid == n_kids) & (n_valid > 0)
+    # children hidden in a view (their textures culled as occluded) are accounted for there
+    n_hidden = np.stack([np.bincount(parent_of[child_tex.occluded[v]], minlength=m_p)
+                         for v in range(n_views)]).astype(np.int32)
+    whole = (n_valid + n_hidden == n_kids) & (n_valid > 0)
     valid = np.where(whole.any(axis=0)[None, :], whole, n_valid > 0)
+    occluded = (n_hidden == n_kids) & (n_kids > 0)
     rgba[~valid] = 0
-    tex = Textures(rgba, valid, getattr(child_tex, "mode", "paper"), billboard=child_tex.billboard)
+    tex = Textures(rgba, valid, getattr(child_tex, "mode", "paper"), billboard=child_tex.billboard,
+                   occluded=occluded)
     t = merge_transparency(child.t, parent_of, m_p)
     child.parent = parent_of.astype(np.int32)
     lvl = LodLevel(level, parents, t, pack(tex), np.full(m_p, -1, np.int32), box_min, side)

@@ -77,6 +77,11 @@ class TextureParams(_Params):
     """Texel alpha: 'pixel' (the paper: the alpha image's value) or 'shared' (1 - t_p^(1/k),
     k the billboards that selected the pixel, so their composite is the pixel's alpha).
     complete + shared: training views 19.9 -> 24.8 dB, held-out 17.9 -> 18.6 dB (README)."""
+    cull_occluded: float = Field(0.002, ge=0.0, le=1.0)
+    """Beyond the paper: a texture none of whose texels shows in its own view with more
+    opacity than this (alpha times the transmittance of the billboards in front) is hidden
+    and dropped; the compositor uses the next closest view's texture for that cell. 0 keeps
+    every texture (the paper). 0.002 is half an 8-bit level."""
 
 
 class RenderParams(_Params):

@@ -276,7 +276,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     textures = load_textures(job_dir, len(photoset))
     packed = pack(textures)
     progress(1, 2)
-    invisible = int((~textures.valid).sum())
+    invisible = int((~textures.valid & ~textures.occluded).sum())
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
     with atomic_dir(Path(job_dir) / "bundle") as tmp:
         write_cells(tmp, grid, colour)
@@ -328,15 +328,6 @@ def _texture_path(job_dir: Path, k: int) -> Path:
     return Path(job_dir) / "textures" / f"view_{k:04d}.npz"
 
 
-def _save_view_textures(job_dir: Path, k: int, vt) -> None:
-    path = _texture_path(job_dir, k)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{_unique()}.npz")
-    np.savez(tmp, rgba=vt.rgba, valid=vt.valid, billboard=vt.billboard,
-             stats=json.dumps(vt.stats))
-    os.replace(tmp, path)
-
-
 def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Progress] = None) -> StageResult:
     """§6 textures of every cell for one input view: textures/view_<k>.npz (one worker task)."""
     from .billboard import generate_view_textures, texture_options
@@ -349,7 +340,7 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
     alphas, colours = load_views(job_dir, photoset, [view_index])
     vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
                                 **texture_options(params.textures))
-    _save_view_textures(job_dir, view_index, vt)
+    vt.save(_texture_path(job_dir, view_index))
     if progress:
         progress(1, 1)
     return StageResult(f"textures[{view_index}]", seconds=round(time.perf_counter() - start, 4),
@@ -368,10 +359,7 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
         tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
                                 params.textures, progress=progress, **texture_options(params.textures))
         for i, k in enumerate(missing):
-            from .billboard.api import ViewTextures
-
-            _save_view_textures(job_dir, k, ViewTextures(tex.rgba[i], tex.valid[i], tex.stats[i],
-                                                         tex.billboard))
+            tex.view(i).save(_texture_path(job_dir, k))
     return StageResult("textures", info={"views": len(photoset), "views_computed_here": len(missing)})
 
 
@@ -384,8 +372,7 @@ def load_textures(job_dir: Path, n_views: int):
         path = _texture_path(job_dir, k)
         if not path.is_file():
             raise InputError(f"{job_dir}: textures of view {k} are missing (run the textures stage)")
-        with np.load(path) as f:
-            views.append(ViewTextures(f["rgba"], f["valid"], json.loads(str(f["stats"])), str(f["billboard"])))
+        views.append(ViewTextures.load(path))
     return Textures.stack(views)
 
 

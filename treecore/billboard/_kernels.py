@@ -35,6 +35,8 @@ STATUS_SKIP = 0      # empty cell or (a corner) behind the camera: no part in an
 STATUS_PARTIAL = 1   # covers pixels of the frame (stencil, t_curr) but not wholly seen: no texture
 STATUS_VISIBLE = 2   # every texel centre inside the frame: gets a texture
 
+TEXTURE_OCCLUDED = 2  # out_valid of a texture dropped as hidden in its own view (cull_below)
+
 T_CURR_MAX = 1e12    # t_curr = t_p / prod(t_c) grows past 1 where the cells over-explain a pixel
 FILL_RADIUS = 4      # largest neighbourhood (2r+1)^2 searched when filling a removed pixel
 
@@ -203,10 +205,84 @@ def _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j):
             tex_j[b * size + a] = _texel_pixel(u0, u1, a, size, j0, j1)
 
 
+@nb.njit(cache=True, inline="always")
+def _texel_rect(c, rect, prange_, size, x):
+    """Pixels [i0, i1) x [j0, j1) whose centres lie in texel x of cell c (at least one)."""
+    u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+    b, a = x // size, x % size
+    dv = (v1 - v0) / size
+    du = (u1 - u0) / size
+    i0, i1 = _pixel_range(v0 + b * dv, v0 + (b + 1) * dv, prange_[c, 1])
+    j0, j1 = _pixel_range(u0 + a * du, u0 + (a + 1) * du, prange_[c, 3])
+    return max(i0, prange_[c, 0]), i1, max(j0, prange_[c, 2]), j1
+
+
+@nb.njit(cache=True)
+def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
+    """Drop the textures their own view cannot see through the billboards in front.
+
+    Front to back over ``order``, per pixel the transmittance T of the kept billboards so far:
+    each texel darkens the pixels whose centres it covers, a pixel once per billboard (by its
+    most opaque texel there). A texture with texels whose largest T * alpha over them, T taken
+    over the texel's pixels and one pixel around (the compositor filters texels over about a
+    pixel), is below ``cull_below`` changes no pixel of the view by more than that: its valid
+    flag and texels are zeroed (it then occludes nothing either). A texture without texels
+    (the view sees the cell as clear) is kept. ``valid`` is 1 for a texture; a dropped one gets
+    ``TEXTURE_OCCLUDED``. Returns the number of textures dropped.
+    """
+    mm = size * size
+    trans = np.ones((h, w), np.float64)
+    mark = np.full((h, w), -1, np.int64)
+    occ = np.zeros((h, w), np.float64)
+    n_culled = 0
+    for r in range(order.shape[0]):
+        c = order[r]
+        if valid[c] != 1:
+            continue
+        seen = 0.0
+        n_texels = 0
+        for x in range(mm):
+            q = rgba[c, x // size, x % size, 3]
+            if q == 0:
+                continue
+            n_texels += 1
+            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
+            for ii in range(max(i0 - 1, 0), min(i1 + 1, h)):
+                for jj in range(max(j0 - 1, 0), min(j1 + 1, w)):
+                    seen = max(seen, trans[ii, jj] * (q / 255.0))
+        if n_texels == 0:
+            continue
+        if seen < cull_below:
+            valid[c] = TEXTURE_OCCLUDED
+            rgba[c] = 0
+            n_culled += 1
+            continue
+        for x in range(mm):
+            q = rgba[c, x // size, x % size, 3]
+            if q == 0:
+                continue
+            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
+            for ii in range(i0, i1):
+                for jj in range(j0, j1):
+                    if mark[ii, jj] != c:
+                        mark[ii, jj] = c
+                        occ[ii, jj] = 0.0
+                    occ[ii, jj] = max(occ[ii, jj], q / 255.0)
+        for x in range(mm):
+            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
+            for ii in range(i0, i1):
+                for jj in range(j0, j1):
+                    if mark[ii, jj] == c:
+                        trans[ii, jj] *= 1.0 - occ[ii, jj]
+                        mark[ii, jj] = -2 - c  # applied once
+    return n_culled
+
+
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"
-         " i8, f8, b1, i8[::1], b1, b1, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
+         " i8, f8, b1, i8[::1], b1, b1, f8, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
 def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mode, alpha_mode, eps,
-                   skip_background, tie_order, do_fill, complete, out_rgba, out_valid, out_stats):
+                   skip_background, tie_order, do_fill, complete, cull_below, out_rgba, out_valid,
+                   out_stats):
     """§6 texture generation for one view (Eq. 14), or naive projective texturing.
 
     order : (k,) cells with status >= STATUS_PARTIAL, front to back (camera depth)
@@ -221,10 +297,13 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     do_fill : fill removed pixels from their neighbours (False: they keep their colour)
     complete : beyond the paper: a pixel with alpha > 0 that no billboard selected goes to the
         front-most billboard over it (its texels there take the pixel), so no opacity is lost
+    cull_below : beyond the paper (0: off): a texture none of whose texels reaches the view
+        with more than this opacity (its alpha times the transmittance of the billboards in
+        front, ``_cull_occluded``) is dropped (out_valid TEXTURE_OCCLUDED, texels zeroed)
     out_rgba : (m, M, M, 4) straight RGBA, written for cells with a texture, zero elsewhere
-    out_valid : (m,) 1 where the cell got a texture
-    out_stats : (6,) selected texels, pixels removed, pixels left unfilled, cells textured,
-        cells partly out of frame, pixels never selected with alpha > 0
+    out_valid : (m,) 1 where the cell got a texture, TEXTURE_OCCLUDED where it was dropped
+    out_stats : (7,) selected texels, pixels removed, pixels left unfilled, cells textured (and
+        kept), cells partly out of frame, pixels never selected with alpha > 0, cells culled
     """
     h = alpha.shape[0]
     w = alpha.shape[1]
@@ -390,9 +469,13 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
         for j in range(w):
             if times[i, j] == 0 and alpha[i, j] > 0.0 and n_total[i, j] > 0:
                 never += 1
+    n_culled = 0
+    if cull_below > 0.0:
+        n_culled = _cull_occluded(order, rect, prange_, size, cull_below, h, w, out_rgba, out_valid)
     out_stats[0] = n_sel
     out_stats[1] = n_removed
     out_stats[2] = n_unfilled
-    out_stats[3] = n_textured
+    out_stats[3] = n_textured - n_culled
     out_stats[4] = n_partial
     out_stats[5] = never
+    out_stats[6] = n_culled

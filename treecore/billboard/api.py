@@ -46,6 +46,7 @@ import json
 import logging
 import os
 import time
+import uuid
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,7 +71,7 @@ BILLBOARD_RULES = ("cell", "area")
 _ALPHA_MODES = {"pixel": _kernels.ALPHA_PIXEL, "shared": _kernels.ALPHA_SHARED}
 _MODES = {"paper": _kernels.MODE_PAPER, "naive": _kernels.MODE_NAIVE}
 STATS_NAMES = ("texels_selected", "pixels_removed", "pixels_unfilled", "cells_textured",
-               "cells_partly_out_of_frame", "pixels_never_selected")
+               "cells_partly_out_of_frame", "pixels_never_selected", "cells_occluded")
 
 
 @dataclass
@@ -82,19 +83,26 @@ class ViewTextures:
     valid : np.ndarray [shape=(m,), dtype=bool]: the cell has a texture for this view
     stats : counts (``STATS_NAMES``, plus cells_behind_or_empty), working_size (w, h), seconds
     billboard : "cell" | "area", the billboard edge rule the textures were made for
+    occluded : np.ndarray [shape=(m,), dtype=bool] or None (none): the cell's texture was
+        dropped as hidden behind the billboards in front (``cull_below``); valid is False there
     """
 
     rgba: np.ndarray
     valid: np.ndarray
     stats: dict = field(default_factory=dict)
     billboard: str = "cell"
+    occluded: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        self.occluded = _flags(self.occluded, np.shape(self.valid))
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write one view's textures as an .npz (atomically: a temporary name, then a rename)."""
         path = Path(path)
-        tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.npz")
-        np.savez_compressed(tmp, rgba=self.rgba, valid=self.valid, billboard=np.str_(self.billboard),
-                            stats=np.str_(json.dumps(self.stats)))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex}.npz")
+        np.savez(tmp, rgba=self.rgba, valid=self.valid, occluded=self.occluded,
+                 billboard=np.str_(self.billboard), stats=np.str_(json.dumps(self.stats)))
         os.replace(tmp, path)
         return path
 
@@ -103,8 +111,9 @@ class ViewTextures:
         """Read what ``save`` wrote; InputError when the file is missing or not one."""
         try:
             with np.load(path) as f:
+                occluded = f["occluded"].astype(bool) if "occluded" in f.files else None
                 return cls(f["rgba"].astype(np.uint8), f["valid"].astype(bool),
-                           json.loads(str(f["stats"])), str(f["billboard"]))
+                           json.loads(str(f["stats"])), str(f["billboard"]), occluded)
         except (OSError, KeyError, ValueError) as exc:
             raise InputError(f"{path}: not a view-textures file ({exc})") from None
 
@@ -121,6 +130,8 @@ class Textures:
     billboard : "cell" (paper: the billboard's edge is the cell's) | "area" (the edge is scaled
         by sqrt(|d_x| + |d_y| + |d_z|), d the unit direction from the cell to the camera, so the
         square has the area of the cell's projection); the compositor must use the same rule
+    occluded : np.ndarray [shape=(n_views, m), dtype=bool] or None (none): textures dropped as
+        hidden in their own view (valid False there; see ViewTextures)
     """
 
     rgba: np.ndarray
@@ -128,6 +139,10 @@ class Textures:
     mode: str = "paper"
     stats: list = field(default_factory=list)
     billboard: str = "cell"
+    occluded: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        self.occluded = _flags(self.occluded, np.shape(self.valid))
 
     @property
     def size(self) -> int:
@@ -146,6 +161,11 @@ class Textures:
         """Bytes of the valid textures, uncompressed RGBA (the paper's 'texture memory')."""
         return int(self.valid.sum()) * self.size * self.size * 4
 
+    @property
+    def n_occluded(self) -> int:
+        """Textures dropped as hidden in their own view (``cull_below``; not in ``valid``)."""
+        return int(self.occluded.sum())
+
     @classmethod
     def stack(cls, views: Sequence[ViewTextures], mode: str = "paper") -> "Textures":
         """Assemble per-view results (e.g. from the worker's per-view tasks), in view order."""
@@ -159,10 +179,26 @@ class Textures:
             raise InputError(f"view textures were made for different billboards: {sorted(rules)}")
         return cls(np.ascontiguousarray(np.stack([v.rgba for v in views])),
                    np.stack([np.asarray(v.valid, bool) for v in views]), mode,
-                   [dict(v.stats) for v in views], rules.pop())
+                   [dict(v.stats) for v in views], rules.pop(),
+                   np.stack([v.occluded for v in views]))
+
+    def view(self, i: int) -> ViewTextures:
+        """The textures of view i (the inverse of ``stack``)."""
+        return ViewTextures(self.rgba[i], self.valid[i], dict(self.stats[i]) if i < len(self.stats) else {},
+                            self.billboard, self.occluded[i])
 
 
 # ---------------------------------------------------------------------------- helpers
+def _flags(flags: Optional[np.ndarray], shape: tuple) -> np.ndarray:
+    """Boolean flags of ``shape``: all False for None; InputError when the shape differs."""
+    if flags is None:
+        return np.zeros(shape, bool)
+    flags = np.asarray(flags, bool)
+    if flags.shape != tuple(shape):
+        raise InputError(f"occluded flags have shape {flags.shape}, expected {tuple(shape)}")
+    return flags
+
+
 def bayer(size: int) -> np.ndarray:
     """Ordered-dither (Bayer) matrix of side ``size`` (a power of 2): ranks 0..size**2-1, int64."""
     b = np.zeros((1, 1), np.int64)
@@ -250,7 +286,8 @@ def _check_grid(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
 
 def texture_options(params: TextureParams) -> dict:
     """The keyword options of ``generate_view_textures`` that ``TextureParams`` chooses."""
-    return {"billboard": params.billboard, "alpha_mode": params.alpha, "complete": params.complete}
+    return {"billboard": params.billboard, "alpha_mode": params.alpha, "complete": params.complete,
+            "cull_below": params.cull_occluded}
 
 
 # ---------------------------------------------------------------------------- one view
@@ -260,7 +297,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
                            skip_background: bool = False, eps: float = 1e-6,
                            billboard: BillboardRule = "cell",
                            ties: Literal["dither", "index"] = "dither",
-                           fill: bool = True, complete: bool = False) -> ViewTextures:
+                           fill: bool = True, complete: bool = False,
+                           cull_below: float = 0.0) -> ViewTextures:
     """The §6 textures of every cell of ``grid`` for one view (run one per worker task).
 
     Parameters
@@ -314,6 +352,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         raise InputError(f"unknown ties {ties!r}; one of dither, index")
     if not (np.isfinite(eps) and eps > 0):
         raise InputError(f"eps must be positive, got {eps}")
+    if not (np.isfinite(cull_below) and 0.0 <= cull_below <= 1.0):
+        raise InputError(f"cull_below must be in [0, 1], got {cull_below}")
     colour, alpha = _check_view(camera, colour, alpha, f"view {getattr(camera, 'name', '?')!r}")
     centres, t = _check_grid(grid)
     size = int(params.size)
@@ -339,15 +379,16 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         order = live[np.argsort(depth[live], kind="stable")].astype(np.int64)
         _kernels._view_textures(order, rect, prange_, status, t, col, alp, size, _MODES[params.mode],
                                 _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background),
-                                tie_order(size, ties), bool(fill), bool(complete), rgba, valid,
-                                stats_arr)
+                                tie_order(size, ties), bool(fill), bool(complete), float(cull_below),
+                                rgba, valid, stats_arr)
     stats = {k: int(v) for k, v in zip(STATS_NAMES, stats_arr)}
-    stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"])
+    stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"]
+                                         - stats["cells_occluded"])
     stats["working_size"] = [cam.width, cam.height]
     stats["seconds"] = round(time.perf_counter() - start, 4)
     log.info("textures of view %r: %d of %d cells textured at %dx%d, %d texels selected",
              camera.name, stats["cells_textured"], m, cam.width, cam.height, stats["texels_selected"])
-    return ViewTextures(rgba, valid.astype(bool), stats, billboard)
+    return ViewTextures(rgba, valid == 1, stats, billboard, valid == _kernels.TEXTURE_OCCLUDED)
 
 
 # ---------------------------------------------------------------------------- all views

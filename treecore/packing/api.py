@@ -55,6 +55,9 @@ class Packed:
     mode : the texture mode ("paper" | "naive")
     stats : packing figures (slots, seconds, ...)
     billboard : the billboard edge rule of the textures ("cell" | "area", see Textures)
+    occluded : np.ndarray [shape=(n_views, m), dtype=bool] or None: as Textures.occluded
+        (textures dropped as hidden in their own view); counted in the unpacked size, which is
+        that of every texture §6 makes
     """
 
     rgb: np.ndarray
@@ -65,6 +68,11 @@ class Packed:
     mode: str = "paper"
     stats: dict | None = None
     billboard: str = "cell"
+    occluded: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        self.occluded = (np.zeros(np.shape(self.valid), bool) if self.occluded is None
+                         else np.asarray(self.occluded, bool))
 
     @property
     def size(self) -> int:
@@ -85,13 +93,18 @@ class Packed:
 
     @property
     def unpacked_nbytes(self) -> int:
-        """Bytes of the valid textures as unpacked RGBA."""
-        return int(self.valid.sum()) * self.size * self.size * 4
+        """Bytes of every texture §6 makes (valid ones and occluded ones) as unpacked RGBA."""
+        return (int(self.valid.sum()) + int(self.occluded.sum())) * self.size * self.size * 4
 
     @property
     def packed_fraction(self) -> float:
         """Packed bytes / unpacked bytes (atlas texels only; the paper reports about 0.45)."""
         return self.nbytes / max(self.unpacked_nbytes, 1)
+
+    @property
+    def sharing_fraction(self) -> float:
+        """Packed bytes / bytes of the kept (valid) textures: what slot sharing alone saves."""
+        return self.nbytes / max(int(self.valid.sum()) * self.size * self.size * 4, 1)
 
 
 SCAN_BUDGET = 2e9
@@ -168,15 +181,18 @@ def pack(textures: Textures, *, window: Optional[int] = None,
                     alpha=alpha_atlas.reshape(n_used, size, size),
                     rgb_slot=rgb_slot.reshape(n_views, m), alpha_slot=alpha_slot.reshape(n_views, m),
                     valid=valid.copy(), mode=getattr(textures, "mode", "paper"),
-                    billboard=getattr(textures, "billboard", "cell"))
-    packed.stats = {"textures_valid": int(valid.sum()), "textures_with_texels": n_used,
+                    billboard=getattr(textures, "billboard", "cell"),
+                    occluded=np.array(textures.occluded, bool))
+    packed.stats = {"textures_valid": int(valid.sum()), "textures_occluded": int(packed.occluded.sum()),
+                    "textures_with_texels": n_used,
                     "rgb_slots": n_rgb, "alpha_slots": n_used,
                     "textures_per_rgb_slot": round(n_used / max(n_rgb, 1), 3), "window": int(window),
                     "packed_fraction": round(packed.packed_fraction, 4),
+                    "sharing_fraction": round(packed.sharing_fraction, 4),
                     "seconds": round(time.perf_counter() - start, 4)}
-    log.info("packed %d textures (%d with texels) into %d RGB + %d alpha slots: %.1f%% of %d bytes",
-             int(valid.sum()), n_used, n_rgb, n_used, 100 * packed.packed_fraction,
-             packed.unpacked_nbytes)
+    log.info("packed %d textures (%d with texels, %d more dropped as occluded) into %d RGB + %d "
+             "alpha slots: %.1f%% of %d bytes", int(valid.sum()), n_used, packed.stats["textures_occluded"], n_rgb,
+             n_used, 100 * packed.packed_fraction, packed.unpacked_nbytes)
     return packed
 
 
@@ -194,7 +210,7 @@ def unpack(packed: Packed) -> Textures:
                               np.ascontiguousarray(r_slot, np.int32), np.ascontiguousarray(a_slot, np.int32),
                               out)
     return Textures(out.reshape(n_views, m, size, size, 4), packed.valid.copy(), packed.mode,
-                    billboard=packed.billboard)
+                    billboard=packed.billboard, occluded=packed.occluded.copy())
 
 
 # ---------------------------------------------------------------------------- files
@@ -246,7 +262,9 @@ def write_packed(packed: Packed, folder: str | Path) -> dict:
              "billboard": packed.billboard,
              "n_views": packed.n_views, "n_cells": packed.n_cells,
              "packed_fraction": round(packed.packed_fraction, 6),
+             "sharing_fraction": round(packed.sharing_fraction, 6),
              "packed_bytes": packed.nbytes, "unpacked_bytes": packed.unpacked_nbytes,
+             "textures_occluded": int(packed.occluded.sum()),
              "table": TABLE_FILE}
     pages = []
     for name, slots in (("rgb", packed.rgb), ("alpha", packed.alpha[..., None])):
@@ -262,7 +280,8 @@ def write_packed(packed: Packed, folder: str | Path) -> dict:
         list(pool.map(lambda item: write_image(*item), pages))
     tmp = folder / f".{TABLE_FILE}.tmp.npz"
     np.savez_compressed(tmp, rgb_slot=packed.rgb_slot.astype(np.int32),
-                        alpha_slot=packed.alpha_slot.astype(np.int32), valid=packed.valid.astype(bool))
+                        alpha_slot=packed.alpha_slot.astype(np.int32), valid=packed.valid.astype(bool),
+                        occluded=packed.occluded.astype(bool))
     tmp.replace(folder / TABLE_FILE)
     return entry
 
@@ -277,6 +296,7 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
         size = int(table["texture_size"])
         with np.load(folder / table.get("table", TABLE_FILE)) as f:
             rgb_slot, alpha_slot, valid = f["rgb_slot"], f["alpha_slot"], f["valid"]
+            occluded = f["occluded"] if "occluded" in f.files else None
     except (KeyError, OSError, ValueError, TypeError) as exc:
         raise InputError(f"{folder}: unreadable packing table ({exc})") from None
     slots = {}
@@ -301,4 +321,4 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
     return Packed(rgb=slots["rgb"], alpha=np.ascontiguousarray(slots["alpha"][..., 0]),
                   rgb_slot=rgb_slot.astype(np.int32), alpha_slot=alpha_slot.astype(np.int32),
                   valid=valid.astype(bool), mode=str(table.get("mode", "paper")),
-                  billboard=str(table.get("billboard", "cell")))
+                  billboard=str(table.get("billboard", "cell")), occluded=occluded)
