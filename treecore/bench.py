@@ -131,7 +131,8 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     row["cells_carved"] = skips.get("cells_carved", 0)
     row["background_rays_skipped"] = skips.get("background_rays_not_traced", 0)
     row["iterations_saved"] = skips.get("iterations_saved", 0)
-    row["invisible_pairs_without_texture"] = int((~tex.valid).sum())
+    row["invisible_pairs_without_texture"] = int((~tex.valid & ~tex.occluded).sum())
+    row["textures_occluded"] = tex.n_occluded
     return row
 
 
@@ -189,7 +190,7 @@ def pareto(rows: list[dict], x: str = "seconds_total", y: str = "alpha_mae") -> 
 COLUMNS = ["scene", "knob", "value", "seconds_total", "seconds_reconstruct", "seconds_textures",
            "seconds_pack", "seconds_render", "peak_mb", "cells", "bundle_mb", "packed_fraction",
            "alpha_mae", "psnr_db", "ssim", "cells_carved", "background_rays_skipped",
-           "iterations_saved", "invisible_pairs_without_texture", "pareto"]
+           "iterations_saved", "invisible_pairs_without_texture", "textures_occluded", "pareto"]
 
 
 def run_bench(out: Path, *, quick: bool = False, lego: Optional[Path] = None,
