@@ -3,7 +3,10 @@
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_reconstruct.py [--size 512] [--repeats 3]
 
 Prints: treecore reconstruction wall time (median, JIT warm), ray-cell steps per second,
-held-out alpha MAE of the volume render; the same for the lsqr peer on the same grid.
+held-out alpha MAE of the volume render; the same for the lsqr peer on the same grid. For
+context, what a grid of this level can show at this image size: the volume render's alpha
+MAE on the very training views it was fitted to, and on the held-out views when they are
+fitted too (all views in the solve).
 """
 from __future__ import annotations
 
@@ -122,6 +125,13 @@ def main():
           f"held-out alpha MAE {mae:.4f}, PSNR {psnr:.2f} dB")
     print("  timings:", {k: round(v, 3) for k, v in rec.timings.items()})
     print("  skips:", rec.skips)
+    own, _ = heldout_volume_error(rec.grid, rec.colour, cams, alphas, colours,
+                                  weighted=params.update == "weighted", t_floor=params.t_floor)
+    everything = reconstruct(cams + tc, alphas + ta, colours + tcol, params)
+    fitted, _ = heldout_volume_error(everything.grid, everything.colour, tc, ta, tcol,
+                                     weighted=params.update == "weighted", t_floor=params.t_floor)
+    print(f"context, level {args.level} at {args.size}px: alpha MAE on its own {len(cams)} training views "
+          f"{own:.4f}; on the {len(tc)} held-out views when they are fitted too {fitted:.4f}")
     peer = lsqr_peer(cams, alphas, colours, params, [5, 10, 20, 50, 100], (tc, ta, tcol))
     print(f"lsqr peer (best iter_lim {peer['iter_lim']}): {peer['seconds']:.2f} s, held-out alpha MAE "
           f"{peer['mae']:.4f}")
