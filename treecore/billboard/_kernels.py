@@ -205,6 +205,69 @@ def _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j):
             tex_j[b * size + a] = _texel_pixel(u0, u1, a, size, j0, j1)
 
 
+@nb.njit(cache=True)
+def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, out_rgba):
+    """Beyond the paper: the pixels nobody selected go to the front-most billboard over them.
+
+    A pixel with alpha > 0 and ``times`` 0 is taken by every texel over it of the first
+    (front-most) textured cell in ``order``: ``times`` becomes 1 and ``stamp`` -(c + 2)
+    (claimed by c). MODIFIES out_rgba, times, stamp. Returns the number of pixels taken.
+    """
+    mm = size * size
+    tex_i = np.empty(mm, np.int32)
+    tex_j = np.empty(mm, np.int32)
+    n_taken = 0
+    for r in range(order.shape[0]):
+        c = order[r]
+        if status[c] != STATUS_VISIBLE:
+            continue
+        _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
+        for x in range(mm):
+            b, a = x // size, x % size
+            pi, pj = tex_i[x], tex_j[x]
+            if out_rgba[c, b, a, 3] > 0 or alpha[pi, pj] <= 0.0:
+                continue
+            if times[pi, pj] > 0 and stamp[pi, pj] != -(c + 2):
+                continue
+            q = _u8(alpha[pi, pj])
+            if q == 0:
+                continue
+            out_rgba[c, b, a, 0] = _u8(colour[pi, pj, 0])
+            out_rgba[c, b, a, 1] = _u8(colour[pi, pj, 1])
+            out_rgba[c, b, a, 2] = _u8(colour[pi, pj, 2])
+            out_rgba[c, b, a, 3] = q
+            if times[pi, pj] == 0:
+                times[pi, pj] = 1
+                stamp[pi, pj] = -(c + 2)  # claimed by c: its other texels there may take it
+                n_taken += 1
+    return n_taken
+
+
+@nb.njit(cache=True)
+def _share_alpha(order, rect, prange_, status, alpha, size, times, out_rgba):
+    """Beyond the paper: a texel's alpha becomes 1 - t_p ** (1 / k), k = ``times`` its pixel
+    was selected, so the k billboards over it composite to the pixel's alpha (at least 1/255
+    where selected). MODIFIES out_rgba."""
+    mm = size * size
+    tex_i = np.empty(mm, np.int32)
+    tex_j = np.empty(mm, np.int32)
+    for r in range(order.shape[0]):
+        c = order[r]
+        if status[c] != STATUS_VISIBLE:
+            continue
+        _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
+        for x in range(mm):
+            b, a = x // size, x % size
+            if out_rgba[c, b, a, 3] == 0:
+                continue
+            pi, pj = tex_i[x], tex_j[x]
+            k = max(times[pi, pj], 1)
+            q = _u8(1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / k))
+            if q == 0:
+                q = np.uint8(1)
+            out_rgba[c, b, a, 3] = q
+
+
 @nb.njit(cache=True, inline="always")
 def _texel_rect(c, rect, prange_, size, x):
     """Pixels [i0, i1) x [j0, j1) whose centres lie in texel x of cell c (at least one)."""
@@ -422,48 +485,10 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
             for j in range(j0, j1):
                 t_curr[i, j] = min(t_curr[i, j] / tc, T_CURR_MAX)
                 n_curr[i, j] -= 1
-    # beyond the paper: the pixels nobody selected go to the front-most billboard over them
     if mode == MODE_PAPER and complete:
-        for r in range(order.shape[0]):
-            c = order[r]
-            if status[c] != STATUS_VISIBLE:
-                continue
-            _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
-            for x in range(mm):
-                b, a = x // size, x % size
-                pi, pj = tex_i[x], tex_j[x]
-                if out_rgba[c, b, a, 3] > 0 or alpha[pi, pj] <= 0.0:
-                    continue
-                if times[pi, pj] > 0 and stamp[pi, pj] != -(c + 2):
-                    continue
-                q = _u8(alpha[pi, pj])
-                if q == 0:
-                    continue
-                out_rgba[c, b, a, 0] = _u8(colour[pi, pj, 0])
-                out_rgba[c, b, a, 1] = _u8(colour[pi, pj, 1])
-                out_rgba[c, b, a, 2] = _u8(colour[pi, pj, 2])
-                out_rgba[c, b, a, 3] = q
-                if times[pi, pj] == 0:
-                    times[pi, pj] = 1
-                    stamp[pi, pj] = -(c + 2)  # claimed by c: its other texels there may take it
-                    n_sel += 1
-    # beyond the paper: share each pixel's opacity among the texels that selected it
+        n_sel += _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, out_rgba)
     if mode == MODE_PAPER and alpha_mode == ALPHA_SHARED:
-        for r in range(order.shape[0]):
-            c = order[r]
-            if status[c] != STATUS_VISIBLE:
-                continue
-            _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
-            for x in range(mm):
-                b, a = x // size, x % size
-                if out_rgba[c, b, a, 3] == 0:
-                    continue
-                pi, pj = tex_i[x], tex_j[x]
-                k = max(times[pi, pj], 1)
-                q = _u8(1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / k))
-                if q == 0:
-                    q = np.uint8(1)
-                out_rgba[c, b, a, 3] = q
+        _share_alpha(order, rect, prange_, status, alpha, size, times, out_rgba)
     never = 0
     for i in range(h):
         for j in range(w):
