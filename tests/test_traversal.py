@@ -117,3 +117,25 @@ def test_bad_rays_rejected():
         trace_rays(g, np.array([[np.nan, 0, 0]]), np.array([[1.0, 0, 0]]))
     with pytest.raises(InputError, match="zero-length"):
         trace_rays(g, np.zeros((1, 3)), np.zeros((1, 3)))
+
+
+def test_skip_tables_name_the_coarsest_empty_ancestor():
+    from treecore.traversal import walk_tables
+
+    g = _grid(3, fill=0.05, seed=4)
+    g.t[::3] = 1.0                       # emptied without compaction: empty for the walk too
+    skip, corner = walk_tables(g)
+    n = 27
+    occupied = np.zeros((n, n, n), bool)  # [z, y, x]
+    c = g.coords[g.t < 1.0]
+    occupied[c[:, 2], c[:, 1], c[:, 0]] = True
+    expected = np.full((n, n, n), 3, np.uint8)
+    for k in range(2, -1, -1):           # coarser levels last: they win
+        s = 3 ** (3 - k)
+        block = occupied.reshape(n // s, s, n // s, s, n // s, s).any(axis=(1, 3, 5))
+        empty = np.repeat(np.repeat(np.repeat(~block, s, 0), s, 1), s, 2)
+        expected[empty] = k
+    np.testing.assert_array_equal(skip.reshape(n, n, n), expected)
+    assert (expected < 3).any() and (expected == 3).any() and (expected == 0).sum() == 0
+    for k in range(4):
+        np.testing.assert_array_equal(corner[k], np.arange(n) // 3 ** (3 - k) * 3 ** (3 - k))

@@ -20,7 +20,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
 from ..params import ReconstructParams
-from ..traversal import RayCrossings, pixel_weights, trace_rays
+from ..traversal import RayCrossings, pixel_weights, trace_rays, walk_tables
 from . import _kernels
 
 log = logging.getLogger(__name__)
@@ -272,10 +272,11 @@ def build_system(grid: Grid, views: list[ViewImages], params: ReconstructParams)
     background = [a <= params.carve_alpha for _, _, a, _, _ in per_view]
     parts = []
     untraced = 0.0
+    tables = walk_tables(grid)  # after carving: one set for every view
     for (o, d, a, f, _), bg in zip(per_view, background):
         keep = ~bg if params.carve else np.ones(len(a), bool)
         skips["background_rays_not_traced"] += int((~keep).sum())
-        rc = trace_rays(grid, o, d[keep])
+        rc = trace_rays(grid, o, d[keep], tables)
         hits = np.diff(rc.offsets) > 0
         skips["rays_missing_cells"] += int((~hits).sum())
         untraced += float(a[keep][~hits].sum())

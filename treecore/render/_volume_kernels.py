@@ -7,9 +7,9 @@ import numpy as np
 from ..traversal._kernels import _walk
 
 
-@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i8[::1], i4[::1], f4[::1], f4[:, ::1], b1, "
+@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], f4[:, ::1], b1, "
          "f8, i8, f4[:, ::1])", cache=True, parallel=True)
-def _render_volume(origins, dirs, level, occ, occ_off, index, t, colour, weighted, t_floor, n_chunks,
+def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighted, t_floor, n_chunks,
                    out):
     """Front-to-back compositing of the cells each ray crosses (absorption + cell colour).
 
@@ -25,7 +25,7 @@ def _render_volume(origins, dirs, level, occ, occ_off, index, t, colour, weighte
         entry = np.empty(cap, np.float64)
         length = np.empty(cap, np.float64)
         for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
-            k = _walk(origins[r], dirs[r], level, occ, occ_off, index, t, cells, entry, length, True)
+            k = _walk(origins[r], dirs[r], level, skip, corner, index, t, cells, entry, length, True)
             trans = 1.0
             cr = 0.0
             cg = 0.0

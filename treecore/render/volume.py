@@ -6,7 +6,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..grid import Grid
-from ..traversal.api import _ray_arrays
+from ..traversal.api import _ray_arrays, walk_tables
 from ._volume_kernels import _render_volume
 
 
@@ -28,7 +28,7 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     out = np.zeros((h * w, 4), np.float32)
     if len(grid) == 0:
         return out.reshape(h, w, 4)
-    occ, occ_off = grid.occupancy()
+    skip, corner = walk_tables(grid)
     index = grid.flat_index()
     t = np.ascontiguousarray(grid.t, np.float32)
     col = np.ascontiguousarray(colour, np.float32)
@@ -37,7 +37,7 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     for start in range(0, h * w, rows_per_batch * w):  # bounded memory for large frames
         stop = min(start + rows_per_batch * w, h * w)
         o, d = _ray_arrays(grid, camera.centre, camera.pixel_rays(px[start:stop]))
-        _render_volume(o, d, grid.level, occ, occ_off, index, t, col, weighted, t_floor,
+        _render_volume(o, d, grid.level, skip, corner, index, t, col, weighted, t_floor,
                        4 * numba.get_num_threads(), out[start:stop])
     rgba = out.reshape(h, w, 4)
     a = rgba[:, :, 3:4]

@@ -53,7 +53,23 @@ def _ray_arrays(grid: Grid, origins, dirs) -> tuple[np.ndarray, np.ndarray]:
     return o_grid, d_grid
 
 
-def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray) -> RayCrossings:
+def walk_tables(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """The empty-space tables the walk reads: (skip [(n**3,), uint8], corner [(level+1, n), int32]).
+
+    skip[flat finest cell] is the level of its coarsest empty ancestor in the occupancy
+    pyramid (``grid.level`` when it has none); corner[k, x] the first finest index of the
+    level-k cell holding index x along an axis (see ``_kernels._skip_tables``).
+    """
+    occ, occ_off = grid.occupancy()
+    n = 3 ** grid.level
+    skip = np.empty(n ** 3, np.uint8)
+    corner = np.empty((grid.level + 1, n), np.int32)
+    _kernels._skip_tables(int(grid.level), occ, occ_off, skip, corner)
+    return skip, corner
+
+
+def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray,
+               tables: tuple[np.ndarray, np.ndarray] | None = None) -> RayCrossings:
     """Cells with t < 1 crossed by each ray, with entry distances and lengths.
 
     Parameters
@@ -61,19 +77,21 @@ def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray) -> RayCrossing
     grid : the grid; cells with t >= 1 are empty and skipped
     origins : np.ndarray [shape=(n, 3) or (3,)], world units
     dirs : np.ndarray [shape=(n, 3)], world units, any non-zero length
+    tables : ``walk_tables(grid)`` when tracing several batches through the same grid (they
+        must be taken after the last change of grid.t); None builds them
 
     Returns
     -------
     RayCrossings with distances in grid units (multiply by grid.cell_size for world units).
     """
     o_grid, d_grid = _ray_arrays(grid, origins, dirs)
-    occ, occ_off = grid.occupancy()
+    skip, corner = walk_tables(grid) if tables is None else tables
     index = grid.flat_index()
     t = np.ascontiguousarray(grid.t, dtype=np.float32)
     n = len(o_grid)
     counts = np.zeros(n, np.int64)
     if n and len(grid):
-        _kernels._count_crossings(o_grid, d_grid, grid.level, occ, occ_off, index, t, counts)
+        _kernels._count_crossings(o_grid, d_grid, grid.level, skip, corner, index, t, counts)
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     nnz = int(offsets[-1])
@@ -81,7 +99,7 @@ def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray) -> RayCrossing
     entry = np.empty(nnz, np.float64)
     length = np.empty(nnz, np.float64)
     if nnz:
-        _kernels._fill_crossings(o_grid, d_grid, grid.level, occ, occ_off, index, t, offsets,
+        _kernels._fill_crossings(o_grid, d_grid, grid.level, skip, corner, index, t, offsets,
                                  cells, entry, length)
     return RayCrossings(offsets, cells, entry, length)
 
