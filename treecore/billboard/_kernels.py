@@ -206,6 +206,47 @@ def _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j):
 
 
 @nb.njit(cache=True)
+def _stable_sort_by_key(items, key, tmp):
+    """Sort ``items`` (int64 ids into ``key``) in place by key[item], stably: bottom-up merge
+    sort, ``tmp`` a scratch array of the same length (no allocation per call, and much less
+    to compile than np.argsort(kind="mergesort"))."""
+    n = items.shape[0]
+    src = items
+    dst = tmp
+    width = 1
+    swapped = False
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i = lo
+            j = mid
+            k = lo
+            while i < mid and j < hi:
+                if key[src[j]] < key[src[i]]:
+                    dst[k] = src[j]
+                    j += 1
+                else:
+                    dst[k] = src[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                dst[k] = src[i]
+                i += 1
+                k += 1
+            while j < hi:
+                dst[k] = src[j]
+                j += 1
+                k += 1
+        src, dst = dst, src
+        swapped = not swapped
+        width *= 2
+    if swapped:
+        for x in range(n):
+            items[x] = tmp[x]
+
+
+@nb.njit(cache=True)
 def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, out_rgba):
     """Beyond the paper: the pixels nobody selected go to the front-most billboard over them.
 
@@ -268,7 +309,7 @@ def _share_alpha(order, rect, prange_, status, alpha, size, times, out_rgba):
             out_rgba[c, b, a, 3] = q
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _texel_rect(c, rect, prange_, size, x):
     """Pixels [i0, i1) x [j0, j1) whose centres lie in texel x of cell c (at least one)."""
     u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
@@ -317,7 +358,10 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
             continue
         if seen < cull_below:
             valid[c] = TEXTURE_OCCLUDED
-            rgba[c] = 0
+            for b in range(size):
+                for a in range(size):
+                    for ch in range(4):
+                        rgba[c, b, a, ch] = 0
             n_culled += 1
             continue
         for x in range(mm):
@@ -390,8 +434,8 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     tex_i = np.empty(mm, np.int32)
     tex_j = np.empty(mm, np.int32)
     key = np.empty(mm, np.float64)
-    key_t = np.empty(mm, np.float64)
     idx = np.empty(mm, np.int64)
+    sort_tmp = np.empty(mm, np.int64)
     chosen = np.zeros(mm, np.bool_)
     fill = np.empty(3, np.float64)
     n_sel = 0
@@ -436,10 +480,8 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
                     key[x] = -(age[pi, pj] + hh / (hh + 1.0))
                 n_pick = min(n_pick, n_avail)
                 for x in range(mm):  # stable sort in tie order: ties keep that order
-                    key_t[x] = key[tie_order[x]]
-                srt = np.argsort(key_t, kind="mergesort")
-                for x in range(mm):
-                    idx[x] = tie_order[srt[x]]
+                    idx[x] = tie_order[x]
+                _stable_sort_by_key(idx, key, sort_tmp)
                 for k in range(n_pick):
                     x = idx[k]
                     chosen[x] = True
