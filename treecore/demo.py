@@ -19,20 +19,28 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     from .cli import run_pipeline
     from .params import GridParams, PipelineParams, ReconstructParams
     from .photoset import load_transforms, read_rgba
-    from .render import render_bundle
-    from .render.billboards import render_billboards
     from .synthetic import write_photoset
+    from .warmup import start_background_warmup, stop_background_warmup
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
-    photos = write_photoset(out / "photos", style="sparse", seed=0, n_train=n_train, n_test=n_test,
-                            width=size, height=size)
-    t_photos = time.perf_counter() - start
-    params = PipelineParams(reconstruct=ReconstructParams(grid=GridParams(level=level)))
-    t0 = time.perf_counter()
-    results = run_pipeline(photos, out / "bundle", params)
-    t_run = time.perf_counter() - t0
+    # on a first run, a second process compiles the kernels of the textures, pack and render
+    # stages while this one renders the photos and reconstructs (measured in the README)
+    warmup = start_background_warmup()
+    try:
+        start = time.perf_counter()
+        photos = write_photoset(out / "photos", style="sparse", seed=0, n_train=n_train,
+                                n_test=n_test, width=size, height=size)
+        t_photos = time.perf_counter() - start
+        params = PipelineParams(reconstruct=ReconstructParams(grid=GridParams(level=level)))
+        t0 = time.perf_counter()
+        results = run_pipeline(photos, out / "bundle", params)
+        t_run = time.perf_counter() - t0
+    finally:
+        stop_background_warmup(warmup, timeout=30.0)
+    from .render import render_bundle
+    from .render.billboards import render_billboards
+
     bundle = load_bundle(out / "bundle")
     test = load_transforms(photos / "transforms_test.json")
     naive = _naive_textures(bundle, photos, params)

@@ -23,7 +23,7 @@ import math
 import numba as nb
 import numpy as np
 
-from ..opacity._kernels import _project
+from .._projection import _project
 
 MODE_PAPER = 0
 MODE_NAIVE = 1

@@ -1,0 +1,30 @@
+"""``treecore demo`` end to end at a small size, and the kernel warm-up it runs beside it."""
+from __future__ import annotations
+
+import re
+
+from treecore.demo import run_demo
+from treecore.imageio import read_image
+from treecore.warmup import start_background_warmup, stop_background_warmup
+
+
+def test_demo_writes_its_pictures_and_a_summary_with_finite_errors(tmp_path):
+    summary = run_demo(tmp_path, size=64, level=3, n_train=8, n_test=2)
+    assert (tmp_path / "summary.txt").read_text().strip() == summary.strip()
+    side = read_image(tmp_path / "side_by_side.png")
+    assert side.shape[0] == 2 * 64 and side.shape[1] == 4 * 64     # photo | 3 renders, 2 views
+    for mode in ("billboards", "naive", "volume"):
+        assert len(list((tmp_path / "renders" / mode).glob("*.png"))) == 2
+    errors = re.findall(r"PSNR over white ([\d.]+) dB, alpha MAE ([\d.]+)", summary)
+    assert len(errors) == 3
+    for psnr, mae in errors:
+        assert 5.0 < float(psnr) < 60.0 and 0.0 <= float(mae) < 0.5
+    assert (tmp_path / "bundle" / "manifest.json").is_file()
+
+
+def test_background_warmup_finishes_and_is_reaped():
+    proc = start_background_warmup()
+    assert proc is not None
+    stop_background_warmup(proc, timeout=300.0)
+    assert proc.returncode == 0
+

@@ -1,0 +1,105 @@
+"""Compile (and cache) the numba kernels ahead of the work that needs them.
+
+numba compiles a kernel on its first call (or at import, for kernels with explicit
+signatures) and caches the machine code on disk (``cache=True``), so only the first run on
+a machine pays: about 40 s here for the whole pipeline. ``warm_late_kernels`` runs the
+kernels of the later stages (textures, packing, compositor, volume render, levels of
+detail) once on a tiny made-up scene, so that a second process can compile them while the
+first stages of a job run (``treecore demo`` does this), or an image build can compile
+them ahead of the first job (``python -m treecore.warmup``).
+"""
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _tiny_scene(size: int = 48, n_views: int = 4):
+    """A level-2 grid of random opacity and ``n_views`` random RGBA views around it."""
+    from .camera import look_at
+    from .grid import Grid
+
+    rng = np.random.default_rng(0)
+    grid = Grid.root(np.zeros(3), 1.0).subdivide().subdivide()
+    grid.t = rng.uniform(0.2, 1.0, len(grid)).astype(np.float32)
+    grid.t[::4] = 1.0
+    grid = grid.compact()
+    cams = []
+    for k in range(n_views):
+        a = 2 * np.pi * k / n_views
+        eye = [0.5 + 2.5 * np.cos(a), 0.5 + 2.5 * np.sin(a), 0.8]
+        cams.append(look_at(f"v{k}", eye, [0.5, 0.5, 0.5], [0, 0, 1], width=size, height=size,
+                            fov_x_rad=0.7))
+    colours = [rng.uniform(0, 1, (size, size, 3)).astype(np.float32) for _ in cams]
+    alphas = [rng.uniform(0, 1, (size, size)).astype(np.float32) for _ in cams]
+    return grid, cams, colours, alphas
+
+
+def warm_late_kernels() -> float:
+    """Run every kernel of the textures, pack and render stages once; returns seconds taken.
+
+    Modules are imported (eager kernels compile at import) and run in the order a job needs
+    them: textures, packing, compositor, levels of detail, volume render.
+    """
+    start = time.perf_counter()
+    grid, cams, colours, alphas = _tiny_scene()
+    from .billboard import generate_textures, texture_options
+    from .params import TextureParams
+
+    for params in (TextureParams(), TextureParams(mode="naive")):
+        tex = generate_textures(grid, cams, colours, alphas, params, parallel=False,
+                                **texture_options(params))
+    from .packing import pack, unpack
+
+    packed = pack(tex)
+    unpack(packed)
+    from .render.billboards import render_billboards
+
+    for source in (packed, tex):
+        render_billboards(grid.centres(), grid.cell_size, source, cams, cams[0])
+    from .lod import build_lod
+
+    build_lod(grid, packed, cams)
+    from .render.volume import render_volume
+
+    colour = np.full((len(grid), 3), 0.5, np.float32)
+    for weighted in (False, True):
+        render_volume(grid, colour, cams[1], weighted=weighted)
+    seconds = time.perf_counter() - start
+    log.info("late-stage kernels compiled / loaded in %.1f s", seconds)
+    return seconds
+
+
+def start_background_warmup() -> subprocess.Popen | None:
+    """Compile the late-stage kernels in a second process (None when it cannot start)."""
+    try:
+        return subprocess.Popen([sys.executable, "-m", "treecore.warmup"], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError as exc:
+        log.info("no background kernel warm-up: %s", exc)
+        return None
+
+
+def stop_background_warmup(proc: subprocess.Popen | None, timeout: float = 1.0) -> None:
+    """Let the warm-up process finish briefly, else stop it (its cache writes are atomic)."""
+    if proc is None:
+        return
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+if __name__ == "__main__":
+    print(f"treecore: late-stage kernels compiled and cached in {warm_late_kernels():.1f} s")
