@@ -87,11 +87,12 @@ def start_background_warmup() -> subprocess.Popen | None:
 
 
 def stop_background_warmup(proc: subprocess.Popen | None, timeout: float = 1.0) -> None:
-    """Let the warm-up process finish briefly, else stop it (its cache writes are atomic)."""
+    """Let the warm-up process finish within ``timeout`` s, else stop it (numba writes its
+    cache files atomically, so a stopped warm-up leaves nothing half-written)."""
     if proc is None:
         return
     try:
-        proc.wait(timeout=timeout)
+        proc.wait(timeout=max(timeout, 1e-3))
     except subprocess.TimeoutExpired:
         proc.terminate()
         try:
