@@ -29,8 +29,8 @@ RUN test -f README.md || echo "# treecore" > README.md \
     && chown -R treecore:treecore /data
 
 USER treecore
-# compile the late-stage numba kernels into the image's cache (NUMBA_CACHE_DIR), so that a
-# fresh worker's first job does not pay for them (numba recompiles if the CPU differs)
-RUN python -m treecore.warmup
+# compile every numba kernel into the image's cache (NUMBA_CACHE_DIR), so that a fresh
+# worker's first job does not pay ~40 s for them (numba recompiles if the CPU differs)
+RUN python -m treecore.warmup --all
 EXPOSE 8000
 CMD ["uvicorn", "service.app:app", "--host", "0.0.0.0", "--port", "8000"]

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 
 from treecore.demo import run_demo
 from treecore.imageio import read_image
@@ -28,3 +30,10 @@ def test_background_warmup_finishes_and_is_reaped():
     stop_background_warmup(proc, timeout=300.0)
     assert proc.returncode == 0
 
+
+
+def test_warmup_of_every_kernel_runs_as_a_script():
+    out = subprocess.run([sys.executable, "-m", "treecore.warmup", "--all"], capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "all kernels compiled and cached" in out.stdout

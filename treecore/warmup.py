@@ -5,8 +5,9 @@ signatures) and caches the machine code on disk (``cache=True``), so only the fi
 a machine pays: about 40 s here for the whole pipeline. ``warm_late_kernels`` runs the
 kernels of the later stages (textures, packing, compositor, volume render, levels of
 detail) once on a tiny made-up scene, so that a second process can compile them while the
-first stages of a job run (``treecore demo`` does this), or an image build can compile
-them ahead of the first job (``python -m treecore.warmup``).
+first stages of a job run (``treecore demo`` does this); ``warm_all_kernels`` adds the
+early stages' (matting, reconstruction, the synthetic tree), for an image build that
+compiles everything ahead of the first job (``python -m treecore.warmup --all``).
 """
 from __future__ import annotations
 
@@ -76,6 +77,28 @@ def warm_late_kernels() -> float:
     return seconds
 
 
+def warm_all_kernels() -> float:
+    """The early stages' kernels (synthetic tree, matting, reconstruction), then the late
+    ones; returns seconds taken."""
+    start = time.perf_counter()
+    from .matting import matte_image
+    from .opacity import reconstruct
+    from .params import GridParams, ReconstructParams
+    from .synthetic.api import make_tree, render_views, ring_cameras
+
+    tree = make_tree("sparse", seed=0)
+    train, _ = ring_cameras(tree, n_train=6, n_test=0, width=64, height=64)
+    rgba = np.asarray(render_views(tree, train[:1], samples=1)[0], np.float32)
+    sky = np.array([0.55, 0.7, 0.9], np.float32)
+    matte_image(rgba[:, :, :3] * rgba[:, :, 3:] + sky * (1.0 - rgba[:, :, 3:]))  # a photo over sky
+    grid, cams, colours, alphas = _tiny_scene()
+    reconstruct(cams, alphas, colours, ReconstructParams(grid=GridParams(level=2)))
+    warm_late_kernels()
+    seconds = time.perf_counter() - start
+    log.info("all kernels compiled / loaded in %.1f s", seconds)
+    return seconds
+
+
 def start_background_warmup() -> subprocess.Popen | None:
     """Compile the late-stage kernels in a second process (None when it cannot start)."""
     try:
@@ -103,4 +126,7 @@ def stop_background_warmup(proc: subprocess.Popen | None, timeout: float = 1.0) 
 
 
 if __name__ == "__main__":
-    print(f"treecore: late-stage kernels compiled and cached in {warm_late_kernels():.1f} s")
+    if "--all" in sys.argv[1:]:
+        print(f"treecore: all kernels compiled and cached in {warm_all_kernels():.1f} s")
+    else:
+        print(f"treecore: late-stage kernels compiled and cached in {warm_late_kernels():.1f} s")
