@@ -99,11 +99,12 @@ def warm_all_kernels() -> float:
     return seconds
 
 
-def start_background_warmup() -> subprocess.Popen | None:
-    """Compile the late-stage kernels in a second process (None when it cannot start)."""
+def start_background_warmup(all_kernels: bool = False) -> subprocess.Popen | None:
+    """Compile the late-stage kernels (or all) in a second process; None when it cannot start."""
+    args = [sys.executable, "-m", "treecore.warmup"] + (["--all"] if all_kernels else [])
     try:
-        return subprocess.Popen([sys.executable, "-m", "treecore.warmup"], stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
     except OSError as exc:
         log.info("no background kernel warm-up: %s", exc)
         return None

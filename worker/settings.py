@@ -58,6 +58,10 @@ class Settings(BaseSettings):
     worker was killed: the stage lock is free), instead of waiting for the broker to redeliver
     the task after ``visibility_timeout_s``. Needs storage with working ``flock`` (a local or
     Docker volume; not every NFS mount)."""
+    warm_kernels_on_start: bool = True
+    """When a worker starts, compile (or load) every numba kernel in a second process
+    (``python -m treecore.warmup --all``), so that a first job on a fresh machine does not
+    sit ~40 s in its first stage compiling; with a warm cache it costs about a second."""
     max_recoveries: int = Field(5, ge=0)
     """A job re-enqueued this many times without finishing fails (code ``gave_up``)."""
     upload_expiry_s: float = Field(6 * 3600.0, gt=0)

@@ -303,6 +303,7 @@ def finish(self: Task, job_id: str) -> str:
 
 
 from . import recovery  # noqa: E402  (starts the recovery loop with the worker)
+from . import warmup  # noqa: E402,F401  (compiles the kernels beside a starting worker)
 
 __all__ = ["calibrate", "matte", "reconstruct", "textures_fanout", "textures_view", "textures",
            "pack", "preview", "finish", "recovery"]

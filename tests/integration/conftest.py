@@ -37,6 +37,8 @@ FAST_ENV = {
     "TREECORE_RECOVERY_INTERVAL_S": "1",
     "TREECORE_RECOVERY_GRACE_S": "2",
     "TREECORE_PROGRESS_INTERVAL_S": "0.2",
+    # the suite's cache is warm; test_pipeline checks the warm-up on a worker of its own
+    "TREECORE_WARM_KERNELS_ON_START": "0",
     # small, quick jobs
     "TREECORE_PARAMS__RECONSTRUCT__GRID__LEVEL": "3",
     "TREECORE_PARAMS__PREVIEW_SIZE": "64",

@@ -173,3 +173,13 @@ def test_textures_fan_out_over_workers(own_stack, photoset):
     assert textures["state"] == "done" and textures["views_done"] == textures["views_total"] == 6
     per_worker = [tail(w.log, 5000).count("treecore.textures_view[") for w in workers]
     assert sum(per_worker) >= 12 and all(n > 0 for n in per_worker), per_worker  # received+succeeded
+
+
+def test_a_starting_worker_compiles_the_kernels_beside_it(own_stack):
+    stack = own_stack(TREECORE_WARM_KERNELS_ON_START="1")
+    worker = stack.start_worker("warm")
+    wait_for(lambda: "kernel warm-up finished" in tail(worker.log, 400), 300, "the kernel warm-up",
+             [worker.log])
+    log = tail(worker.log, 400)
+    assert "kernel warm-up started (pid" in log and "(exit 0)" in log, log
+    assert worker.alive()
