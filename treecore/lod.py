@@ -125,28 +125,9 @@ def _hierarchy(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     return parents.astype(np.int32), parent_of, start, kids
 
 
-def _rects(centres: np.ndarray, cell_size: float, camera: Camera, area: bool):
-    """Footprints, depths and on-screen flags of billboards (the compositor's kernel)."""
-    from .render import _kernels as rk
-
-    m = len(centres)
-    rect = np.empty((m, 4), np.float64)
-    depth = np.empty(m, np.float64)
-    ok = np.empty(m, np.uint8)
-    if m:
-        intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy], np.float64)
-        rk._screen_rects(np.ascontiguousarray(centres, np.float64), float(cell_size),
-                         np.ascontiguousarray(camera.cv_from_world), intr,
-                         np.array(camera.distortion, np.float64),
-                         np.ascontiguousarray(camera.world_from_cam[:3, 0], np.float64),
-                         np.ascontiguousarray(camera.world_from_cam[:3, 1], np.float64),
-                         np.ascontiguousarray(camera.centre), area, camera.width, camera.height,
-                         rect, depth, ok)
-    return rect, depth, ok
-
-
 def _coarser(child: LodLevel, child_tex: Textures, cameras: Sequence[Camera]) -> tuple[LodLevel, Textures]:
     from ._lod_kernels import _parent_textures
+    from .render.billboards import screen_rects
 
     parents, parent_of, start, kids = _hierarchy(child.coords)
     n_views = len(cameras)
@@ -161,8 +142,8 @@ def _coarser(child: LodLevel, child_tex: Textures, cameras: Sequence[Camera]) ->
     n_valid = np.zeros((n_views, m_p), np.int32)
     n_kids = np.zeros((n_views, m_p), np.int32)
     for v, cam in enumerate(cameras):
-        c_rect, c_depth, c_ok = _rects(c_centres, child.cell_size, cam, area)
-        p_rect, _, p_ok = _rects(p_centres, p_size, cam, area)
+        c_rect, c_depth, c_ok = screen_rects(c_centres, child.cell_size, cam, area)
+        p_rect, _, p_ok = screen_rects(p_centres, p_size, cam, area)
         _parent_textures(c_rect, c_depth, c_ok, np.ascontiguousarray(child_tex.valid[v], np.uint8),
                          np.ascontiguousarray(child_tex.rgba[v]), p_rect, p_ok, start, kids,
                          rgba[v], n_valid[v], n_kids[v])
@@ -372,17 +353,14 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     np.ndarray [shape=(h, w, 4), dtype=float32, range [0, 1]]: as ``render_billboards``
     """
     from .render import _kernels as rk
+    from .render.billboards import check_background, finish, screen_rects
 
     lod = bundle_lod(bundle) if lod is None else lod
     if not isinstance(camera, Camera):
         raise InputError(f"camera must be a treecore Camera, got {type(camera).__name__}")
     if texel_filter not in ("area", "bilinear"):
         raise InputError(f"unknown texel_filter {texel_filter!r}; one of area, bilinear")
-    bg = None
-    if background is not None:
-        bg = np.asarray(background, np.float32).reshape(-1)
-        if bg.shape != (3,) or not np.isfinite(bg).all():
-            raise InputError(f"background must be an RGB triple, got {background!r}")
+    bg = check_background(background)
     picks = select_cells(lod, camera, texel_px=texel_px)
     cams = bundle.cameras
     eyes = np.ascontiguousarray([c.centre for c in cams], np.float64)
@@ -397,7 +375,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
         pk = lv.packed
         if len(idx) and n_views:
             centres = np.ascontiguousarray(lv.centres()[idx])
-            rect, depth, ok = _rects(centres, lv.cell_size, camera, area)
+            rect, depth, ok = screen_rects(centres, lv.cell_size, camera, area)
             has = np.ascontiguousarray(pk.valid[:, idx], np.uint8)
             view_of = np.empty((len(idx), 2), np.int32)
             weight = np.empty((len(idx), 2), np.float32)
@@ -427,13 +405,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
         rk._composite(order, np.ascontiguousarray(rect), view_of, weight, rgb_slot, alpha_slot,
                       np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
                       n_bands, out)
-    a = out[:, :, 3:4]
-    if bg is not None:
-        rgbo = np.clip(out[:, :, :3] + (1.0 - a) * bg, 0, 1)
-        return np.ascontiguousarray(np.concatenate([rgbo, np.clip(a, 0, 1)], axis=2), np.float32)
-    straight = np.where(a > 1e-8, out[:, :, :3] / np.maximum(a, 1e-8), 0.0)
-    return np.ascontiguousarray(np.concatenate([np.clip(straight, 0, 1), np.clip(a, 0, 1)], axis=2),
-                                np.float32)
+    return finish(out, bg)
 
 
 def describe(lod: Lod) -> str:

@@ -74,6 +74,50 @@ def _tables(tex: Union[Textures, Packed]):
     return rgb, alpha, rgb_slot, alpha_slot, np.ascontiguousarray(valid, np.uint8)
 
 
+def screen_rects(centres: np.ndarray, cell_size: float, camera: Camera, area: bool):
+    """Footprints, depths and on-screen flags of the cells' billboards for ``camera``.
+
+    centres : (m, 3) world; returns rect (m, 4) float64 u0 u1 v0 v1 pixels, depth (m,)
+    float64 camera z, ok (m,) uint8 (see ``_kernels._screen_rects``)
+    """
+    m = len(centres)
+    rect = np.empty((m, 4), np.float64)
+    depth = np.empty(m, np.float64)
+    ok = np.empty(m, np.uint8)
+    if m:
+        intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy], np.float64)
+        _kernels._screen_rects(np.ascontiguousarray(centres, np.float64), float(cell_size),
+                               np.ascontiguousarray(camera.cv_from_world), intr,
+                               np.array(camera.distortion, np.float64),
+                               np.ascontiguousarray(camera.world_from_cam[:3, 0], np.float64),
+                               np.ascontiguousarray(camera.world_from_cam[:3, 1], np.float64),
+                               np.ascontiguousarray(camera.centre), area, camera.width,
+                               camera.height, rect, depth, ok)
+    return rect, depth, ok
+
+
+def check_background(background) -> Optional[np.ndarray]:
+    """None, or the RGB triple as float32 (3,); InputError for anything else."""
+    if background is None:
+        return None
+    bg = np.asarray(background, np.float32).reshape(-1)
+    if bg.shape != (3,) or not np.isfinite(bg).all():
+        raise InputError(f"background must be an RGB triple, got {background!r}")
+    return bg
+
+
+def finish(out: np.ndarray, bg: Optional[np.ndarray]) -> np.ndarray:
+    """Premultiplied (h, w, 4) composite -> straight RGBA float32, or RGB over ``bg`` with
+    the tree's alpha kept."""
+    a = out[:, :, 3:4]
+    if bg is not None:
+        rgb = out[:, :, :3] + (1.0 - a) * bg
+    else:
+        rgb = np.where(a > 1e-8, out[:, :, :3] / np.maximum(a, 1e-8), 0.0)
+    return np.ascontiguousarray(np.concatenate([np.clip(rgb, 0, 1), np.clip(a, 0, 1)], axis=2),
+                                np.float32)
+
+
 def render_billboards(cells_centres: np.ndarray, cell_size: float,
                       textures_or_packed: Union[Textures, Packed], input_cameras: Sequence[Camera],
                       camera: Camera, background: Optional[Sequence[float]] = None, *,
@@ -130,24 +174,11 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         raise InputError(f"textures are for {m} cells, cells_centres holds {len(centres)}")
     if len(input_cameras) != n_views:
         raise InputError(f"textures are for {n_views} views, {len(input_cameras)} input cameras given")
-    bg = None
-    if background is not None:
-        bg = np.asarray(background, np.float32).reshape(-1)
-        if bg.shape != (3,) or not np.isfinite(bg).all():
-            raise InputError(f"background must be an RGB triple, got {background!r}")
+    bg = check_background(background)
     h, w = camera.height, camera.width
     out = np.zeros((h, w, 4), np.float32)
     if m and n_views:
-        rect = np.empty((m, 4), np.float64)
-        depth = np.empty(m, np.float64)
-        ok = np.empty(m, np.uint8)
-        intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy], np.float64)
-        right = np.ascontiguousarray(camera.world_from_cam[:3, 0], np.float64)
-        up = np.ascontiguousarray(camera.world_from_cam[:3, 1], np.float64)
-        _kernels._screen_rects(centres, float(cell_size), np.ascontiguousarray(camera.cv_from_world),
-                               intr, np.array(camera.distortion, np.float64), right, up,
-                               np.ascontiguousarray(camera.centre), billboard == "area", w, h,
-                               rect, depth, ok)
+        rect, depth, ok = screen_rects(centres, cell_size, camera, billboard == "area")
         eyes = np.ascontiguousarray([c.centre for c in input_cameras], np.float64)
         view_of = np.empty((m, 2), np.int32)
         weight = np.empty((m, 2), np.float32)
@@ -158,14 +189,7 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         _kernels._composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
                             texel_filter == "area", n_bands, out)
-    a = out[:, :, 3:4]
-    if bg is not None:
-        rgbo = out[:, :, :3] + (1.0 - a) * bg
-        return np.ascontiguousarray(np.concatenate([np.clip(rgbo, 0, 1), np.clip(a, 0, 1)], axis=2),
-                                    np.float32)
-    straight = np.where(a > 1e-8, out[:, :, :3] / np.maximum(a, 1e-8), 0.0)
-    return np.ascontiguousarray(np.concatenate([np.clip(straight, 0, 1), np.clip(a, 0, 1)], axis=2),
-                                np.float32)
+    return finish(out, bg)
 
 
 _PACKED_CACHE: dict = {}
