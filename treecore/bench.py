@@ -131,7 +131,7 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     row["cells_carved"] = skips.get("cells_carved", 0)
     row["background_rays_skipped"] = skips.get("background_rays_not_traced", 0)
     row["iterations_saved"] = skips.get("iterations_saved", 0)
-    row["invisible_pairs_without_texture"] = int((~tex.valid & ~tex.occluded).sum())
+    row["invisible_pairs_without_texture"] = tex.n_invisible
     row["textures_occluded"] = tex.n_occluded
     return row
 

@@ -276,7 +276,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     textures = load_textures(job_dir, len(photoset))
     packed = pack(textures)
     progress(1, 2)
-    invisible = int((~textures.valid & ~textures.occluded).sum())
+    invisible = textures.n_invisible
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
     with atomic_dir(Path(job_dir) / "bundle") as tmp:
         write_cells(tmp, grid, colour)

@@ -94,7 +94,7 @@ class ViewTextures:
     occluded: Optional[np.ndarray] = None
 
     def __post_init__(self):
-        self.occluded = _flags(self.occluded, np.shape(self.valid))
+        self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write one view's textures as an .npz (atomically: a temporary name, then a rename)."""
@@ -142,7 +142,7 @@ class Textures:
     occluded: Optional[np.ndarray] = None
 
     def __post_init__(self):
-        self.occluded = _flags(self.occluded, np.shape(self.valid))
+        self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
 
     @property
     def size(self) -> int:
@@ -165,6 +165,12 @@ class Textures:
     def n_occluded(self) -> int:
         """Textures dropped as hidden in their own view (``cull_below``; not in ``valid``)."""
         return int(self.occluded.sum())
+
+    @property
+    def n_invisible(self) -> int:
+        """(view, cell) pairs without a texture because the view cannot see the cell at all
+        (out of frame, behind the camera, empty), as opposed to hidden ones."""
+        return int((~self.valid & ~self.occluded).sum())
 
     @classmethod
     def stack(cls, views: Sequence[ViewTextures], mode: str = "paper") -> "Textures":
@@ -189,8 +195,8 @@ class Textures:
 
 
 # ---------------------------------------------------------------------------- helpers
-def _flags(flags: Optional[np.ndarray], shape: tuple) -> np.ndarray:
-    """Boolean flags of ``shape``: all False for None; InputError when the shape differs."""
+def occlusion_flags(flags: Optional[np.ndarray], shape: tuple) -> np.ndarray:
+    """Occluded flags of ``shape`` as bool: all False for None; InputError when the shape differs."""
     if flags is None:
         return np.zeros(shape, bool)
     flags = np.asarray(flags, bool)

@@ -29,7 +29,7 @@ from typing import Literal, Optional
 
 import numpy as np
 
-from ..billboard.api import Textures
+from ..billboard.api import Textures, occlusion_flags
 from ..errors import InputError
 from ..imageio import read_image, write_image
 from . import _kernels
@@ -71,8 +71,7 @@ class Packed:
     occluded: Optional[np.ndarray] = None
 
     def __post_init__(self):
-        self.occluded = (np.zeros(np.shape(self.valid), bool) if self.occluded is None
-                         else np.asarray(self.occluded, bool))
+        self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
 
     @property
     def size(self) -> int:
