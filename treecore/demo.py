@@ -27,6 +27,7 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     # on a first run, a second process compiles the kernels of the textures, pack and render
     # stages while this one renders the photos and reconstructs (measured in the README)
     warmup = start_background_warmup()
+    done = False
     try:
         start = time.perf_counter()
         photos = write_photoset(out / "photos", style="sparse", seed=0, n_train=n_train,
@@ -36,8 +37,9 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
         t0 = time.perf_counter()
         results = run_pipeline(photos, out / "bundle", params)
         t_run = time.perf_counter() - t0
-    finally:
-        stop_background_warmup(warmup, timeout=30.0)
+        done = True
+    finally:  # a failed run stops the warm-up at once rather than wait for it
+        stop_background_warmup(warmup, timeout=30.0 if done else 0.0)
     from .render import render_bundle
     from .render.billboards import render_billboards
 

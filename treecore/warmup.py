@@ -42,14 +42,15 @@ def _tiny_scene(size: int = 48, n_views: int = 4):
     return grid, cams, colours, alphas
 
 
-def warm_late_kernels() -> float:
+def warm_late_kernels(scene=None) -> float:
     """Run every kernel of the textures, pack and render stages once; returns seconds taken.
 
     Modules are imported (eager kernels compile at import) and run in the order a job needs
-    them: textures, packing, compositor, levels of detail, volume render.
+    them: textures, packing, compositor, levels of detail, volume render. ``scene``: a
+    ``_tiny_scene()`` already made (None makes one).
     """
     start = time.perf_counter()
-    grid, cams, colours, alphas = _tiny_scene()
+    grid, cams, colours, alphas = _tiny_scene() if scene is None else scene
     from .billboard import generate_textures, texture_options
     from .params import TextureParams
 
@@ -91,9 +92,10 @@ def warm_all_kernels() -> float:
     rgba = np.asarray(render_views(tree, train[:1], samples=1)[0], np.float32)
     sky = np.array([0.55, 0.7, 0.9], np.float32)
     matte_image(rgba[:, :, :3] * rgba[:, :, 3:] + sky * (1.0 - rgba[:, :, 3:]))  # a photo over sky
-    grid, cams, colours, alphas = _tiny_scene()
+    scene = _tiny_scene()
+    _, cams, colours, alphas = scene
     reconstruct(cams, alphas, colours, ReconstructParams(grid=GridParams(level=2)))
-    warm_late_kernels()
+    warm_late_kernels(scene)
     seconds = time.perf_counter() - start
     log.info("all kernels compiled / loaded in %.1f s", seconds)
     return seconds
@@ -116,7 +118,7 @@ def stop_background_warmup(proc: subprocess.Popen | None, timeout: float = 1.0) 
     if proc is None:
         return
     try:
-        proc.wait(timeout=max(timeout, 1e-3))
+        proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.terminate()
         try:
