@@ -338,6 +338,7 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
     trans = np.ones((h, w), np.float64)
     mark = np.full((h, w), -1, np.int64)
     occ = np.zeros((h, w), np.float64)
+    tr = np.empty((mm, 4), np.int64)  # pixel rectangle of each texel of the current cell
     n_culled = 0
     for r in range(order.shape[0]):
         c = order[r]
@@ -351,6 +352,7 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
                 continue
             n_texels += 1
             i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
+            tr[x, 0], tr[x, 1], tr[x, 2], tr[x, 3] = i0, i1, j0, j1
             for ii in range(max(i0 - 1, 0), min(i1 + 1, h)):
                 for jj in range(max(j0 - 1, 0), min(j1 + 1, w)):
                     seen = max(seen, trans[ii, jj] * (q / 255.0))
@@ -368,17 +370,17 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
             q = rgba[c, x // size, x % size, 3]
             if q == 0:
                 continue
-            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
-            for ii in range(i0, i1):
-                for jj in range(j0, j1):
+            for ii in range(tr[x, 0], tr[x, 1]):
+                for jj in range(tr[x, 2], tr[x, 3]):
                     if mark[ii, jj] != c:
                         mark[ii, jj] = c
                         occ[ii, jj] = 0.0
                     occ[ii, jj] = max(occ[ii, jj], q / 255.0)
-        for x in range(mm):
-            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
-            for ii in range(i0, i1):
-                for jj in range(j0, j1):
+        for x in range(mm):  # the marked pixels are those of texels with alpha > 0
+            if rgba[c, x // size, x % size, 3] == 0:
+                continue
+            for ii in range(tr[x, 0], tr[x, 1]):
+                for jj in range(tr[x, 2], tr[x, 3]):
                     if mark[ii, jj] == c:
                         trans[ii, jj] *= 1.0 - occ[ii, jj]
                         mark[ii, jj] = -2 - c  # applied once
