@@ -123,6 +123,30 @@ def test_bad_photo_sets_name_file_and_reason(tmp_path, case, match):
         load_transforms(path)
 
 
+@pytest.mark.parametrize("change, match", [
+    ({"camera_angle_x": 0}, r"frame 0: 'camera_angle_x' 0.0 is not an angle in \(0, pi\)"),
+    ({"camera_angle_x": "wide"}, r"'camera_angle_x' is not a number \('wide'\)"),
+    ({"w": float("inf")}, r"frame 0: 'w' is not finite"),
+    ({"w": -30}, r"image size -30x20 is not within"),
+    ({"fl_x": [1, 2]}, r"'fl_x' is not a number"),
+    ({"k1": None}, r"'k1' is not a number \(None\)"),
+    ({"file_path": 7}, r"frame 0: needs a 'file_path' string"),
+])
+def test_malformed_camera_numbers_are_input_errors(tmp_path, change, match):
+    """Every number of a transforms file is checked: no ZeroDivisionError, OverflowError or
+    TypeError reaches the user (the CLI would print a traceback, the service a 500)."""
+    write_image(tmp_path / "a.png", np.zeros((20, 30, 4), np.float32))
+    frame = {"file_path": "a", "transform_matrix": np.eye(4).tolist()}
+    meta = {"fl_x": 10, "cx": 15, "cy": 10, "w": 30, "h": 20, "frames": [frame]}
+    if "camera_angle_x" in change:
+        del meta["fl_x"]
+    target = frame if "file_path" in change else meta
+    target.update(change)
+    (tmp_path / "transforms.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=match):
+        load_transforms(tmp_path / "transforms.json")
+
+
 def test_held_out_cameras_without_images_take_their_size(tmp_path):
     meta = {"camera_angle_x": 0.7, "frames": [{"file_path": "./test/r_3", "transform_matrix": np.eye(4).tolist()}]}
     (tmp_path / "t.json").write_text(json.dumps(meta))
@@ -159,6 +183,10 @@ def test_colmap_text_model_round_trip(tmp_path):
     for got, want in zip(ps.cameras, cams):
         np.testing.assert_allclose(got.world_from_cam, want.world_from_cam, atol=1e-9)
         assert got.fx == pytest.approx(want.fx)
+    # a photo whose size disagrees with its COLMAP camera is named
+    write_image(tmp_path / "images" / "v1.png", np.zeros((24, 32, 3), np.float32))
+    with pytest.raises(InputError, match=r"v1.png: image is 32x24 but the COLMAP camera of v1.png says 64x48"):
+        open_photoset(tmp_path)
 
 
 def _quat(r):

@@ -67,6 +67,14 @@ def base_manifest(grid: Grid, cameras: list[Camera], *, units: str = "scene unit
     }
 
 
+def is_bundle(path: str | Path) -> bool:
+    """True when ``path`` is a folder with a treecore bundle manifest (of any version)."""
+    try:
+        return json.loads((Path(path) / "manifest.json").read_text()).get("format") == FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def load_bundle(path: str | Path) -> Bundle:
     """Read a bundle folder; InputError names what is missing or unknown."""
     path = Path(path)
@@ -85,10 +93,13 @@ def load_bundle(path: str | Path) -> Bundle:
             coords, opacity, colour = f["coords"], f["opacity"], f["colour"]
     except (OSError, KeyError, ValueError) as exc:
         raise InputError(f"{path / 'cells.npz'}: unreadable cell arrays ({exc})") from None
-    box = manifest["scene_box"]
-    grid = Grid(np.asarray(box["min"], np.float64), float(box["side"]), int(manifest["grid"]["level"]),
-                coords.astype(np.int32), (1.0 - opacity).astype(np.float32))
-    cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
+    try:
+        box = manifest["scene_box"]
+        grid = Grid(np.asarray(box["min"], np.float64), float(box["side"]), int(manifest["grid"]["level"]),
+                    coords.astype(np.int32), (1.0 - opacity).astype(np.float32))
+        cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{mpath}: malformed manifest ({type(exc).__name__}: {exc})") from None
     return Bundle(path, manifest, grid, colour.astype(np.float32), cameras)
 
 

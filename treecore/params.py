@@ -5,7 +5,7 @@ the environment. Unknown fields are rejected so that a typo in a params JSON is 
 """
 from __future__ import annotations
 
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -13,7 +13,11 @@ from .errors import InputError
 
 
 class _Params(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    """Unknown fields and non-finite numbers (NaN, Infinity) are errors (DESIGN "Numerics")."""
+
+
+_Unit = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
 class GridParams(_Params):
@@ -86,8 +90,10 @@ class TextureParams(_Params):
 
 class RenderParams(_Params):
     mode: Literal["billboards", "volume"] = "billboards"
-    background: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """Colour under the tree in PNG previews (the RGBA output keeps alpha)."""
+    """How the preview stage renders the bundle (preview.png and the input-view fit)."""
+    background: tuple[_Unit, _Unit, _Unit] = (1.0, 1.0, 1.0)
+    """Colour (RGB in [0, 1]) under the tree in the report's opaque images (the cutoff
+    strip); previews and renders are RGBA and keep their alpha."""
 
 
 class MatteParams(_Params):

@@ -121,8 +121,9 @@ def load_transforms(path: str | Path, *, image_root: Path | None = None,
 
 def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
     where = f"{path}: frame {k}"
-    if not isinstance(frame, dict) or "transform_matrix" not in frame or "file_path" not in frame:
-        raise InputError(f"{where}: needs 'file_path' and 'transform_matrix'")
+    if not isinstance(frame, dict) or "transform_matrix" not in frame \
+            or not isinstance(frame.get("file_path"), str):
+        raise InputError(f"{where}: needs a 'file_path' string and a 'transform_matrix'")
     merged = {key: meta[key] for key in _INTRINSIC_KEYS if key in meta}
     merged.update({key: frame[key] for key in _INTRINSIC_KEYS if key in frame})
     image = find_image(root, frame["file_path"])
@@ -134,7 +135,7 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
         matrix = np.asarray(frame["transform_matrix"], dtype=np.float64)
         w, h = _frame_size(merged, file_size, size, where)
         fx, fy, cx, cy = _frame_intrinsics(merged, w, h, where)
-        dist = np.array([float(merged.get(key, 0.0)) for key in ("k1", "k2", "p1", "p2")])
+        dist = np.array([_number(merged, key, where, 0.0) for key in ("k1", "k2", "p1", "p2")])
     except (TypeError, ValueError) as exc:
         raise InputError(f"{where}: malformed number ({exc})") from None
     if file_size is not None and file_size != (w, h):
@@ -145,9 +146,24 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
     return View(camera=camera, image_path=image)
 
 
+def _number(merged: dict, key: str, where: str, default: float | None = None) -> float:
+    """``merged[key]`` (or ``default``) as a finite float; InputError names the key otherwise."""
+    value = merged.get(key, default)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: '{key}' is not a number ({value!r})") from None
+    if not math.isfinite(number):
+        raise InputError(f"{where}: '{key}' is not finite ({value!r})")
+    return number
+
+
 def _frame_size(merged, file_size, size, where) -> tuple[int, int]:
     if "w" in merged and "h" in merged:
-        return int(round(float(merged["w"]))), int(round(float(merged["h"])))
+        w, h = (_number(merged, key, where) for key in ("w", "h"))
+        if not (1 <= w <= 1e6 and 1 <= h <= 1e6):
+            raise InputError(f"{where}: image size {merged['w']!r}x{merged['h']!r} is not within 1..1e6")
+        return int(round(w)), int(round(h))
     if file_size is not None:
         return file_size
     if size is not None:
@@ -157,16 +173,25 @@ def _frame_size(merged, file_size, size, where) -> tuple[int, int]:
 
 def _frame_intrinsics(merged, w, h, where) -> tuple[float, float, float, float]:
     if "fl_x" in merged:
-        fx = float(merged["fl_x"])
-        fy = float(merged.get("fl_y", fx))
+        fx = _number(merged, "fl_x", where)
+        fy = _number(merged, "fl_y", where, fx)
     elif "camera_angle_x" in merged:
-        fx = 0.5 * w / math.tan(0.5 * float(merged["camera_angle_x"]))
-        fy = 0.5 * h / math.tan(0.5 * float(merged["camera_angle_y"])) if "camera_angle_y" in merged else fx
+        fx = 0.5 * w / math.tan(0.5 * _field_of_view(merged, "camera_angle_x", where))
+        fy = (0.5 * h / math.tan(0.5 * _field_of_view(merged, "camera_angle_y", where))
+              if "camera_angle_y" in merged else fx)
     else:
         raise InputError(f"{where}: no focal length ('fl_x' or 'camera_angle_x')")
-    cx = float(merged.get("cx", w / 2))
-    cy = float(merged.get("cy", h / 2))
+    cx = _number(merged, "cx", where, w / 2)
+    cy = _number(merged, "cy", where, h / 2)
     return fx, fy, cx, cy
+
+
+def _field_of_view(merged: dict, key: str, where: str) -> float:
+    """A field-of-view angle in radians, strictly between 0 and pi."""
+    angle = _number(merged, key, where)
+    if not 0.0 < angle < math.pi:
+        raise InputError(f"{where}: '{key}' {angle!r} is not an angle in (0, pi) radians")
+    return angle
 
 
 # --------------------------------------------------------------------------- COLMAP
@@ -218,6 +243,10 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images:
             if require_images:
                 raise InputError(f"{path}: image of the COLMAP model not found")
             path = None
+        elif image_size(path) != (cam.width, cam.height):
+            w, h = image_size(path)
+            raise InputError(f"{path}: image is {w}x{h} but the COLMAP camera of {img.name} "
+                             f"says {cam.width}x{cam.height}")
         views.append(View(Camera(name=stem(img.name), width=cam.width, height=cam.height, fx=fx,
                                  fy=fy, cx=cx, cy=cy, world_from_cam=world_from_cam,
                                  distortion=np.array(dist, dtype=np.float64)), path))

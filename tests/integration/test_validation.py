@@ -121,6 +121,10 @@ def _cases(photoset) -> dict:
             dict(meta, frames=[{"file_path": "./train/r_0"}])).encode()), 422, "bad_cameras"),
         "cameras_wrong_size": (dict(photos=photos, cameras=json.dumps(wrong_size).encode()), 422,
                                "bad_cameras"),
+        "cameras_zero_angle": (dict(photos=photos, cameras=json.dumps(dict(meta, camera_angle_x=0)).encode()),
+                               422, "bad_cameras"),
+        "cameras_infinite_size": (dict(photos=photos, cameras=json.dumps(dict(meta, w=float("inf"))).encode()),
+                                  422, "bad_cameras"),
         "colmap_garbage": (dict(photos=photos, cameras=zip_of({"sparse/0/cameras.bin": b"junk",
                                                                "sparse/0/images.bin": b"junk"}),
                                 cameras_name="model.zip"), 422, "bad_cameras"),
@@ -130,6 +134,10 @@ def _cases(photoset) -> dict:
                                  "bad_params"),
         "params_out_of_range": (dict(photos=photos, cameras=cams,
                                      params='{"reconstruct": {"grid": {"level": 99}}}'), 422, "bad_params"),
+        "params_infinite": (dict(photos=photos, cameras=cams,
+                                 params='{"reconstruct": {"tolerance": Infinity}}'), 422, "bad_params"),
+        "params_nan": (dict(photos=photos, cameras=cams, params='{"matte": {"bg_threshold": NaN}}'), 422,
+                       "bad_params"),
         "one_photo": (dict(photos=photos[:1]), 422, "too_few_photos"),
         "no_photos": (dict(photos=[], cameras=cams), 400, "no_photos"),
         "hidden_name": (dict(photos=photos[:2] + [(".hidden.png", r0)]), 422, "bad_name"),
@@ -140,8 +148,9 @@ CASES = ["text_as_png", "text_file", "empty_file", "truncated_png", "too_many_fi
          "job_too_large", "too_many_pixels", "zip_slip", "zip_slip_backslash", "zip_absolute_path",
          "zip_symlink", "zip_corrupt", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
          "duplicate_in_zip", "missing_photo", "unmatched_photo", "cameras_not_json",
-         "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "colmap_garbage",
-         "params_not_json", "params_not_object", "params_unknown_field", "params_out_of_range",
+         "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_zero_angle",
+         "cameras_infinite_size", "colmap_garbage", "params_not_json", "params_not_object",
+         "params_unknown_field", "params_out_of_range", "params_infinite", "params_nan",
          "one_photo", "no_photos", "hidden_name"]
 
 
@@ -233,6 +242,9 @@ def test_colmap_cameras(api, photoset):
 
     r = upload(api, photos[:3], _colmap_model(names[:4]), cameras_name="sparse.zip")
     assert r.status_code == 422 and r.json()["error"]["code"] == "missing_photo", r.text
+    r = upload(api, photos[:3], _colmap_model(names[:3], size=64), cameras_name="sparse.zip")
+    assert r.status_code == 422 and r.json()["error"]["code"] == "bad_cameras", r.text
+    assert "image is 80x80 but the COLMAP camera" in r.json()["error"]["message"]
     r = upload(api, photos[:3], _colmap_model(["../../etc/r_0.png", "r_1.png", "r_2.png"]),
                cameras_name="sparse.zip")
     assert r.status_code == 422 and r.json()["error"]["code"] == "bad_cameras", r.text
