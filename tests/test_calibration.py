@@ -41,13 +41,13 @@ def test_kermit_registers_and_its_transforms_load_back(tmp_path):
     assert set(report["seconds"]) >= {"extract", "match", "map", "total"}
     done = [d for d, _ in calls]
     assert done == sorted(done) and calls[-1] == (33, 33)
-    # nerfstudio transforms.json, file_path relative to the photo folder
+    # nerfstudio transforms.json, file_path relative to its own folder: it loads as it is
     meta = json.loads((tmp_path / "calib" / "transforms.json").read_text())
     assert {"fl_x", "fl_y", "cx", "cy", "w", "h", "k1"} <= set(meta)  # one shared camera
     assert all(not Path(f["file_path"]).is_absolute() for f in meta["frames"])
-    photoset = load_transforms(tmp_path / "calib" / "transforms.json", image_root=photos)
+    photoset = load_transforms(tmp_path / "calib" / "transforms.json")
     assert len(photoset) == report["registered"]
-    assert all(v.image_path.parent == photos for v in photoset.views)
+    assert all(v.image_path.resolve().parent == photos.resolve() for v in photoset.views)
     assert (tmp_path / "calib" / "sparse" / "0").is_dir()
     assert not list((tmp_path / "calib").glob(".calibrate.tmp*"))
     # normalised: +Z up in the images, cameras a few units from the scene at the origin
@@ -158,3 +158,17 @@ def test_normalise_scene_recovers_up_centre_and_size():
     assert abs(np.max(hi - lo) - 2.0) < 1e-6
     first = new_from_true @ np.append(cams[0].centre, 1)
     assert abs(math.atan2(first[1], first[0]) + math.pi / 2) < 0.05  # camera 0 on the -Y side
+
+
+def test_cli_calibrate_into_the_photo_folder_keeps_every_photo(tmp_path):
+    from treecore.cli import main
+
+    folder = tmp_path / "kermit"
+    shutil.copytree(_kermit(), folder)
+    before = sorted(p.name for p in folder.iterdir())
+    assert main(["calibrate", str(folder), "--out", str(folder)]) == 0
+    after = sorted(p.name for p in folder.iterdir())
+    assert set(before) <= set(after)  # nothing of the user's was removed
+    assert set(after) - set(before) == {"transforms.json", "sparse", "manifest.json"}
+    photoset = load_transforms(folder / "transforms.json")
+    assert all(v.image_path.parent == folder for v in photoset.views)

@@ -77,10 +77,12 @@ def test_cli_run_and_render(tree128, tmp_path):
     assert manifest["format"] == "treecore-bundle" and manifest["cell_count"] > 0
     assert manifest["stages"]["calibrate"]["skipped"] and manifest["stages"]["matte"]["skipped"]
     assert manifest["reconstruct"]["history"] and "timings" in manifest["reconstruct"]
-    # held-out cameras: their images need not exist; --size sets the frame size
+    # held-out cameras: their images need not exist; --size sets the size of frames without w/h
     frames = json.loads((tree128 / "transforms_test.json").read_text())
     for f in frames["frames"]:
         f["file_path"] = "./missing/" + f["file_path"].split("/")[-1]
+    del frames["w"], frames["h"]
+    frames["frames"][1].update(w=40, h=30)
     (tmp_path / "t.json").write_text(json.dumps(frames))
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "render", str(out), "--transforms",
                         str(tmp_path / "t.json"), "--out", str(tmp_path / "r"), "--size", "64x48",
@@ -89,20 +91,40 @@ def test_cli_run_and_render(tree128, tmp_path):
     from treecore.imageio import read_image
     img = read_image(tmp_path / "r" / "r_0.png")
     assert img.shape == (48, 64, 4) and img[..., 3].max() > 0.2
+    name = frames["frames"][1]["file_path"].split("/")[-1]
+    assert read_image(tmp_path / "r" / f"{name}.png").shape == (30, 40, 4)  # its own w/h wins
 
 
 @pytest.mark.parametrize("args, message", [
     (["run", "/nonexistent/photos", "--out", "OUT"], "not a photo folder"),
     (["render", "/nonexistent/bundle", "--transforms", "t.json", "--out", "OUT"], "not a bundle"),
     (["run", "PHOTOS", "--out", "OUT", "--cutoff", "7"], "cutoff"),
+    (["run", "PHOTOS", "--out", "PHOTOS"], "it holds the input"),
+    (["run", "PHOTOS", "--out", "MINE"], "exists and is not a treecore bundle"),
+    (["run", "PHOTOS", "--out", "OUT", "--params", "typo.json"], "no such file, and not JSON text"),
+    (["run", "PHOTOS", "--out", "OUT", "--params", '{"reconstruct": {"tolerance": Infinity}}'],
+     "reconstruct.tolerance"),
+    (["render", "BROKEN", "--transforms", "t.json", "--out", "OUT"], "malformed manifest"),
 ])
 def test_cli_errors_are_one_clear_line(tree128, tmp_path, args, message):
-    args = [a.replace("PHOTOS", str(tree128)).replace("OUT", str(tmp_path / "o")) for a in args]
+    mine = tmp_path / "mine"  # a folder of the user's: never replaced by a bundle
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    broken = tmp_path / "broken"  # a bundle manifest without its scene box
+    broken.mkdir()
+    (broken / "manifest.json").write_text(json.dumps({"format": "treecore-bundle", "version": 1}))
+    np.savez(broken / "cells.npz", coords=np.zeros((0, 3), np.int32), opacity=np.zeros(0, np.float32),
+             colour=np.zeros((0, 3), np.float32))
+    names = {"PHOTOS": tree128, "OUT": tmp_path / "o", "MINE": mine, "BROKEN": broken}
+    args = [str(names.get(a, a)) for a in args]
+    before = sorted(p.name for p in tree128.iterdir())
     r = subprocess.run([sys.executable, "-m", "treecore.cli", *args], capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 2
     lines = [l for l in r.stderr.strip().splitlines() if l]
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr
+    assert sorted(p.name for p in tree128.iterdir()) == before
+    assert (mine / "notes.txt").read_text() == "keep me"
 
 
 def test_photos_without_alpha_say_so(tmp_path, tree128):

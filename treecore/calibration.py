@@ -12,9 +12,8 @@ The paper calibrated its 20-30 photos by hand with markers (REALVIZ ImageModeler
 
 The scene is then normalised (:func:`normalise_scene`): world +Z is "up", the tree sits
 near the origin and spans about ``target_size`` units. The output is a nerfstudio
-``transforms.json`` (camera-to-world, OpenGL axes, ``file_path`` relative to the photo
-folder) that :func:`treecore.photoset.load_transforms` reads back with
-``image_root=photos_dir``.
+``transforms.json`` (camera-to-world, OpenGL axes, ``file_path`` relative to the output
+folder) that :func:`treecore.photoset.load_transforms` reads back as it is.
 """
 from __future__ import annotations
 
@@ -39,7 +38,7 @@ from .stages import Progress, write_json
 
 log = logging.getLogger(__name__)
 
-__all__ = ["calibrate_folder", "cmd_calibrate", "match_pairs", "normalise_scene"]
+__all__ = ["calibrate_folder", "match_pairs", "normalise_scene"]
 
 _MIN_KEYPOINTS = 64
 """A photo with fewer SIFT keypoints than this is reported as featureless."""
@@ -56,7 +55,8 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     photos_dir : folder holding the photos (its direct children with an image extension,
         user trimaps ``<name>.trimap.png`` excepted)
     out_dir : output folder (created); may be ``photos_dir`` itself. It receives
-        ``transforms.json`` (nerfstudio: per-frame ``file_path`` relative to ``photos_dir``,
+        ``transforms.json`` (nerfstudio: per-frame ``file_path`` relative to ``out_dir``,
+        so ``load_transforms(out_dir / "transforms.json")`` finds the photos,
         ``transform_matrix`` camera-to-world in OpenGL axes, shared intrinsics at the top
         level and per-frame ones where cameras differ), ``sparse/0`` (the COLMAP model,
         before normalisation) and ``manifest.json`` (params, figures, timings).
@@ -84,7 +84,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     Examples
     --------
     >>> report = calibrate_folder("photos", "calib")            # doctest: +SKIP
-    >>> ps = load_transforms("calib/transforms.json", image_root=Path("photos"))  # doctest: +SKIP
+    >>> ps = load_transforms("calib/transforms.json")  # file_path: ../photos/<name>  # doctest: +SKIP
     """
     import pycolmap
 
@@ -149,7 +149,9 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         cameras = [v.camera for v in photoset_views]
         world_from_colmap = normalise_scene(cameras, points, target_size=params.target_size)
         cameras = [_transformed(c, world_from_colmap) for c in cameras]
-        frames_files = [os.path.relpath(v.image_path, photos_dir) for v in photoset_views]
+        # relative to where transforms.json will live, so the folder loads on its own
+        frames_files = [Path(os.path.relpath(os.path.abspath(v.image_path), os.path.abspath(out_dir)))
+                        .as_posix() for v in photoset_views]
         meta = _transforms_json(cameras, frames_files, world_from_colmap, unregistered)
         seconds["normalise"] = time.perf_counter() - t
         seconds["total"] = time.perf_counter() - start
@@ -176,25 +178,6 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         return report
     finally:
         shutil.rmtree(work, ignore_errors=True)
-
-
-def cmd_calibrate(args) -> int:
-    """CLI adapter: ``treecore calibrate PHOTOS --out DIR``.
-
-    ``args`` needs ``photos`` and ``out`` (paths); optional ``max_image_size`` (int) and
-    ``params`` (JSON text of :class:`CalibrateParams` fields). Returns the exit code 0;
-    errors propagate as InputError / CalibrationError for the CLI to print.
-    """
-    from .params import parse_params
-
-    data = getattr(args, "params", None)
-    params = parse_params(data, CalibrateParams) if data else CalibrateParams()
-    size = getattr(args, "max_image_size", None)
-    if size:
-        params = params.model_copy(update={"max_image_size": int(size)})
-    calibrate_folder(Path(args.photos), Path(args.out), params,
-                     progress=getattr(args, "progress", None))
-    return 0
 
 
 def match_pairs(names: list[str], params: CalibrateParams) -> tuple[list[tuple[str, str]], str]:

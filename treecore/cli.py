@@ -57,8 +57,7 @@ def _params(args):
 
     data = {}
     if getattr(args, "params", None):
-        text = Path(args.params).read_text() if Path(args.params).is_file() else args.params
-        data = json.loads(text) if text.strip() else {}
+        data = _params_json(args.params)
     base = parse_params(data, PipelineParams)
     overrides = {}
     rec = {}
@@ -77,6 +76,43 @@ def _params(args):
     return parse_params({**base.model_dump(), **overrides}, PipelineParams)
 
 
+def _params_json(value: str) -> dict:
+    """``--params``: a JSON file, or JSON text; InputError says which was meant and why not."""
+    from .errors import InputError
+
+    path = Path(value)
+    if path.is_file():
+        where, text = str(path), path.read_text()
+    elif value.lstrip().startswith("{"):
+        where, text = "--params", value
+    else:
+        raise InputError(f"--params {value}: no such file, and not JSON text (JSON starts with '{{')")
+    try:
+        data = json.loads(text) if text.strip() else {}
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{where}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: parameters must be a JSON object, got {type(data).__name__}")
+    return data
+
+
+def check_bundle_target(input_path: Path, out: Path) -> None:
+    """Refuse an ``--out`` whose replacement would delete the input or anything not a bundle.
+
+    Both paths absolute; raises InputError naming the folder."""
+    from .bundle import is_bundle
+    from .errors import InputError
+
+    if out == input_path or out in input_path.parents:
+        raise InputError(f"--out {out}: it holds the input {input_path}; write the bundle "
+                         "to a folder of its own")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not is_bundle(out):
+        raise InputError(f"--out {out}: exists and is not a treecore bundle (it would be "
+                         "replaced); choose a new folder or remove it first")
+
+
 def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False,
                  quiet: bool = False) -> list:
     """Run every stage in-process on a photo folder; the bundle ends up in ``out``."""
@@ -86,6 +122,7 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
     if not input_path.is_dir():
         raise TreecoreError(f"{input_path}: not a photo folder")
     out = Path(out).resolve()
+    check_bundle_target(input_path, out)
     out.parent.mkdir(parents=True, exist_ok=True)
     job = Path(tempfile.mkdtemp(prefix=f".{out.name}.job-", dir=out.parent))
     try:
@@ -103,12 +140,7 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
                 bar.stage_done(result)
         tmp_out = out.with_name(f".{out.name}.new")
         shutil.rmtree(tmp_out, ignore_errors=True)
-        shutil.copytree(job / "bundle", tmp_out)
-        manifest = json.loads((tmp_out / "manifest.json").read_text())
-        manifest["stages"] = {r.name: r.to_json() for r in results}
-        stages.write_json(tmp_out / "manifest.json", manifest)
-        if (job / "preview" / "preview.png").is_file():
-            shutil.copy2(job / "preview" / "preview.png", tmp_out / "preview.png")
+        shutil.copytree(stages.finalise_bundle(job), tmp_out)
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp_out, out)
@@ -148,7 +180,7 @@ def cmd_render(args) -> int:
     bar = ProgressLine()
     errors = []
     for k, view in enumerate(photoset.views):
-        cam = view.camera if size is None else view.camera.scaled(*size)
+        cam = view.camera  # its size: the frame's w/h, else its image's, else --size
         rgba = render_bundle(bundle, cam, mode=mode, lod=args.lod)
         write_image(out / f"{cam.name}.png", rgba)
         errors.append(_frame_error(view, rgba))
@@ -209,13 +241,11 @@ def _default_lego() -> Path | None:
 def cmd_calibrate(args) -> int:
     from .calibration import calibrate_folder
     from .params import CalibrateParams
-    from .stages import atomic_dir
 
-    out = Path(args.out)
+    out = Path(args.out)  # calibrate_folder replaces its own files there and touches nothing else
     bar = ProgressLine()
-    with atomic_dir(out) as tmp:
-        info = calibrate_folder(Path(args.photos), tmp, CalibrateParams(),
-                                progress=lambda d, t: bar("calibrate", d, t))
+    info = calibrate_folder(Path(args.photos), out, CalibrateParams(),
+                            progress=lambda d, t: bar("calibrate", d, t))
     print(f"{out / 'transforms.json'}: {info.get('registered')}/{info.get('total')} photos registered, "
           f"mean reprojection error {info.get('mean_reprojection_px', float('nan')):.2f} px")
     return 0
@@ -303,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("bundle")
     v.add_argument("--transforms", required=True, help="transforms.json naming the cameras")
     v.add_argument("--out", required=True, help="folder for one RGBA PNG per frame")
-    v.add_argument("--size", help="WIDTHxHEIGHT for every frame")
+    v.add_argument("--size", help="WIDTHxHEIGHT of frames that give neither w/h nor an existing image")
     v.add_argument("--mode", choices=["billboards", "volume"],
                    help="default: billboards when the bundle has textures")
     v.add_argument("--lod", action="store_true",

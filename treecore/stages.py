@@ -143,7 +143,7 @@ def load_photoset(job_dir: Path):
 
     calib = Path(job_dir) / "calibrate" / "transforms.json"
     if not has_cameras(input_dir(job_dir)) and calib.is_file():
-        return load_transforms(calib, image_root=input_dir(job_dir)).require_images()
+        return load_transforms(calib).require_images()  # file_path: ../input/<photo>
     return open_photoset(input_dir(job_dir)).require_images()
 
 
@@ -230,12 +230,15 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
                 "working_sizes": rec.working_sizes, "params": rp.model_dump(mode="json")}
         write_json(tmp / "reconstruct.json", info)
         if params.cutoff_strip:
-            write_cutoff_strip(tmp / "cutoff_strip.png", photoset.cameras, alphas, colours, rp)
+            write_cutoff_strip(tmp / "cutoff_strip.png", photoset.cameras, alphas, colours, rp,
+                               background=params.render.background)
     return StageResult("reconstruct", info={k: info[k] for k in ("cells", "level", "fit_error", "skips")})
 
 
-def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0.94, 1.0)) -> None:
-    """Fig. 10: volume renders of the first view (over white) at each transparency cutoff."""
+def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0.94, 1.0),
+                       background=(1.0, 1.0, 1.0)) -> None:
+    """Fig. 10: volume renders of the first view (over ``background``, RGB in [0, 1]) at each
+    transparency cutoff."""
     from .imageio import write_image
     from .opacity import reconstruct
     from .render import over_background, render_volume
@@ -245,7 +248,7 @@ def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0
         rec = reconstruct(cameras, alphas, colours, rp.model_copy(update={"cutoff": cutoff}))
         rgba = render_volume(rec.grid, rec.colour, cameras[0], weighted=rp.update == "weighted",
                              t_floor=rp.t_floor)
-        tiles.append(over_background(rgba))
+        tiles.append(over_background(rgba, background))
     write_image(path, np.concatenate(tiles, axis=1))
 
 
@@ -271,6 +274,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     manifest["reconstruct"] = {"update": recon["params"]["update"], "t_floor": recon["params"]["t_floor"],
                                "cutoff": recon["params"]["cutoff"], "fit_error": recon["fit_error"],
                                "history": recon["history"], "skips": recon["skips"],
+                               "working_sizes": recon.get("working_sizes", []),
                                "timings": recon["timings"]}
     t_init = np.load(Path(job_dir) / "reconstruct" / "t_init.npy")
     textures = load_textures(job_dir, len(photoset))
@@ -309,14 +313,76 @@ def _stage_records(job_dir: Path) -> dict:
 
 
 def _preview(job_dir: Path, params, progress: Progress) -> StageResult:
+    """An orbit preview of the bundle, and the bundle re-rendered from a few input views
+    against their photos (the fit of the finished asset, as the manifest reports it)."""
     from .imageio import write_image
     from .render import render_preview
 
-    size = params.preview_size
-    rgba = render_preview(Path(job_dir) / "bundle", width=size, height=size)
+    size, mode = params.preview_size, params.render.mode
+    rgba = render_preview(Path(job_dir) / "bundle", width=size, height=size, mode=mode)
+    progress(1, 1 + PREVIEW_FIT_VIEWS)
+    fit = input_view_fit(job_dir, mode, lambda k: progress(1 + k, 1 + PREVIEW_FIT_VIEWS))
     with atomic_dir(Path(job_dir) / "preview") as tmp:
         write_image(tmp / "preview.png", rgba)
-    return StageResult("preview", info={"size": [size, size]})
+    return StageResult("preview", info={"size": [size, size], "mode": mode, "input_view_fit": fit})
+
+
+PREVIEW_FIT_VIEWS = 3
+"""Input views the preview stage re-renders to measure the bundle's fit."""
+PREVIEW_FIT_MAX_PX = 512
+"""They are rendered, and their photos resampled, at most this many pixels across."""
+
+
+def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) -> dict:
+    """Alpha MAE and RGB PSNR over white of the bundle rendered from up to
+    ``PREVIEW_FIT_VIEWS`` evenly spaced input views, against their photos (alpha and C_f),
+    both at most ``PREVIEW_FIT_MAX_PX`` across. These are training views: the figure says
+    how well the asset reproduces its photos, not how it looks from elsewhere."""
+    import cv2
+
+    from .bundle import load_bundle
+    from .metrics import alpha_mae, psnr_over_white
+    from .render import render_bundle
+
+    bundle = load_bundle(Path(job_dir) / "bundle")
+    photoset = load_photoset(job_dir)
+    n = len(photoset)
+    picks = sorted({round(k * (n - 1) / max(PREVIEW_FIT_VIEWS - 1, 1)) for k in range(min(PREVIEW_FIT_VIEWS, n))})
+    alphas, colours = load_views(job_dir, photoset, picks)
+    maes, psnrs = [], []
+    for k, (view_index, alpha, colour) in enumerate(zip(picks, alphas, colours)):
+        cam = photoset.cameras[view_index]
+        scale = min(1.0, PREVIEW_FIT_MAX_PX / max(cam.width, cam.height))
+        w, h = max(1, round(cam.width * scale)), max(1, round(cam.height * scale))
+        ref = np.concatenate([colour * alpha[:, :, None], alpha[:, :, None]], axis=2)
+        if (w, h) != (cam.width, cam.height):
+            ref = cv2.resize(ref, (w, h), interpolation=cv2.INTER_AREA)
+        a = ref[:, :, 3:4]
+        ref = np.concatenate([np.where(a > 1e-6, ref[:, :, :3] / np.maximum(a, 1e-6), 0), a], axis=2)
+        img = render_bundle(bundle, cam.scaled(w, h), mode=mode)
+        maes.append(alpha_mae(img, ref))
+        psnrs.append(psnr_over_white(img, ref))
+        progress(k + 1)
+    return {"views": [photoset.cameras[i].name for i in picks], "size_px": PREVIEW_FIT_MAX_PX,
+            "alpha_mae": round(float(np.mean(maes)), 5), "psnr_over_white_db": round(float(np.mean(psnrs)), 3)}
+
+
+def finalise_bundle(job_dir: Path) -> Path:
+    """Complete ``job/bundle`` once every stage has run: copy the preview in as
+    ``preview.png`` and write the results of all stages into ``manifest.stages``. Each file is
+    replaced atomically; running it again gives the same bundle. Returns the bundle folder."""
+    bundle = Path(job_dir) / "bundle"
+    if not (bundle / "manifest.json").is_file():
+        raise InputError(f"{job_dir}: no bundle yet (run the pack stage)")
+    preview = Path(job_dir) / "preview" / "preview.png"
+    if preview.is_file():
+        tmp = bundle / f".preview.png.tmp-{_unique()}"
+        shutil.copy2(preview, tmp)
+        os.replace(tmp, bundle / "preview.png")
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    manifest["stages"] = _stage_records(job_dir)
+    write_json(bundle / "manifest.json", manifest)
+    return bundle
 
 
 def view_count(job_dir: Path) -> int:

@@ -8,7 +8,9 @@ Only transient errors (OSError, lost Redis connection) are retried; a ``Treecore
 """
 from __future__ import annotations
 
+import dataclasses
 import time
+from datetime import datetime, timezone
 from typing import Optional
 
 import kombu.exceptions
@@ -160,8 +162,9 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
                 if isinstance(exc, TRANSIENT):  # a retry follows: not running meanwhile
                     _mark_pending(store, job_id, name, view)
                 raise
-            if view is None and hasattr(stages, "record"):
-                stages.record(job_dir, result)  # job/stages/<name>.json, gathered by pack
+            if view is None:
+                result = _with_fan_out(store.read_disk(job_id) or record, name, result)
+                stages.record(job_dir, result)  # job/stages/<name>.json, gathered into the manifest
             if store.update(job_id, lambda r: _mark_done(r, name, view, result)) is None:
                 raise JobGone(job_id)
     except (JobGone, JobCancelled):
@@ -173,6 +176,20 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
     return job_id
 
 
+def _with_fan_out(record: dict, name: str, result: stages.StageResult) -> stages.StageResult:
+    """The gather task of a fanned-out stage: its time is the stage's wall time since the
+    first view task started (not the gather's own), and the view tasks' times go in info."""
+    entry = record["stages"][name]
+    view_seconds = list((entry.get("view_seconds") or {}).values())
+    if not view_seconds or not entry.get("started_at"):
+        return result
+    wall = (datetime.now(timezone.utc) - datetime.fromisoformat(entry["started_at"].replace("Z", "+00:00"))
+            ).total_seconds()
+    info = {**result.info, "views_fanned_out": len(view_seconds),
+            "view_seconds_total": round(sum(view_seconds), 3), "view_seconds_max": round(max(view_seconds), 3)}
+    return dataclasses.replace(result, seconds=round(max(wall, result.seconds), 3), info=info)
+
+
 def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], task_id) -> None:
     def mutate(record: dict) -> None:
         stamp = now_iso()
@@ -180,8 +197,8 @@ def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], 
         record["stage"] = name
         record["started_at"] = record["started_at"] or stamp
         entry = record["stages"][name]
-        if entry["state"] != "running" or view is None:
-            entry["started_at"] = stamp
+        if entry["state"] != "running" or (view is None and not entry.get("views")):
+            entry["started_at"] = stamp  # a gather after a fan-out keeps the first view's start
         entry["state"] = "running"
         entry["attempts"] = int(entry.get("attempts") or 0) + (1 if view is None else 0)
         if task_id:
@@ -240,10 +257,6 @@ def textures_view(self: Task, job_id: str, view: int) -> str:
     return run_stage(self, "textures", job_id, view=int(view))
 
 
-def _can_fan_out() -> bool:
-    return hasattr(stages, "view_count") and hasattr(stages, "textures_view")
-
-
 @celery_app.task(name=task_name(pipeline.FAN_OUT), base=StageTask, bind=True)
 def textures_fanout(self: Task, job_id: str) -> str:
     """Split the textures stage into one task per view (a chord), so that several workers
@@ -253,7 +266,7 @@ def textures_fanout(self: Task, job_id: str) -> str:
     if not _is_active(record):
         raise Ignore()
     rest = pipeline.after_fan_out(job_id)
-    if _stage_done(record, "textures", None) or not _can_fan_out():
+    if _stage_done(record, "textures", None):
         rest.apply_async()
         return job_id
     n_views = int(stages.view_count(store.job_dir(job_id)))
@@ -289,6 +302,7 @@ def finish(self: Task, job_id: str) -> str:
     missing = jobs.first_pending_stage(record)
     if missing is not None:
         raise RuntimeError(f"stage {missing!r} did not complete")
+    stages.finalise_bundle(store.job_dir(job_id))  # preview.png and every stage's record
 
     def mutate(r: dict) -> Optional[bool]:
         if r["state"] in TERMINAL:

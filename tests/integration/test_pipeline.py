@@ -51,10 +51,17 @@ def test_upload_poll_download(stack: Stack, photoset):
     assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
     assert job_id in r.headers["content-disposition"]
     zf, manifest = _open_bundle(r.content)
-    assert len(manifest["views"]) == 6
-    if "cell_count" in manifest:
-        assert manifest["cell_count"] > 0
-    assert len(zf.namelist()) >= 2
+    assert len(manifest["views"]) == 6 and manifest["cell_count"] > 0
+    names = set(zf.namelist())
+    assert {"manifest.json", "cells.npz", "preview.png", "textures/packing.npz"} <= names, names
+    # the manifest records every stage as the job record does, the preview's fit included
+    assert list(manifest["stages"]) == [s["name"] for s in job["stages"]]
+    for name, entry in manifest["stages"].items():
+        assert entry["skipped"] == stages[name]["skipped"]
+        assert entry["seconds"] == pytest.approx(stages[name]["seconds"], abs=1e-3), name
+    fit = manifest["stages"]["preview"]["info"]["input_view_fit"]
+    assert 0 <= fit["alpha_mae"] < 0.25 and np.isfinite(fit["psnr_over_white_db"]), fit
+    assert manifest["reconstruct"]["skips"]["pixels_skipped_by_working_resolution"] >= 0
 
     r = stack.client.get(f"/jobs/{job_id}/preview", params={"azimuth": 60, "elevation": 10,
                                                             "width": 48, "height": 32})
@@ -155,15 +162,9 @@ def test_failing_job_reports_its_error(stack: Stack, photoset):
 
 
 def test_textures_fan_out_over_workers(own_stack, photoset):
-    """The textures stage runs as one task per view (a chord) that several workers share.
-
-    Until treecore.stages has ``view_count``/``textures_view``, the worker runs stand-in
-    stages for this test (``TREECORE_IT_FAKE_STAGES``), which checks the task graph only.
-    """
-    from treecore import stages
-
-    real = hasattr(stages, "view_count") and hasattr(stages, "textures_view")
-    stack = own_stack(TREECORE_IT_FAKE_STAGES="0" if real else "1")
+    """The textures stage runs as one task per view (a chord) that several workers share;
+    its time is the stage's wall time (first view task to gather), not the gather's own."""
+    stack = own_stack()
     workers = [stack.start_worker("a"), stack.start_worker("b")]
     stack.start_api()
     r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
@@ -171,6 +172,10 @@ def test_textures_fan_out_over_workers(own_stack, photoset):
     job = stack.wait_done(r.json()["id"])
     textures = next(s for s in job["stages"] if s["name"] == "textures")
     assert textures["state"] == "done" and textures["views_done"] == textures["views_total"] == 6
+    info = textures["info"]
+    assert info["views_fanned_out"] == 6, info
+    assert textures["seconds"] >= info["view_seconds_max"] > 0, textures
+    assert info["view_seconds_total"] >= info["view_seconds_max"]
     per_worker = [tail(w.log, 5000).count("treecore.textures_view[") for w in workers]
     assert sum(per_worker) >= 12 and all(n > 0 for n in per_worker), per_worker  # received+succeeded
 

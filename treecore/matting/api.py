@@ -50,16 +50,15 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
-from ..imageio import IMAGE_EXTENSIONS, read_image, write_image
+from ..imageio import read_image, write_image
 from ..params import MatteParams
-from ..photoset import list_photos, stem
 from ..stages import Progress, write_json
 from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, NO_CONSTRAINT,
                        _classify, _final_classes, _matte)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Matte", "auto_trimap", "background_model", "cmd_matte", "matte_folder",
+__all__ = ["Matte", "auto_trimap", "background_model", "matte_folder",
            "matte_image", "read_trimap"]
 
 BACKGROUND, UNKNOWN, FOREGROUND = 0.0, 0.5, 1.0
@@ -534,31 +533,6 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     write_json(out_dir / "manifest.json", {"stage": "matte", "params": params.model_dump(),
                                            **report})
     return report
-
-
-def cmd_matte(args) -> int:
-    """CLI adapter: ``treecore matte PHOTOS --out DIR``.
-
-    ``args.photos``: a folder (its photos, trimap files excluded) or one image file;
-    ``args.out``: output folder; optional ``args.params`` JSON text of MatteParams fields and
-    ``args.progress`` callback. Returns exit code 0; InputError propagates to the CLI.
-    """
-    from ..params import parse_params
-
-    data = getattr(args, "params", None)
-    params = parse_params(data, MatteParams) if data else MatteParams()
-    src = Path(args.photos)
-    if src.is_dir():
-        files = [p for p in list_photos(src) if not stem(p.name).endswith(params.trimap_suffix)]
-    elif src.is_file() and src.suffix.lower() in IMAGE_EXTENSIONS:
-        files = [src]
-    else:
-        raise InputError(f"{src}: no such photo folder or image file")
-    if not files:
-        raise InputError(f"{src}: no photos found")
-    matte_folder([(stem(p.name), p) for p in files], Path(args.out), params,
-                 progress=getattr(args, "progress", None))
-    return 0
 
 
 # --------------------------------------------------------------------------- helpers

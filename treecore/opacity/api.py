@@ -473,6 +473,9 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     timings["total"] = time.perf_counter() - start
     iterations = sum(1 for h in history if h["iteration"] != "final")
     skips["iterations_saved"] = max(0, params.max_iterations * (gp.level if params.coarse_to_fine else 1) - iterations)
+    # photo pixels the finest level did not trace: it worked on a coarser pyramid level
+    skips["pixels_skipped_by_working_resolution"] = int(sum(a.size for a in alphas)
+                                                        - sum(v.alpha.size for v in views))
     return Reconstruction(grid=grid, colour=colour, t_init=t_init.astype(np.float32), history=history,
                           skips=skips, timings=timings,
                           working_sizes=[list(v.alpha.shape[::-1]) for v in views])
