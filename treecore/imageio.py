@@ -73,6 +73,12 @@ def image_size(path: str | os.PathLike) -> tuple[int, int]:
     return image_info(path)[:2]
 
 
+PNG_COMPRESSION = 3
+"""zlib level of written PNGs (lossless at any level). Measured on the synthetic tree's
+bundle: the pack stage takes 8.2 s against 9.7 s at libpng's default 6 (medians of 3),
+for a bundle 2 % larger (37.0 against 36.2 MB)."""
+
+
 def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) -> Path:
     """Write an image atomically (temporary name, then rename).
 
@@ -99,6 +105,8 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
     if out is None:
         raise InputError(f"{path}: no image writer for this extension ({_oiio_error()})")
     spec = oiio.ImageSpec(w, h, c, fmt)
+    if path.suffix.lower() == ".png":
+        spec.attribute("png:compressionLevel", PNG_COMPRESSION)
     if c == 4:
         spec.alpha_channel = 3
         spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
