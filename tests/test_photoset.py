@@ -202,3 +202,32 @@ def test_camera_rejects_bad_intrinsics():
         Camera("x", 10, 10, 0.0, 1.0, 5, 5, np.eye(4))
     with pytest.raises(InputError, match="empty"):
         Camera("x", 0, 10, 1.0, 1.0, 5, 5, np.eye(4))
+
+
+def test_exr_is_linear_premultiplied_and_reads_as_srgb_straight_alpha(tmp_path):
+    """EXR holds linear light with premultiplied alpha; our arrays are sRGB, straight alpha."""
+    import OpenImageIO as oiio
+
+    linear = np.zeros((2, 3, 4), np.float32)
+    linear[..., 3] = 0.5
+    linear[..., 0] = 0.5 * 0.2140  # linear 0.2140 (sRGB 0.5), premultiplied by alpha 0.5
+    linear[1, 2] = 0.0  # fully transparent: colour 0, no division by zero
+    out = oiio.ImageOutput.create(str(tmp_path / "a.exr"))
+    spec = oiio.ImageSpec(3, 2, 4, oiio.HALF)
+    spec.alpha_channel = 3
+    out.open(str(tmp_path / "a.exr"), spec)
+    out.write_image(linear)
+    out.close()
+    img = read_image(tmp_path / "a.exr")
+    np.testing.assert_allclose(img[0, 0], [0.5, 0.0, 0.0, 0.5], atol=2e-3)
+    np.testing.assert_array_equal(img[1, 2], [0, 0, 0, 0])
+    # and back: write_image stores linear premultiplied, read_image restores the array
+    rgba = np.random.default_rng(0).uniform(0.05, 1.0, (5, 7, 4)).astype(np.float32)
+    write_image(tmp_path / "b.exr", rgba)
+    raw = oiio.ImageInput.open(str(tmp_path / "b.exr"))
+    stored = raw.read_image(0, 0, 0, 4, oiio.FLOAT)
+    raw.close()
+    srgb = rgba[..., :3]
+    lin = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(stored[..., :3], lin * rgba[..., 3:], atol=1e-6)
+    np.testing.assert_allclose(read_image(tmp_path / "b.exr"), rgba, atol=1e-5)

@@ -1,8 +1,11 @@
 """Image reading and writing through OpenImageIO.
 
-Arrays are float32 HxWxC, C-contiguous, values in [0, 1]. 8-bit files are sRGB-encoded
-colour; alpha is linear coverage and is never gamma-converted. Colour stays in the file's
-encoding (sRGB for 8-bit photos): the method blends colours, it does not relight them.
+Arrays are float32 HxWxC, C-contiguous, values in [0, 1], straight (unassociated) alpha in
+the last channel when C is 2 or 4. Colour is sRGB-encoded everywhere (the method blends
+colours, it does not relight them): integer files (8- and 16-bit PNG, JPEG, TIFF) are taken
+as stored; float files (EXR: linear light, premultiplied alpha by that format's convention)
+are un-premultiplied and converted to sRGB on read, and back on write. Alpha is linear
+coverage and is never gamma-converted.
 """
 from __future__ import annotations
 
@@ -53,7 +56,42 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     image = np.ascontiguousarray(np.asarray(pixels, dtype=np.float32).reshape(shape))
     if not np.isfinite(image).all():
         raise InputError(f"{path}: image holds non-finite pixel values")
+    if _is_float_file(spec):
+        image = _linear_premultiplied_to_srgb(image)
     return np.clip(image, 0.0, 1.0, out=image)
+
+
+def _is_float_file(spec) -> bool:
+    return spec.format.basetype in (oiio.BASETYPE.HALF, oiio.BASETYPE.FLOAT, oiio.BASETYPE.DOUBLE)
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] to linear light (IEC 61966-2-1), float32."""
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    """Linear light in [0, 1] (clipped) to sRGB encoding, float32."""
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055).astype(np.float32)
+
+
+def _linear_premultiplied_to_srgb(image: np.ndarray) -> np.ndarray:
+    c = image.shape[2]
+    if c in (2, 4):
+        alpha = np.clip(image[:, :, -1:], 0.0, 1.0)
+        colour = np.where(alpha > 1e-6, image[:, :, :-1] / np.maximum(alpha, 1e-6), 0.0)
+        return np.concatenate([linear_to_srgb(colour), alpha], axis=2).astype(np.float32)
+    return linear_to_srgb(image)
+
+
+def _srgb_to_linear_premultiplied(image: np.ndarray) -> np.ndarray:
+    c = image.shape[2]
+    if c in (2, 4):
+        alpha = image[:, :, -1:]
+        return np.concatenate([srgb_to_linear(image[:, :, :-1]) * alpha, alpha], axis=2).astype(np.float32)
+    return srgb_to_linear(image)
 
 
 def image_info(path: str | os.PathLike) -> tuple[int, int, int]:
@@ -85,7 +123,8 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
     Parameters
     ----------
     image : np.ndarray [shape=(h, w) or (h, w, c), float in [0, 1]] or uint8
-    bits : 8 or 16 for integer formats; float formats (EXR) keep float32.
+    bits : 8 or 16 for integer formats; EXR is written as float32 linear light with
+        premultiplied alpha (that format's convention; ``read_image`` converts it back).
     """
     path = Path(path)
     arr = np.asarray(image)
@@ -98,6 +137,8 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
     else:
         arr = np.clip(np.nan_to_num(arr.astype(np.float32), nan=0.0), 0.0, 1.0)
         fmt = oiio.FLOAT if path.suffix.lower() == ".exr" else (oiio.UINT16 if bits == 16 else oiio.UINT8)
+        if fmt == oiio.FLOAT:
+            arr = _srgb_to_linear_premultiplied(arr)
     h, w, c = arr.shape
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}{path.suffix}")
@@ -109,7 +150,8 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         spec.attribute("png:compressionLevel", PNG_COMPRESSION)
     if c == 4:
         spec.alpha_channel = 3
-        spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
+        if fmt != oiio.FLOAT:
+            spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
     try:
         if not out.open(str(tmp), spec) or not out.write_image(np.ascontiguousarray(arr)):
             raise InputError(f"{path}: could not write image ({out.geterror()})")
