@@ -53,12 +53,47 @@ def write_cells(folder: Path, grid: Grid, colour: np.ndarray) -> Path:
     return path
 
 
+UP_SNAP_DEG = 15.0
+"""An estimated up within this angle of a world axis is taken as that axis."""
+
+
+def estimate_up(cameras: list[Camera]) -> np.ndarray:
+    """The scene's up direction, shape (3,) float64 unit: the mean of the cameras' own up
+    axes (photographers hold cameras level), snapped to the nearest world axis within
+    ``UP_SNAP_DEG``. +Z when there are no cameras or their up axes disagree (mean length
+    below 0.5). nerf_synthetic and our calibration give +Z; a COLMAP model is usually
+    -Y (its first camera's OpenCV frame)."""
+    if not cameras:
+        return np.array([0.0, 0.0, 1.0])
+    mean = np.mean([c.world_from_cam[:3, 1] for c in cameras], axis=0)
+    if np.linalg.norm(mean) < 0.5:
+        return np.array([0.0, 0.0, 1.0])
+    up = mean / np.linalg.norm(mean)
+    axis = np.zeros(3)
+    k = int(np.argmax(np.abs(up)))
+    axis[k] = np.sign(up[k])
+    return axis if up @ axis >= np.cos(np.radians(UP_SNAP_DEG)) else up
+
+
+def orbit_axes(up) -> np.ndarray:
+    """(3, 3) float64 rows (e1, e2, up): a right-handed frame with ``up`` last; e1 is the world
+    axis least aligned with up, made orthogonal to it. For +Z up it is the identity. Azimuth
+    turns from e1 towards e2; glTF's frame is (e1, up, -e2)."""
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+    if abs(up[2]) > 0.9:  # keep x as the first axis for (near) +-Z up
+        seed = np.array([1.0, 0.0, 0.0])
+    e1 = seed - (seed @ up) * up
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(up, e1), up])
+
+
 def base_manifest(grid: Grid, cameras: list[Camera], *, units: str = "scene units of the input cameras") -> dict:
     return {
         "format": FORMAT,
         "version": VERSION,
         "units": units,
-        "up": [0.0, 0.0, 1.0],
+        "up": [float(v) for v in estimate_up(cameras)],
         "scene_box": {"min": grid.box_min.tolist(), "side": grid.side},
         "grid": {"subdivision": 3, "level": grid.level, "cells_per_axis": grid.n,
                  "cell_size": grid.cell_size},
@@ -106,7 +141,9 @@ def load_bundle(path: str | Path) -> Bundle:
 def orbit_camera(bundle: Bundle, *, azimuth_deg: float, elevation_deg: float,
                  distance: Optional[float], width: int, height: int,
                  fov_deg: Optional[float] = None) -> Camera:
-    """A camera on a sphere around the tree centre, looking at it (+Z up).
+    """A camera on a sphere around the tree centre, looking at it, upright for the
+    manifest's ``up`` (azimuth about it from ``orbit_axes(up)[0]``, elevation above the
+    horizontal plane).
 
     ``distance`` (scene units) defaults to the median distance of the input views; the field
     of view defaults to the input views' median.
@@ -126,6 +163,14 @@ def orbit_camera(bundle: Bundle, *, azimuth_deg: float, elevation_deg: float,
     else:
         fov_x = np.radians(fov_deg)
     az, el = np.radians(azimuth_deg), np.radians(np.clip(elevation_deg, -89.0, 89.0))
-    eye = centre + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    return look_at("preview", eye, centre, [0.0, 0.0, 1.0], width=width, height=height,
-                   fov_x_rad=fov_x)
+    axes = orbit_axes(bundle_up(bundle))
+    eye = centre + distance * (np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]) @ axes)
+    return look_at("preview", eye, centre, axes[2], width=width, height=height, fov_x_rad=fov_x)
+
+
+def bundle_up(bundle: Bundle) -> np.ndarray:
+    """The manifest's unit ``up`` (bundles written before it was estimated: +Z)."""
+    up = np.asarray(bundle.manifest.get("up", [0.0, 0.0, 1.0]), np.float64)
+    if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
+        raise InputError(f"{bundle.path}: manifest 'up' must be a non-zero 3-vector, got {up.tolist()}")
+    return up / np.linalg.norm(up)

@@ -36,15 +36,20 @@ from typing import Union
 
 import numpy as np
 
-from .bundle import load_bundle
+from .bundle import bundle_up, load_bundle, orbit_axes
 from .errors import InputError
 from .imageio import write_image
 
 log = logging.getLogger(__name__)
 
 MAX_ATLAS_SIDE = 4096
-GLTF_FROM_SCENE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-"""(x, y, z) with +Z up -> glTF's +Y up: (x, z, -y)."""
+def gltf_from_scene(up) -> np.ndarray:
+    """(3, 3) rotation from bundle axes to glTF's (+Y up): rows (e1, up, -e2) of
+    ``bundle.orbit_axes(up)``. For +Z up, (x, y, z) -> (x, z, -y)."""
+    from .bundle import orbit_axes
+
+    e1, e2, u = orbit_axes(up)
+    return np.stack([e1, u, -e2])
 EXTRAS_FORMAT = "treecore-gltf-extras"
 EXTRAS_VERSION = 1
 
@@ -142,8 +147,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     m, n_views, size = len(grid), packed.n_views, packed.size
     if m == 0:
         raise InputError(f"{bundle.path}: the bundle has no cells to export")
-    up = np.asarray(bundle.manifest.get("up", [0.0, 0.0, 1.0]), np.float64)
-    up /= np.linalg.norm(up)
+    up = bundle_up(bundle)
+    to_gltf = gltf_from_scene(up)
     centres = grid.centres()
     tree_centre = centres.mean(axis=0)
     eyes = np.array([c.centre for c in bundle.cameras], np.float64).reshape(-1, 3)
@@ -186,7 +191,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     sx = np.array([-0.5, 0.5, -0.5, 0.5])
     sy = np.array([-0.5, -0.5, 0.5, 0.5])
     pos_scene = sx[:, None] * right[None] + sy[:, None] * up[None]
-    pos = (pos_scene @ GLTF_FROM_SCENE.T).astype(np.float32)
+    pos = (pos_scene @ to_gltf.T).astype(np.float32)
     v_pos = out.add(pos.tobytes(), 34962)
     a_pos = _accessor(accessors, v_pos, pos, "VEC3", minmax=True)
     idx = np.array([0, 1, 2, 2, 1, 3], np.uint16)
@@ -218,7 +223,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
             "material": len(materials) - 1, "mode": 4}]})
         slot = np.arange(k)
         offset = np.stack([(slot % cols) * tile / w_px, (slot // cols) * tile / h_px], 1).astype(np.float32)
-        trans = (centres[cells] @ GLTF_FROM_SCENE.T).astype(np.float32)
+        trans = (centres[cells] @ to_gltf.T).astype(np.float32)
         scale = np.full((k, 3), edge, np.float32)
         attrs = {}
         for name, arr, typ, mm in (("TRANSLATION", trans, "VEC3", True), ("SCALE", scale, "VEC3", False),
@@ -243,16 +248,17 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     views_json = []
     for cam in bundle.cameras:
         d = cam.to_json()
-        d["eye_gltf"] = [float(v) for v in GLTF_FROM_SCENE @ cam.centre]
+        d["eye_gltf"] = [float(v) for v in to_gltf @ cam.centre]
         views_json.append(d)
     extras = {
         "format": EXTRAS_FORMAT, "version": EXTRAS_VERSION,
-        "axes": "glTF (x, y, z) = bundle (x, z, -y); bundle up is +Z",
+        "axes": "glTF (x, y, z) = gltf_from_bundle @ bundle (x, y, z); the bundle's up is glTF +Y",
+        "gltf_from_bundle": to_gltf.tolist(), "bundle_up": up.tolist(),
         "units": bundle.manifest.get("units"),
         "cell_count": m, "cell_size": float(grid.cell_size), "texture_size": size,
         "billboard": packed.billboard, "front_view": front,
-        "front_direction_gltf": [float(v) for v in GLTF_FROM_SCENE @ f],
-        "tree_centre_gltf": [float(v) for v in GLTF_FROM_SCENE @ tree_centre],
+        "front_direction_gltf": [float(v) for v in to_gltf @ f],
+        "tree_centre_gltf": [float(v) for v in to_gltf @ tree_centre],
         "cell_order": out.add(order.astype("<i4").tobytes()),
         "default_view": out.add(default_view.astype("<i4").tobytes()),
         "view_dependent": {

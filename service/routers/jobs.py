@@ -166,7 +166,7 @@ def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get
                                     (501, "no renderer on this server"))})
 def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
                 settings: Settings = Depends(get_settings),
-                azimuth: float = Query(30.0, ge=-360.0, le=360.0, description="degrees about +Z"),
+                azimuth: float = Query(30.0, ge=-360.0, le=360.0, description="degrees about the bundle's up axis (manifest up)"),
                 elevation: float = Query(15.0, ge=-89.0, le=89.0, description="degrees"),
                 distance: Optional[float] = Query(None, gt=0.0, le=1e6,
                                                   description="camera distance from the scene "

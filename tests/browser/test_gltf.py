@@ -58,6 +58,9 @@ def test_glb_layout(glb, small_bundle):
 
 
 def test_glb_passes_khronos_validator(glb):
+    if not (HERE / "node_modules" / "gltf-validator" / "package.json").is_file():
+        pytest.skip("the Khronos glTF validator is a node package of tests/browser: "
+                    "cd tests/browser && npm ci (scripts/test.sh does it)")
     r = node(HERE / "validate.js", str(glb))
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)

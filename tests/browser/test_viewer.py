@@ -67,6 +67,36 @@ def test_viewer_matches_cpu_compositor(browser, viewer_url, small_bundle, tmp_pa
     assert result["stats"]["cells"] > 0.9 * len(bundle.grid) and result["stats"]["draw"] == draw
 
 
+def test_viewer_orbits_about_the_bundles_up_axis(browser, small_bundle, tmp_path):
+    """A bundle whose manifest says -Y up: the viewer's orbit is treecore.bundle.orbit_camera's."""
+    import shutil
+
+    from treecore.viewer import make_server
+
+    from .conftest import Served
+
+    folder = tmp_path / "y_up"
+    shutil.copytree(small_bundle, folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["up"] = [0.0, -1.0, 0.0]
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    bundle = load_bundle(folder)
+    served = Served(make_server(folder, port=0))
+    try:
+        w, h = 256, 192
+        gl, _ = _shot(browser, _url(served.url, az=70.0, el=25.0, w=w, h=h, lod=0), tmp_path / "gl.png", w, h)
+    finally:
+        served.close()
+    cam = orbit_camera(bundle, azimuth_deg=70.0, elevation_deg=25.0, distance=None, width=w, height=h)
+    ref = _cpu(_finest(bundle, cam))
+    z_cam = orbit_camera(load_bundle(small_bundle), azimuth_deg=70.0, elevation_deg=25.0, distance=None,
+                         width=w, height=h)
+    assert psnr(_cpu(_finest(bundle, z_cam)), ref) < 25.0  # the up axis changes the view
+    value = psnr(gl, ref)
+    print(f"viewer vs CPU compositor, -Y up bundle: PSNR {value:.1f} dB")
+    assert value >= 30.0
+
+
 def test_viewer_lod_matches_cpu_lod(browser, viewer_url, small_bundle, tmp_path):
     """From far away the viewer and treecore.lod.render_lod pick the same coarse cells."""
     bundle = load_bundle(small_bundle)

@@ -24,7 +24,7 @@ from typing import Optional, Union
 
 import numpy as np
 
-from ..bundle import Bundle, load_bundle
+from ..bundle import Bundle, bundle_up, load_bundle, orbit_axes
 from ..errors import InputError
 from ..lod import DEFAULT_TEXEL_PX, Lod, build_lod, bundle_lod
 from ..packing.api import write_packed
@@ -160,7 +160,8 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
     data.header = {
         "format": FORMAT, "version": VERSION,
         "box_min": [float(v) for v in grid.box_min], "side": float(grid.side),
-        "centre": [float(v) for v in bundle.centre], "up": bundle.manifest.get("up", [0.0, 0.0, 1.0]),
+        "centre": [float(v) for v in bundle.centre], "up": bundle_up(bundle).tolist(),
+        "orbit_axes": orbit_axes(bundle_up(bundle)).tolist(),
         "tree_centre": [float(v) for v in lod_obj.tree_centre],
         "default_distance": distance, "default_fov_deg": fov_deg,
         "texture_size": size, "billboard": str(entry.get("billboard", "cell")),

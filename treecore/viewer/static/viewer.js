@@ -93,15 +93,14 @@
     return makeCamera(right, trueUp, back, eye, focal, focal, width / 2, height / 2, width, height);
   }
 
-  // treecore.bundle.orbit_camera
+  // treecore.bundle.orbit_camera: azimuth about the bundle's up from e1 towards e2
   function orbitCamera(h, orbit, width, height) {
     const az = orbit.az * Math.PI / 180;
     const el = Math.min(Math.max(orbit.el, -89), 89) * Math.PI / 180;
-    const c = h.centre;
-    const d = orbit.dist;
-    const eye = [c[0] + d * Math.cos(el) * Math.cos(az), c[1] + d * Math.cos(el) * Math.sin(az),
-                 c[2] + d * Math.sin(el)];
-    return lookAt(eye, c, [0, 0, 1], width, height, orbit.fov * Math.PI / 180);
+    const c = h.centre, d = orbit.dist, [e1, e2, up] = h.orbit_axes;
+    const a = d * Math.cos(el) * Math.cos(az), b = d * Math.cos(el) * Math.sin(az), z = d * Math.sin(el);
+    const eye = [0, 1, 2].map((i) => c[i] + a * e1[i] + b * e2[i] + z * up[i]);
+    return lookAt(eye, c, up, width, height, orbit.fov * Math.PI / 180);
   }
 
   // a nerfstudio frame {transform_matrix, fl_x, fl_y, cx, cy} (camera-to-world, OpenGL axes)
@@ -694,9 +693,10 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       canvas.classList.add('dragging');
       if (state.frame) {    // leave the given camera for the orbit closest to it
         const cam = currentCamera(), d = sub(cam.eye, h.centre), r = norm(d);
+        const [e1, e2, up] = h.orbit_axes;
         state.orbit.dist = r;
-        state.orbit.az = Math.atan2(d[1], d[0]) * 180 / Math.PI;
-        state.orbit.el = Math.asin(d[2] / r) * 180 / Math.PI;
+        state.orbit.az = Math.atan2(dot(d, e2), dot(d, e1)) * 180 / Math.PI;
+        state.orbit.el = Math.asin(Math.min(1, Math.max(-1, dot(d, up) / r))) * 180 / Math.PI;
         state.orbit.fov = 2 * Math.atan(0.5 * cam.width / cam.fx) * 180 / Math.PI;
         state.frame = null;
       }

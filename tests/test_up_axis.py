@@ -1,0 +1,82 @@
+"""The bundle's up axis is estimated from the cameras, so a Y-up capture (a COLMAP model's
+usual frame) is previewed upright and exported upright, exactly as its Z-up twin."""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from treecore.bundle import estimate_up, load_bundle, orbit_axes, orbit_camera
+from treecore.camera import look_at
+from treecore.imageio import read_image
+
+# +90 degrees about X: x -> x, y -> z, z -> -y (the Z-up scene becomes -Y up, as COLMAP's
+# first camera usually sees it). Axis permutations keep the grid the same cells.
+R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def _ring(up=(0.0, 0.0, 1.0), n=8):
+    up = np.asarray(up, float)
+    e1, e2, _ = orbit_axes(up)
+    return [look_at(f"v{k}", 3 * (math.cos(2 * math.pi * k / n) * e1 + math.sin(2 * math.pi * k / n) * e2)
+                    + 0.8 * up, np.zeros(3), up, width=32, height=32, fov_x_rad=0.8) for k in range(n)]
+
+
+def test_estimate_up_snaps_to_the_cameras_axis_and_falls_back_to_z():
+    np.testing.assert_array_equal(estimate_up(_ring()), [0, 0, 1])
+    np.testing.assert_array_equal(estimate_up(_ring((0.0, -1.0, 0.0))), [0, -1, 0])
+    tilted = np.array([0.0, math.sin(0.5), math.cos(0.5)])  # 29 degrees off Z: not snapped
+    np.testing.assert_allclose(estimate_up(_ring(tilted)), tilted, atol=1e-9)
+    np.testing.assert_array_equal(estimate_up([]), [0, 0, 1])
+    # cameras whose up axes disagree (half of them upside down): +Z
+    cams = _ring((1.0, 0.0, 0.0), 4) + _ring((-1.0, 0.0, 0.0), 4)
+    np.testing.assert_array_equal(estimate_up(cams), [0, 0, 1])
+
+
+@pytest.mark.parametrize("up", [(0, 0, 1), (0, -1, 0), (1, 0, 0), (0.3, -0.2, 0.93)])
+def test_orbit_axes_are_a_right_handed_frame_with_up_last(up):
+    axes = orbit_axes(up)
+    np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(axes) == pytest.approx(1.0)
+    np.testing.assert_allclose(axes[2], np.asarray(up) / np.linalg.norm(up), atol=1e-12)
+    if up == (0, 0, 1):
+        np.testing.assert_array_equal(axes, np.eye(3))
+
+
+def test_a_y_up_capture_gives_the_z_up_bundle_rotated(tmp_path):
+    from treecore.cli import run_pipeline
+    from treecore.export_gltf import export_glb, gltf_from_scene
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    z_up = write_photoset(tmp_path / "z_up", n_train=8, n_test=0, width=48, height=48, samples=1)
+    y_up = tmp_path / "y_up"
+    shutil.copytree(z_up, y_up)
+    meta = json.loads((y_up / "transforms_train.json").read_text())
+    r4 = np.eye(4)
+    r4[:3, :3] = R
+    for frame in meta["frames"]:
+        frame["transform_matrix"] = (r4 @ np.asarray(frame["transform_matrix"])).tolist()
+    (y_up / "transforms_train.json").write_text(json.dumps(meta))
+    params = parse_params({"reconstruct": {"grid": {"level": 2}}, "preview_size": 48}, PipelineParams)
+    bundles = {}
+    for name, photos in (("z", z_up), ("y", y_up)):
+        run_pipeline(photos, tmp_path / f"bundle_{name}", params, quiet=True)
+        bundles[name] = load_bundle(tmp_path / f"bundle_{name}")
+    assert bundles["z"].manifest["up"] == [0.0, 0.0, 1.0]
+    assert bundles["y"].manifest["up"] == [0.0, -1.0, 0.0]
+    # the orbit camera of the Y-up bundle is the Z-up one, rotated
+    for az, el in ((30.0, 15.0), (200.0, -40.0)):
+        cz, cy = (orbit_camera(bundles[k], azimuth_deg=az, elevation_deg=el, distance=None, width=48,
+                               height=48) for k in "zy")
+        np.testing.assert_allclose(cy.world_from_cam, r4 @ cz.world_from_cam, atol=1e-6)
+    # so their previews agree (the grid is the same cells, axes permuted)
+    pz, py = (read_image(tmp_path / f"bundle_{k}" / "preview.png") for k in "zy")
+    assert py[..., 3].mean() > 0.02 and np.abs(py - pz).mean() < 0.01
+    # and the GLB maps each bundle's up to glTF +Y
+    np.testing.assert_allclose(gltf_from_scene([0, -1, 0]) @ [0, -1, 0], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(gltf_from_scene([0, -1, 0]) @ R, gltf_from_scene([0, 0, 1]), atol=1e-12)
+    export_glb(tmp_path / "bundle_y", tmp_path / "y.glb")
