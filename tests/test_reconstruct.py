@@ -66,9 +66,13 @@ def test_iterations_improve_the_fit_over_initialisation(tree128):
 def test_cli_run_and_render(tree128, tmp_path):
     out = tmp_path / "bundle"
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),
-                        "--level", "3", "--cutoff-strip"], capture_output=True, text=True, timeout=600)
+                        "--level", "3", "--cutoff-strip", "--glb", str(tmp_path / "tree.glb")],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     manifest = json.loads((out / "manifest.json").read_text())
+    fit = manifest["stages"]["preview"]["info"]["input_view_fit"]
+    assert f"alpha MAE {fit['alpha_mae']:.4f}" in r.stdout and 0 <= fit["alpha_mae"] < 0.2
+    assert (tmp_path / "tree.glb").read_bytes()[:4] == b"glTF" and "tree.glb: glTF 2.0" in r.stdout
     from treecore.imageio import read_image
     for name in ("opacity_slices", "fit_error", "cutoff_strip"):
         assert (out / "report" / f"{name}.png").is_file() and name in manifest["report"]

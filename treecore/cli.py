@@ -154,10 +154,21 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
 
 def cmd_run(args) -> int:
     params = _params(args)
+    glb = Path(args.glb) if args.glb else None
+    if glb is not None and glb.suffix.lower() != ".glb":
+        raise TreecoreError(f"--glb {glb}: the file name must end in .glb")
     results = run_pipeline(Path(args.input), Path(args.out), params, keep_work=args.keep_work)
     rec = next(r for r in results if r.name == "reconstruct")
+    fit = next(r for r in results if r.name == "preview").info.get("input_view_fit") or {}
     print(f"bundle written to {args.out}: {rec.info.get('cells')} cells, "
-          f"training fit error {rec.info.get('fit_error', float('nan')):.4f}")
+          f"training fit error {rec.info.get('fit_error', float('nan')):.4f}; the bundle re-rendered "
+          f"from {len(fit.get('views', []))} input views: alpha MAE {fit.get('alpha_mae', float('nan')):.4f}, "
+          f"RGB PSNR over white {fit.get('psnr_over_white_db', float('nan')):.2f} dB")
+    if glb is not None:
+        from .export_gltf import export_glb
+
+        info = export_glb(Path(args.out), glb)
+        print(f"{glb}: glTF 2.0 of the bundle, {info['cells']} billboards, {info['bytes']} bytes")
     report = Path(args.out) / "report"
     if report.is_dir():
         print(f"report: {', '.join(str(p) for p in sorted(report.glob('*.png')))}")
@@ -325,6 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cutoff", type=float, help="transparency cutoff (default 0.94)")
     r.add_argument("--texture-size", type=int, choices=[4, 8, 16], help="billboard texture size M")
     r.add_argument("--keep-work", action="store_true", help="keep the job directory")
+    r.add_argument("--glb", help="also export the bundle as glTF 2.0 binary to this .glb file")
     r.add_argument("--cutoff-strip", action="store_true",
                    help="add the Fig. 10 cutoff comparison (0.9, 0.94, 1.0) to the report")
     r.set_defaults(func=cmd_run)
