@@ -116,3 +116,16 @@ def test_children_hidden_in_a_view_leave_their_parent_whole_there(bundle):
     assert not without([child], hidden=False).valid[0, p]       # missing: the parent is not whole
     all_hidden = without(kids, hidden=True)
     assert all_hidden.occluded[0, p] and not all_hidden.valid[0, p]
+
+
+def test_lod_on_a_bundle_without_levels_is_a_clear_error(bundle, tmp_path):
+    import dataclasses
+
+    from treecore.render import render_bundle
+
+    manifest = {k: v for k, v in bundle.manifest.items() if k != "lod"}
+    bare = dataclasses.replace(bundle, manifest=manifest)
+    cam = orbit_camera(bundle, azimuth_deg=0.0, elevation_deg=10.0, distance=None, width=32, height=32)
+    with pytest.raises(InputError, match="no levels of detail"):
+        render_bundle(bare, cam, lod=True)
+    np.testing.assert_array_equal(render_bundle(bare, cam), render_bundle_billboards(bundle, cam))

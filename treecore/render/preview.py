@@ -31,7 +31,9 @@ def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards",
                              t_floor=float(recon.get("t_floor", 1e-3)))
     if "textures" not in bundle.manifest:
         raise InputError(f"{bundle.path}: the bundle has no billboard textures; use --mode volume")
-    if lod and "lod" in bundle.manifest:
+    if lod and "lod" not in bundle.manifest:
+        raise InputError(f"{bundle.path}: the bundle has no levels of detail (lod/); render without --lod")
+    if lod:
         from ..lod import render_lod
 
         return render_lod(bundle, camera)
@@ -54,7 +56,7 @@ def render_preview(bundle_dir: str | Path, *, azimuth_deg: float = 30.0, elevati
                           distance=distance, width=width, height=height)
     if mode is None:
         mode = "billboards" if "textures" in bundle.manifest else "volume"
-    return render_bundle(bundle, camera, mode=mode, lod=True)
+    return render_bundle(bundle, camera, mode=mode, lod="lod" in bundle.manifest)
 
 
 def over_background(rgba: np.ndarray, background=(1.0, 1.0, 1.0)) -> np.ndarray:
