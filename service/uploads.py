@@ -31,6 +31,7 @@ from typing import BinaryIO, Optional
 
 from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, image_size, read_image
+from treecore.jsonio import parse_json
 from treecore.params import parse_params
 from treecore.photoset import find_colmap_model, load_colmap, load_transforms, stem
 
@@ -329,9 +330,9 @@ def _match(frames: list[str], by_stem: dict[str, _Photo], what: str) -> list[_Ph
 def _layout_transforms(path: Path, by_stem: dict[str, _Photo], input_dir: Path) -> None:
     what = "the cameras file"
     try:
-        meta = json.loads(path.read_bytes().decode("utf-8-sig"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise _bad("bad_cameras", f"{what} is not valid JSON ({exc})") from None
+        meta = parse_json(path.read_bytes(), what)
+    except InputError as exc:
+        raise _bad("bad_cameras", str(exc)) from None
     if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list) or not meta["frames"]:
         raise _bad("bad_cameras", f"{what} has no 'frames' list (transforms.json / "
                    "transforms_train.json format)")
@@ -402,9 +403,9 @@ def resolve_params(text: Optional[str], settings: Settings) -> dict:
     user: object = {}
     if text is not None and text.strip():
         try:
-            user = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise _bad("bad_params", f"params is not valid JSON ({exc})") from None
+            user = parse_json(text, "params")
+        except InputError as exc:
+            raise _bad("bad_params", str(exc)) from None
     if not isinstance(user, dict):
         raise _bad("bad_params", f"params must be a JSON object, got {type(user).__name__}")
     merged = _deep_merge(settings.params.model_dump(mode="json"), user)

@@ -94,7 +94,7 @@ def _one_frame_set(tmp_path, matrix=None, w=30, h=20, image_shape=(20, 30, 4), f
     ("nan", "non-finite"),
     ("singular", "singular"),
     ("truncated", "truncated|not a readable image"),
-    ("not_json", "not a readable JSON"),
+    ("not_json", "not valid JSON"),
 ])
 def test_bad_photo_sets_name_file_and_reason(tmp_path, case, match):
     if case == "missing":

@@ -12,7 +12,8 @@ Readers check ``format`` and ``version`` and refuse what they do not know.
 """
 from __future__ import annotations
 
-import json
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -22,6 +23,8 @@ import numpy as np
 from .camera import Camera
 from .errors import InputError
 from .grid import Grid
+from .jsonio import read_json
+from .params import MAX_LEVEL
 
 FORMAT = "treecore-bundle"
 VERSION = 1
@@ -105,37 +108,72 @@ def base_manifest(grid: Grid, cameras: list[Camera], *, units: str = "scene unit
 def is_bundle(path: str | Path) -> bool:
     """True when ``path`` is a folder with a treecore bundle manifest (of any version)."""
     try:
-        return json.loads((Path(path) / "manifest.json").read_text()).get("format") == FORMAT
-    except (OSError, ValueError, AttributeError):
+        manifest = read_json(Path(path) / "manifest.json")
+    except InputError:
         return False
+    return isinstance(manifest, dict) and manifest.get("format") == FORMAT
 
 
 def load_bundle(path: str | Path) -> Bundle:
-    """Read a bundle folder; InputError names what is missing or unknown."""
+    """Read a bundle folder; InputError names the file and what is missing, unknown or
+    malformed (every array is checked for shape, range and finite values)."""
     path = Path(path)
     mpath = path / "manifest.json"
-    if not mpath.is_file():
-        raise InputError(f"{path}: not a bundle (no manifest.json)")
     try:
-        manifest = json.loads(mpath.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(f"{mpath}: unreadable manifest ({exc})") from None
+        present = mpath.is_file()
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a usable bundle path ({exc})") from None
+    if not present:
+        raise InputError(f"{path}: not a bundle (no manifest.json)")
+    manifest = read_json(mpath)
+    if not isinstance(manifest, dict):
+        raise InputError(f"{mpath}: a manifest is a JSON object, got {type(manifest).__name__}")
     if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
         raise InputError(f"{mpath}: format {manifest.get('format')!r} version "
                          f"{manifest.get('version')!r}; this treecore reads {FORMAT} {VERSION}")
+    coords, opacity, colour = _read_cells(path / "cells.npz")
     try:
-        with np.load(path / "cells.npz") as f:
-            coords, opacity, colour = f["coords"], f["opacity"], f["colour"]
-    except (OSError, KeyError, ValueError) as exc:
-        raise InputError(f"{path / 'cells.npz'}: unreadable cell arrays ({exc})") from None
-    try:
-        box = manifest["scene_box"]
-        grid = Grid(np.asarray(box["min"], np.float64), float(box["side"]), int(manifest["grid"]["level"]),
-                    coords.astype(np.int32), (1.0 - opacity).astype(np.float32))
+        grid = _grid(manifest, coords, opacity, mpath)
         cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{mpath}: malformed manifest ({type(exc).__name__}: {exc})") from None
-    return Bundle(path, manifest, grid, colour.astype(np.float32), cameras)
+    bundle = Bundle(path, manifest, grid, colour, cameras)
+    bundle_up(bundle)
+    return bundle
+
+
+def _read_cells(cpath: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """coords (m, 3) int32, opacity (m,) float32 in [0, 1], colour (m, 3) float32 of cells.npz."""
+    try:
+        with np.load(cpath, allow_pickle=False) as f:
+            arrays = [f[k] for k in ("coords", "opacity", "colour")]
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise InputError(f"{cpath}: unreadable cell arrays ({type(exc).__name__}: {exc})") from None
+    if not all(isinstance(a, np.ndarray) and a.dtype.kind in "iuf" for a in arrays):
+        raise InputError(f"{cpath}: coords, opacity and colour must be numeric arrays")
+    coords, opacity, colour = arrays
+    m = len(coords)
+    if coords.shape != (m, 3) or opacity.shape != (m,) or colour.shape != (m, 3):
+        raise InputError(f"{cpath}: shapes coords {coords.shape}, opacity {opacity.shape}, colour "
+                         f"{colour.shape}; expected (m, 3), (m,), (m, 3)")
+    if not (np.isfinite(opacity).all() and np.isfinite(colour).all()) \
+            or (m and not (opacity.min() >= 0 and opacity.max() <= 1)):
+        raise InputError(f"{cpath}: opacity must lie in [0, 1] and colours be finite")
+    return coords.astype(np.int32), opacity.astype(np.float32), colour.astype(np.float32)
+
+
+def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, mpath: Path) -> Grid:
+    box = manifest["scene_box"]
+    box_min = np.asarray(box["min"], np.float64)
+    side = float(box["side"])
+    level = manifest["grid"]["level"]
+    if box_min.shape != (3,) or not np.isfinite(box_min).all() or not (np.isfinite(side) and side > 0):
+        raise InputError(f"{mpath}: scene_box needs a finite 3-vector 'min' and a positive 'side'")
+    if not isinstance(level, int) or not 1 <= level <= MAX_LEVEL:
+        raise InputError(f"{mpath}: grid level {level!r} is not an integer in 1..{MAX_LEVEL}")
+    if len(coords) and (coords.min() < 0 or coords.max() >= 3 ** level):
+        raise InputError(f"{mpath}: cell coords lie outside the level-{level} grid")
+    return Grid(box_min, side, level, coords, (1.0 - opacity).astype(np.float32))
 
 
 def orbit_camera(bundle: Bundle, *, azimuth_deg: float, elevation_deg: float,
@@ -170,7 +208,11 @@ def orbit_camera(bundle: Bundle, *, azimuth_deg: float, elevation_deg: float,
 
 def bundle_up(bundle: Bundle) -> np.ndarray:
     """The manifest's unit ``up`` (bundles written before it was estimated: +Z)."""
-    up = np.asarray(bundle.manifest.get("up", [0.0, 0.0, 1.0]), np.float64)
+    value = bundle.manifest.get("up", [0.0, 0.0, 1.0])
+    try:
+        up = np.asarray(value, np.float64)
+    except (TypeError, ValueError, OverflowError):
+        up = np.zeros(0)
     if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
-        raise InputError(f"{bundle.path}: manifest 'up' must be a non-zero 3-vector, got {up.tolist()}")
+        raise InputError(f"{bundle.path}: manifest 'up' must be a non-zero 3-vector, got {value!r}")
     return up / np.linalg.norm(up)

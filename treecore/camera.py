@@ -18,6 +18,12 @@ import numpy as np
 
 from .errors import InputError
 
+MAX_IMAGE_SIDE = 1_000_000
+"""Largest image width or height a camera may have, pixels."""
+MIN_FOCAL_FRACTION = 1e-3
+"""Shortest focal length, as a fraction of the image's larger side (a field of view of
+179.9 degrees): anything shorter is a unit or parsing mistake, not a lens."""
+
 # OpenGL camera axes (x right, y up, looking down -z) to OpenCV axes (x right, y down, z forward)
 _CV_FROM_GL = np.diag([1.0, -1.0, -1.0])
 
@@ -58,8 +64,13 @@ class Camera:
             raise InputError(f"{where}: non-finite value in intrinsics, distortion or pose")
         if self.width < 1 or self.height < 1:
             raise InputError(f"{where}: image size {self.width}x{self.height} is empty")
+        if self.width > MAX_IMAGE_SIDE or self.height > MAX_IMAGE_SIDE:
+            raise InputError(f"{where}: image size {self.width}x{self.height} exceeds {MAX_IMAGE_SIDE} px")
         if self.fx <= 0 or self.fy <= 0:
             raise InputError(f"{where}: focal lengths must be positive, got {self.fx}, {self.fy}")
+        if min(self.fx, self.fy) < MIN_FOCAL_FRACTION * max(self.width, self.height):
+            raise InputError(f"{where}: focal lengths {self.fx}, {self.fy} px give a field of view "
+                             f"of nearly 180 degrees on a {self.width}x{self.height} image")
         rot = m[:3, :3]
         if not np.allclose(m[3], [0, 0, 0, 1]) or abs(np.linalg.det(rot)) < 1e-6:
             raise InputError(f"{where}: world_from_cam is singular or not a rigid pose")

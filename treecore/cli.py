@@ -79,18 +79,20 @@ def _params(args):
 def _params_json(value: str) -> dict:
     """``--params``: a JSON file, or JSON text; InputError says which was meant and why not."""
     from .errors import InputError
+    from .jsonio import parse_json
 
     path = Path(value)
-    if path.is_file():
-        where, text = str(path), path.read_text()
+    try:
+        is_file = path.is_file()
+    except (OSError, ValueError):  # JSON text longer than a file name may be
+        is_file = False
+    if is_file:
+        where, text = str(path), path.read_bytes()
     elif value.lstrip().startswith("{"):
         where, text = "--params", value
     else:
         raise InputError(f"--params {value}: no such file, and not JSON text (JSON starts with '{{')")
-    try:
-        data = json.loads(text) if text.strip() else {}
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{where}: not valid JSON ({exc})") from None
+    data = parse_json(text, where) if text.strip() else {}
     if not isinstance(data, dict):
         raise InputError(f"{where}: parameters must be a JSON object, got {type(data).__name__}")
     return data

@@ -34,7 +34,11 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     InputError if the file is missing, not an image, or truncated.
     """
     path = Path(path)
-    if not path.is_file():
+    try:
+        present = path.is_file()
+    except OSError as exc:  # a name too long for the file system
+        raise InputError(f"{str(path)[:120]}: not a usable path ({exc.strerror or exc})") from None
+    if not present:
         raise InputError(f"{path}: image file not found")
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight (PNG-style) alpha as stored
@@ -43,6 +47,8 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
         raise InputError(f"{path}: not a readable image ({_oiio_error()})")
     try:
         spec = inp.spec()
+        if not 1 <= spec.nchannels <= 4:
+            raise InputError(f"{path}: {spec.nchannels} channels; grey, grey + alpha, RGB or RGBA expected")
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.UINT8 if uint8 else oiio.FLOAT)
         err = inp.geterror() if inp.has_error else ""
     finally:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import InputError
 
@@ -18,10 +18,12 @@ class _Params(BaseModel):
 
 
 _Unit = Annotated[float, Field(ge=0.0, le=1.0)]
+MAX_LEVEL = 5
+"""Deepest grid level (243^3 finest cells; level 5 already takes 1.7 GB and 29 s here)."""
 
 
 class GridParams(_Params):
-    level: int = Field(4, ge=1, le=5)
+    level: int = Field(4, ge=1, le=MAX_LEVEL)
     """Subdivision depth of the 3x3x3 recursive grid: level L has 3**L finest cells per axis."""
     box_min: Optional[tuple[float, float, float]] = None
     """Scene box corner, world units; with box_max overrides the visual-hull box."""
@@ -30,6 +32,17 @@ class GridParams(_Params):
     """Voxels per axis of the visual hull that finds the scene box."""
     hull_padding: float = Field(0.04, ge=0.0, le=1.0)
     """Margin added around the visual hull, as a fraction of its largest extent."""
+
+    @model_validator(mode="after")
+    def _box_is_whole(self):
+        if (self.box_min is None) != (self.box_max is None):
+            raise ValueError("give both box_min and box_max, or neither")
+        if self.box_min is not None:
+            extent = [hi - lo for lo, hi in zip(self.box_min, self.box_max)]
+            if not all(0.0 < e < float("inf") for e in extent):
+                raise ValueError(f"box_max {self.box_max} must exceed box_min {self.box_min} "
+                                 "by a finite extent on every axis")
+        return self
 
 
 class ReconstructParams(_Params):
@@ -135,16 +148,16 @@ class MatteParams(_Params):
 
 
 class CalibrateParams(_Params):
-    max_image_size: int = Field(1600, ge=256)
+    max_image_size: int = Field(1600, ge=256, le=65536)
     """Feature extraction works on images downscaled to at most this many pixels across."""
     max_num_features: int = Field(4096, ge=256, le=65536)
     """SIFT keypoints kept per photo (COLMAP's default 8192 doubles matching time for no gain here)."""
     first_octave: Optional[int] = Field(None, ge=-1, le=2)
     """SIFT's first octave: -1 doubles the image first (finds small features, ~2x slower).
     None: -1 when the working image is under 1000 pixels across, else 0."""
-    exhaustive_up_to: int = Field(60, ge=2)
+    exhaustive_up_to: int = Field(60, ge=2, le=100_000)
     """Exhaustive matching up to this many photos; sequential matching beyond."""
-    sequential_overlap: int = Field(5, ge=1)
+    sequential_overlap: int = Field(5, ge=1, le=100_000)
     """Sequential matching: each photo (in name order) is paired with the next this many,
     and with photos 2**k further on beyond them (quadratic overlap)."""
     sequential_loop: bool = True
@@ -153,14 +166,14 @@ class CalibrateParams(_Params):
     """COLMAP camera model refined by bundle adjustment (all map to OpenCV k1 k2 p1 p2)."""
     single_camera: bool = True
     """All photos share one camera (intrinsics) when they have the same size."""
-    min_registered: int = Field(3, ge=2)
+    min_registered: int = Field(3, ge=2, le=100_000)
     """Fewer registered photos than this is a CalibrationError."""
     min_registered_fraction: float = Field(0.5, ge=0.0, le=1.0)
     """Fewer registered photos than this fraction of the set is a CalibrationError."""
     ba_global_ratio: float = Field(1.3, ge=1.01)
     """Global bundle adjustment runs when the model has grown by this factor (COLMAP: 1.1);
     local adjustments run after every photo, and a final global one at the end."""
-    ba_global_max_iterations: int = Field(25, ge=1)
+    ba_global_max_iterations: int = Field(25, ge=1, le=10_000)
     """Iterations of each global bundle adjustment but the last (COLMAP: 50)."""
     ba_ignore_redundant_points: bool = True
     """Global bundle adjustment skips 3D points that add no constraint (COLMAP 3.12+)."""
@@ -168,13 +181,13 @@ class CalibrateParams(_Params):
     """Bundle adjustment refines cx, cy too (COLMAP keeps them at the image centre: an offset
     principal point then turns every camera by the same small angle; on fox 0.67 -> 0.06 deg).
     None: refine when there are at least 20 photos, enough to constrain it."""
-    max_num_models: int = Field(5, ge=1)
+    max_num_models: int = Field(5, ge=1, le=1000)
     """Incremental mapping stops after this many separate models; the largest is kept."""
     target_size: float = Field(2.0, gt=0.0)
     """The normalised scene (robust box of the sparse points) spans this many units."""
-    num_threads: int = Field(-1, ge=-1)
+    num_threads: int = Field(-1, ge=-1, le=1024)
     """Threads of extraction, matching and mapping; -1 uses every core."""
-    seed: Optional[int] = 0
+    seed: Optional[int] = Field(0, ge=0, le=2**31 - 1)
     """COLMAP's random seed (RANSAC, mapping); None draws one."""
     colmap_log_level: int = Field(3, ge=0, le=3)
     """COLMAP's own log lines below this level are hidden (0 info, 1 warning, 2 error, 3 fatal):

@@ -10,7 +10,6 @@ Frames are matched to image files by name without folder and extension.
 """
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ import numpy as np
 from .camera import Camera
 from .errors import InputError
 from .imageio import IMAGE_EXTENSIONS, image_size, read_image
+from .jsonio import read_json
 
 log = logging.getLogger(__name__)
 
@@ -101,10 +101,7 @@ def load_transforms(path: str | Path, *, image_root: Path | None = None,
     require_images : raise when a frame's image is missing (False for held-out cameras)
     """
     path = Path(path)
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not a readable JSON file ({exc})") from None
+    meta = read_json(path)
     if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list) or not meta["frames"]:
         raise InputError(f"{path}: no 'frames' list")
     root = image_root or path.parent
@@ -126,7 +123,10 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
         raise InputError(f"{where}: needs a 'file_path' string and a 'transform_matrix'")
     merged = {key: meta[key] for key in _INTRINSIC_KEYS if key in meta}
     merged.update({key: frame[key] for key in _INTRINSIC_KEYS if key in frame})
-    image = find_image(root, frame["file_path"])
+    try:
+        image = find_image(root, frame["file_path"])
+    except (OSError, ValueError) as exc:  # a name too long, or no name at all ("/")
+        raise InputError(f"{where}: file_path {frame['file_path'][:80]!r} is not a usable path ({exc})") from None
     name = stem(frame["file_path"])
     if image is None and require_images:
         raise InputError(f"{where}: image {frame['file_path']!r} not found under {root}")
@@ -136,7 +136,7 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
         w, h = _frame_size(merged, file_size, size, where)
         fx, fy, cx, cy = _frame_intrinsics(merged, w, h, where)
         dist = np.array([_number(merged, key, where, 0.0) for key in ("k1", "k2", "p1", "p2")])
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{where}: malformed number ({exc})") from None
     if file_size is not None and file_size != (w, h):
         raise InputError(f"{image}: image is {file_size[0]}x{file_size[1]} but {path.name} "
@@ -151,8 +151,9 @@ def _number(merged: dict, key: str, where: str, default: float | None = None) ->
     value = merged.get(key, default)
     try:
         number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{where}: '{key}' is not a number ({value!r})") from None
+    except (TypeError, ValueError, OverflowError):
+        text = repr(value)
+        raise InputError(f"{where}: '{key}' is not a number ({text if len(text) <= 40 else text[:37] + '...'})") from None
     if not math.isfinite(number):
         raise InputError(f"{where}: '{key}' is not finite ({value!r})")
     return number
@@ -223,31 +224,45 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images:
         rec = pycolmap.Reconstruction(str(model_dir))
     except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
         raise InputError(f"{model_dir}: not a readable COLMAP model ({exc})") from None
-    views = []
+    views, seen = [], set()
     for image_id in sorted(rec.images):
         img = rec.images[image_id]
         if not img.has_pose:
             continue
+        try:
+            name = img.name
+        except UnicodeDecodeError:
+            raise InputError(f"{model_dir}: image {image_id} has a name that is not UTF-8") from None
+        parts = Path(name.replace("\\", "/")).parts
+        if not parts or Path(name).is_absolute() or ".." in parts:
+            raise InputError(f"{model_dir}: image name {name[:80]!r} leaves the image folder")
+        if name in seen:
+            raise InputError(f"{model_dir}: two images are named {name[:80]!r}")
+        seen.add(name)
         cam = rec.cameras[img.camera_id]
         model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
         if model not in _COLMAP_MODELS:
-            raise InputError(f"{model_dir}: camera model {model} of {img.name} is not supported; "
+            raise InputError(f"{model_dir}: camera model {model} of {name} is not supported; "
                              f"use one of {', '.join(_COLMAP_MODELS)}")
         fx, fy, cx, cy, *dist = _COLMAP_MODELS[model](list(cam.params))
         cam_from_world = np.eye(4)
         cam_from_world[:3, :] = img.cam_from_world().matrix()
         world_from_cv = np.linalg.inv(cam_from_world)
         world_from_cam = world_from_cv @ np.diag([1.0, -1.0, -1.0, 1.0])
-        path = image_dir / img.name
-        if not path.is_file():
+        path = image_dir / name
+        try:
+            present = path.is_file()
+        except OSError as exc:  # a name too long for the file system
+            raise InputError(f"{model_dir}: image name {name[:80]!r} is not a usable path ({exc})") from None
+        if not present:
             if require_images:
                 raise InputError(f"{path}: image of the COLMAP model not found")
             path = None
         elif image_size(path) != (cam.width, cam.height):
             w, h = image_size(path)
-            raise InputError(f"{path}: image is {w}x{h} but the COLMAP camera of {img.name} "
+            raise InputError(f"{path}: image is {w}x{h} but the COLMAP camera of {name} "
                              f"says {cam.width}x{cam.height}")
-        views.append(View(Camera(name=stem(img.name), width=cam.width, height=cam.height, fx=fx,
+        views.append(View(Camera(name=stem(name), width=cam.width, height=cam.height, fx=fx,
                                  fy=fy, cx=cx, cy=cy, world_from_cam=world_from_cam,
                                  distortion=np.array(dist, dtype=np.float64)), path))
     if not views:
@@ -264,9 +279,13 @@ def open_photoset(path: str | Path, *, size: tuple[int, int] | None = None,
     calibration first: ``treecore calibrate``, or ``treecore run`` which calibrates).
     """
     path = Path(path)
-    if path.is_file() and path.suffix == ".json":
+    try:
+        is_file, is_dir = path.is_file(), path.is_dir()
+    except OSError as exc:  # a name too long for the file system
+        raise InputError(f"{str(path)[:120]}: not a usable path ({exc.strerror or exc})") from None
+    if is_file and path.suffix == ".json":
         return load_transforms(path, size=size, require_images=require_images)
-    if not path.is_dir():
+    if not is_dir:
         raise InputError(f"{path}: no such photo folder or transforms file")
     for name in TRANSFORMS_NAMES:
         if (path / name).is_file():

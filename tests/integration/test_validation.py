@@ -121,6 +121,7 @@ def _cases(photoset) -> dict:
             dict(meta, frames=[{"file_path": "./train/r_0"}])).encode()), 422, "bad_cameras"),
         "cameras_wrong_size": (dict(photos=photos, cameras=json.dumps(wrong_size).encode()), 422,
                                "bad_cameras"),
+        "cameras_too_deep": (dict(photos=photos, cameras=b"[" * 100_000), 422, "bad_cameras"),
         "cameras_zero_angle": (dict(photos=photos, cameras=json.dumps(dict(meta, camera_angle_x=0)).encode()),
                                422, "bad_cameras"),
         "cameras_infinite_size": (dict(photos=photos, cameras=json.dumps(dict(meta, w=float("inf"))).encode()),
@@ -136,6 +137,9 @@ def _cases(photoset) -> dict:
                                      params='{"reconstruct": {"grid": {"level": 99}}}'), 422, "bad_params"),
         "params_infinite": (dict(photos=photos, cameras=cams,
                                  params='{"reconstruct": {"tolerance": Infinity}}'), 422, "bad_params"),
+        "params_too_deep": (dict(photos=photos, cameras=cams, params="[" * 100_000), 422, "bad_params"),
+        "params_huge_integer": (dict(photos=photos, cameras=cams, params='{"preview_size": ' + "9" * 5000 + "}"),
+                                422, "bad_params"),
         "params_nan": (dict(photos=photos, cameras=cams, params='{"matte": {"bg_threshold": NaN}}'), 422,
                        "bad_params"),
         "one_photo": (dict(photos=photos[:1]), 422, "too_few_photos"),
@@ -148,9 +152,9 @@ CASES = ["text_as_png", "text_file", "empty_file", "truncated_png", "too_many_fi
          "job_too_large", "too_many_pixels", "zip_slip", "zip_slip_backslash", "zip_absolute_path",
          "zip_symlink", "zip_corrupt", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
          "duplicate_in_zip", "missing_photo", "unmatched_photo", "cameras_not_json",
-         "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_zero_angle",
+         "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_too_deep", "cameras_zero_angle",
          "cameras_infinite_size", "colmap_garbage", "params_not_json", "params_not_object",
-         "params_unknown_field", "params_out_of_range", "params_infinite", "params_nan",
+         "params_unknown_field", "params_out_of_range", "params_infinite", "params_nan", "params_too_deep", "params_huge_integer",
          "one_photo", "no_photos", "hidden_name"]
 
 

@@ -1,0 +1,188 @@
+"""Malformed inputs found by fuzzing the loaders: each is an InputError naming the problem,
+never an OverflowError, RecursionError, zipfile or zlib error, KeyError or AttributeError."""
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from treecore.bundle import base_manifest, load_bundle, write_cells
+from treecore.camera import look_at
+from treecore.errors import InputError
+from treecore.grid import Grid
+from treecore.imageio import read_image, write_image
+from treecore.params import parse_params
+from treecore.photoset import load_colmap, load_transforms, open_photoset
+
+LONG = "x" * 300  # longer than a file name may be (ENAMETOOLONG)
+
+
+def _transforms(tmp_path, frame=None, top=None, raw=None):
+    write_image(tmp_path / "a.png", np.zeros((20, 30, 4), np.float32))
+    meta = {"fl_x": 30, "w": 30, "h": 20,
+            "frames": [{"file_path": "a.png", "transform_matrix": np.eye(4).tolist(), **(frame or {})}]}
+    meta.update(top or {})
+    path = tmp_path / "transforms.json"
+    path.write_bytes(raw if raw is not None else json.dumps(meta).encode())
+    return path
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(top={"fl_x": 10 ** 400}), "'fl_x' is not a number"),
+    (dict(top={"fl_x": 1e-308}), "field of view of nearly 180 degrees"),
+    (dict(frame={"transform_matrix": [[10 ** 400, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}),
+     "malformed number"),
+    (dict(frame={"file_path": "/"}), "is not a usable path"),
+    (dict(frame={"file_path": LONG}), "is not a usable path"),
+    (dict(raw=b"[" * 100_000), "JSON nested too deeply"),
+    (dict(raw=b'{"frames": [' + b"1" * 5000 + b"]}"), "unreadable JSON"),
+    (dict(raw=b'{"frames": "\xff"}'), "not UTF-8 text"),
+])
+def test_malformed_transforms(tmp_path, kw, match):
+    with pytest.raises(InputError, match=match):
+        load_transforms(_transforms(tmp_path, **kw))
+
+
+def test_over_long_paths_and_sizes(tmp_path):
+    with pytest.raises(InputError, match="not a usable path"):
+        open_photoset(tmp_path / LONG)
+    with pytest.raises(InputError, match="not a usable path"):
+        read_image(tmp_path / (LONG + ".png"))
+    with pytest.raises(InputError, match="not a usable bundle path"):
+        load_bundle(tmp_path / LONG)
+    (tmp_path / "t.json").write_text(json.dumps(
+        {"fl_x": 30, "frames": [{"file_path": "zz.png", "transform_matrix": np.eye(4).tolist()}]}))
+    with pytest.raises(InputError, match="exceeds 1000000 px"):
+        load_transforms(tmp_path / "t.json", size=(10 ** 12, 20), require_images=False)
+
+
+def test_images_with_more_than_four_channels(tmp_path):
+    import OpenImageIO as oiio
+
+    path = tmp_path / "five.tif"
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(4, 3, 5, oiio.UINT8))
+    out.write_image(np.zeros((3, 4, 5), np.uint8))
+    out.close()
+    with pytest.raises(InputError, match="5 channels"):
+        read_image(path)
+
+
+@pytest.mark.parametrize("images, match", [
+    (b"1 1 0 0 0 0 0 3 1 v\xff.png\n\n", "not UTF-8"),
+    (("1 1 0 0 0 0 0 3 1 " + "a" * 300 + ".png\n\n").encode(), "not a usable path"),
+    (b"1 1 0 0 0 0 0 3 1 ../../a.png\n\n", "leaves the image folder"),
+    (b"1 1 0 0 0 0 0 3 1 /etc/a.png\n\n", "leaves the image folder"),
+    (b"1 1 0 0 0 0 0 3 1 a.png\n\n2 1 0 0 0 0 0 4 1 a.png\n\n", "two images are named"),
+])
+def test_malformed_colmap_image_names(tmp_path, images, match):
+    write_image(tmp_path / "a.png", np.zeros((20, 30, 3), np.float32))
+    model = tmp_path / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text("1 PINHOLE 30 20 30 30 15 10\n")
+    (model / "points3D.txt").write_text("")
+    (model / "images.txt").write_bytes(images)
+    with pytest.raises(InputError, match=match):
+        load_colmap(model, tmp_path)
+
+
+@pytest.fixture
+def bundle_parts(tmp_path):
+    """A valid two-cell bundle's manifest (dict), cells.npz bytes and arrays, and a writer."""
+    grid = Grid(np.zeros(3), 2.0, 2, np.array([[0, 0, 0], [1, 1, 1]], np.int32), np.array([0.5, 0.5], np.float32))
+    cams = [look_at("v", [3, 0, 1], [0, 0, 0], [0, 0, 1], width=30, height=20, fov_x_rad=0.9)]
+    manifest = json.loads(json.dumps(base_manifest(grid, cams)))
+    folder = tmp_path / "bundle"
+    folder.mkdir()
+    cells = write_cells(folder, grid, np.zeros((2, 3), np.float32)).read_bytes()
+    with np.load(io.BytesIO(cells)) as f:
+        arrays = {k: f[k] for k in f.files}
+
+    def write(man=None, raw=None, cells_bytes=None, **array_changes):
+        (folder / "manifest.json").write_bytes(raw if raw is not None else json.dumps(man or manifest).encode())
+        if array_changes:
+            np.savez(folder / "cells.npz", **{**arrays, **array_changes})
+        else:
+            (folder / "cells.npz").write_bytes(cells if cells_bytes is None else cells_bytes)
+        return folder
+
+    assert len(load_bundle(write()).grid) == 2
+    return manifest, cells, write
+
+
+def _changed(manifest, path, value):
+    out = json.loads(json.dumps(manifest))
+    node = out
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    return out
+
+
+@pytest.mark.parametrize("case, match", [
+    ("manifest_list", "a manifest is a JSON object"),
+    ("manifest_not_utf8", "not UTF-8"),
+    ("manifest_deep", "nested too deeply"),
+    ("side_huge", "malformed manifest"),
+    ("side_zero", "positive 'side'"),
+    ("min_nan", "finite 3-vector"),
+    ("level_99", "not an integer in 1..5"),
+    ("level_inf", "not an integer in 1..5"),
+    ("view_w_inf", "malformed manifest"),
+    ("view_focal_huge", "malformed manifest"),
+    ("up_text", "manifest 'up' must be a non-zero 3-vector"),
+    ("cells_truncated", "unreadable cell arrays"),
+    ("cells_empty", "unreadable cell arrays"),
+    ("cells_flipped_byte", "unreadable cell arrays"),
+    ("cells_not_npy", "unreadable cell arrays|numeric arrays"),
+    ("colour_text", "numeric arrays"),
+    ("opacity_nan", "opacity must lie in"),
+    ("coords_shape", "shapes coords"),
+    ("coords_outside", "outside the level-2 grid"),
+])
+def test_malformed_bundles(bundle_parts, case, match):
+    manifest, cells, write = bundle_parts
+    flipped = bytearray(cells)
+    flipped[60] ^= 0xFF
+    not_npy = io.BytesIO()
+    with zipfile.ZipFile(not_npy, "w") as zf:
+        for k in ("coords", "opacity", "colour"):
+            zf.writestr(k + ".npy", b"x")
+    folder = {
+        "manifest_list": lambda: write(raw=b"[]"),
+        "manifest_not_utf8": lambda: write(raw=b'{"format": "\xff"}'),
+        "manifest_deep": lambda: write(raw=b"[" * 100_000),
+        "side_huge": lambda: write(_changed(manifest, ["scene_box", "side"], 10 ** 400)),
+        "side_zero": lambda: write(_changed(manifest, ["scene_box", "side"], 0)),
+        "min_nan": lambda: write(_changed(manifest, ["scene_box", "min"], [float("nan")] * 3)),
+        "level_99": lambda: write(_changed(manifest, ["grid", "level"], 99)),
+        "level_inf": lambda: write(_changed(manifest, ["grid", "level"], float("inf"))),
+        "view_w_inf": lambda: write(_changed(manifest, ["views", 0, "w"], float("inf"))),
+        "view_focal_huge": lambda: write(_changed(manifest, ["views", 0, "fl_x"], 10 ** 400)),
+        "up_text": lambda: write(_changed(manifest, ["up"], "abc")),
+        "cells_truncated": lambda: write(cells_bytes=cells[: len(cells) // 2]),
+        "cells_empty": lambda: write(cells_bytes=b""),
+        "cells_flipped_byte": lambda: write(cells_bytes=bytes(flipped)),
+        "cells_not_npy": lambda: write(cells_bytes=not_npy.getvalue()),
+        "colour_text": lambda: write(colour=np.array(["x", "y"])),
+        "opacity_nan": lambda: write(opacity=np.full(2, np.nan, np.float32)),
+        "coords_shape": lambda: write(coords=np.zeros((2, 2), np.int32)),
+        "coords_outside": lambda: write(coords=np.array([[0, 0, 0], [9, 0, 0]], np.int32)),
+    }[case]()
+    with pytest.raises(InputError, match=match):
+        load_bundle(folder)
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"reconstruct": {"grid": {"box_min": [0, 0, 0]}}}, "give both box_min and box_max"),
+    ({"reconstruct": {"grid": {"box_min": [-1e308] * 3, "box_max": [1e308] * 3}}}, "finite extent"),
+    ({"reconstruct": {"grid": {"box_min": [0, 0, 0], "box_max": [1, 0, 1]}}}, "must exceed box_min"),
+    ({"calibrate": {"max_image_size": 10 ** 400}}, "calibrate.max_image_size"),
+    ({"calibrate": {"seed": -1}}, "calibrate.seed"),
+])
+def test_parameters_out_of_any_sensible_range(data, match):
+    with pytest.raises(InputError, match=match):
+        parse_params(data)
