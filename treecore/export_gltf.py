@@ -43,15 +43,15 @@ from .imageio import write_image
 log = logging.getLogger(__name__)
 
 MAX_ATLAS_SIDE = 4096
+EXTRAS_FORMAT = "treecore-gltf-extras"
+EXTRAS_VERSION = 1
+
+
 def gltf_from_scene(up) -> np.ndarray:
     """(3, 3) rotation from bundle axes to glTF's (+Y up): rows (e1, up, -e2) of
     ``bundle.orbit_axes(up)``. For +Z up, (x, y, z) -> (x, z, -y)."""
-    from .bundle import orbit_axes
-
     e1, e2, u = orbit_axes(up)
     return np.stack([e1, u, -e2])
-EXTRAS_FORMAT = "treecore-gltf-extras"
-EXTRAS_VERSION = 1
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
