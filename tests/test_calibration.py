@@ -172,3 +172,22 @@ def test_cli_calibrate_into_the_photo_folder_keeps_every_photo(tmp_path):
     assert set(after) - set(before) == {"transforms.json", "sparse", "manifest.json"}
     photoset = load_transforms(folder / "transforms.json")
     assert all(v.image_path.parent == folder for v in photoset.views)
+
+
+def test_a_job_reads_its_calibration_with_new_and_old_relative_paths(tmp_path):
+    """The calibrate stage's transforms.json names photos relative to itself (../input/a.png);
+    one written by an earlier treecore (relative to input/) still loads, so no queued job is lost."""
+    from treecore import stages
+
+    job = tmp_path / "job"
+    (job / "input").mkdir(parents=True)
+    (job / "calibrate").mkdir()
+    for name in ("a", "b"):
+        write_image(job / "input" / f"{name}.png", np.zeros((20, 30, 4), np.float32))
+    for prefix in ("../input/", ""):
+        frames = [{"file_path": f"{prefix}{n}.png", "transform_matrix": np.eye(4).tolist()} for n in "ab"]
+        (job / "calibrate" / "transforms.json").write_text(
+            json.dumps({"fl_x": 30, "w": 30, "h": 20, "frames": frames}))
+        photoset = stages.load_photoset(job)
+        assert [v.image_path.resolve() for v in photoset.views] == \
+            [(job / "input" / f"{n}.png").resolve() for n in "ab"]

@@ -143,7 +143,10 @@ def load_photoset(job_dir: Path):
 
     calib = Path(job_dir) / "calibrate" / "transforms.json"
     if not has_cameras(input_dir(job_dir)) and calib.is_file():
-        return load_transforms(calib).require_images()  # file_path: ../input/<photo>
+        try:
+            return load_transforms(calib).require_images()  # file_path: ../input/<photo>
+        except InputError:  # calibrated by an earlier treecore: file_path relative to input/
+            return load_transforms(calib, image_root=input_dir(job_dir)).require_images()
     return open_photoset(input_dir(job_dir)).require_images()
 
 
@@ -347,7 +350,7 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
     bundle = load_bundle(Path(job_dir) / "bundle")
     photoset = load_photoset(job_dir)
     n = len(photoset)
-    picks = sorted({round(k * (n - 1) / max(PREVIEW_FIT_VIEWS - 1, 1)) for k in range(min(PREVIEW_FIT_VIEWS, n))})
+    picks = np.unique(np.linspace(0, n - 1, min(PREVIEW_FIT_VIEWS, n)).round().astype(int)).tolist()
     alphas, colours = load_views(job_dir, photoset, picks)
     maes, psnrs = [], []
     for k, (view_index, alpha, colour) in enumerate(zip(picks, alphas, colours)):
