@@ -33,7 +33,7 @@ from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, image_size, read_image
 from treecore.jsonio import parse_json
 from treecore.params import parse_params
-from treecore.photoset import find_colmap_model, load_colmap, load_transforms, stem
+from treecore.photoset import find_colmap_model, load_colmap, load_transforms, model_image_path, stem
 
 from worker.jobs import JobStore, new_job_id, new_record
 from worker.settings import Settings
@@ -369,13 +369,15 @@ def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir
     if not names:
         raise _bad("bad_cameras", "the COLMAP model has no images")
     images_dir = input_dir / "images"
-    for name in names:
-        parts = PurePosixPath(name.replace("\\", "/")).parts
-        if not parts or name.startswith("/") or ".." in parts:
-            raise _bad("bad_cameras", f"the COLMAP model names an unsafe image path {name!r}")
+    try:
+        relative = [model_image_path(name) for name in names]
+    except InputError as exc:
+        raise _bad("bad_cameras", f"the COLMAP model names an unsafe image path: {exc}") from None
     photos = _match(names, by_stem, "the COLMAP model")
-    for name, photo in zip(names, photos):
-        dst = images_dir / PurePosixPath(name.replace("\\", "/"))
+    for rel, photo in zip(relative, photos):
+        dst = images_dir / rel
+        if not dst.resolve().is_relative_to(images_dir.resolve()):  # belt and braces
+            raise _bad("bad_cameras", f"the COLMAP model names an unsafe image path {str(rel)!r}")
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(photo.path, dst)
     if find_colmap_model(input_dir) is None:

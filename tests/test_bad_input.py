@@ -76,6 +76,8 @@ def test_images_with_more_than_four_channels(tmp_path):
     (("1 1 0 0 0 0 0 3 1 " + "a" * 300 + ".png\n\n").encode(), "not a usable path"),
     (b"1 1 0 0 0 0 0 3 1 ../../a.png\n\n", "leaves the image folder"),
     (b"1 1 0 0 0 0 0 3 1 /etc/a.png\n\n", "leaves the image folder"),
+    (b"1 1 0 0 0 0 0 3 1 \\etc\\a.png\n\n", "leaves the image folder"),
+    (b"1 1 0 0 0 0 0 3 1 C:\\a.png\n\n", "leaves the image folder"),
     (b"1 1 0 0 0 0 0 3 1 a.png\n\n2 1 0 0 0 0 0 4 1 a.png\n\n", "two images are named"),
 ])
 def test_malformed_colmap_image_names(tmp_path, images, match):
@@ -142,6 +144,8 @@ def _changed(manifest, path, value):
     ("opacity_nan", "opacity must lie in"),
     ("coords_shape", "shapes coords"),
     ("coords_outside", "outside the level-2 grid"),
+    ("coords_scalar", "numeric arrays"),
+    ("up_overflowing", "manifest 'up' must be a non-zero 3-vector"),
 ])
 def test_malformed_bundles(bundle_parts, case, match):
     manifest, cells, write = bundle_parts
@@ -171,9 +175,12 @@ def test_malformed_bundles(bundle_parts, case, match):
         "opacity_nan": lambda: write(opacity=np.full(2, np.nan, np.float32)),
         "coords_shape": lambda: write(coords=np.zeros((2, 2), np.int32)),
         "coords_outside": lambda: write(coords=np.array([[0, 0, 0], [9, 0, 0]], np.int32)),
+        "coords_scalar": lambda: write(coords=np.int32(0)),
+        "up_overflowing": lambda: write(_changed(manifest, ["up"], [1e308, 1e308, 0.0])),
     }[case]()
-    with pytest.raises(InputError, match=match):
+    with pytest.raises(InputError, match=match) as info:
         load_bundle(folder)
+    assert "InputError:" not in str(info.value)  # our own message, not re-wrapped
 
 
 @pytest.mark.parametrize("data, match", [
@@ -186,3 +193,14 @@ def test_malformed_bundles(bundle_parts, case, match):
 def test_parameters_out_of_any_sensible_range(data, match):
     with pytest.raises(InputError, match=match):
         parse_params(data)
+
+
+def test_colmap_names_with_backslashes_are_subfolders(tmp_path):
+    write_image(tmp_path / "sub" / "a.png", np.zeros((20, 30, 3), np.float32))
+    model = tmp_path / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text("1 PINHOLE 30 20 30 30 15 10\n")
+    (model / "points3D.txt").write_text("")
+    (model / "images.txt").write_bytes(b"1 1 0 0 0 0 0 3 1 sub\\a.png\n\n")
+    ps = load_colmap(model, tmp_path)
+    assert ps.views[0].image_path == tmp_path / "sub" / "a.png" and ps.views[0].camera.name == "a"

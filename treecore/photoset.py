@@ -13,11 +13,11 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from .camera import Camera
+from .camera import MAX_IMAGE_SIDE, Camera
 from .errors import InputError
 from .imageio import IMAGE_EXTENSIONS, image_size, read_image
 from .jsonio import read_json
@@ -67,6 +67,17 @@ def stem(file_path: str) -> str:
     name = Path(str(file_path).replace("\\", "/")).name
     suffix = Path(name).suffix
     return name[: -len(suffix)] if suffix.lower() in IMAGE_EXTENSIONS else name
+
+
+def model_image_path(name: str) -> PurePosixPath:
+    """A COLMAP model's image name as a safe path relative to its image folder.
+
+    Backslashes count as separators; InputError for names that are empty, absolute (``/x``,
+    ``\\x``, ``C:x``) or that climb out with ``..``."""
+    path = PurePosixPath(name.replace("\\", "/"))
+    if not path.parts or path.is_absolute() or ".." in path.parts or ":" in path.parts[0]:
+        raise InputError(f"image name {name[:80]!r} leaves the image folder")
+    return path
 
 
 def find_image(folder: Path, file_path: str) -> Path | None:
@@ -162,8 +173,9 @@ def _number(merged: dict, key: str, where: str, default: float | None = None) ->
 def _frame_size(merged, file_size, size, where) -> tuple[int, int]:
     if "w" in merged and "h" in merged:
         w, h = (_number(merged, key, where) for key in ("w", "h"))
-        if not (1 <= w <= 1e6 and 1 <= h <= 1e6):
-            raise InputError(f"{where}: image size {merged['w']!r}x{merged['h']!r} is not within 1..1e6")
+        if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
+            raise InputError(f"{where}: image size {merged['w']!r}x{merged['h']!r} is not within "
+                             f"1..{MAX_IMAGE_SIDE}")
         return int(round(w)), int(round(h))
     if file_size is not None:
         return file_size
@@ -233,9 +245,10 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images:
             name = img.name
         except UnicodeDecodeError:
             raise InputError(f"{model_dir}: image {image_id} has a name that is not UTF-8") from None
-        parts = Path(name.replace("\\", "/")).parts
-        if not parts or Path(name).is_absolute() or ".." in parts:
-            raise InputError(f"{model_dir}: image name {name[:80]!r} leaves the image folder")
+        try:
+            relative = model_image_path(name)
+        except InputError as exc:
+            raise InputError(f"{model_dir}: {exc}") from None
         if name in seen:
             raise InputError(f"{model_dir}: two images are named {name[:80]!r}")
         seen.add(name)
@@ -249,7 +262,7 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images:
         cam_from_world[:3, :] = img.cam_from_world().matrix()
         world_from_cv = np.linalg.inv(cam_from_world)
         world_from_cam = world_from_cv @ np.diag([1.0, -1.0, -1.0, 1.0])
-        path = image_dir / name
+        path = image_dir / relative
         try:
             present = path.is_file()
         except OSError as exc:  # a name too long for the file system

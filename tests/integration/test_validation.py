@@ -249,6 +249,11 @@ def test_colmap_cameras(api, photoset):
     r = upload(api, photos[:3], _colmap_model(names[:3], size=64), cameras_name="sparse.zip")
     assert r.status_code == 422 and r.json()["error"]["code"] == "bad_cameras", r.text
     assert "image is 80x80 but the COLMAP camera" in r.json()["error"]["message"]
+    escaped = api.data_dir.parent / "escaped" / "r_0.png"  # an absolute path, written Windows-style
+    r = upload(api, photos[:3], _colmap_model(["\\" + str(escaped).lstrip("/").replace("/", "\\"),
+                                               "r_1.png", "r_2.png"]), cameras_name="sparse.zip")
+    assert r.status_code == 422 and r.json()["error"]["code"] == "bad_cameras", r.text
+    assert not escaped.exists()
     r = upload(api, photos[:3], _colmap_model(["../../etc/r_0.png", "r_1.png", "r_2.png"]),
                cameras_name="sparse.zip")
     assert r.status_code == 422 and r.json()["error"]["code"] == "bad_cameras", r.text
