@@ -231,3 +231,12 @@ def test_exr_is_linear_premultiplied_and_reads_as_srgb_straight_alpha(tmp_path):
     lin = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
     np.testing.assert_allclose(stored[..., :3], lin * rgba[..., 3:], atol=1e-6)
     np.testing.assert_allclose(read_image(tmp_path / "b.exr"), rgba, atol=1e-5)
+    # a float TIFF stored with straight alpha is converted to sRGB without un-premultiplying
+    out = oiio.ImageOutput.create(str(tmp_path / "c.tif"))
+    spec = oiio.ImageSpec(2, 2, 4, oiio.FLOAT)
+    spec.alpha_channel = 3
+    spec.attribute("oiio:UnassociatedAlpha", 1)
+    out.open(str(tmp_path / "c.tif"), spec)
+    out.write_image(np.tile(np.array([0.2140, 0.0, 0.0, 0.25], np.float32), (2, 2, 1)))
+    out.close()
+    np.testing.assert_allclose(read_image(tmp_path / "c.tif")[0, 0], [0.5, 0.0, 0.0, 0.25], atol=2e-3)

@@ -25,6 +25,22 @@ def _ring(up=(0.0, 0.0, 1.0), n=8):
                     + 0.8 * up, np.zeros(3), up, width=32, height=32, fov_x_rad=0.8) for k in range(n)]
 
 
+@pytest.mark.parametrize("arc_deg, pitch_deg", [(360, 30), (120, 35), (60, 45), (180, 30)])
+def test_estimate_up_ignores_the_cameras_pitch(arc_deg, pitch_deg):
+    """Cameras looking down at the tree: their up axes lean towards it, their right axes stay
+    level, so a partial arc still gives the world's up exactly."""
+    cams = []
+    for k in range(5):
+        a = math.radians(arc_deg) * k / 5
+        eye = 3 * np.array([math.cos(a), math.sin(a), 0.0]) + [0, 0, 3 * math.tan(math.radians(pitch_deg))]
+        cams.append(look_at(f"v{k}", eye, np.zeros(3), [0, 0, 1], width=32, height=32, fov_x_rad=0.8))
+    np.testing.assert_array_equal(estimate_up(cams), [0, 0, 1])
+    tilt = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(0.6), -math.sin(0.6)], [0.0, math.sin(0.6), math.cos(0.6)]])
+    turned = [look_at(c.name, tilt @ c.centre, np.zeros(3), tilt @ [0, 0, 1], width=32, height=32,
+                      fov_x_rad=0.8) for c in cams]  # the same capture, world up 34 degrees off Z
+    np.testing.assert_allclose(estimate_up(turned), tilt @ [0, 0, 1], atol=1e-9)
+
+
 def test_estimate_up_snaps_to_the_cameras_axis_and_falls_back_to_z():
     np.testing.assert_array_equal(estimate_up(_ring()), [0, 0, 1])
     np.testing.assert_array_equal(estimate_up(_ring((0.0, -1.0, 0.0))), [0, -1, 0])

@@ -61,19 +61,33 @@ UP_SNAP_DEG = 15.0
 
 
 def estimate_up(cameras: list[Camera]) -> np.ndarray:
-    """The scene's up direction, shape (3,) float64 unit: the mean of the cameras' own up
-    axes (photographers hold cameras level), snapped to the nearest world axis within
-    ``UP_SNAP_DEG``. +Z when there are no cameras or their up axes disagree (mean length
-    below 0.5). nerf_synthetic and our calibration give +Z; a COLMAP model is usually
-    -Y (its first camera's OpenCV frame)."""
+    """The scene's up direction, shape (3,) float64 unit vector.
+
+    Photographers hold cameras level, so every camera's right axis is horizontal, whatever
+    its pitch: up is the direction normal to all the right axes (the smallest singular vector
+    of their stack), signed by the cameras' mean up axis and snapped to a world axis within
+    ``UP_SNAP_DEG``. When the right axes do not span a plane (cameras all facing one way),
+    the mean up axis, made normal to them, is used instead. +Z when there are no cameras or
+    their up axes disagree (half of them upside down). nerf_synthetic sets and our
+    calibration give +Z; a COLMAP model is usually -Y (its first camera's OpenCV frame)."""
+    z = np.array([0.0, 0.0, 1.0])
     if not cameras:
-        return np.array([0.0, 0.0, 1.0])
-    mean = np.mean([c.world_from_cam[:3, 1] for c in cameras], axis=0)
-    if np.linalg.norm(mean) < 0.5:
-        return np.array([0.0, 0.0, 1.0])
-    up = mean / np.linalg.norm(mean)
-    axis = np.zeros(3)
+        return z
+    rights = np.array([c.world_from_cam[:3, 0] for c in cameras])
+    mean_up = np.mean([c.world_from_cam[:3, 1] for c in cameras], axis=0)
+    if np.linalg.norm(mean_up) < 0.5:
+        return z
+    _, sv, vt = np.linalg.svd(rights, full_matrices=True)
+    if len(sv) >= 2 and sv[1] > 0.1 * sv[0]:
+        up = vt[2]
+    else:  # one heading: up is only known to be normal to it
+        r = rights[0] / np.linalg.norm(rights[0])
+        up = mean_up - (mean_up @ r) * r
+    up = up / np.linalg.norm(up)
+    if up @ mean_up < 0:
+        up = -up
     k = int(np.argmax(np.abs(up)))
+    axis = np.zeros(3)
     axis[k] = np.sign(up[k])
     return axis if up @ axis >= np.cos(np.radians(UP_SNAP_DEG)) else up
 
@@ -135,6 +149,8 @@ def load_bundle(path: str | Path) -> Bundle:
     try:
         grid = _grid(manifest, coords, opacity, mpath)
         cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
+    except InputError:
+        raise
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{mpath}: malformed manifest ({type(exc).__name__}: {exc})") from None
     bundle = Bundle(path, manifest, grid, colour, cameras)
@@ -149,7 +165,7 @@ def _read_cells(cpath: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             arrays = [f[k] for k in ("coords", "opacity", "colour")]
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise InputError(f"{cpath}: unreadable cell arrays ({type(exc).__name__}: {exc})") from None
-    if not all(isinstance(a, np.ndarray) and a.dtype.kind in "iuf" for a in arrays):
+    if not all(isinstance(a, np.ndarray) and a.dtype.kind in "iuf" and a.ndim >= 1 for a in arrays):
         raise InputError(f"{cpath}: coords, opacity and colour must be numeric arrays")
     coords, opacity, colour = arrays
     m = len(coords)
@@ -213,6 +229,8 @@ def bundle_up(bundle: Bundle) -> np.ndarray:
         up = np.asarray(value, np.float64)
     except (TypeError, ValueError, OverflowError):
         up = np.zeros(0)
-    if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(up)) if up.shape == (3,) and np.isfinite(up).all() else 0.0
+    if not (1e-9 < norm < float("inf")):
         raise InputError(f"{bundle.path}: manifest 'up' must be a non-zero 3-vector, got {value!r}")
-    return up / np.linalg.norm(up)
+    return up / norm

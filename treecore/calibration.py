@@ -149,9 +149,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         cameras = [v.camera for v in photoset_views]
         world_from_colmap = normalise_scene(cameras, points, target_size=params.target_size)
         cameras = [_transformed(c, world_from_colmap) for c in cameras]
-        # relative to where transforms.json will live, so the folder loads on its own
-        frames_files = [Path(os.path.relpath(os.path.abspath(v.image_path), os.path.abspath(out_dir)))
-                        .as_posix() for v in photoset_views]
+        frames_files = [_path_from(out_dir, v.image_path) for v in photoset_views]
         meta = _transforms_json(cameras, frames_files, world_from_colmap, unregistered)
         seconds["normalise"] = time.perf_counter() - t
         seconds["total"] = time.perf_counter() - start
@@ -178,6 +176,17 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         return report
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _path_from(folder: Path, image: Path) -> str:
+    """``image`` as a frame's file_path in ``folder/transforms.json``: relative to ``folder``
+    (both with symlinks resolved, as the OS follows '..'), absolute when no relative path
+    exists (another drive)."""
+    target = os.path.realpath(image)
+    try:
+        return Path(os.path.relpath(target, os.path.realpath(folder))).as_posix()
+    except ValueError:
+        return Path(target).as_posix()
 
 
 def match_pairs(names: list[str], params: CalibrateParams) -> tuple[list[tuple[str, str]], str]:

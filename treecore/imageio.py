@@ -62,8 +62,9 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     image = np.ascontiguousarray(np.asarray(pixels, dtype=np.float32).reshape(shape))
     if not np.isfinite(image).all():
         raise InputError(f"{path}: image holds non-finite pixel values")
-    if _is_float_file(spec):
-        image = _linear_premultiplied_to_srgb(image)
+    if _is_float_file(spec):  # linear light; EXR's alpha is associated, a float TIFF's may not be
+        associated = spec.get_int_attribute("oiio:UnassociatedAlpha", 0) == 0
+        image = _linear_to_srgb_straight(image, associated)
     return np.clip(image, 0.0, 1.0, out=image)
 
 
@@ -83,12 +84,18 @@ def linear_to_srgb(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055).astype(np.float32)
 
 
-def _linear_premultiplied_to_srgb(image: np.ndarray) -> np.ndarray:
-    c = image.shape[2]
-    if c in (2, 4):
-        alpha = np.clip(image[:, :, -1:], 0.0, 1.0)
-        colour = np.where(alpha > 1e-6, image[:, :, :-1] / np.maximum(alpha, 1e-6), 0.0)
-        return np.concatenate([linear_to_srgb(colour), alpha], axis=2).astype(np.float32)
+def unpremultiply(image: np.ndarray) -> np.ndarray:
+    """(h, w, c) premultiplied colour with alpha last (c in {2, 4}) to straight alpha,
+    float32; colour 0 where alpha is 0."""
+    alpha = np.clip(image[:, :, -1:], 0.0, 1.0)
+    colour = np.where(alpha > 1e-6, image[:, :, :-1] / np.maximum(alpha, 1e-6), 0.0)
+    return np.concatenate([colour, alpha], axis=2).astype(np.float32)
+
+
+def _linear_to_srgb_straight(image: np.ndarray, associated: bool) -> np.ndarray:
+    if image.shape[2] in (2, 4):
+        straight = unpremultiply(image) if associated else image
+        return np.concatenate([linear_to_srgb(straight[:, :, :-1]), straight[:, :, -1:]], axis=2)
     return linear_to_srgb(image)
 
 

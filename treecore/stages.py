@@ -145,8 +145,11 @@ def load_photoset(job_dir: Path):
     if not has_cameras(input_dir(job_dir)) and calib.is_file():
         try:
             return load_transforms(calib).require_images()  # file_path: ../input/<photo>
-        except InputError:  # calibrated by an earlier treecore: file_path relative to input/
-            return load_transforms(calib, image_root=input_dir(job_dir)).require_images()
+        except InputError as first:
+            try:  # calibrated by an earlier treecore: file_path relative to input/
+                return load_transforms(calib, image_root=input_dir(job_dir)).require_images()
+            except InputError:
+                raise first from None
     return open_photoset(input_dir(job_dir)).require_images()
 
 
@@ -344,6 +347,7 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
     import cv2
 
     from .bundle import load_bundle
+    from .imageio import unpremultiply
     from .metrics import alpha_mae, psnr_over_white
     from .render import render_bundle
 
@@ -360,8 +364,7 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
         ref = np.concatenate([colour * alpha[:, :, None], alpha[:, :, None]], axis=2)
         if (w, h) != (cam.width, cam.height):
             ref = cv2.resize(ref, (w, h), interpolation=cv2.INTER_AREA)
-        a = ref[:, :, 3:4]
-        ref = np.concatenate([np.where(a > 1e-6, ref[:, :, :3] / np.maximum(a, 1e-6), 0), a], axis=2)
+        ref = unpremultiply(ref)
         img = render_bundle(bundle, cam.scaled(w, h), mode=mode)
         maes.append(alpha_mae(img, ref))
         psnrs.append(psnr_over_white(img, ref))

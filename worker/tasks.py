@@ -178,13 +178,14 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
 
 def _with_fan_out(record: dict, name: str, result: stages.StageResult) -> stages.StageResult:
     """The gather task of a fanned-out stage: its time is the stage's wall time since the
-    first view task started (not the gather's own), and the view tasks' times go in info."""
+    fan-out (not the gather's own, which a retry would restart), and the view tasks' times
+    go in info."""
     entry = record["stages"][name]
     view_seconds = list((entry.get("view_seconds") or {}).values())
-    if not view_seconds or not entry.get("started_at"):
+    if not view_seconds or not entry.get("fanout_started_at"):
         return result
-    wall = (datetime.now(timezone.utc) - datetime.fromisoformat(entry["started_at"].replace("Z", "+00:00"))
-            ).total_seconds()
+    began = datetime.fromisoformat(entry["fanout_started_at"].replace("Z", "+00:00"))
+    wall = (datetime.now(timezone.utc) - began).total_seconds()
     info = {**result.info, "views_fanned_out": len(view_seconds),
             "view_seconds_total": round(sum(view_seconds), 3), "view_seconds_max": round(max(view_seconds), 3)}
     return dataclasses.replace(result, seconds=round(max(wall, result.seconds), 3), info=info)
@@ -278,6 +279,7 @@ def textures_fanout(self: Task, job_id: str) -> str:
         entry["progress"] = round(_mean(entry["views"]), 4)
         if entry["state"] == "pending":
             entry.update(state="running", started_at=now_iso())
+        entry["fanout_started_at"] = entry.get("fanout_started_at") or now_iso()
         r.update(state="running", stage="textures")
         r["started_at"] = r["started_at"] or now_iso()
 
