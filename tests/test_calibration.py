@@ -191,3 +191,20 @@ def test_a_job_reads_its_calibration_with_new_and_old_relative_paths(tmp_path):
         photoset = stages.load_photoset(job)
         assert [v.image_path.resolve() for v in photoset.views] == \
             [(job / "input" / f"{n}.png").resolve() for n in "ab"]
+
+
+def test_calibration_file_paths_survive_a_symlinked_output_folder(tmp_path):
+    """The OS follows '..' after resolving symlinks, so the relative path is taken between
+    resolved folders: calib -> deep/a/calib still finds ../../../photos/a.png."""
+    from treecore.calibration import _path_from
+
+    (tmp_path / "photos").mkdir()
+    write_image(tmp_path / "photos" / "a.png", np.zeros((20, 30, 4), np.float32))
+    (tmp_path / "deep" / "a" / "calib").mkdir(parents=True)
+    (tmp_path / "calib").symlink_to(tmp_path / "deep" / "a" / "calib", target_is_directory=True)
+    rel = _path_from(tmp_path / "calib", tmp_path / "photos" / "a.png")
+    (tmp_path / "calib" / "transforms.json").write_text(json.dumps(
+        {"fl_x": 30, "w": 30, "h": 20, "frames": [{"file_path": rel, "transform_matrix": np.eye(4).tolist()}]}))
+    view = load_transforms(tmp_path / "calib" / "transforms.json").views[0]
+    assert view.image_path.resolve() == (tmp_path / "photos" / "a.png").resolve()
+    assert _path_from(tmp_path / "photos", tmp_path / "photos" / "a.png") == "a.png"
