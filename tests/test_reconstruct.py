@@ -174,3 +174,27 @@ def test_billboards_improve_on_the_volume_render_of_the_same_grid(tree128):
         assert psnr_over_white(bb, ref) >= psnr_over_white(vol, ref) + 0.2
         assert alpha_mae(bb, ref) <= alpha_mae(vol, ref)
         assert psnr_over_white(bb, ref) >= 19.5
+
+
+def test_a_view_without_foreground_is_left_out_and_named(tmp_path):
+    """A failed matte (alpha 0 everywhere) would carve the whole tree away: the job leaves
+    that view out of every stage and names it in the manifest, up to drop_empty_views of them;
+    with drop_empty_views 0 it stops with the view's name."""
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.imageio import write_image
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    photos = write_photoset(tmp_path / "photos", n_train=8, n_test=0, width=48, height=48, samples=1)
+    write_image(photos / "train" / "r_3.png", np.zeros((48, 48, 4), np.float32))
+    params = {"reconstruct": {"grid": {"level": 2}}, "preview_size": 32}
+    run_pipeline(photos, tmp_path / "bundle", parse_params(params, PipelineParams), quiet=True)
+    manifest = json.loads((tmp_path / "bundle" / "manifest.json").read_text())
+    assert [v["name"] for v in manifest["views"]] == [f"r_{k}" for k in range(8) if k != 3]
+    assert manifest["stages"]["reconstruct"]["info"]["views_dropped"] == ["r_3"]
+    assert manifest["reconstruct"]["skips"]["views_dropped_without_foreground"] == 1
+    assert manifest["textures"]["n_views"] == 7 and manifest["cell_count"] > 0
+    with pytest.raises(InputError, match="1 of 8 views hold no foreground.*r_3"):
+        run_pipeline(photos, tmp_path / "strict", parse_params({**params, "drop_empty_views": 0},
+                                                               PipelineParams), quiet=True)

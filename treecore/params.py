@@ -203,6 +203,11 @@ class PipelineParams(_Params):
     textures: TextureParams = TextureParams()
     render: RenderParams = RenderParams()
     preview_size: int = Field(512, ge=16, le=4096)
+    drop_empty_views: float = Field(0.25, ge=0.0, le=0.5)
+    """Largest fraction of the views whose alpha holds no foreground (a failed matte, a photo
+    that missed the tree) that a job leaves out, with a warning and their names in the
+    manifest, rather than stopping (one such view would carve the whole tree away). 0: stop
+    at any, naming them."""
     cutoff_strip: bool = False
     """Add report/cutoff_strip.png: the tree reconstructed with the cutoffs 0.9, 0.94 and 1.0
     and rendered from the first view (the paper's Fig. 10); costs three more reconstructions."""

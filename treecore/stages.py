@@ -26,6 +26,7 @@ import socket
 import time
 import uuid
 from contextlib import contextmanager
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional
@@ -137,8 +138,20 @@ def has_cameras(folder: Path) -> bool:
     return any((folder / n).is_file() for n in TRANSFORMS_NAMES) or find_colmap_model(folder) is not None
 
 
-def load_photoset(job_dir: Path):
-    """The job's calibrated ``PhotoSet``: the input's own cameras, else the calibrate stage's."""
+def load_photoset(job_dir: Path, *, keep_dropped: bool = False):
+    """The job's calibrated ``PhotoSet``: the input's own cameras, else the calibrate stage's,
+    without the views the reconstruct stage left out (no foreground) unless ``keep_dropped``."""
+    photoset = _calibrated_photoset(job_dir)
+    recon = Path(job_dir) / "reconstruct" / "reconstruct.json"
+    if keep_dropped or not recon.is_file():
+        return photoset
+    dropped = set(json.loads(recon.read_text()).get("views_dropped") or [])
+    if not dropped:
+        return photoset
+    return dataclasses.replace(photoset, views=tuple(v for v in photoset.views if v.camera.name not in dropped))
+
+
+def _calibrated_photoset(job_dir: Path):
     from .photoset import load_transforms, open_photoset
 
     calib = Path(job_dir) / "calibrate" / "transforms.json"
@@ -216,12 +229,22 @@ def _matte(job_dir: Path, params, progress: Progress) -> StageResult:
 
 
 def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
-    from .opacity import reconstruct
+    from .opacity import reconstruct, views_without_foreground
 
-    photoset = load_photoset(job_dir)
+    photoset = load_photoset(job_dir, keep_dropped=True)
     alphas, colours = load_views(job_dir, photoset)
     rp = params.reconstruct
+    empty = views_without_foreground(alphas, rp.carve_alpha)
+    dropped = []
+    if empty and len(empty) <= params.drop_empty_views * len(photoset) and len(photoset) - len(empty) >= 2:
+        dropped = [photoset.views[k].camera.name for k in empty]
+        log.warning("%s: %d of %d views hold no foreground and are left out: %s", input_dir(job_dir),
+                    len(empty), len(photoset), ", ".join(dropped[:8]))
+        keep = [k for k in range(len(photoset)) if k not in set(empty)]
+        photoset = dataclasses.replace(photoset, views=tuple(photoset.views[k] for k in keep))
+        alphas, colours = [alphas[k] for k in keep], [colours[k] for k in keep]
     rec = reconstruct(photoset.cameras, alphas, colours, rp, progress=progress)
+    rec.skips["views_dropped_without_foreground"] = len(dropped)
     if len(rec.grid) == 0:
         raise InputError(f"{input_dir(job_dir)}: reconstruction left no cell: the alpha images "
                          "hold no consistent foreground")
@@ -233,12 +256,14 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
         info = {"cells": len(rec.grid), "level": rec.grid.level,
                 "fit_error": final[-1]["fit_error"] if final else None,
                 "history": rec.history, "skips": rec.skips, "timings": rec.timings,
-                "working_sizes": rec.working_sizes, "params": rp.model_dump(mode="json")}
+                "working_sizes": rec.working_sizes, "views_dropped": dropped,
+                "params": rp.model_dump(mode="json")}
         write_json(tmp / "reconstruct.json", info)
         if params.cutoff_strip:
             write_cutoff_strip(tmp / "cutoff_strip.png", photoset.cameras, alphas, colours, rp,
                                background=params.render.background)
-    return StageResult("reconstruct", info={k: info[k] for k in ("cells", "level", "fit_error", "skips")})
+    return StageResult("reconstruct", info={k: info[k] for k in ("cells", "level", "fit_error", "skips",
+                                                                 "views_dropped")})
 
 
 def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0.94, 1.0),

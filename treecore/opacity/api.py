@@ -412,7 +412,7 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         box_min, side = (lo + hi) / 2 - (hi - lo).max() / 2, float((hi - lo).max())
     else:
         masks = [_foreground_mask(a, params.carve_alpha) for a in alphas]
-        empty = [c.name for c, m in zip(cameras, masks) if not m.any()]
+        empty = [cameras[k].name for k in views_without_foreground(alphas, params.carve_alpha, masks)]
         if empty:  # one view without foreground empties the hull: say which
             raise InputError(f"{len(empty)} of {len(cameras)} views hold no foreground (alpha > "
                              f"{params.carve_alpha:.4f}): {', '.join(empty[:8])}"
@@ -489,6 +489,13 @@ def initial_state(cameras, alphas, colours, params: ReconstructParams) -> tuple[
     views = [resample_view(c, a, col, working_scale(c, g.box_min, g.side, g.level, params.pixels_per_cell))
              for c, a, col in zip(cameras, alphas, colours)]
     return start, views
+
+
+def views_without_foreground(alphas: list[np.ndarray], carve_alpha: float, masks=None) -> list[int]:
+    """Indices of the views whose alpha (h, w) float32 exceeds ``carve_alpha`` nowhere: one
+    such view would carve the whole scene away (its matte failed, or it missed the tree)."""
+    masks = masks if masks is not None else [_foreground_mask(a, carve_alpha) for a in alphas]
+    return [k for k, m in enumerate(masks) if not m.any()]
 
 
 def _foreground_mask(alpha: np.ndarray, carve_alpha: float) -> np.ndarray:
