@@ -25,6 +25,7 @@ from .errors import InputError
 from .grid import Grid
 from .jsonio import read_json
 from .params import MAX_LEVEL
+from .paths import is_file
 
 FORMAT = "treecore-bundle"
 VERSION = 1
@@ -133,11 +134,7 @@ def load_bundle(path: str | Path) -> Bundle:
     malformed (every array is checked for shape, range and finite values)."""
     path = Path(path)
     mpath = path / "manifest.json"
-    try:
-        present = mpath.is_file()
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: not a usable bundle path ({exc})") from None
-    if not present:
+    if not is_file(mpath, "bundle path"):
         raise InputError(f"{path}: not a bundle (no manifest.json)")
     manifest = read_json(mpath)
     if not isinstance(manifest, dict):

@@ -17,6 +17,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from .errors import InputError
+from .paths import is_file
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".webp")
 
@@ -34,11 +35,7 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     InputError if the file is missing, not an image, or truncated.
     """
     path = Path(path)
-    try:
-        present = path.is_file()
-    except OSError as exc:  # a name too long for the file system
-        raise InputError(f"{str(path)[:120]}: not a usable path ({exc.strerror or exc})") from None
-    if not present:
+    if not is_file(path):
         raise InputError(f"{path}: image file not found")
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight (PNG-style) alpha as stored

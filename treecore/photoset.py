@@ -21,6 +21,7 @@ from .camera import MAX_IMAGE_SIDE, Camera
 from .errors import InputError
 from .imageio import IMAGE_EXTENSIONS, image_size, read_image
 from .jsonio import read_json
+from .paths import is_file
 
 log = logging.getLogger(__name__)
 
@@ -263,11 +264,7 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images:
         world_from_cv = np.linalg.inv(cam_from_world)
         world_from_cam = world_from_cv @ np.diag([1.0, -1.0, -1.0, 1.0])
         path = image_dir / relative
-        try:
-            present = path.is_file()
-        except OSError as exc:  # a name too long for the file system
-            raise InputError(f"{model_dir}: image name {name[:80]!r} is not a usable path ({exc})") from None
-        if not present:
+        if not is_file(path):
             if require_images:
                 raise InputError(f"{path}: image of the COLMAP model not found")
             path = None
@@ -292,13 +289,9 @@ def open_photoset(path: str | Path, *, size: tuple[int, int] | None = None,
     calibration first: ``treecore calibrate``, or ``treecore run`` which calibrates).
     """
     path = Path(path)
-    try:
-        is_file, is_dir = path.is_file(), path.is_dir()
-    except OSError as exc:  # a name too long for the file system
-        raise InputError(f"{str(path)[:120]}: not a usable path ({exc.strerror or exc})") from None
-    if is_file and path.suffix == ".json":
+    if is_file(path) and path.suffix == ".json":
         return load_transforms(path, size=size, require_images=require_images)
-    if not is_dir:
+    if not path.is_dir():
         raise InputError(f"{path}: no such photo folder or transforms file")
     for name in TRANSFORMS_NAMES:
         if (path / name).is_file():
