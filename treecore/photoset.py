@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path, PurePosixPath
 
 import numpy as np
@@ -52,6 +52,11 @@ class PhotoSet:
 
     def __len__(self) -> int:
         return len(self.views)
+
+    def without(self, names) -> "PhotoSet":
+        """The same set without the views whose camera name is in ``names``."""
+        names = set(names)
+        return replace(self, views=tuple(v for v in self.views if v.camera.name not in names))
 
     def require_images(self, minimum: int = 2) -> "PhotoSet":
         """Check every view has an image and there are at least ``minimum`` views."""

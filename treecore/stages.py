@@ -26,7 +26,6 @@ import socket
 import time
 import uuid
 from contextlib import contextmanager
-import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional
@@ -145,10 +144,7 @@ def load_photoset(job_dir: Path, *, keep_dropped: bool = False):
     recon = Path(job_dir) / "reconstruct" / "reconstruct.json"
     if keep_dropped or not recon.is_file():
         return photoset
-    dropped = set(json.loads(recon.read_text()).get("views_dropped") or [])
-    if not dropped:
-        return photoset
-    return dataclasses.replace(photoset, views=tuple(v for v in photoset.views if v.camera.name not in dropped))
+    return photoset.without(json.loads(recon.read_text()).get("views_dropped") or [])
 
 
 def _calibrated_photoset(job_dir: Path):
@@ -240,9 +236,9 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
         dropped = [photoset.views[k].camera.name for k in empty]
         log.warning("%s: %d of %d views hold no foreground and are left out: %s", input_dir(job_dir),
                     len(empty), len(photoset), ", ".join(dropped[:8]))
-        keep = [k for k in range(len(photoset)) if k not in set(empty)]
-        photoset = dataclasses.replace(photoset, views=tuple(photoset.views[k] for k in keep))
-        alphas, colours = [alphas[k] for k in keep], [colours[k] for k in keep]
+        photoset = photoset.without(dropped)
+        alphas = [a for k, a in enumerate(alphas) if k not in empty]
+        colours = [c for k, c in enumerate(colours) if k not in empty]
     rec = reconstruct(photoset.cameras, alphas, colours, rp, progress=progress)
     rec.skips["views_dropped_without_foreground"] = len(dropped)
     if len(rec.grid) == 0:
@@ -325,8 +321,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
         # levels of detail (treecore.lod, issue 7): coarser billboards for distant views, lod/
         from .lod import build_lod, write_lod
         manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras))
-        manifest["stages"] = _stage_records(job_dir)
-        write_json(tmp / "manifest.json", manifest)
+        write_json(tmp / "manifest.json", manifest)  # finalise_bundle adds the stage records
     progress(2, 2)
     return StageResult("pack", info={"cells": len(grid), "packed_fraction": packed.packed_fraction,
                                      "atlas_bytes": packed.nbytes})

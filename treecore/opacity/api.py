@@ -405,10 +405,8 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     timings: dict = {}
     start = time.perf_counter()
     gp = params.grid
-    if gp.box_min is not None and gp.box_max is not None:
+    if gp.box_min is not None:  # GridParams checks both are given, finite and ordered
         lo, hi = np.array(gp.box_min, float), np.array(gp.box_max, float)
-        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (hi > lo).all()):
-            raise InputError(f"box_min {gp.box_min} must be below box_max {gp.box_max}")
         box_min, side = (lo + hi) / 2 - (hi - lo).max() / 2, float((hi - lo).max())
     else:
         masks = [_foreground_mask(a, params.carve_alpha) for a in alphas]
