@@ -189,13 +189,14 @@ def _random_scene(seed, width=40):
 
 
 @pytest.mark.parametrize("seed", range(4))
-@pytest.mark.parametrize("mode,ties,billboard", [("paper", "dither", "cell"), ("paper", "index", "area"),
-                                                 ("naive", "dither", "area")])
-def test_kernel_matches_the_numpy_reference(seed, mode, ties, billboard):
+@pytest.mark.parametrize("mode,ties,billboard,size", [
+    ("paper", "dither", "cell", 4), ("paper", "index", "area", 4), ("naive", "dither", "area", 4),
+    ("paper", "dither", "area", 8)])  # 4 texels over ~6.5 pixels, and 8: several texels a pixel
+def test_kernel_matches_the_numpy_reference(seed, mode, ties, billboard, size):
     g, cam, colour, alpha = _random_scene(seed)
-    out = generate_view_textures(g, cam, colour, alpha, TextureParams(size=4, mode=mode),
+    out = generate_view_textures(g, cam, colour, alpha, TextureParams(size=size, mode=mode),
                                  pixels_per_texel=None, ties=ties, billboard=billboard)
-    rgba, valid = reference_view_textures(g.centres(), g.cell_size, g.t, cam, colour, alpha, 4,
+    rgba, valid = reference_view_textures(g.centres(), g.cell_size, g.t, cam, colour, alpha, size,
                                           mode=mode, ties=ties, billboard=billboard)
     assert valid.any()
     np.testing.assert_array_equal(out.valid, valid)

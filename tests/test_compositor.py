@@ -133,6 +133,8 @@ def test_bad_inputs_are_rejected():
         render_billboards(np.zeros((3, 3)), 0.0, tex, inputs, inputs[0])
     with pytest.raises(InputError, match="view_selection"):
         render_billboards(np.zeros((3, 3)), 0.1, tex, inputs, inputs[0], view_selection="x")
+    with pytest.raises(InputError, match="texel_spread"):
+        render_billboards(np.zeros((3, 3)), 0.1, tex, inputs, inputs[0], texel_spread=float("nan"))
 
 
 def test_a_bundle_renders_from_its_packed_atlases(tmp_path):
@@ -154,3 +156,38 @@ def test_a_bundle_renders_from_its_packed_atlases(tmp_path):
     np.testing.assert_array_equal(render_bundle_billboards(bundle, inputs[0]), want)  # cached
     with pytest.raises(InputError, match="no billboard textures"):
         render_bundle_billboards(SimpleNamespace(path=tmp_path, manifest={}), inputs[0])
+
+
+def test_an_input_view_is_re_rendered_from_its_textures_exactly():
+    """At an input view the minifying filter takes exactly the texels that sampled each pixel
+    (spread 0) and a selected pixel is on every texel of its cell over it, so the view's
+    opacity comes back wherever a billboard covers it (shared among the billboards that took
+    the pixel), to 8-bit rounding, and its colour wherever one billboard covers it (behind the
+    first, a pixel's colour is the paper's fill from its neighbours). On the previous filter
+    and selection this scene came back at alpha MAE 0.12 (max 0.57)."""
+    from treecore.billboard import generate_textures
+    from treecore.params import TextureParams
+    from treecore.render.billboards import screen_rects
+
+    from .test_billboard import _random_scene
+
+    g, cam, colour, alpha = _random_scene(2, width=32)
+    others = [look_at(f"o{k}", [6 * np.cos(a), 6 * np.sin(a), 1.0], [0, 0, 0], [0, 0, 1], width=32,
+                      height=28, fov_x_rad=0.5) for k, a in enumerate((0.5, 2.5, 4.5))]
+    cams = [cam] + others
+    tex = generate_textures(g, cams, [colour] * 4, [alpha] * 4, TextureParams(size=8), alpha_mode="shared",
+                            complete=True, billboard="area", pixels_per_texel=None)
+    out = render_billboards(g.centres(), g.cell_size, tex, cams, cam)
+    rect, _, ok = screen_rects(g.centres()[g.t < 1], g.cell_size, cam, True)
+    cover = np.zeros(alpha.shape, int)
+    for (u0, u1, v0, v1), o in zip(rect, ok):
+        if o:
+            cover[int(np.ceil(v0 - 0.5)):int(np.floor(v1 - 0.5)) + 1,
+                  int(np.ceil(u0 - 0.5)):int(np.floor(u1 - 0.5)) + 1] += 1
+    covered, once = cover > 0, cover == 1
+    assert covered.mean() > 0.3 and once.sum() > 20
+    assert (rect[ok == 1, 1] - rect[ok == 1, 0]).max() < 8  # 8 texels over fewer pixels
+    got, want = premultiplied(out.astype(np.float64)), premultiplied(np.dstack([colour, alpha]))
+    err = np.abs(got - want)
+    assert err[covered, 3].max() < 2 / 255 and err[covered, 3].mean() < 0.5 / 255
+    assert err[once, :3].max() < 1 / 255

@@ -47,6 +47,7 @@ from .camera import Camera
 from .errors import InputError
 from .grid import Grid
 from .packing.api import Packed, pack, read_packed, unpack, write_packed
+from .render.billboards import TEXEL_SPREAD
 
 log = logging.getLogger(__name__)
 
@@ -341,7 +342,8 @@ def select_cells(lod: Lod, camera: Camera, *, texel_px: Optional[float] = None) 
 
 def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: Optional[float] = None,
                background: Optional[Sequence[float]] = None,
-               texel_filter: Literal["area", "bilinear"] = "area", parallel: bool = True) -> np.ndarray:
+               texel_filter: Literal["area", "bilinear"] = "area", texel_spread: float = TEXEL_SPREAD,
+               parallel: bool = True) -> np.ndarray:
     """The billboard compositor (``treecore.render.billboards``) over mixed levels of detail.
 
     The cells of ``select_cells`` are composited as one cloud (back to front over all levels,
@@ -353,13 +355,14 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     np.ndarray [shape=(h, w, 4), dtype=float32, range [0, 1]]: as ``render_billboards``
     """
     from .render import _kernels as rk
-    from .render.billboards import check_background, finish, screen_rects
+    from .render.billboards import check_background, check_spread, finish, screen_rects
 
     lod = bundle_lod(bundle) if lod is None else lod
     if not isinstance(camera, Camera):
         raise InputError(f"camera must be a treecore Camera, got {type(camera).__name__}")
     if texel_filter not in ("area", "bilinear"):
         raise InputError(f"unknown texel_filter {texel_filter!r}; one of area, bilinear")
+    check_spread(texel_spread)
     bg = check_background(background)
     picks = select_cells(lod, camera, texel_px=texel_px)
     cams = bundle.cameras
@@ -404,7 +407,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         rk._composite(order, np.ascontiguousarray(rect), view_of, weight, rgb_slot, alpha_slot,
                       np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
-                      n_bands, out)
+                      float(texel_spread), n_bands, out)
     return finish(out, bg)
 
 

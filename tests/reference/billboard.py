@@ -100,8 +100,13 @@ def view_textures(centres, cell_size, t, camera, colour, alpha, size, *, mode="p
                     return (-age[pi, pj], -hh, ties_order.index(x))
                 ranked = sorted(range(size * size), key=rank)
                 k = math.floor((1 - tc) * size * size + 1e-6)
-                chosen = ranked[:k]
-                removed = {pix[x] for x in chosen}
+                chosen, removed = [], set()
+                for x in ranked:  # a pixel goes to every texel over it, until k texels are taken
+                    if len(chosen) >= k:
+                        break
+                    if pix[x] not in removed:
+                        removed.add(pix[x])
+                        chosen += [y for y in range(size * size) if pix[y] == pix[x]]
                 for x in chosen:
                     pi, pj = pix[x]
                     q = int(alpha[pi, pj] * 255 + 0.5)
@@ -129,31 +134,36 @@ def view_textures(centres, cell_size, t, camera, colour, alpha, size, *, mode="p
 
 
 # ---------------------------------------------------------------------------- compositor
-def taps(s, scale, size, area):
+def taps(s, scale, size, area, spread=0.5):
     """1-D (texel, weight) pairs of a pixel centred at texel coordinate s, ``scale`` texels wide.
 
     Bilinear (texel centres at k + 0.5, clamp to edge) when magnified or area is False; else
-    the pixel's footprint [s - scale/2, s + scale/2] integrated over the texel squares, with
-    any part beyond the texture given to the edge texel.
+    the pixel's footprint [s - scale/2, s + scale/2) integrated over each texel taken as the
+    interval of half-width ``spread`` around its centre (spread 0: the texels whose centres lie
+    in the footprint, equal weights), normalised; the nearest edge texel when none overlaps.
     """
     if not area or scale <= 1:
         k = math.floor(s - 0.5)
         a = s - 0.5 - k
         return [(min(max(k, 0), size - 1), 1 - a), (min(max(k + 1, 0), size - 1), a)]
-    out = []
     s0, s1 = s - scale / 2, s + scale / 2
-    for k in range(math.floor(s0) - 1, math.ceil(s1) + 1):
-        overlap = min(k + 1, s1) - max(k, s0)
-        if overlap > 0:
-            out.append((min(max(k, 0), size - 1), overlap / scale))
-    return out
+    if spread > 0:
+        w = {k: min(k + 0.5 + spread, s1) - max(k + 0.5 - spread, s0) for k in range(size)}
+    else:
+        w = {k: float(s0 <= k + 0.5 < s1) for k in range(size)}
+    w = {k: v for k, v in w.items() if v > 0}
+    if not w:
+        return [(min(max(math.floor(s), 0), size - 1), 1.0)]
+    total = sum(w.values())
+    return [(k, v / total) for k, v in w.items()]
 
 
-def filtered(tex, s, t, su, sv, area):
+def filtered(tex, s, t, su, sv, area, spread=0.5):
     """Premultiplied RGBA of a straight RGBA uint8 texture (M, M, 4), filtered at (s, t)."""
     size = tex.shape[0]
     pre = np.concatenate([tex[..., :3] / 255.0 * (tex[..., 3:] / 255.0), tex[..., 3:] / 255.0], -1)
-    return sum(wy * wx * pre[y, x] for y, wy in taps(t, sv, size, area) for x, wx in taps(s, su, size, area))
+    return sum(wy * wx * pre[y, x] for y, wy in taps(t, sv, size, area, spread)
+               for x, wx in taps(s, su, size, area, spread))
 
 
 def view_weights(origin, eye, eyes, has):
@@ -179,8 +189,11 @@ def view_weights(origin, eye, eyes, has):
 
 
 def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboard="cell",
-              view_selection="tree", texel_filter="area"):
-    """Back-to-front over of camera-facing billboards: (h, w, 4) float64 premultiplied RGBA."""
+              view_selection="tree", texel_filter="area", texel_spread=1.0):
+    """Back-to-front over of camera-facing billboards: (h, w, 4) float64 premultiplied RGBA.
+
+    The texels' half-width in the minifying filter is texel_spread * min(1, 2 (1 - w)), w the
+    larger weight of the cell's two views: 0 at an input view."""
     h, w = camera.height, camera.width
     out = np.zeros((h, w, 4))
     size = rgba.shape[2]
@@ -201,6 +214,7 @@ def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboa
         origin = centres[c] if view_selection == "cell" else tree
         picks = view_weights(origin, camera.centre, eyes, valid[:, c])
         su, sv = size / (u1 - u0), size / (v1 - v0)
+        spread = texel_spread * min(1.0, 2.0 * (1.0 - max((wgt for _, wgt in picks), default=1.0)))
         i0, i1 = pixel_range(v0, v1, h)
         j0, j1 = pixel_range(u0, u1, w)
         for i in range(i0, i1):
@@ -208,6 +222,6 @@ def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboa
                 s, t = (j + 0.5 - u0) * su, (i + 0.5 - v0) * sv
                 src = np.zeros(4)
                 for v, wgt in picks:
-                    src += wgt * filtered(rgba[v, c], s, t, su, sv, texel_filter == "area")
+                    src += wgt * filtered(rgba[v, c], s, t, su, sv, texel_filter == "area", spread)
                 out[i, j] = src + (1 - src[3]) * out[i, j]
     return out

@@ -205,6 +205,25 @@ def _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j):
             tex_j[b * size + a] = _texel_pixel(u0, u1, a, size, j0, j1)
 
 
+@nb.njit(cache=True, inline="always")
+def _texel_runs(tex_i, tex_j, size, runs):
+    """The texels on the same pixel as texel (b, a) of a cell are rows runs[0, b]:runs[1, b]
+    by columns runs[2, a]:runs[3, a] (the texel-to-pixel map is monotone along each axis)."""
+    for k in range(size):
+        for axis in range(2):
+            step = size if axis == 0 else 1
+            src = tex_i if axis == 0 else tex_j
+            p = src[k * step]
+            lo = k
+            while lo > 0 and src[(lo - 1) * step] == p:
+                lo -= 1
+            hi = k + 1
+            while hi < size and src[hi * step] == p:
+                hi += 1
+            runs[2 * axis, k] = lo
+            runs[2 * axis + 1, k] = hi
+
+
 @nb.njit(cache=True)
 def _stable_sort_by_key(items, key, tmp):
     """Sort ``items`` (int64 ids into ``key``) in place by key[item], stably: bottom-up merge
@@ -439,6 +458,7 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     idx = np.empty(mm, np.int64)
     sort_tmp = np.empty(mm, np.int64)
     chosen = np.zeros(mm, np.bool_)
+    runs = np.empty((4, size), np.int32)
     fill = np.empty(3, np.float64)
     n_sel = 0
     n_removed = 0
@@ -484,24 +504,33 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
                 for x in range(mm):  # stable sort in tie order: ties keep that order
                     idx[x] = tie_order[x]
                 _stable_sort_by_key(idx, key, sort_tmp)
-                for k in range(n_pick):
+                _texel_runs(tex_i, tex_j, size, runs)
+                n_taken = 0
+                for k in range(mm):  # a pixel goes to all of the cell's texels over it
+                    if n_taken >= n_pick:
+                        break
                     x = idx[k]
-                    chosen[x] = True
                     pi, pj = tex_i[x], tex_j[x]
-                    ti, tj = x // size, x % size
+                    if stamp[pi, pj] == c:
+                        continue
+                    stamp[pi, pj] = c
+                    times[pi, pj] += 1
                     q = _u8(alpha[pi, pj])
-                    if q > 0:
-                        out_rgba[c, ti, tj, 0] = _u8(colour[pi, pj, 0])
-                        out_rgba[c, ti, tj, 1] = _u8(colour[pi, pj, 1])
-                        out_rgba[c, ti, tj, 2] = _u8(colour[pi, pj, 2])
-                        out_rgba[c, ti, tj, 3] = q
-                    if stamp[pi, pj] != c:
-                        stamp[pi, pj] = c
-                        times[pi, pj] += 1
-                n_sel += n_pick
+                    b, a = x // size, x % size
+                    for tb in range(runs[0, b], runs[1, b]):
+                        for ta in range(runs[2, a], runs[3, a]):
+                            chosen[tb * size + ta] = True
+                            n_taken += 1
+                            if q > 0:
+                                out_rgba[c, tb, ta, 0] = _u8(colour[pi, pj, 0])
+                                out_rgba[c, tb, ta, 1] = _u8(colour[pi, pj, 1])
+                                out_rgba[c, tb, ta, 2] = _u8(colour[pi, pj, 2])
+                                out_rgba[c, tb, ta, 3] = q
+                n_sel += n_taken
                 # remove the selected pixels: fill each from its other neighbours
-                for k in range(n_pick):
-                    x = idx[k]
+                for x in range(mm):
+                    if not chosen[x]:
+                        continue
                     pi, pj = tex_i[x], tex_j[x]
                     if touched[pi, pj] == c:
                         continue

@@ -10,12 +10,16 @@ Per cell: importance H = 1 / (|t_curr - t_c ** N_curr| + eps) (Eq. 14), texels o
 selected pixels removed from the working copy C and filled from their neighbours, the others
 aged; then t_curr /= t_c and N_curr -= 1 over the footprint.
 
-Resampling (ALGORITHM.md **choice**): each view is first resampled to a working resolution at
-which a billboard at the median cell depth spans ``pixels_per_texel * M`` pixels (area average
-of premultiplied colour when shrinking, bilinear when enlarging), so that texels and pixels
-correspond about one to one; a texel then takes the single pixel under its centre (nearest).
-Several texels on one pixel share its state and the pixel is removed / aged once per cell.
-``pixels_per_texel=None`` keeps the photo's own resolution.
+Resampling (ALGORITHM.md **choice**): where a billboard at the median cell depth spans more
+than ``pixels_per_texel * M`` pixels, the view is first shrunk until it spans that many (area
+average of premultiplied colour); it is never enlarged, which only interpolates and would
+break the one-to-one between texels and photo pixels. A texel then takes the single pixel
+under its centre (nearest). Several texels on one pixel share its state: the pixel is
+selected, removed and aged once per cell, and when selected it goes to all of the cell's
+texels over it (they count against the budget floor(alpha_c M M), which the last pixel taken
+may overrun by its other texels), so that the compositor, whose filter at an input view takes
+exactly the texels that sampled a pixel, gives the view back. ``pixels_per_texel=None``
+keeps the photo's own resolution.
 
 Filling removed pixels: the alpha-weighted mean of the neighbours not removed by the same cell
 in the smallest square (3x3 up to 9x9) that holds any, inside the kernel (``fill=False``
@@ -222,7 +226,8 @@ def tie_order(size: int, ties: str = "dither") -> np.ndarray:
 
 def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optional[float],
                   billboard: str = "cell") -> float:
-    """Image scale at which the median billboard spans ``pixels_per_texel * M`` pixels."""
+    """Image scale at which the median billboard spans ``pixels_per_texel * M`` pixels, at most
+    1: a photo is shrunk where its billboards are larger than that, never enlarged."""
     if pixels_per_texel is None or len(grid) == 0:
         return 1.0
     cv = camera.cv_from_world
@@ -237,7 +242,7 @@ def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optio
         d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         edge = edge * np.sqrt(np.abs(d).sum(axis=1))
     billboard_px = np.sqrt(camera.fx * camera.fy) * float(np.median(edge / depth[keep]))
-    return float(np.clip(pixels_per_texel * size / max(billboard_px, 1e-9), 1.0 / 64.0, 4.0))
+    return float(np.clip(pixels_per_texel * size / max(billboard_px, 1e-9), 1.0 / 64.0, 1.0))
 
 
 def resample_view(camera: Camera, colour: np.ndarray, alpha: np.ndarray, scale: float):

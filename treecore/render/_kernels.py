@@ -110,13 +110,16 @@ def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, o
 
 
 @nb.njit(cache=True)
-def _taps(s, scale, size, area, out_idx, out_w):
+def _taps(s, scale, size, area, spread, out_idx, out_w):
     """1-D texel taps of a pixel whose centre is at texel coordinate ``s``; returns their count.
 
     scale : texels per pixel. Magnified (scale <= 1) or area False: bilinear, texel centres at
     k + 0.5, clamp to edge. Minified with area True: the box filter of the pixel's footprint
-    [s - scale / 2, s + scale / 2] over the texel squares [k, k + 1) (clamp to edge: a part
-    of the footprint beyond the texture goes to the edge texel). Weights sum to 1.
+    [s - scale / 2, s + scale / 2) over the texels taken as intervals of half-width ``spread``
+    around their centres; spread 0: the texels whose centres lie in the footprint, equally
+    weighted (exactly the texels that sampled the pixel when the textures were made from this
+    camera at this size), 0.5: the texel squares. None inside the texture: the nearest edge
+    texel. Weights sum to 1.
     """
     if not area or scale <= 1.0:
         fs = s - 0.5
@@ -129,27 +132,26 @@ def _taps(s, scale, size, area, out_idx, out_w):
         return 2
     s0 = s - 0.5 * scale
     s1 = s + 0.5 * scale
-    inv = 1.0 / scale
     n = 0
-    c0 = min(max(s0, 0.0), float(size))
-    c1 = min(max(s1, 0.0), float(size))
-    if c0 > s0:                          # beyond the low edge
-        out_idx[n] = 0
-        out_w[n] = (c0 - s0) * inv
-        n += 1
-    k = int(math.floor(c0))
-    while k < size and k < c1:
-        lo = max(float(k), c0)
-        hi = min(float(k + 1), c1)
-        if hi > lo:
+    total = 0.0
+    for k in range(max(int(math.ceil(s0 - 0.5 - spread)), 0),
+                   min(int(math.ceil(s1 - 0.5 + spread)), size)):
+        c = k + 0.5
+        if spread > 0.0:
+            wk = min(c + spread, s1) - max(c - spread, s0)
+        else:
+            wk = 1.0 if s0 <= c < s1 else 0.0
+        if wk > 0.0:
             out_idx[n] = k
-            out_w[n] = (hi - lo) * inv
+            out_w[n] = wk
+            total += wk
             n += 1
-        k += 1
-    if s1 > c1:                          # beyond the high edge
-        out_idx[n] = size - 1
-        out_w[n] = (s1 - c1) * inv
-        n += 1
+    if n == 0:
+        out_idx[0] = min(max(int(math.floor(s)), 0), size - 1)
+        out_w[0] = 1.0
+        return 1
+    for k in range(n):
+        out_w[k] /= total
     return n
 
 
@@ -172,8 +174,9 @@ def _accumulate(rgb, alpha, rs, as_, wgt, ty, wy, nty, tx, wx, ntx, acc):
 
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], f4[:, ::1], i4[:, ::1], i4[:, ::1], u1[:, :, :, :],"
-         " u1[:, :, :], b1, i8, f4[:, :, ::1])", cache=True, parallel=True)
-def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, n_bands, out):
+         " u1[:, :, :], b1, f8, i8, f4[:, :, ::1])", cache=True, parallel=True)
+def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, spread, n_bands,
+               out):
     """Splat the billboards of ``order`` (back to front) over ``out`` with the over operator.
 
     rect : (m, 4) footprints in the new camera; view_of, weight : (m, 2) from _choose_views
@@ -181,6 +184,8 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
     rgb : (n_rgb, M, M, 3) uint8; alpha : (n_alpha, M, M) uint8 (any strides)
     area : minified billboards (a pixel spans more than a texel) are box filtered over each
         pixel's footprint (``_taps``); False: one bilinear sample at the pixel centre
+    spread : the texels' half-width in that filter midway between two views; it shrinks with
+        the nearer view's weight w as spread * min(1, 2 (1 - w)), to 0 at an input view
     out : (h, w, 4) premultiplied RGBA, composited in place (start from zeros or a background)
     Rows are split into n_bands bands composited in parallel, each in the same cell order.
     """
@@ -217,12 +222,14 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
             use_b = ab >= 0 and wb > 0.0
             if not (use_a or use_b):
                 continue
+            w_near = max(wa if use_a else 0.0, wb if use_b else 0.0)
+            half = spread * min(1.0, 2.0 * (1.0 - w_near))
             su = size / max(u1 - u0, 1e-12)   # texels per pixel
             sv = size / max(v1 - v0, 1e-12)
             for j in range(j0, j1):
-                col_n[j] = _taps((j + 0.5 - u0) * su, su, size, area, col_i[j], col_w[j])
+                col_n[j] = _taps((j + 0.5 - u0) * su, su, size, area, half, col_i[j], col_w[j])
             for i in range(i0, i1):
-                nr = _taps((i + 0.5 - v0) * sv, sv, size, area, row_i, row_w)
+                nr = _taps((i + 0.5 - v0) * sv, sv, size, area, half, row_i, row_w)
                 for j in range(j0, j1):
                     acc[0] = 0.0
                     acc[1] = 0.0

@@ -17,7 +17,16 @@ a view (out of that view's frame) uses the next closest view that has one.
 
 Texels are sampled bilinearly (clamp to edge) in premultiplied RGBA where a billboard is
 magnified; where it is minified (a pixel spans more than one texel) the pixel takes the box
-filter of its footprint over the texel squares, which bilinear sampling alone would alias.
+filter of its footprint, which bilinear sampling alone would alias, over the texels taken as
+intervals of half-width delta = texel_spread * min(1, 2 (1 - w)) around their centres, w the
+larger of the cell's two view weights (ALGORITHM.md **choice**). At an input view (w = 1)
+delta is 0: the pixel takes exactly the texels whose centres it holds, the ones that sampled
+it when the textures were made, so the photo comes back (beside 8-bit rounding, where the
+textures were made at the photo's size). Away from the input views a texture is registered
+less well (the parallax inside its cell), and the filter widens to texel squares twice the
+texel's side midway between two views (texel_spread 1). Measured on the synthetic tree
+(README): input views 24.9 -> 32.9 dB, held-out views 18.56 -> 18.45 dB, against the texel
+squares at every view (with textures made at 1.5x the photo's size, as they then were).
 The two samples are blended premultiplied; cells are composited with the over operator.
 The output is straight RGBA float32.
 """
@@ -40,6 +49,8 @@ from . import _kernels
 log = logging.getLogger(__name__)
 
 ViewSelection = Literal["tree", "cell"]
+TEXEL_SPREAD = 1.0
+"""Texels' half-width in the minifying filter midway between two input views (module docstring)."""
 
 
 def _tables(tex: Union[Textures, Packed]):
@@ -96,6 +107,16 @@ def screen_rects(centres: np.ndarray, cell_size: float, camera: Camera, area: bo
     return rect, depth, ok
 
 
+def check_spread(spread) -> None:
+    """InputError unless ``spread`` (texel_spread) is a finite number in [0, 4]."""
+    try:
+        ok = 0.0 <= float(spread) <= 4.0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise InputError(f"texel_spread must be a number in [0, 4], got {spread!r}")
+
+
 def check_background(background) -> Optional[np.ndarray]:
     """None, or the RGB triple as float32 (3,); InputError for anything else."""
     if background is None:
@@ -123,7 +144,7 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
                       camera: Camera, background: Optional[Sequence[float]] = None, *,
                       view_selection: ViewSelection = "tree", billboard: Optional[str] = None,
                       texel_filter: Literal["area", "bilinear"] = "area",
-                      parallel: bool = True) -> np.ndarray:
+                      texel_spread: float = TEXEL_SPREAD, parallel: bool = True) -> np.ndarray:
     """Render the billboards of the cells from ``camera``.
 
     Parameters
@@ -140,6 +161,8 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         pixel's footprint over the texels where it is minified (a pixel spans more than one
         texel, as at the input views' distance with M = 8); "bilinear": one bilinear sample
         at the pixel centre everywhere (aliases when minified)
+    texel_spread : in the "area" filter, the texels' half-width (texels) midway between two
+        input views, shrinking to 0 at an input view (module docstring)
     parallel : numba threads over bands of rows (same result either way)
 
     Returns
@@ -160,6 +183,7 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         raise InputError(f"cell_size must be a positive number, got {cell_size}")
     if texel_filter not in ("area", "bilinear"):
         raise InputError(f"unknown texel_filter {texel_filter!r}; one of area, bilinear")
+    check_spread(texel_spread)
     if view_selection not in ("tree", "cell"):
         raise InputError(f"unknown view_selection {view_selection!r}; one of tree, cell")
     if not isinstance(camera, Camera):
@@ -188,7 +212,7 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         _kernels._composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
-                            texel_filter == "area", n_bands, out)
+                            texel_filter == "area", float(texel_spread), n_bands, out)
     return finish(out, bg)
 
 

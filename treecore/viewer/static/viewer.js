@@ -7,8 +7,10 @@
 // * the two input views closest in direction to the new view, seen from the tree centre, with
 //   the unstructured lumigraph's weights (k = 2, angle penalties) over the three closest views
 //   that have a texture for the cell;
-// * texel filtering: bilinear where magnified, the box filter of the pixel's footprint over the
-//   texel squares where minified, in premultiplied RGBA; the two samples blended premultiplied;
+// * texel filtering: bilinear where magnified; where minified, the box filter of the pixel's
+//   footprint over the texels taken as intervals of half-width spread * min(1, 2 (1 - w)), w the
+//   larger view weight (0 at an input view: the texels that sampled the pixel), in premultiplied
+//   RGBA; the two samples blended premultiplied;
 // * cells back to front (camera depth of the centre), premultiplied "over".
 // Levels of detail (treecore/lod.py): from the coarsest level down, a coarse cell stands for its
 // descendants when its projected edge fx * edge / depth is at most texel_px * M pixels.
@@ -197,16 +199,23 @@ uniform sampler2DArray u_alpha;           // R8 atlas pages
 uniform int u_M;                          // texture size M
 uniform float u_height;
 uniform bool u_areaFilter;
+uniform float u_spread;
 flat in vec4 v_rect;
 flat in vec2 v_w;
 flat in ivec4 v_ta, v_tb;
 out vec4 o_color;
 // 1-D texel taps of _kernels._taps without arrays: the weight of texel k, for k in [lo, hi].
 // Magnified (or filter "bilinear"): bilinear at texel centres k + 0.5, clamp to edge. Minified:
-// the box filter of the pixel's footprint [s - sc/2, s + sc/2] over the texel squares [k, k + 1),
-// the parts beyond the texture going to the edge texels.
-struct Taps { int lo; int hi; bool box; float a; int k0; int k1; float c0; float c1; float e0; float e1; float inv; };
-Taps taps(float s, float sc) {
+// the box filter of the pixel's footprint [s - sc/2, s + sc/2) over the texels taken as intervals
+// of half-width sp around their centres (sp 0: the texels whose centres are in the footprint),
+// normalised; the nearest edge texel when none overlaps.
+struct Taps { int lo; int hi; bool box; float a; int k0; int k1; float s0; float s1; float sp; float inv; };
+float boxWeight(Taps t, int k) {
+  float c = float(k) + 0.5;
+  if (t.sp > 0.0) return max(min(c + t.sp, t.s1) - max(c - t.sp, t.s0), 0.0);
+  return (t.s0 <= c && c < t.s1) ? 1.0 : 0.0;
+}
+Taps taps(float s, float sc, float sp) {
   Taps t;
   int size = u_M;
   t.box = u_areaFilter && sc > 1.0;
@@ -216,21 +225,22 @@ Taps taps(float s, float sc) {
     t.lo = min(t.k0, t.k1); t.hi = max(t.k0, t.k1);
     return t;
   }
-  float s0 = s - 0.5 * sc, s1 = s + 0.5 * sc;
-  t.inv = 1.0 / sc;
-  t.c0 = clamp(s0, 0.0, float(size)); t.c1 = clamp(s1, 0.0, float(size));
-  t.e0 = (t.c0 - s0) * t.inv; t.e1 = (s1 - t.c1) * t.inv;
-  t.lo = min(int(floor(t.c0)), size - 1);
-  t.hi = min(int(ceil(t.c1)) - 1, size - 1);
-  t.hi = max(t.hi, t.lo);
+  t.s0 = s - 0.5 * sc; t.s1 = s + 0.5 * sc; t.sp = sp;
+  t.lo = max(int(ceil(t.s0 - 0.5 - sp)), 0);
+  t.hi = min(int(ceil(t.s1 - 0.5 + sp)), size) - 1;
+  float total = 0.0;
+  for (int k = t.lo; k <= t.hi; k++) total += boxWeight(t, k);
+  if (total <= 0.0) {           // none inside: the nearest edge texel, as a bilinear tap of weight 1
+    t.box = false; t.a = 0.0; t.k0 = clamp(int(floor(s)), 0, size - 1); t.k1 = t.k0;
+    t.lo = t.k0; t.hi = t.k0;
+    return t;
+  }
+  t.inv = 1.0 / total;
   return t;
 }
 float tapWeight(Taps t, int k) {
   if (!t.box) return (k == t.k0 ? 1.0 - t.a : 0.0) + (k == t.k1 ? t.a : 0.0);
-  float w = max(min(float(k + 1), t.c1) - max(float(k), t.c0), 0.0) * t.inv;
-  if (k == 0) w += t.e0;
-  if (k == u_M - 1) w += t.e1;
-  return w;
+  return boxWeight(t, k) * t.inv;
 }
 vec4 filtered(ivec4 t, Taps tr, Taps tc) {
   ivec3 rb = ivec3(t.x & 0xFFFF, t.y, t.x >> 16);
@@ -253,8 +263,9 @@ void main() {
   float i = u_height - 1.0 - floor(gl_FragCoord.y);
   float su = float(u_M) / max(v_rect.y - v_rect.x, 1e-12);
   float sv = float(u_M) / max(v_rect.w - v_rect.z, 1e-12);
-  Taps tc = taps((j + 0.5 - v_rect.x) * su, su);
-  Taps tr = taps((i + 0.5 - v_rect.z) * sv, sv);
+  float sp = u_spread * min(1.0, 2.0 * (1.0 - max(v_w.x, v_w.y)));  // 0 at an input view
+  Taps tc = taps((j + 0.5 - v_rect.x) * su, su, sp);
+  Taps tr = taps((i + 0.5 - v_rect.z) * sv, sv, sp);
   vec4 acc = vec4(0.0);
   if (v_w.x > 0.0) acc += v_w.x * filtered(v_ta, tr, tc);
   if (v_w.y > 0.0) acc += v_w.y * filtered(v_tb, tr, tc);
@@ -365,6 +376,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       lod: q.get('lod') !== '0',
       texelPx: num('texel', h.texel_px),
       areaFilter: (q.get('filter') || 'area') !== 'bilinear',
+      spread: Math.min(Math.max(num('spread', 1.0), 0.0), 4.0),
       perCell: q.get('views') === 'cell',
       bg: parseBg(q.get('bg')),
       fixedSize: q.has('w') || q.has('h'),
@@ -618,6 +630,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       gl.uniform1i(u.u_M, M);
       gl.uniform1f(u.u_height, H);
       gl.uniform1i(u.u_areaFilter, state.areaFilter ? 1 : 0);
+      gl.uniform1f(u.u_spread, state.spread);
       gl.activeTexture(gl.TEXTURE0); gl.bindTexture(gl.TEXTURE_2D_ARRAY, texRgb); gl.uniform1i(u.u_rgb, 0);
       gl.activeTexture(gl.TEXTURE1); gl.bindTexture(gl.TEXTURE_2D_ARRAY, texAlpha); gl.uniform1i(u.u_alpha, 1);
       if (pulled) {
