@@ -99,6 +99,11 @@ class TextureParams(_Params):
     opacity than this (alpha times the transmittance of the billboards in front) is hidden
     and dropped; the compositor uses the next closest view's texture for that cell. 0 keeps
     every texture (the paper). 0.002 is half an 8-bit level."""
+    max_enlarge: float = Field(1.0, ge=1.0, le=4.0)
+    """A photo whose billboards span fewer than M pixels is enlarged (bilinear) by up to this
+    factor before its textures are made. 1 (default) keeps texels on photo pixels, so the
+    input views come back exactly; enlarging smooths the texels, which new views of fine
+    grids prefer (README, Benchmarks: level 5)."""
 
 
 class RenderParams(_Params):

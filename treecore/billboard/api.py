@@ -225,9 +225,10 @@ def tie_order(size: int, ties: str = "dither") -> np.ndarray:
 
 
 def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optional[float],
-                  billboard: str = "cell") -> float:
+                  billboard: str = "cell", max_enlarge: float = 1.0) -> float:
     """Image scale at which the median billboard spans ``pixels_per_texel * M`` pixels, at most
-    1: a photo is shrunk where its billboards are larger than that, never enlarged."""
+    ``max_enlarge``: by default a photo is shrunk where its billboards are larger than that,
+    never enlarged."""
     if pixels_per_texel is None or len(grid) == 0:
         return 1.0
     cv = camera.cv_from_world
@@ -242,7 +243,7 @@ def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optio
         d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         edge = edge * np.sqrt(np.abs(d).sum(axis=1))
     billboard_px = np.sqrt(camera.fx * camera.fy) * float(np.median(edge / depth[keep]))
-    return float(np.clip(pixels_per_texel * size / max(billboard_px, 1e-9), 1.0 / 64.0, 1.0))
+    return float(np.clip(pixels_per_texel * size / max(billboard_px, 1e-9), 1.0 / 64.0, max_enlarge))
 
 
 def resample_view(camera: Camera, colour: np.ndarray, alpha: np.ndarray, scale: float):
@@ -298,7 +299,7 @@ def _check_grid(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
 def texture_options(params: TextureParams) -> dict:
     """The keyword options of ``generate_view_textures`` that ``TextureParams`` chooses."""
     return {"billboard": params.billboard, "alpha_mode": params.alpha, "complete": params.complete,
-            "cull_below": params.cull_occluded}
+            "cull_below": params.cull_occluded, "max_enlarge": params.max_enlarge}
 
 
 # ---------------------------------------------------------------------------- one view
@@ -309,7 +310,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
                            billboard: BillboardRule = "cell",
                            ties: Literal["dither", "index"] = "dither",
                            fill: bool = True, complete: bool = False,
-                           cull_below: float = 0.0) -> ViewTextures:
+                           cull_below: float = 0.0, max_enlarge: float = 1.0) -> ViewTextures:
     """The §6 textures of every cell of ``grid`` for one view (run one per worker task).
 
     Parameters
@@ -320,6 +321,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         foreground C_f (Eq. 3); for RGBA photos the straight colour
     alpha : np.ndarray [shape=(h, w), dtype=float32, range [0, 1]]
     params : TextureParams: size M in {4, 8, 16}, mode "paper" | "naive"
+    max_enlarge : the working resolution's largest scale (1: the photo is never enlarged)
     pixels_per_texel : working resolution (module docstring); None keeps the photo's
     alpha_mode : "pixel" (paper): a selected texel takes alpha_p; "shared" (beyond the paper):
         1 - t_p ** (1 / k), k the number of cells that selected the pixel in this view
@@ -363,6 +365,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         raise InputError(f"unknown ties {ties!r}; one of dither, index")
     if not (np.isfinite(eps) and eps > 0):
         raise InputError(f"eps must be positive, got {eps}")
+    if not (np.isfinite(max_enlarge) and 1.0 <= max_enlarge <= 4.0):
+        raise InputError(f"max_enlarge must be in [1, 4], got {max_enlarge}")
     if not (np.isfinite(cull_below) and 0.0 <= cull_below <= 1.0):
         raise InputError(f"cull_below must be in [0, 1], got {cull_below}")
     colour, alpha = _check_view(camera, colour, alpha, f"view {getattr(camera, 'name', '?')!r}")
@@ -372,7 +376,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     rgba = np.zeros((m, size, size, 4), np.uint8)
     valid = np.zeros(m, np.uint8)
     stats_arr = np.zeros(len(STATS_NAMES), np.int64)
-    scale = working_scale(grid, camera, size, pixels_per_texel, billboard)
+    scale = working_scale(grid, camera, size, pixels_per_texel, billboard, max_enlarge)
     cam, col, alp = resample_view(camera, colour, alpha, scale)
     if m:
         rect = np.zeros((m, 4), np.float64)
