@@ -5,7 +5,9 @@
 Reconstructs the 24-view 512x512 sparse synthetic tree with the default ReconstructParams,
 then prints, JIT warm, times as medians of ``--repeats`` runs:
 
-* texture generation time for all 24 views (target <= 10 s), pack time (<= 3 s), packed
+* for the defaults (TextureParams(), as ``treecore run`` makes them) and for the paper's
+  rules (no completion, pixel alpha, no culling):
+  texture generation time for all 24 views (target <= 10 s), pack time (<= 3 s), packed
   fraction (packed atlas bytes / unpacked RGBA bytes; the paper: 45 %), one 512x512 render
   (<= 0.3 s);
 * held-out test-view RGB PSNR over white (>= 25 dB) and alpha MAE (<= 0.03), and the same
@@ -28,7 +30,7 @@ import numpy as np
 
 from common import load_set, synthetic_set, timed
 
-from treecore.billboard import generate_textures
+from treecore.billboard import generate_textures, texture_options
 from treecore.metrics import alpha_mae, psnr_over_white
 from treecore.opacity import reconstruct
 from treecore.packing import pack
@@ -82,29 +84,32 @@ def main() -> None:
     print(f"reconstruction (default params, level {args.level}): {len(grid)} cells in "
           f"{time.perf_counter() - t0:.1f} s")
 
-    params = {mode: TextureParams(size=args.size, mode=mode) for mode in ("paper", "naive")}
     rows, figures = [], {"cells": len(grid), "level": args.level, "texture_size": args.size}
-    generate_textures(grid, cams[:2], colours[:2], alphas[:2], params["paper"])  # JIT warm-up
+    defaults = TextureParams(size=args.size)
+    variants = [("defaults", defaults, texture_options(defaults), args.repeats)]
     for mode in ("paper", "naive"):
         for billboard in ("cell", "area"):
-            repeats = args.repeats if billboard == "cell" else 1
-            t_tex, tex = timed(lambda: generate_textures(grid, cams, colours, alphas, params[mode],
-                                                         billboard=billboard), repeats)
-            t_pack, packed = timed(lambda: pack(tex), repeats)
-            pairs = pack(tex, max_per_slot=2)
-            render_billboards(grid.centres(), grid.cell_size, packed, cams, test_cams[0])
-            t_render, _ = timed(lambda: render_billboards(grid.centres(), grid.cell_size, packed, cams,
-                                                          test_cams[0]), 5)
-            test = scores(grid, packed, cams, test_cams, test_alphas, test_colours)
-            train = scores(grid, packed, cams, cams, alphas, colours)
-            name = f"{mode}/{billboard}"
-            figures[name] = {"texture_s": t_tex, "pack_s": t_pack, "render_s": t_render,
-                             "packed_fraction": packed.packed_fraction,
-                             "packed_fraction_pairs": pairs.packed_fraction,
-                             "textures_per_rgb_slot": packed.stats["textures_per_rgb_slot"],
-                             "test_psnr": test[0], "test_alpha_mae": test[1],
-                             "train_psnr": train[0], "train_alpha_mae": train[1]}
-            rows.append((name, figures[name]))
+            variants.append((f"{mode}/{billboard}", TextureParams(size=args.size, mode=mode),
+                             {"billboard": billboard}, args.repeats if billboard == "cell" else 1))
+    generate_textures(grid, cams[:2], colours[:2], alphas[:2], defaults,
+                      **texture_options(defaults))  # JIT warm-up
+    for name, params, options, repeats in variants:
+        t_tex, tex = timed(lambda: generate_textures(grid, cams, colours, alphas, params, **options),
+                           repeats)
+        t_pack, packed = timed(lambda: pack(tex), repeats)
+        pairs = pack(tex, max_per_slot=2)
+        render_billboards(grid.centres(), grid.cell_size, packed, cams, test_cams[0])
+        t_render, _ = timed(lambda: render_billboards(grid.centres(), grid.cell_size, packed, cams,
+                                                      test_cams[0]), 5)
+        test = scores(grid, packed, cams, test_cams, test_alphas, test_colours)
+        train = scores(grid, packed, cams, cams, alphas, colours)
+        figures[name] = {"texture_s": t_tex, "pack_s": t_pack, "render_s": t_render,
+                         "packed_fraction": packed.packed_fraction,
+                         "packed_fraction_pairs": pairs.packed_fraction,
+                         "textures_per_rgb_slot": packed.stats["textures_per_rgb_slot"],
+                         "test_psnr": test[0], "test_alpha_mae": test[1],
+                         "train_psnr": train[0], "train_alpha_mae": train[1]}
+        rows.append((name, figures[name]))
 
     vol_test = [render_volume(grid, rec.colour, c) for c in test_cams]
     vol_train = [render_volume(grid, rec.colour, c) for c in cams]
@@ -136,7 +141,7 @@ def main() -> None:
         g = figures[f"gt_blur_{sigma:g}px"]
         print(f"{f'GT blur {sigma:g}px':<14}{'':>39}{g['test_psnr']:>9.2f}{g['test_alpha_mae']:>9.4f}")
 
-    main_row = figures["paper/cell"]
+    main_row = figures["defaults"]
     checks = [("texture time <= 10 s", main_row["texture_s"] <= 10),
               ("pack time <= 3 s", main_row["pack_s"] <= 3),
               ("render <= 0.3 s", main_row["render_s"] <= 0.3),
@@ -145,8 +150,10 @@ def main() -> None:
               ("test alpha MAE <= 0.03", main_row["test_alpha_mae"] <= 0.03),
               ("train PSNR >= 30 dB", main_row["train_psnr"] >= 30),
               ("billboards beat naive (test PSNR)",
-               main_row["test_psnr"] > figures["naive/cell"]["test_psnr"])]
-    print("\npaper/cell against the targets:")
+               main_row["test_psnr"] > figures["naive/area"]["test_psnr"]),
+              ("billboards beat the volume render (test PSNR)",
+               main_row["test_psnr"] > figures["volume"]["test_psnr"])]
+    print("\ndefaults against the targets:")
     for text, ok in checks:
         print(f"  {'PASS' if ok else 'MISS'}  {text}")
     if args.json:
