@@ -111,8 +111,9 @@ def main() -> None:
                          "train_psnr": train[0], "train_alpha_mae": train[1]}
         rows.append((name, figures[name]))
 
-    vol_test = [render_volume(grid, rec.colour, c) for c in test_cams]
-    vol_train = [render_volume(grid, rec.colour, c) for c in cams]
+    weighted = ReconstructParams().update == "weighted"  # the model the grid was solved for
+    vol_test = [render_volume(grid, rec.colour, c, weighted=weighted) for c in test_cams]
+    vol_train = [render_volume(grid, rec.colour, c, weighted=weighted) for c in cams]
     vt = [(psnr_over_white(i, np.concatenate([c, a[:, :, None]], 2)),
            alpha_mae(i, np.concatenate([c, a[:, :, None]], 2)))
           for i, a, c in zip(vol_test, test_alphas, test_colours)]
