@@ -12,8 +12,8 @@ aged; then t_curr /= t_c and N_curr -= 1 over the footprint.
 
 Resampling (ALGORITHM.md **choice**): where a billboard at the median cell depth spans more
 than ``pixels_per_texel * M`` pixels, the view is first shrunk until it spans that many (area
-average of premultiplied colour); it is never enlarged, which only interpolates and would
-break the one-to-one between texels and photo pixels. A texel then takes the single pixel
+average of premultiplied colour); by default it is never enlarged (``max_enlarge`` 1), which
+only interpolates and would break the one-to-one between texels and photo pixels. A texel then takes the single pixel
 under its centre (nearest). Several texels on one pixel share its state: the pixel is
 selected, removed and aged once per cell, and when selected it goes to all of the cell's
 texels over it (they count against the budget floor(alpha_c M M), which the last pixel taken
