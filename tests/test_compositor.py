@@ -191,3 +191,28 @@ def test_an_input_view_is_re_rendered_from_its_textures_exactly():
     err = np.abs(got - want)
     assert err[covered, 3].max() < 2 / 255 and err[covered, 3].mean() < 0.5 / 255
     assert err[once, :3].max() < 1 / 255
+
+
+def test_the_filter_narrows_only_on_the_pixels_the_textures_were_sampled_on():
+    """pixel_match: 1 for the camera at the textures' working size, 0 a quarter octave off or
+    for an unknown scale; the kernel and the reference agree where it lies between."""
+    from treecore.render.billboards import pixel_match
+
+    inputs = ring(3, size=40)
+    cam = inputs[1]
+    assert pixel_match(cam, inputs, [1.0, 1.0, 1.0])[1] == pytest.approx(1.0)
+    assert pixel_match(cam.scaled(20, 19), inputs, [1.0, 0.5, 1.0])[1] == pytest.approx(1.0)
+    assert pixel_match(cam.scaled(20, 19), inputs, [1.0, 1.0, 1.0])[1] == 0.0
+    assert pixel_match(cam, inputs, [1.0, np.nan, 1.0])[1] == 0.0
+    assert (pixel_match(cam, inputs, None) == 0).all()
+    rng = np.random.default_rng(9)
+    tex = random_textures(rng, 3, 7, 8)
+    tex.working_scale = np.array([1.0, 0.95, 1.0])  # 0.074 octave: pixel_match 0.70
+    centres = rng.uniform(-0.6, 0.6, (7, 3))
+    got = render_billboards(centres, 0.4, tex, inputs, cam)
+    want = reference_composite(centres, 0.4, tex.rgba, tex.valid, inputs, cam,
+                               working_scale=tex.working_scale)
+    assert want[..., 3].max() > 0.3
+    np.testing.assert_allclose(premultiplied(got.astype(np.float64)), want, atol=2e-5)
+    unknown = render_billboards(centres, 0.4, Textures(tex.rgba, tex.valid), inputs, cam)
+    assert np.abs(unknown - got).max() > 1e-3  # the match changes the filter

@@ -123,3 +123,21 @@ def test_bad_textures_are_rejected():
     with pytest.raises(InputError, match="max_per_slot"):
         pack(sparse_textures(), max_per_slot=1)
     assert isinstance(pack(sparse_textures(m=2)), Packed)
+
+
+def test_working_scales_round_trip_and_bad_ones_are_refused(tmp_path):
+    tex = sparse_textures()
+    tex.working_scale = np.array([1.0, 0.75, np.nan])
+    entry = write_packed(pack(tex), tmp_path)
+    assert entry["working_scale"] == [1.0, 0.75, None]
+    back = read_packed(tmp_path, entry)
+    np.testing.assert_array_equal(back.working_scale, [1.0, 0.75, np.nan])
+    np.testing.assert_array_equal(unpack(back).working_scale, [1.0, 0.75, np.nan])
+    old = {k: v for k, v in entry.items() if k != "working_scale"}   # bundles written before
+    assert np.isnan(read_packed(tmp_path, old).working_scale).all()
+    for bad, match in (("abc", "must be a list"), ([1.0, 0.5], "2 working scales for 3 views"),
+                       ([1.0, "x", 1.0], "must be numbers"), ([1.0, [2.0], 1.0], "must be numbers")):
+        with pytest.raises(InputError, match=match):
+            read_packed(tmp_path, {**entry, "working_scale": bad})
+    # zero, negative or infinite scales mean unknown
+    assert np.isnan(read_packed(tmp_path, {**entry, "working_scale": [0, -1, 1e999]}).working_scale).all()

@@ -355,7 +355,8 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     np.ndarray [shape=(h, w, 4), dtype=float32, range [0, 1]]: as ``render_billboards``
     """
     from .render import _kernels as rk
-    from .render.billboards import check_background, check_spread, finish, screen_rects
+    from .render.billboards import (check_background, check_spread, finish, nearer_match, pixel_match,
+                                    screen_rects)
 
     lod = bundle_lod(bundle) if lod is None else lod
     if not isinstance(camera, Camera):
@@ -370,7 +371,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     n_views = len(cams)
     h, w = camera.height, camera.width
     out = np.zeros((h, w, 4), np.float32)
-    rects, depths, oks, views, weights, rslots, aslots = [], [], [], [], [], [], []
+    rects, depths, oks, views, weights, rslots, aslots, matches = [], [], [], [], [], [], [], []
     rgb_parts, alpha_parts = [], []
     r_off = a_off = 0
     area = lod.levels[0].packed.billboard == "area"
@@ -386,6 +387,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
                              False, has, view_of, weight)
             rs = pk.rgb_slot[:, idx]
             as_ = pk.alpha_slot[:, idx]
+            matches.append(nearer_match(view_of, weight, pixel_match(camera, cams, pk.working_scale)))
             rects.append(rect), depths.append(depth), oks.append(ok), views.append(view_of)
             weights.append(weight)
             rslots.append(np.where(rs >= 0, rs + r_off, -1))
@@ -407,7 +409,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         rk._composite(order, np.ascontiguousarray(rect), view_of, weight, rgb_slot, alpha_slot,
                       np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
-                      float(texel_spread), n_bands, out)
+                      float(texel_spread), np.concatenate(matches), n_bands, out)
     return finish(out, bg)
 
 

@@ -126,6 +126,7 @@ def test_viewer_explicit_camera_and_errors(browser, viewer_url, small_bundle, tm
     gl, _ = _shot(browser, _url(viewer_url, camera=json.dumps(frame), w=w, h=h, lod=0),
                   tmp_path / "input.png", w, h)
     ref = _cpu(_finest(bundle, bundle.cameras[3]))
+    print(f"viewer vs CPU compositor at input view 3 (the exact filter): PSNR {psnr(gl, ref):.1f} dB")
     assert psnr(gl, ref) >= 30.0
     bad = browser({"url": _url(viewer_url, filter="nearest"), "task": "viewer", "expect_error": True})
     assert "filter=nearest" in bad["error"]

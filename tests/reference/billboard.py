@@ -189,11 +189,13 @@ def view_weights(origin, eye, eyes, has):
 
 
 def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboard="cell",
-              view_selection="tree", texel_filter="area", texel_spread=1.0):
+              view_selection="tree", texel_filter="area", texel_spread=1.0, working_scale=None):
     """Back-to-front over of camera-facing billboards: (h, w, 4) float64 premultiplied RGBA.
 
-    The texels' half-width in the minifying filter is texel_spread * min(1, 2 (1 - w)), w the
-    larger weight of the cell's two views: 0 at an input view."""
+    The texels' half-width in the minifying filter is max(0.5 (1 - w e), texel_spread
+    min(1, 2 (1 - w))), w the larger weight of the cell's two views and e the match of the
+    camera's focal length to that view's at its working scale: 1 - 4 |log2 ratio|, clipped
+    to [0, 1], 0 when the scale is unknown."""
     h, w = camera.height, camera.width
     out = np.zeros((h, w, 4))
     size = rgba.shape[2]
@@ -214,7 +216,13 @@ def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboa
         origin = centres[c] if view_selection == "cell" else tree
         picks = view_weights(origin, camera.centre, eyes, valid[:, c])
         su, sv = size / (u1 - u0), size / (v1 - v0)
-        spread = texel_spread * min(1.0, 2.0 * (1.0 - max((wgt for _, wgt in picks), default=1.0)))
+        near, w_near = max(picks, key=lambda p: p[1], default=(None, 1.0))
+        scale = None if working_scale is None or near is None else working_scale[near]
+        e = 0.0
+        if scale is not None and np.isfinite(scale) and scale > 0:
+            ratio = math.sqrt(camera.fx * camera.fy) / (math.sqrt(input_cameras[near].fx * input_cameras[near].fy) * scale)
+            e = min(max(1 - 4 * abs(math.log2(ratio)), 0.0), 1.0)
+        spread = max(0.5 * (1 - w_near * e), texel_spread * min(1.0, 2.0 * (1.0 - w_near)))
         i0, i1 = pixel_range(v0, v1, h)
         j0, j1 = pixel_range(u0, u1, w)
         for i in range(i0, i1):

@@ -136,6 +136,10 @@ class Textures:
         square has the area of the cell's projection); the compositor must use the same rule
     occluded : np.ndarray [shape=(n_views, m), dtype=bool] or None (none): textures dropped as
         hidden in their own view (valid False there; see ViewTextures)
+    working_scale : np.ndarray [shape=(n_views,), dtype=float64] or None: the scale of each
+        photo at which its textures were made (working width / photo width; NaN: unknown);
+        the compositor's filter is exact only when it renders at that size (default: from
+        stats, else NaN)
     """
 
     rgba: np.ndarray
@@ -144,9 +148,14 @@ class Textures:
     stats: list = field(default_factory=list)
     billboard: str = "cell"
     occluded: Optional[np.ndarray] = None
+    working_scale: Optional[np.ndarray] = None
 
     def __post_init__(self):
         self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
+        if self.working_scale is None:
+            self.working_scale = [s.get("working_scale", np.nan) for s in self.stats] \
+                if len(self.stats) == self.n_views else np.full(self.n_views, np.nan)
+        self.working_scale = working_scales(self.working_scale, self.n_views)
 
     @property
     def size(self) -> int:
@@ -199,6 +208,19 @@ class Textures:
 
 
 # ---------------------------------------------------------------------------- helpers
+def working_scales(scales, n_views: int) -> np.ndarray:
+    """Per-view working scales as float64 (n_views,): NaN for unknown or non-positive entries;
+    InputError when the count differs."""
+    try:
+        out = np.array([np.nan if v is None else v for v in scales], np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"working scales must be numbers, got {scales!r}") from None
+    if out.shape != (n_views,):
+        raise InputError(f"{out.size} working scales for {n_views} views")
+    out[~(np.isfinite(out) & (out > 0))] = np.nan
+    return out
+
+
 def occlusion_flags(flags: Optional[np.ndarray], shape: tuple) -> np.ndarray:
     """Occluded flags of ``shape`` as bool: all False for None; InputError when the shape differs."""
     if flags is None:
@@ -400,6 +422,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"]
                                          - stats["cells_occluded"])
     stats["working_size"] = [cam.width, cam.height]
+    stats["working_scale"] = cam.width / camera.width
     stats["seconds"] = round(time.perf_counter() - start, 4)
     log.info("textures of view %r: %d of %d cells textured at %dx%d, %d texels selected",
              camera.name, stats["cells_textured"], m, cam.width, cam.height, stats["texels_selected"])

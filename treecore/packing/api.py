@@ -29,7 +29,7 @@ from typing import Literal, Optional
 
 import numpy as np
 
-from ..billboard.api import Textures, occlusion_flags
+from ..billboard.api import Textures, occlusion_flags, working_scales
 from ..errors import InputError
 from ..imageio import read_image, write_image
 from . import _kernels
@@ -58,6 +58,8 @@ class Packed:
     occluded : np.ndarray [shape=(n_views, m), dtype=bool] or None: as Textures.occluded
         (textures dropped as hidden in their own view); counted in the unpacked size, which is
         that of every texture §6 makes
+    working_scale : np.ndarray [shape=(n_views,), dtype=float64] or None: as
+        Textures.working_scale (None: unknown, NaN)
     """
 
     rgb: np.ndarray
@@ -69,9 +71,13 @@ class Packed:
     stats: dict | None = None
     billboard: str = "cell"
     occluded: Optional[np.ndarray] = None
+    working_scale: Optional[np.ndarray] = None
 
     def __post_init__(self):
         self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
+        n_views = int(np.shape(self.valid)[0])
+        self.working_scale = working_scales(np.full(n_views, np.nan) if self.working_scale is None
+                                            else self.working_scale, n_views)
 
     @property
     def size(self) -> int:
@@ -181,7 +187,8 @@ def pack(textures: Textures, *, window: Optional[int] = None,
                     rgb_slot=rgb_slot.reshape(n_views, m), alpha_slot=alpha_slot.reshape(n_views, m),
                     valid=valid.copy(), mode=getattr(textures, "mode", "paper"),
                     billboard=getattr(textures, "billboard", "cell"),
-                    occluded=np.array(textures.occluded, bool))
+                    occluded=np.array(textures.occluded, bool),
+                    working_scale=getattr(textures, "working_scale", None))
     packed.stats = {"textures_valid": int(valid.sum()), "textures_occluded": int(packed.occluded.sum()),
                     "textures_with_texels": n_used,
                     "rgb_slots": n_rgb, "alpha_slots": n_used,
@@ -209,7 +216,8 @@ def unpack(packed: Packed) -> Textures:
                               np.ascontiguousarray(r_slot, np.int32), np.ascontiguousarray(a_slot, np.int32),
                               out)
     return Textures(out.reshape(n_views, m, size, size, 4), packed.valid.copy(), packed.mode,
-                    billboard=packed.billboard, occluded=packed.occluded.copy())
+                    billboard=packed.billboard, occluded=packed.occluded.copy(),
+                    working_scale=packed.working_scale.copy())
 
 
 # ---------------------------------------------------------------------------- files
@@ -264,6 +272,7 @@ def write_packed(packed: Packed, folder: str | Path) -> dict:
              "sharing_fraction": round(packed.sharing_fraction, 6),
              "packed_bytes": packed.nbytes, "unpacked_bytes": packed.unpacked_nbytes,
              "textures_occluded": int(packed.occluded.sum()),
+             "working_scale": [None if np.isnan(v) else round(float(v), 6) for v in packed.working_scale],
              "table": TABLE_FILE}
     pages = []
     for name, slots in (("rgb", packed.rgb), ("alpha", packed.alpha[..., None])):
@@ -320,4 +329,18 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
     return Packed(rgb=slots["rgb"], alpha=np.ascontiguousarray(slots["alpha"][..., 0]),
                   rgb_slot=rgb_slot.astype(np.int32), alpha_slot=alpha_slot.astype(np.int32),
                   valid=valid.astype(bool), mode=str(table.get("mode", "paper")),
-                  billboard=str(table.get("billboard", "cell")), occluded=occluded)
+                  billboard=str(table.get("billboard", "cell")), occluded=occluded,
+                  working_scale=_working_scale(table, folder, valid.shape[0]))
+
+
+def _working_scale(table: dict, folder: Path, n_views: int) -> np.ndarray:
+    """The entry's per-view working scales (bundles written before them: unknown, NaN)."""
+    scales = table.get("working_scale")
+    if scales is None:
+        return np.full(n_views, np.nan)
+    if not isinstance(scales, list):
+        raise InputError(f"{folder}: working_scale must be a list, got {type(scales).__name__}")
+    try:
+        return working_scales(scales, n_views)
+    except InputError as exc:
+        raise InputError(f"{folder}: {exc}") from None

@@ -18,15 +18,18 @@ a view (out of that view's frame) uses the next closest view that has one.
 Texels are sampled bilinearly (clamp to edge) in premultiplied RGBA where a billboard is
 magnified; where it is minified (a pixel spans more than one texel) the pixel takes the box
 filter of its footprint, which bilinear sampling alone would alias, over the texels taken as
-intervals of half-width delta = texel_spread * min(1, 2 (1 - w)) around their centres, w the
-larger of the cell's two view weights (ALGORITHM.md **choice**). At an input view (w = 1)
-delta is 0: the pixel takes exactly the texels whose centres it holds, the ones that sampled
-it when the textures were made, so the photo comes back (beside 8-bit rounding, where the
-textures were made at the photo's size). Away from the input views a texture is registered
-less well (the parallax inside its cell), and the filter widens to texel squares twice the
-texel's side midway between two views (texel_spread 1). Measured on the synthetic tree
-(README): input views 24.9 -> 32.9 dB, held-out views 18.56 -> 18.45 dB, against the texel
-squares at every view (with textures made at 1.5x the photo's size, as they then were).
+intervals of half-width delta = max(0.5 (1 - w e), texel_spread * min(1, 2 (1 - w))) around
+their centres, w the larger of the cell's two view weights and e = ``pixel_match`` of that
+view: how closely the camera's pixels match the ones its textures were sampled on
+(ALGORITHM.md **choice**). At an input view rendered at its textures' size (w = e = 1) delta
+is 0: the pixel takes exactly the texels whose centres it holds, the ones that sampled it, so
+the photo comes back (beside 8-bit rounding); at another size the texels are squares
+(delta 0.5). Away from the input views a texture is registered less well (the parallax
+inside its cell), and the filter widens to texel squares twice the texel's side midway
+between two views (texel_spread 1). Measured (README): synthetic tree input views 24.9 ->
+32.9 dB, held-out views 18.56 -> 18.45 dB, against the texel squares at every view (with
+textures made at 1.5x the photo's size, as they then were); lego-25's input views at 512 px
+(textures at ~0.75 of 800 px) 34.0 dB, 32.8 dB without the match.
 The two samples are blended premultiplied; cells are composited with the over operator.
 The output is straight RGBA float32.
 """
@@ -51,6 +54,9 @@ log = logging.getLogger(__name__)
 ViewSelection = Literal["tree", "cell"]
 TEXEL_SPREAD = 1.0
 """Texels' half-width in the minifying filter midway between two input views (module docstring)."""
+MATCH_OCTAVES = 0.25
+"""A new camera whose pixels are this many octaves off those of a view's textures no longer
+counts as that view's pixel grid (``pixel_match``)."""
 
 
 def _tables(tex: Union[Textures, Packed]):
@@ -105,6 +111,28 @@ def screen_rects(centres: np.ndarray, cell_size: float, camera: Camera, area: bo
                                np.ascontiguousarray(camera.centre), area, camera.width,
                                camera.height, rect, depth, ok)
     return rect, depth, ok
+
+
+def pixel_match(camera: Camera, input_cameras: Sequence[Camera], working_scale) -> np.ndarray:
+    """How closely ``camera``'s pixels match those each view's textures were sampled on.
+
+    (n_views,) float64 in [0, 1]: 1 - |log2 r| / MATCH_OCTAVES clipped, r the ratio of the
+    camera's focal length in pixels to the input camera's at its working scale; 0 where the
+    working scale is unknown (None or NaN). Only where it is 1 and the camera is the input
+    view's can the compositor's filter give that view's photo back.
+    """
+    n = len(input_cameras)
+    scales = np.full(n, np.nan) if working_scale is None else np.asarray(working_scale, np.float64)
+    focal = np.array([np.sqrt(c.fx * c.fy) for c in input_cameras], np.float64) * scales
+    with np.errstate(invalid="ignore", divide="ignore"):
+        octaves = np.abs(np.log2(np.sqrt(camera.fx * camera.fy) / focal))
+    return np.where(np.isfinite(octaves), np.clip(1.0 - octaves / MATCH_OCTAVES, 0.0, 1.0), 0.0)
+
+
+def nearer_match(view_of: np.ndarray, weight: np.ndarray, match: np.ndarray) -> np.ndarray:
+    """(m,) float32: ``match`` of each cell's nearer view (the larger weight; 0 for none)."""
+    near = np.where(weight[:, 0] >= weight[:, 1], view_of[:, 0], view_of[:, 1])
+    return np.ascontiguousarray(np.where(near >= 0, match[np.maximum(near, 0)], 0.0), np.float32)
 
 
 def check_spread(spread) -> None:
@@ -211,8 +239,10 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         live = np.flatnonzero((ok == 1) & (view_of[:, 0] >= 0))
         order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
+        match = pixel_match(camera, input_cameras, getattr(textures_or_packed, "working_scale", None))
         _kernels._composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
-                            texel_filter == "area", float(texel_spread), n_bands, out)
+                            texel_filter == "area", float(texel_spread), nearer_match(view_of, weight, match),
+                            n_bands, out)
     return finish(out, bg)
 
 

@@ -154,7 +154,8 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         levels.append({"level": lv.level, "cells": m, "cell_size": lv.cell_size, "table": name,
                        "offsets": {"coords": offsets[0], "parent": offsets[1], "rgb_slot": offsets[2],
                                    "alpha_slot": offsets[3], "valid": offsets[4]},
-                       "bytes": off, "atlas": atlases})
+                       "bytes": off, "atlas": atlases,
+                       "working_scale": [None if np.isnan(v) else float(v) for v in pk.working_scale]})
     distance, fov_deg = _orbit_defaults(bundle)
     grid = bundle.grid
     data.header = {
@@ -168,7 +169,7 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         "texel_px": float(getattr(lod_obj, "texel_px", DEFAULT_TEXEL_PX)),
         "n_views": len(bundle.cameras),
         "views": [{"name": c.name, "eye": [float(v) for v in c.centre], "width": c.width,
-                   "height": c.height, "fx": c.fx} for c in bundle.cameras],
+                   "height": c.height, "fx": c.fx, "fy": c.fy} for c in bundle.cameras],
         "levels": levels,
     }
     log.info("viewer data for %s: %s", bundle.path, ", ".join(f"level {lv['level']}: {lv['cells']} cells"

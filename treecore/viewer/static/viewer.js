@@ -8,8 +8,9 @@
 //   the unstructured lumigraph's weights (k = 2, angle penalties) over the three closest views
 //   that have a texture for the cell;
 // * texel filtering: bilinear where magnified; where minified, the box filter of the pixel's
-//   footprint over the texels taken as intervals of half-width spread * min(1, 2 (1 - w)), w the
-//   larger view weight (0 at an input view: the texels that sampled the pixel), in premultiplied
+//   footprint over the texels taken as intervals of half-width max(0.5 (1 - w e),
+//   spread * min(1, 2 (1 - w))), w the larger view weight, e the pixel match of that view (0 at
+//   an input view at its textures' size: the texels that sampled the pixel), in premultiplied
 //   RGBA; the two samples blended premultiplied;
 // * cells back to front (camera depth of the centre), premultiplied "over".
 // Levels of detail (treecore/lod.py): from the coarsest level down, a coarse cell stands for its
@@ -125,13 +126,13 @@
 precision highp float;
 precision highp int;
 ${pulled ? `
-uniform highp sampler2D u_cellF;          // 2 texels per cell: (centre, half edge), (wa, wb, -, -)
+uniform highp sampler2D u_cellF;          // 2 texels per cell: (centre, half edge), (wa, wb, match, -)
 uniform highp isampler2D u_cellI;         // 2 texels per cell: tiles of view A, of view B
 const int CORNER[6] = int[6](0, 1, 2, 2, 1, 3);
 ` : `
 layout(location = 0) in vec2 a_corner;
 layout(location = 1) in vec4 a_cell;
-layout(location = 2) in vec2 a_w;
+layout(location = 2) in vec3 a_w;
 layout(location = 3) in ivec4 a_ta;
 layout(location = 4) in ivec4 a_tb;
 `}uniform vec4 u_P0, u_P1, u_P2;            // cv_from_world rows
@@ -140,7 +141,7 @@ uniform vec3 u_right, u_up, u_eye;
 uniform vec2 u_size;                      // width, height (pixels)
 uniform bool u_area;                      // "area" billboard rule
 flat out vec4 v_rect;
-flat out vec2 v_w;
+flat out vec3 v_w;
 flat out ivec4 v_ta, v_tb;
 void main() {
 ${pulled ? `
@@ -149,7 +150,7 @@ ${pulled ? `
   vec2 a_corner = vec2(float(kc & 1), float(kc >> 1));
   ivec2 t0 = ivec2((2 * cell) & 4095, (2 * cell) >> 12), t1 = t0 + ivec2(1, 0);
   vec4 a_cell = texelFetch(u_cellF, t0, 0);
-  vec2 a_w = texelFetch(u_cellF, t1, 0).xy;
+  vec3 a_w = texelFetch(u_cellF, t1, 0).xyz;
   ivec4 a_ta = texelFetch(u_cellI, t0, 0);
   ivec4 a_tb = texelFetch(u_cellI, t1, 0);
 ` : ''}
@@ -201,7 +202,7 @@ uniform float u_height;
 uniform bool u_areaFilter;
 uniform float u_spread;
 flat in vec4 v_rect;
-flat in vec2 v_w;
+flat in vec3 v_w;
 flat in ivec4 v_ta, v_tb;
 out vec4 o_color;
 // 1-D texel taps of _kernels._taps without arrays: the weight of texel k, for k in [lo, hi].
@@ -263,7 +264,8 @@ void main() {
   float i = u_height - 1.0 - floor(gl_FragCoord.y);
   float su = float(u_M) / max(v_rect.y - v_rect.x, 1e-12);
   float sv = float(u_M) / max(v_rect.w - v_rect.z, 1e-12);
-  float sp = u_spread * min(1.0, 2.0 * (1.0 - max(v_w.x, v_w.y)));  // 0 at an input view
+  float wn = max(v_w.x, v_w.y);   // texels are points only on an input view's own pixels
+  float sp = max(0.5 * (1.0 - wn * v_w.z), u_spread * min(1.0, 2.0 * (1.0 - wn)));
   Taps tc = taps((j + 0.5 - v_rect.x) * su, su, sp);
   Taps tr = taps((i + 0.5 - v_rect.z) * sv, sv, sp);
   vec4 acc = vec4(0.0);
@@ -327,6 +329,11 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
         alphaSlot: new Int32Array(buf, o.alpha_slot, nv * m),
         valid: new Uint8Array(buf, o.valid, nv * m),
         atlas: lv.atlas, depth: new Float64Array(m), drawn: new Uint8Array(m), covered: new Uint8Array(m),
+        // focal length (pixels) at which each view's textures were sampled; NaN: unknown
+        focal: Float64Array.from(h.views, (v, k) => {
+          const s = (lv.working_scale || [])[k];
+          return s > 0 ? Math.sqrt(v.fx * (v.fy || v.fx)) * s : NaN;
+        }),
       });
     }
     return out;
@@ -437,7 +444,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       gl.bindBuffer(gl.ARRAY_BUFFER, bufF);
       gl.bufferData(gl.ARRAY_BUFFER, instF.byteLength, gl.DYNAMIC_DRAW);
       gl.enableVertexAttribArray(1); gl.vertexAttribPointer(1, 4, gl.FLOAT, false, 32, 0);
-      gl.enableVertexAttribArray(2); gl.vertexAttribPointer(2, 2, gl.FLOAT, false, 32, 16);
+      gl.enableVertexAttribArray(2); gl.vertexAttribPointer(2, 3, gl.FLOAT, false, 32, 16);
       bufI = gl.createBuffer();
       gl.bindBuffer(gl.ARRAY_BUFFER, bufI);
       gl.bufferData(gl.ARRAY_BUFFER, instI.byteLength, gl.DYNAMIC_DRAW);
@@ -562,6 +569,13 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
     let nDraw = 0;
     const levelCounts = {};
 
+    // render/billboards.pixel_match: how closely the camera's pixels match each view's textures'
+    const MATCH_OCTAVES = 0.25;
+    function pixelMatch(lv, cam, v) {
+      const oct = Math.abs(Math.log2(Math.sqrt(cam.fx * cam.fy) / lv.focal[v]));
+      return Number.isFinite(oct) ? Math.min(Math.max(1 - oct / MATCH_OCTAVES, 0), 1) : 0;
+    }
+
     function prepare(cam) {
       selectCells(cam);
       if (!state.perCell) { viewAngles(tc, cam.eye); sortViews(); }
@@ -591,6 +605,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
         instF[base] = lv.centres[3 * c]; instF[base + 1] = lv.centres[3 * c + 1];
         instF[base + 2] = lv.centres[3 * c + 2]; instF[base + 3] = 0.5 * lv.cellSize;
         const views = [[pick.v0, pick.w0], [pick.v1, pick.w1]];
+        instF[base + 6] = pixelMatch(lv, cam, pick.w0 >= pick.w1 ? pick.v0 : pick.v1);
         for (let s = 0; s < 2; s++) {
           const [v, wt] = views[s];
           const o = base + 4 * s;
