@@ -140,18 +140,21 @@ def taps(s, scale, size, area, spread=0.5):
     Bilinear (texel centres at k + 0.5, clamp to edge) when magnified or area is False; else
     the pixel's footprint [s - scale/2, s + scale/2) integrated over each texel taken as the
     interval of half-width ``spread`` around its centre (spread 0: the texels whose centres lie
-    in the footprint, equal weights), normalised; the nearest edge texel when none overlaps.
+    in the footprint, equal weights), the texture extended by repeating its edge texels,
+    normalised.
     """
     if not area or scale <= 1:
         k = math.floor(s - 0.5)
         a = s - 0.5 - k
         return [(min(max(k, 0), size - 1), 1 - a), (min(max(k + 1, 0), size - 1), a)]
     s0, s1 = s - scale / 2, s + scale / 2
-    if spread > 0:
-        w = {k: min(k + 0.5 + spread, s1) - max(k + 0.5 - spread, s0) for k in range(size)}
-    else:
-        w = {k: float(s0 <= k + 0.5 < s1) for k in range(size)}
-    w = {k: v for k, v in w.items() if v > 0}
+    w = {}
+    for k in range(math.floor(s0 - spread) - 2, math.ceil(s1 + spread) + 2):   # edge texels repeat
+        c = k + 0.5
+        v = (min(c + spread, s1) - max(c - spread, s0)) if spread > 0 else float(s0 <= c < s1)
+        if v > 0:
+            kk = min(max(k, 0), size - 1)
+            w[kk] = w.get(kk, 0.0) + v
     if not w:
         return [(min(max(math.floor(s), 0), size - 1), 1.0)]
     total = sum(w.values())

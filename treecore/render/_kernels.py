@@ -118,8 +118,8 @@ def _taps(s, scale, size, area, spread, out_idx, out_w):
     [s - scale / 2, s + scale / 2) over the texels taken as intervals of half-width ``spread``
     around their centres; spread 0: the texels whose centres lie in the footprint, equally
     weighted (exactly the texels that sampled the pixel when the textures were made from this
-    camera at this size), 0.5: the texel squares. None inside the texture: the nearest edge
-    texel. Weights sum to 1.
+    camera at this size), 0.5: the texel squares. Clamp to edge: beyond the texture its edge
+    texels repeat. Weights sum to 1.
     """
     if not area or scale <= 1.0:
         fs = s - 0.5
@@ -134,18 +134,22 @@ def _taps(s, scale, size, area, spread, out_idx, out_w):
     s1 = s + 0.5 * scale
     n = 0
     total = 0.0
-    for k in range(max(int(math.ceil(s0 - 0.5 - spread)), 0),
-                   min(int(math.ceil(s1 - 0.5 + spread)), size)):
-        c = k + 0.5
+    for k in range(int(math.ceil(s0 - 0.5 - spread)), int(math.ceil(s1 - 0.5 + spread))):
+        c = k + 0.5                      # beyond the texture: its edge texel, repeated
         if spread > 0.0:
             wk = min(c + spread, s1) - max(c - spread, s0)
         else:
             wk = 1.0 if s0 <= c < s1 else 0.0
-        if wk > 0.0:
-            out_idx[n] = k
+        if wk <= 0.0:
+            continue
+        kk = min(max(k, 0), size - 1)
+        if n > 0 and out_idx[n - 1] == kk:
+            out_w[n - 1] += wk
+        else:
+            out_idx[n] = kk
             out_w[n] = wk
-            total += wk
             n += 1
+        total += wk
     if n == 0:
         out_idx[0] = min(max(int(math.floor(s)), 0), size - 1)
         out_w[0] = 1.0

@@ -209,8 +209,10 @@ out vec4 o_color;
 // Magnified (or filter "bilinear"): bilinear at texel centres k + 0.5, clamp to edge. Minified:
 // the box filter of the pixel's footprint [s - sc/2, s + sc/2) over the texels taken as intervals
 // of half-width sp around their centres (sp 0: the texels whose centres are in the footprint),
-// normalised; the nearest edge texel when none overlaps.
-struct Taps { int lo; int hi; bool box; float a; int k0; int k1; float s0; float s1; float sp; float inv; };
+// the texture extended by repeating its edge texels (e0, e1: the weight beyond each edge),
+// normalised.
+struct Taps { int lo; int hi; bool box; float a; int k0; int k1; float s0; float s1; float sp;
+              float e0; float e1; float inv; };
 float boxWeight(Taps t, int k) {
   float c = float(k) + 0.5;
   if (t.sp > 0.0) return max(min(c + t.sp, t.s1) - max(c - t.sp, t.s0), 0.0);
@@ -227,11 +229,15 @@ Taps taps(float s, float sc, float sp) {
     return t;
   }
   t.s0 = s - 0.5 * sc; t.s1 = s + 0.5 * sc; t.sp = sp;
-  t.lo = max(int(ceil(t.s0 - 0.5 - sp)), 0);
-  t.hi = min(int(ceil(t.s1 - 0.5 + sp)), size) - 1;
-  float total = 0.0;
+  int first = int(ceil(t.s0 - 0.5 - sp)), last = int(ceil(t.s1 - 0.5 + sp)) - 1;
+  t.e0 = 0.0; t.e1 = 0.0;
+  for (int k = first; k < 0; k++) t.e0 += boxWeight(t, k);
+  for (int k = max(first, size); k <= last; k++) t.e1 += boxWeight(t, k);
+  t.lo = clamp(first, 0, size - 1);
+  t.hi = clamp(last, 0, size - 1);
+  float total = t.e0 + t.e1;
   for (int k = t.lo; k <= t.hi; k++) total += boxWeight(t, k);
-  if (total <= 0.0) {           // none inside: the nearest edge texel, as a bilinear tap of weight 1
+  if (total <= 0.0) {           // nothing overlaps: the nearest texel, as a bilinear tap of weight 1
     t.box = false; t.a = 0.0; t.k0 = clamp(int(floor(s)), 0, size - 1); t.k1 = t.k0;
     t.lo = t.k0; t.hi = t.k0;
     return t;
@@ -241,7 +247,10 @@ Taps taps(float s, float sc, float sp) {
 }
 float tapWeight(Taps t, int k) {
   if (!t.box) return (k == t.k0 ? 1.0 - t.a : 0.0) + (k == t.k1 ? t.a : 0.0);
-  return boxWeight(t, k) * t.inv;
+  float w = boxWeight(t, k);
+  if (k == 0) w += t.e0;
+  if (k == u_M - 1) w += t.e1;
+  return w * t.inv;
 }
 vec4 filtered(ivec4 t, Taps tr, Taps tc) {
   ivec3 rb = ivec3(t.x & 0xFFFF, t.y, t.x >> 16);
