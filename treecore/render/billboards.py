@@ -26,8 +26,8 @@ is 0: the pixel takes exactly the texels whose centres it holds, the ones that s
 the photo comes back (beside 8-bit rounding); at another size the texels are squares
 (delta 0.5). Away from the input views a texture is registered less well (the parallax
 inside its cell), and the filter widens to texel squares twice the texel's side midway
-between two views (texel_spread 1). Measured (README): synthetic tree input views 24.9 ->
-32.9 dB, held-out views 18.56 -> 18.45 dB, against the texel squares at every view (with
+between two views (texel_spread 1). Measured (README): synthetic tree input views 24.8 ->
+32.1 dB, held-out views 18.56 -> 18.44 dB, against the texel squares at every view (with
 textures made at 1.5x the photo's size, as they then were); lego-25's input views at 512 px
 (textures at ~0.75 of 800 px) 34.0 dB, 32.8 dB without the match.
 The two samples are blended premultiplied; cells are composited with the over operator.
