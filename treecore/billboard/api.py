@@ -13,12 +13,12 @@ aged; then t_curr /= t_c and N_curr -= 1 over the footprint.
 Resampling (ALGORITHM.md **choice**): where a billboard at the median cell depth spans more
 than ``pixels_per_texel * M`` pixels, the view is first shrunk until it spans that many (area
 average of premultiplied colour); by default it is never enlarged (``max_enlarge`` 1), which
-only interpolates and would break the one-to-one between texels and photo pixels. A texel then takes the single pixel
-under its centre (nearest). Several texels on one pixel share its state: the pixel is
-selected, removed and aged once per cell, and when selected it goes to all of the cell's
-texels over it (they count against the budget floor(alpha_c M M), which the last pixel taken
-may overrun by its other texels), so that the compositor, whose filter at an input view takes
-exactly the texels that sampled a pixel, gives the view back. ``pixels_per_texel=None``
+only interpolates and would break the one-to-one between texels and photo pixels. A texel then
+takes the single pixel under its centre (nearest). Several texels on one pixel share its state:
+the pixel is selected, removed and aged once per cell, and when selected it goes to all of the
+cell's texels over it (they count against the budget floor(alpha_c M M), which the last pixel
+taken may overrun by its other texels), so that the compositor, whose filter at an input view
+takes exactly the texels that sampled a pixel, gives the view back. ``pixels_per_texel=None``
 keeps the photo's own resolution.
 
 Filling removed pixels: the alpha-weighted mean of the neighbours not removed by the same cell
@@ -152,9 +152,8 @@ class Textures:
 
     def __post_init__(self):
         self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
-        if self.working_scale is None:
-            self.working_scale = [s.get("working_scale", np.nan) for s in self.stats] \
-                if len(self.stats) == self.n_views else np.full(self.n_views, np.nan)
+        if self.working_scale is None and len(self.stats) == self.n_views:
+            self.working_scale = [s.get("working_scale") for s in self.stats]
         self.working_scale = working_scales(self.working_scale, self.n_views)
 
     @property
@@ -209,8 +208,10 @@ class Textures:
 
 # ---------------------------------------------------------------------------- helpers
 def working_scales(scales, n_views: int) -> np.ndarray:
-    """Per-view working scales as float64 (n_views,): NaN for unknown or non-positive entries;
-    InputError when the count differs."""
+    """Per-view working scales as float64 (n_views,): NaN for unknown (None, or a None entry)
+    or non-positive entries; InputError when the count differs."""
+    if scales is None:
+        return np.full(n_views, np.nan)
     try:
         out = np.array([np.nan if v is None else v for v in scales], np.float64).reshape(-1)
     except (TypeError, ValueError):
@@ -343,7 +344,6 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         foreground C_f (Eq. 3); for RGBA photos the straight colour
     alpha : np.ndarray [shape=(h, w), dtype=float32, range [0, 1]]
     params : TextureParams: size M in {4, 8, 16}, mode "paper" | "naive"
-    max_enlarge : the working resolution's largest scale (1: the photo is never enlarged)
     pixels_per_texel : working resolution (module docstring); None keeps the photo's
     alpha_mode : "pixel" (paper): a selected texel takes alpha_p; "shared" (beyond the paper):
         1 - t_p ** (1 / k), k the number of cells that selected the pixel in this view
@@ -355,6 +355,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     fill : fill removed pixels from their neighbours (paper); False leaves them as they were
     complete : beyond the paper: pixels with alpha > 0 that no billboard selected are given to
         the front-most billboard over them, so the textures keep all of the view's opacity
+    cull_below : beyond the paper (0: off): drop textures hidden in their own view (``_kernels``)
+    max_enlarge : the working resolution's largest scale (1: the photo is never enlarged)
 
     Returns
     -------

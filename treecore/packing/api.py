@@ -75,9 +75,7 @@ class Packed:
 
     def __post_init__(self):
         self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
-        n_views = int(np.shape(self.valid)[0])
-        self.working_scale = working_scales(np.full(n_views, np.nan) if self.working_scale is None
-                                            else self.working_scale, n_views)
+        self.working_scale = working_scales(self.working_scale, int(np.shape(self.valid)[0]))
 
     @property
     def size(self) -> int:
@@ -336,9 +334,7 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
 def _working_scale(table: dict, folder: Path, n_views: int) -> np.ndarray:
     """The entry's per-view working scales (bundles written before them: unknown, NaN)."""
     scales = table.get("working_scale")
-    if scales is None:
-        return np.full(n_views, np.nan)
-    if not isinstance(scales, list):
+    if scales is not None and not isinstance(scales, list):
         raise InputError(f"{folder}: working_scale must be a list, got {type(scales).__name__}")
     try:
         return working_scales(scales, n_views)

@@ -179,7 +179,7 @@ def _accumulate(rgb, alpha, rs, as_, wgt, ty, wy, nty, tx, wx, ntx, acc):
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], f4[:, ::1], i4[:, ::1], i4[:, ::1], u1[:, :, :, :],"
          " u1[:, :, :], b1, f8, f4[::1], i8, f4[:, :, ::1])", cache=True, parallel=True)
-def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, spread, exact,
+def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, spread, match,
                n_bands, out):
     """Splat the billboards of ``order`` (back to front) over ``out`` with the over operator.
 
@@ -188,8 +188,8 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
     rgb : (n_rgb, M, M, 3) uint8; alpha : (n_alpha, M, M) uint8 (any strides)
     area : minified billboards (a pixel spans more than a texel) are box filtered over each
         pixel's footprint (``_taps``); False: one bilinear sample at the pixel centre
-    spread, exact : the texels' half-width in that filter is max(0.5 (1 - w e), spread
-        min(1, 2 (1 - w))), w the nearer view's weight and e = exact[c] in [0, 1] how closely
+    spread, match : the texels' half-width in that filter is max(0.5 (1 - w e), spread
+        min(1, 2 (1 - w))), w the nearer view's weight and e = match[c] in [0, 1] how closely
         the new camera's pixels match those the nearer view's textures were sampled on: 0 at
         an input view rendered at the textures' own size (w = e = 1), the texel squares (0.5)
         there at another size, ``spread`` midway between two views
@@ -230,7 +230,7 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
             if not (use_a or use_b):
                 continue
             w_near = max(wa if use_a else 0.0, wb if use_b else 0.0)
-            half = max(0.5 * (1.0 - w_near * exact[c]), spread * min(1.0, 2.0 * (1.0 - w_near)))
+            half = max(0.5 * (1.0 - w_near * match[c]), spread * min(1.0, 2.0 * (1.0 - w_near)))
             su = size / max(u1 - u0, 1e-12)   # texels per pixel
             sv = size / max(v1 - v0, 1e-12)
             for j in range(j0, j1):

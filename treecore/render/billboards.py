@@ -43,7 +43,7 @@ from typing import Literal, Optional, Sequence, Union
 import numba
 import numpy as np
 
-from ..billboard.api import Textures
+from ..billboard.api import Textures, working_scales
 from ..camera import Camera
 from ..errors import InputError
 from ..packing.api import Packed
@@ -121,8 +121,7 @@ def pixel_match(camera: Camera, input_cameras: Sequence[Camera], working_scale) 
     working scale is unknown (None or NaN). Only where it is 1 and the camera is the input
     view's can the compositor's filter give that view's photo back.
     """
-    n = len(input_cameras)
-    scales = np.full(n, np.nan) if working_scale is None else np.asarray(working_scale, np.float64)
+    scales = working_scales(working_scale, len(input_cameras))
     focal = np.array([np.sqrt(c.fx * c.fy) for c in input_cameras], np.float64) * scales
     with np.errstate(invalid="ignore", divide="ignore"):
         octaves = np.abs(np.log2(np.sqrt(camera.fx * camera.fy) / focal))
@@ -190,7 +189,8 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         texel, as at the input views' distance with M = 8); "bilinear": one bilinear sample
         at the pixel centre everywhere (aliases when minified)
     texel_spread : in the "area" filter, the texels' half-width (texels) midway between two
-        input views, shrinking to 0 at an input view (module docstring)
+        input views, shrinking to 0 at an input view rendered at its textures' size (module
+        docstring)
     parallel : numba threads over bands of rows (same result either way)
 
     Returns
