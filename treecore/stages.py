@@ -364,10 +364,8 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
     ``PREVIEW_FIT_VIEWS`` evenly spaced input views, against their photos (alpha and C_f),
     both at most ``PREVIEW_FIT_MAX_PX`` across. These are training views: the figure says
     how well the asset reproduces its photos, not how it looks from elsewhere."""
-    import cv2
-
+    from .billboard.api import resample_view
     from .bundle import load_bundle
-    from .imageio import unpremultiply
     from .metrics import alpha_mae, psnr_over_white
     from .render import render_bundle
 
@@ -378,14 +376,11 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
     alphas, colours = load_views(job_dir, photoset, picks)
     maes, psnrs = [], []
     for k, (view_index, alpha, colour) in enumerate(zip(picks, alphas, colours)):
-        cam = photoset.cameras[view_index]
-        scale = min(1.0, PREVIEW_FIT_MAX_PX / max(cam.width, cam.height))
-        w, h = max(1, round(cam.width * scale)), max(1, round(cam.height * scale))
-        ref = np.concatenate([colour * alpha[:, :, None], alpha[:, :, None]], axis=2)
-        if (w, h) != (cam.width, cam.height):
-            ref = cv2.resize(ref, (w, h), interpolation=cv2.INTER_AREA)
-        ref = unpremultiply(ref)
-        img = render_bundle(bundle, cam.scaled(w, h), mode=mode)
+        full = photoset.cameras[view_index]
+        scale = min(1.0, PREVIEW_FIT_MAX_PX / max(full.width, full.height))
+        cam, colour, alpha = resample_view(full, colour, alpha, scale)
+        ref = np.concatenate([colour, alpha[:, :, None]], axis=2)
+        img = render_bundle(bundle, cam, mode=mode)
         maes.append(alpha_mae(img, ref))
         psnrs.append(psnr_over_white(img, ref))
         progress(k + 1)
