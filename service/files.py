@@ -1,15 +1,12 @@
 """Serving job outputs: the bundle as a streamed zip, previews rendered on demand and cached."""
 from __future__ import annotations
 
-import importlib
-import inspect
 import io
 import logging
 import zipfile
 from pathlib import Path
 from typing import Iterator, Optional
 
-from .errors import ApiError
 
 log = logging.getLogger(__name__)
 
@@ -64,31 +61,24 @@ def iter_zip(folder: Path) -> Iterator[bytes]:
     yield sink.drain()
 
 
-def preview_name(azimuth: float, elevation: float, distance: Optional[float], width: int,
-                 height: int) -> str:
-    d = "auto" if distance is None else f"{distance:.4g}"
-    return f"az{azimuth:.3f}_el{elevation:.3f}_d{d}_{width}x{height}.png"
+def preview_name(azimuth: Optional[float], elevation: Optional[float], distance: Optional[float],
+                 width: int, height: int) -> str:
+    """The cache file name of a preview; None (the bundle's default) reads "auto"."""
+    az, el, d = ("auto" if v is None else fmt.format(v)
+                 for v, fmt in ((azimuth, "{:.3f}"), (elevation, "{:.3f}"), (distance, "{:.4g}")))
+    return f"az{az}_el{el}_d{d}_{width}x{height}.png"
 
 
-def render_preview_png(bundle_dir: Path, out: Path, *, azimuth: float, elevation: float,
+def render_preview_png(bundle_dir: Path, out: Path, *, azimuth: Optional[float],
+                       elevation: Optional[float],
                        distance: Optional[float], width: int, height: int) -> Path:
-    """Render with ``treecore.render.render_preview`` and write an RGBA PNG (straight alpha)."""
-    try:
-        render = importlib.import_module("treecore.render")
-        render_preview = render.render_preview
-    except (ImportError, AttributeError):
-        raise ApiError(501, "not_implemented", "previews need treecore.render.render_preview, "
-                       "which this server does not have yet") from None
+    """Render with ``treecore.render.render_preview`` and write an RGBA PNG (straight alpha);
+    None takes the bundle's default (``treecore.bundle.orbit_defaults``)."""
     from treecore.imageio import write_image
+    from treecore.render import render_preview
 
-    kwargs = dict(azimuth_deg=azimuth, elevation_deg=elevation, width=width, height=height)
-    if distance is not None:
-        kwargs["distance"] = distance
-    else:
-        param = inspect.signature(render_preview).parameters.get("distance")
-        if param is not None and param.default is inspect.Parameter.empty:
-            kwargs["distance"] = None  # the renderer frames the scene box itself
-    rgba = render_preview(bundle_dir, **kwargs)
+    rgba = render_preview(bundle_dir, azimuth_deg=azimuth, elevation_deg=elevation,
+                          distance=distance, width=width, height=height)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_image(out, rgba)
     return out

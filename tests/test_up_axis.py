@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from treecore.bundle import estimate_up, load_bundle, orbit_axes, orbit_camera
+from treecore.bundle import (Bundle, estimate_up, load_bundle, orbit_axes, orbit_camera,
+                             orbit_defaults)
 from treecore.camera import look_at
+from treecore.grid import Grid
 from treecore.imageio import read_image
 
 # +90 degrees about X: x -> x, y -> z, z -> -y (the Z-up scene becomes -Y up, as COLMAP's
@@ -60,6 +63,37 @@ def test_orbit_axes_are_a_right_handed_frame_with_up_last(up):
     np.testing.assert_allclose(axes[2], np.asarray(up) / np.linalg.norm(up), atol=1e-12)
     if up == (0, 0, 1):
         np.testing.assert_array_equal(axes, np.eye(3))
+
+
+def _bundle_seen_from(azimuths_deg, elevation_deg=20.0, up=(0.0, 0.0, 1.0)):
+    """A bundle (no cells) of cameras 3 units from the scene centre at these azimuths."""
+    grid = Grid.root(np.full(3, -0.5), 1.0)
+    e1, e2, u = orbit_axes(up)
+    el = math.radians(elevation_deg)
+    cams = [look_at(f"v{k}", 3 * (math.cos(el) * (math.cos(math.radians(a)) * e1
+                                                  + math.sin(math.radians(a)) * e2) + math.sin(el) * u),
+                    np.zeros(3), u, width=32, height=32, fov_x_rad=0.8)
+            for k, a in enumerate(azimuths_deg)]
+    return Bundle(Path("."), {"up": list(up)}, grid, np.zeros((0, 3), np.float32), cams)
+
+
+def test_the_default_orbit_faces_the_side_the_photos_were_taken_from():
+    around = orbit_defaults(_bundle_seen_from(range(0, 360, 30)))
+    assert (around.azimuth_deg, around.elevation_deg) == (30.0, 15.0)
+    assert around.distance == pytest.approx(3.0) and around.fov_deg == pytest.approx(math.degrees(0.8))
+    # an arc of photos from azimuth 150 to 250 (none within 30 degrees of azimuth 30): its middle
+    arc = orbit_defaults(_bundle_seen_from(range(150, 251, 10), elevation_deg=40.0))
+    assert arc.azimuth_deg == pytest.approx(-160.0) and arc.elevation_deg == pytest.approx(40.0)
+    # the same in a -Y-up frame, and the orbit camera then looks from that side
+    bundle = _bundle_seen_from(range(150, 251, 10), elevation_deg=40.0, up=(0.0, -1.0, 0.0))
+    tilted = orbit_defaults(bundle)
+    assert (tilted.azimuth_deg, tilted.elevation_deg) == pytest.approx((-160.0, 40.0))
+    cam = orbit_camera(bundle, width=32, height=32)
+    nearest = max(bundle.cameras, key=lambda c: float(c.centre @ cam.centre))
+    assert nearest.name == "v5" and np.allclose(cam.centre, nearest.centre, atol=1e-9)
+    # what is given overrides the default
+    given = orbit_camera(bundle, azimuth_deg=30.0, elevation_deg=15.0, width=32, height=32)
+    assert float(given.centre @ cam.centre) < 0.5 * 9.0
 
 
 def test_a_y_up_capture_gives_the_z_up_bundle_rotated(tmp_path):

@@ -189,34 +189,74 @@ def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, mpath: Path) 
     return Grid(box_min, side, level, coords, (1.0 - opacity).astype(np.float32))
 
 
-def orbit_camera(bundle: Bundle, *, azimuth_deg: float, elevation_deg: float,
-                 distance: Optional[float], width: int, height: int,
-                 fov_deg: Optional[float] = None) -> Camera:
+DEFAULT_AZIMUTH_DEG = 30.0
+DEFAULT_ELEVATION_DEG = 15.0
+COVERED_DEG = 30.0
+"""The default orbit direction counts as photographed when an input view looks from within
+this many degrees of it (seen from the tree centre)."""
+
+
+@dataclass(frozen=True)
+class OrbitDefaults:
+    """Where ``orbit_camera`` puts its camera when not told: degrees and scene units."""
+
+    azimuth_deg: float
+    elevation_deg: float
+    distance: float
+    fov_deg: float
+
+
+def orbit_defaults(bundle: Bundle) -> OrbitDefaults:
+    """The default orbit of a bundle, facing the side its photos were taken from.
+
+    Azimuth 30 and elevation 15 degrees when some input view looks from within
+    ``COVERED_DEG`` of that direction (a capture all around the tree); else the input views'
+    mean azimuth and median elevation, so that a capture from one side (a tree against a
+    wall) is not previewed from the side no photo saw. Distance: the input views' median distance
+    from the centre; field of view: their median horizontal one.
+    """
+    cams = bundle.cameras
+    if not cams:
+        return OrbitDefaults(DEFAULT_AZIMUTH_DEG, DEFAULT_ELEVATION_DEG, 2.5 * bundle.grid.side, 40.0)
+    offsets = np.array([c.centre for c in cams], np.float64) - bundle.centre
+    distances = np.linalg.norm(offsets, axis=1)
+    fov_x = float(np.median([2 * np.arctan(0.5 * c.width / c.fx) for c in cams]))
+    az, el = DEFAULT_AZIMUTH_DEG, DEFAULT_ELEVATION_DEG
+    axes = orbit_axes(bundle_up(bundle))
+    seen = offsets[distances > 0] / distances[distances > 0, None] @ axes.T  # in orbit axes
+    if len(seen) and float(np.max(seen @ _orbit_direction(az, el))) < np.cos(np.radians(COVERED_DEG)):
+        across = seen[:, :2].mean(axis=0)
+        if np.linalg.norm(across) > 1e-6:
+            az = float(np.degrees(np.arctan2(across[1], across[0])))
+        el = float(np.median(np.degrees(np.arcsin(np.clip(seen[:, 2], -1.0, 1.0)))))
+    return OrbitDefaults(az, el, float(np.median(distances)), float(np.degrees(fov_x)))
+
+
+def _orbit_direction(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
+    """(3,) unit vector in orbit axes (e1, e2, up) of an azimuth and elevation in degrees."""
+    az, el = np.radians(azimuth_deg), np.radians(np.clip(elevation_deg, -89.0, 89.0))
+    return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+
+
+def orbit_camera(bundle: Bundle, *, azimuth_deg: Optional[float] = None,
+                 elevation_deg: Optional[float] = None, distance: Optional[float] = None,
+                 width: int, height: int, fov_deg: Optional[float] = None) -> Camera:
     """A camera on a sphere around the tree centre, looking at it, upright for the
     manifest's ``up`` (azimuth about it from ``orbit_axes(up)[0]``, elevation above the
-    horizontal plane).
-
-    ``distance`` (scene units) defaults to the median distance of the input views; the field
-    of view defaults to the input views' median.
+    horizontal plane). What is None comes from ``orbit_defaults``.
     """
     from .camera import look_at
 
-    centre = bundle.centre
-    cams = bundle.cameras
-    if distance is None:
-        distance = float(np.median([np.linalg.norm(c.centre - centre) for c in cams])) if cams \
-            else 2.5 * bundle.grid.side
+    defaults = orbit_defaults(bundle)
+    azimuth_deg = defaults.azimuth_deg if azimuth_deg is None else azimuth_deg
+    elevation_deg = defaults.elevation_deg if elevation_deg is None else elevation_deg
+    distance = defaults.distance if distance is None else distance
     if not (np.isfinite(distance) and distance > 0):
         raise InputError(f"distance must be a positive number, got {distance}")
-    if fov_deg is None:
-        fov_x = float(np.median([2 * np.arctan(0.5 * c.width / c.fx) for c in cams])) if cams \
-            else np.radians(40.0)
-    else:
-        fov_x = np.radians(fov_deg)
-    az, el = np.radians(azimuth_deg), np.radians(np.clip(elevation_deg, -89.0, 89.0))
+    fov_x = np.radians(defaults.fov_deg if fov_deg is None else fov_deg)
     axes = orbit_axes(bundle_up(bundle))
-    eye = centre + distance * (np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]) @ axes)
-    return look_at("preview", eye, centre, axes[2], width=width, height=height, fov_x_rad=fov_x)
+    eye = bundle.centre + distance * (_orbit_direction(azimuth_deg, elevation_deg) @ axes)
+    return look_at("preview", eye, bundle.centre, axes[2], width=width, height=height, fov_x_rad=fov_x)
 
 
 def bundle_up(bundle: Bundle) -> np.ndarray:

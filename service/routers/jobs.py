@@ -162,12 +162,16 @@ def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get
 
 @router.get("/{job_id}/preview", response_class=FileResponse,
             responses={200: {"content": {"image/png": {}}, "description": "RGBA PNG"},
-                       **_error_doc((409, "the job has not succeeded"),
-                                    (501, "no renderer on this server"))})
+                       **_error_doc((409, "the job has not succeeded"))})
 def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
                 settings: Settings = Depends(get_settings),
-                azimuth: float = Query(30.0, ge=-360.0, le=360.0, description="degrees about the bundle's up axis (manifest up)"),
-                elevation: float = Query(15.0, ge=-89.0, le=89.0, description="degrees"),
+                azimuth: Optional[float] = Query(None, ge=-360.0, le=360.0,
+                                                 description="degrees about the bundle's up axis "
+                                                             "(manifest up); default: 30, or the "
+                                                             "photos' side when none saw it"),
+                elevation: Optional[float] = Query(None, ge=-89.0, le=89.0,
+                                                   description="degrees (default: 15, or the "
+                                                               "photos' side)"),
                 distance: Optional[float] = Query(None, gt=0.0, le=1e6,
                                                   description="camera distance from the scene "
                                                               "centre (default: frames the tree)"),

@@ -42,10 +42,14 @@ def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards",
     return render_bundle_billboards(bundle, camera)
 
 
-def render_preview(bundle_dir: str | Path, *, azimuth_deg: float = 30.0, elevation_deg: float = 15.0,
+def render_preview(bundle_dir: str | Path, *, azimuth_deg: Optional[float] = None,
+                   elevation_deg: Optional[float] = None,
                    distance: Optional[float] = None, width: int = 512, height: int = 512,
                    mode: Optional[str] = None) -> np.ndarray:
     """Render a bundle from an orbit camera (see ``bundle.orbit_camera``): (h, w, 4) float32.
+
+    Azimuth, elevation and distance left None take ``bundle.orbit_defaults``: the side the
+    photos were taken from.
 
     Billboards use the levels of detail when the bundle has them (distant previews draw
     coarse cells where fine ones would be below a pixel)."""

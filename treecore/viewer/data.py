@@ -24,7 +24,7 @@ from typing import Optional, Union
 
 import numpy as np
 
-from ..bundle import Bundle, bundle_up, load_bundle, orbit_axes
+from ..bundle import bundle_up, load_bundle, orbit_axes, orbit_defaults
 from ..errors import InputError
 from ..lod import DEFAULT_TEXEL_PX, Lod, build_lod, bundle_lod
 from ..packing.api import write_packed
@@ -78,17 +78,6 @@ class ViewerData:
         if self.tmp_dir is not None:
             shutil.rmtree(self.tmp_dir, ignore_errors=True)
             self.tmp_dir = None
-
-
-def _orbit_defaults(bundle: Bundle) -> tuple[float, float]:
-    """(distance, horizontal field of view in degrees) as ``bundle.orbit_camera`` defaults them."""
-    centre = bundle.centre
-    cams = bundle.cameras
-    distance = float(np.median([np.linalg.norm(c.centre - centre) for c in cams])) if cams \
-        else 2.5 * bundle.grid.side
-    fov_x = float(np.median([2 * np.arctan(0.5 * c.width / c.fx) for c in cams])) if cams \
-        else np.radians(40.0)
-    return distance, float(np.degrees(fov_x))
 
 
 def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -> ViewerData:
@@ -156,7 +145,7 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
                                    "alpha_slot": offsets[3], "valid": offsets[4]},
                        "bytes": off, "atlas": atlases,
                        "working_scale": [None if np.isnan(v) else float(v) for v in pk.working_scale]})
-    distance, fov_deg = _orbit_defaults(bundle)
+    orbit = orbit_defaults(bundle)
     grid = bundle.grid
     data.header = {
         "format": FORMAT, "version": VERSION,
@@ -164,7 +153,8 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         "centre": [float(v) for v in bundle.centre], "up": bundle_up(bundle).tolist(),
         "orbit_axes": orbit_axes(bundle_up(bundle)).tolist(),
         "tree_centre": [float(v) for v in lod_obj.tree_centre],
-        "default_distance": distance, "default_fov_deg": fov_deg,
+        "default_azimuth_deg": orbit.azimuth_deg, "default_elevation_deg": orbit.elevation_deg,
+        "default_distance": orbit.distance, "default_fov_deg": orbit.fov_deg,
         "texture_size": size, "billboard": str(entry.get("billboard", "cell")),
         "texel_px": float(getattr(lod_obj, "texel_px", DEFAULT_TEXEL_PX)),
         "n_views": len(bundle.cameras),

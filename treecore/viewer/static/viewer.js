@@ -386,8 +386,8 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
     const h = await (await fetchData('header.json')).json();
     if (h.format !== 'treecore-viewer' || h.version !== 1) throw new Error(`unknown viewer data ${h.format} ${h.version}`);
     const state = {
-      orbit: { az: num('az', 30), el: num('el', 15), dist: num('dist', h.default_distance),
-               fov: num('fov', h.default_fov_deg) },
+      orbit: { az: num('az', h.default_azimuth_deg ?? 30), el: num('el', h.default_elevation_deg ?? 15),
+               dist: num('dist', h.default_distance), fov: num('fov', h.default_fov_deg) },
       frame: q.get('camera') ? JSON.parse(q.get('camera')) : null,
       lod: q.get('lod') !== '0',
       texelPx: num('texel', h.texel_px),
