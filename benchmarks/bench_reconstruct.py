@@ -5,12 +5,14 @@
 Prints: treecore reconstruction wall time (median, JIT warm), ray-cell steps per second,
 held-out alpha MAE of the volume render; the same for the lsqr peer on the same grid. For
 context, what a grid of this level can show at this image size: the volume render's alpha
-MAE on the very training views it was fitted to, and on the held-out views when they are
-fitted too (all views in the solve).
+MAE on the very training views it was fitted to, on the held-out views when they are
+fitted too (all views in the solve), and of the held-out alpha cut into cell-sized blocks
+(``picture_floors``).
 """
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import numpy as np
@@ -103,6 +105,31 @@ def lsqr_own_tracer(cams, alphas, colours, params, test, iter_lim):
     return seconds, mae
 
 
+def picture_floors(cameras, alphas, grid):
+    """{block px: (mean, median)} alpha MAE of the best picture per-cell opacity could show.
+
+    Each held-out photo's alpha is cut into square blocks the size of a cell's projection at
+    the scene centre (the two whole pixel sizes around it); each block is replaced by its mean
+    (interpolated back bilinearly) or by its median (the constant with the least absolute
+    error). A grid does not draw exactly such blocks (cells at other depths shift them), so
+    these are indications, not proofs, of what level-L cells can reach."""
+    from scipy.ndimage import zoom
+
+    px = float(np.median([c.fx * grid.cell_size / np.linalg.norm(c.centre - (grid.box_min + grid.side / 2))
+                          for c in cameras]))
+    floors = {}
+    for b in sorted({max(1, int(np.floor(px))), int(np.ceil(px))}):
+        means, medians = [], []
+        for a in alphas:
+            h, w = (a.shape[0] // b) * b, (a.shape[1] // b) * b
+            img = a[:h, :w].astype(np.float64)
+            blocks = img.reshape(h // b, b, w // b, b).transpose(0, 2, 1, 3).reshape(h // b, w // b, b * b)
+            means.append(np.abs(zoom(blocks.mean(-1), b, order=1)[:h, :w] - img).mean())
+            medians.append(np.abs(np.kron(np.median(blocks, -1), np.ones((b, b))) - img).mean())
+        floors[b] = (float(np.mean(means)), float(np.mean(medians)))
+    return px, floors
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=512)
@@ -132,15 +159,21 @@ def main():
                                      weighted=params.update == "weighted", t_floor=params.t_floor)
     print(f"context, level {args.level} at {args.size}px: alpha MAE on its own {len(cams)} training views "
           f"{own:.4f}; on the {len(tc)} held-out views when they are fitted too {fitted:.4f}")
+    px, floors = picture_floors(tc, ta, rec.grid)
+    print(f"context: a cell spans {px:.1f} px; the held-out alpha cut into blocks of "
+          + "; ".join(f"{b} px: block means {m:.4f}, block medians {md:.4f}" for b, (m, md) in floors.items())
+          + " (alpha MAE)")
     peer = lsqr_peer(cams, alphas, colours, params, [5, 10, 20, 50, 100], (tc, ta, tcol))
     print(f"lsqr peer (best iter_lim {peer['iter_lim']}): {peer['seconds']:.2f} s, held-out alpha MAE "
           f"{peer['mae']:.4f}")
     print(f"ratio: treecore is {peer['seconds'] / seconds:.1f}x faster; alpha MAE {mae:.4f} vs {peer['mae']:.4f}")
     solve = sum(v for k, v in rec.timings.items() if k.startswith("solve"))
     print(f"solve alone: treecore {solve:.2f} s vs lsqr {peer['solve']:.2f} s")
-    own_s, own_mae = lsqr_own_tracer(cams, alphas, colours, params, (tc, ta, tcol), peer["iter_lim"])
-    print(f"lsqr peer with its own numpy ray sampler (every half cell): {own_s:.2f} s, held-out "
-          f"alpha MAE {own_mae:.4f}; treecore is {own_s / seconds:.1f}x faster")
+    runs = [lsqr_own_tracer(cams, alphas, colours, params, (tc, ta, tcol), peer["iter_lim"])
+            for _ in range(args.repeats)]
+    own_s, own_mae = statistics.median(r[0] for r in runs), runs[-1][1]
+    print(f"lsqr peer with its own numpy ray sampler (every half cell): {own_s:.2f} s (median of "
+          f"{args.repeats}), held-out alpha MAE {own_mae:.4f}; treecore is {own_s / seconds:.1f}x faster")
 
 
 if __name__ == "__main__":
