@@ -22,7 +22,6 @@ import logging
 import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from common import SHARED_DATA, load_set, synthetic_set, timed
@@ -36,6 +35,7 @@ from treecore.packing import pack
 from treecore.params import PipelineParams, ReconstructParams, TextureParams
 from treecore.photoset import load_transforms, read_rgba
 from treecore.render import render_billboards, render_bundle
+from treecore.resample import resize_premultiplied
 
 SETTINGS = {"off (paper)": 0.0, "on (default)": TextureParams().cull_occluded}
 
@@ -44,14 +44,6 @@ def score(renders, refs):
     """Mean (PSNR over white, alpha MAE) of RGBA renders against RGBA references."""
     return (float(np.mean([psnr_over_white(r, g) for r, g in zip(renders, refs)])),
             float(np.mean([alpha_mae(r, g) for r, g in zip(renders, refs)])))
-
-
-def downsampled(rgb, alpha, size):
-    """A photo area-averaged (premultiplied) to ``size`` (w, h): (h, w, 4) straight RGBA."""
-    a = cv2.resize(alpha, size, interpolation=cv2.INTER_AREA)
-    pre = cv2.resize(rgb * alpha[:, :, None], size, interpolation=cv2.INTER_AREA)
-    col = np.where(a[:, :, None] > 1e-6, pre / np.maximum(a[:, :, None], 1e-6), 0.0)
-    return np.concatenate([col, a[:, :, None]], axis=2).astype(np.float32)
 
 
 def synthetic(repeats: int) -> dict:
@@ -100,7 +92,8 @@ def render_scores(bundle_dir: Path, transforms: Path, size=None, lod=False):
         rgb, alpha = read_rgba(view)
         cam = view.camera if size is None else view.camera.scaled(*size)
         renders.append(render_bundle(bundle, cam, lod=lod))
-        refs.append(downsampled(rgb, alpha, (cam.width, cam.height)))
+        a, col = resize_premultiplied(alpha, rgb, cam.width, cam.height)
+        refs.append(np.concatenate([col, a[:, :, None]], axis=2))
     return score(renders, refs)
 
 

@@ -364,10 +364,10 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
     ``PREVIEW_FIT_VIEWS`` evenly spaced input views, against their photos (alpha and C_f),
     both at most ``PREVIEW_FIT_MAX_PX`` across. These are training views: the figure says
     how well the asset reproduces its photos, not how it looks from elsewhere."""
-    from .billboard.api import resample_view
     from .bundle import load_bundle
     from .metrics import alpha_mae, psnr_over_white
     from .render import render_bundle
+    from .resample import resample_photo
 
     bundle = load_bundle(Path(job_dir) / "bundle")
     photoset = load_photoset(job_dir)
@@ -378,7 +378,7 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
     for k, (view_index, alpha, colour) in enumerate(zip(picks, alphas, colours)):
         full = photoset.cameras[view_index]
         scale = min(1.0, PREVIEW_FIT_MAX_PX / max(full.width, full.height))
-        cam, colour, alpha = resample_view(full, colour, alpha, scale)
+        cam, alpha, colour = resample_photo(full, alpha, colour, scale)
         ref = np.concatenate([colour, alpha[:, :, None]], axis=2)
         img = render_bundle(bundle, cam, mode=mode)
         maes.append(alpha_mae(img, ref))

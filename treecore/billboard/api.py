@@ -56,7 +56,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Literal, Optional, Sequence
 
-import cv2
 import numba
 import numpy as np
 
@@ -64,6 +63,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
 from ..params import TextureParams
+from ..resample import resample_photo
 from . import _kernels
 
 log = logging.getLogger(__name__)
@@ -269,25 +269,6 @@ def working_scale(grid: Grid, camera: Camera, size: int, pixels_per_texel: Optio
     return float(np.clip(pixels_per_texel * size / max(billboard_px, 1e-9), 1.0 / 64.0, max_enlarge))
 
 
-def resample_view(camera: Camera, colour: np.ndarray, alpha: np.ndarray, scale: float):
-    """(camera, colour, alpha) at ``scale`` of the photo's size; colour resampled premultiplied.
-
-    Returns the scaled camera, colour (h', w', 3) float32 straight (a fresh array: the
-    kernel modifies it) and alpha (h', w') float32.
-    """
-    if abs(scale - 1.0) < 1e-9:
-        return camera, np.array(colour, np.float32, order="C", copy=True), alpha
-    w = max(1, int(round(camera.width * scale)))
-    h = max(1, int(round(camera.height * scale)))
-    interp = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
-    a = cv2.resize(alpha, (w, h), interpolation=interp)
-    pre = cv2.resize(colour * alpha[:, :, None], (w, h), interpolation=interp)
-    keep = a[:, :, None] > 1e-6
-    col = np.where(keep, pre / np.maximum(a[:, :, None], 1e-6), 0.0)
-    return (camera.scaled(w, h), np.ascontiguousarray(np.clip(col, 0.0, 1.0), np.float32),
-            np.ascontiguousarray(np.clip(a, 0.0, 1.0), np.float32))
-
-
 def _check_view(camera: Camera, colour: np.ndarray, alpha: np.ndarray, where: str):
     if not isinstance(camera, Camera):
         raise InputError(f"{where}: camera must be a treecore Camera, got {type(camera).__name__}")
@@ -401,7 +382,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     valid = np.zeros(m, np.uint8)
     stats_arr = np.zeros(len(STATS_NAMES), np.int64)
     scale = working_scale(grid, camera, size, pixels_per_texel, billboard, max_enlarge)
-    cam, col, alp = resample_view(camera, colour, alpha, scale)
+    cam, alp, col = resample_photo(camera, alpha, colour, scale)
+    col = np.array(col, np.float32, order="C", copy=True)  # the kernel paints over its copy
     if m:
         rect = np.zeros((m, 4), np.float64)
         depth = np.zeros(m, np.float64)

@@ -20,6 +20,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
 from ..params import ReconstructParams
+from ..resample import resample_photo
 from ..traversal import RayCrossings, pixel_weights, trace_rays, walk_tables
 from . import _kernels
 
@@ -135,18 +136,8 @@ def working_scale(camera: Camera, box_min: np.ndarray, side: float, level: int,
 
 def resample_view(camera: Camera, alpha: np.ndarray, colour: Optional[np.ndarray],
                   scale: float) -> ViewImages:
-    """Area-average alpha (and premultiplied colour) down to ``scale`` of full resolution."""
-    if scale >= 1.0:
-        return ViewImages(camera, alpha, colour)
-    w = max(1, int(round(camera.width * scale)))
-    h = max(1, int(round(camera.height * scale)))
-    a = cv2.resize(alpha, (w, h), interpolation=cv2.INTER_AREA)
-    c = None
-    if colour is not None:
-        pre = cv2.resize(colour * alpha[:, :, None], (w, h), interpolation=cv2.INTER_AREA)
-        c = np.where(a[:, :, None] > 1e-6, pre / np.maximum(a[:, :, None], 1e-6), 0.0)
-        c = np.clip(c, 0, 1).astype(np.float32)
-    return ViewImages(camera.scaled(w, h), np.ascontiguousarray(a, dtype=np.float32), c)
+    """Alpha (and colour) area-averaged down to ``scale`` of full resolution; never enlarged."""
+    return ViewImages(*resample_photo(camera, alpha, colour, min(scale, 1.0)))
 
 
 # ---------------------------------------------------------------------------- rays
