@@ -65,14 +65,14 @@ def test_orbit_axes_are_a_right_handed_frame_with_up_last(up):
         np.testing.assert_array_equal(axes, np.eye(3))
 
 
-def _bundle_seen_from(azimuths_deg, elevation_deg=20.0, up=(0.0, 0.0, 1.0)):
+def _bundle_seen_from(azimuths_deg, elevation_deg=20.0, up=(0.0, 0.0, 1.0), size=(32, 32)):
     """A bundle (no cells) of cameras 3 units from the scene centre at these azimuths."""
     grid = Grid.root(np.full(3, -0.5), 1.0)
     e1, e2, u = orbit_axes(up)
     el = math.radians(elevation_deg)
     cams = [look_at(f"v{k}", 3 * (math.cos(el) * (math.cos(math.radians(a)) * e1
                                                   + math.sin(math.radians(a)) * e2) + math.sin(el) * u),
-                    np.zeros(3), u, width=32, height=32, fov_x_rad=0.8)
+                    np.zeros(3), u, width=size[0], height=size[1], fov_x_rad=0.8)
             for k, a in enumerate(azimuths_deg)]
     return Bundle(Path("."), {"up": list(up)}, grid, np.zeros((0, 3), np.float32), cams)
 
@@ -91,9 +91,23 @@ def test_the_default_orbit_faces_the_side_the_photos_were_taken_from():
     cam = orbit_camera(bundle, width=32, height=32)
     nearest = max(bundle.cameras, key=lambda c: float(c.centre @ cam.centre))
     assert nearest.name == "v5" and np.allclose(cam.centre, nearest.centre, atol=1e-9)
-    # what is given overrides the default
+    # what is given overrides the default (fov_deg: horizontal)
     given = orbit_camera(bundle, azimuth_deg=30.0, elevation_deg=15.0, width=32, height=32)
     assert float(given.centre @ cam.centre) < 0.5 * 9.0
+
+
+def test_a_square_preview_of_portrait_photos_sees_their_whole_height():
+    bundle = _bundle_seen_from(range(0, 360, 30), size=(32, 48))    # portrait: 0.8 rad across
+    defaults = orbit_defaults(bundle)
+    fov_y = 2 * math.atan(24 / bundle.cameras[0].fy)
+    assert defaults.fov_y_deg == pytest.approx(math.degrees(fov_y))
+    square = orbit_camera(bundle, width=64, height=64)
+    assert 2 * math.atan(32 / square.fy) == pytest.approx(fov_y)    # the photos' height fits
+    wide = orbit_camera(bundle, width=128, height=48)                # a landscape view: their width
+    assert 2 * math.atan(64 / wide.fx) >= 0.8 - 1e-9
+    assert 2 * math.atan(24 / wide.fy) >= fov_y - 1e-9
+    given = orbit_camera(bundle, width=64, height=64, fov_deg=30.0)
+    assert 2 * math.atan(32 / given.fx) == pytest.approx(math.radians(30.0))
 
 
 def test_a_y_up_capture_gives_the_z_up_bundle_rotated(tmp_path):

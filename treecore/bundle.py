@@ -204,6 +204,16 @@ class OrbitDefaults:
     elevation_deg: float
     distance: float
     fov_deg: float
+    """The photos' median horizontal field of view."""
+    fov_y_deg: float
+    """Their median vertical one."""
+
+    def focal(self, width: int, height: int) -> float:
+        """Focal length (pixels) of a ``width x height`` view that sees at least the photos'
+        horizontal and vertical fields of view, so that a square preview of portrait photos
+        keeps the tree's top and foot."""
+        return min(0.5 * width / np.tan(np.radians(self.fov_deg) / 2),
+                   0.5 * height / np.tan(np.radians(self.fov_y_deg) / 2))
 
 
 def orbit_defaults(bundle: Bundle) -> OrbitDefaults:
@@ -212,15 +222,16 @@ def orbit_defaults(bundle: Bundle) -> OrbitDefaults:
     Azimuth 30 and elevation 15 degrees when some input view looks from within
     ``COVERED_DEG`` of that direction (a capture all around the tree); else the input views'
     mean azimuth and median elevation, so that a capture from one side (a tree against a
-    wall) is not previewed from the side no photo saw. Distance: the input views' median distance
-    from the centre; field of view: their median horizontal one.
+    wall) is not previewed from the side no photo saw. Distance: the input views' median
+    distance from the centre; fields of view: their median horizontal and vertical ones.
     """
     cams = bundle.cameras
     if not cams:
-        return OrbitDefaults(DEFAULT_AZIMUTH_DEG, DEFAULT_ELEVATION_DEG, 2.5 * bundle.grid.side, 40.0)
+        return OrbitDefaults(DEFAULT_AZIMUTH_DEG, DEFAULT_ELEVATION_DEG, 2.5 * bundle.grid.side, 40.0, 40.0)
     offsets = np.array([c.centre for c in cams], np.float64) - bundle.centre
     distances = np.linalg.norm(offsets, axis=1)
     fov_x = float(np.median([2 * np.arctan(0.5 * c.width / c.fx) for c in cams]))
+    fov_y = float(np.median([2 * np.arctan(0.5 * c.height / c.fy) for c in cams]))
     az, el = DEFAULT_AZIMUTH_DEG, DEFAULT_ELEVATION_DEG
     axes = orbit_axes(bundle_up(bundle))
     seen = offsets[distances > 0] / distances[distances > 0, None] @ axes.T  # in orbit axes
@@ -229,7 +240,8 @@ def orbit_defaults(bundle: Bundle) -> OrbitDefaults:
         if np.linalg.norm(across) > 1e-6:
             az = float(np.degrees(np.arctan2(across[1], across[0])))
         el = float(np.median(np.degrees(np.arcsin(np.clip(seen[:, 2], -1.0, 1.0)))))
-    return OrbitDefaults(az, el, float(np.median(distances)), float(np.degrees(fov_x)))
+    return OrbitDefaults(az, el, float(np.median(distances)), float(np.degrees(fov_x)),
+                         float(np.degrees(fov_y)))
 
 
 def _orbit_direction(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
@@ -243,7 +255,8 @@ def orbit_camera(bundle: Bundle, *, azimuth_deg: Optional[float] = None,
                  width: int, height: int, fov_deg: Optional[float] = None) -> Camera:
     """A camera on a sphere around the tree centre, looking at it, upright for the
     manifest's ``up`` (azimuth about it from ``orbit_axes(up)[0]``, elevation above the
-    horizontal plane). What is None comes from ``orbit_defaults``.
+    horizontal plane). What is None comes from ``orbit_defaults``; ``fov_deg`` is the
+    horizontal field of view, by default the widest that shows both of the photos' own.
     """
     from .camera import look_at
 
@@ -253,7 +266,8 @@ def orbit_camera(bundle: Bundle, *, azimuth_deg: Optional[float] = None,
     distance = defaults.distance if distance is None else distance
     if not (np.isfinite(distance) and distance > 0):
         raise InputError(f"distance must be a positive number, got {distance}")
-    fov_x = np.radians(defaults.fov_deg if fov_deg is None else fov_deg)
+    fov_x = 2 * np.arctan(0.5 * width / defaults.focal(width, height)) if fov_deg is None \
+        else np.radians(fov_deg)
     axes = orbit_axes(bundle_up(bundle))
     eye = bundle.centre + distance * (_orbit_direction(azimuth_deg, elevation_deg) @ axes)
     return look_at("preview", eye, bundle.centre, axes[2], width=width, height=height, fov_x_rad=fov_x)

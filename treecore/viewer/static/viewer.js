@@ -103,7 +103,17 @@
     const c = h.centre, d = orbit.dist, [e1, e2, up] = h.orbit_axes;
     const a = d * Math.cos(el) * Math.cos(az), b = d * Math.cos(el) * Math.sin(az), z = d * Math.sin(el);
     const eye = [0, 1, 2].map((i) => c[i] + a * e1[i] + b * e2[i] + z * up[i]);
-    return lookAt(eye, c, up, width, height, orbit.fov * Math.PI / 180);
+    return lookAt(eye, c, up, width, height, orbit.fov !== null ? orbit.fov * Math.PI / 180
+                                                                : fitFovX(h, width, height));
+  }
+
+  // treecore.bundle.OrbitDefaults.focal: the widest horizontal field of view that shows
+  // both the photos' horizontal and vertical ones (a square view of portrait photos)
+  function fitFovX(h, width, height) {
+    const t = (deg) => Math.tan(0.5 * deg * Math.PI / 180);
+    const focal = Math.min(0.5 * width / t(h.default_fov_deg),
+                           0.5 * height / t(h.default_fov_y_deg ?? h.default_fov_deg));
+    return 2 * Math.atan(0.5 * width / focal);
   }
 
   // a nerfstudio frame {transform_matrix, fl_x, fl_y, cx, cy} (camera-to-world, OpenGL axes)
@@ -387,7 +397,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
     if (h.format !== 'treecore-viewer' || h.version !== 1) throw new Error(`unknown viewer data ${h.format} ${h.version}`);
     const state = {
       orbit: { az: num('az', h.default_azimuth_deg ?? 30), el: num('el', h.default_elevation_deg ?? 15),
-               dist: num('dist', h.default_distance), fov: num('fov', h.default_fov_deg) },
+               dist: num('dist', h.default_distance), fov: num('fov', null) },
       frame: q.get('camera') ? JSON.parse(q.get('camera')) : null,
       lod: q.get('lod') !== '0',
       texelPx: num('texel', h.texel_px),
