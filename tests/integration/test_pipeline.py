@@ -78,6 +78,19 @@ def test_upload_poll_download(stack: Stack, photoset):
     assert again.content == r.content
     path.unlink()
 
+    # without a camera, the preview is the one the bundle was shipped with (the same default)
+    w, h = manifest["stages"]["preview"]["info"]["size"]
+    r = stack.client.get(f"/jobs/{job_id}/preview", params={"width": w, "height": h})
+    assert r.status_code == 200
+    path.write_bytes(r.content)
+    shipped = stack.data_dir / "shipped.png"
+    shipped.write_bytes(zf.read("preview.png"))
+    served, bundled = (oiio.ImageBuf(str(f)).get_pixels(oiio.FLOAT) for f in (path, shipped))
+    assert served.shape == bundled.shape == (h, w, 4) and bundled[..., 3].max() > 0
+    np.testing.assert_allclose(served, bundled, atol=1.5 / 255)
+    path.unlink()
+    shipped.unlink()
+
     bad = stack.client.get(f"/jobs/{job_id}/preview", params={"width": 5})
     assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_request"
 
