@@ -80,7 +80,7 @@ def _bundle_seen_from(azimuths_deg, elevation_deg=20.0, up=(0.0, 0.0, 1.0), size
 def test_the_default_orbit_faces_the_side_the_photos_were_taken_from():
     around = orbit_defaults(_bundle_seen_from(range(0, 360, 30)))
     assert (around.azimuth_deg, around.elevation_deg) == (30.0, 15.0)
-    assert around.distance == pytest.approx(3.0) and around.fov_deg == pytest.approx(math.degrees(0.8))
+    assert around.distance == pytest.approx(3.0) and around.fov_x_deg == pytest.approx(math.degrees(0.8))
     # an arc of photos from azimuth 150 to 250 (none within 30 degrees of azimuth 30): its middle
     arc = orbit_defaults(_bundle_seen_from(range(150, 251, 10), elevation_deg=40.0))
     assert arc.azimuth_deg == pytest.approx(-160.0) and arc.elevation_deg == pytest.approx(40.0)

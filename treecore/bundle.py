@@ -203,7 +203,7 @@ class OrbitDefaults:
     azimuth_deg: float
     elevation_deg: float
     distance: float
-    fov_deg: float
+    fov_x_deg: float
     """The photos' median horizontal field of view."""
     fov_y_deg: float
     """Their median vertical one."""
@@ -212,7 +212,7 @@ class OrbitDefaults:
         """Focal length (pixels) of a ``width x height`` view that sees at least the photos'
         horizontal and vertical fields of view, so that a square preview of portrait photos
         keeps the tree's top and foot."""
-        return min(0.5 * width / np.tan(np.radians(self.fov_deg) / 2),
+        return min(0.5 * width / np.tan(np.radians(self.fov_x_deg) / 2),
                    0.5 * height / np.tan(np.radians(self.fov_y_deg) / 2))
 
 

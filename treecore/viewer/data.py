@@ -154,7 +154,7 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         "orbit_axes": orbit_axes(bundle_up(bundle)).tolist(),
         "tree_centre": [float(v) for v in lod_obj.tree_centre],
         "default_azimuth_deg": orbit.azimuth_deg, "default_elevation_deg": orbit.elevation_deg,
-        "default_distance": orbit.distance, "default_fov_deg": orbit.fov_deg,
+        "default_distance": orbit.distance, "default_fov_deg": orbit.fov_x_deg,
         "default_fov_y_deg": orbit.fov_y_deg,
         "texture_size": size, "billboard": str(entry.get("billboard", "cell")),
         "texel_px": float(getattr(lod_obj, "texel_px", DEFAULT_TEXEL_PX)),
