@@ -50,6 +50,24 @@ def test_round_trip_is_exact_and_slots_hold_disjoint_supports(kw):
     assert packed.alpha.shape[0] == int((tex.rgba[..., 3] > 0).any(axis=(2, 3)).sum())
 
 
+def test_first_fit_comes_back_round_to_slots_opened_long_before():
+    """An early slot with room stays on offer after newer slots were opened: the window goes
+    round the open slots instead of trying the newest only (which never finds it here)."""
+    supports = np.zeros((8, 4, 4), bool)
+    supports[0, :2] = True                      # top half: slot 0
+    supports[1:5, :2] = True                    # top half and a notch: each opens a slot
+    supports[1:5, 2, 0] = True
+    supports[5:7, 2:] = True                    # bottom halves: only slot 0 takes one
+    supports[7, 3, 3] = True                    # one texel, keeps the slots open
+    rgba = np.zeros((1, 8, 4, 4, 4), np.uint8)
+    rgba[0][supports] = 200
+    tex = Textures(rgba, np.ones((1, 8), bool))
+    packed = pack(tex, order="view", window=2)
+    assert_round_trip(tex, packed)
+    slot = packed.rgb_slot[0]
+    assert slot[5] == slot[0] and len(set(slot[1:5])) == 4 and slot[0] not in slot[1:5]
+
+
 def test_sharing_beats_one_slot_per_texture_and_the_fraction_is_reported():
     tex = sparse_textures(density=0.1)
     packed = pack(tex)

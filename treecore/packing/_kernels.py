@@ -37,8 +37,13 @@ def _support_masks(alpha, out_masks, out_count):
 def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, slot_mask):
     """Greedy first fit: each texture (in ``order``) joins an open slot it does not intersect.
 
+    The slots tried are ``window`` consecutive ones of the open list from a cursor that goes
+    round it: it stays on the slot a texture joined, or moves past the slots tried. So every
+    open slot keeps being offered, not only the newest (on the synthetic tree: 147,828 RGB
+    slots in 1.0 s at window 2000, against 165,622 in 1.0 s when the newest 5056 were tried).
+
     masks : (n, W) supports; count : (n,) their popcounts; order : (n,) visiting order
-    window : how many open slots are tried, most recently opened first
+    window : how many open slots are tried per texture
     full_bits : texels per slot (M * M); a slot that cannot take the smallest texture left
         is closed
     max_per_slot : 0 for no limit; 2 is the paper's pairing
@@ -55,6 +60,7 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
     free_hist = np.zeros(full_bits + 1, np.int64)  # open slots per number of free texels
     n_open = 0
     n_slots = 0
+    cursor = 0
     smallest = full_bits
     for r in range(n):
         smallest = min(smallest, count[r])
@@ -62,27 +68,27 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
         k = order[r]
         need = count[k]
         pos = -1
-        # no open slot has room for it: skip the scan
-        room = False
-        for f in range(need, full_bits + 1):
+        tries = 0
+        for f in range(need, full_bits + 1):  # no open slot has room for it: skip the scan
             if free_hist[f] > 0:
-                room = True
+                tries = min(window, n_open)
                 break
-        if room:
-            q = n_open - 1
-            stop = max(n_open - window, 0)
-            while q >= stop:
-                if open_fill[q] + need <= full_bits:
-                    ok = True
-                    for w in range(n_words):
-                        if (slot_mask[q, w] & masks[k, w]) != np.uint64(0):
-                            ok = False
-                            break
-                    if ok:
-                        pos = q
+        start = cursor if cursor < n_open else 0
+        for step in range(tries):
+            q = start + step
+            if q >= n_open:
+                q -= n_open
+            if open_fill[q] + need <= full_bits:
+                ok = True
+                for w in range(n_words):
+                    if (slot_mask[q, w] & masks[k, w]) != np.uint64(0):
+                        ok = False
                         break
-                q -= 1
+                if ok:
+                    pos = q
+                    break
         if pos < 0:
+            cursor = (start + tries) % max(n_open, 1)
             pos = n_open
             n_open += 1
             open_ids[pos] = n_slots
@@ -92,6 +98,7 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
                 slot_mask[pos, w] = np.uint64(0)
             n_slots += 1
         else:
+            cursor = pos
             free_hist[full_bits - open_fill[pos]] -= 1
         for w in range(n_words):
             slot_mask[pos, w] |= masks[k, w]
@@ -99,13 +106,13 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
         open_members[pos] += 1
         out_slot[k] = open_ids[pos]
         if open_fill[pos] + smallest > full_bits or (max_per_slot > 0 and open_members[pos] >= max_per_slot):
-            # closed: drop it from the open list
-            for q in range(pos, n_open - 1):
-                open_ids[q] = open_ids[q + 1]
-                open_fill[q] = open_fill[q + 1]
-                open_members[q] = open_members[q + 1]
-                for w in range(n_words):
-                    slot_mask[q, w] = slot_mask[q + 1, w]
+            # closed: the last open slot takes its place in the open list
+            last = n_open - 1
+            open_ids[pos] = open_ids[last]
+            open_fill[pos] = open_fill[last]
+            open_members[pos] = open_members[last]
+            for w in range(n_words):
+                slot_mask[pos, w] = slot_mask[last, w]
             n_open -= 1
         else:
             free_hist[full_bits - open_fill[pos]] += 1

@@ -4,12 +4,10 @@ Every non-empty texture keeps its own alpha slot (M x M, one channel). Its RGB i
 only where its alpha is > 0 (its *support*), so textures with pairwise disjoint supports
 can share one RGB slot, each texel holding the RGB of the one texture that uses it. The
 paper pairs two textures per slot; here any number may share one: greedy first fit,
-largest supports first, over a window of the most recently opened slots (the paper's
-greedy pairing is the special case of at most two, ``max_per_slot=2``). Textures with no
-texel of alpha > 0 get no slot at all (table -1); invisible (cell, view) pairs neither. On the
-synthetic sparse tree (level 4, M = 8, supports of 14 texels median) first fit puts 2.2-2.3
-textures in an RGB slot: 53-55 % of the unpacked bytes, against 63 % for pairs; the alpha
-atlas alone is 25 %.
+largest supports first, over a window of open slots that goes round all of them (the
+paper's greedy pairing is the special case of at most two, ``max_per_slot=2``). Textures
+with no texel of alpha > 0 get no slot at all (table -1); invisible (cell, view) pairs
+neither. Figures of the synthetic tree: README, Benchmarks.
 
 On disk (``write_packed``) the slots are tiled into atlas pages of at most
 ``MAX_ATLAS_SIDE`` pixels: ``rgb_<p>.png`` (8-bit RGB) and ``alpha_<p>.png`` (8-bit grey),
@@ -110,7 +108,7 @@ class Packed:
         return self.nbytes / max(int(self.valid.sum()) * self.size * self.size * 4, 1)
 
 
-SCAN_BUDGET = 2e9
+SCAN_BUDGET = 8e8
 """Default window: about this many slot tests in all (window = budget / textures, clamped to
 [256, 16384]): about a second whatever the number of textures."""
 
