@@ -39,8 +39,9 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
 
     The slots tried are ``window`` consecutive ones of the open list from a cursor that goes
     round it: it stays on the slot a texture joined, or moves past the slots tried. So every
-    open slot keeps being offered, not only the newest (on the synthetic tree: 147,828 RGB
-    slots in 1.0 s at window 2000, against 165,622 in 1.0 s when the newest 5056 were tried).
+    open slot keeps being offered, not only the newest (on the synthetic tree: 147,658 RGB
+    slots in 1.0 s at its default window 2022, against 165,622 in 1.0 s when the newest 5056
+    were tried).
 
     masks : (n, W) supports; count : (n,) their popcounts; order : (n,) visiting order
     window : how many open slots are tried per texture
