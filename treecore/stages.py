@@ -295,6 +295,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     from .packing import pack, write_packed
     from .report import write_report
 
+    progress(0, 4)  # steps: pack, write the atlases, the report, the levels of detail
     photoset = load_photoset(job_dir)
     grid, colour, recon = load_reconstruction(job_dir)
     manifest = base_manifest(grid, photoset.cameras)
@@ -306,14 +307,16 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     t_init = np.load(Path(job_dir) / "reconstruct" / "t_init.npy")
     textures = load_textures(job_dir, len(photoset))
     packed = pack(textures)
-    progress(1, 2)
+    progress(1, 4)
     invisible = textures.n_invisible
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
     with atomic_dir(Path(job_dir) / "bundle") as tmp:
         write_cells(tmp, grid, colour)
         manifest["textures"] = {**write_packed(packed, tmp / "textures"), "folder": "textures",
                                 "pairs_without_texture": invisible}
+        progress(2, 4)
         manifest["report"] = write_report(tmp / "report", grid, t_init, recon["history"])
+        progress(3, 4)
         strip = Path(job_dir) / "reconstruct" / "cutoff_strip.png"
         if strip.is_file():
             shutil.copy2(strip, tmp / "report" / "cutoff_strip.png")
@@ -322,7 +325,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
         from .lod import build_lod, write_lod
         manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras))
         write_json(tmp / "manifest.json", manifest)  # finalise_bundle adds the stage records
-    progress(2, 2)
+    progress(4, 4)
     return StageResult("pack", info={"cells": len(grid), "packed_fraction": packed.packed_fraction,
                                      "atlas_bytes": packed.nbytes})
 
