@@ -139,3 +139,49 @@ def test_skip_tables_name_the_coarsest_empty_ancestor():
     assert (expected < 3).any() and (expected == 3).any() and (expected == 0).sum() == 0
     for k in range(4):
         np.testing.assert_array_equal(corner[k], np.arange(n) // 3 ** (3 - k) * 3 ** (3 - k))
+
+
+def _rays_at_box(n, seed):
+    rng = np.random.default_rng(seed)
+    origins = rng.uniform(-1, 2, (n, 3))
+    return origins, rng.uniform(0.1, 0.9, (n, 3)) - origins
+
+
+def test_the_one_pass_trace_equals_counting_then_filling():
+    from treecore.traversal import api as tapi
+
+    g = _grid(4, fill=0.3, seed=5)
+    origins, dirs = _rays_at_box(5000, 6)
+    o, d = tapi._ray_arrays(g, origins, dirs)
+    skip, corner = tapi.walk_tables(g)
+    args = (o, d, g.level, skip, corner, g.flat_index(), np.ascontiguousarray(g.t, np.float32))
+    one, two = tapi._trace_one_pass(args), tapi._trace_two_passes(args)
+    assert one is not None and len(two.cells) > 5000
+    for name in ("offsets", "cells", "entry", "length"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+    # trace_rays takes the one pass; no rays or no cells give empty crossings
+    np.testing.assert_array_equal(trace_rays(g, origins, dirs).cells, two.cells)
+    assert trace_rays(g, origins[:0], dirs[:0]).offsets.tolist() == [0]
+
+
+def test_a_region_too_small_stops_its_chunk_writing_and_is_flagged():
+    from treecore.traversal import _kernels, api as tapi
+
+    g = _grid(3, fill=1.1)
+    origins, dirs = _rays_at_box(40, 7)
+    o, d = tapi._ray_arrays(g, origins, dirs)
+    skip, corner = tapi.walk_tables(g)
+    args = (o, d, g.level, skip, corner, g.flat_index(), np.ascontiguousarray(g.t, np.float32))
+    exact = np.diff(tapi._trace_two_passes(args).offsets)
+    bounds = np.array([0, 20, 40], np.int64)
+    need = [int(exact[:20].sum()), int(exact[20:].sum())]
+    region = np.array([0, need[0], need[0] + need[1] - 1], np.int64)  # the second is one short
+    size = int(region[-1]) + 5
+    cells = np.full(size, -7, np.int32)
+    entry, length = np.full(size, -7.0), np.full(size, -7.0)
+    counts, overflow = np.zeros(40, np.int64), np.zeros(2, np.uint8)
+    _kernels._walk_into_regions(*args, bounds, region, counts, cells, entry, length, overflow)
+    assert overflow.tolist() == [0, 1]
+    np.testing.assert_array_equal(counts, exact)                 # counts stay exact
+    assert (cells[region[-1]:] == -7).all() and (length[region[-1]:] == -7).all()  # nothing past the end
+    np.testing.assert_array_equal(cells[:need[0]], tapi._trace_two_passes(args).cells[:need[0]])

@@ -166,3 +166,36 @@ def _fill_crossings(origins, dirs, level, skip, corner, index, t, offsets, cells
         b = offsets[r + 1]
         _walk(origins[r], dirs[r], level, skip, corner, index, t,
               cells[a:b], entry[a:b], length[a:b], True)
+
+
+@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], i8[::1], "
+         "i8[::1], i8[::1], i4[::1], f8[::1], f8[::1], u1[::1])", cache=True, parallel=True)
+def _walk_into_regions(origins, dirs, level, skip, corner, index, t, bounds, region, counts,
+                       cells, entry, length, overflow):
+    """One pass over the rays: chunk c walks rays bounds[c]:bounds[c + 1] and appends their
+    crossings, ray after ray, to its own region region[c]:region[c + 1] of cells, entry and
+    length; counts[r] = crossings of ray r. A chunk whose region is too small sets
+    overflow[c] and writes no more (its counts stay exact), so nothing is written out of
+    bounds. A ray crosses at most 3 n - 2 cells of the n^3 grid: a scratch of 4 n + 8 holds it.
+    """
+    cap = 4 * 3 ** level + 8
+    for c in nb.prange(bounds.shape[0] - 1):
+        sc = np.empty(cap, np.int32)
+        se = np.empty(cap, np.float64)
+        sl = np.empty(cap, np.float64)
+        pos = region[c]
+        end = region[c + 1]
+        overflow[c] = 0
+        for r in range(bounds[c], bounds[c + 1]):
+            k = _walk(origins[r], dirs[r], level, skip, corner, index, t, sc, se, sl, True)
+            counts[r] = k
+            if overflow[c] != 0:
+                continue
+            if pos + k > end:
+                overflow[c] = 1
+                continue
+            for i in range(k):
+                cells[pos + i] = sc[i]
+                entry[pos + i] = se[i]
+                length[pos + i] = sl[i]
+            pos += k

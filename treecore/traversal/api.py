@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ..errors import InputError
@@ -88,10 +89,62 @@ def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray,
     skip, corner = walk_tables(grid) if tables is None else tables
     index = grid.flat_index()
     t = np.ascontiguousarray(grid.t, dtype=np.float32)
+    args = (o_grid, d_grid, grid.level, skip, corner, index, t)
+    if not (len(o_grid) and len(grid)):
+        return RayCrossings(np.zeros(len(o_grid) + 1, np.int64), np.empty(0, np.int32),
+                            np.empty(0, np.float64), np.empty(0, np.float64))
+    crossings = _trace_one_pass(args)
+    return crossings if crossings is not None else _trace_two_passes(args)
+
+
+SAMPLE_EVERY = 16
+"""The one-pass trace sizes each chunk's region from every SAMPLE_EVERY-th ray's count."""
+REGION_MARGIN = 1.25
+
+
+def _trace_one_pass(args) -> RayCrossings | None:
+    """Count a sample of the rays, give each chunk of rays a region REGION_MARGIN times its
+    estimate, walk every ray once into its chunk's region, then close the gaps between the
+    regions. None when some region was too small (the caller then counts and fills)."""
+    o_grid, d_grid, level = args[0], args[1], args[2]
     n = len(o_grid)
+    n_chunks = max(1, min(n, 4 * numba.get_num_threads()))
+    bounds = (np.arange(n_chunks + 1, dtype=np.int64) * n) // n_chunks
+    sample = np.arange(0, n, SAMPLE_EVERY)
+    sampled = np.zeros(len(sample), np.int64)
+    _kernels._count_crossings(np.ascontiguousarray(o_grid[sample]), np.ascontiguousarray(d_grid[sample]),
+                              *args[2:], sampled)
+    chunk_of = np.searchsorted(bounds, sample, side="right") - 1
+    per_chunk = np.bincount(chunk_of, weights=sampled, minlength=n_chunks)
+    room = np.ceil(REGION_MARGIN * SAMPLE_EVERY * per_chunk).astype(np.int64) \
+        + np.diff(bounds) // 4 + 4 * 3 ** level + 8
+    region = np.zeros(n_chunks + 1, np.int64)
+    np.cumsum(room, out=region[1:])
+    cells = np.empty(int(region[-1]), np.int32)
+    entry = np.empty(int(region[-1]), np.float64)
+    length = np.empty(int(region[-1]), np.float64)
+    counts = np.empty(n, np.int64)
+    overflow = np.zeros(n_chunks, np.uint8)
+    _kernels._walk_into_regions(*args, bounds, region, counts, cells, entry, length, overflow)
+    if overflow.any():
+        return None
+    offsets = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    for c in range(n_chunks):  # regions start at or after their rays' offsets: move left, in order
+        dst, stop = offsets[bounds[c]], offsets[bounds[c + 1]]
+        src = region[c]
+        if src != dst:
+            for a in (cells, entry, length):
+                a[dst:stop] = a[src:src + stop - dst]
+    nnz = int(offsets[-1])
+    return RayCrossings(offsets, cells[:nnz], entry[:nnz], length[:nnz])
+
+
+def _trace_two_passes(args) -> RayCrossings:
+    """Count every ray's crossings, then walk again writing them at their offsets."""
+    n = len(args[0])
     counts = np.zeros(n, np.int64)
-    if n and len(grid):
-        _kernels._count_crossings(o_grid, d_grid, grid.level, skip, corner, index, t, counts)
+    _kernels._count_crossings(*args, counts)
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     nnz = int(offsets[-1])
@@ -99,8 +152,7 @@ def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray,
     entry = np.empty(nnz, np.float64)
     length = np.empty(nnz, np.float64)
     if nnz:
-        _kernels._fill_crossings(o_grid, d_grid, grid.level, skip, corner, index, t, offsets,
-                                 cells, entry, length)
+        _kernels._fill_crossings(*args, offsets, cells, entry, length)
     return RayCrossings(offsets, cells, entry, length)
 
 
