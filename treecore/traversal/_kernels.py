@@ -157,8 +157,7 @@ def _count_crossings(origins, dirs, level, skip, corner, index, t, counts):
                           dummy_i, dummy_f, dummy_f, False)
 
 
-@nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], i8[::1], "
-         "i4[::1], f8[::1], f8[::1])", cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True)  # compiled on first use only: the fallback of the one pass
 def _fill_crossings(origins, dirs, level, skip, corner, index, t, offsets, cells, entry, length):
     """Write each ray's crossings at offsets[r]:offsets[r + 1] (CSR layout, from counts)."""
     for r in nb.prange(origins.shape[0]):
