@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..grid import Grid
 from ..params import ReconstructParams
 from ..resample import resample_photo
-from ..traversal import RayCrossings, pixel_weights, trace_rays, walk_tables
+from ..traversal import RayCrossings, pixel_weights, trace_rays
 from . import _kernels
 
 log = logging.getLogger(__name__)
@@ -254,27 +254,27 @@ class RaySystem:
 
 
 def build_system(grid: Grid, views: list[ViewImages], params: ReconstructParams) -> tuple[RaySystem, dict]:
-    """Trace the rays the solve needs once; carve first when asked."""
+    """Trace the rays the solve needs once, every view's in one call; carve first when asked."""
     skips = {"background_rays_not_traced": 0, "rays_missing_cells": 0, "cells_carved": 0}
     if params.carve:
         skips["cells_carved"] = carve(grid, views, carve_alpha=params.carve_alpha, core=params.carve_core)
-    per_view = [view_rays(v, params.rays_per_pixel) for v in views]
-    n_pixels = sum(len(a) for _, _, a, _, _ in per_view)
-    background = [a <= params.carve_alpha for _, _, a, _, _ in per_view]
-    parts = []
-    untraced = 0.0
-    tables = walk_tables(grid)  # after carving: one set for every view
-    for (o, d, a, f, _), bg in zip(per_view, background):
-        keep = ~bg if params.carve else np.ones(len(a), bool)
-        skips["background_rays_not_traced"] += int((~keep).sum())
-        rc = trace_rays(grid, o, d[keep], tables)
-        hits = np.diff(rc.offsets) > 0
-        skips["rays_missing_cells"] += int((~hits).sum())
-        untraced += float(a[keep][~hits].sum())
-        parts.append((rc, a[keep], f[keep], hits))
-    crossings, alpha, weight = _concat_hits(parts)
-    coef = crossings.length.astype(np.float32)
-    return RaySystem(crossings, weight, coef, alpha, n_pixels, untraced), skips
+    origins, dirs, alphas, factors = [], [], [], []
+    n_pixels = 0
+    for v in views:
+        o, d, a, f, _ = view_rays(v, params.rays_per_pixel)
+        n_pixels += len(a)
+        if params.carve:  # certain background was carved: its rays cross nothing to fit
+            keep = a > params.carve_alpha
+            skips["background_rays_not_traced"] += int((~keep).sum())
+            d, a, f = d[keep], a[keep], f[keep]
+        origins.append(np.broadcast_to(o, d.shape))
+        dirs.append(d)
+        alphas.append(a)
+        factors.append(f)
+    rc = trace_rays(grid, np.concatenate(origins), np.concatenate(dirs))
+    system = _system(rc, np.concatenate(alphas), np.concatenate(factors), n_pixels)
+    skips["rays_missing_cells"] = rc.n_rays - system.crossings.n_rays
+    return system, skips
 
 
 def ray_system(grid: Grid, origins: np.ndarray, dirs: np.ndarray, alpha: np.ndarray,
@@ -282,28 +282,18 @@ def ray_system(grid: Grid, origins: np.ndarray, dirs: np.ndarray, alpha: np.ndar
     """A RaySystem from explicit rays (tests, analytic cases). ray_factor defaults to 1."""
     alpha = np.asarray(alpha, np.float32)
     factor = np.ones(len(alpha)) if ray_factor is None else np.asarray(ray_factor, np.float64)
-    rc = trace_rays(grid, origins, dirs)
+    return _system(trace_rays(grid, origins, dirs), alpha, factor, len(alpha))
+
+
+def _system(rc: RayCrossings, alpha: np.ndarray, factor: np.ndarray, n_pixels: int) -> RaySystem:
+    """The RaySystem of traced rays: rays that cross no cell are left out (their alpha is
+    counted as untraced error); the crossings themselves are not copied."""
     hits = np.diff(rc.offsets) > 0
-    crossings, a, w = _concat_hits([(rc, alpha, factor, hits)])
-    return RaySystem(crossings, w, crossings.length.astype(np.float32), a, len(alpha),
-                     float(alpha[~hits].sum()))
-
-
-def _concat_hits(parts):
-    offsets, cells, entry, length, alphas, weights = [np.zeros(1, np.int64)], [], [], [], [], []
-    base = 0
-    for rc, a, f, hits in parts:
-        counts = np.diff(rc.offsets)[hits]
-        offsets.append(base + np.cumsum(counts))
-        base += int(counts.sum())
-        cells.append(rc.cells)
-        entry.append(rc.entry)
-        length.append(rc.length)
-        alphas.append(a[hits])
-        weights.append(pixel_weights(rc, f))
-    rc = RayCrossings(np.concatenate(offsets), np.concatenate(cells).astype(np.int32),
-                      np.concatenate(entry), np.concatenate(length))
-    return rc, np.concatenate(alphas).astype(np.float32), np.concatenate(weights).astype(np.float32)
+    offsets = np.concatenate([[0], rc.offsets[1:][hits]]).astype(np.int64)  # empty rays own no entries
+    kept = RayCrossings(offsets, rc.cells.astype(np.int32, copy=False), rc.entry, rc.length)
+    weight = pixel_weights(rc, factor)
+    return RaySystem(kept, weight.astype(np.float32, copy=False), rc.length.astype(np.float32),
+                     np.asarray(alpha[hits], np.float32), n_pixels, float(alpha[~hits].sum()))
 
 
 def fit_error(grid: Grid, system: RaySystem, params: ReconstructParams) -> float:
