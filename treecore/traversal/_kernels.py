@@ -7,7 +7,8 @@ of the hierarchy containing the current point, so empty space costs one step per
 macro-cell, never one per finest cell. That cell is found by one lookup, not a descent from
 the root: ``_skip_tables`` stores, per finest cell, the level of its coarsest empty ancestor
 (measured: the count and fill passes over the 24-view synthetic tree went from 0.99 s to
-0.55 s).
+0.55 s). ``trace_rays`` walks each ray once (``_walk_into_regions``); the count and fill
+passes remain for sizing its regions (a sample) and as its fallback.
 
 Occupancy pyramid: ``occ`` is the concatenation of uint8 arrays for levels 0..L-1 (level k has
 (3**k)^3 entries, x fastest... see ``_flat``), ``occ_off[k]`` their offsets; the walk reads
