@@ -290,9 +290,8 @@ def _system(rc: RayCrossings, alpha: np.ndarray, factor: np.ndarray, n_pixels: i
     counted as untraced error); the crossings themselves are not copied."""
     hits = np.diff(rc.offsets) > 0
     offsets = np.concatenate([[0], rc.offsets[1:][hits]]).astype(np.int64)  # empty rays own no entries
-    kept = RayCrossings(offsets, rc.cells.astype(np.int32, copy=False), rc.entry, rc.length)
-    weight = pixel_weights(rc, factor)
-    return RaySystem(kept, weight.astype(np.float32, copy=False), rc.length.astype(np.float32),
+    kept = RayCrossings(offsets, rc.cells, rc.entry, rc.length)
+    return RaySystem(kept, pixel_weights(rc, factor), rc.length.astype(np.float32),
                      np.asarray(alpha[hits], np.float32), n_pixels, float(alpha[~hits].sum()))
 
 

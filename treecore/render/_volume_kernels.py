@@ -4,7 +4,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..traversal._kernels import _walk
+from ..traversal._kernels import _walk, max_crossings
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], f4[:, ::1], b1, "
@@ -19,7 +19,7 @@ def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighte
     out : (n, 4) premultiplied RGB and alpha
     """
     n = origins.shape[0]
-    cap = 4 * 3 ** level + 8
+    cap = max_crossings(level)
     for ch in nb.prange(n_chunks):
         cells = np.empty(cap, np.int32)
         entry = np.empty(cap, np.float64)

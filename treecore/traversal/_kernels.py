@@ -104,6 +104,13 @@ def _skip_tables(level, occ, occ_off, skip, corner):
 
 
 @nb.njit(cache=True)
+def max_crossings(level):
+    """Room for one ray's crossings: a ray crosses at most 3 n - 2 cells of the n^3 grid
+    (n = 3**level); 4 n + 8 leaves a margin."""
+    return 4 * 3 ** level + 8
+
+
+@nb.njit(cache=True)
 def _walk(o, d, level, skip, corner, index, t, cells_out, entry_out, length_out, write):
     """Walk one ray; return how many non-empty finest cells it crosses.
 
@@ -176,9 +183,9 @@ def _walk_into_regions(origins, dirs, level, skip, corner, index, t, bounds, reg
     crossings, ray after ray, to its own region region[c]:region[c + 1] of cells, entry and
     length; counts[r] = crossings of ray r. A chunk whose region is too small sets
     overflow[c] and writes no more (its counts stay exact), so nothing is written out of
-    bounds. A ray crosses at most 3 n - 2 cells of the n^3 grid: a scratch of 4 n + 8 holds it.
+    bounds. Each ray is first walked into a scratch of ``max_crossings(level)``.
     """
-    cap = 4 * 3 ** level + 8
+    cap = max_crossings(level)
     for c in nb.prange(bounds.shape[0] - 1):
         sc = np.empty(cap, np.int32)
         se = np.empty(cap, np.float64)

@@ -86,13 +86,12 @@ def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray,
     RayCrossings with distances in grid units (multiply by grid.cell_size for world units).
     """
     o_grid, d_grid = _ray_arrays(grid, origins, dirs)
-    skip, corner = walk_tables(grid) if tables is None else tables
-    index = grid.flat_index()
-    t = np.ascontiguousarray(grid.t, dtype=np.float32)
-    args = (o_grid, d_grid, grid.level, skip, corner, index, t)
     if not (len(o_grid) and len(grid)):
         return RayCrossings(np.zeros(len(o_grid) + 1, np.int64), np.empty(0, np.int32),
                             np.empty(0, np.float64), np.empty(0, np.float64))
+    skip, corner = walk_tables(grid) if tables is None else tables
+    args = (o_grid, d_grid, grid.level, skip, corner, grid.flat_index(),
+            np.ascontiguousarray(grid.t, dtype=np.float32))
     crossings = _trace_one_pass(args)
     return crossings if crossings is not None else _trace_two_passes(args)
 
@@ -117,7 +116,7 @@ def _trace_one_pass(args) -> RayCrossings | None:
     chunk_of = np.searchsorted(bounds, sample, side="right") - 1
     per_chunk = np.bincount(chunk_of, weights=sampled, minlength=n_chunks)
     room = np.ceil(REGION_MARGIN * SAMPLE_EVERY * per_chunk).astype(np.int64) \
-        + np.diff(bounds) // 4 + 4 * 3 ** level + 8
+        + np.diff(bounds) // 4 + _kernels.max_crossings(level)
     region = np.zeros(n_chunks + 1, np.int64)
     np.cumsum(room, out=region[1:])
     cells = np.empty(int(region[-1]), np.int32)
