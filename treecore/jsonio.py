@@ -1,13 +1,23 @@
-"""JSON written by users (cameras, manifests, parameters): every way a text can fail to be
-JSON (invalid syntax or UTF-8, nesting too deep, an integer too long to convert) becomes one
-InputError naming where it came from."""
+"""JSON in and out.
+
+Read (``parse_json``, ``read_json``): JSON written by users (cameras, manifests, parameters);
+every way a text can fail to be JSON (invalid syntax or UTF-8, nesting too deep, an integer
+too long to convert) becomes one InputError naming where it came from.
+
+Written (``format_json``): indented, with each list of plain values on one line, so that a
+manifest's large tables (one row per view) stay compact and its structure stays readable.
+"""
 from __future__ import annotations
 
 import json
 import os
 from pathlib import Path
 
+import numpy as np
+
 from .errors import InputError
+
+_NESTED = (dict, list, tuple, np.ndarray)
 
 
 def parse_json(text: str | bytes, where: str):
@@ -36,3 +46,49 @@ def read_json(path: str | os.PathLike):
     except OSError as exc:
         raise InputError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     return parse_json(data, str(path))
+
+
+def format_json(data, *, indent: int = 2) -> str:
+    """``data`` as JSON text: objects and lists of containers indented by ``indent``, lists of
+    plain values (numbers, strings, booleans, null) on one line without spaces. numpy arrays
+    and scalars become lists and numbers, paths strings; keys as ``json.dumps`` writes them."""
+    def text(value, pad: str) -> str:
+        value = _plain(value)
+        if isinstance(value, dict):
+            items = [(_key(k), v) for k, v in value.items()]
+        elif isinstance(value, (list, tuple)):
+            if not any(isinstance(v, _NESTED) for v in value):
+                return json.dumps(value, separators=(",", ":"), default=_plain_or_fail)
+            items = [(None, v) for v in value]
+        else:
+            return json.dumps(value, default=_plain_or_fail)
+        if not items:
+            return "{}" if isinstance(value, dict) else "[]"
+        inner = pad + " " * indent
+        body = ",\n".join(inner + (f"{k}: " if k is not None else "") + text(v, inner) for k, v in items)
+        open_, close = "{}" if isinstance(value, dict) else "[]"
+        return f"{open_}\n{body}\n{pad}{close}"
+
+    return text(data, "")
+
+
+def _key(key) -> str:
+    return json.dumps(key if isinstance(key, str) else json.dumps(key))
+
+
+def _plain(value):
+    """numpy arrays -> lists, numpy scalars -> Python numbers, paths -> strings."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    return value
+
+
+def _plain_or_fail(value):
+    plain = _plain(value)
+    if plain is value:
+        raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+    return plain

@@ -33,6 +33,7 @@ from typing import Callable, Iterator, Optional
 import numpy as np
 
 from .errors import InputError
+from .jsonio import format_json
 
 log = logging.getLogger(__name__)
 
@@ -85,23 +86,11 @@ def _unique() -> str:
 
 
 def write_json(path: Path, data) -> None:
-    """Write JSON atomically."""
+    """Write JSON atomically (``treecore.jsonio.format_json``: lists of numbers on one line)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{_unique()}")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default))
+    tmp.write_text(format_json(data))
     os.replace(tmp, path)
-
-
-def _json_default(obj):
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 # --------------------------------------------------------------------------- the contract
