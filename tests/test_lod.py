@@ -129,3 +129,32 @@ def test_lod_on_a_bundle_without_levels_is_a_clear_error(bundle, tmp_path):
     with pytest.raises(InputError, match="no levels of detail"):
         render_bundle(bare, cam, lod=True)
     np.testing.assert_array_equal(render_bundle(bare, cam), render_bundle_billboards(bundle, cam))
+
+
+def test_a_version_1_bundle_reads_and_renders_as_its_version_2_self(bundle, tmp_path):
+    """Version 1 kept each packing table in the textures folder's ``packing.npz``."""
+    import json
+    import shutil
+
+    from treecore.packing import read_packed
+    from treecore.stages import write_json
+
+    old = tmp_path / "v1"
+    shutil.copytree(bundle.path, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    entries = [(old / "textures", manifest["textures"])]
+    entries += [(old / lv["textures"]["folder"], lv["textures"]) for lv in manifest["lod"]["levels"][1:]]
+    for folder, entry in entries:
+        packed = read_packed(folder, entry)
+        np.savez_compressed(folder / "packing.npz", rgb_slot=packed.rgb_slot, alpha_slot=packed.alpha_slot,
+                            valid=packed.valid, occluded=packed.occluded)
+        entry["table"], entry["format_version"] = "packing.npz", 1
+    manifest["version"] = 1
+    write_json(old / "manifest.json", manifest)
+    v1 = load_bundle(old)
+    cam = orbit_camera(bundle, azimuth_deg=40.0, elevation_deg=20.0, distance=None, width=64, height=64)
+    np.testing.assert_array_equal(render_bundle_billboards(v1, cam), render_bundle_billboards(bundle, cam))
+    assert len(read_lod(v1).levels) == len(read_lod(bundle).levels) == 3
+    for a, b in zip(read_lod(v1).levels, read_lod(bundle).levels):
+        for field in ("rgb", "alpha", "rgb_slot", "alpha_slot", "valid", "occluded"):
+            np.testing.assert_array_equal(getattr(a.packed, field), getattr(b.packed, field))

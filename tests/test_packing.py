@@ -1,13 +1,17 @@
 """Texture packing: lossless round trip, disjoint supports per RGB slot, atlas files."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from treecore.billboard import Textures
 from treecore.errors import InputError
+from treecore.jsonio import format_json
 from treecore.packing import Packed, pack, read_packed, unpack, write_packed
 from treecore.packing import api as packing_api
+from treecore.packing.api import HIDDEN, NO_TEXELS, UNSEEN
 
 
 def sparse_textures(seed=0, n_views=3, m=40, size=8, density=0.2):
@@ -91,7 +95,7 @@ def test_textures_culled_as_occluded_count_in_the_unpacked_size(tmp_path):
     assert packed.unpacked_nbytes == n_units * 8 * 8 * 4
     assert packed.packed_fraction < packed.sharing_fraction
     assert packed.sharing_fraction == pytest.approx(packed.nbytes / (int(tex.valid.sum()) * 8 * 8 * 4))
-    back = read_packed(tmp_path, write_packed(packed, tmp_path))
+    back = read_packed(tmp_path, manifest_copy(write_packed(packed, tmp_path)))
     np.testing.assert_array_equal(back.occluded, tex.occluded)
     assert back.packed_fraction == pytest.approx(packed.packed_fraction)
 
@@ -110,20 +114,83 @@ def test_empty_and_invalid_textures_take_no_slot():
     assert nothing.rgb.shape[0] == 0 and (unpack(nothing).rgba == 0).all()
 
 
+def manifest_copy(entry):
+    """The entry as a reader finds it: through the manifest's JSON text and back."""
+    return json.loads(format_json(entry))
+
+
 def test_atlas_files_round_trip(tmp_path, monkeypatch):
     tex = sparse_textures(m=60)
     packed = pack(tex)
     monkeypatch.setattr(packing_api, "MAX_ATLAS_SIDE", 64)   # force several pages
-    entry = write_packed(packed, tmp_path)
+    entry = manifest_copy(write_packed(packed, tmp_path))
     assert len(entry["alpha"]["files"]) > 1
-    for name in entry["rgb"]["files"] + entry["alpha"]["files"] + [entry["table"]]:
-        assert (tmp_path / name).is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(entry["rgb"]["files"] + entry["alpha"]["files"])
     back = read_packed(tmp_path, entry)
-    for field in ("rgb", "alpha", "rgb_slot", "alpha_slot", "valid"):
+    for field in ("rgb", "alpha", "rgb_slot", "alpha_slot", "valid", "occluded"):
         np.testing.assert_array_equal(getattr(back, field), getattr(packed, field))
     assert_round_trip(tex, back)
-    import json
-    json.dumps(entry)  # goes into the manifest as it is
+
+
+def test_the_table_in_the_manifest_codes_every_pair(tmp_path):
+    rgba = np.zeros((2, 4, 4, 4, 4), np.uint8)
+    rgba[0, 0, 0, 0] = rgba[0, 3, 1, 1] = rgba[1, 3, 0, 0] = [9, 9, 9, 200]   # three textures
+    valid = np.array([[True, True, False, True], [False, True, False, True]])
+    occluded = np.array([[False, False, True, False], [True, False, False, False]])
+    packed = pack(Textures(rgba, valid, occluded=occluded))
+    table = manifest_copy(write_packed(packed, tmp_path))["table"]
+    codes = np.asarray(table["rgb_slot"])
+    # (0, 1) and (1, 1): seen, empty; (0, 2) and (1, 0): hidden; (1, 2): not seen
+    assert codes[:, 1].tolist() == [NO_TEXELS] * 2 and codes[0, 2] == codes[1, 0] == HIDDEN
+    assert codes[1, 2] == UNSEEN
+    assert (codes[0, [0, 3]] >= 0).all() and codes[1, 3] >= 0
+    # the alpha slots are the textures' ranks in row-major order
+    np.testing.assert_array_equal(packed.alpha_slot[codes >= 0], [0, 1, 2])
+    assert set(table["codes"]) == {">= 0", "-1", "-2", "-3"}
+
+
+def test_alpha_atlas_is_written_in_table_order(tmp_path):
+    tex = sparse_textures(m=12)
+    packed = pack(tex)
+    n = len(packed.alpha)
+    perm = np.random.default_rng(1).permutation(n).astype(np.int32)   # slot k now holds texture perm[k]
+    shuffled = Packed(rgb=packed.rgb, alpha=packed.alpha[perm], rgb_slot=packed.rgb_slot,
+                      alpha_slot=np.where(packed.alpha_slot >= 0, np.argsort(perm)[packed.alpha_slot], -1),
+                      valid=packed.valid)
+    assert_round_trip(tex, shuffled)
+    back = read_packed(tmp_path, manifest_copy(write_packed(shuffled, tmp_path)))
+    np.testing.assert_array_equal(back.alpha, packed.alpha)
+    assert_round_trip(tex, back)
+
+
+def test_a_version_1_table_file_is_still_read(tmp_path):
+    tex = sparse_textures(density=0.1)
+    tex.occluded = ~tex.valid & (np.arange(tex.valid.shape[1]) % 3 == 0)
+    packed = pack(tex)
+    entry = manifest_copy(write_packed(packed, tmp_path))
+    np.savez_compressed(tmp_path / "packing.npz", rgb_slot=packed.rgb_slot, alpha_slot=packed.alpha_slot,
+                        valid=packed.valid, occluded=packed.occluded)
+    back = read_packed(tmp_path, {**entry, "format_version": 1, "table": "packing.npz"})
+    for field in ("rgb_slot", "alpha_slot", "valid", "occluded"):
+        np.testing.assert_array_equal(getattr(back, field), getattr(packed, field))
+
+
+@pytest.mark.parametrize("bad", ["packing.npz", [1, 2], {"rgb": []}, {"rgb_slot": [[0, 1], [2]]},
+                                 {"rgb_slot": [[0.5] * 40] * 3}, {"rgb_slot": [[-4] * 40] * 3},
+                                 {"rgb_slot": [[0] * 40] * 2}, {"rgb_slot": [[True] * 40] * 3},
+                                 {"rgb_slot": [[2 ** 40] * 40] * 3}, {"rgb_slot": [[10 ** 30] * 40] * 3}])
+def test_a_malformed_table_is_refused(tmp_path, bad):
+    entry = manifest_copy(write_packed(pack(sparse_textures()), tmp_path))
+    with pytest.raises(InputError, match="packing table"):
+        read_packed(tmp_path, {**entry, "table": bad})
+
+
+def test_a_table_pointing_past_the_atlases_is_refused(tmp_path):
+    entry = manifest_copy(write_packed(pack(sparse_textures()), tmp_path))
+    codes = np.asarray(entry["table"]["rgb_slot"])
+    codes[codes >= 0] = entry["rgb"]["slots"]
+    with pytest.raises(InputError, match="points past the atlases"):
+        read_packed(tmp_path, {**entry, "table": {"rgb_slot": codes.tolist()}})
 
 
 def test_read_packed_reports_a_missing_file(tmp_path):

@@ -1,8 +1,8 @@
 """The bundle: the packed tree asset (README "Bundle format").
 
     bundle/
-      manifest.json   format name and version, units, scene box, grid, cells, views, textures,
-                      packing table files, per-stage timings, fit errors and skip counts
+      manifest.json   format name and version, units, scene box, grid, cells, views, textures
+                      with their packing table, per-stage timings, fit errors and skip counts
       cells.npz       coords (m,3) int32, centres (m,3) float32, opacity (m,) float32,
                       colour (m,3) float32, size () float32 (cell edge, scene units)
       textures/       packed atlases (when billboard textures were generated)
@@ -28,7 +28,10 @@ from .params import MAX_LEVEL
 from .paths import is_file
 
 FORMAT = "treecore-bundle"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)
+"""Versions this treecore reads: 1 kept the packing table in ``textures/packing.npz``, 2 in
+the manifest."""
 
 
 @dataclass
@@ -139,9 +142,10 @@ def load_bundle(path: str | Path) -> Bundle:
     manifest = read_json(mpath)
     if not isinstance(manifest, dict):
         raise InputError(f"{mpath}: a manifest is a JSON object, got {type(manifest).__name__}")
-    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
+    if manifest.get("format") != FORMAT or manifest.get("version") not in READS:
         raise InputError(f"{mpath}: format {manifest.get('format')!r} version "
-                         f"{manifest.get('version')!r}; this treecore reads {FORMAT} {VERSION}")
+                         f"{manifest.get('version')!r}; this treecore reads {FORMAT} "
+                         f"{' and '.join(map(str, READS))}")
     coords, opacity, colour = _read_cells(path / "cells.npz")
     try:
         grid = _grid(manifest, coords, opacity, mpath)

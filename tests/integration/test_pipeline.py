@@ -53,7 +53,10 @@ def test_upload_poll_download(stack: Stack, photoset):
     zf, manifest = _open_bundle(r.content)
     assert len(manifest["views"]) == 6 and manifest["cell_count"] > 0
     names = set(zf.namelist())
-    assert {"manifest.json", "cells.npz", "preview.png", "textures/packing.npz"} <= names, names
+    assert {"manifest.json", "cells.npz", "preview.png"} <= names, names
+    tex = manifest["textures"]
+    assert {f"textures/{f}" for f in tex["rgb"]["files"] + tex["alpha"]["files"]} <= names, names
+    assert np.array(tex["table"]["rgb_slot"]).shape == (6, manifest["cell_count"])  # the packing table
     # the manifest records every stage as the job record does, the preview's fit included
     assert list(manifest["stages"]) == [s["name"] for s in job["stages"]]
     for name, entry in manifest["stages"].items():

@@ -11,8 +11,10 @@ neither. Figures of the synthetic tree: README, Benchmarks.
 
 On disk (``write_packed``) the slots are tiled into atlas pages of at most
 ``MAX_ATLAS_SIDE`` pixels: ``rgb_<p>.png`` (8-bit RGB) and ``alpha_<p>.png`` (8-bit grey),
-slot k at page k // per_page, row (k % per_page) // columns, column k % columns; the table
-(slot per (view, cell) and the valid flags) goes to ``packing.npz``.
+slot k at page k // per_page, row (k % per_page) // columns, column k % columns. The
+packing table goes into the manifest entry ``write_packed`` returns (``table.rgb_slot``,
+one row per view, one code per cell; see ``table_codes``). Bundles of format version 1 kept
+it in ``packing.npz`` beside the atlases; ``read_packed`` reads both.
 """
 from __future__ import annotations
 
@@ -37,7 +39,15 @@ log = logging.getLogger(__name__)
 MAX_ATLAS_SIDE = 4096
 """Largest atlas page side, pixels (what every WebGL implementation accepts)."""
 TABLE_FILE = "packing.npz"
-FORMAT_VERSION = 1
+"""Where format version 1 kept the table (read only)."""
+FORMAT_VERSION = 2
+NO_TEXELS, UNSEEN, HIDDEN = -1, -2, -3
+"""Table codes of a (view, cell) pair without a texture: the view sees the cell but no texel
+has alpha > 0; the view cannot see it (outside its frame or behind it); its texture was
+dropped as hidden in that view (``Textures.occluded``)."""
+CODE_LEGEND = {">= 0": "RGB slot; the alpha slot is the entry's rank among those >= 0, row-major",
+               str(NO_TEXELS): "seen, no texel with alpha > 0", str(UNSEEN): "outside the view or behind it",
+               str(HIDDEN): "hidden in that view, texture dropped"}
 
 
 @dataclass
@@ -253,14 +263,16 @@ def _untile(pages: list[np.ndarray], layout: dict, size: int, c: int) -> np.ndar
 
 
 def write_packed(packed: Packed, folder: str | Path) -> dict:
-    """Write the atlases as PNG pages and the table as ``packing.npz`` into ``folder``.
+    """Write the atlases as PNG pages into ``folder``.
 
     Returns the manifest entry: file names (relative to ``folder``), layout, texture size,
-    counts and packed_fraction. Pass it to ``read_packed``.
+    counts, packed_fraction and the packing table (``table_codes``). The alpha atlas is
+    written in the table's row-major order of textures. Pass the entry to ``read_packed``.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     size = packed.size
+    codes = table_codes(packed)
     entry = {"format_version": FORMAT_VERSION, "texture_size": size, "mode": packed.mode,
              "billboard": packed.billboard,
              "n_views": packed.n_views, "n_cells": packed.n_cells,
@@ -268,10 +280,9 @@ def write_packed(packed: Packed, folder: str | Path) -> dict:
              "sharing_fraction": round(packed.sharing_fraction, 6),
              "packed_bytes": packed.nbytes, "unpacked_bytes": packed.unpacked_nbytes,
              "textures_occluded": int(packed.occluded.sum()),
-             "working_scale": [None if np.isnan(v) else round(float(v), 6) for v in packed.working_scale],
-             "table": TABLE_FILE}
+             "working_scale": [None if np.isnan(v) else round(float(v), 6) for v in packed.working_scale]}
     pages = []
-    for name, slots in (("rgb", packed.rgb), ("alpha", packed.alpha[..., None])):
+    for name, slots in (("rgb", packed.rgb), ("alpha", _alpha_in_table_order(packed)[..., None])):
         layout = _layout(len(slots), size)
         files = []
         if len(slots):
@@ -282,12 +293,39 @@ def write_packed(packed: Packed, folder: str | Path) -> dict:
     # PNG encoding dominates packing; OpenImageIO releases the GIL, so pages encode in parallel
     with ThreadPoolExecutor(max_workers=max(1, min(len(pages), os.cpu_count() or 1))) as pool:
         list(pool.map(lambda item: write_image(*item), pages))
-    tmp = folder / f".{TABLE_FILE}.tmp.npz"
-    np.savez_compressed(tmp, rgb_slot=packed.rgb_slot.astype(np.int32),
-                        alpha_slot=packed.alpha_slot.astype(np.int32), valid=packed.valid.astype(bool),
-                        occluded=packed.occluded.astype(bool))
-    tmp.replace(folder / TABLE_FILE)
+    entry["table"] = {"codes": CODE_LEGEND, "rgb_slot": codes}
     return entry
+
+
+def table_codes(packed: Packed) -> np.ndarray:
+    """The packing table: [shape=(n_views, m), dtype=int32], per (view, cell) the texture's
+    RGB slot (>= 0; its alpha slot is its rank among the entries >= 0 in row-major order), or
+    NO_TEXELS, UNSEEN or HIDDEN."""
+    has = packed.alpha_slot >= 0
+    if not np.array_equal(has, packed.rgb_slot >= 0) or (has & ~packed.valid).any() \
+            or (packed.occluded & packed.valid).any():
+        raise ValueError("packed textures break the table's rules: a texture has an alpha slot iff "
+                         "it has an RGB slot, only valid pairs have one, hidden pairs are not valid")
+    codes = np.where(packed.valid, NO_TEXELS, np.where(packed.occluded, HIDDEN, UNSEEN)).astype(np.int32)
+    codes[has] = packed.rgb_slot[has]
+    return codes
+
+
+def _from_codes(codes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """rgb_slot, alpha_slot (int32), valid, occluded (bool), all (n_views, m), of a table."""
+    has = codes >= 0
+    alpha_slot = np.full(codes.shape, -1, np.int32)
+    alpha_slot[has] = np.arange(int(has.sum()), dtype=np.int32)
+    return (np.where(has, codes, -1).astype(np.int32), alpha_slot,
+            has | (codes == NO_TEXELS), codes == HIDDEN)
+
+
+def _alpha_in_table_order(packed: Packed) -> np.ndarray:
+    """The alpha slots [shape=(n_textures, M, M), uint8] as the table numbers them."""
+    order = packed.alpha_slot[packed.alpha_slot >= 0]
+    if np.array_equal(order, np.arange(len(packed.alpha))):
+        return packed.alpha
+    return packed.alpha[order]
 
 
 def read_packed(folder: str | Path, table: dict) -> Packed:
@@ -298,9 +336,7 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
     folder = Path(folder)
     try:
         size = int(table["texture_size"])
-        with np.load(folder / table.get("table", TABLE_FILE)) as f:
-            rgb_slot, alpha_slot, valid = f["rgb_slot"], f["alpha_slot"], f["valid"]
-            occluded = f["occluded"] if "occluded" in f.files else None
+        rgb_slot, alpha_slot, valid, occluded = _read_table(folder, table)
     except (KeyError, OSError, ValueError, TypeError) as exc:
         raise InputError(f"{folder}: unreadable packing table ({exc})") from None
     slots = {}
@@ -327,6 +363,26 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
                   valid=valid.astype(bool), mode=str(table.get("mode", "paper")),
                   billboard=str(table.get("billboard", "cell")), occluded=occluded,
                   working_scale=_working_scale(table, folder, valid.shape[0]))
+
+
+def _read_table(folder: Path, entry: dict) -> tuple:
+    """rgb_slot, alpha_slot, valid, occluded (None: absent) of a manifest entry: its inline
+    table, or the ``packing.npz`` it names (format version 1)."""
+    table = entry.get("table", TABLE_FILE)
+    if isinstance(table, str):
+        with np.load(folder / table) as f:
+            return (f["rgb_slot"], f["alpha_slot"], f["valid"],
+                    f["occluded"] if "occluded" in f.files else None)
+    codes = np.asarray(table["rgb_slot"])
+    shape = (int(entry["n_views"]), int(entry["n_cells"]))
+    if codes.size == 0 and shape[0] * shape[1] == 0:
+        codes = codes.reshape(shape).astype(np.int32)
+    if codes.dtype.kind not in "iu" or codes.shape != shape:
+        raise ValueError(f"table.rgb_slot must be {shape[0]} rows of {shape[1]} integers, "
+                         f"got {codes.dtype} {codes.shape}")
+    if codes.min(initial=0) < HIDDEN or codes.max(initial=0) > np.iinfo(np.int32).max:
+        raise ValueError(f"table.rgb_slot holds a code outside [{HIDDEN}, int32]")
+    return _from_codes(codes.astype(np.int32))
 
 
 def _working_scale(table: dict, folder: Path, n_views: int) -> np.ndarray:

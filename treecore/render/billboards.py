@@ -35,7 +35,6 @@ The output is straight RGBA float32.
 """
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Literal, Optional, Sequence, Union
@@ -255,23 +254,24 @@ def bundle_packed(bundle) -> Packed:
     ``bundle.manifest["textures"]`` is the entry ``treecore.packing.write_packed`` returned,
     for the folder ``bundle.path / entry.get("folder", "textures")``.
     """
-    from ..packing.api import TABLE_FILE, read_packed
+    from ..packing.api import read_packed
 
     entry = bundle.manifest.get("textures")
     if not isinstance(entry, dict):
         raise InputError(f"{bundle.path}: the bundle has no billboard textures")
     folder = Path(bundle.path) / entry.get("folder", "textures")
-    table = folder / entry.get("table", TABLE_FILE)
-    try:
-        stamp = table.stat().st_mtime_ns
+    try:  # the manifest holds the table and names the atlases: its stamp stands for both
+        stat = (Path(bundle.path) / "manifest.json").stat()
+        stamp = (stat.st_mtime_ns, stat.st_size)
     except OSError:
-        raise InputError(f"{table}: packing table not found") from None
-    key = (str(folder.resolve()), stamp, json.dumps(entry, sort_keys=True, default=str))
-    packed = _PACKED_CACHE.get(key)
-    if packed is None:
-        packed = read_packed(folder, entry)
-        _PACKED_CACHE.clear()  # one bundle at a time: the atlases can be large
-        _PACKED_CACHE[key] = packed
+        stamp = None  # a bundle made in memory: its entry object stands for it
+    key = (str(folder.resolve()), stamp)
+    hit = _PACKED_CACHE.get(key)
+    if hit is not None and (stamp is not None or hit[0] is entry):
+        return hit[1]
+    packed = read_packed(folder, entry)
+    _PACKED_CACHE.clear()  # one bundle at a time: the atlases can be large
+    _PACKED_CACHE[key] = (entry, packed)
     return packed
 
 
