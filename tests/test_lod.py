@@ -158,3 +158,20 @@ def test_a_version_1_bundle_reads_and_renders_as_its_version_2_self(bundle, tmp_
     for a, b in zip(read_lod(v1).levels, read_lod(bundle).levels):
         for field in ("rgb", "alpha", "rgb_slot", "alpha_slot", "valid", "occluded"):
             np.testing.assert_array_equal(getattr(a.packed, field), getattr(b.packed, field))
+
+
+def test_build_lod_takes_the_packing_it_is_given(bundle):
+    from treecore.billboard import Textures
+    from treecore.packing import pack, unpack
+
+    packed = bundle_packed(bundle)
+    textures = unpack(packed)
+    given = build_lod(bundle.grid, textures, bundle.cameras, packed=packed)
+    assert given.levels[0].packed is packed
+    fresh = build_lod(bundle.grid, textures, bundle.cameras)
+    for a, b in zip(given.levels, fresh.levels):
+        for field in ("rgb", "alpha", "rgb_slot", "alpha_slot", "valid"):
+            np.testing.assert_array_equal(getattr(a.packed, field), getattr(b.packed, field))
+    other = pack(Textures(textures.rgba[:, :-1], textures.valid[:, :-1]))
+    with pytest.raises(InputError, match="packed textures are"):
+        build_lod(bundle.grid, textures, bundle.cameras, packed=other)

@@ -164,7 +164,8 @@ def _coarser(child: LodLevel, child_tex: Textures, cameras: Sequence[Camera]) ->
 
 
 def build_lod(grid: Grid, textures: Union[Textures, Packed], cameras: Sequence[Camera], *,
-              coarse_levels: int = DEFAULT_COARSE_LEVELS, min_level: int = 1) -> Lod:
+              coarse_levels: int = DEFAULT_COARSE_LEVELS, min_level: int = 1,
+              packed: Optional[Packed] = None) -> Lod:
     """Coarser levels of the billboard cloud from the finest cells and their textures.
 
     Parameters
@@ -174,6 +175,7 @@ def build_lod(grid: Grid, textures: Union[Textures, Packed], cameras: Sequence[C
     cameras : the n_views input cameras the textures were made from
     coarse_levels : how many levels above the finest to build (fewer when the grid is shallow)
     min_level : the coarsest level built (level 0 is one cell: no use for a billboard cloud)
+    packed : ``pack(textures)`` when the caller has it already (Textures given): not packed again
 
     Returns
     -------
@@ -192,7 +194,15 @@ def build_lod(grid: Grid, textures: Union[Textures, Packed], cameras: Sequence[C
         raise InputError(f"textures are for {tex.n_views} views, {len(cameras)} cameras given")
     if coarse_levels < 0:
         raise InputError(f"coarse_levels must be >= 0, got {coarse_levels}")
-    packed0 = textures if isinstance(textures, Packed) else pack(textures)
+    if isinstance(textures, Packed):
+        packed0 = textures
+    elif packed is not None:
+        if packed.valid.shape != textures.valid.shape or packed.size != textures.size:
+            raise InputError(f"packed textures are {packed.valid.shape} of size {packed.size}, "
+                             f"the textures {textures.valid.shape} of size {textures.size}")
+        packed0 = packed
+    else:
+        packed0 = pack(textures)
     finest = LodLevel(grid.level, np.ascontiguousarray(grid.coords, np.int32),
                       np.ascontiguousarray(grid.t, np.float32), packed0,
                       np.full(len(grid), -1, np.int32), np.asarray(grid.box_min, np.float64),

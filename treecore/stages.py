@@ -312,7 +312,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
             manifest["report"]["cutoff_strip"] = "report/cutoff_strip.png (cutoffs 0.9, 0.94, 1.0)"
         # levels of detail (treecore.lod, issue 7): coarser billboards for distant views, lod/
         from .lod import build_lod, write_lod
-        manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras))
+        manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras, packed=packed))
         write_json(tmp / "manifest.json", manifest)  # finalise_bundle adds the stage records
     progress(4, 4)
     return StageResult("pack", info={"cells": len(grid), "packed_fraction": packed.packed_fraction,
