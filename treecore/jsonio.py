@@ -53,6 +53,10 @@ def format_json(data, *, indent: int = 2) -> str:
     plain values (numbers, strings, booleans, null) on one line without spaces. numpy arrays
     and scalars become lists and numbers, paths strings; keys as ``json.dumps`` writes them."""
     def text(value, pad: str) -> str:
+        if isinstance(value, np.ndarray) and value.ndim > 1:
+            value = list(value)  # rows: one line each, their values known to be plain
+        elif isinstance(value, np.ndarray):
+            return json.dumps(value.tolist(), separators=(",", ":"), default=_plain_or_fail)
         value = _plain(value)
         if isinstance(value, dict):
             items = [(_key(k), v) for k, v in value.items()]
