@@ -147,14 +147,18 @@ def _rays_at_box(n, seed):
     return origins, rng.uniform(0.1, 0.9, (n, 3)) - origins
 
 
+def _walk_args(g, origins, dirs):
+    from treecore.traversal import api as tapi
+
+    return tapi._walk_args(g, *tapi._ray_arrays(g, origins, dirs))
+
+
 def test_the_one_pass_trace_equals_counting_then_filling():
     from treecore.traversal import api as tapi
 
     g = _grid(4, fill=0.3, seed=5)
     origins, dirs = _rays_at_box(5000, 6)
-    o, d = tapi._ray_arrays(g, origins, dirs)
-    skip, corner = tapi.walk_tables(g)
-    args = (o, d, g.level, skip, corner, g.flat_index(), np.ascontiguousarray(g.t, np.float32))
+    args = _walk_args(g, origins, dirs)
     one, two = tapi._trace_one_pass(args), tapi._trace_two_passes(args)
     assert one is not None and len(two.cells) > 5000
     for name in ("offsets", "cells", "entry", "length"):
@@ -169,10 +173,9 @@ def test_a_region_too_small_stops_its_chunk_writing_and_is_flagged():
 
     g = _grid(3, fill=1.1)
     origins, dirs = _rays_at_box(40, 7)
-    o, d = tapi._ray_arrays(g, origins, dirs)
-    skip, corner = tapi.walk_tables(g)
-    args = (o, d, g.level, skip, corner, g.flat_index(), np.ascontiguousarray(g.t, np.float32))
-    exact = np.diff(tapi._trace_two_passes(args).offsets)
+    args = _walk_args(g, origins, dirs)
+    two = tapi._trace_two_passes(args)
+    exact = np.diff(two.offsets)
     bounds = np.array([0, 20, 40], np.int64)
     need = [int(exact[:20].sum()), int(exact[20:].sum())]
     region = np.array([0, need[0], need[0] + need[1] - 1], np.int64)  # the second is one short
@@ -184,4 +187,4 @@ def test_a_region_too_small_stops_its_chunk_writing_and_is_flagged():
     assert overflow.tolist() == [0, 1]
     np.testing.assert_array_equal(counts, exact)                 # counts stay exact
     assert (cells[region[-1]:] == -7).all() and (length[region[-1]:] == -7).all()  # nothing past the end
-    np.testing.assert_array_equal(cells[:need[0]], tapi._trace_two_passes(args).cells[:need[0]])
+    np.testing.assert_array_equal(cells[:need[0]], two.cells[:need[0]])

@@ -69,8 +69,7 @@ def walk_tables(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     return skip, corner
 
 
-def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray,
-               tables: tuple[np.ndarray, np.ndarray] | None = None) -> RayCrossings:
+def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray) -> RayCrossings:
     """Cells with t < 1 crossed by each ray, with entry distances and lengths.
 
     Parameters
@@ -78,8 +77,6 @@ def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray,
     grid : the grid; cells with t >= 1 are empty and skipped
     origins : np.ndarray [shape=(n, 3) or (3,)], world units
     dirs : np.ndarray [shape=(n, 3)], world units, any non-zero length
-    tables : ``walk_tables(grid)`` when tracing several batches through the same grid (they
-        must be taken after the last change of grid.t); None builds them
 
     Returns
     -------
@@ -89,11 +86,17 @@ def trace_rays(grid: Grid, origins: np.ndarray, dirs: np.ndarray,
     if not (len(o_grid) and len(grid)):
         return RayCrossings(np.zeros(len(o_grid) + 1, np.int64), np.empty(0, np.int32),
                             np.empty(0, np.float64), np.empty(0, np.float64))
-    skip, corner = walk_tables(grid) if tables is None else tables
-    args = (o_grid, d_grid, grid.level, skip, corner, grid.flat_index(),
-            np.ascontiguousarray(grid.t, dtype=np.float32))
+    args = _walk_args(grid, o_grid, d_grid)
     crossings = _trace_one_pass(args)
     return crossings if crossings is not None else _trace_two_passes(args)
+
+
+def _walk_args(grid: Grid, o_grid: np.ndarray, d_grid: np.ndarray) -> tuple:
+    """The walk kernels' leading arguments for rays in grid units (``_ray_arrays``): origins,
+    directions, level, the skip tables, the flat cell index and t as float32."""
+    skip, corner = walk_tables(grid)
+    return (o_grid, d_grid, grid.level, skip, corner, grid.flat_index(),
+            np.ascontiguousarray(grid.t, dtype=np.float32))
 
 
 SAMPLE_EVERY = 16
