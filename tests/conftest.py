@@ -22,3 +22,18 @@ def lego():
 @pytest.fixture(scope="session")
 def fox():
     return shared_data("fox")
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle_dir(tmp_path_factory) -> Path:
+    """A synthetic tree through the whole pipeline (8 views at 96 px, level 3): a bundle
+    folder for tests that only read it (copy it before changing it)."""
+    from treecore.cli import run_pipeline
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    base = tmp_path_factory.mktemp("tiny_bundle")
+    photos = write_photoset(base / "photos", n_train=8, n_test=0, width=96, height=96, samples=1)
+    run_pipeline(photos, base / "bundle", parse_params({"reconstruct": {"grid": {"level": 3}}},
+                                                       PipelineParams), quiet=True)
+    return base / "bundle"

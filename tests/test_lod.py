@@ -14,16 +14,8 @@ from treecore.render.billboards import bundle_packed, render_bundle_billboards
 
 
 @pytest.fixture(scope="module")
-def bundle(tmp_path_factory):
-    from treecore.cli import run_pipeline
-    from treecore.params import PipelineParams, parse_params
-    from treecore.synthetic import write_photoset
-
-    base = tmp_path_factory.mktemp("lod")
-    photos = write_photoset(base / "photos", n_train=8, n_test=0, width=96, height=96, samples=1)
-    run_pipeline(photos, base / "bundle", parse_params({"reconstruct": {"grid": {"level": 3}}},
-                                                       PipelineParams), quiet=True)
-    return load_bundle(base / "bundle")
+def bundle(tiny_bundle_dir):
+    return load_bundle(tiny_bundle_dir)
 
 
 def test_merge_inverts_subdivide():

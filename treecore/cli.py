@@ -292,7 +292,8 @@ def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
     info = export_glb(Path(args.bundle), Path(args.glb))
-    print(f"{args.glb}: {info['cells']} billboards (EXT_mesh_gpu_instancing), {info['bytes']} bytes")
+    print(f"{args.glb}: {info['cells']} billboards, {info['pages']} mesh(es) of plain glTF 2.0, "
+          f"{info['bytes']} bytes")
     return 0
 
 

@@ -2,21 +2,20 @@
 
 Layout
 ------
-* One quad mesh (4 vertices, 2 triangles, TEXCOORD_0 spanning one atlas tile), drawn once per
-  cell with ``EXT_mesh_gpu_instancing``: per instance ``TRANSLATION`` (the cell centre),
-  ``SCALE`` (the billboard edge, uniform) and ``_TEXCOORD_OFFSET`` (vec2: added to TEXCOORD_0,
-  it selects the cell's tile in the atlas). glTF has no per-instance texture coordinates: an
-  engine shows each cell's own texture by adding ``_TEXCOORD_OFFSET`` in its vertex shader
-  (three.js: docs/viewer.md); without it every instance shows tile 0.
-* The quad is static (glTF has no camera-facing primitive): it faces the *front* direction,
-  the horizontal direction of the input view closest to the horizontal plane (smallest
-  |elevation| seen from the tree centre; ties: lowest index), +up the bundle's up.
+* Plain glTF 2.0 with no required extension, so any engine loads it as it is: one triangle
+  mesh per atlas page, a quad (4 vertices, 2 triangles) per cell whose ``TEXCOORD_0`` spans
+  that cell's own tile of the page. The quads are ordered back to front as seen from the
+  front direction (alpha blending draws them in that order).
+* The quads are static (glTF has no camera-facing primitive): they face the *front*
+  direction, the horizontal direction of the input view closest to the horizontal plane
+  (smallest |elevation| seen from the tree centre; ties: lowest index), +up the bundle's up.
 * Default material (view-independent set): per cell the texture of the front view, or, where
   the cell has none with texels for it, of the input view closest to the front direction that
   has one (``extras.treecore.default_view``). Unlit (``KHR_materials_unlit``: the textures carry
-  the photos' lighting), alpha BLEND, double sided, linear filtering without mipmaps (every tile
-  has a 1-texel gutter of its edge texels). Instances are ordered back to front as seen from
-  the front direction.
+  the photos' lighting; an engine without it shades them as rough dielectrics), alpha BLEND,
+  double sided, linear filtering without mipmaps (every tile has a 1-texel gutter of its edge
+  texels, and its transparent texels carry the tile's mean colour, so filtering draws no dark
+  fringes).
 * The view-dependent sets (every input view's textures, paper §6) ride along in the root's
   ``extras.treecore``: the packed RGB and alpha atlas pages as PNG images of the GLB, the packing
   table (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8) and the input cameras,
@@ -44,7 +43,7 @@ log = logging.getLogger(__name__)
 
 MAX_ATLAS_SIDE = 4096
 EXTRAS_FORMAT = "treecore-gltf-extras"
-EXTRAS_VERSION = 1
+EXTRAS_VERSION = 2
 
 
 def gltf_from_scene(up) -> np.ndarray:
@@ -121,6 +120,68 @@ def _gutter_tiles(tex: np.ndarray) -> np.ndarray:
     return np.pad(tex, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="edge")
 
 
+def _bleed(tex: np.ndarray) -> np.ndarray:
+    """(m, M, M, 4) uint8 straight-alpha tiles -> the same with every texel of alpha 0 given
+    its tile's alpha-weighted mean colour (black for a tile without alpha), so that bilinear
+    filtering next to the tile's edges blends toward the tile's colour, not toward black."""
+    a = tex[..., 3:].astype(np.float64)
+    total = a.sum(axis=(1, 2))                                            # (m, 1)
+    mean = (tex[..., :3] * a).sum(axis=(1, 2)) / np.maximum(total, 1.0)   # (m, 3)
+    out = tex.copy()
+    empty = tex[..., 3] == 0
+    out[..., :3] = np.where(empty[..., None], np.rint(mean)[:, None, None, :].astype(np.uint8),
+                            tex[..., :3])
+    return out
+
+
+def _default_textures(packed, by_angle) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell the view whose texture the static quads show and that texture.
+
+    Returns ``default_view`` int32 (m,) (-1: no view has texels for the cell) and ``tex``
+    uint8 (m, M, M, 4), straight alpha, RGB 0 where alpha is 0 (as ``packing.unpack``)."""
+    m, size = packed.alpha_slot.shape[1], packed.size
+    has = packed.alpha_slot >= 0
+    default_view = np.full(m, -1, np.int32)
+    for v in by_angle[::-1]:                               # the closest view written last wins
+        default_view[has[v]] = v
+    tex = np.zeros((m, size, size, 4), np.uint8)
+    ok = default_view >= 0
+    if ok.any():
+        cells_ok = np.flatnonzero(ok)
+        a = packed.alpha[packed.alpha_slot[default_view[ok], cells_ok]]
+        rgb = packed.rgb[packed.rgb_slot[default_view[ok], cells_ok]]
+        tex[ok, :, :, 3] = a
+        tex[ok, :, :, :3] = np.where(a[..., None] > 0, rgb, 0)
+    return default_view, tex
+
+
+# a quad's corners (-r -u), (+r -u), (-r +u), (+r +u) in units of the billboard edge, and its
+# two triangles; texture v grows downwards: (0, 0) is the tile's top-left texel
+_CORNER_R = np.array([-0.5, 0.5, -0.5, 0.5])
+_CORNER_U = np.array([-0.5, -0.5, 0.5, 0.5])
+_QUAD_TRIANGLES = np.array([0, 1, 2, 2, 1, 3], np.uint32)
+
+
+def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: float,
+               size: int, cols: int, w_px: int, h_px: int) -> tuple[np.ndarray, ...]:
+    """Vertices of one page: quad i centred on ``centres[i]`` showing tile i of the page.
+
+    centres float64 (k, 3), right and up unit float64 (3,) (glTF axes), edge the billboard edge
+    (scene units), size M, the page ``cols`` tiles of M + 2 texels across, ``w_px`` x ``h_px``.
+    Returns positions float32 (4k, 3), uv float32 (4k, 2), indices uint32 (6k,)."""
+    k, tile = len(centres), size + 2
+    corner = _CORNER_R[:, None] * right + _CORNER_U[:, None] * up            # (4, 3)
+    positions = (centres[:, None, :] + edge * corner[None]).reshape(-1, 3).astype(np.float32)
+    slot = np.arange(k)
+    u0 = (slot % cols) * tile + 1.0                                          # texels, the gutter skipped
+    v0 = (slot // cols) * tile + 1.0
+    u = (u0[:, None] + (_CORNER_R + 0.5) * size) / w_px
+    v = (v0[:, None] + (0.5 - _CORNER_U) * size) / h_px
+    uv = np.stack([u, v], -1).reshape(-1, 2).astype(np.float32)
+    indices = (4 * slot.astype(np.uint32)[:, None] + _QUAD_TRIANGLES[None]).reshape(-1)
+    return positions, uv, indices
+
+
 def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict:
     """Write the bundle as a binary glTF 2.0 file (layout: the module docstring).
 
@@ -154,25 +215,14 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     eyes = np.array([c.centre for c in bundle.cameras], np.float64).reshape(-1, 3)
     front, f, by_angle = _front(tree_centre, eyes, up) if n_views else (-1, np.array([1.0, 0, 0]), [])
 
-    # the default (view-independent) texture of every cell: the front-most view with texels
-    has = packed.alpha_slot >= 0
-    default_view = np.full(m, -1, np.int32)
-    for v in by_angle[::-1]:                               # the closest view written last wins
-        default_view[has[v]] = v
-    tex = np.zeros((m, size, size, 4), np.uint8)
-    ok = default_view >= 0
-    if ok.any():                                           # as packing.unpack, for these pairs only
-        cells_ok = np.flatnonzero(ok)
-        a = packed.alpha[packed.alpha_slot[default_view[ok], cells_ok]]
-        rgb = packed.rgb[packed.rgb_slot[default_view[ok], cells_ok]]
-        tex[ok, :, :, 3] = a
-        tex[ok, :, :, :3] = np.where(a[..., None] > 0, rgb, 0)
+    default_view, tex = _default_textures(packed, by_angle)
+    tex = _bleed(tex)
     right = np.cross(up, f)
     right /= np.linalg.norm(right)
     edge = float(grid.cell_size)
     if packed.billboard == "area":                         # projected-area billboard seen from f
         edge *= math.sqrt(abs(f[0]) + abs(f[1]) + abs(f[2]))
-    # instances back to front seen from the front direction (farthest along -f first)
+    # quads back to front seen from the front direction (farthest along -f first)
     order = np.argsort((centres - tree_centre) @ f, kind="stable").astype(np.int32)
 
     tile = size + 2
@@ -186,17 +236,6 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     materials: list = []
     meshes: list = []
     nodes: list = []
-
-    # the quad: corners (-r -u), (+r -u), (-r +u), (+r +u); uv (0, 0) at the top-left texel
-    sx = np.array([-0.5, 0.5, -0.5, 0.5])
-    sy = np.array([-0.5, -0.5, 0.5, 0.5])
-    pos_scene = sx[:, None] * right[None] + sy[:, None] * up[None]
-    pos = (pos_scene @ to_gltf.T).astype(np.float32)
-    v_pos = out.add(pos.tobytes(), 34962)
-    a_pos = _accessor(accessors, v_pos, pos, "VEC3", minmax=True)
-    idx = np.array([0, 1, 2, 2, 1, 3], np.uint16)
-    v_idx = out.add(idx.tobytes(), 34963)
-    a_idx = _accessor(accessors, v_idx, idx, "SCALAR")
     samplers = [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}]
     for p in range(n_pages):
         cells = order[p * per_page:(p + 1) * per_page]
@@ -204,9 +243,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
         cols = min(per_side, max(1, math.ceil(math.sqrt(k))))
         rows = math.ceil(k / cols)
         w_px, h_px = cols * tile, rows * tile
-        tiles = _gutter_tiles(tex[cells])
         padded = np.zeros((rows * cols, tile, tile, 4), np.uint8)
-        padded[:k] = tiles
+        padded[:k] = _gutter_tiles(tex[cells])
         atlas = padded.reshape(rows, cols, tile, tile, 4).transpose(0, 2, 1, 3, 4).reshape(h_px, w_px, 4)
         img = out.add(_png_bytes(atlas))
         images.append({"bufferView": img, "mimeType": "image/png", "name": f"default_atlas_{p}"})
@@ -215,23 +253,17 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
                           "pbrMetallicRoughness": {"baseColorTexture": {"index": len(textures) - 1},
                                                    "metallicFactor": 0.0, "roughnessFactor": 1.0},
                           "extensions": {"KHR_materials_unlit": {}}})
-        uv = np.stack([(1 + (sx + 0.5) * size) / w_px, (1 + (0.5 - sy) * size) / h_px], 1).astype(np.float32)
-        v_uv = out.add(uv.tobytes(), 34962)
-        a_uv = _accessor(accessors, v_uv, uv, "VEC2")
-        meshes.append({"name": f"billboard_quad_{p}", "primitives": [{
-            "attributes": {"POSITION": a_pos, "TEXCOORD_0": a_uv}, "indices": a_idx,
-            "material": len(materials) - 1, "mode": 4}]})
-        slot = np.arange(k)
-        offset = np.stack([(slot % cols) * tile / w_px, (slot // cols) * tile / h_px], 1).astype(np.float32)
-        trans = (centres[cells] @ to_gltf.T).astype(np.float32)
-        scale = np.full((k, 3), edge, np.float32)
-        attrs = {}
-        for name, arr, typ, mm in (("TRANSLATION", trans, "VEC3", True), ("SCALE", scale, "VEC3", False),
-                                   ("_TEXCOORD_OFFSET", offset, "VEC2", False)):
-            attrs[name] = _accessor(accessors, out.add(arr.tobytes()), arr, typ, minmax=mm)
+        positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T, to_gltf @ right, to_gltf @ up,
+                                            edge, size, cols, w_px, h_px)
+        attributes = {
+            "POSITION": _accessor(accessors, out.add(positions.tobytes(), 34962), positions, "VEC3",
+                                  minmax=True),
+            "TEXCOORD_0": _accessor(accessors, out.add(uv.tobytes(), 34962), uv, "VEC2")}
+        a_idx = _accessor(accessors, out.add(indices.tobytes(), 34963), indices, "SCALAR")
+        meshes.append({"name": f"billboards_{p}", "primitives": [{
+            "attributes": attributes, "indices": a_idx, "material": len(materials) - 1, "mode": 4}]})
         nodes.append({"name": f"tree_billboards_{p}", "mesh": len(meshes) - 1,
-                      "extensions": {"EXT_mesh_gpu_instancing": {"attributes": attrs}},
-                      "extras": {"cells": f"instance i is cell cell_order[{p * per_page} + i]"}})
+                      "extras": {"cells": f"quad i (vertices 4i..4i+3) is cell cell_order[{p * per_page} + i]"}})
 
     # view-dependent sets: the packed atlas pages and the table, for a view-dependent renderer
     entry = bundle.manifest["textures"]
@@ -277,8 +309,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     binary = out.blob()
     gltf = {
         "asset": {"version": "2.0", "generator": "treecore export_glb"},
-        "extensionsUsed": ["EXT_mesh_gpu_instancing", "KHR_materials_unlit"],
-        "extensionsRequired": ["EXT_mesh_gpu_instancing"],
+        "extensionsUsed": ["KHR_materials_unlit"],
         "scene": 0, "scenes": [{"name": "tree", "nodes": list(range(len(nodes)))}],
         "nodes": nodes, "meshes": meshes, "materials": materials, "textures": textures,
         "images": images, "samplers": samplers, "accessors": accessors,

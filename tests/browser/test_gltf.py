@@ -4,14 +4,16 @@ from __future__ import annotations
 import functools
 import http.server
 import json
-import struct
 import subprocess
 import sys
 import threading
 
+import numpy as np
 import pytest
 
 from treecore.bundle import load_bundle
+from treecore.imageio import read_image
+from treecore.render.billboards import render_bundle_billboards
 
 from .conftest import HERE, ROOT, node
 
@@ -28,35 +30,6 @@ def glb(small_bundle, tmp_path_factory):
     return out
 
 
-def _chunks(data: bytes) -> tuple[dict, bytes]:
-    magic, version, total = struct.unpack_from("<III", data, 0)
-    assert (magic, version, total) == (0x46546C67, 2, len(data))
-    n_json, kind = struct.unpack_from("<II", data, 12)
-    assert kind == 0x4E4F534A and n_json % 4 == 0
-    gltf = json.loads(data[20:20 + n_json])
-    n_bin, kind = struct.unpack_from("<II", data, 20 + n_json)
-    assert kind == 0x004E4942
-    return gltf, data[28 + n_json:28 + n_json + n_bin]
-
-
-def test_glb_layout(glb, small_bundle):
-    gltf, binary = _chunks(glb.read_bytes())
-    bundle = load_bundle(small_bundle)
-    m = len(bundle.grid)
-    assert gltf["extensionsRequired"] == ["EXT_mesh_gpu_instancing"]
-    inst = gltf["nodes"][0]["extensions"]["EXT_mesh_gpu_instancing"]["attributes"]
-    assert set(inst) == {"TRANSLATION", "SCALE", "_TEXCOORD_OFFSET"}
-    assert sum(gltf["accessors"][n["extensions"]["EXT_mesh_gpu_instancing"]["attributes"]["TRANSLATION"]]
-               ["count"] for n in gltf["nodes"]) == m
-    ex = gltf["extras"]["treecore"]
-    assert ex["format"] == "treecore-gltf-extras" and ex["cell_count"] == m
-    vd = ex["view_dependent"]
-    assert vd["table_shape"] == [len(bundle.cameras), m]
-    view = gltf["bufferViews"][vd["alpha_slot"]]
-    assert view["byteLength"] == 4 * len(bundle.cameras) * m
-    assert len(binary) == gltf["buffers"][0]["byteLength"]
-
-
 def test_glb_passes_khronos_validator(glb):
     if not (HERE / "node_modules" / "gltf-validator" / "package.json").is_file():
         pytest.skip("the Khronos glTF validator is a node package of tests/browser: "
@@ -71,7 +44,9 @@ def test_glb_passes_khronos_validator(glb):
     assert issues["numWarnings"] == 0, json.dumps(issues["messages"], indent=1)[:4000]
 
 
-def test_glb_loads_in_three(browser, glb, tmp_path):
+def test_glb_loads_in_three_and_looks_like_the_bundle(browser, glb, small_bundle, tmp_path):
+    """three.js's stock GLTFLoader (no shader patch: as an engine loads it), through the front
+    input view's camera, against treecore's compositor from that camera, both over grey."""
     site = tmp_path / "site"
     site.mkdir()
     (site / "node_modules").symlink_to(HERE / "node_modules", target_is_directory=True)
@@ -80,18 +55,31 @@ def test_glb_loads_in_three(browser, glb, tmp_path):
     handler = functools.partial(_Quiet, directory=str(site))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
+    shot = tmp_path / "three.png"
     try:
-        url = f"http://127.0.0.1:{server.server_address[1]}/three_page.html?glb=tree.glb&size=256"
-        result = browser({"url": url, "task": "three", "out": str(tmp_path / "three.png"),
-                          "width": 300, "height": 300})["three"]
+        url = f"http://127.0.0.1:{server.server_address[1]}/three_page.html?glb=tree.glb"
+        result = browser({"url": url, "task": "three", "out": str(shot), "width": 300, "height": 300})["three"]
     finally:
         server.shutdown()
         server.server_close()
-    print(f"three.js GLTFLoader: {json.dumps(result)}")
     assert "error" not in result, result
-    assert result["instanced_meshes"] >= 1 and result["instances"] == result["cell_count"]
-    assert result["has_offsets"] and result["has_map"] and result["material"] == "MeshBasicMaterial"
-    assert result["covered_fraction"] > 0.02   # the tree is on screen
+    assert result["meshes"] >= 1 and not result["instanced"] and result["quads"] == result["cell_count"]
+    assert result["has_map"] and result["material"] == "MeshBasicMaterial"
+
+    bundle = load_bundle(small_bundle)
+    camera = bundle.cameras[result["front_view"]]
+    grey = np.full(3, 128 / 255)
+    want = render_bundle_billboards(bundle, camera)             # straight RGBA
+    want = want[..., :3] * want[..., 3:] + (1 - want[..., 3:]) * grey
+    got = read_image(shot)[..., :3]
+    assert got.shape == want.shape
+    covered_got, covered_want = (np.abs(x - grey).sum(axis=2) > 12 / 255 for x in (got, want))
+    iou = (covered_got & covered_want).sum() / (covered_got | covered_want).sum()
+    psnr = -10 * np.log10(np.mean((got - want) ** 2))
+    print(f"three.js GLTFLoader: {json.dumps(result)}; against the compositor: "
+          f"coverage IoU {iou:.3f}, RGB PSNR {psnr:.2f} dB")
+    assert covered_got.mean() > 0.02                            # the tree is on screen
+    assert iou > 0.75 and psnr > 25     # measured 0.83, 29.0 dB; every quad showing tile 0: 0.55, 18.9 dB
 
 
 class _Quiet(http.server.SimpleHTTPRequestHandler):
