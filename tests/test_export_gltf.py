@@ -1,5 +1,6 @@
-"""The GLB export (treecore.export_gltf): a plain glTF 2.0 file whose every quad shows its own
-cell's texture, read back through the file's own bytes (the browser tests load it in three.js)."""
+"""The GLB export (treecore.export_gltf): a plain glTF 2.0 file of crossed quads, each showing
+its own cell's texture, read back through the file's own bytes (the browser tests load it in
+three.js)."""
 from __future__ import annotations
 
 import json
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from treecore.bundle import load_bundle
+from treecore.errors import InputError
 from treecore.export_gltf import _bleed, export_glb, gltf_from_scene
 from treecore.imageio import read_image
 from treecore.packing import unpack
@@ -48,76 +50,97 @@ def _accessor(gltf, binary, index) -> np.ndarray:
     return a[:, 0] if n == 1 else a
 
 
-@pytest.fixture(scope="module")
-def glb(bundle, tmp_path_factory):
+def _quad_table(gltf, binary) -> dict:
+    ex = gltf["extras"]["treecore"]
+    return {"cell": np.frombuffer(_view_bytes(gltf, binary, ex["quad_cell"]), "<i4"),
+            "plane": np.frombuffer(_view_bytes(gltf, binary, ex["quad_plane"]), np.uint8),
+            "view": np.frombuffer(_view_bytes(gltf, binary, ex["quad_view"]), "<i4")}
+
+
+@pytest.fixture(scope="module", params=[2, 1], ids=["crossed", "one_plane"])
+def glb(request, bundle, tmp_path_factory):
     path = tmp_path_factory.mktemp("glb") / "tree.glb"
-    info = export_glb(bundle.path, path)
-    assert info["bytes"] == path.stat().st_size
+    info = export_glb(bundle.path, path, planes=request.param)
+    assert info["bytes"] == path.stat().st_size and info["planes"] == request.param
     return read_glb(path), tmp_path_factory.mktemp("pages")
 
 
-def test_the_glb_is_plain_gltf_with_one_quad_per_cell(glb, bundle):
+def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_plane(glb, bundle):
     (gltf, binary), _ = glb
     m = len(bundle.grid)
     assert "extensionsRequired" not in gltf               # any engine loads it as it is
     assert gltf["extensionsUsed"] == ["KHR_materials_unlit"]
-    quads = 0
+    n_quads = 0
     for node in gltf["nodes"]:
         (prim,) = gltf["meshes"][node["mesh"]]["primitives"]
         n_vert = gltf["accessors"][prim["attributes"]["POSITION"]]["count"]
         indices = _accessor(gltf, binary, prim["indices"])
         assert n_vert % 4 == 0 and len(indices) == 6 * (n_vert // 4) and indices.max() == n_vert - 1
         assert gltf["materials"][prim["material"]]["alphaMode"] == "BLEND"
-        quads += n_vert // 4
-    assert quads == m
+        n_quads += n_vert // 4
     ex = gltf["extras"]["treecore"]
     assert ex["format"] == "treecore-gltf-extras" and ex["version"] == 2 and ex["cell_count"] == m
-    order = np.frombuffer(_view_bytes(gltf, binary, ex["cell_order"]), "<i4")
-    assert np.array_equal(np.sort(order), np.arange(m))
+    q = _quad_table(gltf, binary)
+    assert n_quads == ex["quad_count"] == len(q["cell"]) == len(q["plane"]) == len(q["view"])
+    # each plane has one quad for every cell with texels in some view, and no other
+    textured = (bundle_packed(bundle).alpha_slot >= 0).any(axis=0)
+    for k in range(len(ex["planes"])):
+        assert np.array_equal(np.sort(q["cell"][q["plane"] == k]), np.flatnonzero(textured))
     vd = ex["view_dependent"]
     assert vd["table_shape"] == [len(bundle.cameras), m]
     assert len(_view_bytes(gltf, binary, vd["alpha_slot"])) == 4 * len(bundle.cameras) * m
 
 
-def test_every_quad_sits_on_its_cell_faces_the_front_and_goes_back_to_front(glb, bundle):
+def test_every_quad_sits_on_its_cell_upright_in_its_plane_back_to_front(glb, bundle):
     (gltf, binary), _ = glb
     ex = gltf["extras"]["treecore"]
-    order = np.frombuffer(_view_bytes(gltf, binary, ex["cell_order"]), "<i4")
+    q = _quad_table(gltf, binary)
     to_gltf = gltf_from_scene(bundle.manifest["up"])
     np.testing.assert_allclose(np.asarray(ex["gltf_from_bundle"]), to_gltf, atol=1e-12)
     pos = np.concatenate([_accessor(gltf, binary, gltf["meshes"][n["mesh"]]["primitives"][0]
                                     ["attributes"]["POSITION"]) for n in gltf["nodes"]]).reshape(-1, 4, 3)
-    centres = bundle.grid.centres()[order] @ to_gltf.T
+    centres = bundle.grid.centres()[q["cell"]] @ to_gltf.T
     np.testing.assert_allclose(pos.mean(axis=1), centres, atol=1e-4 * bundle.grid.cell_size)
     front = np.asarray(ex["front_direction_gltf"])
-    edge = bundle.grid.cell_size                                     # the billboard edge rule:
-    if ex["billboard"] == "area":                                    # the cell's area seen from the front
-        edge *= np.sqrt(np.abs(to_gltf.T @ front).sum())
+    normals = np.array([p["normal_gltf"] for p in ex["planes"]])
+    n_planes = len(normals)
+    # the planes: the front turned about +Y by k * 180 / n degrees
+    turn = np.degrees(np.arctan2(np.cross(front, normals)[:, 1], normals @ front))
+    np.testing.assert_allclose(turn, 180.0 * np.arange(n_planes) / n_planes, atol=1e-6)
+    np.testing.assert_allclose(normals[:, 1], 0, atol=1e-12)
+    edge = np.full(n_planes, bundle.grid.cell_size)                # the billboard edge rule:
+    if ex["billboard"] == "area":                                   # the cell's area seen along the normal
+        edge *= np.sqrt(np.abs(normals @ to_gltf).sum(axis=1))
+    np.testing.assert_allclose([p["edge"] for p in ex["planes"]], edge, rtol=1e-12)
+    e = edge[q["plane"]]
     edge_r, edge_u = pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0]
-    np.testing.assert_allclose(np.linalg.norm(edge_r, axis=1), edge, rtol=1e-4)
-    np.testing.assert_allclose(edge_u, np.broadcast_to([0, edge, 0], edge_u.shape),
-                               atol=1e-4 * edge)                     # upright: glTF +Y
-    np.testing.assert_allclose(edge_r @ front, 0, atol=1e-4 * bundle.grid.cell_size)
+    np.testing.assert_allclose(np.linalg.norm(edge_r, axis=1), e, rtol=1e-4)
+    np.testing.assert_allclose(edge_u, np.stack([0 * e, e, 0 * e], 1), atol=1e-4 * e.max())   # upright
+    np.testing.assert_allclose(np.einsum("qi,qi->q", edge_r, normals[q["plane"]]), 0,
+                               atol=1e-4 * e.max())                 # in its plane
     depth = centres @ front
     assert np.all(np.diff(depth) >= -1e-6 * bundle.grid.cell_size)   # farthest from the front first
 
 
-def test_every_quad_shows_its_own_cells_texture(glb, bundle):
+def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_plane(glb, bundle):
     """The atlas texels under each quad's texture coordinates, decoded from the GLB's own PNG
-    (OpenImageIO), are the texels of the cell's texture in its default view (``unpack``):
-    alpha exactly, colour exactly where alpha > 0; the front view wherever it has texels."""
+    (OpenImageIO), are the texels of the cell's texture in the quad's view (``unpack``): alpha
+    exactly, colour exactly where alpha > 0; that view is the one closest to the plane's
+    normal among those with texels for the cell."""
     (gltf, binary), tmp = glb
     ex = gltf["extras"]["treecore"]
     packed = bundle_packed(bundle)
-    order = np.frombuffer(_view_bytes(gltf, binary, ex["cell_order"]), "<i4")
-    default_view = np.frombuffer(_view_bytes(gltf, binary, ex["default_view"]), "<i4")
-    cells = np.arange(len(order))
+    q = _quad_table(gltf, binary)
     has = packed.alpha_slot >= 0
-    assert np.array_equal(default_view >= 0, has.any(axis=0))
-    assert np.all(has[default_view[default_view >= 0], cells[default_view >= 0]])
-    assert np.all(default_view[has[ex["front_view"]]] == ex["front_view"])
-    expected = unpack(packed).rgba[np.maximum(default_view, 0), cells]
-    expected[default_view < 0] = 0
+    assert np.all(has[q["view"], q["cell"]])
+    eyes = np.array([np.asarray(v["eye_gltf"]) for v in ex["view_dependent"]["views"]])
+    dirs = eyes - np.asarray(ex["tree_centre_gltf"])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    normals = np.array([p["normal_gltf"] for p in ex["planes"]])
+    cosine = dirs @ normals.T                                            # (n_views, planes)
+    best = np.where(has[:, q["cell"]], cosine[:, q["plane"]], -np.inf).max(axis=0)
+    np.testing.assert_allclose(cosine[q["view"], q["plane"]], best, atol=1e-9)
+    expected = unpack(packed).rgba[q["view"], q["cell"]]
     size, first = packed.size, 0
     shown = np.zeros_like(expected)
     for p, node in enumerate(gltf["nodes"]):
@@ -134,13 +157,20 @@ def test_every_quad_shows_its_own_cells_texture(glb, bundle):
         np.testing.assert_allclose((uv[:, 1, 0] - uv[:, 0, 0]) * w_px, size, atol=1e-3)
         np.testing.assert_allclose((uv[:, 0, 1] - uv[:, 2, 1]) * h_px, size, atol=1e-3)
         for i in range(len(uv)):
-            shown[order[first + i]] = page[y0[i]:y0[i] + size, x0[i]:x0[i] + size]
+            shown[first + i] = page[y0[i]:y0[i] + size, x0[i]:x0[i] + size]
         first += len(uv)
-    assert first == len(order)
+    assert first == len(q["cell"])
     assert np.array_equal(shown[..., 3], expected[..., 3])
     seen = expected[..., 3] > 0
     assert seen.any() and np.array_equal(shown[..., :3][seen], expected[..., :3][seen])
     assert len(np.unique(shown.reshape(len(shown), -1), axis=0)) > 0.5 * len(shown)   # not one tile
+
+
+@pytest.mark.parametrize("planes", [0, 5, 1.5, True, "2"])
+def test_planes_out_of_range_is_a_clear_error(bundle, tmp_path, planes):
+    with pytest.raises(InputError, match="planes must be an integer from 1 to 4"):
+        export_glb(bundle.path, tmp_path / "x.glb", planes=planes)
+    assert not (tmp_path / "x.glb").exists()
 
 
 def test_bleed_gives_transparent_texels_their_tiles_mean_colour():

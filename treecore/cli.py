@@ -170,7 +170,8 @@ def cmd_run(args) -> int:
         from .export_gltf import export_glb
 
         info = export_glb(Path(args.out), glb)
-        print(f"{glb}: glTF 2.0 of the bundle, {info['cells']} billboards, {info['bytes']} bytes")
+        print(f"{glb}: glTF 2.0 of the bundle, {info['cells']} cells as {info['quads']} billboard quads, "
+              f"{info['bytes']} bytes")
     report = Path(args.out) / "report"
     if report.is_dir():
         print(f"report: {', '.join(str(p) for p in sorted(report.glob('*.png')))}")
@@ -291,9 +292,9 @@ def cmd_matte(args) -> int:
 def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
-    info = export_glb(Path(args.bundle), Path(args.glb))
-    print(f"{args.glb}: {info['cells']} billboards, {info['pages']} mesh(es) of plain glTF 2.0, "
-          f"{info['bytes']} bytes")
+    info = export_glb(Path(args.bundle), Path(args.glb), planes=args.planes)
+    print(f"{args.glb}: plain glTF 2.0, {info['cells']} cells as {info['quads']} billboard quads in "
+          f"{info['planes']} plane(s), {info['pages']} mesh(es), {info['bytes']} bytes")
     return 0
 
 
@@ -364,6 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("export", help="glTF 2.0 binary (.glb) of a bundle for engines")
     e.add_argument("bundle")
     e.add_argument("--glb", required=True, help="the .glb file to write")
+    e.add_argument("--planes", type=int, default=2,
+                   help="quads per cell, crossed about the up axis (default 2: the front and the side; "
+                        "1: facing the front view only, exact from there, slivers from the side)")
     e.set_defaults(func=cmd_export)
 
     w = sub.add_parser("view", help="serve the interactive WebGL viewer of a bundle")

@@ -3,19 +3,23 @@
 Layout
 ------
 * Plain glTF 2.0 with no required extension, so any engine loads it as it is: one triangle
-  mesh per atlas page, a quad (4 vertices, 2 triangles) per cell whose ``TEXCOORD_0`` spans
-  that cell's own tile of the page. The quads are ordered back to front as seen from the
-  front direction (alpha blending draws them in that order).
-* The quads are static (glTF has no camera-facing primitive): they face the *front*
-  direction, the horizontal direction of the input view closest to the horizontal plane
-  (smallest |elevation| seen from the tree centre; ties: lowest index), +up the bundle's up.
-* Default material (view-independent set): per cell the texture of the front view, or, where
-  the cell has none with texels for it, of the input view closest to the front direction that
-  has one (``extras.treecore.default_view``). Unlit (``KHR_materials_unlit``: the textures carry
-  the photos' lighting; an engine without it shades them as rough dielectrics), alpha BLEND,
-  double sided, linear filtering without mipmaps (every tile has a 1-texel gutter of its edge
-  texels, and its transparent texels carry the tile's mean colour, so filtering draws no dark
-  fringes).
+  mesh per atlas page, quads (4 vertices, 2 triangles) whose ``TEXCOORD_0`` spans each its own
+  tile of the page. The quads are ordered back to front as seen from the front direction
+  (alpha blending draws them in that order).
+* The quads are static (glTF has no camera-facing primitive). Every cell has one upright quad
+  per *plane*: ``planes`` directions, the *front* direction turned about the up axis by
+  multiples of 180 / ``planes`` degrees (default 2: crossed quads, the front and the side).
+  The front direction is the horizontal direction of the input view closest to the horizontal
+  plane (smallest |elevation| seen from the tree centre; ties: lowest index). A single plane
+  shows the front view exactly but thins to slivers from the side; crossed quads keep the
+  tree whole all round (docs/viewer.md has the figures).
+* Textures (view-independent): the quad of plane d shows the cell's texture in the input
+  view closest in direction to d that has texels for the cell (``extras.treecore.quad_view``);
+  a cell without texels in any view has no quads. Unlit (``KHR_materials_unlit``: the textures
+  carry the photos' lighting; an engine without it shades them as rough dielectrics), alpha
+  BLEND, double sided, linear filtering without mipmaps (every tile has a 1-texel gutter of
+  its edge texels, and its transparent texels carry the tile's mean colour, so filtering
+  draws no dark fringes).
 * The view-dependent sets (every input view's textures, paper §6) ride along in the root's
   ``extras.treecore``: the packed RGB and alpha atlas pages as PNG images of the GLB, the packing
   table (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8) and the input cameras,
@@ -42,6 +46,7 @@ from .imageio import write_image
 log = logging.getLogger(__name__)
 
 MAX_ATLAS_SIDE = 4096
+MAX_PLANES = 4
 EXTRAS_FORMAT = "treecore-gltf-extras"
 EXTRAS_VERSION = 2
 
@@ -101,18 +106,30 @@ def _accessor(accessors: list, view: int, array: np.ndarray, type_: str, *, minm
     return len(accessors) - 1
 
 
-def _front(centre: np.ndarray, eyes: np.ndarray, up: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
-    """(front view index, unit horizontal front direction, order of views by angle to it)."""
+def _unit_directions(centre: np.ndarray, eyes: np.ndarray) -> np.ndarray:
+    """(n, 3) unit directions from ``centre`` to the camera centres ``eyes`` (n, 3)."""
     d = eyes - centre
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    elev = np.abs(np.arcsin(np.clip(d @ up, -1.0, 1.0)))
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+
+
+def _front(dirs: np.ndarray, up: np.ndarray) -> tuple[int, np.ndarray]:
+    """(front view index, unit horizontal front direction) from the views' unit directions
+    ``dirs`` (n, 3) seen from the tree centre, ``up`` the unit up axis."""
+    elev = np.abs(np.arcsin(np.clip(dirs @ up, -1.0, 1.0)))
     front = int(np.argmin(elev))                           # first of the smallest
-    f = d[front] - (d[front] @ up) * up
+    f = dirs[front] - (dirs[front] @ up) * up
     if np.linalg.norm(f) < 1e-9:                           # every view looks straight down
         f = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    f /= np.linalg.norm(f)
-    ang = np.arccos(np.clip(d @ f, -1.0, 1.0))
-    return front, f, np.argsort(ang, kind="stable")
+    return front, f / np.linalg.norm(f)
+
+
+def plane_directions(front: np.ndarray, up: np.ndarray, planes: int) -> np.ndarray:
+    """(planes, 3) unit normals of the quads' planes: ``front`` turned about ``up`` by
+    k * 180 / planes degrees, k = 0 .. planes - 1 (scene axes)."""
+    side = np.cross(up, front)
+    side /= np.linalg.norm(side)
+    th = np.pi * np.arange(planes) / planes
+    return np.cos(th)[:, None] * front[None] + np.sin(th)[:, None] * side[None]
 
 
 def _gutter_tiles(tex: np.ndarray) -> np.ndarray:
@@ -134,25 +151,49 @@ def _bleed(tex: np.ndarray) -> np.ndarray:
     return out
 
 
-def _default_textures(packed, by_angle) -> tuple[np.ndarray, np.ndarray]:
-    """Per cell the view whose texture the static quads show and that texture.
+def _textures_facing(packed, dirs: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell, the view closest in direction to ``direction`` that has texels for the cell,
+    and that texture.
 
-    Returns ``default_view`` int32 (m,) (-1: no view has texels for the cell) and ``tex``
-    uint8 (m, M, M, 4), straight alpha, RGB 0 where alpha is 0 (as ``packing.unpack``)."""
+    dirs (n_views, 3) the views' unit directions from the tree centre. Returns ``view`` int32
+    (m,) (-1: no view has texels for the cell) and ``tex`` uint8 (m, M, M, 4), straight alpha,
+    RGB 0 where alpha is 0 (as ``packing.unpack``)."""
     m, size = packed.alpha_slot.shape[1], packed.size
+    by_angle = np.argsort(np.arccos(np.clip(dirs @ direction, -1.0, 1.0)), kind="stable")
     has = packed.alpha_slot >= 0
-    default_view = np.full(m, -1, np.int32)
+    view = np.full(m, -1, np.int32)
     for v in by_angle[::-1]:                               # the closest view written last wins
-        default_view[has[v]] = v
+        view[has[v]] = v
     tex = np.zeros((m, size, size, 4), np.uint8)
-    ok = default_view >= 0
+    ok = view >= 0
     if ok.any():
         cells_ok = np.flatnonzero(ok)
-        a = packed.alpha[packed.alpha_slot[default_view[ok], cells_ok]]
-        rgb = packed.rgb[packed.rgb_slot[default_view[ok], cells_ok]]
+        a = packed.alpha[packed.alpha_slot[view[ok], cells_ok]]
+        rgb = packed.rgb[packed.rgb_slot[view[ok], cells_ok]]
         tex[ok, :, :, 3] = a
         tex[ok, :, :, :3] = np.where(a[..., None] > 0, rgb, 0)
-    return default_view, tex
+    return view, tex
+
+
+def _quads(packed, centres: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
+           front: np.ndarray) -> dict:
+    """Every cell's quad in every plane that has texels, back to front seen from ``front``.
+
+    centres (m, 3), dirs (n_views, 3) unit view directions, normals (planes, 3) unit plane
+    normals, front (3,). Returns arrays over quads: ``cell`` int32, ``plane`` uint8, ``view``
+    int32 (the input view whose texture the quad shows), ``tex`` uint8 (q, M, M, 4), bled."""
+    cell, plane, view, tex = [], [], [], []
+    for k, normal in enumerate(normals):
+        v, t = _textures_facing(packed, dirs, normal)
+        keep = np.flatnonzero(v >= 0)
+        cell.append(keep.astype(np.int32))
+        plane.append(np.full(len(keep), k, np.uint8))
+        view.append(v[keep])
+        tex.append(t[keep])
+    cell, plane, view = (np.concatenate(x) for x in (cell, plane, view))
+    order = np.argsort((centres[cell] - centres.mean(axis=0)) @ front, kind="stable")
+    return {"cell": cell[order], "plane": plane[order], "view": view[order],
+            "tex": _bleed(np.concatenate(tex)[order])}
 
 
 # a quad's corners (-r -u), (+r -u), (-r +u), (+r +u) in units of the billboard edge, and its
@@ -162,16 +203,17 @@ _CORNER_U = np.array([-0.5, -0.5, 0.5, 0.5])
 _QUAD_TRIANGLES = np.array([0, 1, 2, 2, 1, 3], np.uint32)
 
 
-def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: float,
+def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.ndarray,
                size: int, cols: int, w_px: int, h_px: int) -> tuple[np.ndarray, ...]:
     """Vertices of one page: quad i centred on ``centres[i]`` showing tile i of the page.
 
-    centres float64 (k, 3), right and up unit float64 (3,) (glTF axes), edge the billboard edge
-    (scene units), size M, the page ``cols`` tiles of M + 2 texels across, ``w_px`` x ``h_px``.
+    centres float64 (k, 3) and right float64 (k, 3) unit, up unit float64 (3,) (glTF axes),
+    edge float64 (k,) the billboard edges (scene units), size M, the page ``cols`` tiles of
+    M + 2 texels across, ``w_px`` x ``h_px``.
     Returns positions float32 (4k, 3), uv float32 (4k, 2), indices uint32 (6k,)."""
     k, tile = len(centres), size + 2
-    corner = _CORNER_R[:, None] * right + _CORNER_U[:, None] * up            # (4, 3)
-    positions = (centres[:, None, :] + edge * corner[None]).reshape(-1, 3).astype(np.float32)
+    corner = _CORNER_R[None, :, None] * right[:, None, :] + _CORNER_U[None, :, None] * up  # (k, 4, 3)
+    positions = (centres[:, None, :] + edge[:, None, None] * corner).reshape(-1, 3).astype(np.float32)
     slot = np.arange(k)
     u0 = (slot % cols) * tile + 1.0                                          # texels, the gutter skipped
     v0 = (slot // cols) * tile + 1.0
@@ -182,22 +224,25 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: flo
     return positions, uv, indices
 
 
-def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict:
+def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, planes: int = 2) -> dict:
     """Write the bundle as a binary glTF 2.0 file (layout: the module docstring).
 
     Parameters
     ----------
     bundle_dir : a bundle with billboard textures
     out_path : the .glb to write (atomically: temporary name, then rename)
+    planes : int in 1 .. MAX_PLANES, the quads per cell (1: facing the front view only)
 
     Returns
     -------
-    dict: cells, pages, front_view, bytes
+    dict: cells, quads, planes, pages, front_view, bytes
 
     Raises
     ------
-    InputError when the folder is not a bundle with textures.
+    InputError when the folder is not a bundle with textures, or ``planes`` is out of range.
     """
+    if isinstance(planes, bool) or not isinstance(planes, int) or not 1 <= planes <= MAX_PLANES:
+        raise InputError(f"planes must be an integer from 1 to {MAX_PLANES}, got {planes!r}")
     from .render.billboards import bundle_packed
 
     bundle = load_bundle(bundle_dir)
@@ -213,22 +258,26 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     centres = grid.centres()
     tree_centre = centres.mean(axis=0)
     eyes = np.array([c.centre for c in bundle.cameras], np.float64).reshape(-1, 3)
-    front, f, by_angle = _front(tree_centre, eyes, up) if n_views else (-1, np.array([1.0, 0, 0]), [])
-
-    default_view, tex = _default_textures(packed, by_angle)
-    tex = _bleed(tex)
-    right = np.cross(up, f)
-    right /= np.linalg.norm(right)
-    edge = float(grid.cell_size)
-    if packed.billboard == "area":                         # projected-area billboard seen from f
-        edge *= math.sqrt(abs(f[0]) + abs(f[1]) + abs(f[2]))
-    # quads back to front seen from the front direction (farthest along -f first)
-    order = np.argsort((centres - tree_centre) @ f, kind="stable").astype(np.int32)
+    if n_views == 0:
+        raise InputError(f"{bundle.path}: the bundle has no input views to take textures from")
+    dirs = _unit_directions(tree_centre, eyes)
+    front, f = _front(dirs, up)
+    normals = plane_directions(f, up, planes)
+    quads = _quads(packed, centres, dirs, normals, f)
+    n_quads = len(quads["cell"])
+    if n_quads == 0:
+        raise InputError(f"{bundle.path}: no cell has a texture with texels to export")
+    # the billboard edge per plane: the cell's edge, or its projected area's side seen along d
+    edges = np.full(planes, float(grid.cell_size))
+    if packed.billboard == "area":
+        edges *= np.sqrt(np.abs(normals).sum(axis=1))
+    rights = np.cross(up, normals)
+    rights /= np.linalg.norm(rights, axis=1, keepdims=True)
 
     tile = size + 2
     per_side = MAX_ATLAS_SIDE // tile
     per_page = per_side * per_side
-    n_pages = math.ceil(m / per_page)
+    n_pages = math.ceil(n_quads / per_page)
     out = _Bin()
     accessors: list = []
     images: list = []
@@ -238,13 +287,14 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     nodes: list = []
     samplers = [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}]
     for p in range(n_pages):
-        cells = order[p * per_page:(p + 1) * per_page]
+        page = slice(p * per_page, (p + 1) * per_page)
+        cells, plane = quads["cell"][page], quads["plane"][page]
         k = len(cells)
         cols = min(per_side, max(1, math.ceil(math.sqrt(k))))
         rows = math.ceil(k / cols)
         w_px, h_px = cols * tile, rows * tile
         padded = np.zeros((rows * cols, tile, tile, 4), np.uint8)
-        padded[:k] = _gutter_tiles(tex[cells])
+        padded[:k] = _gutter_tiles(quads["tex"][page])
         atlas = padded.reshape(rows, cols, tile, tile, 4).transpose(0, 2, 1, 3, 4).reshape(h_px, w_px, 4)
         img = out.add(_png_bytes(atlas))
         images.append({"bufferView": img, "mimeType": "image/png", "name": f"default_atlas_{p}"})
@@ -253,8 +303,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
                           "pbrMetallicRoughness": {"baseColorTexture": {"index": len(textures) - 1},
                                                    "metallicFactor": 0.0, "roughnessFactor": 1.0},
                           "extensions": {"KHR_materials_unlit": {}}})
-        positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T, to_gltf @ right, to_gltf @ up,
-                                            edge, size, cols, w_px, h_px)
+        positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T, rights[plane] @ to_gltf.T,
+                                            to_gltf @ up, edges[plane], size, cols, w_px, h_px)
         attributes = {
             "POSITION": _accessor(accessors, out.add(positions.tobytes(), 34962), positions, "VEC3",
                                   minmax=True),
@@ -263,7 +313,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
         meshes.append({"name": f"billboards_{p}", "primitives": [{
             "attributes": attributes, "indices": a_idx, "material": len(materials) - 1, "mode": 4}]})
         nodes.append({"name": f"tree_billboards_{p}", "mesh": len(meshes) - 1,
-                      "extras": {"cells": f"quad i (vertices 4i..4i+3) is cell cell_order[{p * per_page} + i]"}})
+                      "extras": {"quads": f"quad i (vertices 4i..4i+3) is quad {p * per_page} + i of "
+                                          "extras.treecore.quad_cell"}})
 
     # view-dependent sets: the packed atlas pages and the table, for a view-dependent renderer
     entry = bundle.manifest["textures"]
@@ -291,8 +342,12 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
         "billboard": packed.billboard, "front_view": front,
         "front_direction_gltf": [float(v) for v in to_gltf @ f],
         "tree_centre_gltf": [float(v) for v in to_gltf @ tree_centre],
-        "cell_order": out.add(order.astype("<i4").tobytes()),
-        "default_view": out.add(default_view.astype("<i4").tobytes()),
+        "planes": [{"normal_gltf": [float(v) for v in to_gltf @ n], "edge": float(e)}
+                   for n, e in zip(normals, edges)],
+        "quad_count": n_quads,
+        "quad_cell": out.add(quads["cell"].astype("<i4").tobytes()),
+        "quad_plane": out.add(quads["plane"].astype(np.uint8).tobytes()),
+        "quad_view": out.add(quads["view"].astype("<i4").tobytes()),
         "view_dependent": {
             "about": "every input view's M x M texture per cell (paper §6): slot k of an atlas "
                      "is at page k // per_page, row (k % per_page) // columns, column k % columns; "
@@ -303,8 +358,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
             "alpha_slot": out.add(packed.alpha_slot.astype("<i4").tobytes()),
             "valid": out.add(packed.valid.astype(np.uint8).tobytes()),
             "table_shape": [n_views, m], "views": views_json},
-        "buffer_views": "integers under cell_order, default_view, rgb_slot, alpha_slot, valid are "
-                        "bufferView indices (little-endian int32, valid uint8)",
+        "buffer_views": "quad_cell, quad_plane, quad_view, rgb_slot, alpha_slot, valid are "
+                        "bufferView indices (little-endian int32; quad_plane and valid uint8)",
     }
     binary = out.blob()
     gltf = {
@@ -326,6 +381,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path]) -> dict
     tmp = out_path.with_name(f".{out_path.name}.tmp")
     tmp.write_bytes(data)
     tmp.replace(out_path)
-    log.info("GLB %s: %d cells, %d default atlas page(s), front view %d, %d bytes", out_path, m,
-             n_pages, front, len(data))
-    return {"cells": m, "pages": n_pages, "front_view": front, "bytes": len(data)}
+    log.info("GLB %s: %d cells, %d quads in %d plane(s), %d atlas page(s), front view %d, %d bytes",
+             out_path, m, n_quads, planes, n_pages, front, len(data))
+    return {"cells": m, "quads": n_quads, "planes": planes, "pages": n_pages, "front_view": front,
+            "bytes": len(data)}

@@ -26,7 +26,7 @@ def glb(small_bundle, tmp_path_factory):
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "export", str(small_bundle), "--glb", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "billboards" in r.stdout
+    assert "billboard quads in 2 plane(s)" in r.stdout
     return out
 
 
@@ -44,42 +44,58 @@ def test_glb_passes_khronos_validator(glb):
     assert issues["numWarnings"] == 0, json.dumps(issues["messages"], indent=1)[:4000]
 
 
-def test_glb_loads_in_three_and_looks_like_the_bundle(browser, glb, small_bundle, tmp_path):
-    """three.js's stock GLTFLoader (no shader patch: as an engine loads it), through the front
-    input view's camera, against treecore's compositor from that camera, both over grey."""
+def _three_render(browser, glb, site, view: int, shot) -> dict:
+    """three.js's stock GLTFLoader (no shader patch: as an engine loads it) renders ``glb``
+    through input view ``view``'s camera over grey into ``shot``; its report."""
+    handler = functools.partial(_Quiet, directory=str(site))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/three_page.html?glb=tree.glb&view={view}"
+        return browser({"url": url, "task": "three", "out": str(shot)})["three"]
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_and_side(browser, glb, small_bundle,
+                                                                          tmp_path):
+    """Through the front input view's camera and through the view nearest the side plane's
+    normal, three.js's render of the GLB against treecore's compositor from that camera, both
+    over grey. Measured on this tree: front 27.0 dB, IoU 0.80; side 25.8 dB, 0.82. With one
+    plane the side view falls to 19.6 dB, 0.48 (slivers); every quad showing tile 0 gives
+    18.9 dB, 0.55 at the front."""
+    from tests.test_export_gltf import read_glb
+
     site = tmp_path / "site"
     site.mkdir()
     (site / "node_modules").symlink_to(HERE / "node_modules", target_is_directory=True)
     (site / "three_page.html").symlink_to(HERE / "three_page.html")
     (site / "tree.glb").symlink_to(glb)
-    handler = functools.partial(_Quiet, directory=str(site))
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    shot = tmp_path / "three.png"
-    try:
-        url = f"http://127.0.0.1:{server.server_address[1]}/three_page.html?glb=tree.glb"
-        result = browser({"url": url, "task": "three", "out": str(shot), "width": 300, "height": 300})["three"]
-    finally:
-        server.shutdown()
-        server.server_close()
-    assert "error" not in result, result
-    assert result["meshes"] >= 1 and not result["instanced"] and result["quads"] == result["cell_count"]
-    assert result["has_map"] and result["material"] == "MeshBasicMaterial"
-
+    ex = read_glb(glb)[0]["extras"]["treecore"]
+    assert len(ex["planes"]) == 2                                   # the default: crossed quads
+    eyes = np.array([v["eye_gltf"] for v in ex["view_dependent"]["views"]])
+    dirs = eyes - np.asarray(ex["tree_centre_gltf"])
+    side = int(np.argmax(dirs @ np.asarray(ex["planes"][1]["normal_gltf"]) / np.linalg.norm(dirs, axis=1)))
     bundle = load_bundle(small_bundle)
-    camera = bundle.cameras[result["front_view"]]
     grey = np.full(3, 128 / 255)
-    want = render_bundle_billboards(bundle, camera)             # straight RGBA
-    want = want[..., :3] * want[..., 3:] + (1 - want[..., 3:]) * grey
-    got = read_image(shot)[..., :3]
-    assert got.shape == want.shape
-    covered_got, covered_want = (np.abs(x - grey).sum(axis=2) > 12 / 255 for x in (got, want))
-    iou = (covered_got & covered_want).sum() / (covered_got | covered_want).sum()
-    psnr = -10 * np.log10(np.mean((got - want) ** 2))
-    print(f"three.js GLTFLoader: {json.dumps(result)}; against the compositor: "
-          f"coverage IoU {iou:.3f}, RGB PSNR {psnr:.2f} dB")
-    assert covered_got.mean() > 0.02                            # the tree is on screen
-    assert iou > 0.75 and psnr > 25     # measured 0.83, 29.0 dB; every quad showing tile 0: 0.55, 18.9 dB
+    for name, view in (("front", ex["front_view"]), ("side", side)):
+        shot = tmp_path / f"{name}.png"
+        result = _three_render(browser, glb, site, view, shot)
+        assert "error" not in result, result
+        assert result["meshes"] >= 1 and not result["instanced"] and result["quads"] == ex["quad_count"]
+        assert result["has_map"] and result["material"] == "MeshBasicMaterial" and result["view"] == view
+        want = render_bundle_billboards(bundle, bundle.cameras[view])     # straight RGBA
+        want = want[..., :3] * want[..., 3:] + (1 - want[..., 3:]) * grey
+        got = read_image(shot)[..., :3]
+        assert got.shape == want.shape
+        covered_got, covered_want = (np.abs(x - grey).sum(axis=2) > 12 / 255 for x in (got, want))
+        iou = (covered_got & covered_want).sum() / (covered_got | covered_want).sum()
+        psnr = -10 * np.log10(np.mean((got - want) ** 2))
+        print(f"three.js GLTFLoader, {name} view {view}: {json.dumps(result)}; against the compositor: "
+              f"coverage IoU {iou:.3f}, RGB PSNR {psnr:.2f} dB")
+        assert covered_got.mean() > 0.02                            # the tree is on screen
+        assert iou > 0.7 and psnr > 23, name
 
 
 class _Quiet(http.server.SimpleHTTPRequestHandler):
