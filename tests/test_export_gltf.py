@@ -1,5 +1,5 @@
-"""The GLB export (treecore.export_gltf): a plain glTF 2.0 file of crossed quads, each showing
-its own cell's texture, read back through the file's own bytes (the browser tests load it in
+"""The GLB export (treecore.export_gltf): a plain glTF 2.0 file of one-sided quads on crossed
+faces, each showing its own cell's texture, read back through the file's own bytes (the browser tests load it in
 three.js)."""
 from __future__ import annotations
 
@@ -53,11 +53,11 @@ def _accessor(gltf, binary, index) -> np.ndarray:
 def _quad_table(gltf, binary) -> dict:
     ex = gltf["extras"]["treecore"]
     return {"cell": np.frombuffer(_view_bytes(gltf, binary, ex["quad_cell"]), "<i4"),
-            "plane": np.frombuffer(_view_bytes(gltf, binary, ex["quad_plane"]), np.uint8),
+            "face": np.frombuffer(_view_bytes(gltf, binary, ex["quad_face"]), np.uint8),
             "view": np.frombuffer(_view_bytes(gltf, binary, ex["quad_view"]), "<i4")}
 
 
-@pytest.fixture(scope="module", params=[2, 1], ids=["crossed", "one_plane"])
+@pytest.fixture(scope="module", params=[2, 1], ids=["two_planes", "one_plane"])
 def glb(request, bundle, tmp_path_factory):
     path = tmp_path_factory.mktemp("glb") / "tree.glb"
     info = export_glb(bundle.path, path, planes=request.param)
@@ -65,7 +65,7 @@ def glb(request, bundle, tmp_path_factory):
     return read_glb(path), tmp_path_factory.mktemp("pages")
 
 
-def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_plane(glb, bundle):
+def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
     (gltf, binary), _ = glb
     m = len(bundle.grid)
     assert "extensionsRequired" not in gltf               # any engine loads it as it is
@@ -76,56 +76,81 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_plane(glb, bundle):
         n_vert = gltf["accessors"][prim["attributes"]["POSITION"]]["count"]
         indices = _accessor(gltf, binary, prim["indices"])
         assert n_vert % 4 == 0 and len(indices) == 6 * (n_vert // 4) and indices.max() == n_vert - 1
-        assert gltf["materials"][prim["material"]]["alphaMode"] == "BLEND"
+        material = gltf["materials"][prim["material"]]
+        assert material["alphaMode"] == "BLEND" and material["doubleSided"] is False
         n_quads += n_vert // 4
     ex = gltf["extras"]["treecore"]
     assert ex["format"] == "treecore-gltf-extras" and ex["version"] == 2 and ex["cell_count"] == m
     q = _quad_table(gltf, binary)
-    assert n_quads == ex["quad_count"] == len(q["cell"]) == len(q["plane"]) == len(q["view"])
-    # each plane has one quad for every cell with texels in some view, and no other
+    assert n_quads == ex["quad_count"] == len(q["cell"]) == len(q["face"]) == len(q["view"])
+    # each face has one quad for every cell with texels in some view, and no other
+    assert len(ex["faces"]) == 2 * ex["planes"]
     textured = (bundle_packed(bundle).alpha_slot >= 0).any(axis=0)
-    for k in range(len(ex["planes"])):
-        assert np.array_equal(np.sort(q["cell"][q["plane"] == k]), np.flatnonzero(textured))
+    for k in range(len(ex["faces"])):
+        assert np.array_equal(np.sort(q["cell"][q["face"] == k]), np.flatnonzero(textured))
+    # and a mesh holds the quads of one face
+    first = 0
+    for node in gltf["nodes"]:
+        n = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]["POSITION"]]["count"] // 4
+        assert len(np.unique(q["face"][first:first + n])) == 1
+        first += n
     vd = ex["view_dependent"]
     assert vd["table_shape"] == [len(bundle.cameras), m]
     assert len(_view_bytes(gltf, binary, vd["alpha_slot"])) == 4 * len(bundle.cameras) * m
 
 
-def test_every_quad_sits_on_its_cell_upright_in_its_plane_back_to_front(glb, bundle):
+def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, bundle):
     (gltf, binary), _ = glb
     ex = gltf["extras"]["treecore"]
     q = _quad_table(gltf, binary)
     to_gltf = gltf_from_scene(bundle.manifest["up"])
     np.testing.assert_allclose(np.asarray(ex["gltf_from_bundle"]), to_gltf, atol=1e-12)
     pos = np.concatenate([_accessor(gltf, binary, gltf["meshes"][n["mesh"]]["primitives"][0]
-                                    ["attributes"]["POSITION"]) for n in gltf["nodes"]]).reshape(-1, 4, 3)
+                                    ["attributes"]["POSITION"]) + n["translation"]
+                          for n in gltf["nodes"]]).reshape(-1, 4, 3)
     centres = bundle.grid.centres()[q["cell"]] @ to_gltf.T
     np.testing.assert_allclose(pos.mean(axis=1), centres, atol=1e-4 * bundle.grid.cell_size)
     front = np.asarray(ex["front_direction_gltf"])
-    normals = np.array([p["normal_gltf"] for p in ex["planes"]])
-    n_planes = len(normals)
-    # the planes: the front turned about +Y by k * 180 / n degrees
-    turn = np.degrees(np.arctan2(np.cross(front, normals)[:, 1], normals @ front))
-    np.testing.assert_allclose(turn, 180.0 * np.arange(n_planes) / n_planes, atol=1e-6)
+    normals = np.array([f["normal_gltf"] for f in ex["faces"]])
+    n_planes = ex["planes"]
+    # the faces: the front turned about +Y by k * 180 / planes degrees, each both ways
+    turns = (180.0 * np.arange(n_planes)[:, None] / n_planes + [0.0, 180.0]).reshape(-1)
+    turn = np.degrees(np.arctan2(np.cross(front, normals)[:, 1], normals @ front)) % 360
+    np.testing.assert_allclose(np.minimum(np.abs(turn - turns), 360 - np.abs(turn - turns)), 0, atol=1e-6)
     np.testing.assert_allclose(normals[:, 1], 0, atol=1e-12)
-    edge = np.full(n_planes, bundle.grid.cell_size)                # the billboard edge rule:
+    edge = np.full(len(normals), bundle.grid.cell_size)              # the billboard edge rule:
     if ex["billboard"] == "area":                                   # the cell's area seen along the normal
         edge *= np.sqrt(np.abs(normals @ to_gltf).sum(axis=1))
-    np.testing.assert_allclose([p["edge"] for p in ex["planes"]], edge, rtol=1e-12)
-    e = edge[q["plane"]]
+    np.testing.assert_allclose([f["edge"] for f in ex["faces"]], edge, rtol=1e-12)
+    e, n = edge[q["face"]], normals[q["face"]]
     edge_r, edge_u = pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0]
     np.testing.assert_allclose(np.linalg.norm(edge_r, axis=1), e, rtol=1e-4)
     np.testing.assert_allclose(edge_u, np.stack([0 * e, e, 0 * e], 1), atol=1e-4 * e.max())   # upright
-    np.testing.assert_allclose(np.einsum("qi,qi->q", edge_r, normals[q["plane"]]), 0,
-                               atol=1e-4 * e.max())                 # in its plane
-    depth = centres @ front
-    assert np.all(np.diff(depth) >= -1e-6 * bundle.grid.cell_size)   # farthest from the front first
+    # triangle (0, 1, 2) turns counter-clockwise, its front, to the face's normal
+    facing = np.cross(edge_r, edge_u) / (e * e)[:, None]
+    np.testing.assert_allclose(facing, n, atol=1e-4)
+    for k in range(len(normals)):                                   # back to front seen from the face
+        depth = centres[q["face"] == k] @ normals[k]
+        assert np.all(np.diff(depth) >= -1e-6 * bundle.grid.cell_size)
+    # a face's node origin lies out along its normal, past every cell: seen from any direction
+    # d, the origins' order along d is the faces' order of turning to d
+    centre = np.asarray(ex["tree_centre_gltf"])
+    radius = np.linalg.norm(centres - centre, axis=1).max()
+    first = 0
+    for node in gltf["nodes"]:
+        n_quads = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]
+                                    ["POSITION"]]["count"] // 4
+        out = np.asarray(node["translation"]) - centre
+        normal = normals[q["face"][first]]
+        np.testing.assert_allclose(out / np.linalg.norm(out), normal, atol=1e-6)
+        assert np.linalg.norm(out) > radius
+        first += n_quads
 
 
-def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_plane(glb, bundle):
+def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, bundle):
     """The atlas texels under each quad's texture coordinates, decoded from the GLB's own PNG
     (OpenImageIO), are the texels of the cell's texture in the quad's view (``unpack``): alpha
-    exactly, colour exactly where alpha > 0; that view is the one closest to the plane's
+    exactly, colour exactly where alpha > 0; that view is the one closest to the face's
     normal among those with texels for the cell."""
     (gltf, binary), tmp = glb
     ex = gltf["extras"]["treecore"]
@@ -136,10 +161,10 @@ def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_plane(glb,
     eyes = np.array([np.asarray(v["eye_gltf"]) for v in ex["view_dependent"]["views"]])
     dirs = eyes - np.asarray(ex["tree_centre_gltf"])
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    normals = np.array([p["normal_gltf"] for p in ex["planes"]])
-    cosine = dirs @ normals.T                                            # (n_views, planes)
-    best = np.where(has[:, q["cell"]], cosine[:, q["plane"]], -np.inf).max(axis=0)
-    np.testing.assert_allclose(cosine[q["view"], q["plane"]], best, atol=1e-9)
+    normals = np.array([f["normal_gltf"] for f in ex["faces"]])
+    cosine = dirs @ normals.T                                            # (n_views, faces)
+    best = np.where(has[:, q["cell"]], cosine[:, q["face"]], -np.inf).max(axis=0)
+    np.testing.assert_allclose(cosine[q["view"], q["face"]], best, atol=1e-9)
     expected = unpack(packed).rgba[q["view"], q["cell"]]
     size, first = packed.size, 0
     shown = np.zeros_like(expected)

@@ -293,8 +293,8 @@ def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
     info = export_glb(Path(args.bundle), Path(args.glb), planes=args.planes)
-    print(f"{args.glb}: plain glTF 2.0, {info['cells']} cells as {info['quads']} billboard quads in "
-          f"{info['planes']} plane(s), {info['pages']} mesh(es), {info['bytes']} bytes")
+    print(f"{args.glb}: plain glTF 2.0, {info['cells']} cells as {info['quads']} billboard quads on "
+          f"{info['faces']} faces, {info['pages']} mesh(es), {info['bytes']} bytes")
     return 0
 
 
@@ -366,8 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("bundle")
     e.add_argument("--glb", required=True, help="the .glb file to write")
     e.add_argument("--planes", type=int, default=2,
-                   help="quads per cell, crossed about the up axis (default 2: the front and the side; "
-                        "1: facing the front view only, exact from there, slivers from the side)")
+                   help="planes of quads per cell, crossed about the up axis, each with a quad for either "
+                        "side (default 2: front, back, left, right; 1: front and back only, slivers "
+                        "from the side)")
     e.set_defaults(func=cmd_export)
 
     w = sub.add_parser("view", help="serve the interactive WebGL viewer of a bundle")

@@ -2,24 +2,28 @@
 
 Layout
 ------
-* Plain glTF 2.0 with no required extension, so any engine loads it as it is: one triangle
-  mesh per atlas page, quads (4 vertices, 2 triangles) whose ``TEXCOORD_0`` spans each its own
-  tile of the page. The quads are ordered back to front as seen from the front direction
-  (alpha blending draws them in that order).
-* The quads are static (glTF has no camera-facing primitive). Every cell has one upright quad
-  per *plane*: ``planes`` directions, the *front* direction turned about the up axis by
-  multiples of 180 / ``planes`` degrees (default 2: crossed quads, the front and the side).
-  The front direction is the horizontal direction of the input view closest to the horizontal
-  plane (smallest |elevation| seen from the tree centre; ties: lowest index). A single plane
-  shows the front view exactly but thins to slivers from the side; crossed quads keep the
-  tree whole all round (docs/viewer.md has the figures).
-* Textures (view-independent): the quad of plane d shows the cell's texture in the input
-  view closest in direction to d that has texels for the cell (``extras.treecore.quad_view``);
-  a cell without texels in any view has no quads. Unlit (``KHR_materials_unlit``: the textures
-  carry the photos' lighting; an engine without it shades them as rough dielectrics), alpha
-  BLEND, double sided, linear filtering without mipmaps (every tile has a 1-texel gutter of
-  its edge texels, and its transparent texels carry the tile's mean colour, so filtering
-  draws no dark fringes).
+* Plain glTF 2.0 with no required extension, so any engine loads it as it is: triangle
+  meshes of quads (4 vertices, 2 triangles) whose ``TEXCOORD_0`` spans each its own tile of
+  the mesh's atlas page.
+* The quads are static (glTF has no camera-facing primitive), upright and one-sided. Every
+  cell has one quad per *face*: ``planes`` plane normals, the *front* direction turned about
+  the up axis by multiples of 180 / ``planes`` degrees (default 2: the front and the side),
+  each taken both ways, so 2 ``planes`` faces (default 4: front, back, left, right). A face's
+  quads turn their front to its normal (counter-clockwise seen from there; engines cull them
+  from behind) and are ordered back to front as seen from that side, in meshes of their own,
+  so from any direction an engine draws the faces that turn to it, each in its own order.
+  A face's node sits out from the tree centre along its normal, past the tree (its vertices
+  relative to that origin): an engine that sorts transparent objects by their origin, as
+  three.js, Unity and Babylon.js do, draws the face turned most toward the camera last.
+  The front direction is the horizontal direction of the input view closest to the
+  horizontal plane (smallest |elevation| seen from the tree centre; ties: lowest index).
+* Textures (view-independent): the quad of the face with normal n shows the cell's texture
+  in the input view closest in direction to n that has texels for the cell
+  (``extras.treecore.quad_view``); a cell without texels in any view has no quads. Unlit
+  (``KHR_materials_unlit``: the textures carry the photos' lighting; an engine without it
+  shades them as rough dielectrics), alpha BLEND, linear filtering without mipmaps (every
+  tile has a 1-texel gutter of its edge texels, and its transparent texels carry the tile's
+  mean colour, so filtering draws no dark fringes).
 * The view-dependent sets (every input view's textures, paper §6) ride along in the root's
   ``extras.treecore``: the packed RGB and alpha atlas pages as PNG images of the GLB, the packing
   table (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8) and the input cameras,
@@ -175,25 +179,32 @@ def _textures_facing(packed, dirs: np.ndarray, direction: np.ndarray) -> tuple[n
     return view, tex
 
 
-def _quads(packed, centres: np.ndarray, dirs: np.ndarray, normals: np.ndarray,
-           front: np.ndarray) -> dict:
-    """Every cell's quad in every plane that has texels, back to front seen from ``front``.
+def _quads(packed, centres: np.ndarray, dirs: np.ndarray, normals: np.ndarray) -> dict:
+    """Every cell's quad on every face that has texels: face by face, each face's quads back
+    to front as seen from its side (farthest along -normal first).
 
-    centres (m, 3), dirs (n_views, 3) unit view directions, normals (planes, 3) unit plane
-    normals, front (3,). Returns arrays over quads: ``cell`` int32, ``plane`` uint8, ``view``
-    int32 (the input view whose texture the quad shows), ``tex`` uint8 (q, M, M, 4), bled."""
-    cell, plane, view, tex = [], [], [], []
+    centres (m, 3), dirs (n_views, 3) unit view directions, normals (faces, 3) unit face
+    normals. Returns arrays over quads: ``cell`` int32, ``face`` uint8, ``view`` int32 (the
+    input view whose texture the quad shows), ``tex`` uint8 (q, M, M, 4), bled."""
+    cell, face, view, tex = [], [], [], []
     for k, normal in enumerate(normals):
         v, t = _textures_facing(packed, dirs, normal)
         keep = np.flatnonzero(v >= 0)
+        keep = keep[np.argsort(centres[keep] @ normal, kind="stable")]
         cell.append(keep.astype(np.int32))
-        plane.append(np.full(len(keep), k, np.uint8))
+        face.append(np.full(len(keep), k, np.uint8))
         view.append(v[keep])
         tex.append(t[keep])
-    cell, plane, view = (np.concatenate(x) for x in (cell, plane, view))
-    order = np.argsort((centres[cell] - centres.mean(axis=0)) @ front, kind="stable")
-    return {"cell": cell[order], "plane": plane[order], "view": view[order],
-            "tex": _bleed(np.concatenate(tex)[order])}
+    return {"cell": np.concatenate(cell), "face": np.concatenate(face), "view": np.concatenate(view),
+            "tex": _bleed(np.concatenate(tex))}
+
+
+def _chunks(face: np.ndarray, per_page: int) -> list[slice]:
+    """Runs of quads of one face, at most ``per_page`` long: one atlas page and mesh each."""
+    starts = np.flatnonzero(np.r_[True, face[1:] != face[:-1]])
+    ends = np.r_[starts[1:], len(face)]
+    return [slice(int(i), int(min(i + per_page, e))) for s0, e in zip(starts, ends)
+            for i in range(int(s0), int(e), per_page)]
 
 
 # a quad's corners (-r -u), (+r -u), (-r +u), (+r +u) in units of the billboard edge, and its
@@ -231,7 +242,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     ----------
     bundle_dir : a bundle with billboard textures
     out_path : the .glb to write (atomically: temporary name, then rename)
-    planes : int in 1 .. MAX_PLANES, the quads per cell (1: facing the front view only)
+    planes : int in 1 .. MAX_PLANES, the planes of quads per cell, 2 faces each (1: the front
+        and the back only)
 
     Returns
     -------
@@ -262,22 +274,26 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         raise InputError(f"{bundle.path}: the bundle has no input views to take textures from")
     dirs = _unit_directions(tree_centre, eyes)
     front, f = _front(dirs, up)
-    normals = plane_directions(f, up, planes)
-    quads = _quads(packed, centres, dirs, normals, f)
+    planes_n = plane_directions(f, up, planes)
+    normals = np.stack([planes_n, -planes_n], axis=1).reshape(-1, 3)   # faces: +n0, -n0, +n1, ...
+    quads = _quads(packed, centres, dirs, normals)
     n_quads = len(quads["cell"])
     if n_quads == 0:
         raise InputError(f"{bundle.path}: no cell has a texture with texels to export")
-    # the billboard edge per plane: the cell's edge, or its projected area's side seen along d
-    edges = np.full(planes, float(grid.cell_size))
+    # the billboard edge per face: the cell's edge, or its projected area's side seen along n
+    edges = np.full(len(normals), float(grid.cell_size))
     if packed.billboard == "area":
         edges *= np.sqrt(np.abs(normals).sum(axis=1))
-    rights = np.cross(up, normals)
+    rights = np.cross(up, normals)                         # a camera's right looking along -n
     rights /= np.linalg.norm(rights, axis=1, keepdims=True)
+    # each face's node origin: out from the tree centre along its normal, past the tree, so an
+    # engine sorting transparent objects by origin draws the face turned most to it last
+    radius = float(np.linalg.norm(centres - tree_centre, axis=1).max()) + float(grid.cell_size)
+    origins = (tree_centre[None] + radius * normals) @ to_gltf.T
 
     tile = size + 2
     per_side = MAX_ATLAS_SIDE // tile
-    per_page = per_side * per_side
-    n_pages = math.ceil(n_quads / per_page)
+    chunks = _chunks(quads["face"], per_side * per_side)
     out = _Bin()
     accessors: list = []
     images: list = []
@@ -286,25 +302,25 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     meshes: list = []
     nodes: list = []
     samplers = [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}]
-    for p in range(n_pages):
-        page = slice(p * per_page, (p + 1) * per_page)
-        cells, plane = quads["cell"][page], quads["plane"][page]
+    for p, chunk in enumerate(chunks):
+        cells, face = quads["cell"][chunk], quads["face"][chunk]
         k = len(cells)
         cols = min(per_side, max(1, math.ceil(math.sqrt(k))))
         rows = math.ceil(k / cols)
         w_px, h_px = cols * tile, rows * tile
         padded = np.zeros((rows * cols, tile, tile, 4), np.uint8)
-        padded[:k] = _gutter_tiles(quads["tex"][page])
+        padded[:k] = _gutter_tiles(quads["tex"][chunk])
         atlas = padded.reshape(rows, cols, tile, tile, 4).transpose(0, 2, 1, 3, 4).reshape(h_px, w_px, 4)
         img = out.add(_png_bytes(atlas))
-        images.append({"bufferView": img, "mimeType": "image/png", "name": f"default_atlas_{p}"})
+        images.append({"bufferView": img, "mimeType": "image/png", "name": f"face_atlas_{p}"})
         textures.append({"sampler": 0, "source": len(images) - 1})
-        materials.append({"name": f"billboards_{p}", "doubleSided": True, "alphaMode": "BLEND",
+        materials.append({"name": f"billboards_{p}", "doubleSided": False, "alphaMode": "BLEND",
                           "pbrMetallicRoughness": {"baseColorTexture": {"index": len(textures) - 1},
                                                    "metallicFactor": 0.0, "roughnessFactor": 1.0},
                           "extensions": {"KHR_materials_unlit": {}}})
-        positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T, rights[plane] @ to_gltf.T,
-                                            to_gltf @ up, edges[plane], size, cols, w_px, h_px)
+        origin = origins[face[0]]
+        positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T - origin, rights[face] @ to_gltf.T,
+                                            to_gltf @ up, edges[face], size, cols, w_px, h_px)
         attributes = {
             "POSITION": _accessor(accessors, out.add(positions.tobytes(), 34962), positions, "VEC3",
                                   minmax=True),
@@ -312,8 +328,9 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         a_idx = _accessor(accessors, out.add(indices.tobytes(), 34963), indices, "SCALAR")
         meshes.append({"name": f"billboards_{p}", "primitives": [{
             "attributes": attributes, "indices": a_idx, "material": len(materials) - 1, "mode": 4}]})
-        nodes.append({"name": f"tree_billboards_{p}", "mesh": len(meshes) - 1,
-                      "extras": {"quads": f"quad i (vertices 4i..4i+3) is quad {p * per_page} + i of "
+        nodes.append({"name": f"tree_face_{int(face[0])}_{p}", "mesh": len(meshes) - 1,
+                      "translation": [float(v) for v in origin],
+                      "extras": {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
                                           "extras.treecore.quad_cell"}})
 
     # view-dependent sets: the packed atlas pages and the table, for a view-dependent renderer
@@ -342,11 +359,12 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         "billboard": packed.billboard, "front_view": front,
         "front_direction_gltf": [float(v) for v in to_gltf @ f],
         "tree_centre_gltf": [float(v) for v in to_gltf @ tree_centre],
-        "planes": [{"normal_gltf": [float(v) for v in to_gltf @ n], "edge": float(e)}
-                   for n, e in zip(normals, edges)],
+        "planes": planes,
+        "faces": [{"normal_gltf": [float(v) for v in to_gltf @ n], "edge": float(e)}
+                  for n, e in zip(normals, edges)],
         "quad_count": n_quads,
         "quad_cell": out.add(quads["cell"].astype("<i4").tobytes()),
-        "quad_plane": out.add(quads["plane"].astype(np.uint8).tobytes()),
+        "quad_face": out.add(quads["face"].astype(np.uint8).tobytes()),
         "quad_view": out.add(quads["view"].astype("<i4").tobytes()),
         "view_dependent": {
             "about": "every input view's M x M texture per cell (paper §6): slot k of an atlas "
@@ -358,8 +376,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
             "alpha_slot": out.add(packed.alpha_slot.astype("<i4").tobytes()),
             "valid": out.add(packed.valid.astype(np.uint8).tobytes()),
             "table_shape": [n_views, m], "views": views_json},
-        "buffer_views": "quad_cell, quad_plane, quad_view, rgb_slot, alpha_slot, valid are "
-                        "bufferView indices (little-endian int32; quad_plane and valid uint8)",
+        "buffer_views": "quad_cell, quad_face, quad_view, rgb_slot, alpha_slot, valid are "
+                        "bufferView indices (little-endian int32; quad_face and valid uint8)",
     }
     binary = out.blob()
     gltf = {
@@ -381,7 +399,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     tmp = out_path.with_name(f".{out_path.name}.tmp")
     tmp.write_bytes(data)
     tmp.replace(out_path)
-    log.info("GLB %s: %d cells, %d quads in %d plane(s), %d atlas page(s), front view %d, %d bytes",
-             out_path, m, n_quads, planes, n_pages, front, len(data))
-    return {"cells": m, "quads": n_quads, "planes": planes, "pages": n_pages, "front_view": front,
-            "bytes": len(data)}
+    log.info("GLB %s: %d cells, %d quads on %d faces, %d atlas page(s), front view %d, %d bytes",
+             out_path, m, n_quads, len(normals), len(chunks), front, len(data))
+    return {"cells": m, "quads": n_quads, "planes": planes, "faces": len(normals), "pages": len(chunks),
+            "front_view": front, "bytes": len(data)}

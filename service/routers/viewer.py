@@ -146,7 +146,7 @@ def get_viewer_data(name: str, record: dict = Depends(job_record), store: JobSto
             responses={200: {"content": {"model/gltf-binary": {}}, "description": "glTF 2.0 binary"},
                        **_error_doc((409, "the job has not succeeded"))})
 def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_store)):
-    """The bundle as glTF 2.0 (.glb): crossed billboard quads, view-dependent textures in extras
+    """The bundle as glTF 2.0 (.glb): billboard quads on four faces, view-dependent textures in extras
     (layout: docs/viewer.md). Made on the first request and kept in the job folder, one file
     per layout version (a job done before an upgrade gets the new layout)."""
     from treecore.export_gltf import EXTRAS_VERSION, export_glb

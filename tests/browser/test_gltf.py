@@ -26,7 +26,7 @@ def glb(small_bundle, tmp_path_factory):
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "export", str(small_bundle), "--glb", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "billboard quads in 2 plane(s)" in r.stdout
+    assert "billboard quads on 4 faces" in r.stdout
     return out
 
 
@@ -58,12 +58,13 @@ def _three_render(browser, glb, site, view: int, shot) -> dict:
         server.server_close()
 
 
-def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_and_side(browser, glb, small_bundle,
-                                                                          tmp_path):
-    """Through the front input view's camera and through the view nearest the side plane's
-    normal, three.js's render of the GLB against treecore's compositor from that camera, both
-    over grey. Measured on this tree: front 27.0 dB, IoU 0.80; side 25.8 dB, 0.82. With one
-    plane the side view falls to 19.6 dB, 0.48 (slivers); every quad showing tile 0 gives
+def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_side_and_back(browser, glb, small_bundle,
+                                                                               tmp_path):
+    """Through the input view's camera nearest the front, the side and the back face's normal,
+    three.js's render of the GLB against treecore's compositor from that camera, both over
+    grey. Measured on this tree: front 26.7 dB, IoU 0.80; side 26.7 dB, 0.81; back 26.5 dB,
+    0.80. One double-sided plane facing the front (an earlier layout) gave the side 19.6 dB,
+    0.48 (slivers) and the back 20.9 dB (the front mirrored); every quad showing tile 0,
     18.9 dB, 0.55 at the front."""
     from tests.test_export_gltf import read_glb
 
@@ -73,17 +74,22 @@ def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_and_side(browse
     (site / "three_page.html").symlink_to(HERE / "three_page.html")
     (site / "tree.glb").symlink_to(glb)
     ex = read_glb(glb)[0]["extras"]["treecore"]
-    assert len(ex["planes"]) == 2                                   # the default: crossed quads
+    assert ex["planes"] == 2 and len(ex["faces"]) == 4              # the default: front, back and sides
     eyes = np.array([v["eye_gltf"] for v in ex["view_dependent"]["views"]])
     dirs = eyes - np.asarray(ex["tree_centre_gltf"])
-    side = int(np.argmax(dirs @ np.asarray(ex["planes"][1]["normal_gltf"]) / np.linalg.norm(dirs, axis=1)))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+
+    def nearest(face: int) -> int:
+        return int(np.argmax(dirs @ np.asarray(ex["faces"][face]["normal_gltf"])))
+
+    assert nearest(0) == ex["front_view"]
     bundle = load_bundle(small_bundle)
     grey = np.full(3, 128 / 255)
-    for name, view in (("front", ex["front_view"]), ("side", side)):
+    for name, view in (("front", nearest(0)), ("back", nearest(1)), ("side", nearest(2))):
         shot = tmp_path / f"{name}.png"
         result = _three_render(browser, glb, site, view, shot)
         assert "error" not in result, result
-        assert result["meshes"] >= 1 and not result["instanced"] and result["quads"] == ex["quad_count"]
+        assert result["meshes"] >= 4 and not result["instanced"] and result["quads"] == ex["quad_count"]
         assert result["has_map"] and result["material"] == "MeshBasicMaterial" and result["view"] == view
         want = render_bundle_billboards(bundle, bundle.cameras[view])     # straight RGBA
         want = want[..., :3] * want[..., 3:] + (1 - want[..., 3:]) * grey
@@ -95,7 +101,7 @@ def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_and_side(browse
         print(f"three.js GLTFLoader, {name} view {view}: {json.dumps(result)}; against the compositor: "
               f"coverage IoU {iou:.3f}, RGB PSNR {psnr:.2f} dB")
         assert covered_got.mean() > 0.02                            # the tree is on screen
-        assert iou > 0.7 and psnr > 23, name
+        assert iou > 0.7 and psnr > 24, name
 
 
 class _Quiet(http.server.SimpleHTTPRequestHandler):
