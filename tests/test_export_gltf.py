@@ -57,11 +57,12 @@ def _quad_table(gltf, binary) -> dict:
             "view": np.frombuffer(_view_bytes(gltf, binary, ex["quad_view"]), "<i4")}
 
 
-@pytest.fixture(scope="module", params=[2, 1], ids=["two_planes", "one_plane"])
+@pytest.fixture(scope="module", params=[(2, False), (1, True)], ids=["two_planes", "one_plane_view_dependent"])
 def glb(request, bundle, tmp_path_factory):
+    planes, view_dependent = request.param
     path = tmp_path_factory.mktemp("glb") / "tree.glb"
-    info = export_glb(bundle.path, path, planes=request.param)
-    assert info["bytes"] == path.stat().st_size and info["planes"] == request.param
+    info = export_glb(bundle.path, path, planes=planes, view_dependent=view_dependent)
+    assert info["bytes"] == path.stat().st_size and info["planes"] == planes
     return read_glb(path), tmp_path_factory.mktemp("pages")
 
 
@@ -94,9 +95,22 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
         n = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]["POSITION"]]["count"] // 4
         assert len(np.unique(q["face"][first:first + n])) == 1
         first += n
+    assert len(ex["views"]) == len(bundle.cameras)
     vd = ex["view_dependent"]
+    if vd is None:                                        # the default: what an engine reads, only
+        assert len(gltf["images"]) == len(gltf["nodes"])
+        return
+    # the bundle's own atlas pages, byte for byte, and its packing table
+    entry = bundle.manifest["textures"]
+    folder = bundle.path / entry.get("folder", "textures")
+    for kind in ("rgb", "alpha"):
+        got = [_view_bytes(gltf, binary, gltf["images"][i]["bufferView"]) for i in vd[kind]["images"]]
+        assert got == [(folder / name).read_bytes() for name in entry[kind]["files"]]
+    packed = bundle_packed(bundle)
     assert vd["table_shape"] == [len(bundle.cameras), m]
-    assert len(_view_bytes(gltf, binary, vd["alpha_slot"])) == 4 * len(bundle.cameras) * m
+    for key in ("rgb_slot", "alpha_slot"):
+        table = np.frombuffer(_view_bytes(gltf, binary, vd[key]), "<i4").reshape(len(bundle.cameras), m)
+        assert np.array_equal(table, getattr(packed, key))
 
 
 def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, bundle):
@@ -158,7 +172,7 @@ def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, 
     q = _quad_table(gltf, binary)
     has = packed.alpha_slot >= 0
     assert np.all(has[q["view"], q["cell"]])
-    eyes = np.array([np.asarray(v["eye_gltf"]) for v in ex["view_dependent"]["views"]])
+    eyes = np.array([np.asarray(v["eye_gltf"]) for v in ex["views"]])
     dirs = eyes - np.asarray(ex["tree_centre_gltf"])
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     normals = np.array([f["normal_gltf"] for f in ex["faces"]])

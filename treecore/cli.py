@@ -292,7 +292,8 @@ def cmd_matte(args) -> int:
 def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
-    info = export_glb(Path(args.bundle), Path(args.glb), planes=args.planes)
+    info = export_glb(Path(args.bundle), Path(args.glb), planes=args.planes,
+                      view_dependent=args.view_dependent)
     print(f"{args.glb}: plain glTF 2.0, {info['cells']} cells as {info['quads']} billboard quads on "
           f"{info['faces']} faces, {info['pages']} mesh(es), {info['bytes']} bytes")
     return 0
@@ -369,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="planes of quads per cell, crossed about the up axis, each with a quad for either "
                         "side (default 2: front, back, left, right; 1: front and back only, slivers "
                         "from the side)")
+    e.add_argument("--view-dependent", action="store_true",
+                   help="also carry every input view's textures and the packing table in the extras, "
+                        "for a renderer of our own (about 3x the file; engines do not read them)")
     e.set_defaults(func=cmd_export)
 
     w = sub.add_parser("view", help="serve the interactive WebGL viewer of a bundle")

@@ -24,10 +24,11 @@ Layout
   shades them as rough dielectrics), alpha BLEND, linear filtering without mipmaps (every
   tile has a 1-texel gutter of its edge texels, and its transparent texels carry the tile's
   mean colour, so filtering draws no dark fringes).
-* The view-dependent sets (every input view's textures, paper §6) ride along in the root's
-  ``extras.treecore``: the packed RGB and alpha atlas pages as PNG images of the GLB, the packing
-  table (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8) and the input cameras,
-  for a renderer that blends the two closest views as ``treecore view`` does.
+* The input cameras ride along in the root's ``extras.treecore.views``; with
+  ``view_dependent``, so do the view-dependent sets (every input view's textures, paper §6):
+  the packed RGB and alpha atlas pages as PNG images of the GLB and the packing table
+  (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8), for a renderer that
+  blends the two closest views as ``treecore view`` does.
 * Axes: glTF is +Y up; a bundle point (x, y, z) (+Z up) is stored as (x, z, -y). Units: the
   bundle's scene units (metres when the cameras were metric).
 """
@@ -235,7 +236,34 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.
     return positions, uv, indices
 
 
-def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, planes: int = 2) -> dict:
+def _view_dependent(bundle, packed, out: _Bin, images: list) -> dict:
+    """The bundle's packed atlas pages (appended to ``images``) and packing table (bufferViews
+    of ``out``): every input view's textures, for a renderer that blends views as §6 does."""
+    entry = bundle.manifest["textures"]
+    folder = Path(bundle.path) / entry.get("folder", "textures")
+    pages = {}
+    for kind in ("rgb", "alpha"):
+        ids = []
+        for fname in entry[kind].get("files", []):
+            ids.append(len(images))
+            images.append({"bufferView": out.add((folder / fname).read_bytes()), "mimeType": "image/png",
+                           "name": f"view_{kind}_{fname}"})
+        pages[kind] = {"images": ids, "columns": int(entry[kind]["columns"]),
+                       "per_page": int(entry[kind]["per_page"]), "slots": int(entry[kind]["slots"])}
+    return {
+        "about": "every input view's M x M texture per cell (paper §6): slot k of an atlas "
+                 "is at page k // per_page, row (k % per_page) // columns, column k % columns; "
+                 "blend the two views closest in direction (from tree_centre) with the "
+                 "unstructured lumigraph weights, as docs/viewer.md describes",
+        "rgb": pages["rgb"], "alpha": pages["alpha"],
+        "rgb_slot": out.add(packed.rgb_slot.astype("<i4").tobytes()),
+        "alpha_slot": out.add(packed.alpha_slot.astype("<i4").tobytes()),
+        "valid": out.add(packed.valid.astype(np.uint8).tobytes()),
+        "table_shape": [packed.n_views, packed.n_cells]}
+
+
+def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, planes: int = 2,
+               view_dependent: bool = False) -> dict:
     """Write the bundle as a binary glTF 2.0 file (layout: the module docstring).
 
     Parameters
@@ -244,6 +272,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     out_path : the .glb to write (atomically: temporary name, then rename)
     planes : int in 1 .. MAX_PLANES, the planes of quads per cell, 2 faces each (1: the front
         and the back only)
+    view_dependent : also carry every input view's textures and the packing table in the
+        extras (the bundle's atlases: most of the file; engines do not read them)
 
     Returns
     -------
@@ -333,18 +363,6 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
                       "extras": {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
                                           "extras.treecore.quad_cell"}})
 
-    # view-dependent sets: the packed atlas pages and the table, for a view-dependent renderer
-    entry = bundle.manifest["textures"]
-    folder = Path(bundle.path) / entry.get("folder", "textures")
-    vd_pages = {}
-    for kind in ("rgb", "alpha"):
-        ids = []
-        for fname in entry[kind].get("files", []):
-            ids.append(len(images))
-            images.append({"bufferView": out.add((folder / fname).read_bytes()), "mimeType": "image/png",
-                           "name": f"view_{kind}_{fname}"})
-        vd_pages[kind] = {"images": ids, "columns": int(entry[kind]["columns"]),
-                          "per_page": int(entry[kind]["per_page"]), "slots": int(entry[kind]["slots"])}
     views_json = []
     for cam in bundle.cameras:
         d = cam.to_json()
@@ -366,16 +384,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         "quad_cell": out.add(quads["cell"].astype("<i4").tobytes()),
         "quad_face": out.add(quads["face"].astype(np.uint8).tobytes()),
         "quad_view": out.add(quads["view"].astype("<i4").tobytes()),
-        "view_dependent": {
-            "about": "every input view's M x M texture per cell (paper §6): slot k of an atlas "
-                     "is at page k // per_page, row (k % per_page) // columns, column k % columns; "
-                     "blend the two views closest in direction (from tree_centre) with the "
-                     "unstructured lumigraph weights, as docs/viewer.md describes",
-            "rgb": vd_pages["rgb"], "alpha": vd_pages["alpha"],
-            "rgb_slot": out.add(packed.rgb_slot.astype("<i4").tobytes()),
-            "alpha_slot": out.add(packed.alpha_slot.astype("<i4").tobytes()),
-            "valid": out.add(packed.valid.astype(np.uint8).tobytes()),
-            "table_shape": [n_views, m], "views": views_json},
+        "views": views_json,
+        "view_dependent": _view_dependent(bundle, packed, out, images) if view_dependent else None,
         "buffer_views": "quad_cell, quad_face, quad_view, rgb_slot, alpha_slot, valid are "
                         "bufferView indices (little-endian int32; quad_face and valid uint8)",
     }

@@ -75,7 +75,7 @@ def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_side_and_back(b
     (site / "tree.glb").symlink_to(glb)
     ex = read_glb(glb)[0]["extras"]["treecore"]
     assert ex["planes"] == 2 and len(ex["faces"]) == 4              # the default: front, back and sides
-    eyes = np.array([v["eye_gltf"] for v in ex["view_dependent"]["views"]])
+    eyes = np.array([v["eye_gltf"] for v in ex["views"]])
     dirs = eyes - np.asarray(ex["tree_centre_gltf"])
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
 
