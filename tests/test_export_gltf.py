@@ -221,3 +221,16 @@ def test_bleed_gives_transparent_texels_their_tiles_mean_colour():
     assert np.array_equal(out[0, 0, 0], tex[0, 0, 0]) and np.array_equal(out[0, 1, 1], tex[0, 1, 1])
     assert np.array_equal(out[1], tex[1])                      # no alpha: stays black
     assert np.array_equal(out[..., 3], tex[..., 3])
+
+
+def test_the_cli_refuses_a_glb_name_without_the_glb_suffix_before_any_work(bundle, tmp_path, capsys):
+    from treecore.cli import main
+
+    assert main(["export", str(bundle.path), "--glb", str(tmp_path / "tree.gltf")]) == 2
+    assert main(["run", str(tmp_path / "no_photos_needed"), "--out", str(tmp_path / "b"),
+                 "--glb", str(tmp_path / "tree.obj")]) == 2
+    err = capsys.readouterr().err
+    assert "tree.gltf: the file name must end in .glb" in err and "tree.obj: the file name must end in .glb" in err
+    assert list(tmp_path.iterdir()) == []
+    assert main(["export", str(bundle.path), "--glb", str(tmp_path / "tree.GLB"), "--planes", "1"]) == 0
+    assert read_glb(tmp_path / "tree.GLB")[0]["extras"]["treecore"]["planes"] == 1

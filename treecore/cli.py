@@ -154,11 +154,18 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
             shutil.rmtree(job, ignore_errors=True)
 
 
+def _glb_path(name: str) -> Path:
+    """The --glb file, checked before any work: a binary glTF under any other suffix would
+    mislead the engine that opens it."""
+    path = Path(name)
+    if path.suffix.lower() != ".glb":
+        raise TreecoreError(f"--glb {path}: the file name must end in .glb")
+    return path
+
+
 def cmd_run(args) -> int:
     params = _params(args)
-    glb = Path(args.glb) if args.glb else None
-    if glb is not None and glb.suffix.lower() != ".glb":
-        raise TreecoreError(f"--glb {glb}: the file name must end in .glb")
+    glb = _glb_path(args.glb) if args.glb else None
     results = run_pipeline(Path(args.input), Path(args.out), params, keep_work=args.keep_work)
     rec = next(r for r in results if r.name == "reconstruct")
     fit = next(r for r in results if r.name == "preview").info.get("input_view_fit") or {}
@@ -292,7 +299,7 @@ def cmd_matte(args) -> int:
 def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
-    info = export_glb(Path(args.bundle), Path(args.glb), planes=args.planes,
+    info = export_glb(Path(args.bundle), _glb_path(args.glb), planes=args.planes,
                       view_dependent=args.view_dependent)
     print(f"{args.glb}: plain glTF 2.0, {info['cells']} cells as {info['quads']} billboard quads on "
           f"{info['faces']} faces, {info['pages']} mesh(es), {info['bytes']} bytes")
