@@ -25,6 +25,7 @@ import shutil
 import socket
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -284,7 +285,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     from .packing import pack, write_packed
     from .report import write_report
 
-    progress(0, 4)  # steps: pack, write the atlases, the report, the levels of detail
+    progress(0, 4)  # steps: pack, the report, the levels of detail, the atlases written
     photoset = load_photoset(job_dir)
     grid, colour, recon = load_reconstruction(job_dir)
     manifest = base_manifest(grid, photoset.cameras)
@@ -299,13 +300,15 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     progress(1, 4)
     invisible = textures.n_invisible
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
-    with atomic_dir(Path(job_dir) / "bundle") as tmp:
+    # (leaving the block waits for the atlases' thread first, then commits or discards the folder)
+    with atomic_dir(Path(job_dir) / "bundle") as tmp, ThreadPoolExecutor(max_workers=1) as pool:
         write_cells(tmp, grid, colour)
-        manifest["textures"] = {**write_packed(packed, tmp / "textures"), "folder": "textures",
-                                "pairs_without_texture": invisible}
-        progress(2, 4)
+        # PNG encoding of the atlases releases the GIL: it overlaps the report and the levels
+        # of detail, which read ``packed`` but never the files
+        atlases = pool.submit(write_packed, packed, tmp / "textures")
+        manifest["textures"] = None                        # its place in the manifest, filled below
         manifest["report"] = write_report(tmp / "report", grid, t_init, recon["history"])
-        progress(3, 4)
+        progress(2, 4)
         strip = Path(job_dir) / "reconstruct" / "cutoff_strip.png"
         if strip.is_file():
             shutil.copy2(strip, tmp / "report" / "cutoff_strip.png")
@@ -313,6 +316,8 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
         # levels of detail (treecore.lod, issue 7): coarser billboards for distant views, lod/
         from .lod import build_lod, write_lod
         manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras, packed=packed))
+        progress(3, 4)
+        manifest["textures"] = {**atlases.result(), "folder": "textures", "pairs_without_texture": invisible}
         write_json(tmp / "manifest.json", manifest)  # finalise_bundle adds the stage records
     progress(4, 4)
     return StageResult("pack", info={"cells": len(grid), "packed_fraction": packed.packed_fraction,
