@@ -111,6 +111,61 @@ def _accessor(accessors: list, view: int, array: np.ndarray, type_: str, *, minm
     return len(accessors) - 1
 
 
+class _Scene:
+    """The glTF document being built: its arrays of objects and the binary chunk."""
+
+    def __init__(self):
+        self.bin = _Bin()
+        self.accessors: list = []
+        self.images: list = []
+        self.textures: list = []
+        self.materials: list = []
+        self.meshes: list = []
+        self.nodes: list = []
+
+    def add_image(self, data: bytes, name: str) -> int:
+        self.images.append({"bufferView": self.bin.add(data), "mimeType": "image/png", "name": name})
+        return len(self.images) - 1
+
+    def add_billboards(self, name: str, atlas: np.ndarray, positions: np.ndarray, uv: np.ndarray,
+                       indices: np.ndarray, origin: np.ndarray, extras: dict) -> None:
+        """One node at ``origin`` (glTF axes) with a mesh of quads (positions relative to it)
+        showing the RGBA ``atlas`` page: unlit, alpha BLEND, one-sided."""
+        self.textures.append({"sampler": 0, "source": self.add_image(_png_bytes(atlas), f"{name}_atlas")})
+        self.materials.append({"name": name, "doubleSided": False, "alphaMode": "BLEND",
+                               "pbrMetallicRoughness": {"baseColorTexture": {"index": len(self.textures) - 1},
+                                                        "metallicFactor": 0.0, "roughnessFactor": 1.0},
+                               "extensions": {"KHR_materials_unlit": {}}})
+        attributes = {
+            "POSITION": _accessor(self.accessors, self.bin.add(positions.tobytes(), 34962), positions,
+                                  "VEC3", minmax=True),
+            "TEXCOORD_0": _accessor(self.accessors, self.bin.add(uv.tobytes(), 34962), uv, "VEC2")}
+        a_idx = _accessor(self.accessors, self.bin.add(indices.tobytes(), 34963), indices, "SCALAR")
+        self.meshes.append({"name": name, "primitives": [{
+            "attributes": attributes, "indices": a_idx, "material": len(self.materials) - 1, "mode": 4}]})
+        self.nodes.append({"name": name, "mesh": len(self.meshes) - 1,
+                           "translation": [float(v) for v in origin], "extras": extras})
+
+    def glb(self, extras: dict) -> bytes:
+        """The binary glTF file: header, JSON chunk, binary chunk."""
+        binary = self.bin.blob()
+        gltf = {
+            "asset": {"version": "2.0", "generator": "treecore export_glb"},
+            "extensionsUsed": ["KHR_materials_unlit"],
+            "scene": 0, "scenes": [{"name": "tree", "nodes": list(range(len(self.nodes)))}],
+            "nodes": self.nodes, "meshes": self.meshes, "materials": self.materials,
+            "textures": self.textures, "images": self.images,
+            "samplers": [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}],
+            "accessors": self.accessors, "bufferViews": self.bin.views,
+            "buffers": [{"byteLength": len(binary)}], "extras": {"treecore": extras},
+        }
+        js = json.dumps(gltf, separators=(",", ":")).encode()
+        js += b" " * ((-len(js)) % 4)
+        total = 12 + 8 + len(js) + 8 + len(binary)
+        return b"".join([struct.pack("<III", 0x46546C67, 2, total), struct.pack("<II", len(js), 0x4E4F534A),
+                         js, struct.pack("<II", len(binary), 0x004E4942), binary])
+
+
 def _unit_directions(centre: np.ndarray, eyes: np.ndarray) -> np.ndarray:
     """(n, 3) unit directions from ``centre`` to the camera centres ``eyes`` (n, 3)."""
     d = eyes - centre
@@ -140,6 +195,17 @@ def plane_directions(front: np.ndarray, up: np.ndarray, planes: int) -> np.ndarr
 def _gutter_tiles(tex: np.ndarray) -> np.ndarray:
     """(m, M, M, 4) -> (m, M + 2, M + 2, 4): each tile framed by copies of its edge texels."""
     return np.pad(tex, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="edge")
+
+
+def _atlas(tiles: np.ndarray, per_side: int) -> tuple[np.ndarray, int]:
+    """(k, T, T, 4) tiles -> (atlas uint8 (rows T, cols T, 4), cols): tile i at row i // cols,
+    column i % cols, a square-ish page at most ``per_side`` tiles across."""
+    k, tile = len(tiles), tiles.shape[1]
+    cols = min(per_side, max(1, math.ceil(math.sqrt(k))))
+    rows = math.ceil(k / cols)
+    padded = np.zeros((rows * cols, tile, tile, 4), np.uint8)
+    padded[:k] = tiles
+    return padded.reshape(rows, cols, tile, tile, 4).transpose(0, 2, 1, 3, 4).reshape(rows * tile, cols * tile, 4), cols
 
 
 def _bleed(tex: np.ndarray) -> np.ndarray:
@@ -236,18 +302,16 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.
     return positions, uv, indices
 
 
-def _view_dependent(bundle, packed, out: _Bin, images: list) -> dict:
-    """The bundle's packed atlas pages (appended to ``images``) and packing table (bufferViews
-    of ``out``): every input view's textures, for a renderer that blends views as §6 does."""
+def _view_dependent(bundle, packed, scene: _Scene) -> dict:
+    """The bundle's packed atlas pages (images of ``scene``) and packing table (its
+    bufferViews): every input view's textures, for a renderer that blends views as §6 does."""
     entry = bundle.manifest["textures"]
     folder = Path(bundle.path) / entry.get("folder", "textures")
     pages = {}
     for kind in ("rgb", "alpha"):
         ids = []
         for fname in entry[kind].get("files", []):
-            ids.append(len(images))
-            images.append({"bufferView": out.add((folder / fname).read_bytes()), "mimeType": "image/png",
-                           "name": f"view_{kind}_{fname}"})
+            ids.append(scene.add_image((folder / fname).read_bytes(), f"view_{kind}_{fname}"))
         pages[kind] = {"images": ids, "columns": int(entry[kind]["columns"]),
                        "per_page": int(entry[kind]["per_page"]), "slots": int(entry[kind]["slots"])}
     return {
@@ -256,9 +320,9 @@ def _view_dependent(bundle, packed, out: _Bin, images: list) -> dict:
                  "blend the two views closest in direction (from tree_centre) with the "
                  "unstructured lumigraph weights, as docs/viewer.md describes",
         "rgb": pages["rgb"], "alpha": pages["alpha"],
-        "rgb_slot": out.add(packed.rgb_slot.astype("<i4").tobytes()),
-        "alpha_slot": out.add(packed.alpha_slot.astype("<i4").tobytes()),
-        "valid": out.add(packed.valid.astype(np.uint8).tobytes()),
+        "rgb_slot": scene.bin.add(packed.rgb_slot.astype("<i4").tobytes()),
+        "alpha_slot": scene.bin.add(packed.alpha_slot.astype("<i4").tobytes()),
+        "valid": scene.bin.add(packed.valid.astype(np.uint8).tobytes()),
         "table_shape": [packed.n_views, packed.n_cells]}
 
 
@@ -321,47 +385,19 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     radius = float(np.linalg.norm(centres - tree_centre, axis=1).max()) + float(grid.cell_size)
     origins = (tree_centre[None] + radius * normals) @ to_gltf.T
 
-    tile = size + 2
-    per_side = MAX_ATLAS_SIDE // tile
+    per_side = MAX_ATLAS_SIDE // (size + 2)
     chunks = _chunks(quads["face"], per_side * per_side)
-    out = _Bin()
-    accessors: list = []
-    images: list = []
-    textures: list = []
-    materials: list = []
-    meshes: list = []
-    nodes: list = []
-    samplers = [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}]
+    scene = _Scene()
     for p, chunk in enumerate(chunks):
         cells, face = quads["cell"][chunk], quads["face"][chunk]
-        k = len(cells)
-        cols = min(per_side, max(1, math.ceil(math.sqrt(k))))
-        rows = math.ceil(k / cols)
-        w_px, h_px = cols * tile, rows * tile
-        padded = np.zeros((rows * cols, tile, tile, 4), np.uint8)
-        padded[:k] = _gutter_tiles(quads["tex"][chunk])
-        atlas = padded.reshape(rows, cols, tile, tile, 4).transpose(0, 2, 1, 3, 4).reshape(h_px, w_px, 4)
-        img = out.add(_png_bytes(atlas))
-        images.append({"bufferView": img, "mimeType": "image/png", "name": f"face_atlas_{p}"})
-        textures.append({"sampler": 0, "source": len(images) - 1})
-        materials.append({"name": f"billboards_{p}", "doubleSided": False, "alphaMode": "BLEND",
-                          "pbrMetallicRoughness": {"baseColorTexture": {"index": len(textures) - 1},
-                                                   "metallicFactor": 0.0, "roughnessFactor": 1.0},
-                          "extensions": {"KHR_materials_unlit": {}}})
+        atlas, cols = _atlas(_gutter_tiles(quads["tex"][chunk]), per_side)
         origin = origins[face[0]]
         positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T - origin, rights[face] @ to_gltf.T,
-                                            to_gltf @ up, edges[face], size, cols, w_px, h_px)
-        attributes = {
-            "POSITION": _accessor(accessors, out.add(positions.tobytes(), 34962), positions, "VEC3",
-                                  minmax=True),
-            "TEXCOORD_0": _accessor(accessors, out.add(uv.tobytes(), 34962), uv, "VEC2")}
-        a_idx = _accessor(accessors, out.add(indices.tobytes(), 34963), indices, "SCALAR")
-        meshes.append({"name": f"billboards_{p}", "primitives": [{
-            "attributes": attributes, "indices": a_idx, "material": len(materials) - 1, "mode": 4}]})
-        nodes.append({"name": f"tree_face_{int(face[0])}_{p}", "mesh": len(meshes) - 1,
-                      "translation": [float(v) for v in origin],
-                      "extras": {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
-                                          "extras.treecore.quad_cell"}})
+                                            to_gltf @ up, edges[face], size, cols, atlas.shape[1],
+                                            atlas.shape[0])
+        scene.add_billboards(f"tree_face_{int(face[0])}_{p}", atlas, positions, uv, indices, origin,
+                             {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
+                                       "extras.treecore.quad_cell"})
 
     views_json = []
     for cam in bundle.cameras:
@@ -381,29 +417,15 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         "faces": [{"normal_gltf": [float(v) for v in to_gltf @ n], "edge": float(e)}
                   for n, e in zip(normals, edges)],
         "quad_count": n_quads,
-        "quad_cell": out.add(quads["cell"].astype("<i4").tobytes()),
-        "quad_face": out.add(quads["face"].astype(np.uint8).tobytes()),
-        "quad_view": out.add(quads["view"].astype("<i4").tobytes()),
+        "quad_cell": scene.bin.add(quads["cell"].astype("<i4").tobytes()),
+        "quad_face": scene.bin.add(quads["face"].astype(np.uint8).tobytes()),
+        "quad_view": scene.bin.add(quads["view"].astype("<i4").tobytes()),
         "views": views_json,
-        "view_dependent": _view_dependent(bundle, packed, out, images) if view_dependent else None,
+        "view_dependent": _view_dependent(bundle, packed, scene) if view_dependent else None,
         "buffer_views": "quad_cell, quad_face, quad_view, rgb_slot, alpha_slot, valid are "
                         "bufferView indices (little-endian int32; quad_face and valid uint8)",
     }
-    binary = out.blob()
-    gltf = {
-        "asset": {"version": "2.0", "generator": "treecore export_glb"},
-        "extensionsUsed": ["KHR_materials_unlit"],
-        "scene": 0, "scenes": [{"name": "tree", "nodes": list(range(len(nodes)))}],
-        "nodes": nodes, "meshes": meshes, "materials": materials, "textures": textures,
-        "images": images, "samplers": samplers, "accessors": accessors,
-        "bufferViews": out.views, "buffers": [{"byteLength": len(binary)}],
-        "extras": {"treecore": extras},
-    }
-    js = json.dumps(gltf, separators=(",", ":")).encode()
-    js += b" " * ((-len(js)) % 4)
-    total = 12 + 8 + len(js) + 8 + len(binary)
-    data = b"".join([struct.pack("<III", 0x46546C67, 2, total), struct.pack("<II", len(js), 0x4E4F534A), js,
-                     struct.pack("<II", len(binary), 0x004E4942), binary])
+    data = scene.glb(extras)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_name(f".{out_path.name}.tmp")
