@@ -37,8 +37,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import struct
 import tempfile
+import uuid
 from pathlib import Path
 from typing import Union
 
@@ -428,9 +430,12 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     data = scene.glb(extras)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(out_path)
+    tmp = out_path.with_name(f".{out_path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        tmp.write_bytes(data)
+        tmp.replace(out_path)
+    finally:
+        tmp.unlink(missing_ok=True)
     log.info("GLB %s: %d cells, %d quads on %d faces, %d atlas page(s), front view %d, %d bytes",
              out_path, m, n_quads, len(normals), len(chunks), front, len(data))
     return {"cells": m, "quads": n_quads, "planes": planes, "faces": len(normals), "pages": len(chunks),

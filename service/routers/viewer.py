@@ -5,7 +5,7 @@
     GET /viewer/static/{name}             the viewer's script (treecore/viewer/static)
     GET /jobs/{id}/viewer                 the viewer page of the job's bundle
     GET /jobs/{id}/viewer/data/{name}     its data (``treecore.viewer.data``: header, tables, atlases)
-    GET /jobs/{id}/glb                    the bundle as glTF 2.0 binary (made once, kept in the job)
+    GET /jobs/{id}/glb[?planes=&view_dependent=]  the bundle as glTF 2.0 binary (made once, kept in the job)
 
 The page and script files are public (no job data in them). Job routes need the bearer token
 when ``TREECORE_API_TOKEN`` is set; since a browser cannot add a header to a link or an
@@ -145,16 +145,22 @@ def get_viewer_data(name: str, record: dict = Depends(job_record), store: JobSto
 @router.get("/jobs/{job_id}/glb", response_class=FileResponse, dependencies=[Depends(token_or_query)],
             responses={200: {"content": {"model/gltf-binary": {}}, "description": "glTF 2.0 binary"},
                        **_error_doc((409, "the job has not succeeded"))})
-def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_store)):
-    """The bundle as glTF 2.0 (.glb): billboard quads on four faces, view-dependent textures in extras
-    (layout: docs/viewer.md). Made on the first request and kept in the job folder, one file
-    per layout version (a job done before an upgrade gets the new layout)."""
+def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
+            planes: int = Query(2, ge=1, le=4, description="planes of quads per cell, two faces each "
+                                                           "(treecore export --planes)"),
+            view_dependent: bool = Query(False, description="also carry every input view's textures "
+                                                            "in the extras (about 3x the file)")):
+    """The bundle as glTF 2.0 (.glb): billboard quads on 2 x ``planes`` faces (layout:
+    docs/viewer.md). Made on the first request for each variant and kept in the job folder,
+    one file per layout version (a job done before an upgrade gets the new layout)."""
     from treecore.export_gltf import EXTRAS_VERSION, export_glb
 
     folder = _bundle_dir(record, store, "GLB")
-    out = store.job_dir(record["id"]) / "exports" / f"tree.layout{EXTRAS_VERSION}.glb"
+    variant = f"p{planes}" + ("-vd" if view_dependent else "")
+    out = store.job_dir(record["id"]) / "exports" / f"tree.layout{EXTRAS_VERSION}.{variant}.glb"
     manifest = folder / "manifest.json"
     if not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns:
-        export_glb(folder, out)   # written under a temporary name, then renamed
+        # written under a temporary name of its own, then renamed: concurrent requests are safe
+        export_glb(folder, out, planes=planes, view_dependent=view_dependent)
     return FileResponse(out, media_type="model/gltf-binary", headers={
         "Content-Disposition": f'attachment; filename="tree-{record["id"]}.glb"'})

@@ -97,6 +97,22 @@ def test_upload_poll_download(stack: Stack, photoset):
     bad = stack.client.get(f"/jobs/{job_id}/preview", params={"width": 5})
     assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_request"
 
+    # the GLB: four faces by default, the variant asked for, each kept once made
+    from tests.test_export_gltf import read_glb
+    extras = {}
+    for query in ({}, {"planes": 1, "view_dependent": "true"}):
+        r = stack.client.get(f"/jobs/{job_id}/glb", params=query)
+        assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
+        path = stack.data_dir / "tree.glb"
+        path.write_bytes(r.content)
+        extras[len(query)] = read_glb(path)[0]["extras"]["treecore"]
+        path.unlink()
+    assert len(extras[0]["faces"]) == 4 and extras[0]["view_dependent"] is None
+    assert len(extras[2]["faces"]) == 2 and extras[2]["view_dependent"]["table_shape"][1] == manifest["cell_count"]
+    assert len(list((stack.data_dir / job_id / "exports").glob("*.glb"))) == 2
+    bad = stack.client.get(f"/jobs/{job_id}/glb", params={"planes": 9})
+    assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_request"
+
     r = stack.client.delete(f"/jobs/{job_id}")
     assert r.status_code == 200 and r.json()["deleted"] and r.json()["state"] == "succeeded"
     assert stack.client.get(f"/jobs/{job_id}").status_code == 404
