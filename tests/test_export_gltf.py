@@ -57,12 +57,22 @@ def _quad_table(gltf, binary) -> dict:
             "view": np.frombuffer(_view_bytes(gltf, binary, ex["quad_view"]), "<i4")}
 
 
-@pytest.fixture(scope="module", params=[(2, False), (1, True)], ids=["two_planes", "one_plane_view_dependent"])
+@pytest.fixture(scope="module", params=[(2, False, None), (1, True, None), (2, False, 100)],
+                ids=["two_planes", "one_plane_view_dependent", "many_pages"])
 def glb(request, bundle, tmp_path_factory):
-    planes, view_dependent = request.param
+    """The small tree exported three ways; "many_pages" caps atlases at 100 px (100 tiles of
+    8 + 2 texels), so every face spills over many pages, meshes and nodes."""
+    import treecore.export_gltf as export_gltf
+
+    planes, view_dependent, max_side = request.param
     path = tmp_path_factory.mktemp("glb") / "tree.glb"
-    info = export_glb(bundle.path, path, planes=planes, view_dependent=view_dependent)
+    with pytest.MonkeyPatch.context() as mp:
+        if max_side:
+            mp.setattr(export_gltf, "MAX_ATLAS_SIDE", max_side)
+        info = export_glb(bundle.path, path, planes=planes, view_dependent=view_dependent)
     assert info["bytes"] == path.stat().st_size and info["planes"] == planes
+    if max_side:
+        assert info["pages"] >= 4 * (len(bundle.grid) // 100)
     return read_glb(path), tmp_path_factory.mktemp("pages")
 
 
@@ -150,14 +160,17 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     # d, the origins' order along d is the faces' order of turning to d
     centre = np.asarray(ex["tree_centre_gltf"])
     radius = np.linalg.norm(centres - centre, axis=1).max()
-    first = 0
+    first, reach = 0, {}
     for node in gltf["nodes"]:
         n_quads = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]
                                     ["POSITION"]]["count"] // 4
         out = np.asarray(node["translation"]) - centre
-        normal = normals[q["face"][first]]
-        np.testing.assert_allclose(out / np.linalg.norm(out), normal, atol=1e-6)
+        k = int(q["face"][first])
+        np.testing.assert_allclose(out / np.linalg.norm(out), normals[k], atol=1e-6)
         assert np.linalg.norm(out) > radius
+        # a face's pages, drawn back to front, lie ever further out: sorted by origin, in order
+        assert np.linalg.norm(out) > reach.get(k, 0.0)
+        reach[k] = np.linalg.norm(out)
         first += n_quads
 
 

@@ -393,7 +393,9 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     for p, chunk in enumerate(chunks):
         cells, face = quads["cell"][chunk], quads["face"][chunk]
         atlas, cols = _atlas(_gutter_tiles(quads["tex"][chunk]), per_side)
-        origin = origins[face[0]]
+        # a face's later (nearer) pages a hair further out, so a sort by origin keeps their order
+        later = sum(1 for c in chunks[:p] if quads["face"][c.start] == face[0])
+        origin = origins[face[0]] + later * 0.01 * float(grid.cell_size) * (to_gltf @ normals[face[0]])
         positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T - origin, rights[face] @ to_gltf.T,
                                             to_gltf @ up, edges[face], size, cols, atlas.shape[1],
                                             atlas.shape[0])
