@@ -11,7 +11,7 @@ import pytest
 
 from treecore.bundle import load_bundle
 from treecore.errors import InputError
-from treecore.export_gltf import _bleed, export_glb, gltf_from_scene
+from treecore.export_gltf import FACE_OFFSET, _bleed, export_glb, gltf_from_scene
 from treecore.imageio import read_image
 from treecore.packing import unpack
 from treecore.render.billboards import bundle_packed
@@ -133,9 +133,11 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
                                     ["attributes"]["POSITION"]) + n["translation"]
                           for n in gltf["nodes"]]).reshape(-1, 4, 3)
     centres = bundle.grid.centres()[q["cell"]] @ to_gltf.T
-    np.testing.assert_allclose(pos.mean(axis=1), centres, atol=1e-4 * bundle.grid.cell_size)
     front = np.asarray(ex["front_direction_gltf"])
     normals = np.array([f["normal_gltf"] for f in ex["faces"]])
+    # a quad stands FACE_OFFSET of a cell edge out from its cell's centre, along its face's normal
+    out = FACE_OFFSET * bundle.grid.cell_size * normals[q["face"]]
+    np.testing.assert_allclose(pos.mean(axis=1), centres + out, atol=1e-4 * bundle.grid.cell_size)
     n_planes = ex["planes"]
     # the faces: the front turned about +Y by k * 180 / planes degrees, each both ways
     turns = (180.0 * np.arange(n_planes)[:, None] / n_planes + [0.0, 180.0]).reshape(-1)
@@ -156,22 +158,33 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     for k in range(len(normals)):                                   # back to front seen from the face
         depth = centres[q["face"] == k] @ normals[k]
         assert np.all(np.diff(depth) >= -1e-6 * bundle.grid.cell_size)
-    # a face's node origin lies out along its normal, past every cell: seen from any direction
-    # d, the origins' order along d is the faces' order of turning to d
-    centre = np.asarray(ex["tree_centre_gltf"])
-    radius = np.linalg.norm(centres - centre, axis=1).max()
-    first, reach = 0, {}
+    # each node sits at its mesh's bounds centre; a one-page face's centre is the common centre
+    # moved FACE_OFFSET cells along its normal, so from any direction d the faces' centres lie
+    # in the order of their turning to d (an engine's back-to-front sort by bounds centre)
+    first, bounds_centre, face_of = 0, [], []
     for node in gltf["nodes"]:
-        n_quads = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]
-                                    ["POSITION"]]["count"] // 4
-        out = np.asarray(node["translation"]) - centre
-        k = int(q["face"][first])
-        np.testing.assert_allclose(out / np.linalg.norm(out), normals[k], atol=1e-6)
-        assert np.linalg.norm(out) > radius
-        # a face's pages, drawn back to front, lie ever further out: sorted by origin, in order
-        assert np.linalg.norm(out) > reach.get(k, 0.0)
-        reach[k] = np.linalg.norm(out)
-        first += n_quads
+        acc = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]["POSITION"]]
+        np.testing.assert_allclose(np.add(acc["min"], acc["max"]), 0, atol=1e-5 * bundle.grid.cell_size)
+        bounds_centre.append(node["translation"])
+        face_of.append(int(q["face"][first]))
+        first += acc["count"] // 4
+    bounds_centre, face_of = np.array(bounds_centre), np.array(face_of)
+    if len(face_of) == len(normals):                                # one page a face
+        assert np.array_equal(face_of, np.arange(len(normals)))
+        moved = bounds_centre - bounds_centre.mean(axis=0)
+        np.testing.assert_allclose(moved, FACE_OFFSET * bundle.grid.cell_size * (normals - normals.mean(axis=0)),
+                                   atol=1e-4 * bundle.grid.cell_size)
+        for az in np.radians(np.arange(0, 360, 15)):                 # cameras all round
+            d = np.array([np.cos(az), 0.3, np.sin(az)])
+            for j in range(len(normals)):
+                for k in range(len(normals)):
+                    turn = (normals[k] - normals[j]) @ d
+                    if abs(turn) > 0.1:                             # k turns more to d: k is nearer
+                        assert np.sign((bounds_centre[k] - bounds_centre[j]) @ d) == np.sign(turn)
+    else:                                                           # a face's pages: slabs back to front
+        for k in range(len(normals)):
+            along = bounds_centre[face_of == k] @ normals[k]
+            assert len(along) > 1 and np.all(np.diff(along) >= -1e-6 * bundle.grid.cell_size)
 
 
 def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, bundle):

@@ -12,9 +12,12 @@ Layout
   quads turn their front to its normal (counter-clockwise seen from there; engines cull them
   from behind) and are ordered back to front as seen from that side, in meshes of their own,
   so from any direction an engine draws the faces that turn to it, each in its own order.
-  A face's node sits out from the tree centre along its normal, past the tree (its vertices
-  relative to that origin): an engine that sorts transparent objects by their origin, as
-  three.js, Unity and Babylon.js do, draws the face turned most toward the camera last.
+  A face's quads stand ``FACE_OFFSET`` of a cell edge out from their cells' centres along
+  its normal, so the faces' meshes have distinct centres, each moved toward the side it
+  faces: an engine that sorts transparent meshes back to front by their bounds' centre (as
+  three.js does) draws the face turned most toward the camera last, whatever order the file
+  was loaded in. Each node's translation is its mesh's bounds centre (its vertices relative
+  to it), so an engine that sorts by the node's origin orders them the same way.
   The front direction is the horizontal direction of the input view closest to the
   horizontal plane (smallest |elevation| seen from the tree centre; ties: lowest index).
 * Textures (view-independent): the quad of the face with normal n shows the cell's texture
@@ -54,6 +57,8 @@ log = logging.getLogger(__name__)
 
 MAX_ATLAS_SIDE = 4096
 MAX_PLANES = 4
+FACE_OFFSET = 0.05
+"""How far a face's quads stand out from their cells' centres, in cell edges (see Layout)."""
 EXTRAS_FORMAT = "treecore-gltf-extras"
 EXTRAS_VERSION = 2
 
@@ -290,10 +295,10 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.
     centres float64 (k, 3) and right float64 (k, 3) unit, up unit float64 (3,) (glTF axes),
     edge float64 (k,) the billboard edges (scene units), size M, the page ``cols`` tiles of
     M + 2 texels across, ``w_px`` x ``h_px``.
-    Returns positions float32 (4k, 3), uv float32 (4k, 2), indices uint32 (6k,)."""
+    Returns positions float64 (4k, 3), uv float32 (4k, 2), indices uint32 (6k,)."""
     k, tile = len(centres), size + 2
     corner = _CORNER_R[None, :, None] * right[:, None, :] + _CORNER_U[None, :, None] * up  # (k, 4, 3)
-    positions = (centres[:, None, :] + edge[:, None, None] * corner).reshape(-1, 3).astype(np.float32)
+    positions = (centres[:, None, :] + edge[:, None, None] * corner).reshape(-1, 3)
     slot = np.arange(k)
     u0 = (slot % cols) * tile + 1.0                                          # texels, the gutter skipped
     v0 = (slot // cols) * tile + 1.0
@@ -382,23 +387,17 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         edges *= np.sqrt(np.abs(normals).sum(axis=1))
     rights = np.cross(up, normals)                         # a camera's right looking along -n
     rights /= np.linalg.norm(rights, axis=1, keepdims=True)
-    # each face's node origin: out from the tree centre along its normal, past the tree, so an
-    # engine sorting transparent objects by origin draws the face turned most to it last
-    radius = float(np.linalg.norm(centres - tree_centre, axis=1).max()) + float(grid.cell_size)
-    origins = (tree_centre[None] + radius * normals) @ to_gltf.T
-
     per_side = MAX_ATLAS_SIDE // (size + 2)
     chunks = _chunks(quads["face"], per_side * per_side)
     scene = _Scene()
     for p, chunk in enumerate(chunks):
         cells, face = quads["cell"][chunk], quads["face"][chunk]
         atlas, cols = _atlas(_gutter_tiles(quads["tex"][chunk]), per_side)
-        # a face's later (nearer) pages a hair further out, so a sort by origin keeps their order
-        later = sum(1 for c in chunks[:p] if quads["face"][c.start] == face[0])
-        origin = origins[face[0]] + later * 0.01 * float(grid.cell_size) * (to_gltf @ normals[face[0]])
-        positions, uv, indices = _quad_mesh(centres[cells] @ to_gltf.T - origin, rights[face] @ to_gltf.T,
-                                            to_gltf @ up, edges[face], size, cols, atlas.shape[1],
-                                            atlas.shape[0])
+        at = (centres[cells] + FACE_OFFSET * float(grid.cell_size) * normals[face]) @ to_gltf.T
+        positions, uv, indices = _quad_mesh(at, rights[face] @ to_gltf.T, to_gltf @ up, edges[face],
+                                            size, cols, atlas.shape[1], atlas.shape[0])
+        origin = 0.5 * (positions.min(axis=0) + positions.max(axis=0))   # the node: its bounds' centre
+        positions = (positions - origin).astype(np.float32)
         scene.add_billboards(f"tree_face_{int(face[0])}_{p}", atlas, positions, uv, indices, origin,
                              {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
                                        "extras.treecore.quad_cell"})

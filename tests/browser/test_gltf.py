@@ -62,7 +62,7 @@ def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_side_and_back(b
                                                                                tmp_path):
     """Through the input view's camera nearest the front, the side and the back face's normal,
     three.js's render of the GLB against treecore's compositor from that camera, both over
-    grey. Measured on this tree: front 26.7 dB, IoU 0.80; side 26.7 dB, 0.81; back 26.5 dB,
+    grey. Measured on this tree: front 27.0 dB, IoU 0.80; side 26.6 dB, 0.81; back 27.3 dB,
     0.80. One double-sided plane facing the front (an earlier layout) gave the side 19.6 dB,
     0.48 (slivers) and the back 20.9 dB (the front mirrored); every quad showing tile 0,
     18.9 dB, 0.55 at the front."""
