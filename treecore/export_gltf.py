@@ -348,7 +348,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
 
     Returns
     -------
-    dict: cells, quads, planes, pages, front_view, bytes
+    dict: cells, quads, planes, faces, pages (atlas pages = meshes = nodes), front_view, bytes
 
     Raises
     ------
