@@ -47,6 +47,8 @@ def _accessor(gltf, binary, index) -> np.ndarray:
     dtype = {5126: np.float32, 5125: np.uint32, 5123: np.uint16}[acc["componentType"]]
     n = {"SCALAR": 1, "VEC2": 2, "VEC3": 3}[acc["type"]]
     a = np.frombuffer(_view_bytes(gltf, binary, acc["bufferView"]), dtype).reshape(acc["count"], n)
+    if acc.get("normalized"):                              # glTF's unsigned normalized integers
+        a = a / float(np.iinfo(dtype).max)
     return a[:, 0] if n == 1 else a
 
 
@@ -87,6 +89,9 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
         n_vert = gltf["accessors"][prim["attributes"]["POSITION"]]["count"]
         indices = _accessor(gltf, binary, prim["indices"])
         assert n_vert % 4 == 0 and len(indices) == 6 * (n_vert // 4) and indices.max() == n_vert - 1
+        # compact texture coordinates: uint16 normalized (core glTF)
+        uv_acc = gltf["accessors"][prim["attributes"]["TEXCOORD_0"]]
+        assert uv_acc["componentType"] == 5123 and uv_acc["normalized"] is True
         material = gltf["materials"][prim["material"]]
         assert material["alphaMode"] == "BLEND" and material["doubleSided"] is False
         n_quads += n_vert // 4
@@ -219,8 +224,9 @@ def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, 
         uv = _accessor(gltf, binary, prim["attributes"]["TEXCOORD_0"]).reshape(-1, 4, 2)
         x0 = np.rint(uv[:, 0, 0] * w_px).astype(int)         # corner 0: the tile's left ...
         y0 = np.rint(uv[:, 2, 1] * h_px).astype(int)         # ... and corner 2 its top edge
-        np.testing.assert_allclose((uv[:, 1, 0] - uv[:, 0, 0]) * w_px, size, atol=1e-3)
-        np.testing.assert_allclose((uv[:, 0, 1] - uv[:, 2, 1]) * h_px, size, atol=1e-3)
+        np.testing.assert_allclose(uv * [w_px, h_px], np.rint(uv * [w_px, h_px]), atol=0.05)   # texel edges
+        np.testing.assert_allclose((uv[:, 1, 0] - uv[:, 0, 0]) * w_px, size, atol=0.1)
+        np.testing.assert_allclose((uv[:, 0, 1] - uv[:, 2, 1]) * h_px, size, atol=0.1)
         for i in range(len(uv)):
             shown[first + i] = page[y0[i]:y0[i] + size, x0[i]:x0[i] + size]
         first += len(uv)
@@ -260,3 +266,4 @@ def test_the_cli_refuses_a_glb_name_without_the_glb_suffix_before_any_work(bundl
     assert list(tmp_path.iterdir()) == []
     assert main(["export", str(bundle.path), "--glb", str(tmp_path / "tree.GLB"), "--planes", "1"]) == 0
     assert read_glb(tmp_path / "tree.GLB")[0]["extras"]["treecore"]["planes"] == 1
+

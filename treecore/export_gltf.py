@@ -146,7 +146,8 @@ class _Scene:
         attributes = {
             "POSITION": _accessor(self.accessors, self.bin.add(positions.tobytes(), 34962), positions,
                                   "VEC3", minmax=True),
-            "TEXCOORD_0": _accessor(self.accessors, self.bin.add(uv.tobytes(), 34962), uv, "VEC2")}
+            "TEXCOORD_0": _accessor(self.accessors, self.bin.add(uv.tobytes(), 34962), uv, "VEC2",
+                                    normalized=True)}
         a_idx = _accessor(self.accessors, self.bin.add(indices.tobytes(), 34963), indices, "SCALAR")
         self.meshes.append({"name": name, "primitives": [{
             "attributes": attributes, "indices": a_idx, "material": len(self.materials) - 1, "mode": 4}]})
@@ -274,7 +275,8 @@ def _quads(packed, centres: np.ndarray, dirs: np.ndarray, normals: np.ndarray) -
 
 
 def _chunks(face: np.ndarray, per_page: int) -> list[slice]:
-    """Runs of quads of one face, at most ``per_page`` long: one atlas page and mesh each."""
+    """Runs of quads of one face, at most ``per_page`` long: one atlas page and mesh each,
+    slabs back to front along the face's normal."""
     starts = np.flatnonzero(np.r_[True, face[1:] != face[:-1]])
     ends = np.r_[starts[1:], len(face)]
     return [slice(int(i), int(min(i + per_page, e))) for s0, e in zip(starts, ends)
@@ -295,7 +297,9 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.
     centres float64 (k, 3) and right float64 (k, 3) unit, up unit float64 (3,) (glTF axes),
     edge float64 (k,) the billboard edges (scene units), size M, the page ``cols`` tiles of
     M + 2 texels across, ``w_px`` x ``h_px``.
-    Returns positions float64 (4k, 3), uv float32 (4k, 2), indices uint32 (6k,)."""
+    Returns positions float64 (4k, 3), uv uint16 (4k, 2) to be read normalized (value / 65535:
+    within 0.04 texel of the texel edges at 4096 px; 8 bytes a vertex fewer than float32),
+    indices uint32 (6k,)."""
     k, tile = len(centres), size + 2
     corner = _CORNER_R[None, :, None] * right[:, None, :] + _CORNER_U[None, :, None] * up  # (k, 4, 3)
     positions = (centres[:, None, :] + edge[:, None, None] * corner).reshape(-1, 3)
@@ -304,7 +308,7 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.
     v0 = (slot // cols) * tile + 1.0
     u = (u0[:, None] + (_CORNER_R + 0.5) * size) / w_px
     v = (v0[:, None] + (0.5 - _CORNER_U) * size) / h_px
-    uv = np.stack([u, v], -1).reshape(-1, 2).astype(np.float32)
+    uv = np.rint(np.stack([u, v], -1).reshape(-1, 2) * 65535.0).astype(np.uint16)
     indices = (4 * slot.astype(np.uint32)[:, None] + _QUAD_TRIANGLES[None]).reshape(-1)
     return positions, uv, indices
 
