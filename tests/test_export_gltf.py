@@ -22,9 +22,9 @@ def bundle(tiny_bundle_dir):
     return load_bundle(tiny_bundle_dir)
 
 
-def read_glb(path) -> tuple[dict, bytes]:
-    """(glTF JSON, binary chunk) of a .glb, its header checked."""
-    data = path.read_bytes()
+def read_glb(source) -> tuple[dict, bytes]:
+    """(glTF JSON, binary chunk) of a .glb file (a path) or its bytes, its header checked."""
+    data = source if isinstance(source, bytes) else source.read_bytes()
     magic, version, total = struct.unpack_from("<III", data, 0)
     assert (magic, version, total) == (0x46546C67, 2, len(data))
     n_json, kind = struct.unpack_from("<II", data, 12)

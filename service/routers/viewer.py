@@ -25,6 +25,7 @@ from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials
 
 from treecore.errors import InputError
+from treecore.export_gltf import MAX_PLANES
 from treecore.viewer.data import CONTENT_TYPES, ViewerData, index_html, static_file, viewer_data
 from worker.jobs import JobStore
 from worker.settings import Settings
@@ -146,8 +147,8 @@ def get_viewer_data(name: str, record: dict = Depends(job_record), store: JobSto
             responses={200: {"content": {"model/gltf-binary": {}}, "description": "glTF 2.0 binary"},
                        **_error_doc((409, "the job has not succeeded"))})
 def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
-            planes: int = Query(2, ge=1, le=4, description="planes of quads per cell, two faces each "
-                                                           "(treecore export --planes)"),
+            planes: int = Query(2, ge=1, le=MAX_PLANES, description="planes of quads per cell, two faces "
+                                                                    "each (treecore export --planes)"),
             view_dependent: bool = Query(False, description="also carry every input view's textures "
                                                             "in the extras (about 3x the file)")):
     """The bundle as glTF 2.0 (.glb): billboard quads on 2 x ``planes`` faces (layout:

@@ -103,10 +103,7 @@ def test_upload_poll_download(stack: Stack, photoset):
     for query in ({}, {"planes": 1, "view_dependent": "true"}):
         r = stack.client.get(f"/jobs/{job_id}/glb", params=query)
         assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
-        path = stack.data_dir / "tree.glb"
-        path.write_bytes(r.content)
-        extras[len(query)] = read_glb(path)[0]["extras"]["treecore"]
-        path.unlink()
+        extras[len(query)] = read_glb(r.content)[0]["extras"]["treecore"]
     assert len(extras[0]["faces"]) == 4 and extras[0]["view_dependent"] is None
     assert len(extras[2]["faces"]) == 2 and extras[2]["view_dependent"]["table_shape"][1] == manifest["cell_count"]
     assert len(list((stack.data_dir / job_id / "exports").glob("*.glb"))) == 2
