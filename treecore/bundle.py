@@ -4,7 +4,8 @@
       manifest.json   format name and version, units, scene box, grid, cells, views, textures
                       with their packing table, per-stage timings, fit errors and skip counts
       cells.npz       coords (m,3) int32, centres (m,3) float32, opacity (m,) float32,
-                      colour (m,3) float32, size () float32 (cell edge, scene units)
+                      colour (m,3) float32, size () float32 (cell edge, scene units),
+                      optional hull (m,8) uint64 (sub-cell visual hull, ``treecore.hull``)
       textures/       packed atlases (when billboard textures were generated)
       preview.png     a preview render
 
@@ -23,6 +24,7 @@ import numpy as np
 from .camera import Camera
 from .errors import InputError
 from .grid import Grid
+from .hull import check_hull
 from .jsonio import read_json
 from .params import MAX_LEVEL
 from .paths import is_file
@@ -43,20 +45,24 @@ class Bundle:
     grid: Grid
     colour: np.ndarray
     cameras: list[Camera] = field(default_factory=list)
+    hull: Optional[np.ndarray] = None
+    """(m, hull.WORDS) uint64 sub-cell hull bits, or None for bundles without them."""
 
     @property
     def centre(self) -> np.ndarray:
         return self.grid.box_min + self.grid.side / 2
 
 
-def write_cells(folder: Path, grid: Grid, colour: np.ndarray) -> Path:
-    """Write cells.npz for ``grid`` (non-empty cells) into ``folder``."""
+def write_cells(folder: Path, grid: Grid, colour: np.ndarray, hull: Optional[np.ndarray] = None) -> Path:
+    """Write cells.npz for ``grid`` (non-empty cells) into ``folder``; ``hull`` the cells'
+    sub-cell hull bits (m, hull.WORDS) uint64, or None."""
     path = Path(folder) / "cells.npz"
+    extra = {} if hull is None else {"hull": check_hull(hull, len(grid), str(path))}
     np.savez_compressed(path, coords=grid.coords.astype(np.int32),
                         centres=grid.centres().astype(np.float32),
                         opacity=(1.0 - grid.t).astype(np.float32),
                         colour=np.asarray(colour, np.float32),
-                        size=np.float32(grid.cell_size))
+                        size=np.float32(grid.cell_size), **extra)
     return path
 
 
@@ -146,7 +152,7 @@ def load_bundle(path: str | Path) -> Bundle:
         raise InputError(f"{mpath}: format {manifest.get('format')!r} version "
                          f"{manifest.get('version')!r}; this treecore reads {FORMAT} "
                          f"{' and '.join(map(str, READS))}")
-    coords, opacity, colour = _read_cells(path / "cells.npz")
+    coords, opacity, colour, hull = _read_cells(path / "cells.npz")
     try:
         grid = _grid(manifest, coords, opacity, mpath)
         cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
@@ -154,16 +160,18 @@ def load_bundle(path: str | Path) -> Bundle:
         raise
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{mpath}: malformed manifest ({type(exc).__name__}: {exc})") from None
-    bundle = Bundle(path, manifest, grid, colour, cameras)
+    bundle = Bundle(path, manifest, grid, colour, cameras, hull)
     bundle_up(bundle)
     return bundle
 
 
-def _read_cells(cpath: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """coords (m, 3) int32, opacity (m,) float32 in [0, 1], colour (m, 3) float32 of cells.npz."""
+def _read_cells(cpath: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, Optional[np.ndarray]]:
+    """coords (m, 3) int32, opacity (m,) float32 in [0, 1], colour (m, 3) float32 and the
+    optional hull bits (m, hull.WORDS) uint64 of cells.npz."""
     try:
         with np.load(cpath, allow_pickle=False) as f:
             arrays = [f[k] for k in ("coords", "opacity", "colour")]
+            hull = f["hull"] if "hull" in f.files else None
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise InputError(f"{cpath}: unreadable cell arrays ({type(exc).__name__}: {exc})") from None
     if not all(isinstance(a, np.ndarray) and a.dtype.kind in "iuf" and a.ndim >= 1 for a in arrays):
@@ -176,7 +184,9 @@ def _read_cells(cpath: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if not (np.isfinite(opacity).all() and np.isfinite(colour).all()) \
             or (m and not (opacity.min() >= 0 and opacity.max() <= 1)):
         raise InputError(f"{cpath}: opacity must lie in [0, 1] and colours be finite")
-    return coords.astype(np.int32), opacity.astype(np.float32), colour.astype(np.float32)
+    if hull is not None:
+        hull = check_hull(hull, m, str(cpath))
+    return coords.astype(np.int32), opacity.astype(np.float32), colour.astype(np.float32), hull
 
 
 def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, mpath: Path) -> Grid:

@@ -76,6 +76,12 @@ class ReconstructParams(_Params):
     this many pixels across (full resolution never exceeded)."""
     parallel: bool = True
     """numba prange over rays; the result is deterministic for a fixed thread count."""
+    hull: bool = True
+    """Beyond the paper: also record each cell's sub-cell visual hull (``treecore.hull``,
+    8^3 bits a cell), which the textures and the volume render use."""
+    hull_dilate_px: int = Field(0, ge=0, le=8)
+    """Grow the silhouettes by this many pixels before the sub-cell hull is taken (calibration
+    error); 0 keeps the photos' outline."""
 
 
 class TextureParams(_Params):
@@ -99,6 +105,10 @@ class TextureParams(_Params):
     opacity than this (alpha times the transmittance of the billboards in front) is hidden
     and dropped; the compositor uses the next closest view's texture for that cell. 0 keeps
     every texture (the paper). 0.002 is half an 8-bit level."""
+    hull: bool = True
+    """Beyond the paper: texels are chosen by the sub-cell visual hull (``treecore.hull``):
+    a pixel's content goes to the billboards whose cells its ray crosses inside every
+    photo's silhouette. Held-out views of the synthetic tree 18.44 -> 19.9 dB (README)."""
     max_enlarge: float = Field(1.0, ge=1.0, le=4.0)
     """A photo whose billboards span fewer than M pixels is enlarged (bilinear) by up to this
     factor before its textures are made. 1 (default) keeps texels on photo pixels, so the

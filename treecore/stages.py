@@ -238,6 +238,8 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
         rec.grid.save(tmp / "grid.npz")
         np.save(tmp / "colour.npy", rec.colour)
         np.save(tmp / "t_init.npy", rec.t_init)
+        if rec.hull is not None:
+            np.save(tmp / "hull.npy", rec.hull)
         final = [h for h in rec.history if h["iteration"] == "final"]
         info = {"cells": len(rec.grid), "level": rec.grid.level,
                 "fit_error": final[-1]["fit_error"] if final else None,
@@ -264,9 +266,20 @@ def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0
     for cutoff in cutoffs:
         rec = reconstruct(cameras, alphas, colours, rp.model_copy(update={"cutoff": cutoff}))
         rgba = render_volume(rec.grid, rec.colour, cameras[0], weighted=rp.update == "weighted",
-                             t_floor=rp.t_floor)
+                             t_floor=rp.t_floor, hull=rec.hull)
         tiles.append(over_background(rgba, background))
     write_image(path, np.concatenate(tiles, axis=1))
+
+
+def load_hull(job_dir: Path) -> Optional[np.ndarray]:
+    """The cells' sub-cell hull bits written by the reconstruct stage, or None (not recorded)."""
+    path = Path(job_dir) / "reconstruct" / "hull.npy"
+    return np.load(path, allow_pickle=False) if path.is_file() else None
+
+
+def _texture_hull(job_dir: Path, params) -> dict:
+    """The hull option of the textures (none when TextureParams.hull is off or not recorded)."""
+    return {"hull": load_hull(job_dir) if params.textures.hull else None}
 
 
 def load_reconstruction(job_dir: Path):
@@ -302,7 +315,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
     # (leaving the block waits for the atlases' thread first, then commits or discards the folder)
     with atomic_dir(Path(job_dir) / "bundle") as tmp, ThreadPoolExecutor(max_workers=1) as pool:
-        write_cells(tmp, grid, colour)
+        write_cells(tmp, grid, colour, load_hull(job_dir))
         # PNG encoding of the atlases releases the GIL: it overlaps the report and the levels
         # of detail, which read ``packed`` but never the files
         atlases = pool.submit(write_packed, packed, tmp / "textures")
@@ -423,7 +436,7 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
     grid, _, _ = load_reconstruction(job_dir)
     alphas, colours = load_views(job_dir, photoset, [view_index])
     vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
-                                **texture_options(params.textures))
+                                **texture_options(params.textures), **_texture_hull(job_dir, params))
     vt.save(_texture_path(job_dir, view_index))
     if progress:
         progress(1, 1)
@@ -441,7 +454,8 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
         grid, _, _ = load_reconstruction(job_dir)
         alphas, colours = load_views(job_dir, photoset, missing)
         tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
-                                params.textures, progress=progress, **texture_options(params.textures))
+                                params.textures, progress=progress, **texture_options(params.textures),
+                                **_texture_hull(job_dir, params))
         for i, k in enumerate(missing):
             tex.view(i).save(_texture_path(job_dir, k))
     return StageResult("textures", info={"views": len(photoset), "views_computed_here": len(missing)})

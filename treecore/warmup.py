@@ -54,8 +54,11 @@ def warm_late_kernels(scene=None) -> float:
     from .billboard import generate_textures, texture_options
     from .params import TextureParams
 
+    from .hull import hull_bits
+
+    bits = hull_bits(grid, cams, alphas)
     for params in (TextureParams(), TextureParams(mode="naive")):
-        tex = generate_textures(grid, cams, colours, alphas, params, parallel=False,
+        tex = generate_textures(grid, cams, colours, alphas, params, parallel=False, hull=bits,
                                 **texture_options(params))
     from .packing import pack, unpack
 
@@ -72,7 +75,8 @@ def warm_late_kernels(scene=None) -> float:
 
     colour = np.full((len(grid), 3), 0.5, np.float32)
     for weighted in (False, True):
-        render_volume(grid, colour, cams[1], weighted=weighted)
+        for hull in (None, bits):
+            render_volume(grid, colour, cams[1], weighted=weighted, hull=hull)
     seconds = time.perf_counter() - start
     log.info("late-stage kernels compiled / loaded in %.1f s", seconds)
     return seconds

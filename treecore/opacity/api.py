@@ -19,6 +19,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
+from ..hull import hull_bits
 from ..params import ReconstructParams
 from ..resample import resample_photo
 from ..traversal import RayCrossings, pixel_weights, trace_rays
@@ -55,6 +56,8 @@ class Reconstruction:
         working-resolution training pixels), max_dt, cells, seconds
     skips : what was not done because the scene did not need it (counts)
     timings : seconds per step
+    hull : np.ndarray [shape=(len(grid), hull.WORDS), dtype=uint64] or None: the cells'
+        sub-cell visual hull (``treecore.hull``), when ReconstructParams.hull
     """
 
     grid: Grid
@@ -64,6 +67,7 @@ class Reconstruction:
     skips: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     working_sizes: list = field(default_factory=list)
+    hull: Optional[np.ndarray] = None
 
 
 # ---------------------------------------------------------------------------- scene box
@@ -448,6 +452,12 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     step = time.perf_counter()
     colour = cell_colours(grid, views)
     timings["colour"] = time.perf_counter() - step
+    hull = None
+    if params.hull:
+        step = time.perf_counter()
+        hull = hull_bits(grid, cameras, alphas, threshold=params.carve_alpha,
+                         dilate_px=params.hull_dilate_px)
+        timings["hull"] = time.perf_counter() - step
     timings["total"] = time.perf_counter() - start
     iterations = sum(1 for h in history if h["iteration"] != "final")
     skips["iterations_saved"] = max(0, params.max_iterations * (gp.level if params.coarse_to_fine else 1) - iterations)
@@ -456,7 +466,7 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
                                                         - sum(v.alpha.size for v in views))
     return Reconstruction(grid=grid, colour=colour, t_init=t_init.astype(np.float32), history=history,
                           skips=skips, timings=timings,
-                          working_sizes=[list(v.alpha.shape[::-1]) for v in views])
+                          working_sizes=[list(v.alpha.shape[::-1]) for v in views], hull=hull)
 
 
 def initial_state(cameras, alphas, colours, params: ReconstructParams) -> tuple[Reconstruction, list]:

@@ -1,0 +1,78 @@
+"""numba kernels of the sub-cell visual hull (``treecore.hull``), shared by the stages that read it.
+
+A module of its own, like ``_projection``, so a stage's kernels can import the bit lookups
+without compiling another stage's kernels.
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+SUB = 8                    # sub-cells along each axis of a cell
+WORDS = SUB ** 3 // 64     # uint64 words of hull bits a cell
+
+
+@nb.njit(cache=True, inline="always")
+def _in_hull(bits, c, fx, fy, fz):
+    """Whether the point at (fx, fy, fz) in cell c's unit frame (corner 0, edge 1; clamped to
+    the cell) lies in a hull sub-cell."""
+    i = min(max(int(math.floor(fx * SUB)), 0), SUB - 1)
+    j = min(max(int(math.floor(fy * SUB)), 0), SUB - 1)
+    k = min(max(int(math.floor(fz * SUB)), 0), SUB - 1)
+    b = (i * SUB + j) * SUB + k
+    return (bits[c, b >> 6] >> np.uint64(b & 63)) & np.uint64(1) != 0
+
+
+@nb.njit(cache=True, inline="always")
+def _on_every_mask(x, y, z, P_all, intr_all, dist_all, masks, mask_size):
+    """Whether the world point projects onto foreground in every mask whose frame holds it
+    (a point behind a camera or outside its frame is not tested there)."""
+    for k in range(P_all.shape[0]):
+        P = P_all[k]
+        xc = P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]
+        yc = P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]
+        zc = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+        if zc <= 0.0:
+            continue
+        a = xc / zc
+        b = yc / zc
+        k1, k2, p1, p2 = dist_all[k, 0], dist_all[k, 1], dist_all[k, 2], dist_all[k, 3]
+        if k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0:
+            r2 = a * a + b * b
+            radial = 1.0 + k1 * r2 + k2 * r2 * r2
+            ad = a * radial + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a)
+            b = b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b
+            a = ad
+        u = intr_all[k, 0] * a + intr_all[k, 2]
+        v = intr_all[k, 1] * b + intr_all[k, 3]
+        if not (u >= 0.0 and v >= 0.0 and u < mask_size[k, 0] and v < mask_size[k, 1]):
+            continue
+        if masks[k, int(v), int(u)] == 0:
+            return False
+    return True
+
+
+@nb.njit("void(f8[:, ::1], f8, f8[:, :, ::1], f8[:, ::1], f8[:, ::1], u1[:, :, ::1], i8[:, ::1],"
+         " u8[:, ::1])", cache=True, parallel=True)
+def _hull_bits(corners, cell_size, P_all, intr_all, dist_all, masks, mask_size, out):
+    """out[c]: the hull bits of cell c (``treecore.hull``), cells in parallel.
+
+    corners : (m, 3) world, each cell's lowest corner; cell_size : edge, world units
+    P_all : (n, 3, 4) cv_from_world; intr_all : (n, 4) fx fy cx cy; dist_all : (n, 4) k1 k2 p1 p2
+    masks : (n, H, W) 1 on foreground, view k's in [:mask_size[k, 1], :mask_size[k, 0]]
+    out : (m, WORDS) uint64, overwritten
+    """
+    step = cell_size / SUB
+    for c in nb.prange(corners.shape[0]):
+        for w in range(out.shape[1]):
+            out[c, w] = 0
+        for i in range(SUB):
+            for j in range(SUB):
+                for k in range(SUB):
+                    if _on_every_mask(corners[c, 0] + (i + 0.5) * step, corners[c, 1] + (j + 0.5) * step,
+                                      corners[c, 2] + (k + 0.5) * step, P_all, intr_all, dist_all,
+                                      masks, mask_size):
+                        b = (i * SUB + j) * SUB + k
+                        out[c, b >> 6] |= np.uint64(1) << np.uint64(b & 63)
