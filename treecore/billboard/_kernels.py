@@ -23,6 +23,7 @@ import math
 import numba as nb
 import numpy as np
 
+from .._hull_kernels import _in_hull
 from .._projection import _project
 
 MODE_PAPER = 0
@@ -39,6 +40,8 @@ TEXTURE_OCCLUDED = 2  # out_valid of a texture dropped as hidden in its own view
 
 T_CURR_MAX = 1e12    # t_curr = t_p / prod(t_c) grows past 1 where the cells over-explain a pixel
 FILL_RADIUS = 4      # largest neighbourhood (2r+1)^2 searched when filling a removed pixel
+HULL_SAMPLES = 12    # points on a texel's ray inside its cell looked up in the hull bits
+HULL_FIRST = 1e6     # key bonus per hull point: texels with more hull on their ray go first
 
 
 @nb.njit(cache=True, inline="always")
@@ -266,17 +269,33 @@ def _stable_sort_by_key(items, key, tmp):
 
 
 @nb.njit(cache=True)
-def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, out_rgba):
+def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, hull, out_rgba):
     """Beyond the paper: the pixels nobody selected go to the front-most billboard over them.
 
     A pixel with alpha > 0 and ``times`` 0 is taken by every texel over it of the first
     (front-most) textured cell in ``order``: ``times`` becomes 1 and ``stamp`` -(c + 2)
-    (claimed by c). MODIFIES out_rgba, times, stamp. Returns the number of pixels taken.
+    (claimed by c). With hull scores (``hull`` (m, M*M), not (0, M*M)) it goes instead to the
+    billboard whose texel over it scores highest, the front-most of equals. MODIFIES out_rgba,
+    times, stamp. Returns the number of pixels taken.
     """
     mm = size * size
     tex_i = np.empty(mm, np.int32)
     tex_j = np.empty(mm, np.int32)
     n_taken = 0
+    use_hull = hull.shape[0] > 0
+    best = np.full((alpha.shape[0], alpha.shape[1]) if use_hull else (1, 1), -1, np.int64)
+    best_score = np.full(best.shape, -1, np.int32)
+    if use_hull:
+        for r in range(order.shape[0]):
+            c = order[r]
+            if status[c] != STATUS_VISIBLE:
+                continue
+            _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
+            for x in range(mm):
+                pi, pj = tex_i[x], tex_j[x]
+                if times[pi, pj] == 0 and alpha[pi, pj] > 0.0 and hull[c, x] > best_score[pi, pj]:
+                    best_score[pi, pj] = hull[c, x]
+                    best[pi, pj] = c
     for r in range(order.shape[0]):
         c = order[r]
         if status[c] != STATUS_VISIBLE:
@@ -288,6 +307,8 @@ def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, o
             if out_rgba[c, b, a, 3] > 0 or alpha[pi, pj] <= 0.0:
                 continue
             if times[pi, pj] > 0 and stamp[pi, pj] != -(c + 2):
+                continue
+            if use_hull and times[pi, pj] == 0 and best[pi, pj] != c:
                 continue
             q = _u8(alpha[pi, pj])
             if q == 0:
@@ -406,10 +427,70 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
     return n_culled
 
 
+@nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[:, ::1], f8[:, ::1], i4[:, ::1], f8, b1,"
+         " f8[::1], f8[::1], f8[::1], i8, u8[:, ::1], u1[:, ::1])", cache=True, nogil=True)
+def _hull_scores(order, rect, prange_, status, alpha, grid_origin, coords, cell_size, area, eye,
+                 right, up, size, bits, out):
+    """out[c, x]: of HULL_SAMPLES points on the ray of the pixel under texel x inside cell c,
+    how many lie in the cell's hull sub-cells (``treecore.hull``); 0 where the pixel has alpha 0.
+
+    The points are the pixel centre's point on the billboard +- half a cell edge along the
+    ray, evenly spaced, each clamped into the cell. Only STATUS_VISIBLE cells are scored.
+    grid_origin : (1, 3) the grid's box_min; coords : (m, 3) cell coordinates (cell edges)
+    """
+    half = 0.5 * cell_size
+    mm = size * size
+    tex_i = np.empty(mm, np.int32)
+    tex_j = np.empty(mm, np.int32)
+    runs = np.empty((4, size), np.int32)
+    for r in range(order.shape[0]):
+        c = order[r]
+        if status[c] != STATUS_VISIBLE:
+            continue
+        # the cell centre in world units and in the cell's unit frame (0.5, 0.5, 0.5)
+        x = grid_origin[0, 0] + (coords[c, 0] + 0.5) * cell_size
+        y = grid_origin[0, 1] + (coords[c, 1] + 0.5) * cell_size
+        z = grid_origin[0, 2] + (coords[c, 2] + 0.5) * cell_size
+        hb = _half_edge(x, y, z, half, eye, area) / cell_size
+        u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+        _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
+        _texel_runs(tex_i, tex_j, size, runs)
+        for b in range(size):
+            for a in range(size):
+                t = b * size + a
+                pi, pj = tex_i[t], tex_j[t]
+                b0, a0 = runs[0, b], runs[2, a]
+                if b0 != b or a0 != a:  # the first texel over this pixel already has it
+                    out[c, t] = out[c, b0 * size + a0]
+                    continue
+                out[c, t] = 0
+                if alpha[pi, pj] <= 0.0:
+                    continue
+                su = 2.0 * (pj + 0.5 - u0) / (u1 - u0) - 1.0
+                sv = 1.0 - 2.0 * (pi + 0.5 - v0) / (v1 - v0)
+                px = 0.5 + hb * (su * right[0] + sv * up[0])  # the billboard point, cell frame
+                py = 0.5 + hb * (su * right[1] + sv * up[1])
+                pz = 0.5 + hb * (su * right[2] + sv * up[2])
+                dx = x + (px - 0.5) * cell_size - eye[0]
+                dy = y + (py - 0.5) * cell_size - eye[1]
+                dz = z + (pz - 0.5) * cell_size - eye[2]
+                n = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if not n > 0.0:
+                    continue
+                dx, dy, dz = 0.5 * dx / n, 0.5 * dy / n, 0.5 * dz / n  # half an edge along the ray
+                score = 0
+                for s in range(HULL_SAMPLES):
+                    f = -1.0 + 2.0 * s / (HULL_SAMPLES - 1)
+                    if _in_hull(bits, c, px + f * dx, py + f * dy, pz + f * dz):
+                        score += 1
+                out[c, t] = score
+
+
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"
-         " i8, f8, b1, i8[::1], b1, b1, f8, u1[:, :, :, ::1], u1[::1], i8[::1])", cache=True, nogil=True)
+         " i8, f8, b1, i8[::1], b1, b1, f8, u1[:, ::1], u1[:, :, :, ::1], u1[::1], i8[::1])",
+         cache=True, nogil=True)
 def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mode, alpha_mode, eps,
-                   skip_background, tie_order, do_fill, complete, cull_below, out_rgba, out_valid,
+                   skip_background, tie_order, do_fill, complete, cull_below, hull, out_rgba, out_valid,
                    out_stats):
     """§6 texture generation for one view (Eq. 14), or naive projective texturing.
 
@@ -428,6 +509,9 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     cull_below : beyond the paper (0: off): a texture none of whose texels reaches the view
         with more than this opacity (its alpha times the transmittance of the billboards in
         front, ``_cull_occluded``) is dropped (out_valid TEXTURE_OCCLUDED, texels zeroed)
+    hull : beyond the paper: (m, M*M) ``_hull_scores``, or (0, M*M) for none. Texels with more
+        hull on their ray are taken first, texels with none never; ``complete`` gives each
+        pixel left to the billboard over it that scores highest
     out_rgba : (m, M, M, 4) straight RGBA, written for cells with a texture, zero elsewhere
     out_valid : (m,) 1 where the cell got a texture, TEXTURE_OCCLUDED where it was dropped
     out_stats : (7,) selected texels, pixels removed, pixels left unfilled, cells textured (and
@@ -436,6 +520,7 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     h = alpha.shape[0]
     w = alpha.shape[1]
     mm = size * size
+    use_hull = hull.shape[0] > 0
     # stencil count: the non-empty billboards covering each pixel
     n_total = np.zeros((h, w), np.int32)
     for r in range(order.shape[0]):
@@ -492,14 +577,16 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
                 for x in range(mm):
                     pi, pj = tex_i[x], tex_j[x]
                     chosen[x] = False
-                    if skip_background and alpha[pi, pj] <= 0.0:
+                    if (skip_background and alpha[pi, pj] <= 0.0) or (use_hull and hull[c, x] == 0):
                         key[x] = np.inf  # sorted last, never picked
                         continue
                     n_avail += 1
                     target = tc ** n_curr[pi, pj]
                     hh = 1.0 / (abs(t_curr[pi, pj] - target) + eps)
-                    # older first, then larger H: age + H / (H + 1) orders lexicographically
+                    # (more hull,) older first, then larger H: age + H / (H + 1) orders lexicographically
                     key[x] = -(age[pi, pj] + hh / (hh + 1.0))
+                    if use_hull:
+                        key[x] -= HULL_FIRST * hull[c, x]
                 n_pick = min(n_pick, n_avail)
                 for x in range(mm):  # stable sort in tie order: ties keep that order
                     idx[x] = tie_order[x]
@@ -559,7 +646,7 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
                 t_curr[i, j] = min(t_curr[i, j] / tc, T_CURR_MAX)
                 n_curr[i, j] -= 1
     if mode == MODE_PAPER and complete:
-        n_sel += _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, out_rgba)
+        n_sel += _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, hull, out_rgba)
     if mode == MODE_PAPER and alpha_mode == ALPHA_SHARED:
         _share_alpha(order, rect, prange_, status, alpha, size, times, out_rgba)
     never = 0

@@ -62,6 +62,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
+from ..hull import check_hull
 from ..params import TextureParams
 from ..resample import resample_photo
 from . import _kernels
@@ -314,7 +315,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
                            billboard: BillboardRule = "cell",
                            ties: Literal["dither", "index"] = "dither",
                            fill: bool = True, complete: bool = False,
-                           cull_below: float = 0.0, max_enlarge: float = 1.0) -> ViewTextures:
+                           cull_below: float = 0.0, max_enlarge: float = 1.0,
+                           hull: Optional[np.ndarray] = None) -> ViewTextures:
     """The §6 textures of every cell of ``grid`` for one view (run one per worker task).
 
     Parameters
@@ -338,6 +340,10 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         the front-most billboard over them, so the textures keep all of the view's opacity
     cull_below : beyond the paper (0: off): drop textures hidden in their own view (``_kernels``)
     max_enlarge : the working resolution's largest scale (1: the photo is never enlarged)
+    hull : beyond the paper: the grid's sub-cell hull bits [shape=(m, hull.WORDS), uint64]
+        (``treecore.hull``). Texels whose pixel's ray crosses more of the cell's hull are taken
+        first, those whose ray misses it never, and (with ``complete``) each pixel left goes
+        to the billboard over it with the most hull on its ray. None: the paper's choice
 
     Returns
     -------
@@ -376,6 +382,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         raise InputError(f"cull_below must be in [0, 1], got {cull_below}")
     colour, alpha = _check_view(camera, colour, alpha, f"view {getattr(camera, 'name', '?')!r}")
     centres, t = _check_grid(grid)
+    if hull is not None:
+        hull = check_hull(hull, len(t), "generate_view_textures")
     size = int(params.size)
     m = len(t)
     rgba = np.zeros((m, size, size, 4), np.uint8)
@@ -398,10 +406,17 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
                              cam.height, size, rect, depth, prange_, status)
         live = np.flatnonzero(status >= _kernels.STATUS_PARTIAL)
         order = live[np.argsort(depth[live], kind="stable")].astype(np.int64)
+        scores = np.zeros((0, size * size), np.uint8)
+        if hull is not None and params.mode == "paper":
+            scores = np.zeros((m, size * size), np.uint8)
+            _kernels._hull_scores(order, rect, prange_, status, alp, grid.box_min.reshape(1, 3),
+                                  np.ascontiguousarray(grid.coords, np.int32), float(grid.cell_size),
+                                  billboard == "area", np.ascontiguousarray(cam.centre), right, up,
+                                  size, hull, scores)
         _kernels._view_textures(order, rect, prange_, status, t, col, alp, size, _MODES[params.mode],
                                 _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background),
                                 tie_order(size, ties), bool(fill), bool(complete), float(cull_below),
-                                rgba, valid, stats_arr)
+                                scores, rgba, valid, stats_arr)
     stats = {k: int(v) for k, v in zip(STATS_NAMES, stats_arr)}
     stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"]
                                          - stats["cells_occluded"])
