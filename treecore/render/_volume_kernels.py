@@ -4,20 +4,41 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .._hull_kernels import _in_hull
 from ..traversal._kernels import _walk, max_crossings
+
+HULL_STEPS = 16  # points per crossing looked up in the hull bits
+
+
+@nb.njit(cache=True, inline="always")
+def _hull_length(o, d, s0, length, cell, coords, bits):
+    """The part of the crossing [s0, s0 + length) of ``cell`` inside its hull sub-cells
+    (midpoint rule over HULL_STEPS points), grid units."""
+    inside = 0
+    for q in range(HULL_STEPS):
+        s = s0 + (q + 0.5) / HULL_STEPS * length
+        if _in_hull(bits, cell, o[0] + d[0] * s - coords[cell, 0], o[1] + d[1] * s - coords[cell, 1],
+                    o[2] + d[2] * s - coords[cell, 2]):
+            inside += 1
+    return length * inside / HULL_STEPS
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], f4[:, ::1], b1, "
-         "f8, i8, f4[:, ::1])", cache=True, parallel=True)
-def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighted, t_floor, n_chunks,
-                   out):
+         "f8, i4[:, ::1], u8[:, ::1], f8[::1], i8, f4[:, ::1])", cache=True, parallel=True)
+def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighted, t_floor, coords,
+                   bits, phi, n_chunks, out):
     """Front-to-back compositing of the cells each ray crosses (absorption + cell colour).
 
     origins, dirs : (n, 3) grid units, unit dirs; t : (m,) transparency; colour : (m, 3)
     weighted : cell transparency applies per cell edge crossed (t ** length), else per cell
+    coords, bits, phi : the cells' coordinates (m, 3), sub-cell hull bits (m, WORDS) and hull
+        fraction (m,) (``treecore.hull``), or bits of shape (0, WORDS) for none. With them a
+        crossing's length counts only inside the hull, divided by phi: t ** (l_hull / phi)
+        (a cell with phi 0 keeps t ** l)
     n_chunks : fixed ray ranges, one per parallel task
     out : (n, 4) premultiplied RGB and alpha
     """
+    use_hull = bits.shape[0] > 0
     n = origins.shape[0]
     cap = max_crossings(level)
     for ch in nb.prange(n_chunks):
@@ -33,8 +54,14 @@ def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighte
             for i in range(k):
                 c = cells[i]
                 tc = max(t[c], t_floor)
-                if weighted:
-                    tc = tc ** length[i]
+                le = length[i]
+                if use_hull and phi[c] > 0.0:
+                    le = _hull_length(origins[r], dirs[r], entry[i], le, c, coords, bits) / phi[c]
+                    if not weighted:  # one transparency per cell crossed, spread the same way
+                        le = le / max(length[i], 1e-12)
+                    tc = tc ** le
+                elif weighted:
+                    tc = tc ** le
                 a = (1.0 - tc) * trans
                 cr += a * colour[c, 0]
                 cg += a * colour[c, 1]

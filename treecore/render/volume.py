@@ -1,17 +1,21 @@
 """Volume render mode: cells composited by Eq. 1/2 along every pixel ray."""
 from __future__ import annotations
 
+from typing import Optional
+
 import numba
 import numpy as np
 
 from ..camera import Camera
 from ..grid import Grid
+from ..hull import WORDS, check_hull, hull_fraction
 from ..traversal.api import _ray_arrays, walk_tables
 from ._volume_kernels import _render_volume
 
 
 def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: bool = False,
-                  t_floor: float = 1e-3, rows_per_batch: int = 256) -> np.ndarray:
+                  t_floor: float = 1e-3, hull: Optional[np.ndarray] = None,
+                  rows_per_batch: int = 256) -> np.ndarray:
     """Render the grid from ``camera`` at its size, one ray through every pixel centre.
 
     Parameters
@@ -19,6 +23,9 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     colour : np.ndarray [shape=(len(grid), 3), dtype=float32]: colour of each cell
     weighted : Beer-Lambert per cell edge crossed (the 'weighted' solver's model) instead of
         one transparency per cell crossed (the paper's Eq. 8)
+    hull : beyond the paper: the cells' sub-cell hull bits [shape=(len(grid), hull.WORDS),
+        uint64] (``treecore.hull``): each cell's opacity is concentrated on its hull sub-cells
+        (a crossing sees t ** (l_hull / phi)); None: uniform cells
 
     Returns
     -------
@@ -32,13 +39,19 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     index = grid.flat_index()
     t = np.ascontiguousarray(grid.t, np.float32)
     col = np.ascontiguousarray(colour, np.float32)
+    coords = np.ascontiguousarray(grid.coords, np.int32)
+    if hull is None:
+        bits, phi = np.zeros((0, WORDS), np.uint64), np.zeros(0)
+    else:
+        bits = check_hull(hull, len(grid), "render_volume")
+        phi = hull_fraction(bits)
     jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     px = np.stack([jj.ravel(), ii.ravel()], 1)
     for start in range(0, h * w, rows_per_batch * w):  # bounded memory for large frames
         stop = min(start + rows_per_batch * w, h * w)
         o, d = _ray_arrays(grid, camera.centre, camera.pixel_rays(px[start:stop]))
-        _render_volume(o, d, grid.level, skip, corner, index, t, col, weighted, t_floor,
-                       4 * numba.get_num_threads(), out[start:stop])
+        _render_volume(o, d, grid.level, skip, corner, index, t, col, weighted, t_floor, coords,
+                       bits, phi, 4 * numba.get_num_threads(), out[start:stop])
     rgba = out.reshape(h, w, 4)
     a = rgba[:, :, 3:4]
     rgba[:, :, :3] = np.where(a > 1e-6, rgba[:, :, :3] / np.maximum(a, 1e-6), 0.0)
