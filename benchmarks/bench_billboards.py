@@ -86,12 +86,13 @@ def main() -> None:
 
     rows, figures = [], {"cells": len(grid), "level": args.level, "texture_size": args.size}
     defaults = TextureParams(size=args.size)
-    variants = [("defaults", defaults, texture_options(defaults), args.repeats)]
+    variants = [("defaults", defaults, {**texture_options(defaults), "hull": rec.hull}, args.repeats),
+                ("no hull", defaults, texture_options(defaults), args.repeats)]
     for mode in ("paper", "naive"):
         for billboard in ("cell", "area"):
             variants.append((f"{mode}/{billboard}", TextureParams(size=args.size, mode=mode),
                              {"billboard": billboard}, args.repeats if billboard == "cell" else 1))
-    generate_textures(grid, cams[:2], colours[:2], alphas[:2], defaults,
+    generate_textures(grid, cams[:2], colours[:2], alphas[:2], defaults, hull=rec.hull,
                       **texture_options(defaults))  # JIT warm-up
     for name, params, options, repeats in variants:
         t_tex, tex = timed(lambda: generate_textures(grid, cams, colours, alphas, params, **options),
@@ -112,8 +113,8 @@ def main() -> None:
         rows.append((name, figures[name]))
 
     weighted = ReconstructParams().update == "weighted"  # the model the grid was solved for
-    vol_test = [render_volume(grid, rec.colour, c, weighted=weighted) for c in test_cams]
-    vol_train = [render_volume(grid, rec.colour, c, weighted=weighted) for c in cams]
+    vol_test = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull) for c in test_cams]
+    vol_train = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull) for c in cams]
     vt = [(psnr_over_white(i, np.concatenate([c, a[:, :, None]], 2)),
            alpha_mae(i, np.concatenate([c, a[:, :, None]], 2)))
           for i, a, c in zip(vol_test, test_alphas, test_colours)]

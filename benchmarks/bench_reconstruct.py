@@ -144,12 +144,16 @@ def main():
     seconds, rec = timed(lambda: reconstruct(cams, alphas, colours, params), args.repeats)
     trace = sum(v for k, v in rec.timings.items() if k.startswith("trace"))
     steps = rec.skips["crossings"]
-    mae, psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol,
+    mae, psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol, hull=rec.hull,
                                      weighted=params.update == "weighted", t_floor=params.t_floor)
+    uniform, uniform_psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol,
+                                                 weighted=params.update == "weighted", t_floor=params.t_floor)
     print(f"synthetic sparse tree, {len(cams)} views at {args.size}px, level {args.level}")
-    print(f"treecore: reconstruction {seconds:.2f} s (median of {args.repeats}), {len(rec.grid)} cells, "
+    print(f"treecore: reconstruction {seconds:.2f} s (median of {args.repeats}; its sub-cell hull "
+          f"{rec.timings.get('hull', 0.0):.2f} s of it), {len(rec.grid)} cells, "
           f"{steps / max(trace, 1e-9) / 1e6:.1f} M ray-cell steps/s in tracing, "
-          f"held-out alpha MAE {mae:.4f}, PSNR {psnr:.2f} dB")
+          f"held-out alpha MAE {mae:.4f}, PSNR {psnr:.2f} dB (volume render on the sub-cell hull; "
+          f"uniform cells: {uniform:.4f}, {uniform_psnr:.2f} dB)")
     print("  timings:", {k: round(v, 3) for k, v in rec.timings.items()})
     print("  skips:", rec.skips)
     own, _ = heldout_volume_error(rec.grid, rec.colour, cams, alphas, colours,
@@ -166,7 +170,8 @@ def main():
     peer = lsqr_peer(cams, alphas, colours, params, [5, 10, 20, 50, 100], (tc, ta, tcol))
     print(f"lsqr peer (best iter_lim {peer['iter_lim']}): {peer['seconds']:.2f} s, held-out alpha MAE "
           f"{peer['mae']:.4f}")
-    print(f"ratio: treecore is {peer['seconds'] / seconds:.1f}x faster; alpha MAE {mae:.4f} vs {peer['mae']:.4f}")
+    print(f"ratio: treecore is {peer['seconds'] / seconds:.1f}x faster; alpha MAE {mae:.4f} vs {peer['mae']:.4f} "
+          f"(both uniform cells: {uniform:.4f} vs {peer['mae']:.4f})")
     solve = sum(v for k, v in rec.timings.items() if k.startswith("solve"))
     print(f"solve alone: treecore {solve:.2f} s vs lsqr {peer['solve']:.2f} s")
     runs = [lsqr_own_tracer(cams, alphas, colours, params, (tc, ta, tcol), peer["iter_lim"])

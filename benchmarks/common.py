@@ -32,14 +32,16 @@ def load_set(path: Path, split="train"):
     return ps.cameras, [a for _, a in rgba], [c for c, _ in rgba], ps.views
 
 
-def heldout_volume_error(grid, colour, cameras, alphas, colours, *, weighted=False, t_floor=1e-3):
-    """Mean alpha MAE and RGB PSNR over white of volume renders against held-out photos."""
+def heldout_volume_error(grid, colour, cameras, alphas, colours, *, weighted=False, t_floor=1e-3,
+                         hull=None):
+    """Mean alpha MAE and RGB PSNR over white of volume renders against held-out photos
+    (``hull``: the cells' sub-cell hull bits, or None for uniform cells)."""
     from treecore.metrics import alpha_mae, psnr_over_white
     from treecore.render import render_volume
 
     maes, psnrs = [], []
     for cam, a, c in zip(cameras, alphas, colours):
-        img = render_volume(grid, colour, cam, weighted=weighted, t_floor=t_floor)
+        img = render_volume(grid, colour, cam, weighted=weighted, t_floor=t_floor, hull=hull)
         ref = np.concatenate([c, a[:, :, None]], axis=2)
         maes.append(alpha_mae(img, ref))
         psnrs.append(psnr_over_white(img, ref))

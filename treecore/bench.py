@@ -64,6 +64,7 @@ def _points(quick: bool) -> list[tuple[str, str, dict]]:
     pts += [("texture mode", "naive", {"textures": {"mode": "naive"}})]
     pts += [("billboard", "cell (paper)", {"textures": {"billboard": "cell"}})]
     pts += [("textures", "paper alpha, no completion", {"textures": {"alpha": "pixel", "complete": False}})]
+    pts += [("sub-cell hull", "off", {"textures": {"hull": False}})]
     pts += [("update", "paper", {"reconstruct": {"update": "paper"}})]
     pts += [("coarse-to-fine", "on", {"reconstruct": {"coarse_to_fine": True}})]
     pts += [("carving", "off", {"reconstruct": {"carve": False}})]
@@ -103,8 +104,9 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     row["seconds_reconstruct"] = time.perf_counter() - t0
     grid = rec.grid
     t0 = time.perf_counter()
+    hull = getattr(rec, "hull", None) if params.textures.hull else None
     tex = generate_textures(grid, scene.cameras, scene.colours, scene.alphas, params.textures,
-                            **texture_options(params.textures))
+                            hull=hull, **texture_options(params.textures))
     row["seconds_textures"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     packed = pack(tex)
