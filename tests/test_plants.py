@@ -33,3 +33,9 @@ def test_plant_2_held_out_side_view_at_level_4():
     iou = np.count_nonzero((alpha > 0.5) & (ref > 0.5)) / np.count_nonzero((alpha > 0.5) | (ref > 0.5))
     assert iou >= 0.532, iou
     assert np.abs(alpha - ref).mean() < 0.04
+    # the sub-cell hull of the 12 other silhouettes predicts the left-out one better still
+    # (measured on side_090: IoU 0.574 -> 0.652, MAE 0.026 -> 0.018; leave-one-out over the 13
+    # views: 0.578 -> 0.640 mean)
+    hulled = render_volume(rec.grid, rec.colour, cam.scaled(w, h), weighted=True, hull=rec.hull)[..., 3]
+    iou_hull = np.count_nonzero((hulled > 0.5) & (ref > 0.5)) / np.count_nonzero((hulled > 0.5) | (ref > 0.5))
+    assert iou_hull > iou and np.abs(hulled - ref).mean() < np.abs(alpha - ref).mean(), (iou_hull, iou)
