@@ -272,10 +272,10 @@ def _stable_sort_by_key(items, key, tmp):
 def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, hull, out_rgba):
     """Beyond the paper: the pixels nobody selected go to the front-most billboard over them.
 
-    A pixel with alpha > 0 and ``times`` 0 is taken by every texel over it of the first
-    (front-most) textured cell in ``order``: ``times`` becomes 1 and ``stamp`` -(c + 2)
-    (claimed by c). With hull scores (``hull`` (m, M*M), not (0, M*M)) it goes instead to the
-    billboard whose texel over it scores highest, the front-most of equals. MODIFIES out_rgba,
+    A pixel with alpha > 0 and ``times`` 0 is taken by every texel over it of the textured
+    cell whose texel over it scores highest in ``hull`` (m, M*M), the first (front-most) in
+    ``order`` of equals; with no scores (``hull`` (0, M*M)) all are equal, so the front-most
+    takes it. ``times`` becomes 1 and ``stamp`` -(c + 2) (claimed by c). MODIFIES out_rgba,
     times, stamp. Returns the number of pixels taken.
     """
     mm = size * size
@@ -283,19 +283,19 @@ def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, h
     tex_j = np.empty(mm, np.int32)
     n_taken = 0
     use_hull = hull.shape[0] > 0
-    best = np.full((alpha.shape[0], alpha.shape[1]) if use_hull else (1, 1), -1, np.int64)
+    best = np.full((alpha.shape[0], alpha.shape[1]), -1, np.int64)  # the cell to take each pixel
     best_score = np.full(best.shape, -1, np.int32)
-    if use_hull:
-        for r in range(order.shape[0]):
-            c = order[r]
-            if status[c] != STATUS_VISIBLE:
-                continue
-            _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
-            for x in range(mm):
-                pi, pj = tex_i[x], tex_j[x]
-                if times[pi, pj] == 0 and alpha[pi, pj] > 0.0 and hull[c, x] > best_score[pi, pj]:
-                    best_score[pi, pj] = hull[c, x]
-                    best[pi, pj] = c
+    for r in range(order.shape[0]):
+        c = order[r]
+        if status[c] != STATUS_VISIBLE:
+            continue
+        _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
+        for x in range(mm):
+            pi, pj = tex_i[x], tex_j[x]
+            score = np.int32(hull[c, x]) if use_hull else np.int32(0)
+            if times[pi, pj] == 0 and alpha[pi, pj] > 0.0 and score > best_score[pi, pj]:
+                best_score[pi, pj] = score
+                best[pi, pj] = c
     for r in range(order.shape[0]):
         c = order[r]
         if status[c] != STATUS_VISIBLE:
@@ -308,7 +308,7 @@ def _complete(order, rect, prange_, status, colour, alpha, size, times, stamp, h
                 continue
             if times[pi, pj] > 0 and stamp[pi, pj] != -(c + 2):
                 continue
-            if use_hull and times[pi, pj] == 0 and best[pi, pj] != c:
+            if times[pi, pj] == 0 and best[pi, pj] != c:
                 continue
             q = _u8(alpha[pi, pj])
             if q == 0:
@@ -427,16 +427,16 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
     return n_culled
 
 
-@nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[:, ::1], f8[:, ::1], i4[:, ::1], f8, b1,"
+@nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[:, ::1], f8[:, ::1], f8, b1,"
          " f8[::1], f8[::1], f8[::1], i8, u8[:, ::1], u1[:, ::1])", cache=True, nogil=True)
-def _hull_scores(order, rect, prange_, status, alpha, grid_origin, coords, cell_size, area, eye,
-                 right, up, size, bits, out):
+def _hull_scores(order, rect, prange_, status, alpha, centres, cell_size, area, eye, right, up,
+                 size, bits, out):
     """out[c, x]: of HULL_SAMPLES points on the ray of the pixel under texel x inside cell c,
     how many lie in the cell's hull sub-cells (``treecore.hull``); 0 where the pixel has alpha 0.
 
     The points are the pixel centre's point on the billboard +- half a cell edge along the
     ray, evenly spaced, each clamped into the cell. Only STATUS_VISIBLE cells are scored.
-    grid_origin : (1, 3) the grid's box_min; coords : (m, 3) cell coordinates (cell edges)
+    centres : (m, 3) world, the cells' centres; bits : (m, WORDS) their hull bits
     """
     half = 0.5 * cell_size
     mm = size * size
@@ -447,10 +447,7 @@ def _hull_scores(order, rect, prange_, status, alpha, grid_origin, coords, cell_
         c = order[r]
         if status[c] != STATUS_VISIBLE:
             continue
-        # the cell centre in world units and in the cell's unit frame (0.5, 0.5, 0.5)
-        x = grid_origin[0, 0] + (coords[c, 0] + 0.5) * cell_size
-        y = grid_origin[0, 1] + (coords[c, 1] + 0.5) * cell_size
-        z = grid_origin[0, 2] + (coords[c, 2] + 0.5) * cell_size
+        x, y, z = centres[c, 0], centres[c, 1], centres[c, 2]  # (0.5, 0.5, 0.5) in the cell's frame
         hb = _half_edge(x, y, z, half, eye, area) / cell_size
         u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
         _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)

@@ -409,8 +409,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         scores = np.zeros((0, size * size), np.uint8)
         if hull is not None and params.mode == "paper":
             scores = np.zeros((m, size * size), np.uint8)
-            _kernels._hull_scores(order, rect, prange_, status, alp, grid.box_min.reshape(1, 3),
-                                  np.ascontiguousarray(grid.coords, np.int32), float(grid.cell_size),
+            _kernels._hull_scores(order, rect, prange_, status, alp, centres, float(grid.cell_size),
                                   billboard == "area", np.ascontiguousarray(cam.centre), right, up,
                                   size, hull, scores)
         _kernels._view_textures(order, rect, prange_, status, t, col, alp, size, _MODES[params.mode],
