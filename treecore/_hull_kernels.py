@@ -10,8 +10,6 @@ import math
 import numba as nb
 import numpy as np
 
-from ._projection import _project
-
 SUB = 8                    # sub-cells along each axis of a cell
 WORDS = SUB ** 3 // 64     # uint64 words of hull bits a cell
 
@@ -30,13 +28,28 @@ def _in_hull(bits, c, fx, fy, fz):
 @nb.njit(cache=True, inline="always")
 def _on_every_mask(x, y, z, P_all, intr_all, dist_all, masks, mask_size):
     """Whether the world point projects onto foreground in every mask whose frame holds it
-    (a point behind a camera or outside its frame is not tested there)."""
+    (a point behind a camera or outside its frame is not tested there).
+
+    The projection of ``_projection._project`` written out: calling it here measured 0.76 s
+    against 0.47 s for the synthetic tree's hull (medians of 5, side by side)."""
     for k in range(P_all.shape[0]):
-        u, v, zc = _project(x, y, z, P_all[k], intr_all[k, 0], intr_all[k, 1], intr_all[k, 2],
-                            intr_all[k, 3], dist_all[k, 0], dist_all[k, 1], dist_all[k, 2],
-                            dist_all[k, 3])
+        P = P_all[k]
+        xc = P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]
+        yc = P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]
+        zc = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
         if zc <= 0.0:
             continue
+        a = xc / zc
+        b = yc / zc
+        k1, k2, p1, p2 = dist_all[k, 0], dist_all[k, 1], dist_all[k, 2], dist_all[k, 3]
+        if k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0:
+            r2 = a * a + b * b
+            radial = 1.0 + k1 * r2 + k2 * r2 * r2
+            ad = a * radial + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a)
+            b = b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b
+            a = ad
+        u = intr_all[k, 0] * a + intr_all[k, 2]
+        v = intr_all[k, 1] * b + intr_all[k, 3]
         if not (u >= 0.0 and v >= 0.0 and u < mask_size[k, 0] and v < mask_size[k, 1]):
             continue
         if masks[k, int(v), int(u)] == 0:
