@@ -15,7 +15,10 @@ then prints, JIT warm, times as medians of ``--repeats`` runs:
   baseline (Fig. 7), each with the paper's billboards (edge = cell edge) and with
   ``billboard="area"`` (the square has the cell's projected area);
 * context: the volume render of the same grid (what the reconstruction alone explains) and
-  the ground truth blurred by a Gaussian of 1 and 2 pixels (what a few pixels of blur cost).
+  the ground truth blurred by a Gaussian of 1 and 2 pixels (what a few pixels of blur cost);
+* where the defaults' held-out error lies (``error_anatomy``): the share of the alpha MAE
+  within 1.5 px of the photo's outline, too much against too little alpha, and the PSNR of
+  the coverage error alone against the colour error alone.
 """
 from __future__ import annotations
 
@@ -61,6 +64,27 @@ def blurred_reference(alphas, colours, sigma):
         psnrs.append(psnr_over_white(img, ref))
         maes.append(alpha_mae(img, ref))
     return float(np.mean(psnrs)), float(np.mean(maes))
+
+
+def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
+    """Where a render's error lies against its photo (both (h, w, 4) straight RGBA in [0, 1]).
+
+    edge_share: the part of the alpha MAE within 1.5 px of the photo's outline (alpha 0.5);
+    over, under: mean excess and mean shortfall of alpha (over + under = alpha MAE);
+    coverage_psnr: PSNR over white of the photo's colour under the render's alpha;
+    colour_psnr: of the render's colour (where its alpha > 0.02) under the photo's alpha.
+    """
+    a, r = ref[..., 3].astype(np.float64), img[..., 3].astype(np.float64)
+    fg = (a > 0.5).astype(np.uint8)
+    outline = np.where(fg > 0, cv2.distanceTransform(fg, cv2.DIST_L2, 3),
+                       cv2.distanceTransform(1 - fg, cv2.DIST_L2, 3)) < 1.5
+    err = np.abs(r - a)
+    colour = np.where(img[..., 3:4] > 0.02, img[..., :3], ref[..., :3])
+    return {"edge_share": float(err[outline].sum() / max(err.sum(), 1e-12)),
+            "edge_pixels": float(outline.mean()),
+            "over": float(np.clip(r - a, 0, None).mean()), "under": float(np.clip(a - r, 0, None).mean()),
+            "coverage_psnr": psnr_over_white(np.concatenate([ref[..., :3], img[..., 3:4]], 2), ref),
+            "colour_psnr": psnr_over_white(np.concatenate([colour, ref[..., 3:4]], 2), ref)}
 
 
 def main() -> None:
@@ -112,6 +136,13 @@ def main() -> None:
                          "train_psnr": train[0], "train_alpha_mae": train[1]}
         rows.append((name, figures[name]))
 
+    default_packed = pack(generate_textures(grid, cams, colours, alphas, defaults, hull=rec.hull,
+                                            **texture_options(defaults)))
+    parts = [error_anatomy(render_billboards(grid.centres(), grid.cell_size, default_packed, cams, cam),
+                           np.concatenate([c, a[:, :, None]], 2))
+             for cam, a, c in zip(test_cams, test_alphas, test_colours)]
+    figures["anatomy"] = {k: statistics.mean(p[k] for p in parts) for k in parts[0]}
+
     weighted = ReconstructParams().update == "weighted"  # the model the grid was solved for
     vol_test = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull) for c in test_cams]
     vol_train = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull) for c in cams]
@@ -142,6 +173,12 @@ def main() -> None:
     for sigma in (1.0, 2.0):
         g = figures[f"gt_blur_{sigma:g}px"]
         print(f"{f'GT blur {sigma:g}px':<14}{'':>39}{g['test_psnr']:>9.2f}{g['test_alpha_mae']:>9.4f}")
+
+    an = figures["anatomy"]
+    print(f"\nwhere the defaults' held-out error lies: {100 * an['edge_share']:.0f} % of the alpha MAE "
+          f"within 1.5 px of the photos' outlines ({100 * an['edge_pixels']:.0f} % of the pixels); "
+          f"too much alpha {an['over']:.4f}, too little {an['under']:.4f}; PSNR of the coverage "
+          f"error alone {an['coverage_psnr']:.2f} dB, of the colour error alone {an['colour_psnr']:.2f} dB")
 
     main_row = figures["defaults"]
     checks = [("texture time <= 10 s", main_row["texture_s"] <= 10),
