@@ -41,31 +41,6 @@ from treecore.params import GridParams, ReconstructParams, TextureParams
 from treecore.render import render_billboards, render_volume
 
 
-def scores(grid, source, train_cams, cams, alphas, colours, **kw):
-    """Mean PSNR over white and alpha MAE of billboard renders against photos."""
-    psnrs, maes = [], []
-    for cam, a, c in zip(cams, alphas, colours):
-        img = render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
-        ref = np.concatenate([c, a[:, :, None]], axis=2)
-        psnrs.append(psnr_over_white(img, ref))
-        maes.append(alpha_mae(img, ref))
-    return float(np.mean(psnrs)), float(np.mean(maes))
-
-
-def blurred_reference(alphas, colours, sigma):
-    """PSNR / MAE of the ground truth blurred (premultiplied) against itself."""
-    psnrs, maes = [], []
-    for a, c in zip(alphas, colours):
-        pre = cv2.GaussianBlur(c * a[:, :, None], (0, 0), sigma)
-        ab = cv2.GaussianBlur(a, (0, 0), sigma)
-        img = np.concatenate([np.where(ab[:, :, None] > 1e-6, pre / np.maximum(ab[:, :, None], 1e-6), 0),
-                              ab[:, :, None]], axis=2)
-        ref = np.concatenate([c, a[:, :, None]], axis=2)
-        psnrs.append(psnr_over_white(img, ref))
-        maes.append(alpha_mae(img, ref))
-    return float(np.mean(psnrs)), float(np.mean(maes))
-
-
 def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
     """Where a render's error lies against its photo (both (h, w, 4) straight RGBA in [0, 1]).
 
@@ -85,6 +60,33 @@ def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
             "over": float(np.clip(r - a, 0, None).mean()), "under": float(np.clip(a - r, 0, None).mean()),
             "coverage_psnr": psnr_over_white(np.concatenate([ref[..., :3], img[..., 3:4]], 2), ref),
             "colour_psnr": psnr_over_white(np.concatenate([colour, ref[..., 3:4]], 2), ref)}
+
+
+def scores(grid, source, train_cams, cams, alphas, colours, **kw):
+    """Mean PSNR over white and alpha MAE of billboard renders against photos, and the
+    renders' ``error_anatomy`` averaged over the views."""
+    psnrs, maes, parts = [], [], []
+    for cam, a, c in zip(cams, alphas, colours):
+        img = render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
+        ref = np.concatenate([c, a[:, :, None]], axis=2)
+        psnrs.append(psnr_over_white(img, ref))
+        maes.append(alpha_mae(img, ref))
+        parts.append(error_anatomy(img, ref))
+    return float(np.mean(psnrs)), float(np.mean(maes)), {k: statistics.mean(p[k] for p in parts) for k in parts[0]}
+
+
+def blurred_reference(alphas, colours, sigma):
+    """PSNR / MAE of the ground truth blurred (premultiplied) against itself."""
+    psnrs, maes = [], []
+    for a, c in zip(alphas, colours):
+        pre = cv2.GaussianBlur(c * a[:, :, None], (0, 0), sigma)
+        ab = cv2.GaussianBlur(a, (0, 0), sigma)
+        img = np.concatenate([np.where(ab[:, :, None] > 1e-6, pre / np.maximum(ab[:, :, None], 1e-6), 0),
+                              ab[:, :, None]], axis=2)
+        ref = np.concatenate([c, a[:, :, None]], axis=2)
+        psnrs.append(psnr_over_white(img, ref))
+        maes.append(alpha_mae(img, ref))
+    return float(np.mean(psnrs)), float(np.mean(maes))
 
 
 def main() -> None:
@@ -135,13 +137,8 @@ def main() -> None:
                          "test_psnr": test[0], "test_alpha_mae": test[1],
                          "train_psnr": train[0], "train_alpha_mae": train[1]}
         rows.append((name, figures[name]))
-
-    default_packed = pack(generate_textures(grid, cams, colours, alphas, defaults, hull=rec.hull,
-                                            **texture_options(defaults)))
-    parts = [error_anatomy(render_billboards(grid.centres(), grid.cell_size, default_packed, cams, cam),
-                           np.concatenate([c, a[:, :, None]], 2))
-             for cam, a, c in zip(test_cams, test_alphas, test_colours)]
-    figures["anatomy"] = {k: statistics.mean(p[k] for p in parts) for k in parts[0]}
+        if name == "defaults":
+            figures["anatomy"] = test[2]
 
     weighted = ReconstructParams().update == "weighted"  # the model the grid was solved for
     vol_test = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull) for c in test_cams]
