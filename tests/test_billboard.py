@@ -46,7 +46,7 @@ def region(values, fill=0.0):
 def run(grid, alpha, colour=None, **kw):
     colour = np.full((W, W, 3), 0.5, np.float32) if colour is None else colour
     kw.setdefault("pixels_per_texel", None)
-    params = TextureParams(size=M, mode=kw.pop("mode", "paper"))
+    params = TextureParams(size=M, mode=kw.pop("mode", "paper"), hull=kw.pop("use_hull", True))
     return generate_view_textures(grid, frontal_camera(), colour, alpha, params, **kw)
 
 

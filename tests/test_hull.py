@@ -75,6 +75,8 @@ def test_a_pixel_goes_to_the_cell_its_ray_crosses_inside_the_hull():
     out = run(grid, alpha, complete=True, hull=hull)
     assert (out.rgba[0, :, :, 3] > 0).sum() == 0          # no hull on its rays: never taken
     assert (out.rgba[1, :, :, 3] > 0).sum() == 64         # the back cell takes every pixel
+    # TextureParams.hull off: the bits are ignored, the paper's choice again
+    assert np.array_equal(run(grid, alpha, complete=True, hull=hull, use_hull=False).rgba, plain.rgba)
 
 
 def test_texels_whose_rays_cross_the_hull_are_taken_first():

@@ -277,11 +277,6 @@ def load_hull(job_dir: Path) -> Optional[np.ndarray]:
     return np.load(path, allow_pickle=False) if path.is_file() else None
 
 
-def _texture_hull(job_dir: Path, params) -> dict:
-    """The hull option of the textures (none when TextureParams.hull is off or not recorded)."""
-    return {"hull": load_hull(job_dir) if params.textures.hull else None}
-
-
 def load_reconstruction(job_dir: Path):
     """(grid, colour, info) written by the reconstruct stage."""
     from .grid import Grid
@@ -436,7 +431,7 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
     grid, _, _ = load_reconstruction(job_dir)
     alphas, colours = load_views(job_dir, photoset, [view_index])
     vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
-                                **texture_options(params.textures), **_texture_hull(job_dir, params))
+                                **texture_options(params.textures), hull=load_hull(job_dir))
     vt.save(_texture_path(job_dir, view_index))
     if progress:
         progress(1, 1)
@@ -455,7 +450,7 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
         alphas, colours = load_views(job_dir, photoset, missing)
         tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
                                 params.textures, progress=progress, **texture_options(params.textures),
-                                **_texture_hull(job_dir, params))
+                                hull=load_hull(job_dir))
         for i, k in enumerate(missing):
             tex.view(i).save(_texture_path(job_dir, k))
     return StageResult("textures", info={"views": len(photoset), "views_computed_here": len(missing)})

@@ -341,9 +341,10 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     cull_below : beyond the paper (0: off): drop textures hidden in their own view (``_kernels``)
     max_enlarge : the working resolution's largest scale (1: the photo is never enlarged)
     hull : beyond the paper: the grid's sub-cell hull bits [shape=(m, hull.WORDS), uint64]
-        (``treecore.hull``). Texels whose pixel's ray crosses more of the cell's hull are taken
-        first, those whose ray misses it never, and (with ``complete``) each pixel left goes
-        to the billboard over it with the most hull on its ray. None: the paper's choice
+        (``treecore.hull``). With ``params.hull`` (and the paper's mode), texels whose pixel's
+        ray crosses more of the cell's hull are taken first, those whose ray misses it never,
+        and (with ``complete``) each pixel left goes to the billboard over it with the most
+        hull on its ray. None, or ``params.hull`` off: the paper's choice
 
     Returns
     -------
@@ -407,7 +408,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         live = np.flatnonzero(status >= _kernels.STATUS_PARTIAL)
         order = live[np.argsort(depth[live], kind="stable")].astype(np.int64)
         scores = np.zeros((0, size * size), np.uint8)
-        if hull is not None and params.mode == "paper":
+        if hull is not None and params.hull and params.mode == "paper":
             scores = np.zeros((m, size * size), np.uint8)
             _kernels._hull_scores(order, rect, prange_, status, alp, centres, float(grid.cell_size),
                                   billboard == "area", np.ascontiguousarray(cam.centre), right, up,
