@@ -40,10 +40,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import struct
 import tempfile
-import uuid
 from pathlib import Path
 from typing import Union
 
@@ -52,6 +50,7 @@ import numpy as np
 from .bundle import bundle_up, load_bundle, orbit_axes
 from .errors import InputError
 from .imageio import write_image
+from .paths import temp_sibling
 
 log = logging.getLogger(__name__)
 
@@ -435,7 +434,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     data = scene.glb(extras)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    tmp = temp_sibling(out_path)
     try:
         tmp.write_bytes(data)
         tmp.replace(out_path)

@@ -10,14 +10,13 @@ coverage and is never gamma-converted.
 from __future__ import annotations
 
 import os
-import uuid
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from .errors import InputError
-from .paths import is_file
+from .paths import is_file, temp_sibling
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".webp")
 
@@ -151,7 +150,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
             arr = _srgb_to_linear_premultiplied(arr)
     h, w, c = arr.shape
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}{path.suffix}")
+    tmp = temp_sibling(path)
     out = oiio.ImageOutput.create(str(tmp))
     if out is None:
         raise InputError(f"{path}: no image writer for this extension ({_oiio_error()})")

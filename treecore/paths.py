@@ -2,6 +2,9 @@
 bytes, a NUL byte) raises OSError or ValueError in ``Path.is_file``; here it is an InputError."""
 from __future__ import annotations
 
+import os
+import socket
+import uuid
 from pathlib import Path
 
 from .errors import InputError
@@ -14,3 +17,12 @@ def is_file(path: Path, what: str = "path") -> bool:
         return Path(path).is_file()
     except (OSError, ValueError) as exc:
         raise InputError(f"{str(path)[:120]}: not a usable {what} ({getattr(exc, 'strerror', None) or exc})") from None
+
+
+def temp_sibling(path: Path, kind: str = "tmp") -> Path:
+    """A hidden name beside ``path`` for writing it atomically (write there, then
+    ``os.replace``): ``.<stem>.<kind>-<host>-<pid>-<random><suffix>``, unique across processes
+    and hosts sharing one volume; the suffix is kept for writers that choose a format by it."""
+    path = Path(path)
+    unique = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    return path.with_name(f".{path.stem}.{kind}-{unique}{path.suffix}")

@@ -22,9 +22,7 @@ import json
 import logging
 import os
 import shutil
-import socket
 import time
-import uuid
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -35,6 +33,7 @@ import numpy as np
 
 from .errors import InputError
 from .jsonio import format_json
+from .paths import temp_sibling
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +65,7 @@ def _noop(done: int, total: int) -> None:
 def atomic_dir(final: Path) -> Iterator[Path]:
     """Yield a fresh temporary folder beside ``final``; on success it replaces ``final``."""
     final = Path(final)
-    tmp = final.with_name(f".{final.name}.tmp-{_unique()}")
+    tmp = temp_sibling(final)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
@@ -74,22 +73,17 @@ def atomic_dir(final: Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    old = final.with_name(f".{final.name}.old-{_unique()}")
+    old = temp_sibling(final, "old")
     if final.exists():
         os.replace(final, old)
     os.replace(tmp, final)
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _unique() -> str:
-    """A temporary-name part unique across processes and hosts sharing one volume."""
-    return f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-
-
 def write_json(path: Path, data) -> None:
     """Write JSON atomically (``treecore.jsonio.format_json``: lists of numbers on one line)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{_unique()}")
+    tmp = temp_sibling(path)
     tmp.write_text(format_json(data))
     os.replace(tmp, path)
 
@@ -402,7 +396,7 @@ def finalise_bundle(job_dir: Path) -> Path:
         raise InputError(f"{job_dir}: no bundle yet (run the pack stage)")
     preview = Path(job_dir) / "preview" / "preview.png"
     if preview.is_file():
-        tmp = bundle / f".preview.png.tmp-{_unique()}"
+        tmp = temp_sibling(bundle / "preview.png")
         shutil.copy2(preview, tmp)
         os.replace(tmp, bundle / "preview.png")
     manifest = json.loads((bundle / "manifest.json").read_text())

@@ -50,7 +50,6 @@ import json
 import logging
 import os
 import time
-import uuid
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +63,7 @@ from ..errors import InputError
 from ..grid import Grid
 from ..hull import check_hull
 from ..params import TextureParams
+from ..paths import temp_sibling
 from ..resample import resample_photo
 from . import _kernels
 
@@ -105,7 +105,7 @@ class ViewTextures:
         """Write one view's textures as an .npz (atomically: a temporary name, then a rename)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex}.npz")
+        tmp = temp_sibling(path.with_suffix(".npz"))
         np.savez(tmp, rgba=self.rgba, valid=self.valid, occluded=self.occluded,
                  billboard=np.str_(self.billboard), stats=np.str_(json.dumps(self.stats)))
         os.replace(tmp, path)
