@@ -13,6 +13,11 @@ from treecore.render import render_volume
 from .conftest import shared_data
 
 
+def silhouette_iou(alpha: np.ndarray, ref: np.ndarray) -> float:
+    """IoU of the alpha > 0.5 regions of two (h, w) alpha images."""
+    return np.count_nonzero((alpha > 0.5) & (ref > 0.5)) / np.count_nonzero((alpha > 0.5) | (ref > 0.5))
+
+
 def test_plant_2_held_out_side_view_at_level_4():
     """Bound: the data's validation (CONVERSION.md) gives its 128^3 visual hull a
     leave-one-out IoU of 0.585 mean / 0.532 worst on plant_2; a level-4 grid (81^3, 27 mm
@@ -30,12 +35,12 @@ def test_plant_2_held_out_side_view_at_level_4():
     ref = cv2.resize(rgba[held][1], (w, h), interpolation=cv2.INTER_AREA)
     alpha = render_volume(rec.grid, rec.colour, cam.scaled(w, h), weighted=True)[..., 3]
     assert np.isfinite(alpha).all()
-    iou = np.count_nonzero((alpha > 0.5) & (ref > 0.5)) / np.count_nonzero((alpha > 0.5) | (ref > 0.5))
+    iou = silhouette_iou(alpha, ref)
     assert iou >= 0.532, iou
     assert np.abs(alpha - ref).mean() < 0.04
     # the sub-cell hull of the 12 other silhouettes predicts the left-out one better still
     # (measured on side_090: IoU 0.574 -> 0.652, MAE 0.026 -> 0.018; leave-one-out over the 13
     # views: 0.578 -> 0.640 mean)
     hulled = render_volume(rec.grid, rec.colour, cam.scaled(w, h), weighted=True, hull=rec.hull)[..., 3]
-    iou_hull = np.count_nonzero((hulled > 0.5) & (ref > 0.5)) / np.count_nonzero((hulled > 0.5) | (ref > 0.5))
+    iou_hull = silhouette_iou(hulled, ref)
     assert iou_hull > iou and np.abs(hulled - ref).mean() < np.abs(alpha - ref).mean(), (iou_hull, iou)
