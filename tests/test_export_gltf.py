@@ -37,6 +37,13 @@ def read_glb(source) -> tuple[dict, bytes]:
     return gltf, binary
 
 
+def view_directions(extras: dict) -> np.ndarray:
+    """(n_views, 3) unit directions, glTF axes, from the tree centre to the input cameras of a
+    GLB's ``extras.treecore``."""
+    dirs = np.array([v["eye_gltf"] for v in extras["views"]], np.float64) - np.asarray(extras["tree_centre_gltf"])
+    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
 def _view_bytes(gltf, binary, index) -> bytes:
     view = gltf["bufferViews"][index]
     return binary[view["byteOffset"]:view["byteOffset"] + view["byteLength"]]
@@ -203,9 +210,7 @@ def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, 
     q = _quad_table(gltf, binary)
     has = packed.alpha_slot >= 0
     assert np.all(has[q["view"], q["cell"]])
-    eyes = np.array([np.asarray(v["eye_gltf"]) for v in ex["views"]])
-    dirs = eyes - np.asarray(ex["tree_centre_gltf"])
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    dirs = view_directions(ex)
     normals = np.array([f["normal_gltf"] for f in ex["faces"]])
     cosine = dirs @ normals.T                                            # (n_views, faces)
     best = np.where(has[:, q["cell"]], cosine[:, q["face"]], -np.inf).max(axis=0)

@@ -66,7 +66,7 @@ def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_side_and_back(b
     0.80. One double-sided plane facing the front (an earlier layout) gave the side 19.6 dB,
     0.48 (slivers) and the back 20.9 dB (the front mirrored); every quad showing tile 0,
     18.9 dB, 0.55 at the front."""
-    from tests.test_export_gltf import read_glb
+    from tests.test_export_gltf import read_glb, view_directions
 
     site = tmp_path / "site"
     site.mkdir()
@@ -75,9 +75,7 @@ def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_side_and_back(b
     (site / "tree.glb").symlink_to(glb)
     ex = read_glb(glb)[0]["extras"]["treecore"]
     assert ex["planes"] == 2 and len(ex["faces"]) == 4              # the default: front, back and sides
-    eyes = np.array([v["eye_gltf"] for v in ex["views"]])
-    dirs = eyes - np.asarray(ex["tree_centre_gltf"])
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    dirs = view_directions(ex)
 
     def nearest(face: int) -> int:
         return int(np.argmax(dirs @ np.asarray(ex["faces"][face]["normal_gltf"])))
