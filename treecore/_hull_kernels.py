@@ -12,17 +12,54 @@ import numpy as np
 
 SUB = 8                    # sub-cells along each axis of a cell
 WORDS = SUB ** 3 // 64     # uint64 words of hull bits a cell
+UNITS = 4                  # density units along each axis of a cell (``treecore.opacity.subcell``)
+CROSSING_STEPS = 16        # points per ray-cell crossing looked up in the hull bits
+
+
+@nb.njit(cache=True, inline="always")
+def _sub_cell(fx, fy, fz):
+    """(i, j, k): the sub-cell holding the point (fx, fy, fz) of a cell's unit frame (corner 0,
+    edge 1; clamped to the cell)."""
+    return (min(max(int(math.floor(fx * SUB)), 0), SUB - 1),
+            min(max(int(math.floor(fy * SUB)), 0), SUB - 1),
+            min(max(int(math.floor(fz * SUB)), 0), SUB - 1))
+
+
+@nb.njit(cache=True, inline="always")
+def _bit(bits, c, i, j, k):
+    """Whether sub-cell (i, j, k) of cell c is in the hull."""
+    b = (i * SUB + j) * SUB + k
+    return (bits[c, b >> 6] >> np.uint64(b & 63)) & np.uint64(1) != 0
 
 
 @nb.njit(cache=True, inline="always")
 def _in_hull(bits, c, fx, fy, fz):
     """Whether the point at (fx, fy, fz) in cell c's unit frame (corner 0, edge 1; clamped to
     the cell) lies in a hull sub-cell."""
-    i = min(max(int(math.floor(fx * SUB)), 0), SUB - 1)
-    j = min(max(int(math.floor(fy * SUB)), 0), SUB - 1)
-    k = min(max(int(math.floor(fz * SUB)), 0), SUB - 1)
-    b = (i * SUB + j) * SUB + k
-    return (bits[c, b >> 6] >> np.uint64(b & 63)) & np.uint64(1) != 0
+    i, j, k = _sub_cell(fx, fy, fz)
+    return _bit(bits, c, i, j, k)
+
+
+@nb.njit(cache=True, inline="always")
+def _hull_unit(bits, c, fx, fy, fz):
+    """The density unit (0 .. UNITS**3 - 1) of cell c holding the point at (fx, fy, fz) of the
+    cell's unit frame, or -1 when the point's sub-cell is not in the hull.
+
+    Unit (a, b, e) along (x, y, z) is ``(a * UNITS + b) * UNITS + e``; it holds (SUB / UNITS)^3
+    sub-cells."""
+    i, j, k = _sub_cell(fx, fy, fz)
+    if not _bit(bits, c, i, j, k):
+        return -1
+    r = SUB // UNITS
+    return ((i // r) * UNITS + j // r) * UNITS + k // r
+
+
+@nb.njit(cache=True, inline="always")
+def _unit_on_ray(o, d, s, c, coords, bits):
+    """``_hull_unit`` of the point o + s d (grid units) of cell c, whose lowest corner is
+    coords[c]."""
+    return _hull_unit(bits, c, o[0] + d[0] * s - coords[c, 0], o[1] + d[1] * s - coords[c, 1],
+                      o[2] + d[2] * s - coords[c, 2])
 
 
 @nb.njit(cache=True, inline="always")

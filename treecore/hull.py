@@ -14,7 +14,9 @@ Two stages read the bits (README, "Sub-cell hull"):
   ray (``treecore.billboard``);
 * the volume render: a cell's optical depth is concentrated on its hull sub-cells (a ray
   crossing length l of the cell, l_h of it inside the hull, sees t ** (l_h / phi), phi the
-  cell's hull fraction, so the cell's mean optical depth over all rays is unchanged).
+  cell's hull fraction, so the cell's mean optical depth over all rays is unchanged), and
+  beyond that weighted unit by unit by the density factors the sub-cell refinement fits to
+  the photos (``treecore.opacity.subcell``: ``UNITS``^3 units a cell, each 2^3 sub-cells).
 
 Bits layout: sub-cell (i, j, k) along (x, y, z) of the cell's corner frame is bit
 ``b = (i * SUB + j) * SUB + k`` of word ``b >> 6`` (bit ``b & 63``) of the cell's row.
@@ -26,13 +28,13 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from ._hull_kernels import SUB, WORDS, _hull_bits
+from ._hull_kernels import SUB, UNITS, WORDS, _hull_bits
 from .camera import Camera
 from .errors import InputError
 from .grid import Grid
 from .resample import resample_photo
 
-__all__ = ["SUB", "WORDS", "hull_bits", "hull_fraction", "check_hull"]
+__all__ = ["SUB", "UNITS", "WORDS", "hull_bits", "hull_fraction", "check_hull", "check_subcell"]
 
 
 def hull_bits(grid: Grid, cameras: Sequence[Camera], alphas: Sequence[np.ndarray], *,
@@ -92,3 +94,16 @@ def check_hull(bits, n_cells: int, where: str) -> np.ndarray:
         raise InputError(f"{where}: hull bits have shape {arr.shape} and dtype {arr.dtype}; "
                          f"expected ({n_cells}, {WORDS}) uint64")
     return np.ascontiguousarray(arr, np.uint64)
+
+
+def check_subcell(density, n_cells: int, where: str) -> np.ndarray:
+    """Sub-cell density factors as a C-contiguous (n_cells, UNITS**3) float32 array of finite
+    values >= 0, or InputError naming ``where``."""
+    arr = np.asarray(density)
+    if arr.shape != (n_cells, UNITS ** 3) or arr.dtype.kind != "f":
+        raise InputError(f"{where}: sub-cell densities have shape {arr.shape} and dtype {arr.dtype}; "
+                         f"expected ({n_cells}, {UNITS ** 3}) float32")
+    arr = np.ascontiguousarray(arr, np.float32)
+    if not (np.isfinite(arr).all() and (arr >= 0).all()):
+        raise InputError(f"{where}: sub-cell densities must be finite and >= 0")
+    return arr

@@ -82,6 +82,16 @@ class ReconstructParams(_Params):
     hull_dilate_px: int = Field(0, ge=0, le=8)
     """Grow the silhouettes by this many pixels before the sub-cell hull is taken (calibration
     error); 0 keeps the photos' outline."""
+    subcell_iterations: int = Field(2, ge=0, le=20)
+    """Beyond the paper, with ``hull``: SART passes that fit a density factor to each of a
+    cell's 4^3 units (``treecore.opacity.subcell``), which the volume render uses; 0: off
+    (the cell's opacity spread evenly over its hull). Held-out volume render of the synthetic
+    tree, alpha MAE: 0.0378 without, 0.0304 / 0.0296 / 0.0288 after 1 / 2 / 3 passes of
+    about 2 s each (README, Benchmarks)."""
+    subcell_pixels_per_cell: float = Field(6.0, ge=1.0, le=64.0)
+    """The photos' resolution for those passes: a finest cell spans this many pixels (full
+    resolution never exceeded; the synthetic tree's 512 px photos, 5.1 px a cell, at full
+    size: 5 px, a 0.98 scale, measured 0.0295 against 0.0288 there)."""
 
 
 class TextureParams(_Params):

@@ -24,6 +24,7 @@ from ..params import ReconstructParams
 from ..resample import resample_photo
 from ..traversal import RayCrossings, pixel_weights, trace_rays
 from . import _kernels
+from .subcell import refine_subcells
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +59,10 @@ class Reconstruction:
     timings : seconds per step
     hull : np.ndarray [shape=(len(grid), hull.WORDS), dtype=uint64] or None: the cells'
         sub-cell visual hull (``treecore.hull``), when ReconstructParams.hull
+    subcell : np.ndarray [shape=(len(grid), hull.UNITS**3), dtype=float32] or None: the
+        density factors of the cells' units (``treecore.opacity.subcell``), when
+        ReconstructParams.hull and subcell_iterations > 0
+    subcell_history : one dict per pass of that refinement (``refine_subcells``)
     """
 
     grid: Grid
@@ -68,6 +73,8 @@ class Reconstruction:
     timings: dict = field(default_factory=dict)
     working_sizes: list = field(default_factory=list)
     hull: Optional[np.ndarray] = None
+    subcell: Optional[np.ndarray] = None
+    subcell_history: list = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------- scene box
@@ -458,6 +465,11 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         hull = hull_bits(grid, cameras, alphas, threshold=params.carve_alpha,
                          dilate_px=params.hull_dilate_px)
         timings["hull"] = time.perf_counter() - step
+    subcell, subcell_history = None, []
+    if hull is not None and params.subcell_iterations > 0:
+        step = time.perf_counter()
+        subcell = refine_subcells(grid, hull, cameras, alphas, params, subcell_history)
+        timings["subcell"] = time.perf_counter() - step
     timings["total"] = time.perf_counter() - start
     iterations = sum(1 for h in history if h["iteration"] != "final")
     skips["iterations_saved"] = max(0, params.max_iterations * (gp.level if params.coarse_to_fine else 1) - iterations)
@@ -466,13 +478,16 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
                                                         - sum(v.alpha.size for v in views))
     return Reconstruction(grid=grid, colour=colour, t_init=t_init.astype(np.float32), history=history,
                           skips=skips, timings=timings,
-                          working_sizes=[list(v.alpha.shape[::-1]) for v in views], hull=hull)
+                          working_sizes=[list(v.alpha.shape[::-1]) for v in views], hull=hull,
+                          subcell=subcell, subcell_history=subcell_history)
 
 
 def initial_state(cameras, alphas, colours, params: ReconstructParams) -> tuple[Reconstruction, list]:
     """The finest grid after the §5 initialisation, before any iteration, and the views at
     its working resolution: the starting point of solver studies and of the lsqr peers."""
-    start = reconstruct(cameras, alphas, colours, params.model_copy(update={"max_iterations": 0}))
+    # the state before the solve: no iteration, and none of what follows it (hull, sub-cell fit)
+    start = reconstruct(cameras, alphas, colours,
+                        params.model_copy(update={"max_iterations": 0, "hull": False}))
     g = start.grid
     views = [resample_view(c, a, col, working_scale(c, g.box_min, g.side, g.level, params.pixels_per_cell))
              for c, a, col in zip(cameras, alphas, colours)]

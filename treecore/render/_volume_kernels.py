@@ -4,29 +4,28 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .._hull_kernels import _in_hull
+from .._hull_kernels import CROSSING_STEPS, _unit_on_ray
 from ..traversal._kernels import _walk, max_crossings
-
-HULL_STEPS = 16  # points per crossing looked up in the hull bits
 
 
 @nb.njit(cache=True, inline="always")
-def _hull_length(o, d, s0, length, cell, coords, bits):
-    """The part of the crossing [s0, s0 + length) of ``cell`` inside its hull sub-cells
-    (midpoint rule over HULL_STEPS points), grid units."""
-    inside = 0
-    for q in range(HULL_STEPS):
-        s = s0 + (q + 0.5) / HULL_STEPS * length
-        if _in_hull(bits, cell, o[0] + d[0] * s - coords[cell, 0], o[1] + d[1] * s - coords[cell, 1],
-                    o[2] + d[2] * s - coords[cell, 2]):
-            inside += 1
-    return length * inside / HULL_STEPS
+def _hull_length(o, d, s0, length, cell, coords, bits, density):
+    """The part of the crossing [s0, s0 + length) of ``cell`` inside its hull sub-cells, each
+    point weighted by its unit's density factor when ``density`` has rows (midpoint rule over
+    CROSSING_STEPS points), grid units."""
+    inside = 0.0
+    use_density = density.shape[0] > 0
+    for q in range(CROSSING_STEPS):
+        u = _unit_on_ray(o, d, s0 + (q + 0.5) / CROSSING_STEPS * length, cell, coords, bits)
+        if u >= 0:
+            inside += density[cell, u] if use_density else 1.0
+    return length * inside / CROSSING_STEPS
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], f4[:, ::1], b1, "
-         "f8, i4[:, ::1], u8[:, ::1], f8[::1], i8, f4[:, ::1])", cache=True, parallel=True)
+         "f8, i4[:, ::1], u8[:, ::1], f8[::1], f4[:, ::1], i8, f4[:, ::1])", cache=True, parallel=True)
 def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighted, t_floor, coords,
-                   bits, phi, n_chunks, out):
+                   bits, phi, density, n_chunks, out):
     """Front-to-back compositing of the cells each ray crosses (absorption + cell colour).
 
     origins, dirs : (n, 3) grid units, unit dirs; t : (m,) transparency; colour : (m, 3)
@@ -35,10 +34,14 @@ def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighte
         fraction (m,) (``treecore.hull``), or bits of shape (0, WORDS) for none. With them a
         crossing's length counts only inside the hull, divided by phi: t ** (l_hull / phi)
         (a cell with phi 0 keeps t ** l)
+    density : (m, UNITS**3) the sub-cell density factors (``treecore.opacity.subcell``) that
+        weigh l_hull point by point, or shape (0, UNITS**3) for none (factor 1); with them a
+        cell with phi 0 is empty, as in the fit
     n_chunks : fixed ray ranges, one per parallel task
     out : (n, 4) premultiplied RGB and alpha
     """
     use_hull = bits.shape[0] > 0
+    use_density = density.shape[0] > 0
     n = origins.shape[0]
     cap = max_crossings(level)
     for ch in nb.prange(n_chunks):
@@ -53,10 +56,12 @@ def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighte
             cb = 0.0
             for i in range(k):
                 c = cells[i]
+                if use_density and phi[c] <= 0.0:
+                    continue  # the factors were fitted with cells outside every silhouette empty
                 tc = max(t[c], t_floor)
                 le = length[i]
                 if use_hull and phi[c] > 0.0:
-                    le = _hull_length(origins[r], dirs[r], entry[i], le, c, coords, bits) / phi[c]
+                    le = _hull_length(origins[r], dirs[r], entry[i], le, c, coords, bits, density) / phi[c]
                     if not weighted:  # one transparency per cell crossed, spread the same way
                         le = le / max(length[i], 1e-12)
                     tc = tc ** le

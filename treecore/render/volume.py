@@ -8,14 +8,14 @@ import numpy as np
 
 from ..camera import Camera
 from ..grid import Grid
-from ..hull import WORDS, check_hull, hull_fraction
+from ..hull import UNITS, WORDS, check_hull, check_subcell, hull_fraction
 from ..traversal.api import _ray_arrays, walk_tables
 from ._volume_kernels import _render_volume
 
 
 def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: bool = False,
                   t_floor: float = 1e-3, hull: Optional[np.ndarray] = None,
-                  rows_per_batch: int = 256) -> np.ndarray:
+                  subcell: Optional[np.ndarray] = None, rows_per_batch: int = 256) -> np.ndarray:
     """Render the grid from ``camera`` at its size, one ray through every pixel centre.
 
     Parameters
@@ -26,6 +26,9 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     hull : beyond the paper: the cells' sub-cell hull bits [shape=(len(grid), hull.WORDS),
         uint64] (``treecore.hull``): each cell's opacity is concentrated on its hull sub-cells
         (a crossing sees t ** (l_hull / phi)); None: uniform cells
+    subcell : beyond the paper, with ``hull``: the density factor of each of a cell's
+        hull.UNITS**3 units [shape=(len(grid), UNITS**3), float32, >= 0]
+        (``treecore.opacity.subcell``), which weighs l_hull point by point; None: factor 1
 
     Returns
     -------
@@ -40,18 +43,21 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     t = np.ascontiguousarray(grid.t, np.float32)
     col = np.ascontiguousarray(colour, np.float32)
     coords = np.ascontiguousarray(grid.coords, np.int32)
+    density = np.zeros((0, UNITS ** 3), np.float32)
     if hull is None:
         bits, phi = np.zeros((0, WORDS), np.uint64), np.zeros(0)
     else:
         bits = check_hull(hull, len(grid), "render_volume")
         phi = hull_fraction(bits)
+        if subcell is not None:
+            density = check_subcell(subcell, len(grid), "render_volume")
     jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     px = np.stack([jj.ravel(), ii.ravel()], 1)
     for start in range(0, h * w, rows_per_batch * w):  # bounded memory for large frames
         stop = min(start + rows_per_batch * w, h * w)
         o, d = _ray_arrays(grid, camera.centre, camera.pixel_rays(px[start:stop]))
         _render_volume(o, d, grid.level, skip, corner, index, t, col, weighted, t_floor, coords,
-                       bits, phi, 4 * numba.get_num_threads(), out[start:stop])
+                       bits, phi, density, 4 * numba.get_num_threads(), out[start:stop])
     rgba = out.reshape(h, w, 4)
     a = rgba[:, :, 3:4]
     rgba[:, :, :3] = np.where(a > 1e-6, rgba[:, :, :3] / np.maximum(a, 1e-6), 0.0)

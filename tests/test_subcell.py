@@ -1,0 +1,162 @@
+"""The sub-cell density fit: its kernel against a numpy reference, cases whose answer is known,
+and the held-out volume render of the synthetic tree."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from treecore.errors import InputError
+from treecore.hull import SUB, UNITS, WORDS, hull_fraction
+from treecore.metrics import alpha_mae
+from treecore.opacity import _subcell_kernels, reconstruct
+from treecore.opacity.subcell import refine_subcells
+from treecore.params import GridParams, ReconstructParams
+from treecore.render import render_volume
+from treecore.traversal import trace_rays
+from treecore.traversal.api import _ray_arrays, walk_tables
+
+from .test_billboard import cells, frontal_camera, region
+from .test_hull import ALL, bits_where
+from .test_reconstruct import _load, tree128  # noqa: F401  (the module's synthetic tree fixture)
+
+
+def reference_pass(grid, o_world, d_world, tau_photo, bits, sigma, density, steps, weighted):
+    """Plain numpy: one pass's accumulators (num, den per unit), hit flags and error sum, from
+    the crossings of ``trace_rays`` (checked against its own reference elsewhere)."""
+    rc = trace_rays(grid, o_world, d_world)
+    o, d = _ray_arrays(grid, o_world, d_world)
+    num = np.zeros(len(grid) * UNITS ** 3)
+    den = np.zeros_like(num)
+    hit = np.zeros(len(tau_photo), np.uint8)
+    err = 0.0
+    for r in range(rc.n_rays):
+        terms = []
+        for c, s0, length in zip(rc.cells[rc.ray(r)], rc.entry[rc.ray(r)], rc.length[rc.ray(r)]):
+            s = s0 + (np.arange(steps) + 0.5) * length / steps
+            f = o[r] + d[r] * s[:, None] - grid.coords[c]
+            i, j, k = np.clip(np.floor(f * SUB).astype(int), 0, SUB - 1).T
+            b = (i * SUB + j) * SUB + k
+            inside = (bits[c, b >> 6] >> (b & 63).astype(np.uint64)) & np.uint64(1) == 1
+            unit = ((i // (SUB // UNITS)) * UNITS + j // (SUB // UNITS)) * UNITS + k // (SUB // UNITS)
+            a = sigma[c] * (length / steps if weighted else 1.0 / steps)
+            terms += [(c * UNITS ** 3 + u, a, density[c, u]) for u in unit[inside]]
+        if not terms:
+            continue
+        hit[r] = 1
+        tau = sum(a * g for _, a, g in terms)
+        total = sum(a for _, a, _ in terms)
+        err += abs(np.exp(-tau) - np.exp(-tau_photo[r]))
+        w = np.exp(-min(tau, tau_photo[r]))
+        for u, a, _ in terms:
+            num[u] += w * a * (tau_photo[r] - tau) / total
+            den[u] += w * a
+    return num, den, hit, err
+
+
+@pytest.mark.parametrize("weighted", [True, False])
+def test_refine_pass_matches_the_numpy_reference(weighted):
+    rng = np.random.default_rng(3)
+    grid = cells([[1, 1, 1], [1, 1, 2], [0, 1, 1]], [0.4, 0.7, 0.2])
+    bits = (rng.integers(0, 2 ** 63, size=(3, WORDS), dtype=np.uint64)
+            & rng.integers(0, 2 ** 63, size=(3, WORDS), dtype=np.uint64))  # about a quarter set
+    sigma = -np.log(grid.t.astype(np.float64)) / hull_fraction(bits)
+    density = rng.uniform(0.2, 3.0, size=(3, UNITS ** 3)).astype(np.float32)
+    n = 400
+    origins = np.array([0.0, 0.0, 12.0]) + rng.normal(0, 0.8, size=(n, 3))
+    targets = rng.uniform(-1.6, 1.6, size=(n, 3))
+    dirs = targets - origins
+    tau_photo = -np.log(rng.uniform(0.05, 1.0, size=n))
+    o, d = _ray_arrays(grid, origins, dirs)
+    skip, corner = walk_tables(grid)
+    num = np.zeros((2, 3 * UNITS ** 3))
+    den = np.zeros_like(num)
+    hit = np.zeros(n, np.uint8)
+    err = np.zeros(2)
+    _subcell_kernels._refine_pass(o, d, tau_photo, grid.level, skip, corner, grid.flat_index(),
+                                  grid.t, grid.coords, bits, sigma, weighted, 8, density, num, den, hit, err)
+    ref_num, ref_den, ref_hit, ref_err = reference_pass(grid, origins, dirs, tau_photo, bits, sigma,
+                                                        density, 8, weighted)
+    assert 50 < hit.sum() < n  # some rays miss the hull, many meet it
+    assert np.array_equal(hit, ref_hit)
+    assert np.allclose(num.sum(0), ref_num, rtol=1e-9, atol=1e-12)
+    assert np.allclose(den.sum(0), ref_den, rtol=1e-9, atol=1e-12)
+    assert np.isclose(err.sum(), ref_err, rtol=1e-9)
+
+
+@pytest.mark.parametrize("update", ["weighted", "paper"])
+def test_one_pass_fits_a_cell_whose_halves_differ(update):
+    # the photo shows the cell's left half (x < 0.5, units a < 2) at alpha 0.8 and its right
+    # half at 0.2; the even spread of t = 0.5 shows 0.5 on both. Every ray crosses 4 units along
+    # z whose other rays share its target, so one SART pass meets every target exactly.
+    grid = cells([[1, 1, 1]], [0.5])
+    cam = frontal_camera()
+    left = np.zeros((8, 8), np.float32)
+    left[:, :4] = 1
+    alpha = region(0.2 + 0.6 * left)
+    params = ReconstructParams(update=update, subcell_iterations=2, subcell_pixels_per_cell=64)
+    history: list = []
+    density = refine_subcells(grid, ALL, [cam], [alpha], params, history)
+    assert density.shape == (1, UNITS ** 3) and density.dtype == np.float32
+    weighted = update == "weighted"
+    even = render_volume(grid, np.ones((1, 3), np.float32), cam, weighted=weighted, hull=ALL)[..., 3]
+    fitted = render_volume(grid, np.ones((1, 3), np.float32), cam, weighted=weighted, hull=ALL,
+                           subcell=density)[..., 3]
+    # (a ray off the axis crosses slightly more than one edge: 1e-3 of alpha at the corners)
+    assert np.allclose(even[12:20, 12:20], 0.5, atol=1e-3)
+    assert np.allclose(fitted[12:20, 12:16], 0.8, atol=1e-3)
+    assert np.allclose(fitted[12:20, 16:20], 0.2, atol=1e-3)
+    assert history[0]["fit_error"] == pytest.approx(0.3, abs=1e-3) and history[1]["fit_error"] < 1e-3
+    assert history[0]["rays"] == 64  # the 8 x 8 pixels over the cell; the rest meet no hull
+
+
+def test_factors_of_one_are_the_even_spread_and_no_passes_give_them():
+    grid = cells([[1, 1, 1], [1, 1, 2]], [0.3, 0.6])
+    colour = np.array([[0.2, 0.5, 0.8], [0.9, 0.1, 0.1]], np.float32)
+    hull = np.concatenate([ALL, bits_where(lambda i, j, k: i < SUB // 2)])
+    ones = refine_subcells(grid, hull, [frontal_camera()], [region(np.full((8, 8), 0.5))],
+                           ReconstructParams(subcell_iterations=0))
+    assert np.array_equal(ones, np.ones((2, UNITS ** 3), np.float32))
+    for weighted in (False, True):
+        even = render_volume(grid, colour, frontal_camera(), weighted=weighted, hull=hull)
+        same = render_volume(grid, colour, frontal_camera(), weighted=weighted, hull=hull, subcell=ones)
+        assert np.allclose(even, same, atol=1e-6)
+
+
+def test_the_volume_render_refuses_malformed_factors():
+    grid = cells([[1, 1, 1]], [0.5])
+    for bad in (np.ones((2, UNITS ** 3), np.float32), np.full((1, UNITS ** 3), np.nan, np.float32),
+                -np.ones((1, UNITS ** 3), np.float32)):
+        with pytest.raises(InputError, match="sub-cell densities"):
+            render_volume(grid, np.ones((1, 3), np.float32), frontal_camera(), hull=ALL, subcell=bad)
+
+
+def test_the_fit_lowers_the_held_out_error_of_the_synthetic_tree(tree128):
+    """Level 3 at 128 px (a cell spans 5.4 px, as level 4 does at 512): the held-out volume
+    render with the fitted factors against the even spread on the same grid (measured 0.0279
+    against 0.0313: 0.89x), and every pass lowers the training fit."""
+    cams, alphas, colours = _load(tree128, "train")
+    rec = reconstruct(cams, alphas, colours, ReconstructParams(grid=GridParams(level=3)))
+    assert rec.subcell is not None and np.isfinite(rec.subcell).all()
+    errors = [h["fit_error"] for h in rec.subcell_history]
+    assert len(errors) == 2 and errors[1] < errors[0]
+    even, fitted = [], []
+    for cam, alpha, _ in zip(*_load(tree128, "test")):
+        even.append(alpha_mae(render_volume(rec.grid, rec.colour, cam, weighted=True, hull=rec.hull), alpha))
+        img = render_volume(rec.grid, rec.colour, cam, weighted=True, hull=rec.hull, subcell=rec.subcell)
+        assert np.isfinite(img).all()
+        fitted.append(alpha_mae(img, alpha))
+    print(f"held-out alpha MAE: even spread {np.mean(even):.4f}, fitted {np.mean(fitted):.4f}")
+    assert np.mean(fitted) < 0.95 * np.mean(even)
+
+
+def test_the_pipeline_records_the_factors_and_the_bundle_carries_them(tiny_bundle_dir, tmp_path):
+    from treecore.bundle import load_bundle, write_cells
+
+    bundle = load_bundle(tiny_bundle_dir)
+    assert bundle.subcell is not None and bundle.subcell.shape == (len(bundle.grid), UNITS ** 3)
+    assert np.isfinite(bundle.subcell).all() and (bundle.subcell >= 0).all()
+    assert not np.all(bundle.subcell == 1.0)  # the passes moved them
+    assert len(bundle.manifest["reconstruct"]["subcell_history"]) == 2
+    grid = cells([[1, 1, 1]], [0.5])
+    with pytest.raises(InputError, match="cells.npz: sub-cell densities"):
+        write_cells(tmp_path, grid, np.zeros((1, 3), np.float32), ALL, np.ones((1, 8), np.float32))

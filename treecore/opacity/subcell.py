@@ -1,0 +1,136 @@
+"""Beyond the paper: density inside each cell, fitted to the photos on the sub-cell hull.
+
+The §5 solve gives a cell one transparency t; the sub-cell hull (``treecore.hull``) says where
+in the cell the leaves may be, and the volume render spreads the cell's optical depth evenly
+over those sub-cells. Here the spread is fitted too: each cell is cut into ``UNITS``^3 units
+(2^3 hull sub-cells each) with a density factor g >= 0, starting at 1 (the even spread), and
+a few SART passes over every photo pixel's ray move the factors so that the render's alpha
+meets the photo's:
+
+    tau_model = sum over the ray's in-hull points of sigma_c * ds * g_unit,
+    sigma_c = -log t_c / phi_c (the cell's optical depth per unit length of hull),
+
+each ray's residual tau_photo - tau_model spread over its units in proportion to their
+coefficients and weighted by the ray's transmittance exp(-min(tau_model, tau_photo)), so the
+fit weighs alpha errors, not log-transmittance errors (measured: held-out alpha MAE 0.0305 after
+4 passes unweighted, 0.0289 after 3 weighted; README, Benchmarks). All units move together at
+the end of a pass (numba ``prange`` over fixed chunks of rays, one accumulator row per chunk,
+so the result is the same for a fixed thread count).
+
+Rays are those of the photos at ``subcell_pixels_per_cell`` pixels per cell (the factors are
+finer than a cell: at the reconstruction's 2.5 the fit overfits the coarse pixels); rays that
+meet no hull point are dropped after the first pass, as nothing they see can change.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from typing import Optional, Sequence
+
+import cv2
+import numba
+import numpy as np
+
+from .._hull_kernels import UNITS
+from ..camera import Camera
+from ..grid import Grid
+from ..hull import check_hull, hull_fraction
+from ..params import ReconstructParams
+from ..resample import resample_photo
+from ..traversal.api import _ray_arrays, walk_tables
+from . import _subcell_kernels
+
+log = logging.getLogger(__name__)
+
+STEPS = 8
+"""Points per ray-cell crossing in the fit (the render takes 16: same held-out error, measured)."""
+MAX_FACTOR = 64.0
+"""Largest density factor: a unit may hold at most this many times its cell's even share."""
+MARGIN_PX = 2
+"""Pixels farther than this from a view's silhouette are not traced: the hull's sub-cells
+project inside every silhouette, so their rays meet no hull point (synthetic tree: none of
+the 1.03 M rays that meet one lies outside a 1 px margin)."""
+
+
+def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float, params: ReconstructParams):
+    """Grid-unit origins and dirs (n, 3) of one view's pixels at ``scale`` within MARGIN_PX
+    of its silhouette (alpha > carve_alpha), and the photo's optical depth tau (n,) =
+    -log(max(1 - alpha, t_floor)) there."""
+    cam, a, _ = resample_photo(camera, np.asarray(alpha, np.float32), None, min(scale, 1.0))
+    near = cv2.dilate((a > params.carve_alpha).astype(np.uint8), np.ones((2 * MARGIN_PX + 1,) * 2, np.uint8))
+    ii, jj = np.nonzero(near)
+    o, d = _ray_arrays(grid, cam.centre, cam.pixel_rays(np.stack([jj + 0.5, ii + 0.5], 1)))
+    tau = -np.log(np.maximum(1.0 - a[ii, jj].astype(np.float64), params.t_floor))
+    return o, d, tau
+
+
+def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
+                    alphas: Sequence[np.ndarray], params: ReconstructParams,
+                    history: Optional[list] = None) -> np.ndarray:
+    """Density factors of every cell's units fitted to the photos (module docstring).
+
+    Parameters
+    ----------
+    grid : the solved grid, m cells (grid.t < 1 for the cells kept)
+    hull : np.ndarray [shape=(m, hull.WORDS), dtype=uint64]: the cells' sub-cell hull bits
+    cameras, alphas : the input views; alpha [shape=(h, w), float32, range [0, 1]] at the
+        camera's size
+    params : ReconstructParams: subcell_iterations (passes), subcell_pixels_per_cell, update
+        ('weighted': Beer-Lambert along the crossing; 'paper': one transparency per cell),
+        t_floor
+    history : a list to append one dict per pass to: iteration, fit_error
+        (mean |alpha_model - alpha_photo| over the rays that meet the hull, before the pass),
+        rays, seconds
+
+    Returns
+    -------
+    np.ndarray [shape=(m, UNITS**3), dtype=float32, range [0, MAX_FACTOR]]: the factors g
+    (all 1 when subcell_iterations is 0)
+    """
+    from .api import working_scale  # the pyramid rule of the reconstruction
+
+    m = len(grid)
+    bits = check_hull(hull, m, "refine_subcells")
+    density = np.ones((m, UNITS ** 3), np.float32)
+    if m == 0 or params.subcell_iterations == 0:
+        return density
+    phi = hull_fraction(bits)
+    t = np.ascontiguousarray(grid.t, np.float32)
+    sigma = np.where(phi > 0, -np.log(np.maximum(t.astype(np.float64), params.t_floor))
+                     / np.maximum(phi, 1e-12), 0.0)
+    skip, corner = walk_tables(grid)
+    index = grid.flat_index()
+    coords = np.ascontiguousarray(grid.coords, np.int32)
+    weighted = params.update == "weighted"
+    chunks = numba.get_num_threads()
+    scales = [working_scale(cam, grid.box_min, grid.side, grid.level, params.subcell_pixels_per_cell)
+              for cam in cameras]
+    rays: list = [None] * len(cameras)  # made view by view in the first pass, then only those kept
+    for it in range(params.subcell_iterations):
+        start = time.perf_counter()
+        num = np.zeros((chunks, m * UNITS ** 3))
+        den = np.zeros((chunks, m * UNITS ** 3))
+        err = np.zeros(chunks)
+        kept = []
+        for v, view_rays in enumerate(rays):
+            if view_rays is None:
+                view_rays = _view_rays(grid, cameras[v], alphas[v], scales[v], params)
+            o, d, tau = view_rays
+            hit = np.zeros(len(tau), np.uint8)
+            _subcell_kernels._refine_pass(o, d, tau, grid.level, skip, corner, index, t, coords, bits,
+                                          sigma, weighted, STEPS, density, num, den, hit, err)
+            keep = hit == 1
+            kept.append((np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]),
+                         np.ascontiguousarray(tau[keep])))
+        rays = kept  # rays that meet no hull point never change anything
+        n_rays = sum(len(tau) for _, _, tau in rays)
+        total_den = den.sum(0)
+        step = np.where(total_den > 0, num.sum(0) / np.maximum(total_den, 1e-300), 0.0)
+        density = np.clip(density.ravel() + step, 0.0, MAX_FACTOR).astype(np.float32).reshape(m, -1)
+        record = {"iteration": it, "fit_error": float(err.sum() / max(n_rays, 1)),
+                  "rays": n_rays, "seconds": time.perf_counter() - start}
+        log.info("sub-cell pass %d: fit error %.4f over %d rays, %.2f s", it, record["fit_error"],
+                 n_rays, record["seconds"])
+        if history is not None:
+            history.append(record)
+    return density
