@@ -141,8 +141,10 @@ def main() -> None:
             figures["anatomy"] = test[2]
 
     weighted = ReconstructParams().update == "weighted"  # the model the grid was solved for
-    vol_test = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull) for c in test_cams]
-    vol_train = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull) for c in cams]
+    vol_test = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull, subcell=rec.subcell)
+                for c in test_cams]
+    vol_train = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull, subcell=rec.subcell)
+                 for c in cams]
     vt = [(psnr_over_white(i, np.concatenate([c, a[:, :, None]], 2)),
            alpha_mae(i, np.concatenate([c, a[:, :, None]], 2)))
           for i, a, c in zip(vol_test, test_alphas, test_colours)]

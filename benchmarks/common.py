@@ -33,15 +33,17 @@ def load_set(path: Path, split="train"):
 
 
 def heldout_volume_error(grid, colour, cameras, alphas, colours, *, weighted=False, t_floor=1e-3,
-                         hull=None):
+                         hull=None, subcell=None):
     """Mean alpha MAE and RGB PSNR over white of volume renders against held-out photos
-    (``hull``: the cells' sub-cell hull bits, or None for uniform cells)."""
+    (``hull``: the cells' sub-cell hull bits, or None for uniform cells; ``subcell``: their
+    density factors, or None for an even spread)."""
     from treecore.metrics import alpha_mae, psnr_over_white
     from treecore.render import render_volume
 
     maes, psnrs = [], []
     for cam, a, c in zip(cameras, alphas, colours):
-        img = render_volume(grid, colour, cam, weighted=weighted, t_floor=t_floor, hull=hull)
+        img = render_volume(grid, colour, cam, weighted=weighted, t_floor=t_floor, hull=hull,
+                            subcell=subcell)
         ref = np.concatenate([c, a[:, :, None]], axis=2)
         maes.append(alpha_mae(img, ref))
         psnrs.append(psnr_over_white(img, ref))

@@ -5,7 +5,9 @@
                       with their packing table, per-stage timings, fit errors and skip counts
       cells.npz       coords (m,3) int32, centres (m,3) float32, opacity (m,) float32,
                       colour (m,3) float32, size () float32 (cell edge, scene units),
-                      optional hull (m,8) uint64 (sub-cell visual hull, ``treecore.hull``)
+                      optional hull (m,8) uint64 (sub-cell visual hull, ``treecore.hull``),
+                      optional subcell (m,64) float32 (its density factors,
+                      ``treecore.opacity.subcell``)
       textures/       packed atlases (when billboard textures were generated)
       preview.png     a preview render
 
@@ -24,7 +26,7 @@ import numpy as np
 from .camera import Camera
 from .errors import InputError
 from .grid import Grid
-from .hull import check_hull
+from .hull import check_hull, check_subcell
 from .jsonio import read_json
 from .params import MAX_LEVEL
 from .paths import is_file
@@ -47,17 +49,23 @@ class Bundle:
     cameras: list[Camera] = field(default_factory=list)
     hull: Optional[np.ndarray] = None
     """(m, hull.WORDS) uint64 sub-cell hull bits, or None for bundles without them."""
+    subcell: Optional[np.ndarray] = None
+    """(m, hull.UNITS**3) float32 sub-cell density factors (``treecore.opacity.subcell``), or None."""
 
     @property
     def centre(self) -> np.ndarray:
         return self.grid.box_min + self.grid.side / 2
 
 
-def write_cells(folder: Path, grid: Grid, colour: np.ndarray, hull: Optional[np.ndarray] = None) -> Path:
+def write_cells(folder: Path, grid: Grid, colour: np.ndarray, hull: Optional[np.ndarray] = None,
+                subcell: Optional[np.ndarray] = None) -> Path:
     """Write cells.npz for ``grid`` (non-empty cells) into ``folder``; ``hull`` the cells'
-    sub-cell hull bits (m, hull.WORDS) uint64, or None."""
+    sub-cell hull bits (m, hull.WORDS) uint64, ``subcell`` their density factors
+    (m, hull.UNITS**3) float32, each or None."""
     path = Path(folder) / "cells.npz"
     extra = {} if hull is None else {"hull": check_hull(hull, len(grid), str(path))}
+    if subcell is not None:
+        extra["subcell"] = check_subcell(subcell, len(grid), str(path))
     np.savez_compressed(path, coords=grid.coords.astype(np.int32),
                         centres=grid.centres().astype(np.float32),
                         opacity=(1.0 - grid.t).astype(np.float32),
@@ -152,7 +160,7 @@ def load_bundle(path: str | Path) -> Bundle:
         raise InputError(f"{mpath}: format {manifest.get('format')!r} version "
                          f"{manifest.get('version')!r}; this treecore reads {FORMAT} "
                          f"{' and '.join(map(str, READS))}")
-    coords, opacity, colour, hull = _read_cells(path / "cells.npz")
+    coords, opacity, colour, hull, subcell = _read_cells(path / "cells.npz")
     try:
         grid = _grid(manifest, coords, opacity, mpath)
         cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
@@ -160,18 +168,20 @@ def load_bundle(path: str | Path) -> Bundle:
         raise
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{mpath}: malformed manifest ({type(exc).__name__}: {exc})") from None
-    bundle = Bundle(path, manifest, grid, colour, cameras, hull)
+    bundle = Bundle(path, manifest, grid, colour, cameras, hull, subcell)
     bundle_up(bundle)
     return bundle
 
 
-def _read_cells(cpath: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, Optional[np.ndarray]]:
-    """coords (m, 3) int32, opacity (m,) float32 in [0, 1], colour (m, 3) float32 and the
-    optional hull bits (m, hull.WORDS) uint64 of cells.npz."""
+def _read_cells(cpath: Path):
+    """coords (m, 3) int32, opacity (m,) float32 in [0, 1], colour (m, 3) float32, and the
+    optional hull bits (m, hull.WORDS) uint64 and density factors (m, hull.UNITS**3) float32
+    (None when absent) of cells.npz."""
     try:
         with np.load(cpath, allow_pickle=False) as f:
             arrays = [f[k] for k in ("coords", "opacity", "colour")]
             hull = f["hull"] if "hull" in f.files else None
+            subcell = f["subcell"] if "subcell" in f.files else None
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise InputError(f"{cpath}: unreadable cell arrays ({type(exc).__name__}: {exc})") from None
     if not all(isinstance(a, np.ndarray) and a.dtype.kind in "iuf" and a.ndim >= 1 for a in arrays):
@@ -186,7 +196,9 @@ def _read_cells(cpath: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, Option
         raise InputError(f"{cpath}: opacity must lie in [0, 1] and colours be finite")
     if hull is not None:
         hull = check_hull(hull, m, str(cpath))
-    return coords.astype(np.int32), opacity.astype(np.float32), colour.astype(np.float32), hull
+    if subcell is not None:
+        subcell = check_subcell(subcell, m, str(cpath))
+    return coords.astype(np.int32), opacity.astype(np.float32), colour.astype(np.float32), hull, subcell
 
 
 def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, mpath: Path) -> Grid:

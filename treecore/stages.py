@@ -234,11 +234,14 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
         np.save(tmp / "t_init.npy", rec.t_init)
         if rec.hull is not None:
             np.save(tmp / "hull.npy", rec.hull)
+        if rec.subcell is not None:
+            np.save(tmp / "subcell.npy", rec.subcell)
         final = [h for h in rec.history if h["iteration"] == "final"]
         info = {"cells": len(rec.grid), "level": rec.grid.level,
                 "fit_error": final[-1]["fit_error"] if final else None,
                 "history": rec.history, "skips": rec.skips, "timings": rec.timings,
                 "working_sizes": rec.working_sizes, "views_dropped": dropped,
+                "subcell_history": rec.subcell_history,
                 "params": rp.model_dump(mode="json")}
         write_json(tmp / "reconstruct.json", info)
         if params.cutoff_strip:
@@ -260,14 +263,15 @@ def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0
     for cutoff in cutoffs:
         rec = reconstruct(cameras, alphas, colours, rp.model_copy(update={"cutoff": cutoff}))
         rgba = render_volume(rec.grid, rec.colour, cameras[0], weighted=rp.update == "weighted",
-                             t_floor=rp.t_floor, hull=rec.hull)
+                             t_floor=rp.t_floor, hull=rec.hull, subcell=rec.subcell)
         tiles.append(over_background(rgba, background))
     write_image(path, np.concatenate(tiles, axis=1))
 
 
-def load_hull(job_dir: Path) -> Optional[np.ndarray]:
-    """The cells' sub-cell hull bits written by the reconstruct stage, or None (not recorded)."""
-    path = Path(job_dir) / "reconstruct" / "hull.npy"
+def load_hull(job_dir: Path, name: str = "hull") -> Optional[np.ndarray]:
+    """The cells' sub-cell hull bits (``name`` "hull") or density factors ("subcell") written
+    by the reconstruct stage, or None (not recorded)."""
+    path = Path(job_dir) / "reconstruct" / f"{name}.npy"
     return np.load(path, allow_pickle=False) if path.is_file() else None
 
 
@@ -295,6 +299,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
                                "cutoff": recon["params"]["cutoff"], "fit_error": recon["fit_error"],
                                "history": recon["history"], "skips": recon["skips"],
                                "working_sizes": recon.get("working_sizes", []),
+                               "subcell_history": recon.get("subcell_history", []),
                                "timings": recon["timings"]}
     t_init = np.load(Path(job_dir) / "reconstruct" / "t_init.npy")
     textures = load_textures(job_dir, len(photoset))
@@ -304,7 +309,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
     # (leaving the block waits for the atlases' thread first, then commits or discards the folder)
     with atomic_dir(Path(job_dir) / "bundle") as tmp, ThreadPoolExecutor(max_workers=1) as pool:
-        write_cells(tmp, grid, colour, load_hull(job_dir))
+        write_cells(tmp, grid, colour, load_hull(job_dir), load_hull(job_dir, "subcell"))
         # PNG encoding of the atlases releases the GIL: it overlaps the report and the levels
         # of detail, which read ``packed`` but never the files
         atlases = pool.submit(write_packed, packed, tmp / "textures")

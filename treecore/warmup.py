@@ -54,7 +54,7 @@ def warm_late_kernels(scene=None) -> float:
     from .billboard import generate_textures, texture_options
     from .params import TextureParams
 
-    from .hull import hull_bits
+    from .hull import UNITS, hull_bits
 
     bits = hull_bits(grid, cams, alphas)
     for params in (TextureParams(), TextureParams(mode="naive")):
@@ -77,6 +77,8 @@ def warm_late_kernels(scene=None) -> float:
     for weighted in (False, True):
         for hull in (None, bits):
             render_volume(grid, colour, cams[1], weighted=weighted, hull=hull)
+        render_volume(grid, colour, cams[1], weighted=weighted, hull=bits,
+                      subcell=np.ones((len(grid), UNITS ** 3), np.float32))
     seconds = time.perf_counter() - start
     log.info("late-stage kernels compiled / loaded in %.1f s", seconds)
     return seconds

@@ -28,7 +28,8 @@ def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards",
         recon = bundle.manifest.get("reconstruct", {})
         return render_volume(bundle.grid, bundle.colour, camera,
                              weighted=recon.get("update") == "weighted",
-                             t_floor=float(recon.get("t_floor", 1e-3)), hull=bundle.hull)
+                             t_floor=float(recon.get("t_floor", 1e-3)), hull=bundle.hull,
+                             subcell=bundle.subcell)
     if "textures" not in bundle.manifest:
         raise InputError(f"{bundle.path}: the bundle has no billboard textures; use --mode volume")
     if lod and "lod" not in bundle.manifest:
