@@ -112,14 +112,15 @@ def main() -> None:
 
     rows, figures = [], {"cells": len(grid), "level": args.level, "texture_size": args.size}
     defaults = TextureParams(size=args.size)
-    variants = [("defaults", defaults, {**texture_options(defaults), "hull": rec.hull}, args.repeats),
+    variants = [("defaults", defaults, {**texture_options(defaults), "hull": rec.hull, "subcell": rec.subcell},
+                 args.repeats),
                 ("no hull", defaults, texture_options(defaults), args.repeats)]
     for mode in ("paper", "naive"):
         for billboard in ("cell", "area"):
             variants.append((f"{mode}/{billboard}", TextureParams(size=args.size, mode=mode),
                              {"billboard": billboard}, args.repeats if billboard == "cell" else 1))
     generate_textures(grid, cams[:2], colours[:2], alphas[:2], defaults, hull=rec.hull,
-                      **texture_options(defaults))  # JIT warm-up
+                      subcell=rec.subcell, **texture_options(defaults))  # JIT warm-up
     for name, params, options, repeats in variants:
         t_tex, tex = timed(lambda: generate_textures(grid, cams, colours, alphas, params, **options),
                            repeats)

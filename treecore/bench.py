@@ -105,7 +105,7 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     grid = rec.grid
     t0 = time.perf_counter()
     tex = generate_textures(grid, scene.cameras, scene.colours, scene.alphas, params.textures,
-                            hull=rec.hull, **texture_options(params.textures))
+                            hull=rec.hull, subcell=rec.subcell, **texture_options(params.textures))
     row["seconds_textures"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     packed = pack(tex)

@@ -430,7 +430,8 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
     grid, _, _ = load_reconstruction(job_dir)
     alphas, colours = load_views(job_dir, photoset, [view_index])
     vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
-                                **texture_options(params.textures), hull=load_hull(job_dir))
+                                **texture_options(params.textures), hull=load_hull(job_dir),
+                                subcell=load_hull(job_dir, "subcell"))
     vt.save(_texture_path(job_dir, view_index))
     if progress:
         progress(1, 1)
@@ -449,7 +450,8 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
         alphas, colours = load_views(job_dir, photoset, missing)
         tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
                                 params.textures, progress=progress, **texture_options(params.textures),
-                                hull=load_hull(job_dir))
+                                hull=load_hull(job_dir),
+                                subcell=load_hull(job_dir, "subcell"))
         for i, k in enumerate(missing):
             tex.view(i).save(_texture_path(job_dir, k))
     return StageResult("textures", info={"views": len(photoset), "views_computed_here": len(missing)})

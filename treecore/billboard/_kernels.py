@@ -23,7 +23,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .._hull_kernels import _in_hull
+from .._hull_kernels import _hull_unit
 from .._projection import _project
 
 MODE_PAPER = 0
@@ -428,11 +428,13 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
 
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[:, ::1], f8[:, ::1], f8, b1,"
-         " f8[::1], f8[::1], f8[::1], i8, u8[:, ::1], u1[:, ::1])", cache=True, nogil=True)
+         " f8[::1], f8[::1], f8[::1], i8, u8[:, ::1], f4[:, ::1], u1[:, ::1])", cache=True, nogil=True)
 def _hull_scores(order, rect, prange_, status, alpha, centres, cell_size, area, eye, right, up,
-                 size, bits, out):
+                 size, bits, density, out):
     """out[c, x]: of HULL_SAMPLES points on the ray of the pixel under texel x inside cell c,
-    how many lie in the cell's hull sub-cells (``treecore.hull``); 0 where the pixel has alpha 0.
+    how many lie in the cell's hull sub-cells (``treecore.hull``), each counting the density
+    factor of its unit when ``density`` has rows ((m, UNITS**3), ``treecore.opacity.subcell``;
+    the sum rounded, at most 255; else 1); 0 where the pixel has alpha 0.
 
     The points are the pixel centre's point on the billboard +- half a cell edge along the
     ray, evenly spaced, each clamped into the cell. Only STATUS_VISIBLE cells are scored.
@@ -440,6 +442,7 @@ def _hull_scores(order, rect, prange_, status, alpha, centres, cell_size, area, 
     """
     half = 0.5 * cell_size
     mm = size * size
+    use_density = density.shape[0] > 0
     tex_i = np.empty(mm, np.int32)
     tex_j = np.empty(mm, np.int32)
     runs = np.empty((4, size), np.int32)
@@ -475,12 +478,13 @@ def _hull_scores(order, rect, prange_, status, alpha, centres, cell_size, area, 
                 if not n > 0.0:
                     continue
                 dx, dy, dz = 0.5 * dx / n, 0.5 * dy / n, 0.5 * dz / n  # half an edge along the ray
-                score = 0
+                score = 0.0
                 for s in range(HULL_SAMPLES):
                     f = -1.0 + 2.0 * s / (HULL_SAMPLES - 1)
-                    if _in_hull(bits, c, px + f * dx, py + f * dy, pz + f * dz):
-                        score += 1
-                out[c, t] = score
+                    u = _hull_unit(bits, c, px + f * dx, py + f * dy, pz + f * dz)
+                    if u >= 0:
+                        score += density[c, u] if use_density else 1.0
+                out[c, t] = np.uint8(min(int(score + 0.5), 255))
 
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"

@@ -61,7 +61,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
-from ..hull import check_hull
+from ..hull import UNITS, check_hull, check_subcell
 from ..params import TextureParams
 from ..paths import temp_sibling
 from ..resample import resample_photo
@@ -316,7 +316,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
                            ties: Literal["dither", "index"] = "dither",
                            fill: bool = True, complete: bool = False,
                            cull_below: float = 0.0, max_enlarge: float = 1.0,
-                           hull: Optional[np.ndarray] = None) -> ViewTextures:
+                           hull: Optional[np.ndarray] = None,
+                           subcell: Optional[np.ndarray] = None) -> ViewTextures:
     """The §6 textures of every cell of ``grid`` for one view (run one per worker task).
 
     Parameters
@@ -345,6 +346,9 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         ray crosses more of the cell's hull are taken first, those whose ray misses it never,
         and (with ``complete``) each pixel left goes to the billboard over it with the most
         hull on its ray. None, or ``params.hull`` off: the paper's choice
+    subcell : with ``hull``: the cells' sub-cell density factors [shape=(m, hull.UNITS**3),
+        float32] (``treecore.opacity.subcell``): a texel's hull points then count by the
+        density where they lie, so units the fit emptied take nothing; None: each counts 1
 
     Returns
     -------
@@ -383,8 +387,11 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
         raise InputError(f"cull_below must be in [0, 1], got {cull_below}")
     colour, alpha = _check_view(camera, colour, alpha, f"view {getattr(camera, 'name', '?')!r}")
     centres, t = _check_grid(grid)
+    density = np.zeros((0, UNITS ** 3), np.float32)
     if hull is not None:
         hull = check_hull(hull, len(t), "generate_view_textures")
+        if subcell is not None:
+            density = check_subcell(subcell, len(t), "generate_view_textures")
     size = int(params.size)
     m = len(t)
     rgba = np.zeros((m, size, size, 4), np.uint8)
@@ -412,7 +419,7 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
             scores = np.zeros((m, size * size), np.uint8)
             _kernels._hull_scores(order, rect, prange_, status, alp, centres, float(grid.cell_size),
                                   billboard == "area", np.ascontiguousarray(cam.centre), right, up,
-                                  size, hull, scores)
+                                  size, hull, density, scores)
         _kernels._view_textures(order, rect, prange_, status, t, col, alp, size, _MODES[params.mode],
                                 _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background),
                                 tie_order(size, ties), bool(fill), bool(complete), float(cull_below),
