@@ -2,7 +2,8 @@
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_reconstruct.py [--size 512] [--repeats 3]
 
-Prints: treecore reconstruction wall time (median, JIT warm), ray-cell steps per second,
+Prints: treecore reconstruction wall time (median, JIT warm) with the defaults and without
+the sub-cell density fit (the system the peer solves too), ray-cell steps per second,
 held-out alpha MAE of the volume render; the same for the lsqr peer on the same grid. For
 context, what a grid of this level can show at this image size: the volume render's alpha
 MAE on the very training views it was fitted to, on the held-out views when they are
@@ -139,22 +140,31 @@ def main():
     path = synthetic_set(size=args.size)
     cams, alphas, colours, _ = load_set(path, "train")
     tc, ta, tcol, _ = load_set(path, "test")
-    params = ReconstructParams(grid=GridParams(level=args.level))
-    reconstruct(cams, alphas, colours, params)  # warm the JIT cache
+    defaults = ReconstructParams(grid=GridParams(level=args.level))
+    # the system lsqr solves too: the §5 solve and the sub-cell hull, no sub-cell density fit
+    params = defaults.model_copy(update={"subcell_iterations": 0})
+    reconstruct(cams, alphas, colours, defaults)  # warm the JIT cache
+    full_s, full = timed(lambda: reconstruct(cams, alphas, colours, defaults), args.repeats)
     seconds, rec = timed(lambda: reconstruct(cams, alphas, colours, params), args.repeats)
     trace = sum(v for k, v in rec.timings.items() if k.startswith("trace"))
     steps = rec.skips["crossings"]
-    mae, psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol, hull=rec.hull,
-                                     weighted=params.update == "weighted", t_floor=params.t_floor)
-    uniform, uniform_psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol,
-                                                 weighted=params.update == "weighted", t_floor=params.t_floor)
+    vol = {"weighted": params.update == "weighted", "t_floor": params.t_floor}
+    full_mae, full_psnr = heldout_volume_error(full.grid, full.colour, tc, ta, tcol, hull=full.hull,
+                                               subcell=full.subcell, **vol)
+    mae, psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol, hull=rec.hull, **vol)
+    uniform, uniform_psnr = heldout_volume_error(rec.grid, rec.colour, tc, ta, tcol, **vol)
+    passes = ", ".join(f"{h['seconds']:.2f}" for h in full.subcell_history)
     print(f"synthetic sparse tree, {len(cams)} views at {args.size}px, level {args.level}")
-    print(f"treecore: reconstruction {seconds:.2f} s (median of {args.repeats}; its sub-cell hull "
-          f"{rec.timings.get('hull', 0.0):.2f} s of it), {len(rec.grid)} cells, "
+    print(f"treecore defaults: reconstruction {full_s:.2f} s (median of {args.repeats}; the sub-cell "
+          f"density fit {full.timings.get('subcell', 0.0):.2f} s of it, passes "
+          f"{passes} s), {len(full.grid)} cells, "
+          f"held-out alpha MAE {full_mae:.4f}, PSNR {full_psnr:.2f} dB (volume render)")
+    print(f"treecore without the density fit: reconstruction {seconds:.2f} s (median of {args.repeats}; "
+          f"its sub-cell hull {rec.timings.get('hull', 0.0):.2f} s of it), "
           f"{steps / max(trace, 1e-9) / 1e6:.1f} M ray-cell steps/s in tracing, "
-          f"held-out alpha MAE {mae:.4f}, PSNR {psnr:.2f} dB (volume render on the sub-cell hull; "
+          f"held-out alpha MAE {mae:.4f}, PSNR {psnr:.2f} dB (even spread on the sub-cell hull; "
           f"uniform cells: {uniform:.4f}, {uniform_psnr:.2f} dB)")
-    print("  timings:", {k: round(v, 3) for k, v in rec.timings.items()})
+    print("  timings (defaults):", {k: round(v, 3) for k, v in full.timings.items()})
     print("  skips:", rec.skips)
     own, _ = heldout_volume_error(rec.grid, rec.colour, cams, alphas, colours,
                                   weighted=params.update == "weighted", t_floor=params.t_floor)
@@ -170,15 +180,18 @@ def main():
     peer = lsqr_peer(cams, alphas, colours, params, [5, 10, 20, 50, 100], (tc, ta, tcol))
     print(f"lsqr peer (best iter_lim {peer['iter_lim']}): {peer['seconds']:.2f} s, held-out alpha MAE "
           f"{peer['mae']:.4f}")
-    print(f"ratio: treecore is {peer['seconds'] / seconds:.1f}x faster; alpha MAE {mae:.4f} vs {peer['mae']:.4f} "
-          f"(both uniform cells: {uniform:.4f} vs {peer['mae']:.4f})")
+    print(f"ratio (the same system, no density fit): treecore is {peer['seconds'] / seconds:.1f}x faster; "
+          f"alpha MAE {mae:.4f} vs {peer['mae']:.4f} (both uniform cells: {uniform:.4f} vs "
+          f"{peer['mae']:.4f}); the defaults, with the fit: alpha MAE {full_mae:.4f} in "
+          f"{full_s / peer['seconds']:.1f}x the peer's time")
     solve = sum(v for k, v in rec.timings.items() if k.startswith("solve"))
     print(f"solve alone: treecore {solve:.2f} s vs lsqr {peer['solve']:.2f} s")
     runs = [lsqr_own_tracer(cams, alphas, colours, params, (tc, ta, tcol), peer["iter_lim"])
             for _ in range(args.repeats)]
     own_s, own_mae = statistics.median(r[0] for r in runs), runs[-1][1]
     print(f"lsqr peer with its own numpy ray sampler (every half cell): {own_s:.2f} s (median of "
-          f"{args.repeats}), held-out alpha MAE {own_mae:.4f}; treecore is {own_s / seconds:.1f}x faster")
+          f"{args.repeats}), held-out alpha MAE {own_mae:.4f}; treecore is {own_s / seconds:.1f}x faster "
+          f"without the density fit, {own_s / full_s:.1f}x with it")
 
 
 if __name__ == "__main__":
