@@ -65,6 +65,8 @@ def _points(quick: bool) -> list[tuple[str, str, dict]]:
     pts += [("billboard", "cell (paper)", {"textures": {"billboard": "cell"}})]
     pts += [("textures", "paper alpha, no completion", {"textures": {"alpha": "pixel", "complete": False}})]
     pts += [("sub-cell hull", "off", {"textures": {"hull": False}})]
+    pts += [("sub-cell density fit", str(v), {"reconstruct": {"subcell_iterations": v}})
+            for v in ([0, 1, 3] if not quick else [0])]
     pts += [("update", "paper", {"reconstruct": {"update": "paper"}})]
     pts += [("coarse-to-fine", "on", {"reconstruct": {"coarse_to_fine": True}})]
     pts += [("carving", "off", {"reconstruct": {"carve": False}})]
