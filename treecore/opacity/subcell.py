@@ -12,14 +12,18 @@ meets the photo's:
 
 each ray's residual tau_photo - tau_model spread over its units in proportion to their
 coefficients and weighted by the ray's transmittance exp(-min(tau_model, tau_photo)), so the
-fit weighs alpha errors, not log-transmittance errors (measured: held-out alpha MAE 0.0305 after
-4 passes unweighted, 0.0289 after 3 weighted; README, Benchmarks). All units move together at
-the end of a pass (numba ``prange`` over fixed chunks of rays, one accumulator row per chunk,
-so the result is the same for a fixed thread count).
+fit weighs alpha errors, not log-transmittance errors (synthetic tree, held-out alpha MAE:
+0.0305 after 4 passes unweighted; weighted 0.0304 / 0.0296 / 0.0288 after 1 / 2 / 3; README,
+Benchmarks). All units move together at the end of a pass (numba ``prange`` over fixed chunks
+of rays, one accumulator row per chunk, so the result is the same for a fixed thread count).
 
-Rays are those of the photos at ``subcell_pixels_per_cell`` pixels per cell (the factors are
-finer than a cell: at the reconstruction's 2.5 the fit overfits the coarse pixels); rays that
-meet no hull point are dropped after the first pass, as nothing they see can change.
+Rays are those of the photos at ``subcell_pixels_per_cell`` pixels per cell, near the
+silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the reconstruction's
+2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). Rays that meet no
+hull point are dropped after the first pass, as nothing they see can change. Measured ways to
+spend less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes'
+0.0296 and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s
+with one point per crossing).
 """
 from __future__ import annotations
 
