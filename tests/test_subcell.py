@@ -160,3 +160,12 @@ def test_the_pipeline_records_the_factors_and_the_bundle_carries_them(tiny_bundl
     grid = cells([[1, 1, 1]], [0.5])
     with pytest.raises(InputError, match="cells.npz: sub-cell densities"):
         write_cells(tmp_path, grid, np.zeros((1, 3), np.float32), ALL, np.ones((1, 8), np.float32))
+
+
+def test_the_fit_reports_its_progress_view_by_view_then_pass_by_pass():
+    grid = cells([[1, 1, 1]], [0.5])
+    calls = []
+    refine_subcells(grid, ALL, [frontal_camera(name="a"), frontal_camera(name="b")],
+                    [region(np.full((8, 8), 0.7))] * 2, ReconstructParams(subcell_iterations=3),
+                    progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]

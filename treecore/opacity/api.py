@@ -468,7 +468,7 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     subcell, subcell_history = None, []
     if hull is not None and params.subcell_iterations > 0:
         step = time.perf_counter()
-        subcell = refine_subcells(grid, hull, cameras, alphas, params, subcell_history)
+        subcell = refine_subcells(grid, hull, cameras, alphas, params, subcell_history, progress)
         timings["subcell"] = time.perf_counter() - step
     timings["total"] = time.perf_counter() - start
     iterations = sum(1 for h in history if h["iteration"] != "final")

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import cv2
 import numba
@@ -70,7 +70,8 @@ def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float, para
 
 def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
                     alphas: Sequence[np.ndarray], params: ReconstructParams,
-                    history: Optional[list] = None) -> np.ndarray:
+                    history: Optional[list] = None,
+                    progress: Optional[Callable[[int, int], None]] = None) -> np.ndarray:
     """Density factors of every cell's units fitted to the photos (module docstring).
 
     Parameters
@@ -85,6 +86,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
     history : a list to append one dict per pass to: iteration, fit_error
         (mean |alpha_model - alpha_photo| over the rays that meet the hull, before the pass),
         rays, seconds
+    progress : progress(done, total) after each view of the first pass and after each later
+        pass (total = views + passes - 1)
 
     Returns
     -------
@@ -110,6 +113,7 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
     scales = [working_scale(cam, grid.box_min, grid.side, grid.level, params.subcell_pixels_per_cell)
               for cam in cameras]
     rays: list = [None] * len(cameras)  # made view by view in the first pass, then only those kept
+    steps_total = len(cameras) + params.subcell_iterations - 1
     for it in range(params.subcell_iterations):
         start = time.perf_counter()
         num = np.zeros((chunks, m * UNITS ** 3))
@@ -126,6 +130,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
             keep = hit == 1
             kept.append((np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]),
                          np.ascontiguousarray(tau[keep])))
+            if progress and it == 0:
+                progress(v + 1, steps_total)
         rays = kept  # rays that meet no hull point never change anything
         n_rays = sum(len(tau) for _, _, tau in rays)
         total_den = den.sum(0)
@@ -137,4 +143,6 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
                  n_rays, record["seconds"])
         if history is not None:
             history.append(record)
+        if progress and it > 0:
+            progress(len(cameras) + it, steps_total)
     return density
