@@ -13,7 +13,6 @@ import numpy as np
 SUB = 8                    # sub-cells along each axis of a cell
 WORDS = SUB ** 3 // 64     # uint64 words of hull bits a cell
 UNITS = 4                  # density units along each axis of a cell (``treecore.opacity.subcell``)
-CROSSING_STEPS = 16        # points per ray-cell crossing looked up in the hull bits
 
 
 @nb.njit(cache=True, inline="always")
@@ -30,14 +29,6 @@ def _bit(bits, c, i, j, k):
     """Whether sub-cell (i, j, k) of cell c is in the hull."""
     b = (i * SUB + j) * SUB + k
     return (bits[c, b >> 6] >> np.uint64(b & 63)) & np.uint64(1) != 0
-
-
-@nb.njit(cache=True, inline="always")
-def _in_hull(bits, c, fx, fy, fz):
-    """Whether the point at (fx, fy, fz) in cell c's unit frame (corner 0, edge 1; clamped to
-    the cell) lies in a hull sub-cell."""
-    i, j, k = _sub_cell(fx, fy, fz)
-    return _bit(bits, c, i, j, k)
 
 
 @nb.njit(cache=True, inline="always")

@@ -11,7 +11,8 @@ Two stages read the bits (README, "Sub-cell hull"):
 * textures (§6): among the texels a cell may take, those whose pixel's ray crosses the cell
   inside the hull go first, texels whose ray misses the hull inside the cell are never
   taken, and the pixels no billboard took go to the billboard with the most hull on their
-  ray (``treecore.billboard``);
+  ray (``treecore.billboard``), each point on the ray counted by its unit's fitted density
+  when the sub-cell density fit ran (below);
 * the volume render: a cell's optical depth is concentrated on its hull sub-cells (a ray
   crossing length l of the cell, l_h of it inside the hull, sees t ** (l_h / phi), phi the
   cell's hull fraction, so the cell's mean optical depth over all rays is unchanged), and

@@ -90,8 +90,8 @@ class ReconstructParams(_Params):
     about 2 s each (README, Benchmarks)."""
     subcell_pixels_per_cell: float = Field(6.0, ge=1.0, le=64.0)
     """The photos' resolution for those passes: a finest cell spans this many pixels (full
-    resolution never exceeded; the synthetic tree's 512 px photos, 5.1 px a cell, at full
-    size: 5 px, a 0.98 scale, measured 0.0295 against 0.0288 there)."""
+    resolution never exceeded). 6 keeps the synthetic tree's 512 px photos (5.1 px a cell) at
+    full size; 5 shrinks them to 0.98, measured 0.0295 against 0.0288 (3 passes)."""
 
 
 class TextureParams(_Params):

@@ -4,22 +4,24 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .._hull_kernels import CROSSING_STEPS, _unit_on_ray
+from .._hull_kernels import _unit_on_ray
 from ..traversal._kernels import _walk, max_crossings
+
+HULL_STEPS = 16  # points per crossing looked up in the hull bits
 
 
 @nb.njit(cache=True, inline="always")
 def _hull_length(o, d, s0, length, cell, coords, bits, density):
     """The part of the crossing [s0, s0 + length) of ``cell`` inside its hull sub-cells, each
     point weighted by its unit's density factor when ``density`` has rows (midpoint rule over
-    CROSSING_STEPS points), grid units."""
+    HULL_STEPS points), grid units."""
     inside = 0.0
     use_density = density.shape[0] > 0
-    for q in range(CROSSING_STEPS):
-        u = _unit_on_ray(o, d, s0 + (q + 0.5) / CROSSING_STEPS * length, cell, coords, bits)
+    for q in range(HULL_STEPS):
+        u = _unit_on_ray(o, d, s0 + (q + 0.5) / HULL_STEPS * length, cell, coords, bits)
         if u >= 0:
             inside += density[cell, u] if use_density else 1.0
-    return length * inside / CROSSING_STEPS
+    return length * inside / HULL_STEPS
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], f4[:, ::1], b1, "
