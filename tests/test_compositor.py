@@ -216,3 +216,24 @@ def test_the_filter_narrows_only_on_the_pixels_the_textures_were_sampled_on():
     np.testing.assert_allclose(premultiplied(got.astype(np.float64)), want, atol=2e-5)
     unknown = render_billboards(centres, 0.4, Textures(tex.rgba, tex.valid), inputs, cam)
     assert np.abs(unknown - got).max() > 1e-3  # the match changes the filter
+
+
+@pytest.mark.parametrize("alpha_a,alpha_b,want", [
+    (255, 0, 0.25 * 0.5),        # the views disagree: (1 - 0.75) * 0.5 + 0.75 * 1 ** 0.5 * 0 ** 0.5
+    (153, 153, 0.6),             # they agree: both means are 0.6
+    (255, 64, 0.25 * (0.5 + 0.5 * 64 / 255) + 0.75 * (64 / 255) ** 0.5)])
+def test_two_views_blend_their_alphas_by_the_geometric_mean_as_far_as_alpha_blend(alpha_a, alpha_b, want):
+    inputs = ring(4)   # views at 0, 90, 180 and 270 degrees; the new one at 45: weights 0.5 and 0.5
+    cam = look_at("mid", [6 * np.cos(np.pi / 4), 6 * np.sin(np.pi / 4), 1.0], [0, 0, 0], [0, 0, 1],
+                  width=24, height=22, fov_x_rad=0.45)
+    rgba = np.zeros((4, 1, 4, 4, 4), np.uint8)
+    rgba[0, 0] = [255, 0, 0, alpha_a]
+    rgba[1, 0] = [0, 0, 255, alpha_b]
+    valid = np.array([[True], [True], [False], [False]])
+    out = render_billboards(np.zeros((1, 3)), 0.5, Textures(rgba, valid), inputs, cam)
+    centre = out[11, 12]
+    assert centre[3] == pytest.approx(want, abs=1e-5)
+    plain = render_billboards(np.zeros((1, 3)), 0.5, Textures(rgba, valid), inputs, cam, alpha_blend=0.0)
+    assert plain[11, 12, 3] == pytest.approx(0.5 * (alpha_a + alpha_b) / 255, abs=1e-5)
+    with pytest.raises(InputError, match="alpha_blend"):
+        render_billboards(np.zeros((1, 3)), 0.5, Textures(rgba, valid), inputs, cam, alpha_blend=1.5)

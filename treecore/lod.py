@@ -47,7 +47,7 @@ from .camera import Camera
 from .errors import InputError
 from .grid import Grid
 from .packing.api import Packed, pack, read_packed, unpack, write_packed
-from .render.billboards import TEXEL_SPREAD
+from .render.billboards import ALPHA_BLEND, TEXEL_SPREAD
 
 log = logging.getLogger(__name__)
 
@@ -353,7 +353,7 @@ def select_cells(lod: Lod, camera: Camera, *, texel_px: Optional[float] = None) 
 def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: Optional[float] = None,
                background: Optional[Sequence[float]] = None,
                texel_filter: Literal["area", "bilinear"] = "area", texel_spread: float = TEXEL_SPREAD,
-               parallel: bool = True) -> np.ndarray:
+               alpha_blend: float = ALPHA_BLEND, parallel: bool = True) -> np.ndarray:
     """The billboard compositor (``treecore.render.billboards``) over mixed levels of detail.
 
     The cells of ``select_cells`` are composited as one cloud (back to front over all levels,
@@ -365,8 +365,8 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     np.ndarray [shape=(h, w, 4), dtype=float32, range [0, 1]]: as ``render_billboards``
     """
     from .render import _kernels as rk
-    from .render.billboards import (check_background, check_spread, finish, nearer_match, pixel_match,
-                                    screen_rects)
+    from .render.billboards import (check_background, check_blend, check_spread, finish, nearer_match,
+                                    pixel_match, screen_rects)
 
     lod = bundle_lod(bundle) if lod is None else lod
     if not isinstance(camera, Camera):
@@ -374,6 +374,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     if texel_filter not in ("area", "bilinear"):
         raise InputError(f"unknown texel_filter {texel_filter!r}; one of area, bilinear")
     check_spread(texel_spread)
+    check_blend(alpha_blend)
     bg = check_background(background)
     picks = select_cells(lod, camera, texel_px=texel_px)
     cams = bundle.cameras
@@ -419,7 +420,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         rk._composite(order, np.ascontiguousarray(rect), view_of, weight, rgb_slot, alpha_slot,
                       np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
-                      float(texel_spread), np.concatenate(matches), n_bands, out)
+                      float(texel_spread), np.concatenate(matches), float(alpha_blend), n_bands, out)
     return finish(out, bg)
 
 

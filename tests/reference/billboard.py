@@ -192,8 +192,12 @@ def view_weights(origin, eye, eyes, has):
 
 
 def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboard="cell",
-              view_selection="tree", texel_filter="area", texel_spread=1.0, working_scale=None):
+              view_selection="tree", texel_filter="area", texel_spread=1.0, working_scale=None,
+              alpha_blend=0.75):
     """Back-to-front over of camera-facing billboards: (h, w, 4) float64 premultiplied RGBA.
+
+    Two views' samples s_a, s_b (premultiplied) blend to w_a s_a + w_b s_b, scaled so that its
+    alpha is (1 - alpha_blend) (w_a a_a + w_b a_b) + alpha_blend a_a ** w_a a_b ** w_b.
 
     The texels' half-width in the minifying filter is max(0.5 (1 - w e), texel_spread
     min(1, 2 (1 - w))), w the larger weight of the cell's two views and e the match of the
@@ -231,8 +235,11 @@ def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboa
         for i in range(i0, i1):
             for j in range(j0, j1):
                 s, t = (j + 0.5 - u0) * su, (i + 0.5 - v0) * sv
-                src = np.zeros(4)
-                for v, wgt in picks:
-                    src += wgt * filtered(rgba[v, c], s, t, su, sv, texel_filter == "area", spread)
+                samples = [(wgt, filtered(rgba[v, c], s, t, su, sv, texel_filter == "area", spread))
+                           for v, wgt in picks if wgt > 0]
+                src = sum((wgt * x for wgt, x in samples), np.zeros(4))
+                if len(samples) == 2 and src[3] > 0:
+                    geo = np.prod([x[3] ** wgt for wgt, x in samples])
+                    src = src * ((1 - alpha_blend) * src[3] + alpha_blend * geo) / src[3]
                 out[i, j] = src + (1 - src[3]) * out[i, j]
     return out

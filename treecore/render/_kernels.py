@@ -177,10 +177,28 @@ def _accumulate(rgb, alpha, rs, as_, wgt, ty, wy, nty, tx, wx, ntx, acc):
             acc[3] += k * a
 
 
+@nb.njit(cache=True, inline="always")
+def _blend(acc, acc_b, wa, wb, both, blend):
+    """acc += acc_b: the two views' weighted premultiplied samples (wa alpha_a in acc[3], wb
+    alpha_b in acc_b[3]). With both views and blend > 0 the alpha becomes (1 - blend)
+    (wa alpha_a + wb alpha_b) + blend alpha_a ** wa alpha_b ** wb and the colour is scaled
+    with it: where the views disagree on coverage the geometric mean leaves less (module
+    ``treecore.render.billboards``, ALPHA_BLEND); where they agree both means are equal."""
+    lin_a = acc[3]
+    lin_b = acc_b[3]
+    for k in range(4):
+        acc[k] += acc_b[k]
+    if both and blend > 0.0 and acc[3] > 0.0:
+        geo = (lin_a / wa) ** wa * (lin_b / wb) ** wb
+        scale = ((1.0 - blend) * acc[3] + blend * geo) / acc[3]
+        for k in range(4):
+            acc[k] *= scale
+
+
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], f4[:, ::1], i4[:, ::1], i4[:, ::1], u1[:, :, :, :],"
-         " u1[:, :, :], b1, f8, f4[::1], i8, f4[:, :, ::1])", cache=True, parallel=True)
+         " u1[:, :, :], b1, f8, f4[::1], f8, i8, f4[:, :, ::1])", cache=True, parallel=True)
 def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, spread, match,
-               n_bands, out):
+               blend, n_bands, out):
     """Splat the billboards of ``order`` (back to front) over ``out`` with the over operator.
 
     rect : (m, 4) footprints in the new camera; view_of, weight : (m, 2) from _choose_views
@@ -193,6 +211,8 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
         the new camera's pixels match those the nearer view's textures were sampled on: 0 at
         an input view rendered at the textures' own size (w = e = 1), the texel squares (0.5)
         there at another size, ``spread`` midway between two views
+    blend : how far the two views' alphas are combined by their weighted geometric mean
+        instead of their weighted sum (``_blend``; 0: the weighted sum)
     out : (h, w, 4) premultiplied RGBA, composited in place (start from zeros or a background)
     Rows are split into n_bands bands composited in parallel, each in the same cell order.
     """
@@ -203,6 +223,7 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
         r0 = band * h // n_bands
         r1 = (band + 1) * h // n_bands
         acc = np.zeros(4, np.float64)
+        acc_b = np.zeros(4, np.float64)
         col_n = np.empty(w, np.int64)
         col_i = np.empty((w, size + 2), np.int64)
         col_w = np.empty((w, size + 2), np.float64)
@@ -238,16 +259,16 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
             for i in range(i0, i1):
                 nr = _taps((i + 0.5 - v0) * sv, sv, size, area, half, row_i, row_w)
                 for j in range(j0, j1):
-                    acc[0] = 0.0
-                    acc[1] = 0.0
-                    acc[2] = 0.0
-                    acc[3] = 0.0
+                    for k in range(4):
+                        acc[k] = 0.0
+                        acc_b[k] = 0.0
                     if use_a:
                         _accumulate(rgb, alpha, ra, aa, wa, row_i, row_w, nr, col_i[j], col_w[j],
                                     col_n[j], acc)
                     if use_b:
                         _accumulate(rgb, alpha, rb, ab, wb, row_i, row_w, nr, col_i[j], col_w[j],
-                                    col_n[j], acc)
+                                    col_n[j], acc_b)
+                    _blend(acc, acc_b, wa, wb, use_a and use_b, blend)
                     if acc[3] <= 0.0:
                         continue
                     keep = 1.0 - acc[3]

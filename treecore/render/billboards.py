@@ -31,6 +31,12 @@ between two views (texel_spread 1). Measured (README): synthetic tree input view
 textures made at 1.5x the photo's size, as they then were); lego-25's input views at 512 px
 (textures at ~0.75 of 800 px) 34.0 dB, 32.8 dB without the match.
 The two samples are blended premultiplied; cells are composited with the over operator.
+Beyond the paper, where the two views disagree on a pixel's coverage (one texture has alpha
+there, the other little or none: parallax inside the cell moves a leaf's edge between the
+views) the weighted sum of their alphas leaves a ghost of both edges. The blended alpha is
+(1 - ALPHA_BLEND) (w_a alpha_a + w_b alpha_b) + ALPHA_BLEND alpha_a ** w_a alpha_b ** w_b,
+the colour scaled with it: the geometric mean keeps coverage both views agree on and drops
+what only one view has, and at an input view (one view, weight 1) nothing changes.
 The output is straight RGBA float32.
 """
 from __future__ import annotations
@@ -53,6 +59,12 @@ log = logging.getLogger(__name__)
 ViewSelection = Literal["tree", "cell"]
 TEXEL_SPREAD = 1.0
 """Texels' half-width in the minifying filter midway between two input views (module docstring)."""
+ALPHA_BLEND = 0.75
+"""How far the two views' alphas are combined by their weighted geometric mean alpha_a ** w_a
+alpha_b ** w_b instead of their weighted sum (beyond the paper; module docstring). Measured on
+the synthetic tree's held-out views: 0 (the weighted sum) 20.12 dB / alpha MAE 0.0310, 0.5
+20.29 / 0.0304, 0.75 20.30 / 0.0302, 1 20.24 / 0.0302; the input views are unchanged (an
+input view takes one view)."""
 MATCH_OCTAVES = 0.25
 """A new camera whose pixels are this many octaves off those of a view's textures no longer
 counts as that view's pixel grid (``pixel_match``)."""
@@ -133,14 +145,24 @@ def nearer_match(view_of: np.ndarray, weight: np.ndarray, match: np.ndarray) -> 
     return np.ascontiguousarray(np.where(near >= 0, match[np.maximum(near, 0)], 0.0), np.float32)
 
 
-def check_spread(spread) -> None:
-    """InputError unless ``spread`` (texel_spread) is a finite number in [0, 4]."""
+def _check_number(name: str, value, lo: float, hi: float) -> None:
+    """InputError unless ``value`` is a finite number in [lo, hi]."""
     try:
-        ok = 0.0 <= float(spread) <= 4.0
+        ok = lo <= float(value) <= hi
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise InputError(f"texel_spread must be a number in [0, 4], got {spread!r}")
+        raise InputError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
+
+
+def check_blend(blend) -> None:
+    """InputError unless ``blend`` (alpha_blend) is a finite number in [0, 1]."""
+    _check_number("alpha_blend", blend, 0.0, 1.0)
+
+
+def check_spread(spread) -> None:
+    """InputError unless ``spread`` (texel_spread) is a finite number in [0, 4]."""
+    _check_number("texel_spread", spread, 0.0, 4.0)
 
 
 def check_background(background) -> Optional[np.ndarray]:
@@ -170,7 +192,8 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
                       camera: Camera, background: Optional[Sequence[float]] = None, *,
                       view_selection: ViewSelection = "tree", billboard: Optional[str] = None,
                       texel_filter: Literal["area", "bilinear"] = "area",
-                      texel_spread: float = TEXEL_SPREAD, parallel: bool = True) -> np.ndarray:
+                      texel_spread: float = TEXEL_SPREAD, alpha_blend: float = ALPHA_BLEND,
+                      parallel: bool = True) -> np.ndarray:
     """Render the billboards of the cells from ``camera``.
 
     Parameters
@@ -190,6 +213,8 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
     texel_spread : in the "area" filter, the texels' half-width (texels) midway between two
         input views, shrinking to 0 at an input view rendered at its textures' size (module
         docstring)
+    alpha_blend : in [0, 1], how far the two views' alphas blend by their weighted geometric
+        mean instead of their weighted sum (ALPHA_BLEND; 0: the weighted sum, the paper's)
     parallel : numba threads over bands of rows (same result either way)
 
     Returns
@@ -211,6 +236,7 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
     if texel_filter not in ("area", "bilinear"):
         raise InputError(f"unknown texel_filter {texel_filter!r}; one of area, bilinear")
     check_spread(texel_spread)
+    check_blend(alpha_blend)
     if view_selection not in ("tree", "cell"):
         raise InputError(f"unknown view_selection {view_selection!r}; one of tree, cell")
     if not isinstance(camera, Camera):
@@ -241,7 +267,7 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         match = pixel_match(camera, input_cameras, getattr(textures_or_packed, "working_scale", None))
         _kernels._composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
                             texel_filter == "area", float(texel_spread), nearer_match(view_of, weight, match),
-                            n_bands, out)
+                            float(alpha_blend), n_bands, out)
     return finish(out, bg)
 
 

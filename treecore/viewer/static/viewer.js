@@ -11,7 +11,8 @@
 //   footprint over the texels taken as intervals of half-width max(0.5 (1 - w e),
 //   spread * min(1, 2 (1 - w))), w the larger view weight, e the pixel match of that view (0 at
 //   an input view at its textures' size: the texels that sampled the pixel), in premultiplied
-//   RGBA; the two samples blended premultiplied;
+//   RGBA; the two samples blended premultiplied, their alpha (1 - blend) (w_a a_a + w_b a_b)
+//   + blend a_a^w_a a_b^w_b (render/_kernels._blend; URL parameter blend, default 0.75);
 // * cells back to front (camera depth of the centre), premultiplied "over".
 // Levels of detail (treecore/lod.py): from the coarsest level down, a coarse cell stands for its
 // descendants when its projected edge fx * edge / depth is at most texel_px * M pixels.
@@ -211,6 +212,7 @@ uniform int u_M;                          // texture size M
 uniform float u_height;
 uniform bool u_areaFilter;
 uniform float u_spread;
+uniform float u_blend;
 flat in vec4 v_rect;
 flat in vec3 v_w;
 flat in ivec4 v_ta, v_tb;
@@ -287,10 +289,14 @@ void main() {
   float sp = max(0.5 * (1.0 - wn * v_w.z), u_spread * min(1.0, 2.0 * (1.0 - wn)));
   Taps tc = taps((j + 0.5 - v_rect.x) * su, su, sp);
   Taps tr = taps((i + 0.5 - v_rect.z) * sv, sv, sp);
-  vec4 acc = vec4(0.0);
-  if (v_w.x > 0.0) acc += v_w.x * filtered(v_ta, tr, tc);
-  if (v_w.y > 0.0) acc += v_w.y * filtered(v_tb, tr, tc);
+  vec4 a = v_w.x > 0.0 ? filtered(v_ta, tr, tc) : vec4(0.0);
+  vec4 b = v_w.y > 0.0 ? filtered(v_tb, tr, tc) : vec4(0.0);
+  vec4 acc = v_w.x * a + v_w.y * b;
   if (acc.a <= 0.0) discard;
+  if (v_w.x > 0.0 && v_w.y > 0.0 && u_blend > 0.0) {  // render/_kernels._blend
+    float geo = pow(a.a, v_w.x) * pow(b.a, v_w.y);
+    acc *= ((1.0 - u_blend) * acc.a + u_blend * geo) / acc.a;
+  }
   o_color = acc;
 }`;
 
@@ -403,6 +409,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       texelPx: num('texel', h.texel_px),
       areaFilter: (q.get('filter') || 'area') !== 'bilinear',
       spread: Math.min(Math.max(num('spread', 1.0), 0.0), 4.0),
+      blend: Math.min(Math.max(num('blend', 0.75), 0.0), 1.0),  // render.billboards.ALPHA_BLEND
       perCell: q.get('views') === 'cell',
       bg: parseBg(q.get('bg')),
       fixedSize: q.has('w') || q.has('h'),
@@ -665,6 +672,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       gl.uniform1f(u.u_height, H);
       gl.uniform1i(u.u_areaFilter, state.areaFilter ? 1 : 0);
       gl.uniform1f(u.u_spread, state.spread);
+      gl.uniform1f(u.u_blend, state.blend);
       gl.activeTexture(gl.TEXTURE0); gl.bindTexture(gl.TEXTURE_2D_ARRAY, texRgb); gl.uniform1i(u.u_rgb, 0);
       gl.activeTexture(gl.TEXTURE1); gl.bindTexture(gl.TEXTURE_2D_ARRAY, texAlpha); gl.uniform1i(u.u_alpha, 1);
       if (pulled) {
