@@ -8,7 +8,7 @@ from treecore.billboard import Textures
 from treecore.camera import look_at
 from treecore.errors import InputError
 from treecore.packing import pack
-from treecore.render.billboards import render_billboards
+from treecore.render.billboards import ALPHA_BLEND, render_billboards
 
 from .reference.billboard import composite as reference_composite
 from .reference.billboard import view_weights
@@ -218,11 +218,12 @@ def test_the_filter_narrows_only_on_the_pixels_the_textures_were_sampled_on():
     assert np.abs(unknown - got).max() > 1e-3  # the match changes the filter
 
 
-@pytest.mark.parametrize("alpha_a,alpha_b,want", [
-    (255, 0, 0.25 * 0.5),        # the views disagree: (1 - 0.75) * 0.5 + 0.75 * 1 ** 0.5 * 0 ** 0.5
-    (153, 153, 0.6),             # they agree: both means are 0.6
-    (255, 64, 0.25 * (0.5 + 0.5 * 64 / 255) + 0.75 * (64 / 255) ** 0.5)])
-def test_two_views_blend_their_alphas_by_the_geometric_mean_as_far_as_alpha_blend(alpha_a, alpha_b, want):
+@pytest.mark.parametrize("alpha_a,alpha_b", [(255, 0), (153, 153), (255, 64)])
+def test_two_views_blend_their_alphas_by_the_geometric_mean_as_far_as_alpha_blend(alpha_a, alpha_b):
+    # disagreeing views (1 and 0) keep (1 - ALPHA_BLEND) of their weighted sum; agreeing ones
+    # (0.6 and 0.6) keep 0.6; in between, the mix of the two means
+    a, b = alpha_a / 255, alpha_b / 255
+    want = (1 - ALPHA_BLEND) * (0.5 * a + 0.5 * b) + ALPHA_BLEND * a ** 0.5 * b ** 0.5
     inputs = ring(4)   # views at 0, 90, 180 and 270 degrees; the new one at 45: weights 0.5 and 0.5
     cam = look_at("mid", [6 * np.cos(np.pi / 4), 6 * np.sin(np.pi / 4), 1.0], [0, 0, 0], [0, 0, 1],
                   width=24, height=22, fov_x_rad=0.45)

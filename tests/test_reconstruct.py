@@ -151,9 +151,12 @@ def test_photos_without_alpha_say_so(tmp_path, tree128):
 
 
 def test_billboards_improve_on_the_volume_render_of_the_same_grid(tree128):
-    """End to end with the default textures: on every held-out view the §6 billboards show
-    more than the grid's own volume render (measured +0.45 to +0.67 dB, lower alpha MAE) and
-    stay above 19.5 dB over white (measured 20.9-22.1 dB at 128 px, level 3)."""
+    """End to end with the default textures (sub-cell hull, density fit): on every held-out
+    view the §6 billboards show more than the paper's volume render of the same grid, uniform
+    cells (measured +1.05 to +1.62 dB, lower alpha MAE), and stay above 19.5 dB over white
+    (measured 21.9-22.6 dB at 128 px, level 3). The volume render on the fitted sub-cell
+    density, beyond the paper, is ahead of them at this size (22.45 against 22.15 dB; at
+    512 px behind, README)."""
     from treecore.billboard import generate_textures, texture_options
     from treecore.metrics import psnr_over_white
     from treecore.packing import pack
@@ -163,15 +166,15 @@ def test_billboards_improve_on_the_volume_render_of_the_same_grid(tree128):
     cams, alphas, colours = _load(tree128, "train")
     params = PipelineParams(reconstruct=ReconstructParams(grid=GridParams(level=3)))
     rec = reconstruct(cams, alphas, colours, params.reconstruct)
-    tex = generate_textures(rec.grid, cams, colours, alphas, params.textures,
-                            **texture_options(params.textures))
+    tex = generate_textures(rec.grid, cams, colours, alphas, params.textures, hull=rec.hull,
+                            subcell=rec.subcell, **texture_options(params.textures))
     packed = pack(tex)
     for cam, alpha, colour in zip(*_load(tree128, "test")):
         ref = np.concatenate([colour, alpha[:, :, None]], axis=2)
         bb = render_billboards(rec.grid.centres(), rec.grid.cell_size, packed, cams, cam)
         vol = render_volume(rec.grid, rec.colour, cam, weighted=True)
         assert np.isfinite(bb).all()
-        assert psnr_over_white(bb, ref) >= psnr_over_white(vol, ref) + 0.2
+        assert psnr_over_white(bb, ref) >= psnr_over_white(vol, ref) + 0.5
         assert alpha_mae(bb, ref) <= alpha_mae(vol, ref)
         assert psnr_over_white(bb, ref) >= 19.5
 

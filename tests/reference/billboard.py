@@ -193,7 +193,7 @@ def view_weights(origin, eye, eyes, has):
 
 def composite(centres, cell_size, rgba, valid, input_cameras, camera, *, billboard="cell",
               view_selection="tree", texel_filter="area", texel_spread=1.0, working_scale=None,
-              alpha_blend=0.75):
+              alpha_blend=0.5):
     """Back-to-front over of camera-facing billboards: (h, w, 4) float64 premultiplied RGBA.
 
     Two views' samples s_a, s_b (premultiplied) blend to w_a s_a + w_b s_b, scaled so that its

@@ -59,12 +59,15 @@ log = logging.getLogger(__name__)
 ViewSelection = Literal["tree", "cell"]
 TEXEL_SPREAD = 1.0
 """Texels' half-width in the minifying filter midway between two input views (module docstring)."""
-ALPHA_BLEND = 0.75
+ALPHA_BLEND = 0.5
 """How far the two views' alphas are combined by their weighted geometric mean alpha_a ** w_a
-alpha_b ** w_b instead of their weighted sum (beyond the paper; module docstring). Measured on
-the synthetic tree's held-out views: 0 (the weighted sum) 20.12 dB / alpha MAE 0.0310, 0.5
-20.29 / 0.0304, 0.75 20.30 / 0.0302, 1 20.24 / 0.0302; the input views are unchanged (an
-input view takes one view)."""
+alpha_b ** w_b instead of their weighted sum (beyond the paper; module docstring). Measured
+(held-out views, RGB PSNR over white dB / alpha MAE, blend 0 / 0.25 / 0.5 / 0.75): the
+synthetic sparse tree at 512 px, level 4, 24 views 20.15 / 20.26 / 20.32 / 20.33 dB, 0.0309 /
+0.0305 / 0.0302 / 0.0300; another seed 20.61 / - / 20.80 / 20.82 dB; the 128 px, 18-view tree
+of tests/test_reconstruct.py (level 3) 22.13 / 22.18 / 22.15 / 22.03 dB. 0.5 gains nearly all
+of it at 512 px and costs nothing at 128 px, where 0.75 costs 0.1 dB. The input views are
+unchanged (an input view takes one view)."""
 MATCH_OCTAVES = 0.25
 """A new camera whose pixels are this many octaves off those of a view's textures no longer
 counts as that view's pixel grid (``pixel_match``)."""

@@ -12,7 +12,7 @@
 //   spread * min(1, 2 (1 - w))), w the larger view weight, e the pixel match of that view (0 at
 //   an input view at its textures' size: the texels that sampled the pixel), in premultiplied
 //   RGBA; the two samples blended premultiplied, their alpha (1 - blend) (w_a a_a + w_b a_b)
-//   + blend a_a^w_a a_b^w_b (render/_kernels._blend; URL parameter blend, default 0.75);
+//   + blend a_a^w_a a_b^w_b (render/_kernels._blend; URL parameter blend, default 0.5);
 // * cells back to front (camera depth of the centre), premultiplied "over".
 // Levels of detail (treecore/lod.py): from the coarsest level down, a coarse cell stands for its
 // descendants when its projected edge fx * edge / depth is at most texel_px * M pixels.
@@ -409,7 +409,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       texelPx: num('texel', h.texel_px),
       areaFilter: (q.get('filter') || 'area') !== 'bilinear',
       spread: Math.min(Math.max(num('spread', 1.0), 0.0), 4.0),
-      blend: Math.min(Math.max(num('blend', 0.75), 0.0), 1.0),  // render.billboards.ALPHA_BLEND
+      blend: Math.min(Math.max(num('blend', 0.5), 0.0), 1.0),  // render.billboards.ALPHA_BLEND
       perCell: q.get('views') === 'cell',
       bg: parseBg(q.get('bg')),
       fixedSize: q.has('w') || q.has('h'),
