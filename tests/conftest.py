@@ -25,6 +25,16 @@ def fox():
 
 
 @pytest.fixture(scope="session")
+def tree128(tmp_path_factory) -> Path:
+    """The synthetic sparse tree (seed 1), 18 training and 3 held-out views at 128 px, as a
+    nerf_synthetic photo set: the end-to-end tests' scene."""
+    from treecore.synthetic import write_photoset
+
+    return write_photoset(tmp_path_factory.mktemp("syn") / "tree", style="sparse", seed=1,
+                          n_train=18, n_test=3, width=128, height=128)
+
+
+@pytest.fixture(scope="session")
 def tiny_bundle_dir(tmp_path_factory) -> Path:
     """A synthetic tree through the whole pipeline (8 views at 96 px, level 3): a bundle
     folder for tests that only read it (copy it before changing it)."""

@@ -12,13 +12,6 @@ from treecore.opacity import reconstruct
 from treecore.params import GridParams, ReconstructParams
 from treecore.photoset import load_transforms, read_rgba
 from treecore.render import render_volume
-from treecore.synthetic import write_photoset
-
-
-@pytest.fixture(scope="module")
-def tree128(tmp_path_factory):
-    return write_photoset(tmp_path_factory.mktemp("syn") / "tree", style="sparse", seed=1,
-                          n_train=18, n_test=3, width=128, height=128)
 
 
 def _load(path, split):

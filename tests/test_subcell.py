@@ -17,7 +17,7 @@ from treecore.traversal.api import _ray_arrays, walk_tables
 
 from .test_billboard import cells, frontal_camera, region
 from .test_hull import ALL, bits_where
-from .test_reconstruct import _load, tree128  # noqa: F401  (the module's synthetic tree fixture)
+from .test_reconstruct import _load
 
 
 def reference_pass(grid, o_world, d_world, tau_photo, bits, sigma, density, steps, weighted):
