@@ -268,11 +268,20 @@ def write_cutoff_strip(path: Path, cameras, alphas, colours, rp, cutoffs=(0.9, 0
     write_image(path, np.concatenate(tiles, axis=1))
 
 
-def load_hull(job_dir: Path, name: str = "hull") -> Optional[np.ndarray]:
-    """The cells' sub-cell hull bits (``name`` "hull") or density factors ("subcell") written
-    by the reconstruct stage, or None (not recorded)."""
+def _load_recorded(job_dir: Path, name: str) -> Optional[np.ndarray]:
+    """reconstruct/<name>.npy written by the reconstruct stage, or None (not recorded)."""
     path = Path(job_dir) / "reconstruct" / f"{name}.npy"
     return np.load(path, allow_pickle=False) if path.is_file() else None
+
+
+def load_hull(job_dir: Path) -> Optional[np.ndarray]:
+    """The cells' sub-cell hull bits written by the reconstruct stage, or None (not recorded)."""
+    return _load_recorded(job_dir, "hull")
+
+
+def load_subcell(job_dir: Path) -> Optional[np.ndarray]:
+    """The cells' sub-cell density factors written by the reconstruct stage, or None."""
+    return _load_recorded(job_dir, "subcell")
 
 
 def load_reconstruction(job_dir: Path):
@@ -309,7 +318,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
     # (leaving the block waits for the atlases' thread first, then commits or discards the folder)
     with atomic_dir(Path(job_dir) / "bundle") as tmp, ThreadPoolExecutor(max_workers=1) as pool:
-        write_cells(tmp, grid, colour, load_hull(job_dir), load_hull(job_dir, "subcell"))
+        write_cells(tmp, grid, colour, load_hull(job_dir), load_subcell(job_dir))
         # PNG encoding of the atlases releases the GIL: it overlaps the report and the levels
         # of detail, which read ``packed`` but never the files
         atlases = pool.submit(write_packed, packed, tmp / "textures")
@@ -431,7 +440,7 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
     alphas, colours = load_views(job_dir, photoset, [view_index])
     vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
                                 **texture_options(params.textures), hull=load_hull(job_dir),
-                                subcell=load_hull(job_dir, "subcell"))
+                                subcell=load_subcell(job_dir))
     vt.save(_texture_path(job_dir, view_index))
     if progress:
         progress(1, 1)
@@ -451,7 +460,7 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
         tex = generate_textures(grid, [photoset.cameras[k] for k in missing], colours, alphas,
                                 params.textures, progress=progress, **texture_options(params.textures),
                                 hull=load_hull(job_dir),
-                                subcell=load_hull(job_dir, "subcell"))
+                                subcell=load_subcell(job_dir))
         for i, k in enumerate(missing):
             tex.view(i).save(_texture_path(job_dir, k))
     return StageResult("textures", info={"views": len(photoset), "views_computed_here": len(missing)})

@@ -64,8 +64,8 @@ ALPHA_BLEND = 0.5
 alpha_b ** w_b instead of their weighted sum (beyond the paper; module docstring). Measured
 (held-out views, RGB PSNR over white dB / alpha MAE, blend 0 / 0.25 / 0.5 / 0.75): the
 synthetic sparse tree at 512 px, level 4, 24 views 20.15 / 20.26 / 20.32 / 20.33 dB, 0.0309 /
-0.0305 / 0.0302 / 0.0300; another seed 20.61 / - / 20.80 / 20.82 dB; the 128 px, 18-view tree
-of tests/test_reconstruct.py (level 3) 22.13 / 22.18 / 22.15 / 22.03 dB. 0.5 gains nearly all
+0.0305 / 0.0302 / 0.0300; another seed 20.61 / - / 20.80 / 20.82 dB; the 128 px, 18-view test
+tree (tests/conftest.py, level 3) 22.13 / 22.18 / 22.15 / 22.03 dB. 0.5 gains nearly all
 of it at 512 px and costs nothing at 128 px, where 0.75 costs 0.1 dB. The input views are
 unchanged (an input view takes one view)."""
 MATCH_OCTAVES = 0.25
