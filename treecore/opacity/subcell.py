@@ -23,7 +23,9 @@ silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the recon
 hull point are dropped after the first pass, as nothing they see can change. Measured ways to
 spend less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes'
 0.0296 and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s
-with one point per crossing).
+with one point per crossing); tracing the rays' crossings once (``traversal.trace_rays``) and
+reusing them made the later passes 1.0 s instead of 1.9 s but the first 3.2 s instead of
+2.4 s: the same 4.2 s for the 2 passes (5.2 against 6.4 s for 3), for about 200 MB more.
 """
 from __future__ import annotations
 
