@@ -4,7 +4,9 @@
 
 Prints: treecore reconstruction wall time (median, JIT warm) with the defaults and without
 the sub-cell density fit (the system the peer solves too), ray-cell steps per second,
-held-out alpha MAE of the volume render; the same for the lsqr peer on the same grid. For
+held-out alpha MAE of the volume render; the same for the lsqr peer on the same grid, and
+for an lsqr peer of the whole default model (the cells, then the density fit's system,
+``lsqr_subcell_peer``). For
 context, what a grid of this level can show at this image size: the volume render's alpha
 MAE on the very training views it was fitted to, on the held-out views when they are
 fitted too (all views in the solve), and of the held-out alpha cut into cell-sized blocks
@@ -106,6 +108,62 @@ def lsqr_own_tracer(cams, alphas, colours, params, test, iter_lim):
     return seconds, mae
 
 
+def lsqr_subcell_peer(rec, cams, alphas, params, test, iter_lims):
+    """The density fit's system as a user might solve it: scipy lsqr on A g = tau_photo.
+
+    Generous to the peer: it gets treecore's solved grid and sub-cell hull, the same rays
+    (pixels near the silhouettes at the fit's resolution) and treecore's traversal kernel for
+    their crossings; numpy then samples 8 points per crossing (as the fit does), bins them into
+    the cells' 4^3 units inside the hull and builds the rays x units matrix of sigma_c ds;
+    lsqr starts from g = 1 and g is clipped to [0, MAX_FACTOR]. Returns the best row
+    {iter_lim, seconds (set-up + solve), mae, psnr} over ``iter_lims``.
+    """
+    from treecore.hull import SUB, UNITS, hull_fraction
+    from treecore.opacity.subcell import MAX_FACTOR, STEPS, _view_rays
+    from treecore.traversal import trace_rays
+
+    grid, bits = rec.grid, rec.hull
+    t0 = time.perf_counter()
+    phi = hull_fraction(bits)
+    sigma = np.where(phi > 0, -np.log(np.maximum(grid.t.astype(np.float64), params.t_floor))
+                     / np.maximum(phi, 1e-12), 0.0)
+    blocks, taus = [], []
+    n_units = len(grid) * UNITS ** 3
+    for cam, alpha in zip(cams, alphas):
+        scale = api.working_scale(cam, grid.box_min, grid.side, grid.level, params.subcell_pixels_per_cell)
+        o, d, tau = _view_rays(grid, cam, alpha, scale, params)
+        rc = trace_rays(grid, grid.box_min + o * grid.cell_size, d)
+        ray = np.repeat(np.arange(len(tau)), np.diff(rc.offsets))
+        s = rc.entry[:, None] + (np.arange(STEPS) + 0.5) / STEPS * rc.length[:, None]
+        f = o[ray][:, None, :] + d[ray][:, None, :] * s[..., None] - grid.coords[rc.cells][:, None, :]
+        i, j, k = np.moveaxis(np.clip(np.floor(f * SUB).astype(np.int64), 0, SUB - 1), -1, 0)
+        b = (i * SUB + j) * SUB + k
+        word = bits[rc.cells[:, None], b >> 6]
+        inside = ((word >> (b & 63).astype(np.uint64)) & np.uint64(1)) == 1
+        r = SUB // UNITS
+        col = rc.cells[:, None].astype(np.int64) * UNITS ** 3 + ((i // r) * UNITS + j // r) * UNITS + k // r
+        coef = np.broadcast_to((sigma[rc.cells] * rc.length / STEPS)[:, None], inside.shape)
+        rows = np.broadcast_to(ray[:, None], inside.shape)
+        blocks.append(sp.csr_matrix((coef[inside], (rows[inside], col[inside])), shape=(len(tau), n_units)))
+        taus.append(tau)
+    a = sp.vstack(blocks).tocsr()
+    b = np.concatenate(taus)
+    setup = time.perf_counter() - t0
+    best = None
+    for it in iter_lims:
+        t1 = time.perf_counter()
+        g = np.clip(lsqr(a, b, iter_lim=it, x0=np.ones(n_units))[0], 0.0, MAX_FACTOR)
+        solve = time.perf_counter() - t1
+        mae, psnr = heldout_volume_error(grid, rec.colour, *test, weighted=params.update == "weighted",
+                                         t_floor=params.t_floor, hull=bits,
+                                         subcell=g.reshape(len(grid), -1).astype(np.float32))
+        print(f"  sub-cell lsqr iter_lim {it:4d}: {setup + solve:.2f} s (set-up {setup:.2f}, "
+              f"{a.shape[0]} rays x {a.shape[1]} units, {a.nnz} entries), held-out alpha MAE {mae:.4f}")
+        if best is None or mae < best["mae"]:
+            best = {"iter_lim": it, "seconds": setup + solve, "mae": mae, "psnr": psnr}
+    return best
+
+
 def picture_floors(cameras, alphas, grid):
     """{block px: (mean, median)} alpha MAE of the best picture per-cell opacity could show.
 
@@ -192,6 +250,12 @@ def main():
     print(f"lsqr peer with its own numpy ray sampler (every half cell): {own_s:.2f} s (median of "
           f"{args.repeats}), held-out alpha MAE {own_mae:.4f}; treecore is {own_s / seconds:.1f}x faster "
           f"without the density fit, {own_s / full_s:.1f}x with it")
+    sub = lsqr_subcell_peer(rec, cams, alphas, defaults, (tc, ta, tcol), [5, 10, 20, 50])
+    whole = own_s + sub["seconds"]
+    print(f"lsqr peer of the whole default model (its own sampler for the cells, then the density "
+          f"fit's system on treecore's grid, best iter_lim {sub['iter_lim']}): {whole:.2f} s, held-out "
+          f"alpha MAE {sub['mae']:.4f}; treecore's defaults {full_s:.2f} s, {full_mae:.4f}: "
+          f"{whole / full_s:.1f}x faster")
 
 
 if __name__ == "__main__":
