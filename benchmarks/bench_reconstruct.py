@@ -250,7 +250,7 @@ def main():
     print(f"lsqr peer with its own numpy ray sampler (every half cell): {own_s:.2f} s (median of "
           f"{args.repeats}), held-out alpha MAE {own_mae:.4f}; treecore is {own_s / seconds:.1f}x faster "
           f"without the density fit, {own_s / full_s:.1f}x with it")
-    sub = lsqr_subcell_peer(rec, cams, alphas, defaults, (tc, ta, tcol), [5, 10, 20, 50])
+    sub = lsqr_subcell_peer(rec, cams, alphas, defaults, (tc, ta, tcol), [5, 10, 20, 50, 100, 200])
     whole = own_s + sub["seconds"]
     print(f"lsqr peer of the whole default model (its own sampler for the cells, then the density "
           f"fit's system on treecore's grid, best iter_lim {sub['iter_lim']}): {whole:.2f} s, held-out "
