@@ -31,14 +31,14 @@ import time
 import cv2
 import numpy as np
 
-from common import load_set, synthetic_set, timed
+from common import heldout_volume_error, load_set, synthetic_set, timed
 
 from treecore.billboard import generate_textures, texture_options
 from treecore.metrics import alpha_mae, psnr_over_white
 from treecore.opacity import reconstruct
 from treecore.packing import pack
 from treecore.params import GridParams, ReconstructParams, TextureParams
-from treecore.render import render_billboards, render_volume
+from treecore.render import render_billboards
 
 
 def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
@@ -141,21 +141,12 @@ def main() -> None:
         if name == "defaults":
             figures["anatomy"] = test[2]
 
-    weighted = ReconstructParams().update == "weighted"  # the model the grid was solved for
-    vol_test = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull, subcell=rec.subcell)
-                for c in test_cams]
-    vol_train = [render_volume(grid, rec.colour, c, weighted=weighted, hull=rec.hull, subcell=rec.subcell)
-                 for c in cams]
-    vt = [(psnr_over_white(i, np.concatenate([c, a[:, :, None]], 2)),
-           alpha_mae(i, np.concatenate([c, a[:, :, None]], 2)))
-          for i, a, c in zip(vol_test, test_alphas, test_colours)]
-    vr = [(psnr_over_white(i, np.concatenate([c, a[:, :, None]], 2)),
-           alpha_mae(i, np.concatenate([c, a[:, :, None]], 2)))
-          for i, a, c in zip(vol_train, alphas, colours)]
-    figures["volume"] = {"test_psnr": statistics.mean(p for p, _ in vt),
-                         "test_alpha_mae": statistics.mean(m for _, m in vt),
-                         "train_psnr": statistics.mean(p for p, _ in vr),
-                         "train_alpha_mae": statistics.mean(m for _, m in vr)}
+    vol = {"weighted": ReconstructParams().update == "weighted",  # the model the grid was solved for
+           "hull": rec.hull, "subcell": rec.subcell}
+    test_mae, test_psnr = heldout_volume_error(grid, rec.colour, test_cams, test_alphas, test_colours, **vol)
+    train_mae, train_psnr = heldout_volume_error(grid, rec.colour, cams, alphas, colours, **vol)
+    figures["volume"] = {"test_psnr": test_psnr, "test_alpha_mae": test_mae,
+                         "train_psnr": train_psnr, "train_alpha_mae": train_mae}
     for sigma in (1.0, 2.0):
         p, m = blurred_reference(test_alphas, test_colours, sigma)
         figures[f"gt_blur_{sigma:g}px"] = {"test_psnr": p, "test_alpha_mae": m}

@@ -118,15 +118,13 @@ def lsqr_subcell_peer(rec, cams, alphas, params, test, iter_lims):
     lsqr starts from g = 1 and g is clipped to [0, MAX_FACTOR]. Returns the best row
     {iter_lim, seconds (set-up + solve), mae, psnr} over ``iter_lims``.
     """
-    from treecore.hull import SUB, UNITS, hull_fraction
-    from treecore.opacity.subcell import MAX_FACTOR, STEPS, _view_rays
+    from treecore.hull import SUB, UNITS
+    from treecore.opacity.subcell import MAX_FACTOR, STEPS, _view_rays, cell_sigma
     from treecore.traversal import trace_rays
 
     grid, bits = rec.grid, rec.hull
     t0 = time.perf_counter()
-    phi = hull_fraction(bits)
-    sigma = np.where(phi > 0, -np.log(np.maximum(grid.t.astype(np.float64), params.t_floor))
-                     / np.maximum(phi, 1e-12), 0.0)
+    sigma = cell_sigma(grid.t, bits, params.t_floor)
     blocks, taus = [], []
     n_units = len(grid) * UNITS ** 3
     for cam, alpha in zip(cams, alphas):

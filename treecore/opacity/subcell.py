@@ -70,6 +70,14 @@ def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float, para
     return o, d, tau
 
 
+def cell_sigma(t: np.ndarray, bits: np.ndarray, t_floor: float) -> np.ndarray:
+    """sigma [shape=(m,), float64]: each cell's optical depth per grid unit of its hull,
+    -log(max(t, t_floor)) / phi (phi the hull fraction; 0 for a cell with no hull)."""
+    phi = hull_fraction(bits)
+    return np.where(phi > 0, -np.log(np.maximum(np.asarray(t, np.float64), t_floor))
+                    / np.maximum(phi, 1e-12), 0.0)
+
+
 def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
                     alphas: Sequence[np.ndarray], params: ReconstructParams,
                     history: Optional[list] = None,
@@ -103,10 +111,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
     density = np.ones((m, UNITS ** 3), np.float32)
     if m == 0 or params.subcell_iterations == 0:
         return density
-    phi = hull_fraction(bits)
     t = np.ascontiguousarray(grid.t, np.float32)
-    sigma = np.where(phi > 0, -np.log(np.maximum(t.astype(np.float64), params.t_floor))
-                     / np.maximum(phi, 1e-12), 0.0)
+    sigma = cell_sigma(t, bits, params.t_floor)
     skip, corner = walk_tables(grid)
     index = grid.flat_index()
     coords = np.ascontiguousarray(grid.coords, np.int32)
