@@ -14,8 +14,10 @@ then prints, JIT warm, times as medians of ``--repeats`` runs:
   on re-rendered training views (>= 30 dB), for the §6 billboards and the naive projective
   baseline (Fig. 7), each with the paper's billboards (edge = cell edge) and with
   ``billboard="area"`` (the square has the cell's projected area);
-* context: the volume render of the same grid (what the reconstruction alone explains) and
-  the ground truth blurred by a Gaussian of 1 and 2 pixels (what a few pixels of blur cost);
+* context: the volume render of the same grid (what the reconstruction alone explains), the
+  ground truth blurred by a Gaussian of 1 and 2 pixels (what a few pixels of blur cost) and
+  the exact tree ray traced at one sample per pixel centre (the photos take 16): what exact
+  geometry scores when the render does not antialias its outlines;
 * where the defaults' held-out error lies (``error_anatomy``): the share of the alpha MAE
   within 1.5 px of the photo's outline, too much against too little alpha, and the PSNR of
   the coverage error alone against the colour error alone.
@@ -39,6 +41,7 @@ from treecore.opacity import reconstruct
 from treecore.packing import pack
 from treecore.params import GridParams, ReconstructParams, TextureParams
 from treecore.render import render_billboards
+from treecore.synthetic import make_tree, render_views
 
 
 def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
@@ -83,6 +86,17 @@ def blurred_reference(alphas, colours, sigma):
         ab = cv2.GaussianBlur(a, (0, 0), sigma)
         img = np.concatenate([np.where(ab[:, :, None] > 1e-6, pre / np.maximum(ab[:, :, None], 1e-6), 0),
                               ab[:, :, None]], axis=2)
+        ref = np.concatenate([c, a[:, :, None]], axis=2)
+        psnrs.append(psnr_over_white(img, ref))
+        maes.append(alpha_mae(img, ref))
+    return float(np.mean(psnrs)), float(np.mean(maes))
+
+
+def exact_point_sampled(cameras, alphas, colours, style="sparse", seed=0):
+    """PSNR / MAE of the exact tree ray traced at one sample per pixel (the photos' tree:
+    synthetic_set's style and seed) against the photos, 16 samples per pixel."""
+    psnrs, maes = [], []
+    for img, a, c in zip(render_views(make_tree(style, seed), cameras, samples=1), alphas, colours):
         ref = np.concatenate([c, a[:, :, None]], axis=2)
         psnrs.append(psnr_over_white(img, ref))
         maes.append(alpha_mae(img, ref))
@@ -150,6 +164,8 @@ def main() -> None:
     for sigma in (1.0, 2.0):
         p, m = blurred_reference(test_alphas, test_colours, sigma)
         figures[f"gt_blur_{sigma:g}px"] = {"test_psnr": p, "test_alpha_mae": m}
+    p, m = exact_point_sampled(test_cams, test_alphas, test_colours)
+    figures["exact_1spp"] = {"test_psnr": p, "test_alpha_mae": m}
 
     print(f"\n{'variant':<14}{'tex s':>7}{'pack s':>8}{'render s':>9}{'packed':>8}{'pairs':>7}"
           f"{'test dB':>9}{'test MAE':>9}{'train dB':>9}{'train MAE':>10}")
@@ -164,6 +180,8 @@ def main() -> None:
     for sigma in (1.0, 2.0):
         g = figures[f"gt_blur_{sigma:g}px"]
         print(f"{f'GT blur {sigma:g}px':<14}{'':>39}{g['test_psnr']:>9.2f}{g['test_alpha_mae']:>9.4f}")
+    g = figures["exact_1spp"]
+    print(f"{'exact, 1 spp':<14}{'':>39}{g['test_psnr']:>9.2f}{g['test_alpha_mae']:>9.4f}")
 
     an = figures["anatomy"]
     print(f"\nwhere the defaults' held-out error lies: {100 * an['edge_share']:.0f} % of the alpha MAE "
