@@ -40,7 +40,7 @@ from treecore.metrics import alpha_mae, psnr_over_white
 from treecore.opacity import reconstruct
 from treecore.packing import pack
 from treecore.params import GridParams, ReconstructParams, TextureParams
-from treecore.render import render_billboards
+from treecore.render import render_billboards, render_volume
 from treecore.synthetic import make_tree, render_views
 
 
@@ -49,18 +49,24 @@ def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
 
     edge_share: the part of the alpha MAE within 1.5 px of the photo's outline (alpha 0.5);
     over, under: mean excess and mean shortfall of alpha (over + under = alpha MAE);
+    halo: the excess on background pixels within 3 px of the outline; holes: the shortfall
+    on foreground pixels within 3 px of it (both per pixel of the whole image);
     coverage_psnr: PSNR over white of the photo's colour under the render's alpha;
     colour_psnr: of the render's colour (where its alpha > 0.02) under the photo's alpha.
     """
     a, r = ref[..., 3].astype(np.float64), img[..., 3].astype(np.float64)
     fg = (a > 0.5).astype(np.uint8)
-    outline = np.where(fg > 0, cv2.distanceTransform(fg, cv2.DIST_L2, 3),
-                       cv2.distanceTransform(1 - fg, cv2.DIST_L2, 3)) < 1.5
+    dist = np.where(fg > 0, cv2.distanceTransform(fg, cv2.DIST_L2, 3),
+                    cv2.distanceTransform(1 - fg, cv2.DIST_L2, 3))
+    outline = dist < 1.5
     err = np.abs(r - a)
+    near = dist <= 3.0
     colour = np.where(img[..., 3:4] > 0.02, img[..., :3], ref[..., :3])
     return {"edge_share": float(err[outline].sum() / max(err.sum(), 1e-12)),
             "edge_pixels": float(outline.mean()),
             "over": float(np.clip(r - a, 0, None).mean()), "under": float(np.clip(a - r, 0, None).mean()),
+            "halo": float(np.where(near & (fg == 0), np.clip(r - a, 0, None), 0).mean()),
+            "holes": float(np.where(near & (fg == 1), np.clip(a - r, 0, None), 0).mean()),
             "coverage_psnr": psnr_over_white(np.concatenate([ref[..., :3], img[..., 3:4]], 2), ref),
             "colour_psnr": psnr_over_white(np.concatenate([colour, ref[..., 3:4]], 2), ref)}
 
@@ -68,14 +74,21 @@ def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
 def scores(grid, source, train_cams, cams, alphas, colours, **kw):
     """Mean PSNR over white and alpha MAE of billboard renders against photos, and the
     renders' ``error_anatomy`` averaged over the views."""
-    psnrs, maes, parts = [], [], []
+    psnrs, maes, imgs = [], [], []
     for cam, a, c in zip(cams, alphas, colours):
         img = render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
         ref = np.concatenate([c, a[:, :, None]], axis=2)
         psnrs.append(psnr_over_white(img, ref))
         maes.append(alpha_mae(img, ref))
-        parts.append(error_anatomy(img, ref))
-    return float(np.mean(psnrs)), float(np.mean(maes)), {k: statistics.mean(p[k] for p in parts) for k in parts[0]}
+        imgs.append(img)
+    return float(np.mean(psnrs)), float(np.mean(maes)), mean_anatomy(imgs, alphas, colours)
+
+
+def mean_anatomy(imgs, alphas, colours) -> dict:
+    """``error_anatomy`` of renders against their photos, averaged over the views."""
+    parts = [error_anatomy(img, np.concatenate([c, a[:, :, None]], axis=2))
+             for img, a, c in zip(imgs, alphas, colours)]
+    return {k: statistics.mean(p[k] for p in parts) for k in parts[0]}
 
 
 def blurred_reference(alphas, colours, sigma):
@@ -161,6 +174,8 @@ def main() -> None:
     train_mae, train_psnr = heldout_volume_error(grid, rec.colour, cams, alphas, colours, **vol)
     figures["volume"] = {"test_psnr": test_psnr, "test_alpha_mae": test_mae,
                          "train_psnr": train_psnr, "train_alpha_mae": train_mae}
+    figures["volume_anatomy"] = mean_anatomy(
+        [render_volume(grid, rec.colour, cam, **vol) for cam in test_cams], test_alphas, test_colours)
     for sigma in (1.0, 2.0):
         p, m = blurred_reference(test_alphas, test_colours, sigma)
         figures[f"gt_blur_{sigma:g}px"] = {"test_psnr": p, "test_alpha_mae": m}
@@ -188,6 +203,10 @@ def main() -> None:
           f"within 1.5 px of the photos' outlines ({100 * an['edge_pixels']:.0f} % of the pixels); "
           f"too much alpha {an['over']:.4f}, too little {an['under']:.4f}; PSNR of the coverage "
           f"error alone {an['coverage_psnr']:.2f} dB, of the colour error alone {an['colour_psnr']:.2f} dB")
+    va = figures["volume_anatomy"]
+    print(f"within 3 px of the outlines: too much alpha outside them (halo) {an['halo']:.4f}, too "
+          f"little inside them (holes) {an['holes']:.4f}; the volume render's {va['halo']:.4f} and "
+          f"{va['holes']:.4f} (its alpha MAE {va['over'] + va['under']:.4f})")
 
     main_row = figures["defaults"]
     checks = [("texture time <= 10 s", main_row["texture_s"] <= 10),
