@@ -111,6 +111,23 @@ def test_an_unreadable_photo_is_named(tmp_path):
         calibrate_folder(tmp_path / "bad", tmp_path / "out")
 
 
+def test_truncated_photos_are_named_before_any_feature_is_extracted(tmp_path):
+    """A photo cut short (an interrupted copy) has a valid header: it is decoded whole up
+    front, so the error says which files are truncated instead of 'almost no image features'
+    after pycolmap read what was left of them; every bad file is named at once."""
+    photos = _kermit()
+    (tmp_path / "cut").mkdir()
+    for k in range(3):
+        shutil.copy(photos / f"kermit00{k}.jpg", tmp_path / "cut")
+    for name in ("kermit001.jpg", "kermit002.jpg"):
+        data = (photos / name).read_bytes()
+        (tmp_path / "cut" / name).write_bytes(data[:len(data) // 3])
+    with pytest.raises(InputError, match=r"2 of 3 photos cannot be read: .*kermit001.jpg: image is "
+                                         r"truncated or corrupt.*kermit002.jpg: image is truncated"):
+        calibrate_folder(tmp_path / "cut", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
 def test_match_pairs_exhaustive_then_sequential_ring():
     names = [f"{k:03d}.jpg" for k in range(20)]
     pairs, kind = match_pairs(names, CalibrateParams(exhaustive_up_to=20))

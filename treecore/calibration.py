@@ -22,6 +22,7 @@ import logging
 import os
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from itertools import combinations
 from pathlib import Path
@@ -31,7 +32,7 @@ import numpy as np
 
 from .camera import Camera
 from .errors import CalibrationError, InputError
-from .imageio import image_size
+from .imageio import image_size, read_image
 from .params import CalibrateParams, MatteParams
 from .photoset import list_photos, load_colmap, stem
 from .stages import Progress, write_json
@@ -308,8 +309,11 @@ def _check_photos(photos_dir: Path) -> list[Path]:
         found = f"only {photos[0].name}" if photos else "no photos"
         raise InputError(f"{photos_dir}: {found}; calibration needs at least 2 photos of the "
                          "tree from different viewpoints (20-30 around it)")
-    for p in photos:
-        image_size(p)  # InputError naming the file when unreadable
+    unreadable = _unreadable(photos)
+    if unreadable:
+        raise InputError(f"{photos_dir}: {len(unreadable)} of {len(photos)} photos cannot be read: "
+                         + "; ".join(unreadable[:8]) + (" ..." if len(unreadable) > 8 else "")
+                         + "; replace or remove them")
     digests: dict[str, list[str]] = {}
     for p in photos:
         digests.setdefault(_digest(p), []).append(p.name)
@@ -321,6 +325,21 @@ def _check_photos(photos_dir: Path) -> list[Path]:
         log.warning("%s: photos %s are identical copies; at most one of them can register",
                     photos_dir, ", ".join(group))
     return photos
+
+
+def _unreadable(photos: list[Path]) -> list[str]:
+    """The error of every photo that does not decode whole (missing, not an image, truncated),
+    in order. Each is decoded, not only its header read: pycolmap reads the files itself and
+    would report a truncated photo only as one with few features."""
+    def error(path: Path) -> str | None:
+        try:
+            read_image(path, uint8=True)
+        except InputError as exc:
+            return str(exc)
+        return None
+
+    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:  # decoding releases the GIL
+        return [e for e in pool.map(error, photos) if e]
 
 
 def _digest(path: Path) -> str:
