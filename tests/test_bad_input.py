@@ -71,6 +71,17 @@ def test_images_with_more_than_four_channels(tmp_path):
         read_image(path)
 
 
+def test_a_truncated_image_is_one_line_naming_it(tmp_path):
+    """OpenImageIO reports a cut PNG in three lines; the error is one line that names the
+    file once (the CLI prints it after 'treecore run: error:')."""
+    path = tmp_path / "cut.png"
+    write_image(path, np.random.default_rng(0).random((64, 64, 4)).astype(np.float32))
+    path.write_bytes(path.read_bytes()[:3000])
+    with pytest.raises(InputError, match="cut.png: image is truncated or corrupt") as info:
+        read_image(path)
+    assert "\n" not in str(info.value) and str(info.value).count("cut.png") == 1
+
+
 @pytest.mark.parametrize("images, match", [
     (b"1 1 0 0 0 0 0 3 1 v\xff.png\n\n", "not UTF-8"),
     (("1 1 0 0 0 0 0 3 1 " + "a" * 300 + ".png\n\n").encode(), "not a usable path"),

@@ -50,7 +50,7 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     finally:
         inp.close()
     if pixels is None or err:
-        raise InputError(f"{path}: image is truncated or corrupt ({err or _oiio_error()})")
+        raise InputError(f"{path}: image is truncated or corrupt ({_one_line(err) or _oiio_error()})")
     # 'image' keeps straight (unassociated) alpha in its last channel when c in {2, 4}
     shape = (spec.height, spec.width, spec.nchannels)
     if uint8:
@@ -171,4 +171,11 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
 
 
 def _oiio_error() -> str:
-    return oiio.geterror() or "unknown error"
+    return _one_line(oiio.geterror()) or "unknown error"
+
+
+def _one_line(message: str) -> str:
+    """OpenImageIO's errors, one per line (a PNG's often three), joined on one line, repeats
+    dropped, for an error message that names the file once."""
+    lines = [line.strip() for line in (message or "").splitlines() if line.strip()]
+    return "; ".join(dict.fromkeys(lines))
