@@ -195,8 +195,7 @@ def test_the_fit_traces_the_silhouette_band_but_not_the_opaque_core():
     core = window_all(1.0 - alpha <= params.t_floor, OPAQUE_CORE_PX)
     band = near & ~core
     expected = -np.log(np.maximum(1.0 - alpha[band].astype(np.float64), params.t_floor))
-    side = 20 - 2 * OPAQUE_CORE_PX      # the square's interior, the fringe being soft
-    assert core.sum() == side * side > 0 and band.sum() == near.sum() - side * side
+    assert core.sum() == 16 * 16 and band.sum() == near.sum() - 256
     assert len(tau) == len(o) == len(d) == band.sum()
     np.testing.assert_allclose(np.sort(tau), np.sort(expected))
     assert np.isfinite(o).all() and np.isfinite(d).all()

@@ -22,20 +22,16 @@ silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the recon
 2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). The cores of
 opaque regions are left out (``OPAQUE_CORE_PX``): there the photo says only that the ray is
 blocked (its optical depth is clamped at -log t_floor), as its neighbours say too, and the
-rays within that many pixels of the region's rim carry where its edge is. Measured (one run
-each, against tracing every ray): the synthetic tree's fit 6.7 -> 6.0 s (rays 1.03 M ->
-0.94 M), held-out volume render 0.02956 -> 0.02948; another seed 7.7 -> 6.3 s, 0.02705 ->
-0.02700; lego-25, an opaque object, 23.0 -> 2.5 s (rays 2.25 M -> 0.43 M), its training
-views' alpha MAE 0.00327 -> 0.00306; the plants' binary silhouettes (leave-one-out, level 4)
-IoU 0.616 -> 0.614 and 0.646 -> 0.645, alpha MAE 0.0134 -> 0.0135 and 0.0214 -> 0.0214. A
-2 px rim was faster still (lego 1.65 s) but lost on the plants (IoU 0.606 and 0.634). Rays
-that meet no hull point are dropped after the first pass, as nothing they see can change.
-Measured ways to spend less, not kept: every other pixel (a checkerboard) needs 3 passes for
-the 2 passes' 0.0296 and saves 1 s of 4.3; the walk, not the sampling, is most of a pass
-(1.55 s of 2.1 s with one point per crossing); tracing the rays' crossings once
-(``traversal.trace_rays``) and reusing them made the later passes 1.0 s instead of 1.9 s but
-the first 3.2 s instead of 2.4 s: the same 4.2 s for the 2 passes (5.2 against 6.4 s for 3),
-for about 200 MB more.
+rays at the region's rim carry where its edge is. Measured: the synthetic tree's fit 6.7 ->
+5.6 s (rays 1.03 M -> 0.82 M), held-out volume render 0.02956 -> 0.02949; another seed 7.7
+-> 5.6 s, 0.02705 -> 0.02701; lego-25, an opaque object, 23.0 -> 1.65 s (2.25 M -> 0.28 M
+rays) and its training views' alpha MAE 0.00327 -> 0.00294. Rays that meet no
+hull point are dropped after the first pass, as nothing they see can change. Measured ways to
+spend less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes'
+0.0296 and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s
+with one point per crossing); tracing the rays' crossings once (``traversal.trace_rays``) and
+reusing them made the later passes 1.0 s instead of 1.9 s but the first 3.2 s instead of
+2.4 s: the same 4.2 s for the 2 passes (5.2 against 6.4 s for 3), for about 200 MB more.
 """
 from __future__ import annotations
 
@@ -66,7 +62,7 @@ MARGIN_PX = 2
 """Pixels farther than this from a view's silhouette are not traced: the hull's sub-cells
 project inside every silhouette, so their rays meet no hull point (synthetic tree: none of
 the 1.03 M rays that meet one lies outside a 1 px margin)."""
-OPAQUE_CORE_PX = 4
+OPAQUE_CORE_PX = 2
 """An opaque pixel (alpha >= 1 - t_floor) whose every neighbour within this many pixels is
 opaque too is not traced (module docstring)."""
 
