@@ -169,33 +169,3 @@ def test_the_fit_reports_its_progress_view_by_view_then_pass_by_pass():
                     [region(np.full((8, 8), 0.7))] * 2, ReconstructParams(subcell_iterations=3),
                     progress=lambda done, total: calls.append((done, total)))
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
-
-
-def test_the_fit_traces_the_silhouette_band_but_not_the_opaque_core():
-    """_view_rays takes the pixels within MARGIN_PX of the foreground, less the opaque pixels
-    whose whole (2 OPAQUE_CORE_PX + 1)^2 neighbourhood is opaque (the border repeats the
-    edge pixels): checked against a plain numpy count of the same band, for an opaque
-    square with a soft fringe, so the square's rim is traced and its core is not."""
-    from treecore.opacity.subcell import MARGIN_PX, OPAQUE_CORE_PX, _view_rays
-
-    size = 40
-    alpha = np.zeros((size, size), np.float32)
-    alpha[8:28, 8:28] = 1.0         # an opaque 20 x 20 square ...
-    alpha[8:28, 28:30] = 0.5        # ... with a soft fringe on its right
-    params = ReconstructParams()
-    o, d, tau = _view_rays(cells([[1, 1, 1]], [0.5]), frontal_camera(width=size), alpha, 1.0, params)
-
-    def window_all(mask, r):          # every pixel within Chebyshev distance r (edges repeated)
-        pad = np.pad(mask, r, mode="edge")
-        return np.all([pad[r + di:r + di + size, r + dj:r + dj + size]
-                       for di in range(-r, r + 1) for dj in range(-r, r + 1)], axis=0)
-
-    fg = alpha > params.carve_alpha
-    near = ~window_all(~fg, MARGIN_PX)
-    core = window_all(1.0 - alpha <= params.t_floor, OPAQUE_CORE_PX)
-    band = near & ~core
-    expected = -np.log(np.maximum(1.0 - alpha[band].astype(np.float64), params.t_floor))
-    assert core.sum() == 16 * 16 and band.sum() == near.sum() - 256
-    assert len(tau) == len(o) == len(d) == band.sum()
-    np.testing.assert_allclose(np.sort(tau), np.sort(expected))
-    assert np.isfinite(o).all() and np.isfinite(d).all()

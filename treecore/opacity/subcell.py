@@ -19,13 +19,7 @@ of rays, one accumulator row per chunk, so the result is the same for a fixed th
 
 Rays are those of the photos at ``subcell_pixels_per_cell`` pixels per cell, near the
 silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the reconstruction's
-2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). The cores of
-opaque regions are left out (``OPAQUE_CORE_PX``): there the photo says only that the ray is
-blocked (its optical depth is clamped at -log t_floor), as its neighbours say too, and the
-rays at the region's rim carry where its edge is. Measured: the synthetic tree's fit 6.7 ->
-5.6 s (rays 1.03 M -> 0.82 M), held-out volume render 0.02956 -> 0.02949; another seed 7.7
--> 5.6 s, 0.02705 -> 0.02701; lego-25, an opaque object, 23.0 -> 1.65 s (2.25 M -> 0.28 M
-rays) and its training views' alpha MAE 0.00327 -> 0.00294. Rays that meet no
+2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). Rays that meet no
 hull point are dropped after the first pass, as nothing they see can change. Measured ways to
 spend less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes'
 0.0296 and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s
@@ -62,21 +56,15 @@ MARGIN_PX = 2
 """Pixels farther than this from a view's silhouette are not traced: the hull's sub-cells
 project inside every silhouette, so their rays meet no hull point (synthetic tree: none of
 the 1.03 M rays that meet one lies outside a 1 px margin)."""
-OPAQUE_CORE_PX = 2
-"""An opaque pixel (alpha >= 1 - t_floor) whose every neighbour within this many pixels is
-opaque too is not traced (module docstring)."""
 
 
 def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float, params: ReconstructParams):
     """Grid-unit origins and dirs (n, 3) of one view's pixels at ``scale`` within MARGIN_PX
-    of its silhouette (alpha > carve_alpha), less the cores of its opaque regions
-    (OPAQUE_CORE_PX), and the photo's optical depth tau (n,) = -log(max(1 - alpha, t_floor))
-    there."""
+    of its silhouette (alpha > carve_alpha), and the photo's optical depth tau (n,) =
+    -log(max(1 - alpha, t_floor)) there."""
     cam, a, _ = resample_photo(camera, np.asarray(alpha, np.float32), None, min(scale, 1.0))
     near = cv2.dilate((a > params.carve_alpha).astype(np.uint8), np.ones((2 * MARGIN_PX + 1,) * 2, np.uint8))
-    core = cv2.erode((1.0 - a <= params.t_floor).astype(np.uint8), np.ones((2 * OPAQUE_CORE_PX + 1,) * 2, np.uint8),
-                     borderType=cv2.BORDER_REPLICATE)
-    ii, jj = np.nonzero(near & (1 - core))
+    ii, jj = np.nonzero(near)
     o, d = _ray_arrays(grid, cam.centre, cam.pixel_rays(np.stack([jj + 0.5, ii + 0.5], 1)))
     tau = -np.log(np.maximum(1.0 - a[ii, jj].astype(np.float64), params.t_floor))
     return o, d, tau
