@@ -9,7 +9,9 @@ voxels. For each plant and grid level this prints:
 * leave-one-view-out: the grid reconstructed from the other 12 views with the default
   ReconstructParams, volume-rendered into the held-out view (at most 1024 px across, the
   silhouette resampled with area averaging): IoU of alpha > 0.5 and alpha MAE, mean and
-  worst over the 13 views, and the reconstruction time. For context, the data's own
+  worst over the 13 views, and the reconstruction time; for the uniform cells of the §5
+  grid, and for the defaults' model (the cells' sub-cell hull and density fit, ``fit``
+  columns). For context, the data's own
   validation reports the leave-one-out IoU of a 128^3 visual hull carved from the same
   transforms (CONVERSION.md): plant_1 0.566 mean / 0.528 min, plant_2 0.585 / 0.532.
 * all 13 views against phenomenal's 2 mm voxels (a peer, not ground truth): the fraction
@@ -52,12 +54,14 @@ def load_plant(folder: Path):
     return photoset.cameras, [a for _, a in rgba], [c for c, _ in rgba]
 
 
-def heldout_scores(grid, colour, camera, alpha, max_px: int = 1024) -> tuple[float, float]:
-    """(IoU of alpha > 0.5, alpha MAE) of the volume render against a silhouette."""
+def heldout_scores(grid, colour, camera, alpha, max_px: int = 1024, *, hull=None,
+                   subcell=None) -> tuple[float, float]:
+    """(IoU of alpha > 0.5, alpha MAE) of the volume render against a silhouette (``hull``,
+    ``subcell``: as render_volume's; None for uniform cells)."""
     scale = min(1.0, max_px / max(camera.width, camera.height))
     w, h = round(camera.width * scale), round(camera.height * scale)
     ref = cv2.resize(alpha, (w, h), interpolation=cv2.INTER_AREA)
-    img = render_volume(grid, colour, camera.scaled(w, h), weighted=True)[..., 3]
+    img = render_volume(grid, colour, camera.scaled(w, h), weighted=True, hull=hull, subcell=subcell)[..., 3]
     inter = np.count_nonzero((img > 0.5) & (ref > 0.5))
     union = np.count_nonzero((img > 0.5) | (ref > 0.5))
     return inter / max(union, 1), float(np.abs(img - ref).mean())
@@ -77,7 +81,7 @@ def against_reference(grid, centres: np.ndarray) -> tuple[float, float]:
 def run(plant: str, level: int) -> dict:
     cams, alphas, colours = load_plant(PLANTS / plant)
     params = ReconstructParams(grid=GridParams(level=level))
-    ious, maes, times = [], [], []
+    ious, maes, times, fit_ious, fit_maes = [], [], [], [], []
     for h in range(len(cams)):
         keep = [k for k in range(len(cams)) if k != h]
         t0 = time.perf_counter()
@@ -87,6 +91,10 @@ def run(plant: str, level: int) -> dict:
         iou, mae = heldout_scores(rec.grid, rec.colour, cams[h], alphas[h])
         ious.append(iou)
         maes.append(mae)
+        iou, mae = heldout_scores(rec.grid, rec.colour, cams[h], alphas[h], hull=rec.hull,
+                                  subcell=rec.subcell)
+        fit_ious.append(iou)
+        fit_maes.append(mae)
     full = reconstruct(cams, alphas, colours, params)
     with np.load(PLANTS / plant / "reference_voxels.npz") as f:
         recall, precision = against_reference(full.grid, f["centres_2mm"])
@@ -94,6 +102,8 @@ def run(plant: str, level: int) -> dict:
             "cells": len(full.grid), "cell_mm": full.grid.cell_size,
             "loo_iou_mean": statistics.mean(ious), "loo_iou_min": min(ious),
             "loo_mae_mean": statistics.mean(maes), "loo_mae_max": max(maes),
+            "fit_loo_iou_mean": statistics.mean(fit_ious), "fit_loo_iou_min": min(fit_ious),
+            "fit_loo_mae_mean": statistics.mean(fit_maes), "fit_loo_mae_max": max(fit_maes),
             "reconstruct_s_median": statistics.median(times),
             "recall_vs_phenomenal": recall, "precision_vs_phenomenal": precision}
 
@@ -109,7 +119,8 @@ def main() -> None:
     reconstruct(*load_plant(PLANTS / args.plants[0]), ReconstructParams(grid=GridParams(level=2)))  # JIT
     rows = []
     print(f"{'plant':<9}{'L':>2}{'views':>6}{'cells':>7}{'cell mm':>8}{'LOO IoU':>9}{'(min)':>7}"
-          f"{'hull IoU':>9}{'LOO MAE':>9}{'(max)':>7}{'rec s':>7}{'recall':>8}{'prec.':>7}")
+          f"{'hull IoU':>9}{'LOO MAE':>9}{'(max)':>7}{'fit IoU':>8}{'(min)':>7}{'fit MAE':>8}{'(max)':>7}"
+          f"{'rec s':>7}{'recall':>8}{'prec.':>7}")
     for plant in args.plants:
         for level in args.levels:
             try:
@@ -121,7 +132,9 @@ def main() -> None:
             hull = HULL_LOO_IOU.get(plant, (float("nan"),) * 2)
             print(f"{plant:<9}{level:>2}{r['views']:>6}{r['cells']:>7}{r['cell_mm']:>8.1f}"
                   f"{r['loo_iou_mean']:>9.3f}{r['loo_iou_min']:>7.3f}{hull[0]:>9.3f}"
-                  f"{r['loo_mae_mean']:>9.4f}{r['loo_mae_max']:>7.3f}{r['reconstruct_s_median']:>7.2f}"
+                  f"{r['loo_mae_mean']:>9.4f}{r['loo_mae_max']:>7.3f}{r['fit_loo_iou_mean']:>8.3f}"
+                  f"{r['fit_loo_iou_min']:>7.3f}{r['fit_loo_mae_mean']:>8.4f}{r['fit_loo_mae_max']:>7.3f}"
+                  f"{r['reconstruct_s_median']:>7.2f}"
                   f"{r['recall_vs_phenomenal']:>8.3f}{r['precision_vs_phenomenal']:>7.3f}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
