@@ -29,6 +29,7 @@ import json
 import logging
 import statistics
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -40,7 +41,7 @@ from treecore.metrics import alpha_mae, psnr_over_white
 from treecore.opacity import reconstruct
 from treecore.packing import pack
 from treecore.params import GridParams, ReconstructParams, TextureParams
-from treecore.render import render_billboards, render_volume
+from treecore.render import render_billboards
 from treecore.synthetic import make_tree, render_views
 
 
@@ -105,11 +106,14 @@ def blurred_reference(alphas, colours, sigma):
     return float(np.mean(psnrs)), float(np.mean(maes))
 
 
-def exact_point_sampled(cameras, alphas, colours, style="sparse", seed=0):
-    """PSNR / MAE of the exact tree ray traced at one sample per pixel (the photos' tree:
-    synthetic_set's style and seed) against the photos, 16 samples per pixel."""
+def exact_point_sampled(photoset: Path, cameras, alphas, colours):
+    """PSNR / MAE of the exact tree of a synthetic ``photoset`` (its tree.json names the
+    generator's style, seed and scale) ray traced at one sample per pixel against its photos
+    (16 samples per pixel)."""
+    info = json.loads((photoset / "tree.json").read_text())
+    tree = make_tree(info["style"], info["seed"], info["scale"])
     psnrs, maes = [], []
-    for img, a, c in zip(render_views(make_tree(style, seed), cameras, samples=1), alphas, colours):
+    for img, a, c in zip(render_views(tree, cameras, samples=1), alphas, colours):
         ref = np.concatenate([c, a[:, :, None]], axis=2)
         psnrs.append(psnr_over_white(img, ref))
         maes.append(alpha_mae(img, ref))
@@ -170,16 +174,17 @@ def main() -> None:
 
     vol = {"weighted": ReconstructParams().update == "weighted",  # the model the grid was solved for
            "hull": rec.hull, "subcell": rec.subcell}
-    test_mae, test_psnr = heldout_volume_error(grid, rec.colour, test_cams, test_alphas, test_colours, **vol)
+    test_renders: list = []
+    test_mae, test_psnr = heldout_volume_error(grid, rec.colour, test_cams, test_alphas, test_colours,
+                                               renders=test_renders, **vol)
     train_mae, train_psnr = heldout_volume_error(grid, rec.colour, cams, alphas, colours, **vol)
     figures["volume"] = {"test_psnr": test_psnr, "test_alpha_mae": test_mae,
                          "train_psnr": train_psnr, "train_alpha_mae": train_mae}
-    figures["volume_anatomy"] = mean_anatomy(
-        [render_volume(grid, rec.colour, cam, **vol) for cam in test_cams], test_alphas, test_colours)
+    figures["volume_anatomy"] = mean_anatomy(test_renders, test_alphas, test_colours)
     for sigma in (1.0, 2.0):
         p, m = blurred_reference(test_alphas, test_colours, sigma)
         figures[f"gt_blur_{sigma:g}px"] = {"test_psnr": p, "test_alpha_mae": m}
-    p, m = exact_point_sampled(test_cams, test_alphas, test_colours)
+    p, m = exact_point_sampled(data, test_cams, test_alphas, test_colours)
     figures["exact_1spp"] = {"test_psnr": p, "test_alpha_mae": m}
 
     print(f"\n{'variant':<14}{'tex s':>7}{'pack s':>8}{'render s':>9}{'packed':>8}{'pairs':>7}"

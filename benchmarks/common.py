@@ -33,10 +33,11 @@ def load_set(path: Path, split="train"):
 
 
 def heldout_volume_error(grid, colour, cameras, alphas, colours, *, weighted=False, t_floor=1e-3,
-                         hull=None, subcell=None):
+                         hull=None, subcell=None, renders=None):
     """Mean alpha MAE and RGB PSNR over white of volume renders against held-out photos
     (``hull``: the cells' sub-cell hull bits, or None for uniform cells; ``subcell``: their
-    density factors, or None for an even spread)."""
+    density factors, or None for an even spread; ``renders``: a list to append each view's
+    render to, for a caller that looks at them further)."""
     from treecore.metrics import alpha_mae, psnr_over_white
     from treecore.render import render_volume
 
@@ -44,6 +45,8 @@ def heldout_volume_error(grid, colour, cameras, alphas, colours, *, weighted=Fal
     for cam, a, c in zip(cameras, alphas, colours):
         img = render_volume(grid, colour, cam, weighted=weighted, t_floor=t_floor, hull=hull,
                             subcell=subcell)
+        if renders is not None:
+            renders.append(img)
         ref = np.concatenate([c, a[:, :, None]], axis=2)
         maes.append(alpha_mae(img, ref))
         psnrs.append(psnr_over_white(img, ref))
