@@ -22,7 +22,8 @@ from .test_reconstruct import _load
 
 def reference_pass(grid, o_world, d_world, tau_photo, bits, sigma, density, steps, weighted):
     """Plain numpy: one pass's accumulators (num, den per unit), hit flags and error sum, from
-    the crossings of ``trace_rays`` (checked against its own reference elsewhere)."""
+    the crossings of ``trace_rays`` (checked against its own reference elsewhere); a ray's
+    consecutive points in one unit are one term, its coefficient rounded to float32."""
     rc = trace_rays(grid, o_world, d_world)
     o, d = _ray_arrays(grid, o_world, d_world)
     num = np.zeros(len(grid) * UNITS ** 3)
@@ -39,7 +40,14 @@ def reference_pass(grid, o_world, d_world, tau_photo, bits, sigma, density, step
             inside = (bits[c, b >> 6] >> (b & 63).astype(np.uint64)) & np.uint64(1) == 1
             unit = ((i // (SUB // UNITS)) * UNITS + j // (SUB // UNITS)) * UNITS + k // (SUB // UNITS)
             a = sigma[c] * (length / steps if weighted else 1.0 / steps)
-            terms += [(c * UNITS ** 3 + u, a, density[c, u]) for u in unit[inside]]
+            for u in unit[inside]:  # consecutive points of one unit make one term
+                g = c * UNITS ** 3 + u
+                if terms and terms[-1][0] == g:
+                    terms[-1][1] += a
+                else:
+                    terms.append([g, a, float(density[c, u])])
+        for term in terms:  # each term's coefficient is kept as a float32
+            term[1] = float(np.float32(term[1]))
         if not terms:
             continue
         hit[r] = 1
@@ -53,27 +61,43 @@ def reference_pass(grid, o_world, d_world, tau_photo, bits, sigma, density, step
     return num, den, hit, err
 
 
-@pytest.mark.parametrize("weighted", [True, False])
-def test_refine_pass_matches_the_numpy_reference(weighted):
-    rng = np.random.default_rng(3)
+def random_pass_case(n=400, seed=3):
+    """3 cells with random hull bits, transparencies and factors, and n random rays over them:
+    (grid, world origins, world dirs, tau_photo, bits, sigma, density)."""
+    rng = np.random.default_rng(seed)
     grid = cells([[1, 1, 1], [1, 1, 2], [0, 1, 1]], [0.4, 0.7, 0.2])
     bits = (rng.integers(0, 2 ** 63, size=(3, WORDS), dtype=np.uint64)
             & rng.integers(0, 2 ** 63, size=(3, WORDS), dtype=np.uint64))  # about a quarter set
     sigma = -np.log(grid.t.astype(np.float64)) / hull_fraction(bits)
     density = rng.uniform(0.2, 3.0, size=(3, UNITS ** 3)).astype(np.float32)
-    n = 400
     origins = np.array([0.0, 0.0, 12.0]) + rng.normal(0, 0.8, size=(n, 3))
     targets = rng.uniform(-1.6, 1.6, size=(n, 3))
-    dirs = targets - origins
     tau_photo = -np.log(rng.uniform(0.05, 1.0, size=n))
+    return grid, origins, targets - origins, tau_photo, bits, sigma, density
+
+
+def kernel_pass(grid, origins, dirs, tau_photo, bits, sigma, density, weighted, record_cap=0, chunks=2):
+    """``_refine_pass`` over the rays: (num, den, hit, err, (rec_units, rec_coef, rec_count,
+    rec_used)), recording up to ``record_cap`` terms a chunk."""
     o, d = _ray_arrays(grid, origins, dirs)
     skip, corner = walk_tables(grid)
-    num = np.zeros((2, 3 * UNITS ** 3))
+    num = np.zeros((chunks, len(grid) * UNITS ** 3))
     den = np.zeros_like(num)
-    hit = np.zeros(n, np.uint8)
-    err = np.zeros(2)
+    hit = np.zeros(len(tau_photo), np.uint8)
+    err = np.zeros(chunks)
+    rec = (np.zeros((chunks, record_cap), np.int32), np.zeros((chunks, record_cap), np.float32),
+           np.zeros(len(tau_photo), np.int32), np.zeros(chunks, np.int64))
     _subcell_kernels._refine_pass(o, d, tau_photo, grid.level, skip, corner, grid.flat_index(),
-                                  grid.t, grid.coords, bits, sigma, weighted, 8, density, num, den, hit, err)
+                                  grid.t, grid.coords, bits, sigma, weighted, 8, density, num, den, hit,
+                                  err, *rec)
+    return num, den, hit, err, rec
+
+
+@pytest.mark.parametrize("weighted", [True, False])
+def test_refine_pass_matches_the_numpy_reference(weighted):
+    grid, origins, dirs, tau_photo, bits, sigma, density = random_pass_case()
+    n = len(tau_photo)
+    num, den, hit, err, _ = kernel_pass(grid, origins, dirs, tau_photo, bits, sigma, density, weighted)
     ref_num, ref_den, ref_hit, ref_err = reference_pass(grid, origins, dirs, tau_photo, bits, sigma,
                                                         density, 8, weighted)
     assert 50 < hit.sum() < n  # some rays miss the hull, many meet it
@@ -81,6 +105,64 @@ def test_refine_pass_matches_the_numpy_reference(weighted):
     assert np.allclose(num.sum(0), ref_num, rtol=1e-9, atol=1e-12)
     assert np.allclose(den.sum(0), ref_den, rtol=1e-9, atol=1e-12)
     assert np.isclose(err.sum(), ref_err, rtol=1e-9)
+
+
+@pytest.mark.parametrize("weighted", [True, False])
+def test_a_pass_over_recorded_terms_gives_the_walks_accumulators_to_the_last_bit(weighted):
+    grid, origins, dirs, tau_photo, bits, sigma, density = random_pass_case(seed=5)
+    num, den, hit, err, (units, coef, count, used) = kernel_pass(
+        grid, origins, dirs, tau_photo, bits, sigma, density, weighted, record_cap=20000)
+    plain = kernel_pass(grid, origins, dirs, tau_photo, bits, sigma, density, weighted)
+    assert (used > 0).all() and used.sum() == count.sum() > hit.sum()  # several terms a ray
+    for a, b in zip((num, den, hit, err), plain[:4]):  # recording changes nothing
+        assert np.array_equal(a, b)
+    # a later pass, with other factors: the recorded terms against walking the kept rays again
+    keep = hit == 1
+    moved = (density * np.random.default_rng(6).uniform(0.5, 2.0, density.shape)).astype(np.float32)
+    walked = kernel_pass(grid, origins[keep], dirs[keep], tau_photo[keep], bits, sigma, moved, weighted)
+    offsets = np.concatenate([[0], np.cumsum(count[keep])]).astype(np.int64)
+    num2, den2, err2 = np.zeros_like(num), np.zeros_like(den), np.zeros(2)
+    _subcell_kernels._refine_recorded(offsets, np.concatenate([units[c, :used[c]] for c in range(2)]),
+                                      np.concatenate([coef[c, :used[c]] for c in range(2)]),
+                                      np.ascontiguousarray(tau_photo[keep]), moved, num2, den2, err2)
+    assert np.array_equal(num2, walked[0]) and np.array_equal(den2, walked[1])
+    assert np.array_equal(err2, walked[3]) and walked[2].all()
+    assert not np.array_equal(num2, num)  # the factors moved the update
+
+
+def test_a_chunk_whose_terms_overflow_says_so_and_the_pass_is_unchanged():
+    grid, origins, dirs, tau_photo, bits, sigma, density = random_pass_case(seed=5)
+    num, den, hit, err, (_, _, _, used) = kernel_pass(grid, origins, dirs, tau_photo, bits, sigma,
+                                                      density, True, record_cap=50)
+    plain = kernel_pass(grid, origins, dirs, tau_photo, bits, sigma, density, True)
+    assert (used == -1).all()
+    for a, b in zip((num, den, hit, err), plain[:4]):
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("record_mb", [0.0, 4.0])
+def test_the_fit_with_recorded_terms_is_the_fit_without(tree128, record_mb):
+    """Level 3 at 128 px, 3 passes: every view recorded (the default budget), some (4 MB: the
+    first 7 of 18 views take it) or none (0) give the same factors to the last bit."""
+    cams, alphas, colours = _load(tree128, "train")
+    params = ReconstructParams(grid=GridParams(level=3), subcell_iterations=0)
+    rec = reconstruct(cams, alphas, colours, params)
+    runs = []
+    for mb in (256.0, record_mb):
+        history: list = []
+        runs.append((refine_subcells(rec.grid, rec.hull, cams, alphas, params.model_copy(
+            update={"subcell_iterations": 3, "subcell_record_mb": mb}), history), history))
+    (a, history_a), (b, history_b) = runs
+    assert np.array_equal(a, b) and not np.all(a == 1.0)
+    assert [h["fit_error"] for h in history_a] == [h["fit_error"] for h in history_b]
+    assert [h["rays"] for h in history_a] == [h["rays"] for h in history_b]
+    rays = history_a[0]["rays"]
+    assert history_a[0]["rays_walked"] == history_b[0]["rays_walked"] > rays  # some miss the hull
+    assert [h["rays_walked"] for h in history_a[1:]] == [0, 0]
+    if record_mb == 0:
+        assert [h["rays_walked"] for h in history_b[1:]] == [rays, rays]
+    else:
+        assert 0 < history_b[1]["rays_walked"] == history_b[2]["rays_walked"] < rays
 
 
 @pytest.mark.parametrize("update", ["weighted", "paper"])

@@ -20,18 +20,21 @@ of rays, one accumulator row per chunk, so the result is the same for a fixed th
 Rays are those of the photos at ``subcell_pixels_per_cell`` pixels per cell, near the
 silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the reconstruction's
 2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). Rays that meet no
-hull point are dropped after the first pass, as nothing they see can change. Measured ways to
-spend less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes'
-0.0296 and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s
-with one point per crossing); tracing the rays' crossings once (``traversal.trace_rays``) and
-reusing them made the later passes 1.0 s instead of 1.9 s but the first 3.2 s instead of
-2.4 s: the same 4.2 s for the 2 passes (5.2 against 6.4 s for 3), for about 200 MB more.
+hull point are dropped after the first pass, as nothing they see can change. The first pass
+also records each kept ray's terms (the units it meets and their coefficients, 8 bytes a
+unit, up to ``subcell_record_mb``), and the later passes read those instead of walking the
+rays again, to the same bits: on the synthetic tree 20 terms a ray, 164 MB for the 1.03 M
+rays, the second pass 0.15 s instead of 2.4 s (README, Benchmarks). Measured ways to spend
+less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes' 0.0296
+and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s with one
+point per crossing); tracing the rays' crossings once (``traversal.trace_rays``) and reusing
+them made the later passes 1.0 s instead of 1.9 s but the first 3.2 s instead of 2.4 s.
 """
 from __future__ import annotations
 
 import logging
 import time
-from typing import Callable, Optional, Sequence
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import cv2
 import numba
@@ -70,6 +73,25 @@ def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float, para
     return o, d, tau
 
 
+class _Recorded(NamedTuple):
+    """A view's rays that met the hull, as the first pass recorded their terms
+    (``_subcell_kernels``): ray r's are units[offsets[r]:offsets[r + 1]] and coef[...]."""
+    offsets: np.ndarray  # (n + 1,) int64
+    units: np.ndarray    # (offsets[n],) int32, cell * UNITS**3 + unit
+    coef: np.ndarray     # (offsets[n],) float32
+    tau: np.ndarray      # (n,) float64, the photo's optical depth
+
+
+def _recorded(rec_units, rec_coef, rec_used, counts, tau) -> _Recorded:
+    """The chunks' records (``_refine_pass``: (n_chunks, cap) arrays, rec_used terms each, in
+    ray order) joined, with ``counts`` (n,) the terms of each hit ray."""
+    offsets = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    units = np.concatenate([rec_units[ch, :n] for ch, n in enumerate(rec_used)])
+    coef = np.concatenate([rec_coef[ch, :n] for ch, n in enumerate(rec_used)])
+    return _Recorded(offsets, units, coef, np.ascontiguousarray(tau))
+
+
 def cell_sigma(t: np.ndarray, bits: np.ndarray, t_floor: float) -> np.ndarray:
     """sigma [shape=(m,), float64]: each cell's optical depth per grid unit of its hull,
     -log(max(t, t_floor)) / phi (phi the hull fraction; 0 for a cell with no hull)."""
@@ -95,7 +117,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
         t_floor
     history : a list to append one dict per pass to: iteration, fit_error
         (mean |alpha_model - alpha_photo| over the rays that meet the hull, before the pass),
-        rays, seconds
+        rays (that meet the hull), rays_walked (traced through the grid in the pass, the others
+        read from the terms the first pass recorded), seconds
     progress : progress(done, total) after each view of the first pass and after each later
         pass (total = views + passes - 1)
 
@@ -121,6 +144,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
     scales = [working_scale(cam, grid.box_min, grid.side, grid.level, params.subcell_pixels_per_cell)
               for cam in cameras]
     rays: list = [None] * len(cameras)  # made view by view in the first pass, then only those kept
+    # entries (int32 unit + float32 coefficient) the first pass may record for the later ones
+    budget = int(params.subcell_record_mb * 2 ** 20) // 8 if m * UNITS ** 3 < 2 ** 31 else 0
     steps_total = len(cameras) + params.subcell_iterations - 1
     for it in range(params.subcell_iterations):
         start = time.perf_counter()
@@ -128,25 +153,44 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
         den = np.zeros((chunks, m * UNITS ** 3))
         err = np.zeros(chunks)
         kept = []
+        walked = 0
         for v, view_rays in enumerate(rays):
+            if isinstance(view_rays, _Recorded):
+                _subcell_kernels._refine_recorded(view_rays.offsets, view_rays.units, view_rays.coef,
+                                                  view_rays.tau, density, num, den, err)
+                kept.append(view_rays)
+                continue
             if view_rays is None:
                 view_rays = _view_rays(grid, cameras[v], alphas[v], scales[v], params)
             o, d, tau = view_rays
+            walked += len(tau)
+            # each chunk may take its part of what is left (np.empty: the pages never written
+            # take no memory), so the views are recorded in order until the budget runs out
+            share = budget // chunks if it == 0 and it + 1 < params.subcell_iterations else 0
+            rec_units = np.empty((chunks, share), np.int32)
+            rec_coef = np.empty((chunks, share), np.float32)
+            rec_count = np.zeros(len(tau), np.int32)
+            rec_used = np.zeros(chunks, np.int64)
             hit = np.zeros(len(tau), np.uint8)
             _subcell_kernels._refine_pass(o, d, tau, grid.level, skip, corner, index, t, coords, bits,
-                                          sigma, weighted, STEPS, density, num, den, hit, err)
+                                          sigma, weighted, STEPS, density, num, den, hit, err,
+                                          rec_units, rec_coef, rec_count, rec_used)
             keep = hit == 1
-            kept.append((np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]),
-                         np.ascontiguousarray(tau[keep])))
+            if share > 0 and (rec_used >= 0).all():
+                kept.append(_recorded(rec_units, rec_coef, rec_used, rec_count[keep], tau[keep]))
+                budget -= int(rec_used.sum())
+            else:
+                kept.append((np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]),
+                             np.ascontiguousarray(tau[keep])))
             if progress and it == 0:
                 progress(v + 1, steps_total)
         rays = kept  # rays that meet no hull point never change anything
-        n_rays = sum(len(tau) for _, _, tau in rays)
+        n_rays = sum(len(r.tau) if isinstance(r, _Recorded) else len(r[2]) for r in rays)
         total_den = den.sum(0)
         step = np.where(total_den > 0, num.sum(0) / np.maximum(total_den, 1e-300), 0.0)
         density = np.clip(density.ravel() + step, 0.0, MAX_FACTOR).astype(np.float32).reshape(m, -1)
         record = {"iteration": it, "fit_error": float(err.sum() / max(n_rays, 1)),
-                  "rays": n_rays, "seconds": time.perf_counter() - start}
+                  "rays": n_rays, "rays_walked": walked, "seconds": time.perf_counter() - start}
         log.info("sub-cell pass %d: fit error %.4f over %d rays, %.2f s", it, record["fit_error"],
                  n_rays, record["seconds"])
         if history is not None:
