@@ -86,8 +86,10 @@ class ReconstructParams(_Params):
     """Beyond the paper, with ``hull``: SART passes that fit a density factor to each of a
     cell's 4^3 units (``treecore.opacity.subcell``), which the volume render uses; 0: off
     (the cell's opacity spread evenly over its hull). Held-out volume render of the synthetic
-    tree, alpha MAE: 0.0378 without, 0.0304 / 0.0296 / 0.0288 after 1 / 2 / 3 passes of
-    about 2 s each (README, Benchmarks)."""
+    tree, alpha MAE: 0.0378 without, 0.0304 / 0.0296 / 0.0288 after 1 / 2 / 3 passes, the
+    first about 3 s, the later ones 0.15-0.4 s each as they read ``subcell_record_mb``'s
+    terms; more passes do not help the billboards (0.0301-0.0302 for 3 to 8; README,
+    Benchmarks)."""
     subcell_pixels_per_cell: float = Field(6.0, ge=1.0, le=64.0)
     """The photos' resolution for those passes: a finest cell spans this many pixels (full
     resolution never exceeded). 6 keeps the synthetic tree's 512 px photos (5.1 px a cell) at
