@@ -92,6 +92,32 @@ def _recorded(rec_units, rec_coef, rec_used, counts, tau) -> _Recorded:
     return _Recorded(offsets, units, coef, np.ascontiguousarray(tau))
 
 
+def _view_pass(view_rays, share: int, walk: tuple, density, num, den, err):
+    """One pass of the fit over one view's rays, added to the accumulators num, den, err
+    (``_subcell_kernels``). ``view_rays``: the rays (o, d, tau), walked through the grid with
+    the kernel's ``walk`` arguments (level ... steps), each chunk recording up to ``share``
+    terms; or a ``_Recorded``, read. Returns what the next pass needs of the rays that met the
+    hull (a ``_Recorded`` when every chunk's terms fitted, else their (o, d, tau)) and the
+    number of terms recorded."""
+    if isinstance(view_rays, _Recorded):
+        _subcell_kernels._refine_recorded(view_rays.offsets, view_rays.units, view_rays.coef,
+                                          view_rays.tau, density, num, den, err)
+        return view_rays, 0
+    o, d, tau = view_rays
+    chunks = num.shape[0]
+    rec_units = np.empty((chunks, share), np.int32)  # np.empty: pages never written take no memory
+    rec_coef = np.empty((chunks, share), np.float32)
+    rec_count = np.zeros(len(tau), np.int32)
+    rec_used = np.zeros(chunks, np.int64)
+    hit = np.zeros(len(tau), np.uint8)
+    _subcell_kernels._refine_pass(o, d, tau, *walk, density, num, den, hit, err, rec_units, rec_coef,
+                                  rec_count, rec_used)
+    keep = hit == 1
+    if share > 0 and (rec_used >= 0).all():
+        return _recorded(rec_units, rec_coef, rec_used, rec_count[keep], tau[keep]), int(rec_used.sum())
+    return (np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]), np.ascontiguousarray(tau[keep])), 0
+
+
 def cell_sigma(t: np.ndarray, bits: np.ndarray, t_floor: float) -> np.ndarray:
     """sigma [shape=(m,), float64]: each cell's optical depth per grid unit of its hull,
     -log(max(t, t_floor)) / phi (phi the hull fraction; 0 for a cell with no hull)."""
@@ -135,11 +161,11 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
     if m == 0 or params.subcell_iterations == 0:
         return density
     t = np.ascontiguousarray(grid.t, np.float32)
-    sigma = cell_sigma(t, bits, params.t_floor)
     skip, corner = walk_tables(grid)
     index = grid.flat_index()
     coords = np.ascontiguousarray(grid.coords, np.int32)
-    weighted = params.update == "weighted"
+    walk = (grid.level, skip, corner, index, t, coords, bits, cell_sigma(t, bits, params.t_floor),
+            params.update == "weighted", STEPS)
     chunks = numba.get_num_threads()
     scales = [working_scale(cam, grid.box_min, grid.side, grid.level, params.subcell_pixels_per_cell)
               for cam in cameras]
@@ -155,33 +181,16 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
         kept = []
         walked = 0
         for v, view_rays in enumerate(rays):
-            if isinstance(view_rays, _Recorded):
-                _subcell_kernels._refine_recorded(view_rays.offsets, view_rays.units, view_rays.coef,
-                                                  view_rays.tau, density, num, den, err)
-                kept.append(view_rays)
-                continue
             if view_rays is None:
                 view_rays = _view_rays(grid, cameras[v], alphas[v], scales[v], params)
-            o, d, tau = view_rays
-            walked += len(tau)
-            # each chunk may take its part of what is left (np.empty: the pages never written
-            # take no memory), so the views are recorded in order until the budget runs out
+            if not isinstance(view_rays, _Recorded):
+                walked += len(view_rays[2])
+            # each chunk may take its part of what is left, so the views are recorded in order
+            # until the budget runs out (only in a first pass that has passes after it)
             share = budget // chunks if it == 0 and it + 1 < params.subcell_iterations else 0
-            rec_units = np.empty((chunks, share), np.int32)
-            rec_coef = np.empty((chunks, share), np.float32)
-            rec_count = np.zeros(len(tau), np.int32)
-            rec_used = np.zeros(chunks, np.int64)
-            hit = np.zeros(len(tau), np.uint8)
-            _subcell_kernels._refine_pass(o, d, tau, grid.level, skip, corner, index, t, coords, bits,
-                                          sigma, weighted, STEPS, density, num, den, hit, err,
-                                          rec_units, rec_coef, rec_count, rec_used)
-            keep = hit == 1
-            if share > 0 and (rec_used >= 0).all():
-                kept.append(_recorded(rec_units, rec_coef, rec_used, rec_count[keep], tau[keep]))
-                budget -= int(rec_used.sum())
-            else:
-                kept.append((np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]),
-                             np.ascontiguousarray(tau[keep])))
+            view_rays, used = _view_pass(view_rays, share, walk, density, num, den, err)
+            budget -= used
+            kept.append(view_rays)
             if progress and it == 0:
                 progress(v + 1, steps_total)
         rays = kept  # rays that meet no hull point never change anything
