@@ -93,7 +93,8 @@ def test_cli_run_and_render(tree128, tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["run", "/nonexistent/photos", "--out", "OUT"], "not a photo folder"),
+    (["run", "/nonexistent/photos", "--out", "OUT"], "/nonexistent/photos: no such folder"),
+    (["run", "PHOTOFILE", "--out", "OUT"], "transforms_train.json: a file, not a photo folder"),
     (["render", "/nonexistent/bundle", "--transforms", "t.json", "--out", "OUT"], "not a bundle"),
     (["run", "PHOTOS", "--out", "OUT", "--cutoff", "7"], "cutoff"),
     (["run", "PHOTOS", "--out", "PHOTOS"], "it holds the input"),
@@ -112,7 +113,8 @@ def test_cli_errors_are_one_clear_line(tree128, tmp_path, args, message):
     (broken / "manifest.json").write_text(json.dumps({"format": "treecore-bundle", "version": 1}))
     np.savez(broken / "cells.npz", coords=np.zeros((0, 3), np.int32), opacity=np.zeros(0, np.float32),
              colour=np.zeros((0, 3), np.float32))
-    names = {"PHOTOS": tree128, "OUT": tmp_path / "o", "MINE": mine, "BROKEN": broken}
+    names = {"PHOTOS": tree128, "PHOTOFILE": tree128 / "transforms_train.json", "OUT": tmp_path / "o",
+             "MINE": mine, "BROKEN": broken}
     args = [str(names.get(a, a)) for a in args]
     before = sorted(p.name for p in tree128.iterdir())
     r = subprocess.run([sys.executable, "-m", "treecore.cli", *args], capture_output=True, text=True,

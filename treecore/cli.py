@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .errors import TreecoreError
+from .errors import InputError, TreecoreError
 
 log = logging.getLogger("treecore")
 
@@ -78,7 +78,6 @@ def _params(args):
 
 def _params_json(value: str) -> dict:
     """``--params``: a JSON file, or JSON text; InputError says which was meant and why not."""
-    from .errors import InputError
     from .jsonio import parse_json
 
     path = Path(value)
@@ -103,7 +102,6 @@ def check_bundle_target(input_path: Path, out: Path) -> None:
 
     Both paths absolute; raises InputError naming the folder."""
     from .bundle import is_bundle
-    from .errors import InputError
 
     if out == input_path or out in input_path.parents:
         raise InputError(f"--out {out}: it holds the input {input_path}; write the bundle "
@@ -121,8 +119,11 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
     from . import stages
 
     input_path = Path(input_path).resolve()
+    if not input_path.exists():
+        raise InputError(f"{input_path}: no such folder (give the folder that holds the photos)")
     if not input_path.is_dir():
-        raise TreecoreError(f"{input_path}: not a photo folder")
+        raise InputError(f"{input_path}: a file, not a photo folder (give the folder that holds "
+                         "the photos)")
     out = Path(out).resolve()
     check_bundle_target(input_path, out)
     out.parent.mkdir(parents=True, exist_ok=True)
