@@ -56,7 +56,8 @@ def _refine_pass(origins, dirs, tau_photo, level, skip, corner, index, t, coords
     A ray's model optical depth is tau = sum over its in-hull points of a * g, a = sigma[c] *
     ds (ds = crossing length / steps, divided by the crossing length too unless
     ``weighted``: one transparency per cell crossed), g = density[c, unit]. Each of its
-    points adds w a (tau_photo - tau) / A to num[chunk, unit] and w a to den[chunk, unit],
+    points (summed into its terms, module docstring; ``_ray_update``) adds
+    w a (tau_photo - tau) / A to num[chunk, unit] and w a to den[chunk, unit],
     A = sum of its a and w = exp(-min(tau, tau_photo)), the transmittance, so that the fit
     weighs the rays by how much their alpha, not their log transmittance, moves.
 
