@@ -98,7 +98,8 @@ class ReconstructParams(_Params):
     """Memory the first of those passes may fill with each ray's terms (8 bytes a unit it
     meets), so that the later passes read them instead of walking the rays again: the same
     factors to the last bit, faster. Views whose terms do not fit are walked each pass; 0:
-    every view (README, Benchmarks)."""
+    every view. The synthetic tree needs 164 MB; lego-25 1.6 GB, its reconstruction 21.6 s
+    with 2048 against 28.3 s with 256 (README, Known limits)."""
 
 
 class TextureParams(_Params):
