@@ -61,7 +61,15 @@ project inside every silhouette, so their rays meet no hull point (synthetic tre
 the 1.03 M rays that meet one lies outside a 1 px margin)."""
 
 
-def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float, params: ReconstructParams):
+class _Rays(NamedTuple):
+    """A view's rays, walked through the grid in every pass."""
+    o: np.ndarray    # (n, 3) float64, grid-unit origins
+    d: np.ndarray    # (n, 3) float64, unit directions
+    tau: np.ndarray  # (n,) float64, the photo's optical depth
+
+
+def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float,
+               params: ReconstructParams) -> _Rays:
     """Grid-unit origins and dirs (n, 3) of one view's pixels at ``scale`` within MARGIN_PX
     of its silhouette (alpha > carve_alpha), and the photo's optical depth tau (n,) =
     -log(max(1 - alpha, t_floor)) there."""
@@ -70,7 +78,7 @@ def _view_rays(grid: Grid, camera: Camera, alpha: np.ndarray, scale: float, para
     ii, jj = np.nonzero(near)
     o, d = _ray_arrays(grid, cam.centre, cam.pixel_rays(np.stack([jj + 0.5, ii + 0.5], 1)))
     tau = -np.log(np.maximum(1.0 - a[ii, jj].astype(np.float64), params.t_floor))
-    return o, d, tau
+    return _Rays(o, d, tau)
 
 
 class _Recorded(NamedTuple):
@@ -94,10 +102,10 @@ def _recorded(rec_units, rec_coef, rec_used, counts, tau) -> _Recorded:
 
 def _view_pass(view_rays, share: int, walk: tuple, density, num, den, err):
     """One pass of the fit over one view's rays, added to the accumulators num, den, err
-    (``_subcell_kernels``). ``view_rays``: the rays (o, d, tau), walked through the grid with
+    (``_subcell_kernels``). ``view_rays``: ``_Rays``, walked through the grid with
     the kernel's ``walk`` arguments (level ... steps), each chunk recording up to ``share``
     terms; or a ``_Recorded``, read. Returns what the next pass needs of the rays that met the
-    hull (a ``_Recorded`` when every chunk's terms fitted, else their (o, d, tau)) and the
+    hull (a ``_Recorded`` when every chunk's terms fitted, else their ``_Rays``) and the
     number of terms recorded."""
     if isinstance(view_rays, _Recorded):
         _subcell_kernels._refine_recorded(view_rays.offsets, view_rays.units, view_rays.coef,
@@ -115,7 +123,7 @@ def _view_pass(view_rays, share: int, walk: tuple, density, num, den, err):
     keep = hit == 1
     if share > 0 and (rec_used >= 0).all():
         return _recorded(rec_units, rec_coef, rec_used, rec_count[keep], tau[keep]), int(rec_used.sum())
-    return (np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]), np.ascontiguousarray(tau[keep])), 0
+    return _Rays(np.ascontiguousarray(o[keep]), np.ascontiguousarray(d[keep]), np.ascontiguousarray(tau[keep])), 0
 
 
 def cell_sigma(t: np.ndarray, bits: np.ndarray, t_floor: float) -> np.ndarray:
@@ -183,8 +191,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
         for v, view_rays in enumerate(rays):
             if view_rays is None:
                 view_rays = _view_rays(grid, cameras[v], alphas[v], scales[v], params)
-            if not isinstance(view_rays, _Recorded):
-                walked += len(view_rays[2])
+            if isinstance(view_rays, _Rays):
+                walked += len(view_rays.tau)
             # each chunk may take its part of what is left, so the views are recorded in order
             # until the budget runs out (only in a first pass that has passes after it)
             share = budget // chunks if it == 0 and it + 1 < params.subcell_iterations else 0
@@ -194,7 +202,7 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
             if progress and it == 0:
                 progress(v + 1, steps_total)
         rays = kept  # rays that meet no hull point never change anything
-        n_rays = sum(len(r.tau) if isinstance(r, _Recorded) else len(r[2]) for r in rays)
+        n_rays = sum(len(r.tau) for r in rays)
         total_den = den.sum(0)
         step = np.where(total_den > 0, num.sum(0) / np.maximum(total_den, 1e-300), 0.0)
         density = np.clip(density.ravel() + step, 0.0, MAX_FACTOR).astype(np.float32).reshape(m, -1)
