@@ -34,10 +34,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from common import heldout_volume_error, load_set, synthetic_set, timed
+from common import heldout_volume_error, load_set, mean_errors, synthetic_set, timed
 
 from treecore.billboard import generate_textures, texture_options
-from treecore.metrics import alpha_mae, psnr_over_white
+from treecore.metrics import psnr_over_white
 from treecore.opacity import reconstruct
 from treecore.packing import pack
 from treecore.params import GridParams, ReconstructParams, TextureParams
@@ -75,14 +75,9 @@ def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
 def scores(grid, source, train_cams, cams, alphas, colours, **kw):
     """Mean PSNR over white and alpha MAE of billboard renders against photos, and the
     renders' ``error_anatomy`` averaged over the views."""
-    psnrs, maes, imgs = [], [], []
-    for cam, a, c in zip(cams, alphas, colours):
-        img = render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
-        ref = np.concatenate([c, a[:, :, None]], axis=2)
-        psnrs.append(psnr_over_white(img, ref))
-        maes.append(alpha_mae(img, ref))
-        imgs.append(img)
-    return float(np.mean(psnrs)), float(np.mean(maes)), mean_anatomy(imgs, alphas, colours)
+    imgs = [render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
+            for cam in cams]
+    return (*mean_errors(imgs, alphas, colours), mean_anatomy(imgs, alphas, colours))
 
 
 def mean_anatomy(imgs, alphas, colours) -> dict:
@@ -94,16 +89,13 @@ def mean_anatomy(imgs, alphas, colours) -> dict:
 
 def blurred_reference(alphas, colours, sigma):
     """PSNR / MAE of the ground truth blurred (premultiplied) against itself."""
-    psnrs, maes = [], []
+    imgs = []
     for a, c in zip(alphas, colours):
         pre = cv2.GaussianBlur(c * a[:, :, None], (0, 0), sigma)
         ab = cv2.GaussianBlur(a, (0, 0), sigma)
-        img = np.concatenate([np.where(ab[:, :, None] > 1e-6, pre / np.maximum(ab[:, :, None], 1e-6), 0),
-                              ab[:, :, None]], axis=2)
-        ref = np.concatenate([c, a[:, :, None]], axis=2)
-        psnrs.append(psnr_over_white(img, ref))
-        maes.append(alpha_mae(img, ref))
-    return float(np.mean(psnrs)), float(np.mean(maes))
+        imgs.append(np.concatenate([np.where(ab[:, :, None] > 1e-6, pre / np.maximum(ab[:, :, None], 1e-6), 0),
+                                    ab[:, :, None]], axis=2))
+    return mean_errors(imgs, alphas, colours)
 
 
 def exact_point_sampled(photoset: Path, cameras, alphas, colours):
@@ -112,12 +104,7 @@ def exact_point_sampled(photoset: Path, cameras, alphas, colours):
     (16 samples per pixel)."""
     info = json.loads((photoset / "tree.json").read_text())
     tree = make_tree(info["style"], info["seed"], info["scale"])
-    psnrs, maes = [], []
-    for img, a, c in zip(render_views(tree, cameras, samples=1), alphas, colours):
-        ref = np.concatenate([c, a[:, :, None]], axis=2)
-        psnrs.append(psnr_over_white(img, ref))
-        maes.append(alpha_mae(img, ref))
-    return float(np.mean(psnrs)), float(np.mean(maes))
+    return mean_errors(render_views(tree, cameras, samples=1), alphas, colours)
 
 
 def main() -> None:

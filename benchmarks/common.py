@@ -38,19 +38,27 @@ def heldout_volume_error(grid, colour, cameras, alphas, colours, *, weighted=Fal
     (``hull``: the cells' sub-cell hull bits, or None for uniform cells; ``subcell``: their
     density factors, or None for an even spread; ``renders``: a list to append each view's
     render to, for a caller that looks at them further)."""
-    from treecore.metrics import alpha_mae, psnr_over_white
     from treecore.render import render_volume
 
-    maes, psnrs = [], []
-    for cam, a, c in zip(cameras, alphas, colours):
-        img = render_volume(grid, colour, cam, weighted=weighted, t_floor=t_floor, hull=hull,
-                            subcell=subcell)
-        if renders is not None:
-            renders.append(img)
+    imgs = [render_volume(grid, colour, cam, weighted=weighted, t_floor=t_floor, hull=hull,
+                          subcell=subcell) for cam in cameras]
+    if renders is not None:
+        renders.extend(imgs)
+    psnr, mae = mean_errors(imgs, alphas, colours)
+    return mae, psnr
+
+
+def mean_errors(imgs, alphas, colours) -> tuple[float, float]:
+    """(mean RGB PSNR over white, mean alpha MAE) of renders (h, w, 4) against their photos
+    (alpha (h, w), straight colour (h, w, 3))."""
+    from treecore.metrics import alpha_mae, psnr_over_white
+
+    psnrs, maes = [], []
+    for img, a, c in zip(imgs, alphas, colours):
         ref = np.concatenate([c, a[:, :, None]], axis=2)
-        maes.append(alpha_mae(img, ref))
         psnrs.append(psnr_over_white(img, ref))
-    return float(np.mean(maes)), float(np.mean(psnrs))
+        maes.append(alpha_mae(img, ref))
+    return float(np.mean(psnrs)), float(np.mean(maes))
 
 
 def timed(fn, repeats=3):
