@@ -81,7 +81,7 @@ def _cell_box_means(lo, size, P, intr, dist, sat, min_visible, out, visible):
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8, f8, u1[:, ::1], u1[::1], i4[::1])",
-         cache=True, parallel=True)
+         cache=True)
 def _hull_votes(points, P, intr, dist, sx, sy, mask, keep, seen):
     """Visual-hull test of points in one view: keep[i] = 0 where the view sees background.
 
@@ -90,7 +90,7 @@ def _hull_votes(points, P, intr, dist, sx, sy, mask, keep, seen):
     """
     h, w = mask.shape
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
-    for i in nb.prange(points.shape[0]):
+    for i in range(points.shape[0]):
         u, v, depth = _project(points[i, 0], points[i, 1], points[i, 2], P, fx, fy, cx, cy,
                                dist[0], dist[1], dist[2], dist[3])
         if depth <= 0.0:
@@ -165,11 +165,11 @@ def _iterate(offsets, cells, coef, weight, alpha_p, t, weighted, t_floor, acc_d,
         abs_err[ch] = err
 
 
-@nb.njit("void(i8[::1], i4[::1], f4[::1], f4[::1], b1, f8, f4[::1])", cache=True, parallel=True)
+@nb.njit("void(i8[::1], i4[::1], f4[::1], f4[::1], b1, f8, f4[::1])", cache=True)
 def _render_alpha(offsets, cells, coef, t, weighted, t_floor, out):
     """Pixel alpha by Eq. 8 (weighted: Beer-Lambert, t_i ** a_i) for every ray."""
     log_floor = np.log(t_floor)
-    for r in nb.prange(out.shape[0]):
+    for r in range(out.shape[0]):
         s = 0.0
         for e in range(offsets[r], offsets[r + 1]):
             tc = t[cells[e]]

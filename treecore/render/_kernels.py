@@ -17,7 +17,7 @@ from ..billboard._kernels import _footprint, _half_edge, _pixel_range
 
 
 @nb.njit("void(f8[:, ::1], f8, f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], b1, i8, i8,"
-         " f8[:, ::1], f8[::1], u1[::1])", cache=True, parallel=True)
+         " f8[:, ::1], f8[::1], u1[::1])", cache=True)
 def _screen_rects(centres, cell_size, P, intr, dist, right, up, eye, area, width, height, out_rect,
                   out_depth, out_ok):
     """Footprint (u0, u1, v0, v1), camera depth and on-screen flag of every cell's billboard.
@@ -27,7 +27,7 @@ def _screen_rects(centres, cell_size, P, intr, dist, right, up, eye, area, width
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     k1, k2, p1, p2 = dist[0], dist[1], dist[2], dist[3]
     half = 0.5 * cell_size
-    for c in nb.prange(centres.shape[0]):
+    for c in range(centres.shape[0]):
         x, y, z = centres[c, 0], centres[c, 1], centres[c, 2]
         out_depth[c] = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
         hb = _half_edge(x, y, z, half, eye, area)
@@ -39,7 +39,7 @@ def _screen_rects(centres, cell_size, P, intr, dist, right, up, eye, area, width
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], b1, u1[:, ::1], i4[:, ::1], f4[:, ::1])",
-         cache=True, parallel=True)
+         cache=True)
 def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, out_view, out_weight):
     """The two input views closest in direction to the new view, per cell, and their weights.
 
@@ -55,7 +55,7 @@ def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, o
     """
     n_views = view_eyes.shape[0]
     m = centres.shape[0]
-    for c in nb.prange(m):
+    for c in range(m):
         if per_cell:
             ox, oy, oz = centres[c, 0], centres[c, 1], centres[c, 2]
         else:

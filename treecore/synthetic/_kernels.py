@@ -277,12 +277,12 @@ def _occluded(hx, hy, hz, self_id, lx, ly, lz, kind, geo, sproj, s_start, s_item
 
 
 @njit("void(f8[:, ::1], i4[::1], f8[::1], i4[::1], f8[:, ::1], f8[::1], i4[::1], i4[::1], "
-      "f8[::1], f8[:, ::1], i8, i8, u1[::1])", cache=True, parallel=True)
+      "f8[::1], f8[:, ::1], i8, i8, u1[::1])", cache=True)
 def _sun_occlusion(points, self_ids, sun_dir, kind, geo, sproj, s_start, s_items, s_zmin, s_box,
                    s_nbx, s_nby, out):
     """``out[m]`` = 1 when ``points[m]`` (m, 3) is in the shadow of a primitive but ``self_ids[m]``."""
     lx, ly, lz = sun_dir[0], sun_dir[1], sun_dir[2]
-    for m in prange(points.shape[0]):
+    for m in range(points.shape[0]):
         occ = _occluded(points[m, 0], points[m, 1], points[m, 2], self_ids[m], lx, ly, lz, kind,
                         geo, sproj, s_start, s_items, s_zmin, s_box, s_nbx, s_nby)
         out[m] = 1 if occ else 0

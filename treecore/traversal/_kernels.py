@@ -155,12 +155,12 @@ def _walk(o, d, level, skip, corner, index, t, cells_out, entry_out, length_out,
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], i8[::1])",
-         cache=True, parallel=True)
+         cache=True)
 def _count_crossings(origins, dirs, level, skip, corner, index, t, counts):
     """counts[r] = number of non-empty cells ray r crosses. origins/dirs: (n_rays, 3)."""
     dummy_i = np.empty(0, np.int32)
     dummy_f = np.empty(0, np.float64)
-    for r in nb.prange(origins.shape[0]):
+    for r in range(origins.shape[0]):
         counts[r] = _walk(origins[r], dirs[r], level, skip, corner, index, t,
                           dummy_i, dummy_f, dummy_f, False)
 
