@@ -90,7 +90,7 @@ def _hull_votes(points, P, intr, dist, sx, sy, mask, keep, seen):
     """
     h, w = mask.shape
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
-    for i in range(points.shape[0]):
+    for i in range(points.shape[0]):  # serial: prange cost more compile than it saved
         u, v, depth = _project(points[i, 0], points[i, 1], points[i, 2], P, fx, fy, cx, cy,
                                dist[0], dist[1], dist[2], dist[3])
         if depth <= 0.0:
@@ -169,7 +169,7 @@ def _iterate(offsets, cells, coef, weight, alpha_p, t, weighted, t_floor, acc_d,
 def _render_alpha(offsets, cells, coef, t, weighted, t_floor, out):
     """Pixel alpha by Eq. 8 (weighted: Beer-Lambert, t_i ** a_i) for every ray."""
     log_floor = np.log(t_floor)
-    for r in range(out.shape[0]):
+    for r in range(out.shape[0]):  # serial: prange cost more compile than it saved
         s = 0.0
         for e in range(offsets[r], offsets[r + 1]):
             tc = t[cells[e]]

@@ -27,7 +27,7 @@ def _screen_rects(centres, cell_size, P, intr, dist, right, up, eye, area, width
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     k1, k2, p1, p2 = dist[0], dist[1], dist[2], dist[3]
     half = 0.5 * cell_size
-    for c in range(centres.shape[0]):
+    for c in range(centres.shape[0]):  # serial: prange cost more compile than it saved
         x, y, z = centres[c, 0], centres[c, 1], centres[c, 2]
         out_depth[c] = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
         hb = _half_edge(x, y, z, half, eye, area)
@@ -55,7 +55,7 @@ def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, o
     """
     n_views = view_eyes.shape[0]
     m = centres.shape[0]
-    for c in range(m):
+    for c in range(m):  # serial: prange cost more compile than it saved
         if per_cell:
             ox, oy, oz = centres[c, 0], centres[c, 1], centres[c, 2]
         else:

@@ -282,7 +282,7 @@ def _sun_occlusion(points, self_ids, sun_dir, kind, geo, sproj, s_start, s_items
                    s_nbx, s_nby, out):
     """``out[m]`` = 1 when ``points[m]`` (m, 3) is in the shadow of a primitive but ``self_ids[m]``."""
     lx, ly, lz = sun_dir[0], sun_dir[1], sun_dir[2]
-    for m in range(points.shape[0]):
+    for m in range(points.shape[0]):  # serial: prange cost more compile than it saved
         occ = _occluded(points[m, 0], points[m, 1], points[m, 2], self_ids[m], lx, ly, lz, kind,
                         geo, sproj, s_start, s_items, s_zmin, s_box, s_nbx, s_nby)
         out[m] = 1 if occ else 0

@@ -160,7 +160,7 @@ def _count_crossings(origins, dirs, level, skip, corner, index, t, counts):
     """counts[r] = number of non-empty cells ray r crosses. origins/dirs: (n_rays, 3)."""
     dummy_i = np.empty(0, np.int32)
     dummy_f = np.empty(0, np.float64)
-    for r in range(origins.shape[0]):
+    for r in range(origins.shape[0]):  # serial: prange cost more compile than it saved
         counts[r] = _walk(origins[r], dirs[r], level, skip, corner, index, t,
                           dummy_i, dummy_f, dummy_f, False)
 
