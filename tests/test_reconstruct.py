@@ -103,8 +103,12 @@ def test_cli_run_and_render(tree128, tmp_path):
     (["run", "PHOTOS", "--out", "OUT", "--params", '{"reconstruct": {"tolerance": Infinity}}'],
      "reconstruct.tolerance"),
     (["render", "BROKEN", "--transforms", "t.json", "--out", "OUT"], "malformed manifest"),
+    (["render", "BUNDLE", "--transforms", "PHOTOFILE", "--out", "PHOTOFILE"],
+     "transforms_train.json: exists and is not a folder"),
+    (["demo", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
+    (["matte", "PHOTOS", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
 ])
-def test_cli_errors_are_one_clear_line(tree128, tmp_path, args, message):
+def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args, message):
     mine = tmp_path / "mine"  # a folder of the user's: never replaced by a bundle
     mine.mkdir()
     (mine / "notes.txt").write_text("keep me")
@@ -114,7 +118,7 @@ def test_cli_errors_are_one_clear_line(tree128, tmp_path, args, message):
     np.savez(broken / "cells.npz", coords=np.zeros((0, 3), np.int32), opacity=np.zeros(0, np.float32),
              colour=np.zeros((0, 3), np.float32))
     names = {"PHOTOS": tree128, "PHOTOFILE": tree128 / "transforms_train.json", "OUT": tmp_path / "o",
-             "MINE": mine, "BROKEN": broken}
+             "MINE": mine, "BROKEN": broken, "BUNDLE": tiny_bundle_dir}
     args = [str(names.get(a, a)) for a in args]
     before = sorted(p.name for p in tree128.iterdir())
     r = subprocess.run([sys.executable, "-m", "treecore.cli", *args], capture_output=True, text=True,

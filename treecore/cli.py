@@ -97,6 +97,19 @@ def _params_json(value: str) -> dict:
     return data
 
 
+def out_folder(path) -> Path:
+    """The ``--out`` folder of render, matte and demo, made when missing; InputError naming it
+    when it is a file or cannot be made."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot make the folder ({exc.strerror or exc})") from exc
+    return out
+
+
 def check_bundle_target(input_path: Path, out: Path) -> None:
     """Refuse an ``--out`` whose replacement would delete the input or anything not a bundle.
 
@@ -196,8 +209,7 @@ def cmd_render(args) -> int:
     bundle = load_bundle(args.bundle)
     tpath = Path(args.transforms)
     photoset = load_transforms(tpath, size=size, require_images=False)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_folder(args.out)
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
     bar = ProgressLine()
     errors = []
@@ -235,7 +247,7 @@ def _frame_error(view, rgba):
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
-    summary = run_demo(Path(args.out), size=args.size, level=args.level)
+    summary = run_demo(out_folder(args.out), size=args.size, level=args.level)
     print(summary)
     return 0
 
@@ -287,8 +299,7 @@ def cmd_matte(args) -> int:
     if not photos:
         raise TreecoreError(f"{folder}: no photos to matte")
     bar = ProgressLine()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_folder(args.out)
     info = matte_folder(photos, out, MatteParams(), progress=lambda d, t: bar("matte", d, t))
     skipped = info.get("skipped") or {}
     print(f"{len(photos) - len(skipped)} photos matted into {out}"
