@@ -107,6 +107,10 @@ def test_cli_run_and_render(tree128, tmp_path):
      "transforms_train.json: exists and is not a folder"),
     (["demo", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
     (["matte", "PHOTOS", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
+    (["run", "PHOTOS", "--out", "PHOTOFILE/sub"], "transforms_train.json is a file, not a folder"),
+    (["run", "PHOTOS", "--out", "OUT", "--glb", "PHOTOFILE/tree.glb"],
+     "transforms_train.json is a file, not a folder"),
+    (["calibrate", "PHOTOS", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
 ])
 def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args, message):
     mine = tmp_path / "mine"  # a folder of the user's: never replaced by a bundle
@@ -119,7 +123,11 @@ def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args,
              colour=np.zeros((0, 3), np.float32))
     names = {"PHOTOS": tree128, "PHOTOFILE": tree128 / "transforms_train.json", "OUT": tmp_path / "o",
              "MINE": mine, "BROKEN": broken, "BUNDLE": tiny_bundle_dir}
-    args = [str(names.get(a, a)) for a in args]
+    def path(arg):  # NAME or NAME/rest
+        name, _, rest = arg.partition("/")
+        return str(names[name]) + (f"/{rest}" if rest else "") if name in names else arg
+
+    args = [path(a) for a in args]
     before = sorted(p.name for p in tree128.iterdir())
     r = subprocess.run([sys.executable, "-m", "treecore.cli", *args], capture_output=True, text=True,
                        timeout=600)

@@ -97,12 +97,26 @@ def _params_json(value: str) -> dict:
     return data
 
 
-def out_folder(path) -> Path:
-    """The ``--out`` folder of render, matte and demo, made when missing; InputError naming it
-    when it is a file or cannot be made."""
+def _refuse_file_in_the_way(path: Path, option: str) -> None:
+    """InputError when the nearest existing ancestor of ``path`` is a file: nothing can be
+    made under it."""
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise InputError(f"{option} {path}: {parent} is a file, not a folder")
+
+
+def check_out_folder(path) -> Path:
+    """``--out`` as a folder that exists or can be made; InputError naming it otherwise."""
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
+    _refuse_file_in_the_way(out, "--out")
+    return out
+
+
+def out_folder(path) -> Path:
+    """The ``--out`` folder of render, matte and demo, made when missing (check_out_folder)."""
+    out = check_out_folder(path)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -119,8 +133,7 @@ def check_bundle_target(input_path: Path, out: Path) -> None:
     if out == input_path or out in input_path.parents:
         raise InputError(f"--out {out}: it holds the input {input_path}; write the bundle "
                          "to a folder of its own")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
+    check_out_folder(out)
     if out.is_dir() and any(out.iterdir()) and not is_bundle(out):
         raise InputError(f"--out {out}: exists and is not a treecore bundle (it would be "
                          "replaced); choose a new folder or remove it first")
@@ -174,6 +187,7 @@ def _glb_path(name: str) -> Path:
     path = Path(name)
     if path.suffix.lower() != ".glb":
         raise TreecoreError(f"--glb {path}: the file name must end in .glb")
+    _refuse_file_in_the_way(path, "--glb")
     return path
 
 
@@ -257,7 +271,7 @@ def cmd_bench(args) -> int:
 
     lego = Path(args.lego) if args.lego else _default_lego()
     bar = ProgressLine()
-    rows = run_bench(Path(args.out), quick=args.quick, lego=lego,
+    rows = run_bench(check_out_folder(args.out), quick=args.quick, lego=lego,
                      progress=lambda d, t: bar("bench", d, t))
     print(f"{len(rows)} points: {Path(args.out) / 'bench.md'}, bench.csv, bench.png")
     return 0
@@ -276,7 +290,7 @@ def cmd_calibrate(args) -> int:
     from .calibration import calibrate_folder
     from .params import CalibrateParams
 
-    out = Path(args.out)  # calibrate_folder replaces its own files there and touches nothing else
+    out = check_out_folder(args.out)  # calibrate_folder replaces its own files there and touches nothing else
     bar = ProgressLine()
     info = calibrate_folder(Path(args.photos), out, CalibrateParams(),
                             progress=lambda d, t: bar("calibrate", d, t))
