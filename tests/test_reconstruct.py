@@ -123,6 +123,7 @@ def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args,
              colour=np.zeros((0, 3), np.float32))
     names = {"PHOTOS": tree128, "PHOTOFILE": tree128 / "transforms_train.json", "OUT": tmp_path / "o",
              "MINE": mine, "BROKEN": broken, "BUNDLE": tiny_bundle_dir}
+
     def path(arg):  # NAME or NAME/rest
         name, _, rest = arg.partition("/")
         return str(names[name]) + (f"/{rest}" if rest else "") if name in names else arg
