@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from datetime import datetime, timezone
+from pathlib import Path
 from typing import Optional
 
 import kombu.exceptions
@@ -73,8 +74,19 @@ class StageTask(Task):
             return
         code = getattr(exc, "code", None) if isinstance(exc, TreecoreError) else None
         message = str(exc) if code else f"{type(exc).__name__}: {exc}"
+        if jobs.is_job_id(job_id):
+            message = public_message(message, store.job_dir(job_id))
         jobs.fail(store, job_id, code or "internal_error", message)
         logger.error("job %s failed in %s: %s", job_id, self.name, message)
+
+
+def public_message(message: str, job_dir: Path) -> str:
+    """``message`` without the server's paths of the job folder: the uploaded photos by their
+    names, the folder itself as "the uploaded photos" (the API's users never see the disk)."""
+    for root in dict.fromkeys([str(job_dir), str(job_dir.resolve())]):
+        message = message.replace(f"{root}/input/", "").replace(f"{root}/input", "the uploaded photos")
+        message = message.replace(f"{root}/", "").replace(root, "the job folder")
+    return message
 
 
 def _is_active(record: Optional[dict]) -> bool:

@@ -167,6 +167,28 @@ def test_cancel_running_job(stack: Stack, photoset):
     assert [p for p in leftovers(stack.data_dir) if not p.endswith("preview.png")] == []
 
 
+def test_a_failed_job_names_photos_not_server_paths(stack: Stack):
+    """Flat photos without cameras fail in calibration; the error names the photos as they
+    were uploaded and shows nothing of the server's disk."""
+    flat = []
+    for name, grey in (("front.png", 100), ("side.png", 160)):
+        path = stack.data_dir.parent / name
+        out = oiio.ImageOutput.create(str(path))
+        out.open(str(path), oiio.ImageSpec(80, 80, 3, oiio.UINT8))
+        out.write_image(np.full((80, 80, 3), grey, np.uint8))
+        out.close()
+        flat.append((name, path.read_bytes()))
+    r = upload(stack.client, flat)
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    job = stack.wait_job(job_id, lambda j: j["state"] in ("succeeded", "failed"), 120, "to end")
+    message = job["error"]["message"]
+    assert job["state"] == "failed" and job["error"]["code"] == "calibration_failed", job
+    assert "front.png" in message and "side.png" in message, message
+    assert str(stack.data_dir) not in message and job_id not in message, message
+    stack.client.delete(f"/jobs/{job_id}")
+
+
 def test_failing_job_reports_its_error(stack: Stack, photoset):
     """A job whose photos hold no foreground fails with the stage's error code, no retry."""
     blank = []
