@@ -150,8 +150,9 @@ def test_malformed_camera_numbers_are_input_errors(tmp_path, change, match):
 def test_held_out_cameras_without_images_take_their_size(tmp_path):
     meta = {"camera_angle_x": 0.7, "frames": [{"file_path": "./test/r_3", "transform_matrix": np.eye(4).tolist()}]}
     (tmp_path / "t.json").write_text(json.dumps(meta))
-    with pytest.raises(InputError, match="no image and no 'w'/'h'"):
+    with pytest.raises(InputError, match="no image and no 'w'/'h'") as err:
         load_transforms(tmp_path / "t.json", require_images=False)
+    assert "malformed number" not in str(err.value)  # said once, not wrapped in another error
     ps = load_transforms(tmp_path / "t.json", size=(64, 48), require_images=False)
     assert ps.views[0].camera.name == "r_3" and ps.views[0].image_path is None
     assert (ps.views[0].camera.width, ps.views[0].camera.height) == (64, 48)

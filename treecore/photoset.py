@@ -153,6 +153,8 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
         w, h = _frame_size(merged, file_size, size, where)
         fx, fy, cx, cy = _frame_intrinsics(merged, w, h, where)
         dist = np.array([_number(merged, key, where, 0.0) for key in ("k1", "k2", "p1", "p2")])
+    except InputError:
+        raise  # already says what is wrong with the frame (InputError is a ValueError too)
     except (TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{where}: malformed number ({exc})") from None
     if file_size is not None and file_size != (w, h):
