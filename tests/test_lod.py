@@ -123,6 +123,20 @@ def test_lod_on_a_bundle_without_levels_is_a_clear_error(bundle, tmp_path):
     np.testing.assert_array_equal(render_bundle(bare, cam), render_bundle_billboards(bundle, cam))
 
 
+def test_a_level_with_a_broken_table_names_its_folder_once(bundle):
+    import copy
+    import dataclasses
+
+    manifest = copy.deepcopy(bundle.manifest)
+    level = manifest["lod"]["levels"][1]["textures"]
+    level["table"]["rgb_slot"] = level["table"]["rgb_slot"][:-1]  # a view's row missing
+    broken = dataclasses.replace(bundle, manifest=manifest)
+    with pytest.raises(InputError, match="unreadable packing table") as err:
+        read_lod(broken)
+    message = str(err.value)
+    assert level["folder"] in message and "unreadable LOD levels" not in message, message
+
+
 def test_a_version_1_bundle_reads_and_renders_as_its_version_2_self(bundle, tmp_path):
     """Version 1 kept each packing table in the textures folder's ``packing.npz``."""
     import json

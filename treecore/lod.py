@@ -271,6 +271,8 @@ def read_lod(bundle) -> Optional[Lod]:
             packed = read_packed(root / tex["folder"], tex)
             levels.append(LodLevel(int(e["level"]), coords.astype(np.int32), t.astype(np.float32),
                                    packed, parent.astype(np.int32), levels[0].box_min, levels[0].side))
+    except InputError:
+        raise  # a level's textures: read_packed names their folder and the problem
     except (KeyError, IndexError, OSError, ValueError, TypeError) as exc:
         raise InputError(f"{root}: unreadable LOD levels ({exc})") from None
     if len(levels[0].parent) != len(grid):
