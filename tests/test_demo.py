@@ -7,6 +7,7 @@ import sys
 
 from treecore.demo import run_demo
 from treecore.imageio import read_image
+from treecore import warmup
 from treecore.warmup import start_background_warmup, stop_background_warmup
 
 
@@ -29,6 +30,28 @@ def test_background_warmup_finishes_and_is_reaped():
     assert proc is not None
     stop_background_warmup(proc, timeout=300.0)
     assert proc.returncode == 0
+    assert warmup.late_kernels_cached()  # its stamp: the next run starts no warm-up
+
+
+def test_the_stamp_follows_the_sources(tmp_path, monkeypatch):
+    """A stamp matches only the code it was written for: a changed module, or none written,
+    means the kernels must be compiled again (a warm-up starts)."""
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "sub" / "b.py").write_text("y = 2\n")
+    first = warmup.source_stamp(pkg)
+    assert warmup.source_stamp(pkg) == first
+    (pkg / "sub" / "b.py").write_text("y = 22\n")
+    assert warmup.source_stamp(pkg) != first
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    assert warmup.stamp_path().parent == tmp_path / "cache"
+    assert not warmup.late_kernels_cached()
+    warmup.write_stamp()
+    assert warmup.late_kernels_cached()
+    warmup.stamp_path().write_text("an older version's stamp\n")
+    assert not warmup.late_kernels_cached()
 
 
 

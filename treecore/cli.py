@@ -194,7 +194,12 @@ def _glb_path(name: str) -> Path:
 def cmd_run(args) -> int:
     params = _params(args)
     glb = _glb_path(args.glb) if args.glb else None
-    results = run_pipeline(Path(args.input), Path(args.out), params, keep_work=args.keep_work)
+    from .warmup import late_kernels_warming
+
+    # on a first run the later stages' kernels compile beside it; a job done before them does
+    # not wait (what finished is cached kernel by kernel, and the next run does the rest)
+    with late_kernels_warming(wait_s=1.0):
+        results = run_pipeline(Path(args.input), Path(args.out), params, keep_work=args.keep_work)
     rec = next(r for r in results if r.name == "reconstruct")
     fit = next(r for r in results if r.name == "preview").info.get("input_view_fit") or {}
     print(f"bundle written to {args.out}: {rec.info.get('cells')} cells, "

@@ -20,15 +20,13 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     from .params import GridParams, PipelineParams, ReconstructParams
     from .photoset import load_transforms, read_rgba
     from .synthetic import write_photoset
-    from .warmup import start_background_warmup, stop_background_warmup
+    from .warmup import late_kernels_warming
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     # on a first run, a second process compiles the kernels of the textures, pack and render
     # stages while this one renders the photos and reconstructs (measured in the README)
-    warmup = start_background_warmup()
-    done = False
-    try:
+    with late_kernels_warming():
         start = time.perf_counter()
         photos = write_photoset(out / "photos", style="sparse", seed=0, n_train=n_train,
                                 n_test=n_test, width=size, height=size)
@@ -37,9 +35,6 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
         t0 = time.perf_counter()
         results = run_pipeline(photos, out / "bundle", params)
         t_run = time.perf_counter() - t0
-        done = True
-    finally:  # a failed run stops the warm-up at once rather than wait for it
-        stop_background_warmup(warmup, timeout=30.0 if done else 0.0)
     from .render import render_bundle
     from .render.billboards import render_billboards
 

@@ -5,20 +5,33 @@ signatures) and caches the machine code on disk (``cache=True``), so only the fi
 a machine pays: about 40 s here for the whole pipeline. ``warm_late_kernels`` runs the
 kernels of the later stages (textures, packing, compositor, volume render, levels of
 detail) once on a tiny made-up scene, so that a second process can compile them while the
-first stages of a job run (``treecore demo`` does this); ``warm_all_kernels`` adds the
-early stages' (matting, reconstruction, the synthetic tree), for an image build that
-compiles everything ahead of the first job (``python -m treecore.warmup --all``).
+first stages of a job run (``treecore demo`` and ``treecore run`` do this, through
+``late_kernels_warming``); ``warm_all_kernels`` adds the early stages' (matting,
+reconstruction, the synthetic tree), for an image build that compiles everything ahead of
+the first job (``python -m treecore.warmup --all``).
+
+A warm-up that finishes leaves a stamp beside numba's cache: a digest of every module's
+path, mtime and size, the Python, numba and machine (``source_stamp``). While it matches,
+no second process starts, for it would only load the cache again (1.2 s of CPU a run).
 """
 from __future__ import annotations
 
+import hashlib
 import logging
+import os
+import platform
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+PACKAGE = Path(__file__).resolve().parent
+STAMP_NAME = "treecore-warmup.stamp"
 
 
 def _tiny_scene(size: int = 48, n_views: int = 4):
@@ -107,6 +120,66 @@ def warm_all_kernels() -> float:
     return seconds
 
 
+def source_stamp(root: Path = PACKAGE) -> str:
+    """What numba's cache depends on: every module's path, mtime and size under ``root``
+    (numba invalidates a module's kernels when its source changes), the Python, numba and
+    machine. A hex digest."""
+    import numba
+
+    h = hashlib.blake2b(digest_size=16)
+    h.update(f"{sys.version}|{numba.__version__}|{platform.machine()}".encode())
+    for path in sorted(root.rglob("*.py")):
+        st = path.stat()
+        h.update(f"|{path.relative_to(root)}:{st.st_mtime_ns}:{st.st_size}".encode())
+    return h.hexdigest()
+
+
+def stamp_path() -> Path:
+    """Where a finished warm-up leaves its stamp: beside numba's cache (NUMBA_CACHE_DIR when
+    set, else the package's own __pycache__, where numba writes it)."""
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    return (Path(base) if base else PACKAGE / "__pycache__") / STAMP_NAME
+
+
+def late_kernels_cached() -> bool:
+    """True when a warm-up of this very code finished here (its stamp matches), or when no
+    stamp can be written (then a warm-up could never say so, and none is started)."""
+    path = stamp_path()
+    folder = next((p for p in (path.parent, *path.parents) if p.exists()), None)
+    if folder is None or not os.access(folder, os.W_OK):
+        return True
+    try:
+        return path.read_text().strip() == source_stamp()
+    except OSError:
+        return False
+
+
+def write_stamp() -> None:
+    """Record that the kernels of this code are compiled and cached (best effort)."""
+    path = stamp_path()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(source_stamp() + "\n")
+        tmp.replace(path)
+    except OSError as exc:
+        log.info("no warm-up stamp written: %s", exc)
+
+
+@contextmanager
+def late_kernels_warming(wait_s: float = 30.0):
+    """Run the body while a second process compiles the late-stage kernels, unless they are
+    cached already (``late_kernels_cached``). After the body, the warm-up may finish within
+    ``wait_s`` s (at once when the body failed), then it is stopped."""
+    proc = None if late_kernels_cached() else start_background_warmup()
+    done = False
+    try:
+        yield proc
+        done = True
+    finally:  # a failed run stops the warm-up at once rather than wait for it
+        stop_background_warmup(proc, timeout=wait_s if done else 0.0)
+
+
 def start_background_warmup(all_kernels: bool = False) -> subprocess.Popen | None:
     """Compile the late-stage kernels (or all) in a second process; None when it cannot start."""
     args = [sys.executable, "-m", "treecore.warmup"] + (["--all"] if all_kernels else [])
@@ -139,3 +212,4 @@ if __name__ == "__main__":
         print(f"treecore: all kernels compiled and cached in {warm_all_kernels():.1f} s")
     else:
         print(f"treecore: late-stage kernels compiled and cached in {warm_late_kernels():.1f} s")
+    write_stamp()
