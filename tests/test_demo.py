@@ -54,6 +54,19 @@ def test_the_stamp_follows_the_sources(tmp_path, monkeypatch):
     assert not warmup.late_kernels_cached()
 
 
+def test_the_stamp_goes_where_it_can_be_written(tmp_path, monkeypatch):
+    """An install that cannot be written to keeps its stamp in the user's cache folder; with
+    nowhere to write one, no warm-up starts (it could never record that it finished)."""
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setattr(warmup, "PACKAGE", blocked / "treecore")  # under a file: not writable
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert warmup.stamp_path() == tmp_path / "home" / ".cache" / "treecore" / warmup.STAMP_NAME
+    monkeypatch.setenv("HOME", str(blocked / "home"))
+    assert warmup.stamp_path() is None and warmup.late_kernels_cached()
+
+
 
 def test_warmup_of_every_kernel_runs_as_a_script():
     out = subprocess.run([sys.executable, "-m", "treecore.warmup", "--all"], capture_output=True,

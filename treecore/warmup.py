@@ -134,19 +134,26 @@ def source_stamp(root: Path = PACKAGE) -> str:
     return h.hexdigest()
 
 
-def stamp_path() -> Path:
-    """Where a finished warm-up leaves its stamp: beside numba's cache (NUMBA_CACHE_DIR when
-    set, else the package's own __pycache__, where numba writes it)."""
+def _writable(folder: Path) -> bool:
+    """Whether ``folder`` can be written to, or made where it does not exist yet."""
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    return existing is not None and existing.is_dir() and os.access(existing, os.W_OK)
+
+
+def stamp_path() -> Path | None:
+    """Where a finished warm-up leaves its stamp: NUMBA_CACHE_DIR when set, else the package's
+    __pycache__ (where numba caches in-tree), else ~/.cache/treecore (an install that cannot
+    be written to, where numba caches in the user's folder); None when none is writable."""
     base = os.environ.get("NUMBA_CACHE_DIR")
-    return (Path(base) if base else PACKAGE / "__pycache__") / STAMP_NAME
+    folders = [Path(base)] if base else [PACKAGE / "__pycache__", Path.home() / ".cache" / "treecore"]
+    return next((f / STAMP_NAME for f in folders if _writable(f)), None)
 
 
 def late_kernels_cached() -> bool:
     """True when a warm-up of this very code finished here (its stamp matches), or when no
     stamp can be written (then a warm-up could never say so, and none is started)."""
     path = stamp_path()
-    folder = next((p for p in (path.parent, *path.parents) if p.exists()), None)
-    if folder is None or not os.access(folder, os.W_OK):
+    if path is None:
         return True
     try:
         return path.read_text().strip() == source_stamp()
@@ -157,6 +164,8 @@ def late_kernels_cached() -> bool:
 def write_stamp() -> None:
     """Record that the kernels of this code are compiled and cached (best effort)."""
     path = stamp_path()
+    if path is None:
+        return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".tmp{os.getpid()}")
