@@ -63,6 +63,39 @@ def test_kermit_registers_and_its_transforms_load_back(tmp_path):
     assert np.mean(inside) > 0.8
 
 
+def test_kermit_stored_sideways_with_its_exif_tag_calibrates_upright(tmp_path):
+    """Each photo stored turned left with EXIF orientation 6, as a phone stores a portrait
+    shot: pycolmap works on the stored pixels, and the scene still comes out +Z up as the
+    photos are shown."""
+    import OpenImageIO as oiio
+
+    from treecore.bundle import estimate_up
+    from treecore.camera import display_axes
+    from treecore.imageio import image_orientation, read_image
+    from treecore.photoset import view_orientations
+
+    sideways = tmp_path / "sideways"
+    sideways.mkdir()
+    for path in sorted(_kermit().glob("*.jpg")):
+        stored = np.ascontiguousarray(np.rot90(read_image(path, uint8=True), k=1))
+        spec = oiio.ImageSpec(stored.shape[1], stored.shape[0], stored.shape[2], oiio.UINT8)
+        spec.attribute("Orientation", 6)
+        out = oiio.ImageOutput.create(str(sideways / path.name))
+        out.open(str(sideways / path.name), spec)
+        out.write_image(stored)
+        out.close()
+    assert image_orientation(sideways / "kermit000.jpg") == 6
+    report = calibrate_folder(sideways, tmp_path / "calib", CalibrateParams())
+    assert report["registered"] >= 8
+    photoset = load_transforms(tmp_path / "calib" / "transforms.json")
+    cams = photoset.cameras
+    assert (cams[0].width, cams[0].height) == (480, 640)  # the stored pixels, not turned
+    shown_up = np.array([display_axes(c, 6)[1] for c in cams])
+    assert (shown_up @ [0, 0, 1]).mean() > 0.5  # as the upright photos give (test above)
+    # and the bundle's up (previews, viewer, GLB) reads the tags from the photos too
+    assert estimate_up(cams, view_orientations(photoset.views)) @ [0, 0, 1] > 0.9
+
+
 def test_one_photo_is_an_input_error(tmp_path):
     photos = _kermit()
     (tmp_path / "one").mkdir()

@@ -28,6 +28,28 @@ def _ring(up=(0.0, 0.0, 1.0), n=8):
                     + 0.8 * up, np.zeros(3), up, width=32, height=32, fov_x_rad=0.8) for k in range(n)]
 
 
+def stored_sideways(cam, orientation):
+    """The camera of ``cam``'s photo as a phone stores a portrait shot: pixels turned so that
+    showing them by the EXIF ``orientation`` (6 or 8) gives ``cam``'s picture back."""
+    import dataclasses
+
+    right, up = cam.world_from_cam[:3, 0], cam.world_from_cam[:3, 1]
+    m = cam.world_from_cam.copy()
+    # 6: shown turned clockwise, so the stored x is the shown down and y the shown right
+    m[:3, 0], m[:3, 1] = (-up, right) if orientation == 6 else (up, -right)
+    return dataclasses.replace(cam, world_from_cam=m)
+
+
+@pytest.mark.parametrize("orientation", [6, 8])
+def test_portrait_photos_stored_sideways_keep_the_up_of_their_exif_tag(orientation):
+    """A ring of portrait photos stored sideways, in a COLMAP model's -Y-up frame: their stored
+    right axes all point up, so only the EXIF orientation tells where up is; with it the
+    estimate is exactly the upright one, without it the +Z fallback."""
+    cams = [stored_sideways(c, orientation) for c in _ring(up=(0.0, -1.0, 0.0))]
+    np.testing.assert_array_equal(estimate_up(cams, [orientation] * len(cams)), [0, -1, 0])
+    np.testing.assert_array_equal(estimate_up(cams), [0, 0, 1])
+
+
 @pytest.mark.parametrize("arc_deg, pitch_deg", [(360, 30), (120, 35), (60, 45), (180, 30)])
 def test_estimate_up_ignores_the_cameras_pitch(arc_deg, pitch_deg):
     """Cameras looking down at the tree: their up axes lean towards it, their right axes stay

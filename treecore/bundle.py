@@ -23,7 +23,7 @@ from typing import Optional
 
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, display_axes
 from .errors import InputError
 from .grid import Grid
 from .hull import check_hull, check_subcell
@@ -78,21 +78,24 @@ UP_SNAP_DEG = 15.0
 """An estimated up within this angle of a world axis is taken as that axis."""
 
 
-def estimate_up(cameras: list[Camera]) -> np.ndarray:
+def estimate_up(cameras: list[Camera], orientations: Optional[list[int]] = None) -> np.ndarray:
     """The scene's up direction, shape (3,) float64 unit vector.
 
-    Photographers hold cameras level, so every camera's right axis is horizontal, whatever
-    its pitch: up is the direction normal to all the right axes (the smallest singular vector
-    of their stack), signed by the cameras' mean up axis and snapped to a world axis within
-    ``UP_SNAP_DEG``. When the right axes do not span a plane (cameras all facing one way),
-    the mean up axis, made normal to them, is used instead. +Z when there are no cameras or
-    their up axes disagree (half of them upside down). nerf_synthetic sets and our
+    Photographers hold cameras level, so every photo's right is horizontal as it is shown,
+    whatever the pitch: up is the direction normal to all those right axes (the smallest
+    singular vector of their stack), signed by the photos' mean up and snapped to a world
+    axis within ``UP_SNAP_DEG``. A photo's right and up are its camera's, turned by its EXIF
+    ``orientations`` entry (1-8, default 1: a portrait photo stored sideways is turned back;
+    ``camera.display_axes``). When the right axes do not span a plane (cameras all facing
+    one way), the mean up, made normal to them, is used instead. +Z when there are no
+    cameras or their up axes disagree (half of them upside down). nerf_synthetic sets and our
     calibration give +Z; a COLMAP model is usually -Y (its first camera's OpenCV frame)."""
     z = np.array([0.0, 0.0, 1.0])
     if not cameras:
         return z
-    rights = np.array([c.world_from_cam[:3, 0] for c in cameras])
-    mean_up = np.mean([c.world_from_cam[:3, 1] for c in cameras], axis=0)
+    axes = [display_axes(c, o) for c, o in zip(cameras, orientations or [1] * len(cameras))]
+    rights = np.array([r for r, _ in axes])
+    mean_up = np.mean([u for _, u in axes], axis=0)
     if np.linalg.norm(mean_up) < 0.5:
         return z
     _, sv, vt = np.linalg.svd(rights, full_matrices=True)
@@ -123,12 +126,15 @@ def orbit_axes(up) -> np.ndarray:
     return np.stack([e1, np.cross(up, e1), up])
 
 
-def base_manifest(grid: Grid, cameras: list[Camera], *, units: str = "scene units of the input cameras") -> dict:
+def base_manifest(grid: Grid, cameras: list[Camera], *, units: str = "scene units of the input cameras",
+                  orientations: Optional[list[int]] = None) -> dict:
+    """The manifest's fields that the grid and cameras fix; ``orientations``: the photos'
+    EXIF orientations (``estimate_up``)."""
     return {
         "format": FORMAT,
         "version": VERSION,
         "units": units,
-        "up": [float(v) for v in estimate_up(cameras)],
+        "up": [float(v) for v in estimate_up(cameras, orientations)],
         "scene_box": {"min": grid.box_min.tolist(), "side": grid.side},
         "grid": {"subdivision": 3, "level": grid.level, "cells_per_axis": grid.n,
                  "cell_size": grid.cell_size},

@@ -26,13 +26,13 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from itertools import combinations
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Optional
 
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, display_axes
 from .errors import CalibrationError, InputError
-from .imageio import image_size, read_image
+from .imageio import image_orientation, image_size, read_image
 from .params import CalibrateParams, MatteParams
 from .photoset import list_photos, load_colmap, stem
 from .stages import Progress, write_json
@@ -148,7 +148,9 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
             points = np.array([p.xyz for p in rec.points3D.values()],
                               dtype=np.float64).reshape(-1, 3)
         cameras = [v.camera for v in photoset_views]
-        world_from_colmap = normalise_scene(cameras, points, target_size=params.target_size)
+        orientations = [image_orientation(v.image_path) for v in photoset_views]
+        world_from_colmap = normalise_scene(cameras, points, target_size=params.target_size,
+                                            orientations=orientations)
         cameras = [_transformed(c, world_from_colmap) for c in cameras]
         frames_files = [_path_from(out_dir, v.image_path) for v in photoset_views]
         meta = _transforms_json(cameras, frames_files, world_from_colmap, unregistered)
@@ -228,15 +230,17 @@ def match_pairs(names: list[str], params: CalibrateParams) -> tuple[list[tuple[s
 
 
 def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
-                    target_size: float = 2.0) -> np.ndarray:
+                    target_size: float = 2.0, orientations: Optional[list[int]] = None) -> np.ndarray:
     """The similarity that puts the scene upright, centred and about ``target_size`` across.
 
     Up: the normal of the best-fit plane of the camera centres (a ring of photos around a
-    tree), signed to agree with the cameras' mean image-up vector (photos are mostly taken
-    upright). When the centres do not span a plane (too few cameras, a line of cameras) or
-    the normal disagrees with the image-up vectors by more than 45 degrees, the mean
-    image-up vector is used instead. Up becomes world +Z; the first camera is turned to the
-    -Y side of the points' median (looking along +Y, as Blender's front view).
+    tree), signed to agree with the photos' mean up vector as they are shown (photos are
+    mostly taken upright; ``orientations``: their EXIF orientations, so that a portrait
+    photo stored sideways counts by its shown up, ``camera.display_axes``). When the centres
+    do not span a plane (too few cameras, a line of cameras) or the normal disagrees with
+    the up vectors by more than 45 degrees, the mean up vector is used instead. Up becomes
+    world +Z; the first camera is turned to the -Y side of the points' median (looking
+    along +Y, as Blender's front view).
 
     Centre and size: from the sparse points, robustly: points farther from the cameras'
     common focus than 0.9 x the median camera distance are background and dropped (when
@@ -254,7 +258,7 @@ def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
     new_from_world : np.ndarray [shape=(4, 4), dtype=float64] similarity ``s R (x - c)``
     """
     centres = np.array([c.centre for c in cameras])
-    ups = np.array([c.world_from_cam[:3, 1] for c in cameras])
+    ups = np.array([display_axes(c, o)[1] for c, o in zip(cameras, orientations or [1] * len(cameras))])
     fwds = np.array([c.forward for c in cameras])
     mean_up = ups.sum(axis=0)
     mean_up = mean_up / max(np.linalg.norm(mean_up), 1e-12)

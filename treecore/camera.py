@@ -191,6 +191,21 @@ class Camera:
                    distortion=np.array([d.get(k, 0.0) for k in ("k1", "k2", "p1", "p2")]))
 
 
+# EXIF orientation -> the picture's right and up as seen, in the stored image's camera axes
+# (x right, y up): 6 is a photo stored turned left, shown turned 90 degrees clockwise.
+_DISPLAY_AXES = {1: ((1, 0), (0, 1)), 2: ((-1, 0), (0, 1)), 3: ((-1, 0), (0, -1)),
+                 4: ((1, 0), (0, -1)), 5: ((0, -1), (-1, 0)), 6: ((0, 1), (-1, 0)),
+                 7: ((0, 1), (1, 0)), 8: ((0, -1), (1, 0))}
+
+
+def display_axes(camera: Camera, orientation: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """World (3,) unit vectors of the photo's right and up as it is shown, its stored pixels
+    turned by the EXIF ``orientation`` (1-8; any other value counts as 1)."""
+    (rx, ry), (ux, uy) = _DISPLAY_AXES.get(int(orientation), _DISPLAY_AXES[1])
+    x, y = camera.world_from_cam[:3, 0], camera.world_from_cam[:3, 1]
+    return rx * x + ry * y, ux * x + uy * y
+
+
 def look_at(name: str, eye, target, up, *, width: int, height: int, fov_x_rad: float) -> Camera:
     """A distortion-free camera at ``eye`` looking at ``target`` (OpenGL axes, world ``up``)."""
     eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))

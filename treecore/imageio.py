@@ -120,6 +120,23 @@ def image_size(path: str | os.PathLike) -> tuple[int, int]:
     return image_info(path)[:2]
 
 
+def image_orientation(path: str | os.PathLike) -> int:
+    """The EXIF orientation (1-8) of an image file from its header; 1 when it has none.
+
+    treecore, like pycolmap, works on the stored pixels and never turns them: the tag only
+    says which way is up in the picture (``camera.display_axes``). Phones store a portrait
+    photo sideways with tag 6 or 8.
+    """
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: not a readable image ({_oiio_error()})")
+    try:
+        value = inp.spec().get_int_attribute("Orientation", 1)
+    finally:
+        inp.close()
+    return value if 1 <= value <= 8 else 1
+
+
 PNG_COMPRESSION = 3
 """zlib level of written PNGs (lossless at any level). Measured on the synthetic tree's
 bundle: the pack stage takes 8.2 s against 9.7 s at libpng's default 6 (medians of 3),

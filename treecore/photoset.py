@@ -19,7 +19,7 @@ import numpy as np
 
 from .camera import MAX_IMAGE_SIDE, Camera
 from .errors import InputError
-from .imageio import IMAGE_EXTENSIONS, image_size, read_image
+from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import read_json
 from .paths import is_file
 
@@ -329,3 +329,8 @@ def read_rgba(view: View) -> tuple[np.ndarray, np.ndarray | None]:
     rgb = np.repeat(img[:, :, :1], 3, axis=2) if c <= 2 else img[:, :, :3]
     alpha = img[:, :, c - 1] if c in (2, 4) else None
     return np.ascontiguousarray(rgb), (None if alpha is None else np.ascontiguousarray(alpha))
+
+
+def view_orientations(views) -> list[int]:
+    """The EXIF orientation (1-8) of each view's photo, 1 for a view without one."""
+    return [image_orientation(v.image_path) if v.image_path is not None else 1 for v in views]

@@ -298,12 +298,13 @@ def load_reconstruction(job_dir: Path):
 def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     from .bundle import base_manifest, write_cells
     from .packing import pack, write_packed
+    from .photoset import view_orientations
     from .report import write_report
 
     progress(0, 4)  # steps: pack, the report, the levels of detail, the atlases written
     photoset = load_photoset(job_dir)
     grid, colour, recon = load_reconstruction(job_dir)
-    manifest = base_manifest(grid, photoset.cameras)
+    manifest = base_manifest(grid, photoset.cameras, orientations=view_orientations(photoset.views))
     manifest["reconstruct"] = {"update": recon["params"]["update"], "t_floor": recon["params"]["t_floor"],
                                "cutoff": recon["params"]["cutoff"], "fit_error": recon["fit_error"],
                                "history": recon["history"], "skips": recon["skips"],
