@@ -103,16 +103,21 @@ def _srgb_to_linear_premultiplied(image: np.ndarray) -> np.ndarray:
     return srgb_to_linear(image)
 
 
-def image_info(path: str | os.PathLike) -> tuple[int, int, int]:
-    """(width, height, channels) of an image file from its header, without decoding pixels."""
+def _header(path: str | os.PathLike):
+    """The ``oiio.ImageSpec`` of an image file, read from its header without decoding pixels."""
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise InputError(f"{path}: not a readable image ({_oiio_error()})")
     try:
-        spec = inp.spec()
-        return spec.width, spec.height, spec.nchannels
+        return inp.spec()
     finally:
         inp.close()
+
+
+def image_info(path: str | os.PathLike) -> tuple[int, int, int]:
+    """(width, height, channels) of an image file from its header, without decoding pixels."""
+    spec = _header(path)
+    return spec.width, spec.height, spec.nchannels
 
 
 def image_size(path: str | os.PathLike) -> tuple[int, int]:
@@ -127,13 +132,7 @@ def image_orientation(path: str | os.PathLike) -> int:
     says which way is up in the picture (``camera.display_axes``). Phones store a portrait
     photo sideways with tag 6 or 8.
     """
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise InputError(f"{path}: not a readable image ({_oiio_error()})")
-    try:
-        value = inp.spec().get_int_attribute("Orientation", 1)
-    finally:
-        inp.close()
+    value = _header(path).get_int_attribute("Orientation", 1)
     return value if 1 <= value <= 8 else 1
 
 
