@@ -114,6 +114,23 @@ def test_user_trimap_overrides_the_automatic_one(trees, tmp_path):
     assert out[left].max() == 0.0 and out[square].min() == 1.0
 
 
+SHOWN = {2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+         5: lambda a: a.T, 6: lambda a: np.rot90(a, -1), 7: lambda a: a[::-1, ::-1].T,
+         8: lambda a: np.rot90(a, 1)}  # EXIF orientation: the stored pixels as shown
+
+
+@pytest.mark.parametrize("orientation", sorted(SHOWN))
+def test_a_trimap_painted_on_the_photo_as_shown_is_turned_to_its_pixels(tmp_path, orientation):
+    stored = np.full((30, 40), 0.5, np.float32)
+    stored[:5, :8] = 0.0   # background in the stored top-left corner
+    stored[20:, 30:] = 1.0
+    write_image(tmp_path / "t.png", SHOWN[orientation](stored))
+    assert np.array_equal(read_trimap(tmp_path / "t.png", (30, 40), orientation), stored)
+    if orientation >= 5:  # the stored size, where the shown photo is 40 x 30: made on the pixels
+        write_image(tmp_path / "s.png", stored)
+        assert np.array_equal(read_trimap(tmp_path / "s.png", (30, 40), orientation), stored)
+
+
 def test_photos_with_alpha_are_skipped_and_outputs_are_16_bit(tmp_path):
     fg, alpha = tree_rgba(96, 72, seed=2)
     photo = composite(fg, alpha, sky(96, 72), noise=0.01)

@@ -50,6 +50,25 @@ def test_portrait_photos_stored_sideways_keep_the_up_of_their_exif_tag(orientati
     np.testing.assert_array_equal(estimate_up(cams), [0, 0, 1])
 
 
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_the_shown_up_of_the_cameras_is_the_shown_top_of_the_pixels(orientation):
+    """camera.display_axes and imageio.stored_from_shown read the EXIF tag the same way: the
+    top row of the picture as shown lies on the stored image's edge that display_axes calls
+    up (camera axes: x right, y up)."""
+    import dataclasses
+
+    from treecore.camera import display_axes
+    from treecore.imageio import stored_from_shown
+
+    cam = dataclasses.replace(_ring()[0], world_from_cam=np.eye(4))
+    up = display_axes(cam, orientation)[1]
+    shown = np.zeros((6, 6))
+    shown[0] = 1.0
+    stored = stored_from_shown(shown, orientation)
+    edge = {(0, 1): stored[0], (0, -1): stored[-1], (-1, 0): stored[:, 0], (1, 0): stored[:, -1]}
+    assert edge[(int(up[0]), int(up[1]))].min() == 1.0 and stored.sum() == 6
+
+
 @pytest.mark.parametrize("arc_deg, pitch_deg", [(360, 30), (120, 35), (60, 45), (180, 30)])
 def test_estimate_up_ignores_the_cameras_pitch(arc_deg, pitch_deg):
     """Cameras looking down at the tree: their up axes lean towards it, their right axes stay

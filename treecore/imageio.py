@@ -136,6 +136,19 @@ def image_orientation(path: str | os.PathLike) -> int:
     return value if 1 <= value <= 8 else 1
 
 
+def stored_from_shown(image: np.ndarray, orientation: int) -> np.ndarray:
+    """An image drawn on a photo as it is shown (turned by its EXIF ``orientation``), turned
+    back to the photo's stored pixels: (h, w[, c]) in, a view in the stored layout out."""
+    if orientation in (2, 3, 4, 5, 7):  # mirrors and 180 degrees: each its own inverse
+        return {2: image[:, ::-1], 3: image[::-1, ::-1], 4: image[::-1],
+                5: image.swapaxes(0, 1), 7: image[::-1, ::-1].swapaxes(0, 1)}[orientation]
+    if orientation == 6:  # shown turned clockwise
+        return np.rot90(image, 1)
+    if orientation == 8:  # shown turned anticlockwise
+        return np.rot90(image, -1)
+    return image
+
+
 PNG_COMPRESSION = 3
 """zlib level of written PNGs (lossless at any level). Measured on the synthetic tree's
 bundle: the pack stage takes 8.2 s against 9.7 s at libpng's default 6 (medians of 3),

@@ -50,7 +50,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
-from ..imageio import read_image, write_image
+from ..imageio import image_orientation, read_image, stored_from_shown, write_image
 from ..params import MatteParams
 from ..stages import Progress, write_json
 from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, NO_CONSTRAINT,
@@ -434,15 +434,20 @@ def _closed_form(rgb, tri) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --------------------------------------------------------------------------- files
-def read_trimap(path: str | os.PathLike, shape: tuple[int, int] | None = None) -> np.ndarray:
+def read_trimap(path: str | os.PathLike, shape: tuple[int, int] | None = None,
+                orientation: int = 1) -> np.ndarray:
     """Read a user trimap image: black (0) background, white (1) foreground, grey unknown.
 
     Any image format and bit depth; colour trimaps are averaged to grey. Values below 0.1
-    are background, above 0.9 foreground, the rest unknown.
+    are background, above 0.9 foreground, the rest unknown. A trimap is painted on the photo
+    as it is shown: for a photo with an EXIF ``orientation`` tag it is turned back to the
+    stored pixels, unless it has their size where the shown photo is turned by 90 degrees
+    (then it can only have been made on the stored pixels).
 
     Parameters
     ----------
-    shape : (h, w) the trimap must have (the photo's), or None
+    shape : (h, w) of the photo's stored pixels, which the trimap must match, or None
+    orientation : the photo's EXIF orientation (``imageio.image_orientation``)
 
     Returns
     -------
@@ -454,6 +459,10 @@ def read_trimap(path: str | os.PathLike, shape: tuple[int, int] | None = None) -
     """
     img = read_image(path)
     grey = img[:, :, :3].mean(axis=2) if img.shape[2] >= 3 else img[:, :, 0]
+    if shape is not None and orientation != 1:
+        shown = (shape[1], shape[0]) if orientation >= 5 else tuple(shape)
+        if grey.shape == shown:
+            grey = np.ascontiguousarray(stored_from_shown(grey, orientation))
     if shape is not None and grey.shape != tuple(shape):
         raise InputError(f"{path}: trimap is {grey.shape[1]}x{grey.shape[0]} but its photo is "
                          f"{shape[1]}x{shape[0]}")
@@ -515,7 +524,8 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
             continue
         rgb = np.repeat(img, 3, axis=2) if img.shape[2] == 1 else img[:, :, :3]
         tri_path = path.with_name(f"{name}{params.trimap_suffix}.png")
-        trimap = read_trimap(tri_path, rgb.shape[:2]) if tri_path.is_file() else None
+        trimap = (read_trimap(tri_path, rgb.shape[:2], image_orientation(path))
+                  if tri_path.is_file() else None)
         try:
             matte = matte_image(np.ascontiguousarray(rgb), trimap, params)
         except InputError as exc:
