@@ -23,7 +23,7 @@ from typing import Optional
 
 import numpy as np
 
-from .camera import Camera, display_axes
+from .camera import Camera, shown_axes
 from .errors import InputError
 from .grid import Grid
 from .hull import check_hull, check_subcell
@@ -93,9 +93,8 @@ def estimate_up(cameras: list[Camera], orientations: Optional[list[int]] = None)
     z = np.array([0.0, 0.0, 1.0])
     if not cameras:
         return z
-    axes = [display_axes(c, o) for c, o in zip(cameras, orientations or [1] * len(cameras))]
-    rights = np.array([r for r, _ in axes])
-    mean_up = np.mean([u for _, u in axes], axis=0)
+    rights, ups = shown_axes(cameras, orientations)
+    mean_up = ups.mean(axis=0)
     if np.linalg.norm(mean_up) < 0.5:
         return z
     _, sv, vt = np.linalg.svd(rights, full_matrices=True)

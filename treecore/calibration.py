@@ -30,7 +30,7 @@ from typing import Iterator, Optional
 
 import numpy as np
 
-from .camera import Camera, display_axes
+from .camera import Camera, shown_axes
 from .errors import CalibrationError, InputError
 from .imageio import image_orientation, image_size, read_image
 from .params import CalibrateParams, MatteParams
@@ -258,7 +258,7 @@ def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
     new_from_world : np.ndarray [shape=(4, 4), dtype=float64] similarity ``s R (x - c)``
     """
     centres = np.array([c.centre for c in cameras])
-    ups = np.array([display_axes(c, o)[1] for c, o in zip(cameras, orientations or [1] * len(cameras))])
+    ups = shown_axes(cameras, orientations)[1]
     fwds = np.array([c.forward for c in cameras])
     mean_up = ups.sum(axis=0)
     mean_up = mean_up / max(np.linalg.norm(mean_up), 1e-12)

@@ -206,6 +206,13 @@ def display_axes(camera: Camera, orientation: int = 1) -> tuple[np.ndarray, np.n
     return rx * x + ry * y, ux * x + uy * y
 
 
+def shown_axes(cameras, orientations=None) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) world right and (n, 3) world up of n photos as shown (``display_axes``);
+    ``orientations``: their EXIF tags, None for all upright (1)."""
+    axes = [display_axes(c, o) for c, o in zip(cameras, orientations or [1] * len(cameras))]
+    return (np.array([r for r, _ in axes]).reshape(-1, 3), np.array([u for _, u in axes]).reshape(-1, 3))
+
+
 def look_at(name: str, eye, target, up, *, width: int, height: int, fov_x_rad: float) -> Camera:
     """A distortion-free camera at ``eye`` looking at ``target`` (OpenGL axes, world ``up``)."""
     eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))

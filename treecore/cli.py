@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from .errors import InputError, TreecoreError
+from .paths import nearest_existing
 
 log = logging.getLogger("treecore")
 
@@ -100,7 +101,7 @@ def _params_json(value: str) -> dict:
 def _refuse_file_in_the_way(path: Path, option: str) -> None:
     """InputError when the nearest existing ancestor of ``path`` is a file: nothing can be
     made under it."""
-    parent = next((p for p in path.parents if p.exists()), None)
+    parent = nearest_existing(path.parent)
     if parent is not None and not parent.is_dir():
         raise InputError(f"{option} {path}: {parent} is a file, not a folder")
 

@@ -19,6 +19,12 @@ def is_file(path: Path, what: str = "path") -> bool:
         raise InputError(f"{str(path)[:120]}: not a usable {what} ({getattr(exc, 'strerror', None) or exc})") from None
 
 
+def nearest_existing(path: Path) -> Path | None:
+    """``path`` itself or its nearest ancestor that exists (None when none does)."""
+    path = Path(path)
+    return next((p for p in (path, *path.parents) if p.exists()), None)
+
+
 def temp_sibling(path: Path, kind: str = "tmp") -> Path:
     """A hidden name beside ``path`` for writing it atomically (write there, then
     ``os.replace``): ``.<stem>.<kind>-<host>-<pid>-<random><suffix>``, unique across processes

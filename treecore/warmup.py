@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .paths import nearest_existing, temp_sibling
+
 log = logging.getLogger(__name__)
 
 PACKAGE = Path(__file__).resolve().parent
@@ -136,7 +138,7 @@ def source_stamp(root: Path = PACKAGE) -> str:
 
 def _writable(folder: Path) -> bool:
     """Whether ``folder`` can be written to, or made where it does not exist yet."""
-    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    existing = nearest_existing(folder)
     return existing is not None and existing.is_dir() and os.access(existing, os.W_OK)
 
 
@@ -168,9 +170,9 @@ def write_stamp() -> None:
         return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        tmp = temp_sibling(path)
         tmp.write_text(source_stamp() + "\n")
-        tmp.replace(path)
+        os.replace(tmp, path)
     except OSError as exc:
         log.info("no warm-up stamp written: %s", exc)
 
