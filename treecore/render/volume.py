@@ -7,6 +7,7 @@ import numba
 import numpy as np
 
 from ..camera import Camera
+from ..errors import InputError
 from ..grid import Grid
 from ..hull import UNITS, WORDS, check_hull, check_subcell, hull_fraction
 from ..traversal.api import _ray_arrays, walk_tables
@@ -15,7 +16,8 @@ from ._volume_kernels import _render_volume
 
 def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: bool = False,
                   t_floor: float = 1e-3, hull: Optional[np.ndarray] = None,
-                  subcell: Optional[np.ndarray] = None, rows_per_batch: int = 256) -> np.ndarray:
+                  subcell: Optional[np.ndarray] = None, pixels: Optional[np.ndarray] = None,
+                  rows_per_batch: int = 256) -> np.ndarray:
     """Render the grid from ``camera`` at its size, one ray through every pixel centre.
 
     Parameters
@@ -29,6 +31,8 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     subcell : beyond the paper, with ``hull``: the density factor of each of a cell's
         hull.UNITS**3 units [shape=(len(grid), UNITS**3), float32, >= 0]
         (``treecore.opacity.subcell``), which weighs l_hull point by point; None: factor 1
+    pixels : np.ndarray [shape=(h, w), dtype=bool] or None: trace only these pixels' rays (the
+        others stay 0, each traced one exactly as in a full render); None: every pixel
 
     Returns
     -------
@@ -51,13 +55,21 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
         phi = hull_fraction(bits)
         if subcell is not None:
             density = check_subcell(subcell, len(grid), "render_volume")
-    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    px = np.stack([jj.ravel(), ii.ravel()], 1)
-    for start in range(0, h * w, rows_per_batch * w):  # bounded memory for large frames
-        stop = min(start + rows_per_batch * w, h * w)
-        o, d = _ray_arrays(grid, camera.centre, camera.pixel_rays(px[start:stop]))
+    if pixels is None:
+        flat = np.arange(h * w)
+    else:
+        pixels = np.asarray(pixels)
+        if pixels.shape != (h, w):
+            raise InputError(f"pixels has shape {pixels.shape}, expected the camera's {(h, w)}")
+        flat = np.flatnonzero(pixels)
+    px = np.stack([flat % w + 0.5, flat // w + 0.5], 1)
+    batch = rows_per_batch * w  # bounded memory for large frames
+    for start in range(0, len(flat), batch):
+        o, d = _ray_arrays(grid, camera.centre, camera.pixel_rays(px[start:start + batch]))
+        traced = np.zeros((len(o), 4), np.float32)
         _render_volume(o, d, grid.level, skip, corner, index, t, col, weighted, t_floor, coords,
-                       bits, phi, density, 4 * numba.get_num_threads(), out[start:stop])
+                       bits, phi, density, 4 * numba.get_num_threads(), traced)
+        out[flat[start:start + batch]] = traced
     rgba = out.reshape(h, w, 4)
     a = rgba[:, :, 3:4]
     rgba[:, :, :3] = np.where(a > 1e-6, rgba[:, :, :3] / np.maximum(a, 1e-6), 0.0)
