@@ -16,10 +16,10 @@ def test_demo_writes_its_pictures_and_a_summary_with_finite_errors(tmp_path):
     assert (tmp_path / "summary.txt").read_text().strip() == summary.strip()
     side = read_image(tmp_path / "side_by_side.png")
     assert side.shape[0] == 2 * 64 and side.shape[1] == 4 * 64     # photo | 3 renders, 2 views
-    for mode in ("billboards", "naive", "volume"):
+    for mode in ("billboards", "naive", "volume", "billboards-alone"):
         assert len(list((tmp_path / "renders" / mode).glob("*.png"))) == 2
     errors = re.findall(r"PSNR over white ([\d.]+) dB, alpha MAE ([\d.]+)", summary)
-    assert len(errors) == 3
+    assert len(errors) == 4
     for psnr, mae in errors:
         assert 5.0 < float(psnr) < 60.0 and 0.0 <= float(mae) < 0.5
     assert (tmp_path / "bundle" / "manifest.json").is_file()

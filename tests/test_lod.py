@@ -120,7 +120,7 @@ def test_lod_on_a_bundle_without_levels_is_a_clear_error(bundle, tmp_path):
     cam = orbit_camera(bundle, azimuth_deg=0.0, elevation_deg=10.0, distance=None, width=32, height=32)
     with pytest.raises(InputError, match="no levels of detail"):
         render_bundle(bare, cam, lod=True)
-    np.testing.assert_array_equal(render_bundle(bare, cam), render_bundle_billboards(bundle, cam))
+    np.testing.assert_array_equal(render_bundle(bare, cam, guide=0.0), render_bundle_billboards(bundle, cam))
 
 
 def test_a_level_with_a_broken_table_names_its_folder_once(bundle):

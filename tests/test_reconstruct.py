@@ -111,6 +111,8 @@ def test_cli_run_and_render(tree128, tmp_path):
     (["run", "PHOTOS", "--out", "OUT", "--glb", "PHOTOFILE/tree.glb"],
      "transforms_train.json is a file, not a folder"),
     (["calibrate", "PHOTOS", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
+    (["render", "BUNDLE", "--transforms", "PHOTOFILE", "--out", "OUT", "--guide", "2"],
+     "guide must be a number in [0, 1]"),
 ])
 def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args, message):
     mine = tmp_path / "mine"  # a folder of the user's: never replaced by a bundle
@@ -158,25 +160,32 @@ def test_photos_without_alpha_say_so(tmp_path, tree128):
         stages.load_views(tmp_path / "job", ps)
 
 
-def test_billboards_improve_on_the_volume_render_of_the_same_grid(tree128):
-    """End to end with the default textures (sub-cell hull, density fit): on every held-out
-    view the §6 billboards show more than the paper's volume render of the same grid, uniform
-    cells (measured +1.05 to +1.62 dB, lower alpha MAE), and stay above 19.5 dB over white
-    (measured 21.9-22.6 dB at 128 px, level 3). The volume render on the fitted sub-cell
-    density, beyond the paper, is ahead of them at this size (22.45 against 22.15 dB; at
-    512 px behind, README)."""
+@pytest.fixture(scope="module")
+def tree128_billboards(tree128):
+    """(reconstruction, packed default textures, training cameras) of the 128 px tree, level 3."""
     from treecore.billboard import generate_textures, texture_options
-    from treecore.metrics import psnr_over_white
     from treecore.packing import pack
     from treecore.params import PipelineParams
-    from treecore.render.billboards import render_billboards
 
     cams, alphas, colours = _load(tree128, "train")
     params = PipelineParams(reconstruct=ReconstructParams(grid=GridParams(level=3)))
     rec = reconstruct(cams, alphas, colours, params.reconstruct)
     tex = generate_textures(rec.grid, cams, colours, alphas, params.textures, hull=rec.hull,
                             subcell=rec.subcell, **texture_options(params.textures))
-    packed = pack(tex)
+    return rec, pack(tex), cams
+
+
+def test_billboards_improve_on_the_volume_render_of_the_same_grid(tree128, tree128_billboards):
+    """End to end with the default textures (sub-cell hull, density fit): on every held-out
+    view the §6 billboards show more than the paper's volume render of the same grid, uniform
+    cells (measured +1.05 to +1.62 dB, lower alpha MAE), and stay above 19.5 dB over white
+    (measured 21.9-22.6 dB at 128 px, level 3). The volume render on the fitted sub-cell
+    density, beyond the paper, is ahead of them at this size (22.45 against 22.15 dB; at
+    512 px behind, README)."""
+    from treecore.metrics import psnr_over_white
+    from treecore.render.billboards import render_billboards
+
+    rec, packed, cams = tree128_billboards
     for cam, alpha, colour in zip(*_load(tree128, "test")):
         ref = np.concatenate([colour, alpha[:, :, None]], axis=2)
         bb = render_billboards(rec.grid.centres(), rec.grid.cell_size, packed, cams, cam)
@@ -185,6 +194,27 @@ def test_billboards_improve_on_the_volume_render_of_the_same_grid(tree128):
         assert psnr_over_white(bb, ref) >= psnr_over_white(vol, ref) + 0.5
         assert alpha_mae(bb, ref) <= alpha_mae(vol, ref)
         assert psnr_over_white(bb, ref) >= 19.5
+
+
+def test_the_volume_guide_beats_the_billboards_and_the_volume_alone(tree128, tree128_billboards):
+    """The compositor's default, the billboards' coverage guided by the volume midway between
+    the photos (``treecore.render.guide``), errs less on every held-out view than either of
+    the two renders it blends: measured +0.67..+0.80 dB over the billboards alone and
+    +0.32..+0.63 dB over the sub-cell volume render, with a lower alpha MAE than both."""
+    from treecore.metrics import psnr_over_white
+    from treecore.render import guided
+    from treecore.render.billboards import render_billboards
+
+    rec, packed, cams = tree128_billboards
+    model = {"weighted": True, "hull": rec.hull, "subcell": rec.subcell}
+    for cam, alpha, colour in zip(*_load(tree128, "test")):
+        ref = np.concatenate([colour, alpha[:, :, None]], axis=2)
+        bb = render_billboards(rec.grid.centres(), rec.grid.cell_size, packed, cams, cam)
+        vol = render_volume(rec.grid, rec.colour, cam, **model)
+        both = guided(bb, cam, cams, rec.grid, rec.colour, **model)
+        assert np.isfinite(both).all()
+        assert psnr_over_white(both, ref) >= max(psnr_over_white(bb, ref), psnr_over_white(vol, ref)) + 0.2
+        assert alpha_mae(both, ref) < min(alpha_mae(bb, ref), alpha_mae(vol, ref))
 
 
 def test_a_view_without_foreground_is_left_out_and_named(tmp_path):

@@ -224,7 +224,9 @@ def cmd_render(args) -> int:
     from .imageio import write_image
     from .photoset import load_transforms
     from .render import render_bundle
+    from .render.guide import GUIDE, check_guide
 
+    guide = GUIDE if args.guide is None else check_guide(args.guide)
     size = _parse_size(args.size) if args.size else None
     bundle = load_bundle(args.bundle)
     tpath = Path(args.transforms)
@@ -235,7 +237,7 @@ def cmd_render(args) -> int:
     errors = []
     for k, view in enumerate(photoset.views):
         cam = view.camera  # its size: the frame's w/h, else its image's, else --size
-        rgba = render_bundle(bundle, cam, mode=mode, lod=args.lod)
+        rgba = render_bundle(bundle, cam, mode=mode, lod=args.lod, guide=guide)
         write_image(out / f"{cam.name}.png", rgba)
         errors.append(_frame_error(view, rgba))
         bar("render", k + 1, len(photoset.views))
@@ -394,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default: billboards when the bundle has textures")
     v.add_argument("--lod", action="store_true",
                    help="levels of detail: coarser billboards where texels fall below a pixel")
+    v.add_argument("--guide", type=float, metavar="SHARE",
+                   help="share of the volume's coverage in the billboards midway between two photos, "
+                        "none at a photo (default 0.5; 0: the billboards alone, as the web viewer draws them)")
     v.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bench", help="run time against error table + plot")

@@ -37,27 +37,34 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
         t_run = time.perf_counter() - t0
     from .render import render_bundle
     from .render.billboards import render_billboards
+    from .render.guide import guide_bundle_render
 
     bundle = load_bundle(out / "bundle")
     test = load_transforms(photos / "transforms_test.json")
     naive = _naive_textures(bundle, photos, params)
-    modes = ["billboards", "naive", "volume"]
+    modes = ["billboards", "naive", "volume", "billboards-alone"]
+    shown = modes[:3]  # the side-by-side's columns after the photo
     rows, errors = [], {m: [] for m in modes}
     for k, view in enumerate(test.views):
         rgb, alpha = read_rgba(view)
         photo = np.concatenate([rgb, alpha[:, :, None]], axis=2)
-        renders = []
+        alone = render_bundle(bundle, view.camera, guide=0.0)
+        renders = {}
         for mode in modes:
             if mode == "naive":
                 img = render_billboards(bundle.grid.centres(), bundle.grid.cell_size, naive,
                                         bundle.cameras, view.camera)
+            elif mode == "billboards-alone":
+                img = alone
+            elif mode == "billboards":  # the compositor's default: the same render, guided
+                img = guide_bundle_render(bundle, view.camera, alone, params.render.guide)
             else:
                 img = render_bundle(bundle, view.camera, mode=mode)
             write_image(out / "renders" / mode / f"{view.camera.name}.png", img)
             errors[mode].append((psnr_over_white(img, photo), alpha_mae(img, photo)))
-            renders.append(img)
+            renders[mode] = img
         if k < 2:
-            rows.append(np.concatenate([over_white(photo)] + [over_white(r) for r in renders], axis=1))
+            rows.append(np.concatenate([over_white(photo)] + [over_white(renders[m]) for m in shown], axis=1))
     write_image(out / "side_by_side.png", np.concatenate(rows, axis=0).astype(np.float32))
     rec = next(r for r in results if r.name == "reconstruct")
     lines = [
@@ -68,10 +75,11 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     ]
     for mode in modes:
         psnr, mae = np.array(errors[mode]).mean(axis=0)
-        label = {"billboards": "§6 billboards", "naive": "naive projective textures (Fig. 7)",
-                 "volume": "volume render"}[mode]
+        label = {"billboards": "§6 billboards, coverage guided by the volume (the compositor's default)",
+                 "billboards-alone": "§6 billboards alone (as the web viewer draws them)",
+                 "naive": "naive projective textures (Fig. 7)", "volume": "volume render"}[mode]
         lines.append(f"held-out views, {label}: RGB PSNR over white {psnr:.2f} dB, alpha MAE {mae:.4f}")
-    lines.append(f"side by side (photo | {' | '.join(modes)}): {out / 'side_by_side.png'}")
+    lines.append(f"side by side (photo | {' | '.join(shown)}): {out / 'side_by_side.png'}")
     lines.append(f"bundle: {out / 'bundle'}   renders: {out / 'renders'}")
     summary = "\n".join(lines)
     (out / "summary.txt").write_text(summary + "\n")

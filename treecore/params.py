@@ -137,6 +137,11 @@ class TextureParams(_Params):
 class RenderParams(_Params):
     mode: Literal["billboards", "volume"] = "billboards"
     """How the preview stage renders the bundle (preview.png and the input-view fit)."""
+    guide: _Unit = 0.5
+    """Beyond the paper: the share of the volume render's coverage in the billboards' midway
+    between two input views, none at an input view (``treecore.render.guide``; 0: the
+    billboards alone). Held-out views of the synthetic tree 20.32 -> 20.77 dB, alpha MAE
+    0.0302 -> 0.0287 (README)."""
     background: tuple[_Unit, _Unit, _Unit] = (1.0, 1.0, 1.0)
     """Colour (RGB in [0, 1]) under the tree in the report's opaque images (the cutoff
     strip); previews and renders are RGBA and keep their alpha."""

@@ -359,12 +359,14 @@ def _preview(job_dir: Path, params, progress: Progress) -> StageResult:
     from .render import render_preview
 
     size, mode = params.preview_size, params.render.mode
-    rgba = render_preview(Path(job_dir) / "bundle", width=size, height=size, mode=mode)
+    rgba = render_preview(Path(job_dir) / "bundle", width=size, height=size, mode=mode,
+                          guide=params.render.guide)
     progress(1, 1 + PREVIEW_FIT_VIEWS)
     fit = input_view_fit(job_dir, mode, lambda k: progress(1 + k, 1 + PREVIEW_FIT_VIEWS))
     with atomic_dir(Path(job_dir) / "preview") as tmp:
         write_image(tmp / "preview.png", rgba)
-    return StageResult("preview", info={"size": [size, size], "mode": mode, "input_view_fit": fit})
+    return StageResult("preview", info={"size": [size, size], "mode": mode, "guide": params.render.guide,
+                                        "input_view_fit": fit})
 
 
 PREVIEW_FIT_VIEWS = 3
