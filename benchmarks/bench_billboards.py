@@ -41,7 +41,7 @@ from treecore.metrics import psnr_over_white
 from treecore.opacity import reconstruct
 from treecore.packing import pack
 from treecore.params import GridParams, ReconstructParams, TextureParams
-from treecore.render import render_billboards
+from treecore.render import guided, render_billboards
 from treecore.synthetic import make_tree, render_views
 
 
@@ -72,12 +72,19 @@ def error_anatomy(img: np.ndarray, ref: np.ndarray) -> dict:
             "colour_psnr": psnr_over_white(np.concatenate([colour, ref[..., 3:4]], 2), ref)}
 
 
-def scores(grid, source, train_cams, cams, alphas, colours, **kw):
+def scores(grid, source, train_cams, cams, alphas, colours, volume=None, **kw):
     """Mean PSNR over white and alpha MAE of billboard renders against photos, and the
-    renders' ``error_anatomy`` averaged over the views."""
-    imgs = [render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
-            for cam in cams]
+    renders' ``error_anatomy`` averaged over the views. ``volume``: the keywords of
+    ``treecore.render.guided`` (the volume model) to guide the renders' coverage with, or None
+    for the billboards alone."""
+    imgs = [guided_render(grid, source, train_cams, cam, volume, **kw) for cam in cams]
     return (*mean_errors(imgs, alphas, colours), mean_anatomy(imgs, alphas, colours))
+
+
+def guided_render(grid, source, train_cams, cam, volume=None, **kw):
+    """The compositor's render from ``cam``, guided by ``volume`` (see ``scores``) unless None."""
+    img = render_billboards(grid.centres(), grid.cell_size, source, train_cams, cam, **kw)
+    return img if volume is None else guided(img, cam, train_cams, **volume)
 
 
 def mean_anatomy(imgs, alphas, colours) -> dict:
@@ -128,6 +135,8 @@ def main() -> None:
     print(f"reconstruction (default params, level {args.level}): {len(grid)} cells in "
           f"{time.perf_counter() - t0:.1f} s")
 
+    model = {"grid": grid, "colour": rec.colour, "hull": rec.hull, "subcell": rec.subcell,
+             "weighted": ReconstructParams().update == "weighted"}  # the volume the guide traces
     rows, figures = [], {"cells": len(grid), "level": args.level, "texture_size": args.size}
     defaults = TextureParams(size=args.size)
     variants = [("defaults", defaults, {**texture_options(defaults), "hull": rec.hull, "subcell": rec.subcell},
@@ -147,9 +156,13 @@ def main() -> None:
         render_billboards(grid.centres(), grid.cell_size, packed, cams, test_cams[0])
         t_render, _ = timed(lambda: render_billboards(grid.centres(), grid.cell_size, packed, cams,
                                                       test_cams[0]), 5)
+        t_guided, _ = timed(lambda: guided_render(grid, packed, cams, test_cams[0], model), 5)
         test = scores(grid, packed, cams, test_cams, test_alphas, test_colours)
+        test_g = scores(grid, packed, cams, test_cams, test_alphas, test_colours, model)
         train = scores(grid, packed, cams, cams, alphas, colours)
         figures[name] = {"texture_s": t_tex, "pack_s": t_pack, "render_s": t_render,
+                         "render_guided_s": t_guided, "test_psnr_guided": test_g[0],
+                         "test_alpha_mae_guided": test_g[1],
                          "packed_fraction": packed.packed_fraction,
                          "packed_fraction_pairs": pairs.packed_fraction,
                          "textures_per_rgb_slot": packed.stats["textures_per_rgb_slot"],
@@ -158,9 +171,9 @@ def main() -> None:
         rows.append((name, figures[name]))
         if name == "defaults":
             figures["anatomy"] = test[2]
+            figures["anatomy_guided"] = test_g[2]
 
-    vol = {"weighted": ReconstructParams().update == "weighted",  # the model the grid was solved for
-           "hull": rec.hull, "subcell": rec.subcell}
+    vol = {k: model[k] for k in ("weighted", "hull", "subcell")}
     test_renders: list = []
     test_mae, test_psnr = heldout_volume_error(grid, rec.colour, test_cams, test_alphas, test_colours,
                                                renders=test_renders, **vol)
@@ -174,21 +187,26 @@ def main() -> None:
     p, m = exact_point_sampled(data, test_cams, test_alphas, test_colours)
     figures["exact_1spp"] = {"test_psnr": p, "test_alpha_mae": m}
 
-    print(f"\n{'variant':<14}{'tex s':>7}{'pack s':>8}{'render s':>9}{'packed':>8}{'pairs':>7}"
-          f"{'test dB':>9}{'test MAE':>9}{'train dB':>9}{'train MAE':>10}")
+    print("\n(guided: the compositor's default, the coverage guided by the volume render; "
+          "alone: the billboards alone, as the WebGL viewer draws them; at the training views both are "
+          "the same render)")
+    print(f"{'variant':<14}{'tex s':>7}{'pack s':>8}{'render s':>9}{'+guide s':>9}{'packed':>8}{'pairs':>7}"
+          f"{'guided dB':>10}{'MAE':>8}{'alone dB':>9}{'MAE':>8}{'train dB':>9}{'train MAE':>10}")
     for name, f in rows:
         print(f"{name:<14}{f['texture_s']:>7.2f}{f['pack_s']:>8.2f}{f['render_s']:>9.3f}"
+              f"{f['render_guided_s']:>9.3f}"
               f"{100 * f['packed_fraction']:>7.1f}%{100 * f['packed_fraction_pairs']:>6.1f}%"
-              f"{f['test_psnr']:>9.2f}{f['test_alpha_mae']:>9.4f}{f['train_psnr']:>9.2f}"
+              f"{f['test_psnr_guided']:>10.2f}{f['test_alpha_mae_guided']:>8.4f}"
+              f"{f['test_psnr']:>9.2f}{f['test_alpha_mae']:>8.4f}{f['train_psnr']:>9.2f}"
               f"{f['train_alpha_mae']:>10.4f}")
     v = figures["volume"]
-    print(f"{'volume':<14}{'':>39}{v['test_psnr']:>9.2f}{v['test_alpha_mae']:>9.4f}"
+    print(f"{'volume':<14}{'':>48}{v['test_psnr']:>10.2f}{v['test_alpha_mae']:>8.4f}{'':>17}"
           f"{v['train_psnr']:>9.2f}{v['train_alpha_mae']:>10.4f}")
     for sigma in (1.0, 2.0):
         g = figures[f"gt_blur_{sigma:g}px"]
-        print(f"{f'GT blur {sigma:g}px':<14}{'':>39}{g['test_psnr']:>9.2f}{g['test_alpha_mae']:>9.4f}")
+        print(f"{f'GT blur {sigma:g}px':<14}{'':>48}{g['test_psnr']:>10.2f}{g['test_alpha_mae']:>8.4f}")
     g = figures["exact_1spp"]
-    print(f"{'exact, 1 spp':<14}{'':>39}{g['test_psnr']:>9.2f}{g['test_alpha_mae']:>9.4f}")
+    print(f"{'exact, 1 spp':<14}{'':>48}{g['test_psnr']:>10.2f}{g['test_alpha_mae']:>8.4f}")
 
     an = figures["anatomy"]
     print(f"\nwhere the defaults' held-out error lies: {100 * an['edge_share']:.0f} % of the alpha MAE "
@@ -199,19 +217,24 @@ def main() -> None:
     print(f"within 3 px of the outlines: too much alpha outside them (halo) {an['halo']:.4f}, too "
           f"little inside them (holes) {an['holes']:.4f}; the volume render's {va['halo']:.4f} and "
           f"{va['holes']:.4f} (its alpha MAE {va['over'] + va['under']:.4f})")
+    ga = figures["anatomy_guided"]
+    print(f"guided by the volume: too much alpha {ga['over']:.4f}, too little {ga['under']:.4f}; halo "
+          f"{ga['halo']:.4f}, holes {ga['holes']:.4f}; PSNR of the coverage error alone "
+          f"{ga['coverage_psnr']:.2f} dB, of the colour error alone {ga['colour_psnr']:.2f} dB")
 
     main_row = figures["defaults"]
     checks = [("texture time <= 10 s", main_row["texture_s"] <= 10),
               ("pack time <= 3 s", main_row["pack_s"] <= 3),
-              ("render <= 0.3 s", main_row["render_s"] <= 0.3),
+              ("render <= 0.3 s (guided)", main_row["render_guided_s"] <= 0.3),
               ("packed fraction (paper 45%)", main_row["packed_fraction"] <= 0.45),
-              ("test PSNR >= 25 dB", main_row["test_psnr"] >= 25),
-              ("test alpha MAE <= 0.03", main_row["test_alpha_mae"] <= 0.03),
-              ("train PSNR >= 30 dB", main_row["train_psnr"] >= 30),
-              ("billboards beat naive (test PSNR)",
-               main_row["test_psnr"] > figures["naive/area"]["test_psnr"]),
-              ("billboards beat the volume render (test PSNR)",
-               main_row["test_psnr"] > figures["volume"]["test_psnr"])]
+              ("test PSNR >= 25 dB (guided)", main_row["test_psnr_guided"] >= 25),
+              ("test alpha MAE <= 0.03 (guided)", main_row["test_alpha_mae_guided"] <= 0.03),
+              ("train PSNR >= 30 dB", main_row["train_psnr"] >= 30)]
+    for how in ("", "_guided"):
+        checks += [(f"billboards beat naive (test PSNR, {how[1:] or 'alone'})",
+                    main_row[f"test_psnr{how}"] > max(figures[f"naive/{b}"][f"test_psnr{how}"] for b in ("cell", "area"))),
+                   (f"billboards beat the volume render (test PSNR, {how[1:] or 'alone'})",
+                    main_row[f"test_psnr{how}"] > figures["volume"]["test_psnr"])]
     print("\ndefaults against the targets:")
     for text, ok in checks:
         print(f"  {'PASS' if ok else 'MISS'}  {text}")

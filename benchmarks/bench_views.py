@@ -8,7 +8,8 @@ held-out views on the ring, midway between two ring photos, so they are the hard
 that capture) goes through the default pipeline at level 4: reconstruction, §6 textures,
 packing. Printed per count: the ring's spacing, the held-out views' mean angle to their
 nearest photo (seen from the tree centre), the times, and the held-out RGB PSNR over white
-and alpha MAE of the billboards and of the volume render. One run per count: the figures
+and alpha MAE of the billboards alone, of the volume render and of the compositor's default,
+the billboards' coverage guided by the volume (``treecore.render.guide``). One run per count: the figures
 are errors, and the times are only a guide.
 """
 from __future__ import annotations
@@ -26,7 +27,7 @@ from treecore.billboard import generate_textures, texture_options
 from treecore.opacity import reconstruct
 from treecore.packing import pack
 from treecore.params import GridParams, ReconstructParams, TextureParams
-from treecore.render import render_billboards
+from treecore.render import guided, render_billboards
 
 
 def nearest_angles(train, test, centre: np.ndarray) -> np.ndarray:
@@ -57,14 +58,17 @@ def point(n_train: int, level: int) -> dict:
     centres = rec.grid.centres()
     imgs = [render_billboards(centres, rec.grid.cell_size, packed, cams, cam) for cam in test_cams]
     psnr, mae = mean_errors(imgs, test_alphas, test_colours)
+    volume = {"weighted": ReconstructParams().update == "weighted", "hull": rec.hull, "subcell": rec.subcell}
+    both = [guided(img, cam, cams, rec.grid, rec.colour, **volume) for img, cam in zip(imgs, test_cams)]
+    guided_psnr, guided_mae = mean_errors(both, test_alphas, test_colours)
     vol_mae, vol_psnr = heldout_volume_error(rec.grid, rec.colour, test_cams, test_alphas, test_colours,
-                                             weighted=ReconstructParams().update == "weighted",
-                                             hull=rec.hull, subcell=rec.subcell)
+                                             **volume)
     n_ring = n_train - n_train // 6
     return {"views": n_train, "ring_step_deg": 360.0 / n_ring,
             "nearest_deg": float(nearest_angles(cams, test_cams, centres.mean(axis=0)).mean()),
             "cells": len(rec.grid), "reconstruct_s": t_rec, "textures_s": t_tex,
             "test_psnr": psnr, "test_alpha_mae": mae,
+            "guided_psnr": guided_psnr, "guided_alpha_mae": guided_mae,
             "volume_psnr": vol_psnr, "volume_alpha_mae": vol_mae}
 
 
@@ -76,7 +80,7 @@ def main() -> None:
     args = ap.parse_args()
     point(6, 2)  # JIT warm-up
     print("views  ring step  nearest  cells  reconstruct s  textures s  billboards dB / MAE"
-          "  volume dB / MAE")
+          "  volume dB / MAE  guided dB / MAE (the compositor's default)")
     rows = []
     for n in args.views:
         r = point(n, args.level)
@@ -84,7 +88,8 @@ def main() -> None:
         print(f"{r['views']:5d}  {r['ring_step_deg']:8.1f}°  {r['nearest_deg']:6.1f}°  {r['cells']:5d}"
               f"  {r['reconstruct_s']:13.1f}  {r['textures_s']:10.1f}"
               f"  {r['test_psnr']:10.2f} / {r['test_alpha_mae']:.4f}"
-              f"  {r['volume_psnr']:6.2f} / {r['volume_alpha_mae']:.4f}", flush=True)
+              f"  {r['volume_psnr']:6.2f} / {r['volume_alpha_mae']:.4f}"
+              f"  {r['guided_psnr']:6.2f} / {r['guided_alpha_mae']:.4f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -94,6 +94,7 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     from .opacity import reconstruct
     from .packing import pack
     from .render.billboards import render_billboards
+    from .render.guide import guided
 
     row: dict = {}
     tracemalloc.start()
@@ -112,10 +113,13 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     t0 = time.perf_counter()
     packed = pack(tex)
     row["seconds_pack"] = time.perf_counter() - t0
-    renders, times = [], []
-    for cam in scene.test_cameras:
+    volume = {"weighted": rp.update == "weighted", "t_floor": rp.t_floor, "hull": rec.hull,
+              "subcell": rec.subcell, "guide": params.render.guide}
+    renders, alone, times = [], [], []
+    for cam in scene.test_cameras:  # the compositor's default: coverage guided by the volume
         t0 = time.perf_counter()
-        renders.append(render_billboards(grid.centres(), grid.cell_size, packed, scene.cameras, cam))
+        alone.append(render_billboards(grid.centres(), grid.cell_size, packed, scene.cameras, cam))
+        renders.append(guided(alone[-1], cam, scene.cameras, grid, rec.colour, **volume))
         times.append(time.perf_counter() - t0)
     row["seconds_render"] = statistics.median(times)
     _, peak = tracemalloc.get_traced_memory()
@@ -130,6 +134,8 @@ def run_point(scene: Scene, params: PipelineParams, *, solver: str = "treecore")
     row["alpha_mae"] = float(np.mean([alpha_mae(r, ref) for r, ref in zip(renders, scene.test_rgba)]))
     row["psnr_db"] = float(np.mean([psnr_over_white(r, ref) for r, ref in zip(renders, scene.test_rgba)]))
     row["ssim"] = float(np.mean([ssim_over_white(r, ref) for r, ref in zip(renders, scene.test_rgba)]))
+    row["alpha_mae_alone"] = float(np.mean([alpha_mae(r, ref) for r, ref in zip(alone, scene.test_rgba)]))
+    row["psnr_db_alone"] = float(np.mean([psnr_over_white(r, ref) for r, ref in zip(alone, scene.test_rgba)]))
     skips = rec.skips
     row["cells_carved"] = skips.get("cells_carved", 0)
     row["background_rays_skipped"] = skips.get("background_rays_not_traced", 0)
@@ -192,7 +198,7 @@ def pareto(rows: list[dict], x: str = "seconds_total", y: str = "alpha_mae") -> 
 
 COLUMNS = ["scene", "knob", "value", "seconds_total", "seconds_reconstruct", "seconds_textures",
            "seconds_pack", "seconds_render", "peak_mb", "cells", "bundle_mb", "packed_fraction",
-           "alpha_mae", "psnr_db", "ssim", "cells_carved", "background_rays_skipped",
+           "alpha_mae", "psnr_db", "ssim", "alpha_mae_alone", "psnr_db_alone", "cells_carved", "background_rays_skipped",
            "iterations_saved", "invisible_pairs_without_texture", "textures_occluded", "pareto"]
 
 
@@ -257,12 +263,14 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 
 def markdown_table(rows: list[dict]) -> str:
     head = ("| scene | knob | value | total s | recon s | textures s | pack s | render s | peak MB | "
-            "cells | bundle MB (raw) | alpha MAE | PSNR dB | SSIM | Pareto |\n|" + "---|" * 15 + "\n")
+            "cells | bundle MB (raw) | alpha MAE | PSNR dB | SSIM | billboards alone: MAE, dB | Pareto |\n|"
+            + "---|" * 16 + "\n")
     body = "".join(
         f"| {r['scene']} | {r['knob']} | {r['value']} | {r['seconds_total']:.2f} | "
         f"{r['seconds_reconstruct']:.2f} | {r['seconds_textures']:.2f} | {r['seconds_pack']:.2f} | "
         f"{r['seconds_render']:.3f} | {r['peak_mb']:.0f} | {r['cells']} | {r['bundle_mb']:.1f} | "
-        f"{r['alpha_mae']:.4f} | {r['psnr_db']:.2f} | {r['ssim']:.3f} | {'yes' if r.get('pareto') else ''} |\n"
+        f"{r['alpha_mae']:.4f} | {r['psnr_db']:.2f} | {r['ssim']:.3f} | "
+        f"{r['alpha_mae_alone']:.4f}, {r['psnr_db_alone']:.2f} | {'yes' if r.get('pareto') else ''} |\n"
         for r in rows)
     return head + body
 
