@@ -33,10 +33,13 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError
+from ..params import RenderParams
 from . import _kernels
+from .volume import render_volume
 
-GUIDE = 0.5
-"""Share of the volume render's coverage midway between two input views (module docstring)."""
+GUIDE = RenderParams().guide
+"""Share of the volume render's coverage midway between two input views (module docstring;
+the default of ``RenderParams.guide``)."""
 
 COVERED = 1e-4
 """A billboard render's alpha above this counts as coverage that has a colour of its own."""
@@ -94,8 +97,6 @@ def guided(billboards: np.ndarray, camera: Camera, input_cameras: Sequence[Camer
     came from. Returns the same array where guide * midway is 0 (at an input view) and
     without ``subcell``: a volume without the density fit errs more than the billboards and
     would take them back (module docstring)."""
-    from .volume import render_volume
-
     guide = check_guide(guide)
     if guide == 0.0 or len(grid) == 0 or subcell is None:
         return billboards
