@@ -7,6 +7,8 @@ import zipfile
 from pathlib import Path
 from typing import Iterator, Optional
 
+from treecore.params import RenderParams
+
 
 log = logging.getLogger(__name__)
 
@@ -63,10 +65,12 @@ def iter_zip(folder: Path) -> Iterator[bytes]:
 
 def preview_name(azimuth: Optional[float], elevation: Optional[float], distance: Optional[float],
                  width: int, height: int) -> str:
-    """The cache file name of a preview; None (the bundle's default) reads "auto"."""
+    """The cache file name of a preview; None (the bundle's default) reads "auto". It names
+    the compositor's volume guide too, so a job's previews cached under another default are
+    rendered again rather than served."""
     az, el, d = ("auto" if v is None else fmt.format(v)
                  for v, fmt in ((azimuth, "{:.3f}"), (elevation, "{:.3f}"), (distance, "{:.4g}")))
-    return f"az{az}_el{el}_d{d}_{width}x{height}.png"
+    return f"az{az}_el{el}_d{d}_{width}x{height}_guide{RenderParams().guide:g}.png"
 
 
 def render_preview_png(bundle_dir: Path, out: Path, *, azimuth: Optional[float],
