@@ -35,7 +35,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..params import RenderParams
 from . import _kernels
-from .volume import render_volume
+from .volume import bundle_volume_model, render_volume
 
 GUIDE = RenderParams().guide
 """Share of the volume render's coverage midway between two input views (module docstring;
@@ -111,7 +111,5 @@ def guided(billboards: np.ndarray, camera: Camera, input_cameras: Sequence[Camer
 def guide_bundle_render(bundle, camera: Camera, billboards: np.ndarray, guide: float = GUIDE) -> np.ndarray:
     """``guided`` for a billboard render of a loaded ``treecore.bundle.Bundle``, with the
     volume model its manifest records."""
-    recon = bundle.manifest.get("reconstruct", {})
-    return guided(billboards, camera, bundle.cameras, bundle.grid, bundle.colour,
-                  weighted=recon.get("update") == "weighted", t_floor=float(recon.get("t_floor", 1e-3)),
-                  hull=bundle.hull, subcell=bundle.subcell, guide=guide)
+    return guided(billboards, camera, bundle.cameras, bundle.grid, bundle.colour, guide=guide,
+                  **bundle_volume_model(bundle))

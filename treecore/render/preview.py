@@ -10,7 +10,7 @@ from ..bundle import Bundle, load_bundle, orbit_camera
 from ..camera import Camera
 from ..errors import InputError
 from .guide import GUIDE, check_guide, guide_bundle_render
-from .volume import render_volume
+from .volume import bundle_volume_model, render_volume
 
 MODES = ("billboards", "volume")
 
@@ -29,11 +29,7 @@ def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards",
         raise InputError(f"unknown render mode {mode!r}; one of {', '.join(MODES)}")
     guide = check_guide(guide)
     if mode == "volume":
-        recon = bundle.manifest.get("reconstruct", {})
-        return render_volume(bundle.grid, bundle.colour, camera,
-                             weighted=recon.get("update") == "weighted",
-                             t_floor=float(recon.get("t_floor", 1e-3)), hull=bundle.hull,
-                             subcell=bundle.subcell)
+        return render_volume(bundle.grid, bundle.colour, camera, **bundle_volume_model(bundle))
     if "textures" not in bundle.manifest:
         raise InputError(f"{bundle.path}: the bundle has no billboard textures; use --mode volume")
     if lod and "lod" not in bundle.manifest:

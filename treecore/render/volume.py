@@ -74,3 +74,11 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     a = rgba[:, :, 3:4]
     rgba[:, :, :3] = np.where(a > 1e-6, rgba[:, :, :3] / np.maximum(a, 1e-6), 0.0)
     return np.clip(rgba, 0.0, 1.0)
+
+
+def bundle_volume_model(bundle) -> dict:
+    """``render_volume``'s keywords (weighted, t_floor, hull, subcell) for a loaded
+    ``treecore.bundle.Bundle``: the model its manifest records the reconstruction solved."""
+    recon = bundle.manifest.get("reconstruct", {})
+    return {"weighted": recon.get("update") == "weighted", "t_floor": float(recon.get("t_floor", 1e-3)),
+            "hull": bundle.hull, "subcell": bundle.subcell}
