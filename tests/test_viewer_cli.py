@@ -33,6 +33,47 @@ def _cli(*args: str, **kw) -> subprocess.CompletedProcess:
                           text=True, timeout=300, **kw)
 
 
+def _check_volume(entry: dict, blob: bytes, folder: Path) -> None:
+    """The viewer's volume blob holds the bundle's volume model, read by the viewer's rules:
+    hull sub-cell bit b is bit b & 31 of uint32 word b >> 5, as treecore.hull's uint64 words say."""
+    from treecore.bundle import load_bundle
+    from treecore.hull import SUB, hull_fraction
+
+    b = load_bundle(folder)
+    m, off = entry["cells"], entry["offsets"]
+    assert len(blob) == entry["bytes"] and m == len(b.grid) and entry["cells_per_axis"] == 3 ** b.grid.level
+    coords = np.frombuffer(blob, "<i4", 4 * m, off["coords"]).reshape(m, 4)
+    cell = np.frombuffer(blob, "<f4", 8 * m, off["cell"]).reshape(m, 8)
+    words = np.frombuffer(blob, "<u4", 16 * m, off["hull"]).reshape(m, 16)
+    density = np.frombuffer(blob, "<f4", 64 * m, off["density"]).reshape(m, 64)
+    assert (coords[:, :3] == b.grid.coords).all() and (cell[:, 0] == b.grid.t).all()
+    assert np.allclose(cell[:, 1], hull_fraction(b.hull)) and (cell[:, 2:5] == b.colour).all()
+    assert (density == b.subcell).all()
+    bit = np.arange(SUB ** 3)
+    viewer_bits = (words[:, bit >> 5] >> (bit & 31).astype(np.uint32)) & 1
+    hull_bits = (b.hull[:, bit >> 6] >> (bit & 63).astype(np.uint64)) & np.uint64(1)
+    assert viewer_bits.any() and (viewer_bits == hull_bits).all()
+
+
+def test_viewer_data_without_the_density_fit_has_no_volume(bundle, tmp_path):
+    """A bundle without the sub-cell density fit: no volume for the guide, as on the CPU."""
+    import shutil
+
+    from treecore.viewer import viewer_data
+
+    folder = tmp_path / "no_fit"
+    shutil.copytree(bundle, folder)
+    with np.load(folder / "cells.npz") as z:
+        kept = {k: z[k] for k in z.files if k != "subcell"}
+    np.savez(folder / "cells.npz", **kept)
+    data = viewer_data(folder, lod=False)
+    try:
+        assert data.header["volume"] is None and "volume.bin" not in data.blobs
+    finally:
+        data.close()
+    assert viewer_data(bundle, lod=False).header["volume"]["cells"] > 0
+
+
 def test_view_serves_the_bundle(bundle):
     p = subprocess.Popen([sys.executable, "-m", "treecore.cli", "view", str(bundle), "--port", "0"],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -56,6 +97,7 @@ def test_view_serves_the_bundle(bundle):
             page0 = lv["atlas"]["alpha"]["pages"][0]["url"]
             assert c.get("/data/" + page0).content[:8] == b"\x89PNG\r\n\x1a\n"
             assert c.get("/bundle.glb").content[:4] == b"glTF"
+            _check_volume(header["volume"], c.get("/data/" + header["volume"]["file"]).content, bundle)
             missing = c.get("/data/../manifest.json")
             assert missing.status_code == 404 and "error" in missing.json()
     finally:

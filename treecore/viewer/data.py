@@ -6,6 +6,8 @@
     level_<k>.bin      little-endian: coords int32 (m, 3) | parent int32 (m,) |
                        rgb_slot int32 (n_views, m) | alpha_slot int32 (n_views, m) | valid uint8 (n_views, m)
     tex/<k>/<file>     the bundle's atlas PNG pages of level k (``treecore.packing`` layout)
+    volume.bin         the volume guide's model of the finest cells, when the bundle has the
+                       sub-cell hull and density fit (``volume_blob``; header ``volume``)
 
 The viewer recomputes cell centres as ``box_min + (coords + 0.5) * side / 3**level`` in float64,
 as ``Grid.centres`` does, so that its back-to-front order and view choice are the CPU
@@ -26,8 +28,11 @@ import numpy as np
 
 from ..bundle import bundle_up, load_bundle, orbit_axes, orbit_defaults
 from ..errors import InputError
+from ..hull import hull_fraction
 from ..lod import DEFAULT_TEXEL_PX, Lod, build_lod, bundle_lod
 from ..packing.api import write_packed
+from ..params import RenderParams
+from ..render.volume import bundle_volume_model
 
 log = logging.getLogger(__name__)
 
@@ -162,10 +167,49 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         "views": [{"name": c.name, "eye": [float(v) for v in c.centre], "width": c.width,
                    "height": c.height, "fx": c.fx, "fy": c.fy} for c in bundle.cameras],
         "levels": levels,
+        "volume": _volume(bundle, data),
     }
     log.info("viewer data for %s: %s", bundle.path, ", ".join(f"level {lv['level']}: {lv['cells']} cells"
                                                                for lv in levels))
     return data
+
+
+def volume_blob(coords: np.ndarray, t: np.ndarray, colour: np.ndarray, hull: np.ndarray,
+                subcell: np.ndarray) -> tuple[bytes, dict]:
+    """The volume guide's model of m cells as the viewer reads it, and each part's byte offset.
+
+    Little-endian, one row per cell: coords int32 (m, 4) (x, y, z, 0; finest-cell indices) |
+    cell float32 (m, 8) (t, phi the hull fraction, r, g, b, 0, 0, 0) | hull uint32 (m, 16) (the
+    uint64 words of ``treecore.hull`` as low, high halves: sub-cell bit b is bit b & 31 of word
+    b >> 5) | density float32 (m, 64) (``treecore.opacity.subcell``'s factors).
+    """
+    m = len(t)
+    cell = np.zeros((m, 8), "<f4")
+    cell[:, 0] = t
+    cell[:, 1] = hull_fraction(hull)
+    cell[:, 2:5] = colour
+    parts = [np.concatenate([np.asarray(coords, "<i4"), np.zeros((m, 1), "<i4")], axis=1), cell,
+             np.ascontiguousarray(hull, "<u8").view("<u4"), np.ascontiguousarray(subcell, "<f4")]
+    offsets, off = {}, 0
+    for name, part in zip(("coords", "cell", "hull", "density"), parts):
+        offsets[name] = off
+        off += part.nbytes
+    return b"".join(np.ascontiguousarray(part).tobytes() for part in parts), offsets
+
+
+def _volume(bundle, data: ViewerData) -> Optional[dict]:
+    """The header's ``volume`` entry (its blob added to ``data``), or None where the CPU
+    renders keep the billboards alone too (no sub-cell hull and density fit, no cells)."""
+    model = bundle_volume_model(bundle)
+    grid = bundle.grid
+    if model["hull"] is None or model["subcell"] is None or len(grid) == 0:
+        return None
+    blob, offsets = volume_blob(grid.coords, grid.t, bundle.colour, model["hull"], model["subcell"])
+    data.blobs["volume.bin"] = blob
+    return {"file": "volume.bin", "bytes": len(blob), "offsets": offsets, "cells": len(grid),
+            "level": int(grid.level), "cells_per_axis": int(3 ** grid.level),
+            "weighted": bool(model["weighted"]), "t_floor": float(model["t_floor"]),
+            "guide": float(RenderParams().guide)}
 
 
 def _packed(bundle):
