@@ -58,7 +58,8 @@ async function main() {
         await page.waitForTimeout(300);
         await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
         result.after = await page.evaluate(() => ({ orbit: window.treecoreViewer.state.orbit,
-          lod: window.treecoreViewer.state.lod, url: location.search, frames: window.treecoreViewer.frames }));
+          lod: window.treecoreViewer.state.lod, guide: window.treecoreViewer.state.guide,
+          share: window.treecoreViewer.stats.guide, url: location.search, frames: window.treecoreViewer.frames }));
       }
       if (spec.benchmark) {
         await page.evaluate(() => window.treecoreViewer.benchmark(3));   // warm up

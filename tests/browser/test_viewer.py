@@ -11,6 +11,7 @@ from treecore.bundle import load_bundle, orbit_camera
 from treecore.imageio import read_image
 from treecore.lod import bundle_lod, render_lod, select_cells
 from treecore.render.billboards import bundle_packed, render_billboards
+from treecore.render.guide import GUIDE, guide_bundle_render, midway
 
 from .conftest import Served, make_big_bundle, psnr
 
@@ -20,7 +21,9 @@ BG = (0.5, 0.55, 0.6)
 
 
 def _url(base: str, **params) -> str:
+    """The viewer's URL; the billboards alone (guide 0) unless ``guide`` is given."""
     params.setdefault("hud", 0)
+    params.setdefault("guide", 0)
     params.setdefault("bg", ",".join(str(v) for v in BG))
     return base + "?" + urlencode(params)
 
@@ -37,6 +40,12 @@ def _finest(bundle, cam, texel_filter: str = "area", views: str = "tree") -> np.
     return render_billboards(bundle.grid.centres(), bundle.grid.cell_size, bundle_packed(bundle),
                              bundle.cameras, cam, background=BG, texel_filter=texel_filter,
                              view_selection=views)
+
+
+def _finest_straight(bundle, cam) -> np.ndarray:
+    """The CPU compositor (finest cells), straight RGBA over nothing, as the guide takes it."""
+    return render_billboards(bundle.grid.centres(), bundle.grid.cell_size, bundle_packed(bundle),
+                             bundle.cameras, cam)
 
 
 def _cpu(rgba: np.ndarray) -> np.ndarray:
@@ -65,6 +74,30 @@ def test_viewer_matches_cpu_compositor(browser, viewer_url, small_bundle, tmp_pa
           f"max |diff| {np.abs(gl - ref).max():.0f}/255, stats {json.dumps(result['stats'])}")
     assert value >= 30.0
     assert result["stats"]["cells"] > 0.9 * len(bundle.grid) and result["stats"]["draw"] == draw
+
+
+@pytest.mark.parametrize("az, el, draw", [(18.0, 20.0, "pulled"), (-54.0, 10.0, "instanced")])
+def test_viewer_volume_guide_matches_cpu(browser, viewer_url, small_bundle, tmp_path, az, el, draw):
+    """The viewer's default between input views: the billboards' coverage guided by the volume,
+    as treecore.render.guide gives it on the CPU (at the same share), and not the billboards alone."""
+    bundle = load_bundle(small_bundle)
+    w, h = 256, 192
+    cam = orbit_camera(bundle, azimuth_deg=az, elevation_deg=el, distance=None, width=w, height=h)
+    share = GUIDE * midway(bundle.cameras, bundle.grid.centres().mean(axis=0), cam)
+    assert share > 0.2, share   # a view well away from the input views
+    gl, result = _shot(browser, _url(viewer_url, az=az, el=el, w=w, h=h, lod=0, guide=GUIDE, draw=draw),
+                       tmp_path / "guided.png", w, h)
+    alone = _finest(bundle, cam)
+    guided = guide_bundle_render(bundle, cam, _finest_straight(bundle, cam))
+    over = guided[:, :, :3] * guided[:, :, 3:] + (1.0 - guided[:, :, 3:]) * np.asarray(BG, np.float32)
+    ref, ref_alone = _cpu(over), _cpu(alone)
+    value, vs_alone = psnr(gl, ref), psnr(gl, ref_alone)
+    print(f"viewer guided vs CPU guided az={az} el={el} share={share:.2f}: PSNR {value:.1f} dB "
+          f"(against the billboards alone {vs_alone:.1f} dB; CPU guided vs alone {psnr(ref, ref_alone):.1f} dB), "
+          f"max |diff| {np.abs(gl - ref).max():.0f}/255, stats {json.dumps(result['stats'])}")
+    assert result["stats"]["guide"] == pytest.approx(share, abs=1e-6) and result["stats"]["guide_off"] is None
+    assert value >= 40.0
+    assert value >= vs_alone + 5.0   # the guide is drawn, not the billboards alone
 
 
 def test_viewer_orbits_about_the_bundles_up_axis(browser, small_bundle, tmp_path):
@@ -143,6 +176,14 @@ def test_orbit_zoom_and_keys(browser, viewer_url):
     assert "az=10" in after["url"]
 
 
+def test_key_g_toggles_the_volume_guide(browser, viewer_url):
+    """G: from the bundle's guide (0.5) to the billboards alone, and the frame drawn so."""
+    url = _url(viewer_url, az=18, el=20, w=160, h=120, guide=GUIDE)
+    before = browser({"url": url, "task": "viewer"})["stats"]
+    r = browser({"url": url, "task": "viewer", "drag": [0, 0], "key": "g", "width": 300, "height": 300})
+    assert before["guide"] > 0.2 and r["after"]["guide"] == 0 and r["after"]["share"] == 0
+
+
 def test_frame_time_50k_cells(browser, tmp_path_factory, capsys):
     """Frame time of 50,000 cells at 1024 x 1024 in software GL (printed; no bound asserted)."""
     from treecore.viewer import make_server
@@ -156,6 +197,7 @@ def test_frame_time_50k_cells(browser, tmp_path_factory, capsys):
                          "width": 1100, "height": 1100, "benchmark": 5, "timeout_ms": 600000},
                         timeout=900)
             out[mode] = r["benchmark"]
+            assert r["stats"]["guide"] == 0 and "no sub-cell density fit" in r["stats"]["guide_off"]
         for mode, b in out.items():
             with capsys.disabled():   # shown in the CI log even when the test passes
                 print(f"\nviewer frame time, {b['cells']} cells at {b['width']}x{b['height']}, {mode} "

@@ -16,6 +16,10 @@
 // * cells back to front (camera depth of the centre), premultiplied "over".
 // Levels of detail (treecore/lod.py): from the coarsest level down, a coarse cell stands for its
 // descendants when its projected edge fx * edge / depth is at most texel_px * M pixels.
+// The volume guide (treecore/render/guide.py, the CPU renders' default): between the input views
+// the billboards' alpha becomes (1 - s) alpha + s alpha_volume, s = guide * 2 (1 - w), the volume
+// traced per pixel through the finest cells (GUIDE_FS); URL parameter guide (default the
+// bundle's, 0.5; 0: the billboards alone), key G.
 'use strict';
 
 (function () {
@@ -311,6 +315,110 @@ uniform sampler2D u_img;
 out vec4 o_color;
 void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1.0); }`;
 
+  // The volume guide (treecore/render/guide.py): where the billboards cover a pixel or one of its
+  // 8 neighbours, the ray through its centre is traced through the finest cells (Eq. 1/2 with the
+  // sub-cell hull and density, render/_volume_kernels._render_volume, every finest cell crossed in
+  // turn); alpha = (1 - share) a_billboards + share a_volume, the colour the billboards' (straight)
+  // where their alpha > 1e-4, else the volume's; the result over the background.
+  const GUIDE_FS = `#version 300 es
+precision highp float;
+precision highp int;
+precision highp isampler3D;
+precision highp usampler2D;
+uniform sampler2D u_img;                  // the billboards, premultiplied, over transparent black
+uniform isampler3D u_index;               // per finest cell (x, y, z): its row in the volume data, -1 empty
+uniform highp sampler2D u_volF;           // 18 texels a cell: (t, phi, r, g), (b, -, -, -), 16 of density
+uniform usampler2D u_volU;                // 4 texels a cell: its 16 hull words
+uniform int u_n;                          // finest cells per axis
+uniform bool u_weighted;
+uniform float u_tFloor, u_share, u_height;
+uniform vec3 u_bg, u_eyeG, u_right, u_up, u_back;   // eye in grid units; camera axes
+uniform vec4 u_intr;                      // fx fy cx cy
+out vec4 o_color;
+const float EPS = 1e-5;                   // grid units (float32 rays; the CPU's float64 walk: 1e-7)
+const int HULL_STEPS = 16;                // render/_volume_kernels.HULL_STEPS
+vec4 fetchF(int k) { return texelFetch(u_volF, ivec2(k & 4095, k >> 12), 0); }
+float density(int c, int unit) { return fetchF(18 * c + 2 + (unit >> 2))[unit & 3]; }
+bool inHull(int c, ivec3 q) {
+  int b = (q.x * 8 + q.y) * 8 + q.z;
+  int k = 4 * c + (b >> 7);
+  uint word = texelFetch(u_volU, ivec2(k & 4095, k >> 12), 0)[(b >> 5) & 3];
+  return ((word >> uint(b & 31)) & 1u) != 0u;
+}
+// sum over HULL_STEPS midpoints of [s0, s0 + len) in the hull of cell c (lowest corner g) of the
+// density factor there, times len / HULL_STEPS (render/_volume_kernels._hull_length)
+float hullLength(vec3 o, vec3 d, float s0, float len, int c, ivec3 g) {
+  float inside = 0.0;
+  for (int q = 0; q < HULL_STEPS; q++) {
+    vec3 f = o + d * (s0 + (float(q) + 0.5) / float(HULL_STEPS) * len) - vec3(g);
+    ivec3 sc = clamp(ivec3(floor(f * 8.0)), 0, 7);
+    if (inHull(c, sc)) inside += density(c, ((sc.x >> 1) * 4 + (sc.y >> 1)) * 4 + (sc.z >> 1));
+  }
+  return len * inside / float(HULL_STEPS);
+}
+vec4 traceVolume(vec3 o, vec3 d) {        // premultiplied RGB, alpha
+  float n = float(u_n), sIn = 0.0, sOut = 1e30;
+  for (int a = 0; a < 3; a++) {             // traversal/_kernels._clip_to_box
+    if (d[a] == 0.0) { if (o[a] < 0.0 || o[a] > n) return vec4(0.0); continue; }
+    float s0 = -o[a] / d[a], s1 = (n - o[a]) / d[a];
+    sIn = max(sIn, min(s0, s1)); sOut = min(sOut, max(s0, s1));
+  }
+  if (!(sIn < sOut)) return vec4(0.0);
+  ivec3 g = clamp(ivec3(floor(o + d * (sIn + EPS))), 0, u_n - 1);
+  ivec3 stp = ivec3(sign(d));
+  float s = sIn, trans = 1.0;
+  vec3 rgb = vec3(0.0);
+  for (int it = 0; it < 3 * u_n + 3; it++) {
+    vec3 exits = vec3(1e30);
+    for (int a = 0; a < 3; a++) if (d[a] != 0.0) exits[a] = (float(g[a] + (d[a] > 0.0 ? 1 : 0)) - o[a]) / d[a];
+    float sExit = min(min(min(exits.x, exits.y), exits.z), sOut);
+    int c = texelFetch(u_index, g, 0).r;
+    float len = sExit - s;
+    if (c >= 0 && len > 0.0) {
+      vec4 cell = fetchF(18 * c);
+      float phi = cell.y;
+      if (phi > 0.0) {                      // cells outside every silhouette are empty
+        float le = hullLength(o, d, s, len, c, g) / phi;
+        if (!u_weighted) le /= max(len, 1e-12);
+        float tc = pow(max(cell.x, u_tFloor), le);
+        float a = (1.0 - tc) * trans;
+        rgb += a * vec3(cell.z, cell.w, fetchF(18 * c + 1).x);
+        trans *= tc;
+        if (trans < 1e-6) break;
+      }
+    }
+    if (sExit >= sOut) break;
+    int axis = exits.x <= exits.y && exits.x <= exits.z ? 0 : (exits.y <= exits.z ? 1 : 2);
+    g[axis] += stp[axis];
+    if (g[axis] < 0 || g[axis] >= u_n) break;
+    s = sExit;
+  }
+  return vec4(rgb, 1.0 - trans);
+}
+void main() {
+  ivec2 p = ivec2(gl_FragCoord.xy), size = textureSize(u_img, 0);
+  vec4 bb = texelFetch(u_img, p, 0);
+  bool near = false;
+  for (int dy = -1; dy <= 1; dy++) for (int dx = -1; dx <= 1; dx++) {
+    ivec2 r = p + ivec2(dx, dy);
+    if (all(greaterThanEqual(r, ivec2(0))) && all(lessThan(r, size)) && texelFetch(u_img, r, 0).a > 0.0) near = true;
+  }
+  float aB = clamp(bb.a, 0.0, 1.0);
+  vec3 rgbB = aB > 1e-8 ? clamp(bb.rgb / aB, 0.0, 1.0) : vec3(0.0);
+  float aV = 0.0;
+  vec3 rgbV = vec3(0.0);
+  if (near) {
+    float j = gl_FragCoord.x - 0.5, i = u_height - gl_FragCoord.y - 0.5;   // pixel (column, row)
+    vec3 d = normalize((j + 0.5 - u_intr.z) / u_intr.x * u_right - (i + 0.5 - u_intr.w) / u_intr.y * u_up - u_back);
+    vec4 v = traceVolume(u_eyeG, d);
+    aV = clamp(v.a, 0.0, 1.0);
+    rgbV = aV > 1e-6 ? clamp(v.rgb / max(v.a, 1e-6), 0.0, 1.0) : vec3(0.0);
+  }
+  vec3 rgb = aB > 1e-4 ? rgbB : rgbV;
+  float alpha = (1.0 - u_share) * aB + u_share * aV;
+  o_color = vec4(rgb * alpha + (1.0 - alpha) * u_bg, 1.0);
+}`;
+
   function compile(gl, vs, fs) {
     const prog = gl.createProgram();
     for (const [type, src] of [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]]) {
@@ -397,6 +505,46 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
     return tex;
   }
 
+  // The volume guide's model (viewer/data.volume_blob): the finest cells' index as a 3-D texture,
+  // their transparency, hull fraction, colour and density factors and their hull words as data
+  // textures. Returns null with a reason where this GPU cannot hold them.
+  async function loadVolume(gl, v) {
+    const n = v.cells_per_axis, m = v.cells;
+    if (n > gl.getParameter(gl.MAX_3D_TEXTURE_SIZE)) return { reason: `${n}^3 cells exceed this GPU's 3-D textures` };
+    const rowsF = Math.ceil(18 * m / 4096), rowsU = Math.ceil(4 * m / 4096);
+    if (rowsF > gl.getParameter(gl.MAX_TEXTURE_SIZE)) return { reason: `${m} cells exceed this GPU's textures` };
+    const buf = await (await fetchData(v.file)).arrayBuffer();
+    if (buf.byteLength !== v.bytes) throw new Error(`${v.file}: ${buf.byteLength} bytes, expected ${v.bytes}`);
+    const o = v.offsets;
+    const coords = new Int32Array(buf, o.coords, 4 * m), cell = new Float32Array(buf, o.cell, 8 * m);
+    const hull = new Uint32Array(buf, o.hull, 16 * m), dens = new Float32Array(buf, o.density, 64 * m);
+    const index = new Int32Array(n * n * n).fill(-1);
+    for (let c = 0; c < m; c++) index[(coords[4 * c + 2] * n + coords[4 * c + 1]) * n + coords[4 * c]] = c;
+    const fdata = new Float32Array(4 * 4096 * rowsF);
+    for (let c = 0; c < m; c++) {
+      fdata.set(cell.subarray(8 * c, 8 * c + 8), 72 * c);
+      fdata.set(dens.subarray(64 * c, 64 * c + 64), 72 * c + 8);
+    }
+    const udata = new Uint32Array(4 * 4096 * rowsU);
+    udata.set(hull);
+    const texIndex = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_3D, texIndex);
+    gl.texStorage3D(gl.TEXTURE_3D, 1, gl.R32I, n, n, n);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    gl.texSubImage3D(gl.TEXTURE_3D, 0, 0, 0, 0, n, n, n, gl.RED_INTEGER, gl.INT, index);
+    for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_3D, p, gl.NEAREST);
+    const data2d = (internal, format, type, rows, arr) => {
+      const t = gl.createTexture();
+      gl.bindTexture(gl.TEXTURE_2D, t);
+      gl.texStorage2D(gl.TEXTURE_2D, 1, internal, 4096, rows);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, 4096, rows, format, type, arr);
+      for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D, p, gl.NEAREST);
+      return t;
+    };
+    return { reason: null, n, texIndex, texF: data2d(gl.RGBA32F, gl.RGBA, gl.FLOAT, rowsF, fdata),
+             texU: data2d(gl.RGBA32UI, gl.RGBA_INTEGER, gl.UNSIGNED_INT, rowsU, udata) };
+  }
+
   // ------------------------------------------------------------------ the viewer
   async function main() {
     const h = await (await fetchData('header.json')).json();
@@ -410,6 +558,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       areaFilter: (q.get('filter') || 'area') !== 'bilinear',
       spread: Math.min(Math.max(num('spread', 1.0), 0.0), 4.0),
       blend: Math.min(Math.max(num('blend', 0.5), 0.0), 1.0),  // render.billboards.ALPHA_BLEND
+      guide: Math.min(Math.max(num('guide', h.volume ? h.volume.guide : 0.0), 0.0), 1.0),  // RenderParams.guide
       perCell: q.get('views') === 'cell',
       bg: parseBg(q.get('bg')),
       fixedSize: q.has('w') || q.has('h'),
@@ -439,6 +588,11 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
     const pulled = drawMode === 'pulled';
     const draw = compile(gl, VS(pulled), FS);
     const present = compile(gl, PRESENT_VS, PRESENT_FS);
+    // the volume guide needs the bundle's volume (sub-cell hull and density fit) and a float target
+    const vol = !h.volume ? { reason: 'the bundle has no sub-cell density fit' }
+      : !floatFb ? { reason: 'no float framebuffer' } : await loadVolume(gl, h.volume);
+    const guideProg = vol.reason ? null : compile(gl, PRESENT_VS, GUIDE_FS);
+    let share = 0;                    // the volume's share of the coverage in this frame
     // the cells' data in draw order: 8 floats (centre, half edge, wa, wb, -, -) and 8 ints
     // (tiles of view A, view B) per cell, capacity rounded to whole rows of the data textures
     const DATA_W = 4096;
@@ -602,7 +756,21 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       return Number.isFinite(oct) ? Math.min(Math.max(1 - oct / MATCH_OCTAVES, 0), 1) : 0;
     }
 
+    // render/guide.midway: 2 (1 - w), w the larger weight of the two input views closest in
+    // direction from the tree centre (every view counts), so 0 at an input view, 1 midway
+    function midway(cam) {
+      if (nv < 2) return 0;
+      viewAngles(tc, cam.eye); sortViews();
+      const [b0, b1] = [viewOrder[0], viewOrder[1]], a0 = ang[b0], a1 = ang[b1];
+      if (a0 < 1e-7) return 0;
+      let r0 = 1 / a0, r1 = 1 / a1;
+      if (nv > 2) { const a2 = ang[viewOrder[2]]; r0 = Math.max(1 - a0 / a2, 0) / a0; r1 = Math.max(1 - a1 / a2, 0) / a1; }
+      const s = r0 + r1, w = s <= 0 ? 0.5 : Math.max(r0, r1) / s;
+      return Math.min(Math.max(2 * (1 - w), 0), 1);
+    }
+
     function prepare(cam) {
+      share = guideProg && state.guide > 0 ? state.guide * midway(cam) : 0;
       selectCells(cam);
       if (!state.perCell) { viewAngles(tc, cam.eye); sortViews(); }
       let n = 0;
@@ -659,7 +827,8 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       gl.bindFramebuffer(gl.FRAMEBUFFER, floatFb ? fbo : null);
       gl.viewport(0, 0, W, H);
       gl.disable(gl.DEPTH_TEST);
-      gl.clearColor(br, bgc, bb, 1);   // "over" is associative: compositing onto the background
+      if (share > 0) gl.clearColor(0, 0, 0, 0);   // the guide needs the billboards' own alpha
+      else gl.clearColor(br, bgc, bb, 1);   // "over" is associative: compositing onto the background
       gl.clear(gl.COLOR_BUFFER_BIT);
       gl.useProgram(draw.prog);
       const u = draw.uni;
@@ -685,7 +854,23 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       if (nDraw && pulled) gl.drawArrays(gl.TRIANGLES, 0, 6 * nDraw);
       else if (nDraw) gl.drawArraysInstanced(gl.TRIANGLE_STRIP, 0, 4, nDraw);
       gl.disable(gl.BLEND);
-      if (floatFb) {
+      if (floatFb && share > 0) {
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+        gl.useProgram(guideProg.prog);
+        const g = guideProg.uni, v = h.volume, cs = h.side / v.cells_per_axis;
+        gl.activeTexture(gl.TEXTURE0); gl.bindTexture(gl.TEXTURE_2D, fboTex); gl.uniform1i(g.u_img, 0);
+        gl.activeTexture(gl.TEXTURE1); gl.bindTexture(gl.TEXTURE_3D, vol.texIndex); gl.uniform1i(g.u_index, 1);
+        gl.activeTexture(gl.TEXTURE2); gl.bindTexture(gl.TEXTURE_2D, vol.texF); gl.uniform1i(g.u_volF, 2);
+        gl.activeTexture(gl.TEXTURE3); gl.bindTexture(gl.TEXTURE_2D, vol.texU); gl.uniform1i(g.u_volU, 3);
+        gl.uniform1i(g.u_n, v.cells_per_axis);
+        gl.uniform1i(g.u_weighted, v.weighted ? 1 : 0);
+        gl.uniform1f(g.u_tFloor, v.t_floor); gl.uniform1f(g.u_share, share); gl.uniform1f(g.u_height, H);
+        gl.uniform3f(g.u_bg, br, bgc, bb);
+        gl.uniform3f(g.u_eyeG, ...[0, 1, 2].map((a) => (cam.eye[a] - h.box_min[a]) / cs));
+        gl.uniform3f(g.u_right, ...cam.right); gl.uniform3f(g.u_up, ...cam.up); gl.uniform3f(g.u_back, ...cam.back);
+        gl.uniform4f(g.u_intr, cam.fx, cam.fy, cam.cx, cam.cy);
+        gl.drawArrays(gl.TRIANGLES, 0, 3);
+      } else if (floatFb) {
         gl.bindFramebuffer(gl.FRAMEBUFFER, null);
         gl.useProgram(present.prog);
         gl.activeTexture(gl.TEXTURE0); gl.bindTexture(gl.TEXTURE_2D, fboTex);
@@ -711,7 +896,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       const s = { frame_ms: t2 - t0, prepare_ms: t1 - t0, draw_ms: t2 - t1, cells: nDraw,
                   width: cam.width, height: cam.height, levels: { ...levelCounts },
                   framebuffer: floatFb ? (float32Blend ? 'RGBA32F' : 'RGBA16F') : 'RGBA8',
-                  draw: drawMode, renderer };
+                  draw: drawMode, renderer, guide: share, guide_off: vol.reason };
       history.push(s.frame_ms); if (history.length > 30) history.shift();
       const mean = history.reduce((a, b) => a + b, 0) / history.length;
       api.stats = s;
@@ -720,7 +905,7 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
       statsEl.textContent = `frame ${s.frame_ms.toFixed(1)} ms (mean ${mean.toFixed(1)}; views+sort ` +
         `${s.prepare_ms.toFixed(1)}, GPU ${s.draw_ms.toFixed(1)})\n${nDraw} billboards [${lvText}] ` +
         `${cam.width}x${cam.height} LOD ${state.lod ? 'on' : 'off'} filter ${state.areaFilter ? 'area' : 'bilinear'} ` +
-        `draw ${drawMode}`;
+        `draw ${drawMode} guide ${vol.reason ? 'off (' + vol.reason + ')' : share.toFixed(2)}`;
       return s;
     }
     function schedule() {
@@ -775,6 +960,9 @@ void main() { o_color = vec4(texelFetch(u_img, ivec2(gl_FragCoord.xy), 0).rgb, 1
     window.addEventListener('keydown', (e) => {
       if (e.key === 'l' || e.key === 'L') { state.lod = !state.lod; schedule(); }
       else if (e.key === 'f' || e.key === 'F') { state.areaFilter = !state.areaFilter; lastKey = ''; schedule(); }
+      else if (e.key === 'g' || e.key === 'G') {
+        state.guide = state.guide > 0 ? 0 : (h.volume ? h.volume.guide : 0); lastKey = ''; schedule();
+      }
       else if (e.key === 'r' || e.key === 'R') { state.frame = null; Object.assign(state.orbit, home); changed(); }
     });
     window.addEventListener('resize', () => schedule());
