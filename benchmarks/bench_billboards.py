@@ -188,7 +188,7 @@ def main() -> None:
     figures["exact_1spp"] = {"test_psnr": p, "test_alpha_mae": m}
 
     print("\n(guided: the compositor's default, the coverage guided by the volume render; "
-          "alone: the billboards alone, as the WebGL viewer draws them; at the training views both are "
+          "alone: the billboards alone, as the glTF export draws them; at the training views both are "
           "the same render)")
     print(f"{'variant':<14}{'tex s':>7}{'pack s':>8}{'render s':>9}{'+guide s':>9}{'packed':>8}{'pairs':>7}"
           f"{'guided dB':>10}{'MAE':>8}{'alone dB':>9}{'MAE':>8}{'train dB':>9}{'train MAE':>10}")

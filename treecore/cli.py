@@ -398,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="levels of detail: coarser billboards where texels fall below a pixel")
     v.add_argument("--guide", type=float, metavar="SHARE",
                    help="share of the volume's coverage in the billboards midway between two photos, "
-                        "none at a photo (default 0.5; 0: the billboards alone, as the web viewer draws them)")
+                        "none at a photo (default 0.5; 0: the billboards alone, as the glTF export draws them)")
     v.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bench", help="run time against error table + plot")

@@ -76,7 +76,7 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     for mode in modes:
         psnr, mae = np.array(errors[mode]).mean(axis=0)
         label = {"billboards": "§6 billboards, coverage guided by the volume (the compositor's default)",
-                 "billboards-alone": "§6 billboards alone (as the web viewer draws them)",
+                 "billboards-alone": "§6 billboards alone (as the glTF export draws them)",
                  "naive": "naive projective textures (Fig. 7)", "volume": "volume render"}[mode]
         lines.append(f"held-out views, {label}: RGB PSNR over white {psnr:.2f} dB, alpha MAE {mae:.4f}")
     lines.append(f"side by side (photo | {' | '.join(shown)}): {out / 'side_by_side.png'}")

@@ -21,8 +21,9 @@ at each. 0.5 (an even share midway) is best or within 0.1 dB of it on all five. 
 needs the sub-cell density fit: without it (``reconstruct.subcell_iterations`` 0, or a model
 with no sub-cell hull) the volume render is the worse model, and guiding the billboards
 with it cost 0.07 dB and 0.0022 of alpha MAE on the synthetic tree, so such grids keep the
-billboards alone. The WebGL viewer and the glTF export draw the billboards alone (guide 0):
-they have no volume.
+billboards alone. The WebGL viewer traces the same volume in a fragment shader
+(``treecore/viewer/static/viewer.js``, its ``GUIDE_FS``; held-out views within 0.01 dB of these
+renders); the glTF export has no volume and draws the billboards alone (guide 0).
 """
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ def render_bundle(bundle: Bundle, camera: Camera, *, mode: str = "billboards",
     ``lod``: billboards switch to coarser levels where their texels fall below a pixel
     (``treecore.lod``; the bundle must carry ``lod/``). ``guide``: in [0, 1], the share of
     the volume's coverage in the billboards' midway between two input views
-    (``treecore.render.guide``; 0: the billboards alone, as the WebGL viewer draws them).
+    (``treecore.render.guide``; 0: the billboards alone, as the glTF export draws them).
     """
     if mode not in MODES:
         raise InputError(f"unknown render mode {mode!r}; one of {', '.join(MODES)}")
