@@ -588,10 +588,12 @@ void main() {
     const pulled = drawMode === 'pulled';
     const draw = compile(gl, VS(pulled), FS);
     const present = compile(gl, PRESENT_VS, PRESENT_FS);
-    // the volume guide needs the bundle's volume (sub-cell hull and density fit) and a float target
-    const vol = !h.volume ? { reason: 'the bundle has no sub-cell density fit' }
-      : !floatFb ? { reason: 'no float framebuffer' } : await loadVolume(gl, h.volume);
-    const guideProg = vol.reason ? null : compile(gl, PRESENT_VS, GUIDE_FS);
+    // the volume guide needs the bundle's volume (sub-cell hull and density fit) and a float
+    // target; the billboards are drawn alone until volume.bin has arrived (368 bytes a cell)
+    let vol = { reason: !h.volume ? 'the bundle has no sub-cell density fit' : !floatFb ? 'no float framebuffer'
+      : 'loading the volume' };
+    let guideProg = null;
+    const volumeLoad = h.volume && floatFb ? loadVolume(gl, h.volume) : null;
     let share = 0;                    // the volume's share of the coverage in this frame
     // the cells' data in draw order: 8 floats (centre, half edge, wa, wb, -, -) and 8 ints
     // (tiles of view A, view B) per cell, capacity rounded to whole rows of the data textures
@@ -982,6 +984,12 @@ void main() {
     };
     dirty = false;
     frame();
+    if (volumeLoad) {
+      vol = await volumeLoad;
+      if (!vol.reason) guideProg = compile(gl, PRESENT_VS, GUIDE_FS);
+      lastKey = '';
+      frame();
+    }
     body.dataset.ready = '1';
   }
 
