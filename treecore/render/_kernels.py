@@ -195,6 +195,70 @@ def _blend(acc, acc_b, wa, wb, both, blend):
             acc[k] *= scale
 
 
+@nb.njit(cache=True)
+def _composite_band(r0, r1, order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area,
+                    spread, match, blend, out):
+    """``_composite`` on the rows [r0, r1) of ``out``: one band, serial (its own function, so
+    that numba's parallel passes see a loop of one call: the module compiles in less time)."""
+    h = out.shape[0]
+    w = out.shape[1]
+    size = alpha.shape[1]
+    acc = np.zeros(4, np.float64)
+    acc_b = np.zeros(4, np.float64)
+    col_n = np.empty(w, np.int64)
+    col_i = np.empty((w, size + 2), np.int64)
+    col_w = np.empty((w, size + 2), np.float64)
+    row_i = np.empty(size + 2, np.int64)
+    row_w = np.empty(size + 2, np.float64)
+    for q in range(order.shape[0]):
+        c = order[q]
+        u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
+        i0, i1 = _pixel_range(v0, v1, h)
+        i0 = max(i0, r0)
+        i1 = min(i1, r1)
+        if i1 <= i0:
+            continue
+        j0, j1 = _pixel_range(u0, u1, w)
+        if j1 <= j0:
+            continue
+        va, vb = view_of[c, 0], view_of[c, 1]
+        wa, wb = float(weight[c, 0]), float(weight[c, 1])
+        ra = rgb_slot[va, c] if va >= 0 else -1
+        aa = alpha_slot[va, c] if va >= 0 else -1
+        rb = rgb_slot[vb, c] if vb >= 0 else -1
+        ab = alpha_slot[vb, c] if vb >= 0 else -1
+        use_a = aa >= 0 and wa > 0.0
+        use_b = ab >= 0 and wb > 0.0
+        if not (use_a or use_b):
+            continue
+        w_near = max(wa if use_a else 0.0, wb if use_b else 0.0)
+        half = max(0.5 * (1.0 - w_near * match[c]), spread * min(1.0, 2.0 * (1.0 - w_near)))
+        su = size / max(u1 - u0, 1e-12)   # texels per pixel
+        sv = size / max(v1 - v0, 1e-12)
+        for j in range(j0, j1):
+            col_n[j] = _taps((j + 0.5 - u0) * su, su, size, area, half, col_i[j], col_w[j])
+        for i in range(i0, i1):
+            nr = _taps((i + 0.5 - v0) * sv, sv, size, area, half, row_i, row_w)
+            for j in range(j0, j1):
+                for k in range(4):
+                    acc[k] = 0.0
+                    acc_b[k] = 0.0
+                if use_a:
+                    _accumulate(rgb, alpha, ra, aa, wa, row_i, row_w, nr, col_i[j], col_w[j],
+                                col_n[j], acc)
+                if use_b:
+                    _accumulate(rgb, alpha, rb, ab, wb, row_i, row_w, nr, col_i[j], col_w[j],
+                                col_n[j], acc_b)
+                _blend(acc, acc_b, wa, wb, use_a and use_b, blend)
+                if acc[3] <= 0.0:
+                    continue
+                keep = 1.0 - acc[3]
+                out[i, j, 0] = acc[0] + keep * out[i, j, 0]
+                out[i, j, 1] = acc[1] + keep * out[i, j, 1]
+                out[i, j, 2] = acc[2] + keep * out[i, j, 2]
+                out[i, j, 3] = acc[3] + keep * out[i, j, 3]
+
+
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], f4[:, ::1], i4[:, ::1], i4[:, ::1], u1[:, :, :, :],"
          " u1[:, :, :], b1, f8, f4[::1], f8, i8, f4[:, :, ::1])", cache=True, parallel=True)
 def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, spread, match,
@@ -217,62 +281,6 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
     Rows are split into n_bands bands composited in parallel, each in the same cell order.
     """
     h = out.shape[0]
-    w = out.shape[1]
-    size = alpha.shape[1]
     for band in nb.prange(n_bands):
-        r0 = band * h // n_bands
-        r1 = (band + 1) * h // n_bands
-        acc = np.zeros(4, np.float64)
-        acc_b = np.zeros(4, np.float64)
-        col_n = np.empty(w, np.int64)
-        col_i = np.empty((w, size + 2), np.int64)
-        col_w = np.empty((w, size + 2), np.float64)
-        row_i = np.empty(size + 2, np.int64)
-        row_w = np.empty(size + 2, np.float64)
-        for q in range(order.shape[0]):
-            c = order[q]
-            u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
-            i0, i1 = _pixel_range(v0, v1, h)
-            i0 = max(i0, r0)
-            i1 = min(i1, r1)
-            if i1 <= i0:
-                continue
-            j0, j1 = _pixel_range(u0, u1, w)
-            if j1 <= j0:
-                continue
-            va, vb = view_of[c, 0], view_of[c, 1]
-            wa, wb = float(weight[c, 0]), float(weight[c, 1])
-            ra = rgb_slot[va, c] if va >= 0 else -1
-            aa = alpha_slot[va, c] if va >= 0 else -1
-            rb = rgb_slot[vb, c] if vb >= 0 else -1
-            ab = alpha_slot[vb, c] if vb >= 0 else -1
-            use_a = aa >= 0 and wa > 0.0
-            use_b = ab >= 0 and wb > 0.0
-            if not (use_a or use_b):
-                continue
-            w_near = max(wa if use_a else 0.0, wb if use_b else 0.0)
-            half = max(0.5 * (1.0 - w_near * match[c]), spread * min(1.0, 2.0 * (1.0 - w_near)))
-            su = size / max(u1 - u0, 1e-12)   # texels per pixel
-            sv = size / max(v1 - v0, 1e-12)
-            for j in range(j0, j1):
-                col_n[j] = _taps((j + 0.5 - u0) * su, su, size, area, half, col_i[j], col_w[j])
-            for i in range(i0, i1):
-                nr = _taps((i + 0.5 - v0) * sv, sv, size, area, half, row_i, row_w)
-                for j in range(j0, j1):
-                    for k in range(4):
-                        acc[k] = 0.0
-                        acc_b[k] = 0.0
-                    if use_a:
-                        _accumulate(rgb, alpha, ra, aa, wa, row_i, row_w, nr, col_i[j], col_w[j],
-                                    col_n[j], acc)
-                    if use_b:
-                        _accumulate(rgb, alpha, rb, ab, wb, row_i, row_w, nr, col_i[j], col_w[j],
-                                    col_n[j], acc_b)
-                    _blend(acc, acc_b, wa, wb, use_a and use_b, blend)
-                    if acc[3] <= 0.0:
-                        continue
-                    keep = 1.0 - acc[3]
-                    out[i, j, 0] = acc[0] + keep * out[i, j, 0]
-                    out[i, j, 1] = acc[1] + keep * out[i, j, 1]
-                    out[i, j, 2] = acc[2] + keep * out[i, j, 2]
-                    out[i, j, 3] = acc[3] + keep * out[i, j, 3]
+        _composite_band(band * h // n_bands, (band + 1) * h // n_bands, order, rect, view_of, weight,
+                        rgb_slot, alpha_slot, rgb, alpha, area, spread, match, blend, out)

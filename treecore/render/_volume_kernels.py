@@ -24,6 +24,49 @@ def _hull_length(o, d, s0, length, cell, coords, bits, density):
     return length * inside / HULL_STEPS
 
 
+@nb.njit(cache=True)
+def _render_rays(r0, r1, origins, dirs, level, skip, corner, index, t, colour, weighted, t_floor,
+                 coords, bits, phi, density, out):
+    """``_render_volume`` of the rays [r0, r1), serial (its own function, so that numba's
+    parallel passes see a loop of one call: the kernel compiles in less time)."""
+    use_hull = bits.shape[0] > 0
+    use_density = density.shape[0] > 0
+    cap = max_crossings(level)
+    cells = np.empty(cap, np.int32)
+    entry = np.empty(cap, np.float64)
+    length = np.empty(cap, np.float64)
+    for r in range(r0, r1):
+        k = _walk(origins[r], dirs[r], level, skip, corner, index, t, cells, entry, length, True)
+        trans = 1.0
+        cr = 0.0
+        cg = 0.0
+        cb = 0.0
+        for i in range(k):
+            c = cells[i]
+            if use_density and phi[c] <= 0.0:
+                continue  # the factors were fitted with cells outside every silhouette empty
+            tc = max(t[c], t_floor)
+            le = length[i]
+            if use_hull and phi[c] > 0.0:
+                le = _hull_length(origins[r], dirs[r], entry[i], le, c, coords, bits, density) / phi[c]
+                if not weighted:  # one transparency per cell crossed, spread the same way
+                    le = le / max(length[i], 1e-12)
+                tc = tc ** le
+            elif weighted:
+                tc = tc ** le
+            a = (1.0 - tc) * trans
+            cr += a * colour[c, 0]
+            cg += a * colour[c, 1]
+            cb += a * colour[c, 2]
+            trans *= tc
+            if trans < 1e-6:
+                break
+        out[r, 0] = cr
+        out[r, 1] = cg
+        out[r, 2] = cb
+        out[r, 3] = 1.0 - trans
+
+
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], f4[:, ::1], b1, "
          "f8, i4[:, ::1], u8[:, ::1], f8[::1], f4[:, ::1], i8, f4[:, ::1])", cache=True, parallel=True)
 def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighted, t_floor, coords,
@@ -42,41 +85,7 @@ def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighte
     n_chunks : fixed ray ranges, one per parallel task
     out : (n, 4) premultiplied RGB and alpha
     """
-    use_hull = bits.shape[0] > 0
-    use_density = density.shape[0] > 0
     n = origins.shape[0]
-    cap = max_crossings(level)
     for ch in nb.prange(n_chunks):
-        cells = np.empty(cap, np.int32)
-        entry = np.empty(cap, np.float64)
-        length = np.empty(cap, np.float64)
-        for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
-            k = _walk(origins[r], dirs[r], level, skip, corner, index, t, cells, entry, length, True)
-            trans = 1.0
-            cr = 0.0
-            cg = 0.0
-            cb = 0.0
-            for i in range(k):
-                c = cells[i]
-                if use_density and phi[c] <= 0.0:
-                    continue  # the factors were fitted with cells outside every silhouette empty
-                tc = max(t[c], t_floor)
-                le = length[i]
-                if use_hull and phi[c] > 0.0:
-                    le = _hull_length(origins[r], dirs[r], entry[i], le, c, coords, bits, density) / phi[c]
-                    if not weighted:  # one transparency per cell crossed, spread the same way
-                        le = le / max(length[i], 1e-12)
-                    tc = tc ** le
-                elif weighted:
-                    tc = tc ** le
-                a = (1.0 - tc) * trans
-                cr += a * colour[c, 0]
-                cg += a * colour[c, 1]
-                cb += a * colour[c, 2]
-                trans *= tc
-                if trans < 1e-6:
-                    break
-            out[r, 0] = cr
-            out[r, 1] = cg
-            out[r, 2] = cb
-            out[r, 3] = 1.0 - trans
+        _render_rays(ch * n // n_chunks, (ch + 1) * n // n_chunks, origins, dirs, level, skip, corner,
+                     index, t, colour, weighted, t_floor, coords, bits, phi, density, out)
