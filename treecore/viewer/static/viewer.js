@@ -329,7 +329,7 @@ uniform sampler2D u_img;                  // the billboards, premultiplied, over
 uniform isampler3D u_index;               // per finest cell (x, y, z): its row in the volume data, -1 empty
 uniform highp sampler2D u_volF;           // 18 texels a cell: (t, phi, r, g), (b, -, -, -), 16 of density
 uniform usampler2D u_volU;                // 4 texels a cell: its 16 hull words
-uniform int u_n;                          // finest cells per axis
+uniform ivec3 u_lo, u_hi;                 // the occupied cells' bounding box, finest-cell indices
 uniform bool u_weighted;
 uniform float u_tFloor, u_share, u_height;
 uniform vec3 u_bg, u_eyeG, u_right, u_up, u_back;   // eye in grid units; camera axes
@@ -357,18 +357,22 @@ float hullLength(vec3 o, vec3 d, float s0, float len, int c, ivec3 g) {
   return len * inside / float(HULL_STEPS);
 }
 vec4 traceVolume(vec3 o, vec3 d) {        // premultiplied RGB, alpha
-  float n = float(u_n), sIn = 0.0, sOut = 1e30;
-  for (int a = 0; a < 3; a++) {             // traversal/_kernels._clip_to_box
-    if (d[a] == 0.0) { if (o[a] < 0.0 || o[a] > n) return vec4(0.0); continue; }
-    float s0 = -o[a] / d[a], s1 = (n - o[a]) / d[a];
+  // the ray clipped to the occupied cells' box (traversal/_kernels._clip_to_box; outside it every
+  // cell is empty, so the crossings are those of the whole grid)
+  float sIn = 0.0, sOut = 1e30;
+  vec3 lo = vec3(u_lo), hi = vec3(u_hi + 1);
+  for (int a = 0; a < 3; a++) {
+    if (d[a] == 0.0) { if (o[a] < lo[a] || o[a] > hi[a]) return vec4(0.0); continue; }
+    float s0 = (lo[a] - o[a]) / d[a], s1 = (hi[a] - o[a]) / d[a];
     sIn = max(sIn, min(s0, s1)); sOut = min(sOut, max(s0, s1));
   }
   if (!(sIn < sOut)) return vec4(0.0);
-  ivec3 g = clamp(ivec3(floor(o + d * (sIn + EPS))), 0, u_n - 1);
+  ivec3 g = clamp(ivec3(floor(o + d * (sIn + EPS))), u_lo, u_hi);
   ivec3 stp = ivec3(sign(d));
   float s = sIn, trans = 1.0;
   vec3 rgb = vec3(0.0);
-  for (int it = 0; it < 3 * u_n + 3; it++) {
+  ivec3 span = u_hi - u_lo + 1;
+  for (int it = 0; it < span.x + span.y + span.z + 3; it++) {
     vec3 exits = vec3(1e30);
     for (int a = 0; a < 3; a++) if (d[a] != 0.0) exits[a] = (float(g[a] + (d[a] > 0.0 ? 1 : 0)) - o[a]) / d[a];
     float sExit = min(min(min(exits.x, exits.y), exits.z), sOut);
@@ -390,7 +394,7 @@ vec4 traceVolume(vec3 o, vec3 d) {        // premultiplied RGB, alpha
     if (sExit >= sOut) break;
     int axis = exits.x <= exits.y && exits.x <= exits.z ? 0 : (exits.y <= exits.z ? 1 : 2);
     g[axis] += stp[axis];
-    if (g[axis] < 0 || g[axis] >= u_n) break;
+    if (g[axis] < u_lo[axis] || g[axis] > u_hi[axis]) break;
     s = sExit;
   }
   return vec4(rgb, 1.0 - trans);
@@ -519,7 +523,11 @@ void main() {
     const coords = new Int32Array(buf, o.coords, 4 * m), cell = new Float32Array(buf, o.cell, 8 * m);
     const hull = new Uint32Array(buf, o.hull, 16 * m), dens = new Float32Array(buf, o.density, 64 * m);
     const index = new Int32Array(n * n * n).fill(-1);
-    for (let c = 0; c < m; c++) index[(coords[4 * c + 2] * n + coords[4 * c + 1]) * n + coords[4 * c]] = c;
+    const lo = [n - 1, n - 1, n - 1], hi = [0, 0, 0];
+    for (let c = 0; c < m; c++) {
+      index[(coords[4 * c + 2] * n + coords[4 * c + 1]) * n + coords[4 * c]] = c;
+      for (let a = 0; a < 3; a++) { lo[a] = Math.min(lo[a], coords[4 * c + a]); hi[a] = Math.max(hi[a], coords[4 * c + a]); }
+    }
     const fdata = new Float32Array(4 * 4096 * rowsF);
     for (let c = 0; c < m; c++) {
       fdata.set(cell.subarray(8 * c, 8 * c + 8), 72 * c);
@@ -541,7 +549,7 @@ void main() {
       for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D, p, gl.NEAREST);
       return t;
     };
-    return { reason: null, n, texIndex, texF: data2d(gl.RGBA32F, gl.RGBA, gl.FLOAT, rowsF, fdata),
+    return { reason: null, n, lo, hi, texIndex, texF: data2d(gl.RGBA32F, gl.RGBA, gl.FLOAT, rowsF, fdata),
              texU: data2d(gl.RGBA32UI, gl.RGBA_INTEGER, gl.UNSIGNED_INT, rowsU, udata) };
   }
 
@@ -864,7 +872,7 @@ void main() {
         gl.activeTexture(gl.TEXTURE1); gl.bindTexture(gl.TEXTURE_3D, vol.texIndex); gl.uniform1i(g.u_index, 1);
         gl.activeTexture(gl.TEXTURE2); gl.bindTexture(gl.TEXTURE_2D, vol.texF); gl.uniform1i(g.u_volF, 2);
         gl.activeTexture(gl.TEXTURE3); gl.bindTexture(gl.TEXTURE_2D, vol.texU); gl.uniform1i(g.u_volU, 3);
-        gl.uniform1i(g.u_n, v.cells_per_axis);
+        gl.uniform3i(g.u_lo, ...vol.lo); gl.uniform3i(g.u_hi, ...vol.hi);
         gl.uniform1i(g.u_weighted, v.weighted ? 1 : 0);
         gl.uniform1f(g.u_tFloor, v.t_floor); gl.uniform1f(g.u_share, share); gl.uniform1f(g.u_height, H);
         gl.uniform3f(g.u_bg, br, bgc, bb);
