@@ -549,7 +549,7 @@ void main() {
       for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D, p, gl.NEAREST);
       return t;
     };
-    return { reason: null, n, lo, hi, texIndex, texF: data2d(gl.RGBA32F, gl.RGBA, gl.FLOAT, rowsF, fdata),
+    return { reason: null, lo, hi, texIndex, texF: data2d(gl.RGBA32F, gl.RGBA, gl.FLOAT, rowsF, fdata),
              texU: data2d(gl.RGBA32UI, gl.RGBA_INTEGER, gl.UNSIGNED_INT, rowsU, udata) };
   }
 
@@ -724,12 +724,12 @@ void main() {
       viewOrder.sort((a, b) => (ang[a] - ang[b]) || (a - b));
     }
     const pick = { v0: -1, v1: -1, w0: 0, w1: 0 };
+    // lv null: every view counts (as render/guide.midway asks of _choose_views)
     function choose(lv, c) {
-      const m = lv.m;
       let b0 = -1, b1 = -1, b2 = -1;
       for (let k = 0; k < nv; k++) {
         const v = viewOrder[k];
-        if (!lv.valid[v * m + c]) continue;
+        if (lv && !lv.valid[v * lv.m + c]) continue;
         if (b0 < 0) b0 = v; else if (b1 < 0) b1 = v; else { b2 = v; break; }
       }
       pick.v0 = b0; pick.v1 = b1; pick.w0 = 0; pick.w1 = 0;
@@ -769,14 +769,9 @@ void main() {
     // render/guide.midway: 2 (1 - w), w the larger weight of the two input views closest in
     // direction from the tree centre (every view counts), so 0 at an input view, 1 midway
     function midway(cam) {
-      if (nv < 2) return 0;
       viewAngles(tc, cam.eye); sortViews();
-      const [b0, b1] = [viewOrder[0], viewOrder[1]], a0 = ang[b0], a1 = ang[b1];
-      if (a0 < 1e-7) return 0;
-      let r0 = 1 / a0, r1 = 1 / a1;
-      if (nv > 2) { const a2 = ang[viewOrder[2]]; r0 = Math.max(1 - a0 / a2, 0) / a0; r1 = Math.max(1 - a1 / a2, 0) / a1; }
-      const s = r0 + r1, w = s <= 0 ? 0.5 : Math.max(r0, r1) / s;
-      return Math.min(Math.max(2 * (1 - w), 0), 1);
+      if (!choose(null, 0)) return 0;
+      return Math.min(Math.max(2 * (1 - Math.max(pick.w0, pick.w1)), 0), 1);
     }
 
     function prepare(cam) {
