@@ -119,12 +119,8 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         parts = [np.ascontiguousarray(lv.coords, "<i4"), np.ascontiguousarray(lv.parent, "<i4"),
                  np.ascontiguousarray(pk.rgb_slot, "<i4"), np.ascontiguousarray(pk.alpha_slot, "<i4"),
                  np.ascontiguousarray(pk.valid, np.uint8)]
-        offsets, off = [], 0
-        for p in parts:
-            offsets.append(off)
-            off += p.nbytes
         name = f"level_{lv.level}.bin"
-        data.blobs[name] = b"".join(p.tobytes() for p in parts)
+        data.blobs[name], offsets = _concat(parts)
         # atlas pages: the bundle's files when they exist, else written to a temporary folder
         if k == 0:
             folder, tex_entry = Path(bundle.path) / entry.get("folder", "textures"), entry
@@ -148,7 +144,7 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         levels.append({"level": lv.level, "cells": m, "cell_size": lv.cell_size, "table": name,
                        "offsets": {"coords": offsets[0], "parent": offsets[1], "rgb_slot": offsets[2],
                                    "alpha_slot": offsets[3], "valid": offsets[4]},
-                       "bytes": off, "atlas": atlases,
+                       "bytes": len(data.blobs[name]), "atlas": atlases,
                        "working_scale": [None if np.isnan(v) else float(v) for v in pk.working_scale]})
     orbit = orbit_defaults(bundle)
     grid = bundle.grid
@@ -190,11 +186,14 @@ def volume_blob(coords: np.ndarray, t: np.ndarray, colour: np.ndarray, hull: np.
     cell[:, 2:5] = colour
     parts = [np.concatenate([np.asarray(coords, "<i4"), np.zeros((m, 1), "<i4")], axis=1), cell,
              np.ascontiguousarray(hull, "<u8").view("<u4"), np.ascontiguousarray(subcell, "<f4")]
-    offsets, off = {}, 0
-    for name, part in zip(("coords", "cell", "hull", "density"), parts):
-        offsets[name] = off
-        off += part.nbytes
-    return b"".join(np.ascontiguousarray(part).tobytes() for part in parts), offsets
+    blob, offsets = _concat(parts)
+    return blob, dict(zip(("coords", "cell", "hull", "density"), offsets))
+
+
+def _concat(parts: list[np.ndarray]) -> tuple[bytes, list[int]]:
+    """The arrays' bytes one after another (C order), and the byte offset of each."""
+    offsets = np.cumsum([0] + [p.nbytes for p in parts[:-1]]).tolist()
+    return b"".join(np.ascontiguousarray(p).tobytes() for p in parts), offsets
 
 
 def _volume(bundle, data: ViewerData) -> Optional[dict]:
