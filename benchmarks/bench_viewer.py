@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -31,7 +29,7 @@ from common import synthetic_set
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from tests.browser.conftest import CHROMIUM, HERE as BROWSER_DIR, NODE_MODULES, browser_missing  # noqa: E402
+from tests.browser.conftest import browser_missing, drive  # noqa: E402
 
 from treecore.bundle import load_bundle  # noqa: E402
 from treecore.cli import run_pipeline  # noqa: E402
@@ -42,16 +40,6 @@ from treecore.photoset import load_transforms, read_rgba  # noqa: E402
 from treecore.render.billboards import render_bundle_billboards  # noqa: E402
 from treecore.render.guide import GUIDE, guide_bundle_render  # noqa: E402
 from treecore.viewer import make_server  # noqa: E402
-
-
-def drive(spec: dict) -> dict:
-    """Run tests/browser/drive.js with ``spec``; its JSON result."""
-    env = dict(os.environ, NODE_PATH=str(NODE_MODULES), CHROMIUM=CHROMIUM)
-    p = subprocess.run(["node", str(BROWSER_DIR / "drive.js"), json.dumps(spec)], cwd=BROWSER_DIR, env=env,
-                       capture_output=True, text=True, timeout=1800)
-    if p.returncode != 0:
-        raise SystemExit(f"drive.js failed ({p.returncode}):\n{p.stderr[-3000:]}")
-    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -95,7 +83,7 @@ def main() -> None:
                 url = server.url + "?" + urlencode({"hud": 0, "camera": json.dumps(cam.to_json()), "w": cam.width,
                                                     "h": cam.height, "lod": 0, "guide": guide, "bg": "1,1,1"})
                 result = drive({"url": url, "task": "viewer", "out": str(shot), "width": cam.width + 40,
-                                "height": cam.height + 40})
+                                "height": cam.height + 40}, timeout=1800)
                 gl = read_image(shot)[:, :, :3]
                 row[mode] = {"viewer_db": psnr(gl, truth), "cpu_db": psnr(cpu[mode], truth),
                              "viewer_vs_cpu_db": psnr(gl, cpu[mode]), "share": result["stats"]["guide"]}
@@ -116,7 +104,7 @@ def main() -> None:
                 url = server.url + "?" + urlencode({"hud": 0, "az": 20, "el": 15, "w": 512, "h": 512, "lod": 0,
                                                     "guide": guide})
                 r = drive({"url": url, "task": "viewer", "width": 560, "height": 560, "benchmark": args.frames,
-                           "timeout_ms": 900000})
+                           "timeout_ms": 900000}, timeout=1800)
                 frame_ms[mode].append(r["benchmark"]["median_ms"])
         renderer = r["benchmark"]["renderer"]
         for mode, v in frame_ms.items():

@@ -36,20 +36,28 @@ def browser_missing() -> Optional[str]:
     return None
 
 
+def drive(spec: dict, timeout: float = 300) -> dict:
+    """Run drive.js with a spec; returns its JSON result (RuntimeError with its output if it fails)."""
+    env = dict(os.environ, NODE_PATH=str(NODE_MODULES), CHROMIUM=CHROMIUM)
+    p = subprocess.run(["node", str(HERE / "drive.js"), json.dumps(spec)], cwd=HERE, env=env,
+                       capture_output=True, text=True, timeout=timeout)
+    if p.returncode != 0:
+        raise RuntimeError(f"drive.js failed ({p.returncode}):\n{p.stderr[-4000:]}\n{p.stdout[-2000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
 @pytest.fixture(scope="session")
 def browser():
-    """Run drive.js with a spec; returns its JSON result."""
+    """``drive``, for tests: skips where the browser is missing, fails the test if drive.js fails."""
     why = browser_missing()
     if why:
         pytest.skip(f"browser tests need headless Chromium and node packages: {why}")
 
     def run(spec: dict, timeout: float = 300) -> dict:
-        env = dict(os.environ, NODE_PATH=str(NODE_MODULES), CHROMIUM=CHROMIUM)
-        p = subprocess.run(["node", str(HERE / "drive.js"), json.dumps(spec)], cwd=HERE, env=env,
-                           capture_output=True, text=True, timeout=timeout)
-        if p.returncode != 0:
-            pytest.fail(f"drive.js failed ({p.returncode}):\n{p.stderr[-4000:]}\n{p.stdout[-2000:]}")
-        return json.loads(p.stdout.strip().splitlines()[-1])
+        try:
+            return drive(spec, timeout)
+        except RuntimeError as exc:
+            pytest.fail(str(exc))
 
     return run
 
