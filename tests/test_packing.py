@@ -226,3 +226,49 @@ def test_working_scales_round_trip_and_bad_ones_are_refused(tmp_path):
             read_packed(tmp_path, {**entry, "working_scale": bad})
     # zero, negative or infinite scales mean unknown
     assert np.isnan(read_packed(tmp_path, {**entry, "working_scale": [0, -1, 1e999]}).working_scale).all()
+
+
+@pytest.fixture(scope="module")
+def packed_job(tmp_path_factory):
+    """A job folder (8 views at 96 px, level 3) whose stages ran up to and including pack."""
+    from treecore import stages
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    base = tmp_path_factory.mktemp("pack_job")
+    job = base / "job"
+    job.mkdir()
+    photos = write_photoset(base / "photos", n_train=8, n_test=0, width=96, height=96, samples=1)
+    (job / "input").symlink_to(photos, target_is_directory=True)
+    params = parse_params({"reconstruct": {"grid": {"level": 3}}}, PipelineParams)
+    stages.run_all(job, params, stages=stages.STAGES[:5])
+    return job, params
+
+
+def _tree_bytes(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("target", ["treecore.packing.pack", "treecore.packing.write_packed",
+                                    "treecore.report.write_report", "treecore.lod.build_lod"])
+def test_a_pack_stage_failing_in_any_branch_keeps_the_last_bundle_whole(packed_job, monkeypatch, target):
+    """The stage packs and writes the atlases in threads beside the cells and the report: a
+    failure in either thread or in the main one raises, and leaves the bundle of the last
+    successful run byte for byte, with no temporary folder beside it."""
+    from treecore import stages
+
+    job, params = packed_job
+    before = _tree_bytes(job / "bundle")
+    assert "manifest.json" in before and any(k.startswith("textures/") for k in before)
+
+    def fail(*args, **kwargs):
+        raise OSError(f"{target} failed on purpose")
+
+    monkeypatch.setattr(target, fail)
+    with pytest.raises(OSError, match="on purpose"):
+        stages.run("pack", job, params)
+    assert _tree_bytes(job / "bundle") == before
+    assert [p.name for p in job.iterdir() if p.name.startswith(".bundle")] == []
+    monkeypatch.undo()
+    stages.run("pack", job, params)                      # and a later run writes it again
+    assert _tree_bytes(job / "bundle") == before

@@ -43,7 +43,7 @@ def _sample(tex, s, t, size, out):
 
 
 @nb.njit("void(f8[:, ::1], f8[::1], u1[::1], u1[::1], u1[:, :, :, ::1], f8[:, ::1], u1[::1], i8[::1],"
-         " i8[::1], u1[:, :, :, ::1], i4[::1], i4[::1])", cache=True, parallel=True)
+         " i8[::1], u1[:, :, :, ::1], i4[::1], i4[::1])", cache=True, parallel=True, nogil=True)
 def _parent_textures(child_rect, child_depth, child_ok, child_valid, child_rgba, parent_rect, parent_ok,
                      start, kids, out_rgba, out_n_valid, out_n_kids):
     """One view's M x M texture of every parent: its children's billboards composited back to front.

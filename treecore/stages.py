@@ -301,7 +301,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
     from .photoset import view_orientations
     from .report import write_report
 
-    progress(0, 4)  # steps: pack, the report, the levels of detail, the atlases written
+    progress(0, 4)  # steps: the cells and the report, pack, the levels of detail, the atlases written
     photoset = load_photoset(job_dir)
     grid, colour, recon = load_reconstruction(job_dir)
     manifest = base_manifest(grid, photoset.cameras, orientations=view_orientations(photoset.views))
@@ -313,23 +313,28 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
                                "timings": recon["timings"]}
     t_init = np.load(Path(job_dir) / "reconstruct" / "t_init.npy")
     textures = load_textures(job_dir, len(photoset))
-    packed = pack(textures)
-    progress(1, 4)
     invisible = textures.n_invisible
     manifest["reconstruct"]["skips"]["textures_not_made_for_invisible_cells"] = invisible
-    # (leaving the block waits for the atlases' thread first, then commits or discards the folder)
-    with atomic_dir(Path(job_dir) / "bundle") as tmp, ThreadPoolExecutor(max_workers=1) as pool:
+
+    def pack_and_write(folder: Path):
+        # packing (numba, nogil) and then the atlases' PNG encoding (OpenImageIO releases the
+        # GIL) run beside the cells and the report, which need neither
+        packed = pack(textures)
+        return packed, pool.submit(write_packed, packed, folder)
+
+    # (leaving the block waits for the pool's threads first, then commits or discards the folder)
+    with atomic_dir(Path(job_dir) / "bundle") as tmp, ThreadPoolExecutor(max_workers=2) as pool:
+        packing = pool.submit(pack_and_write, tmp / "textures")
         write_cells(tmp, grid, colour, load_hull(job_dir), load_subcell(job_dir))
-        # PNG encoding of the atlases releases the GIL: it overlaps the report and the levels
-        # of detail, which read ``packed`` but never the files
-        atlases = pool.submit(write_packed, packed, tmp / "textures")
         manifest["textures"] = None                        # its place in the manifest, filled below
         manifest["report"] = write_report(tmp / "report", grid, t_init, recon["history"])
-        progress(2, 4)
+        progress(1, 4)
         strip = Path(job_dir) / "reconstruct" / "cutoff_strip.png"
         if strip.is_file():
             shutil.copy2(strip, tmp / "report" / "cutoff_strip.png")
             manifest["report"]["cutoff_strip"] = "report/cutoff_strip.png (cutoffs 0.9, 0.94, 1.0)"
+        packed, atlases = packing.result()
+        progress(2, 4)
         # levels of detail (treecore.lod, issue 7): coarser billboards for distant views, lod/
         from .lod import build_lod, write_lod
         manifest["lod"] = write_lod(tmp / "lod", build_lod(grid, textures, photoset.cameras, packed=packed))

@@ -17,7 +17,7 @@ def _popcount(x):
     return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
 
 
-@nb.njit("void(u1[:, ::1], u8[:, ::1], i8[::1])", cache=True, parallel=True)
+@nb.njit("void(u1[:, ::1], u8[:, ::1], i8[::1])", cache=True, parallel=True, nogil=True)
 def _support_masks(alpha, out_masks, out_count):
     """Bit masks of alpha > 0. alpha : (n, M*M); out_masks : (n, W); out_count : (n,) popcounts."""
     n, mm = alpha.shape
@@ -33,7 +33,7 @@ def _support_masks(alpha, out_masks, out_count):
         out_count[k] = cnt
 
 
-@nb.njit("i8(u8[:, ::1], i8[::1], i8[::1], i8, i8, i8, i4[::1], u8[:, ::1])", cache=True)
+@nb.njit("i8(u8[:, ::1], i8[::1], i8[::1], i8, i8, i8, i4[::1], u8[:, ::1])", cache=True, nogil=True)
 def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, slot_mask):
     """Greedy first fit: each texture (in ``order``) joins an open slot it does not intersect.
 
@@ -120,7 +120,7 @@ def _first_fit(masks, count, order, window, full_bits, max_per_slot, out_slot, s
     return n_slots
 
 
-@nb.njit("void(u1[:, :, ::1], i8[::1], i4[::1], u1[:, :, ::1])", cache=True)
+@nb.njit("void(u1[:, :, ::1], i8[::1], i4[::1], u1[:, :, ::1])", cache=True, nogil=True)
 def _fill_rgb(flat, used, slot_of, out_rgb):
     """out_rgb[slot_of[k], x] = flat[used[k], x, :3] wherever that texel's alpha > 0.
 
