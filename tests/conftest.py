@@ -14,6 +14,12 @@ def shared_data(name: str) -> Path:
     return path
 
 
+def folder_bytes(root: Path) -> dict:
+    """Every file under ``root``: {path relative to it (posix): its bytes}."""
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
 @pytest.fixture(scope="session")
 def lego():
     return shared_data("lego-25")

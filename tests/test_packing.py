@@ -13,6 +13,8 @@ from treecore.packing import Packed, pack, read_packed, unpack, write_packed
 from treecore.packing import api as packing_api
 from treecore.packing.api import HIDDEN, NO_TEXELS, UNSEEN
 
+from .conftest import folder_bytes
+
 
 def sparse_textures(seed=0, n_views=3, m=40, size=8, density=0.2):
     rng = np.random.default_rng(seed)
@@ -245,10 +247,6 @@ def packed_job(tmp_path_factory):
     return job, params
 
 
-def _tree_bytes(folder):
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
 @pytest.mark.parametrize("target", ["treecore.packing.pack", "treecore.packing.write_packed",
                                     "treecore.report.write_report", "treecore.lod.build_lod"])
 def test_a_pack_stage_failing_in_any_branch_keeps_the_last_bundle_whole(packed_job, monkeypatch, target):
@@ -258,7 +256,7 @@ def test_a_pack_stage_failing_in_any_branch_keeps_the_last_bundle_whole(packed_j
     from treecore import stages
 
     job, params = packed_job
-    before = _tree_bytes(job / "bundle")
+    before = folder_bytes(job / "bundle")
     assert "manifest.json" in before and any(k.startswith("textures/") for k in before)
 
     def fail(*args, **kwargs):
@@ -267,8 +265,8 @@ def test_a_pack_stage_failing_in_any_branch_keeps_the_last_bundle_whole(packed_j
     monkeypatch.setattr(target, fail)
     with pytest.raises(OSError, match="on purpose"):
         stages.run("pack", job, params)
-    assert _tree_bytes(job / "bundle") == before
+    assert folder_bytes(job / "bundle") == before
     assert [p.name for p in job.iterdir() if p.name.startswith(".bundle")] == []
     monkeypatch.undo()
     stages.run("pack", job, params)                      # and a later run writes it again
-    assert _tree_bytes(job / "bundle") == before
+    assert folder_bytes(job / "bundle") == before

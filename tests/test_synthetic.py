@@ -13,17 +13,14 @@ from treecore.imageio import read_image
 from treecore.photoset import load_transforms
 from treecore.synthetic import Tree, make_tree, render_views, ring_cameras, write_photoset
 
-
-def _files(root):
-    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file()}
+from .conftest import folder_bytes
 
 
 # --------------------------------------------------------------------------- determinism
 def test_photoset_is_deterministic_per_seed(tmp_path):
     kw = dict(style="sparse", n_train=3, n_test=1, width=64, height=64, samples=2)
-    a = _files(write_photoset(tmp_path / "a", seed=5, **kw))
-    b = _files(write_photoset(tmp_path / "b", seed=5, **kw))
+    a = folder_bytes(write_photoset(tmp_path / "a", seed=5, **kw))
+    b = folder_bytes(write_photoset(tmp_path / "b", seed=5, **kw))
     assert sorted(a) == ["test/r_0.png", "train/r_0.png", "train/r_1.png", "train/r_2.png",
                          "transforms_test.json", "transforms_train.json", "tree.json"]
     assert a == b
