@@ -31,7 +31,7 @@ from ..errors import InputError
 from ..hull import hull_fraction
 from ..lod import DEFAULT_TEXEL_PX, Lod, build_lod, bundle_lod
 from ..packing.api import write_packed
-from ..params import RenderParams
+from ..render.guide import GUIDE
 from ..render.volume import bundle_volume_model
 
 log = logging.getLogger(__name__)
@@ -208,7 +208,7 @@ def _volume(bundle, data: ViewerData) -> Optional[dict]:
     return {"file": "volume.bin", "bytes": len(blob), "offsets": offsets, "cells": len(grid),
             "level": int(grid.level), "cells_per_axis": int(3 ** grid.level),
             "weighted": bool(model["weighted"]), "t_floor": float(model["t_floor"]),
-            "guide": float(RenderParams().guide)}
+            "guide": float(GUIDE)}
 
 
 def _packed(bundle):
