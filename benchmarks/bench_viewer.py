@@ -29,7 +29,7 @@ from common import synthetic_set
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from tests.browser.conftest import browser_missing, drive  # noqa: E402
+from tests.browser.conftest import browser_missing, drive, psnr  # noqa: E402
 
 from treecore.bundle import load_bundle  # noqa: E402
 from treecore.cli import run_pipeline  # noqa: E402
@@ -42,14 +42,9 @@ from treecore.render.guide import GUIDE, guide_bundle_render  # noqa: E402
 from treecore.viewer import make_server  # noqa: E402
 
 
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """PSNR in dB of two RGB images in [0, 1]."""
-    mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
-    return float("inf") if mse == 0 else float(10 * np.log10(1.0 / mse))
-
-
 def eight_bit(rgb: np.ndarray) -> np.ndarray:
-    return np.rint(np.clip(rgb, 0.0, 1.0) * 255.0) / 255.0
+    """RGB in [0, 1] as the 8-bit values a screenshot holds (0..255, float64), for ``psnr``."""
+    return np.rint(np.clip(rgb, 0.0, 1.0) * 255.0)
 
 
 def main() -> None:
@@ -73,7 +68,7 @@ def main() -> None:
         for view in load_transforms(photos / "transforms_test.json").views:
             cam = view.camera
             rgb, alpha = read_rgba(view)
-            truth = over_white(np.concatenate([rgb, alpha[:, :, None]], axis=2))
+            truth = 255.0 * over_white(np.concatenate([rgb, alpha[:, :, None]], axis=2))
             alone = render_bundle_billboards(bundle, cam)
             cpu = {"guided": eight_bit(over_white(guide_bundle_render(bundle, cam, alone))),
                    "alone": eight_bit(over_white(alone))}
@@ -84,7 +79,7 @@ def main() -> None:
                                                     "h": cam.height, "lod": 0, "guide": guide, "bg": "1,1,1"})
                 result = drive({"url": url, "task": "viewer", "out": str(shot), "width": cam.width + 40,
                                 "height": cam.height + 40}, timeout=1800)
-                gl = read_image(shot)[:, :, :3]
+                gl = eight_bit(read_image(shot)[:, :, :3])
                 row[mode] = {"viewer_db": psnr(gl, truth), "cpu_db": psnr(cpu[mode], truth),
                              "viewer_vs_cpu_db": psnr(gl, cpu[mode]), "share": result["stats"]["guide"]}
             rows.append(row)
