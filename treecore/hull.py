@@ -84,8 +84,7 @@ def hull_bits(grid: Grid, cameras: Sequence[Camera], alphas: Sequence[np.ndarray
 
 def hull_fraction(bits: np.ndarray) -> np.ndarray:
     """phi: the fraction of each cell's sub-cells in the hull, [shape=(m,), float64, [0, 1]]."""
-    bits = np.ascontiguousarray(bits, np.uint64)
-    return np.unpackbits(bits.view(np.uint8), axis=1).sum(axis=1) / float(SUB ** 3)
+    return np.bitwise_count(np.asarray(bits, np.uint64)).sum(axis=1, dtype=np.int64) / float(SUB ** 3)
 
 
 def check_hull(bits, n_cells: int, where: str) -> np.ndarray:

@@ -84,22 +84,22 @@ def _skip_tables(level, occ, occ_off, skip, corner):
         holding finest index x along an axis (x // 3**(level - k') * 3**(level - k'))
     """
     n = 3 ** level
+    up = np.empty((level + 1, n), np.int64)  # up[k', x]: the level-k' index holding x (no division a cell)
     for kk in range(level + 1):
         size = 3 ** (level - kk)
         for x in range(n):
-            corner[kk, x] = (x // size) * size
+            up[kk, x] = x // size
+            corner[kk, x] = up[kk, x] * size
     for m in range(n):
         for j in range(n):
             for i in range(n):
                 lvl = level
                 nk = 1
-                size = n
                 for kk in range(level):
-                    if occ[occ_off[kk] + _flat(i // size, j // size, m // size, nk)] == 0:
+                    if occ[occ_off[kk] + _flat(up[kk, i], up[kk, j], up[kk, m], nk)] == 0:
                         lvl = kk
                         break
                     nk *= 3
-                    size //= 3
                 skip[_flat(i, j, m, n)] = lvl
 
 
