@@ -8,7 +8,7 @@ from treecore.billboard import Textures
 from treecore.camera import look_at
 from treecore.errors import InputError
 from treecore.packing import pack
-from treecore.render.billboards import ALPHA_BLEND, render_billboards
+from treecore.render.billboards import ALPHA_BLEND, render_billboards, straight_rgba
 
 from .reference.billboard import composite as reference_composite
 from .reference.billboard import view_weights
@@ -105,6 +105,22 @@ def test_packed_and_unpacked_render_the_same():
     a = render_billboards(centres, 0.3, tex, inputs, cam)
     b = render_billboards(centres, 0.3, pack(tex), inputs, cam)
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("floor", [1e-8, 1e-6])
+def test_straight_rgba_is_numpys_expression_to_the_bit(floor):
+    rng = np.random.default_rng(11)
+    pre = rng.uniform(0.0, 1.2, (9, 13, 4)).astype(np.float32)   # over 1 where a splat overshoots
+    pre[0, :, 3] = 0.0
+    f = np.float32(floor)
+    pre[1, :4, 3] = [f, np.nextafter(f, np.float32(1)), np.nextafter(f, np.float32(0)), 1.0]
+    pre[2, :, :3] = pre[2, :, 3:] * 2.0                           # colour brighter than its alpha
+    a = pre[:, :, 3:4]
+    expected = np.concatenate([np.clip(np.where(a > floor, pre[:, :, :3] / np.maximum(a, floor), 0.0), 0, 1),
+                               np.clip(a, 0, 1)], axis=2)
+    got = straight_rgba(pre.copy(), floor)
+    assert got.dtype == np.float32 and got.tobytes() == expected.astype(np.float32).tobytes()
+    assert (got[0, :, :3] == 0).all() and (got[1, 0, :3] == 0).all() and (got[1, 1, :3] > 0).all()
 
 
 def test_background_and_parallel_bands():

@@ -30,11 +30,18 @@ def test_blend_coverage_against_the_formula():
     rng = np.random.default_rng(3)
     bb, vol = rng.random((2, 5, 7, 4)).astype(np.float32)
     bb[0, :, 3] = 0.0                                     # no billboard coverage on this row
-    out = blend_coverage(bb, vol, 0.3)
-    np.testing.assert_allclose(out[..., 3], 0.7 * bb[..., 3] + 0.3 * vol[..., 3], rtol=1e-6)
-    np.testing.assert_array_equal(out[1:, :, :3], bb[1:, :, :3])   # the billboards' own colour
+    bb[1, :3, 3] = [1e-4, np.nextafter(np.float32(1e-4), np.float32(1)), 0.0]  # at the threshold
+    for share in (0.3, 0.45637778863886086, 1.0):  # 1 - share rounds apart from f32(1) - f32(share) at the 2nd
+        out = blend_coverage(bb, vol, share)
+        # the kernel against numpy's float32 expression of the formula, to the bit
+        np.testing.assert_array_equal(out[..., 3], (1.0 - share) * bb[..., 3] + share * vol[..., 3])
+        np.testing.assert_array_equal(out[..., :3], np.where(bb[..., 3:] > 1e-4, bb[..., :3], vol[..., :3]))
+        assert out.dtype == np.float32
+    np.testing.assert_array_equal(out[2:, :, :3], bb[2:, :, :3])   # the billboards' own colour
     np.testing.assert_array_equal(out[0, :, :3], vol[0, :, :3])    # the volume's where they have none
-    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out[1, :3, :3], [vol[1, 0, :3], bb[1, 1, :3], vol[1, 2, :3]])
+    with pytest.raises(InputError, match="shapes"):
+        blend_coverage(bb, vol[:, 1:], 0.3)
 
 
 def test_traced_pixels_are_the_coverage_and_its_neighbours():

@@ -38,6 +38,22 @@ def _screen_rects(centres, cell_size, P, intr, dist, right, up, eye, area, width
         out_ok[c] = 1 if ok else 0
 
 
+@nb.njit(cache=True, inline="always")
+def _view_angles(ox, oy, oz, view_eyes, eye, out):
+    """out[v]: the angle (radians) at the origin o between the directions to ``eye`` (3,) and
+    to view_eyes[v] (n_views, 3)."""
+    nx, ny, nz = eye[0] - ox, eye[1] - oy, eye[2] - oz
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn > 0.0:
+        nx, ny, nz = nx / nn, ny / nn, nz / nn
+    for v in range(view_eyes.shape[0]):
+        dx, dy, dz = view_eyes[v, 0] - ox, view_eyes[v, 1] - oy, view_eyes[v, 2] - oz
+        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if dn > 0.0:
+            dx, dy, dz = dx / dn, dy / dn, dz / dn
+        out[v] = math.acos(min(max(nx * dx + ny * dy + nz * dz, -1.0), 1.0))
+
+
 @nb.njit("void(f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], b1, u1[:, ::1], i4[:, ::1], f4[:, ::1])",
          cache=True)
 def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, out_view, out_weight):
@@ -55,26 +71,18 @@ def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, o
     """
     n_views = view_eyes.shape[0]
     m = centres.shape[0]
+    angles = np.empty(n_views)
+    if not per_cell:  # one origin for every cell: the angles once, not once a cell
+        _view_angles(tree_centre[0], tree_centre[1], tree_centre[2], view_eyes, eye, angles)
     for c in range(m):  # serial: prange cost more compile than it saved
         if per_cell:
-            ox, oy, oz = centres[c, 0], centres[c, 1], centres[c, 2]
-        else:
-            ox, oy, oz = tree_centre[0], tree_centre[1], tree_centre[2]
-        nx, ny, nz = eye[0] - ox, eye[1] - oy, eye[2] - oz
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if nn > 0.0:
-            nx, ny, nz = nx / nn, ny / nn, nz / nn
+            _view_angles(centres[c, 0], centres[c, 1], centres[c, 2], view_eyes, eye, angles)
         best0, best1, best2 = -1, -1, -1
         a0, a1, a2 = np.inf, np.inf, np.inf
         for v in range(n_views):
             if has_texture[v, c] == 0:
                 continue
-            dx, dy, dz = view_eyes[v, 0] - ox, view_eyes[v, 1] - oy, view_eyes[v, 2] - oz
-            dn = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if dn > 0.0:
-                dx, dy, dz = dx / dn, dy / dn, dz / dn
-            cosang = min(max(nx * dx + ny * dy + nz * dz, -1.0), 1.0)
-            ang = math.acos(cosang)
+            ang = angles[v]
             if ang < a0:
                 best2, a2 = best1, a1
                 best1, a1 = best0, a0
@@ -284,3 +292,29 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
     for band in nb.prange(n_bands):
         _composite_band(band * h // n_bands, (band + 1) * h // n_bands, order, rect, view_of, weight,
                         rgb_slot, alpha_slot, rgb, alpha, area, spread, match, blend, out)
+
+
+@nb.njit("void(f4[:, :, ::1], f4)", cache=True)
+def _straight(rgba, floor):
+    """Premultiplied (h, w, 4) RGBA -> straight, in place, clipped to [0, 1]: the colour divided
+    by alpha where alpha > floor, else 0 (float32 throughout, as numpy's expression of it)."""
+    for i in range(rgba.shape[0]):
+        for j in range(rgba.shape[1]):
+            a = rgba[i, j, 3]
+            for ch in range(3):
+                v = rgba[i, j, ch] / a if a > floor else np.float32(0.0)
+                rgba[i, j, ch] = min(max(v, np.float32(0.0)), np.float32(1.0))
+            rgba[i, j, 3] = min(max(a, np.float32(0.0)), np.float32(1.0))
+
+
+@nb.njit("void(f4[:, :, ::1], f4[:, :, ::1], f4, f4, f4, f4[:, :, ::1])", cache=True)
+def _blend_coverage(billboards, volume, keep, share, covered, out):
+    """out = ``guide.blend_coverage`` of two straight (h, w, 4) renders: alpha keep a_b +
+    share a_v (keep = 1 - share, rounded once), the colour the billboards' where a_b > covered,
+    else the volume's (float32)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            src = billboards if billboards[i, j, 3] > covered else volume
+            for ch in range(3):
+                out[i, j, ch] = src[i, j, ch]
+            out[i, j, 3] = keep * billboards[i, j, 3] + share * volume[i, j, 3]

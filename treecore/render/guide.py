@@ -82,10 +82,15 @@ def blend_coverage(billboards: np.ndarray, volume: np.ndarray, share: float) -> 
     """(h, w, 4) float32 straight RGBA: alpha (1 - share) a_billboards + share a_volume, the
     colour the billboards' where their alpha > COVERED, else the volume's (both inputs
     straight RGBA (h, w, 4) in [0, 1], share in [0, 1])."""
-    a_b, a_v = billboards[:, :, 3:4], volume[:, :, 3:4]
-    rgb = np.where(a_b > COVERED, billboards[:, :, :3], volume[:, :, :3])
-    alpha = (1.0 - share) * a_b + share * a_v
-    return np.concatenate([rgb, alpha], axis=2).astype(np.float32)
+    billboards = np.ascontiguousarray(billboards, np.float32)
+    volume = np.ascontiguousarray(volume, np.float32)
+    if volume.shape != billboards.shape or billboards.ndim != 3 or billboards.shape[2] != 4:
+        raise InputError(f"blend_coverage: renders of shapes {billboards.shape} and {volume.shape}, "
+                         "expected two (h, w, 4)")
+    out = np.empty_like(billboards)
+    _kernels._blend_coverage(billboards, volume, np.float32(1.0 - share), np.float32(share),
+                             np.float32(COVERED), out)
+    return out
 
 
 def guided(billboards: np.ndarray, camera: Camera, input_cameras: Sequence[Camera], grid,

@@ -12,6 +12,7 @@ from ..grid import Grid
 from ..hull import UNITS, WORDS, check_hull, check_subcell, hull_fraction
 from ..traversal.api import _ray_arrays, walk_tables
 from ._volume_kernels import _render_volume
+from .billboards import straight_rgba
 
 
 def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: bool = False,
@@ -70,10 +71,7 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
         _render_volume(o, d, grid.level, skip, corner, index, t, col, weighted, t_floor, coords,
                        bits, phi, density, 4 * numba.get_num_threads(), traced)
         out[flat[start:start + batch]] = traced
-    rgba = out.reshape(h, w, 4)
-    a = rgba[:, :, 3:4]
-    rgba[:, :, :3] = np.where(a > 1e-6, rgba[:, :, :3] / np.maximum(a, 1e-6), 0.0)
-    return np.clip(rgba, 0.0, 1.0)
+    return straight_rgba(out.reshape(h, w, 4), 1e-6)
 
 
 def bundle_volume_model(bundle) -> dict:
