@@ -15,7 +15,7 @@ WORDS = SUB ** 3 // 64     # uint64 words of hull bits a cell
 UNITS = 4                  # density units along each axis of a cell (``treecore.opacity.subcell``)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _sub_cell(fx, fy, fz):
     """(i, j, k): the sub-cell holding the point (fx, fy, fz) of a cell's unit frame (corner 0,
     edge 1; clamped to the cell)."""
@@ -24,14 +24,14 @@ def _sub_cell(fx, fy, fz):
             min(max(int(math.floor(fz * SUB)), 0), SUB - 1))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _bit(bits, c, i, j, k):
     """Whether sub-cell (i, j, k) of cell c is in the hull."""
     b = (i * SUB + j) * SUB + k
     return (bits[c, b >> 6] >> np.uint64(b & 63)) & np.uint64(1) != 0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _hull_unit(bits, c, fx, fy, fz):
     """The density unit (0 .. UNITS**3 - 1) of cell c holding the point at (fx, fy, fz) of the
     cell's unit frame, or -1 when the point's sub-cell is not in the hull.
@@ -45,7 +45,7 @@ def _hull_unit(bits, c, fx, fy, fz):
     return ((i // r) * UNITS + j // r) * UNITS + k // r
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _unit_on_ray(o, d, s, c, coords, bits):
     """``_hull_unit`` of the point o + s d (grid units) of cell c, whose lowest corner is
     coords[c]."""
@@ -53,7 +53,7 @@ def _unit_on_ray(o, d, s, c, coords, bits):
                       o[2] + d[2] * s - coords[c, 2])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _on_every_mask(x, y, z, P_all, intr_all, dist_all, masks, mask_size):
     """Whether the world point projects onto foreground in every mask whose frame holds it
     (a point behind a camera or outside its frame is not tested there).

@@ -10,7 +10,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _sample(tex, s, t, size, out):
     """Bilinear (clamp to edge) premultiplied sample of one straight RGBA uint8 texture.
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numba as nb
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _project(x, y, z, P, fx, fy, cx, cy, k1, k2, p1, p2):
     """World point -> (u, v, depth) with OpenCV distortion; P is cv_from_world (3x4)."""
     xc = P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]

@@ -44,7 +44,7 @@ HULL_SAMPLES = 12    # points on a texel's ray inside its cell looked up in the 
 HULL_FIRST = 1e6     # key bonus per hull point: texels with more hull on their ray go first
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _pixel_range(lo, hi, n):
     """Pixels [a, b) whose centres lie in [lo, hi); at least the pixel under the middle.
 
@@ -62,7 +62,7 @@ def _pixel_range(lo, hi, n):
     return a, b
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _half_edge(x, y, z, half, eye, area):
     """Half the billboard edge of a cell centred at (x, y, z) seen from ``eye``.
 
@@ -150,7 +150,7 @@ def _footprints(centres, cell_size, t_cell, P, intr, dist, right, up, eye, area,
             out_status[c] = STATUS_PARTIAL
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _texel_pixel(lo, hi, k, size, a, b):
     """Pixel (clamped to [a, b)) under the centre of texel k of ``size`` along [lo, hi)."""
     p = int(math.floor(lo + (k + 0.5) * (hi - lo) / size))
@@ -190,13 +190,13 @@ def _fill(colour, alpha, stamp, c, i, j, out):
     return False
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _u8(x):
     v = int(x * 255.0 + 0.5)
     return np.uint8(min(max(v, 0), 255))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j):
     """Pixel (row tex_i[x], column tex_j[x]) under texel x = b * size + a of cell c."""
     i0, i1, j0, j1 = prange_[c, 0], prange_[c, 1], prange_[c, 2], prange_[c, 3]
@@ -208,7 +208,7 @@ def _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j):
             tex_j[b * size + a] = _texel_pixel(u0, u1, a, size, j0, j1)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _texel_runs(tex_i, tex_j, size, runs):
     """The texels on the same pixel as texel (b, a) of a cell are rows runs[0, b]:runs[1, b]
     by columns runs[2, a]:runs[3, a] (the texel-to-pixel map is monotone along each axis)."""

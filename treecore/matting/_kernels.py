@@ -94,7 +94,7 @@ def _final_classes(rgb, raw, user, has_user, erode, block, out_class, out_sum, o
                     out_weight[a, b] += inv
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _unmix_pixel(c0, c1, c2, b0, b1, b2, f0, f1, f2, clusters, cluster_penalty, good_fit):
     """Best candidate foreground colour for a pixel; returns (alpha, g0, g1, g2).
 

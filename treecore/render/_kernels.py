@@ -38,7 +38,7 @@ def _screen_rects(centres, cell_size, P, intr, dist, right, up, eye, area, width
         out_ok[c] = 1 if ok else 0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _view_angles(ox, oy, oz, view_eyes, eye, out):
     """out[v]: the angle (radians) at the origin o between the directions to ``eye`` (3,) and
     to view_eyes[v] (n_views, 3)."""
@@ -185,7 +185,7 @@ def _accumulate(rgb, alpha, rs, as_, wgt, ty, wy, nty, tx, wx, ntx, acc):
             acc[3] += k * a
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _blend(acc, acc_b, wa, wb, both, blend):
     """acc += acc_b: the two views' weighted premultiplied samples (wa alpha_a in acc[3], wb
     alpha_b in acc_b[3]). With both views and blend > 0 the alpha becomes (1 - blend)

@@ -10,7 +10,7 @@ from ..traversal._kernels import _walk, max_crossings
 HULL_STEPS = 16  # points per crossing looked up in the hull bits
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _hull_length(o, d, s0, length, cell, coords, bits, density):
     """The part of the crossing [s0, s0 + length) of ``cell`` inside its hull sub-cells, each
     point weighted by its unit's density factor when ``density`` has rows (midpoint rule over

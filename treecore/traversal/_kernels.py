@@ -26,7 +26,7 @@ import numpy as np
 EPS = 1e-7  # grid units; coordinates are <= 3**5, so double precision resolves ~1e-13
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _flat(i, j, k, n):
     return (k * n + j) * n + i
 
