@@ -43,7 +43,7 @@ def _sample(tex, s, t, size, out):
 
 
 @nb.njit("void(f8[:, ::1], f8[::1], u1[::1], u1[::1], u1[:, :, :, ::1], f8[:, ::1], u1[::1], i8[::1],"
-         " i8[::1], u1[:, :, :, ::1], i4[::1], i4[::1])", cache=True, parallel=True, nogil=True)
+         " i8[::1], u1[:, :, :, ::1], i4[::1], i4[::1])", cache=True, nogil=True)
 def _parent_textures(child_rect, child_depth, child_ok, child_valid, child_rgba, parent_rect, parent_ok,
                      start, kids, out_rgba, out_n_valid, out_n_kids):
     """One view's M x M texture of every parent: its children's billboards composited back to front.
@@ -51,7 +51,8 @@ def _parent_textures(child_rect, child_depth, child_ok, child_valid, child_rgba,
     The parent's billboard (edge 3x its children's, screen-aligned in the view) is sampled on a
     3M x 3M canvas; each canvas texel centre takes, over the children whose footprint holds it
     (back to front, premultiplied over), the bilinear sample of the child's texture; the canvas
-    is then box filtered 3 x 3 down to M x M and stored as straight RGBA.
+    is then box filtered 3 x 3 down to M x M and stored as straight RGBA. Serial (the caller
+    runs views in threads: as a ``prange`` over parents it took twice as long to compile).
 
     child_rect : (m_c, 4) footprints u0 u1 v0 v1 in the view (pixels); child_depth : (m_c,)
     child_ok : (m_c,) on-screen; child_valid : (m_c,) the view has a texture for the child
@@ -63,7 +64,7 @@ def _parent_textures(child_rect, child_depth, child_ok, child_valid, child_rgba,
     m_p = parent_rect.shape[0]
     size = child_rgba.shape[1]
     res = 3 * size
-    for p in nb.prange(m_p):
+    for p in range(m_p):
         n_kids = start[p + 1] - start[p]
         out_n_kids[p] = n_kids
         out_n_valid[p] = 0

@@ -35,6 +35,7 @@ Switching rule (shared by the CPU compositor ``render_lod`` and the WebGL viewer
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional, Sequence, Union
@@ -142,12 +143,17 @@ def _coarser(child: LodLevel, child_tex: Textures, cameras: Sequence[Camera]) ->
     rgba = np.zeros((n_views, m_p, size, size, 4), np.uint8)
     n_valid = np.zeros((n_views, m_p), np.int32)
     n_kids = np.zeros((n_views, m_p), np.int32)
-    for v, cam in enumerate(cameras):
-        c_rect, c_depth, c_ok = screen_rects(c_centres, child.cell_size, cam, area)
-        p_rect, _, p_ok = screen_rects(p_centres, p_size, cam, area)
+
+    def view(v: int) -> None:  # writes only view v's rows of rgba, n_valid and n_kids
+        c_rect, c_depth, c_ok = screen_rects(c_centres, child.cell_size, cameras[v], area)
+        p_rect, _, p_ok = screen_rects(p_centres, p_size, cameras[v], area)
         _parent_textures(c_rect, c_depth, c_ok, np.ascontiguousarray(child_tex.valid[v], np.uint8),
                          np.ascontiguousarray(child_tex.rgba[v]), p_rect, p_ok, start, kids,
                          rgba[v], n_valid[v], n_kids[v])
+
+    # views in threads (the kernel releases the GIL), as the textures are made
+    with ThreadPoolExecutor(max_workers=max(1, min(n_views, numba.get_num_threads()))) as pool:
+        list(pool.map(view, range(n_views)))
     # children hidden in a view (their textures culled as occluded) are accounted for there
     n_hidden = np.stack([np.bincount(parent_of[child_tex.occluded[v]], minlength=m_p)
                          for v in range(n_views)]).astype(np.int32)
