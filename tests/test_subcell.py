@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from treecore._threads import over_range
 from treecore.errors import InputError
 from treecore.hull import SUB, UNITS, WORDS, hull_fraction
 from treecore.metrics import alpha_mae
@@ -87,9 +88,9 @@ def kernel_pass(grid, origins, dirs, tau_photo, bits, sigma, density, weighted, 
     err = np.zeros(chunks)
     rec = (np.zeros((chunks, record_cap), np.int32), np.zeros((chunks, record_cap), np.float32),
            np.zeros(len(tau_photo), np.int32), np.zeros(chunks, np.int64))
-    _subcell_kernels._refine_pass(o, d, tau_photo, grid.level, skip, corner, grid.flat_index(),
-                                  grid.t, grid.coords, bits, sigma, weighted, 8, density, num, den, hit,
-                                  err, *rec)
+    over_range(_subcell_kernels._refine_pass, chunks, o, d, tau_photo, grid.level, skip, corner,
+               grid.flat_index(), grid.t, grid.coords, bits, sigma, weighted, 8, density, num, den, hit,
+               err, *rec)
     return num, den, hit, err, rec
 
 
@@ -122,9 +123,10 @@ def test_a_pass_over_recorded_terms_gives_the_walks_accumulators_to_the_last_bit
     walked = kernel_pass(grid, origins[keep], dirs[keep], tau_photo[keep], bits, sigma, moved, weighted)
     offsets = np.concatenate([[0], np.cumsum(count[keep])]).astype(np.int64)
     num2, den2, err2 = np.zeros_like(num), np.zeros_like(den), np.zeros(2)
-    _subcell_kernels._refine_recorded(offsets, np.concatenate([units[c, :used[c]] for c in range(2)]),
-                                      np.concatenate([coef[c, :used[c]] for c in range(2)]),
-                                      np.ascontiguousarray(tau_photo[keep]), moved, num2, den2, err2)
+    over_range(_subcell_kernels._refine_recorded, 2, offsets,
+               np.concatenate([units[c, :used[c]] for c in range(2)]),
+               np.concatenate([coef[c, :used[c]] for c in range(2)]),
+               np.ascontiguousarray(tau_photo[keep]), moved, num2, den2, err2)
     assert np.array_equal(num2, walked[0]) and np.array_equal(den2, walked[1])
     assert np.array_equal(err2, walked[3]) and walked[2].all()
     assert not np.array_equal(num2, num)  # the factors moved the update

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from treecore._threads import over_range
 from treecore.errors import InputError
 from treecore.grid import Grid
 from treecore.traversal import pixel_weights, trace_rays
@@ -183,7 +184,7 @@ def test_a_region_too_small_stops_its_chunk_writing_and_is_flagged():
     cells = np.full(size, -7, np.int32)
     entry, length = np.full(size, -7.0), np.full(size, -7.0)
     counts, overflow = np.zeros(40, np.int64), np.zeros(2, np.uint8)
-    _kernels._walk_into_regions(*args, bounds, region, counts, cells, entry, length, overflow)
+    over_range(_kernels._walk_into_regions, 2, *args, bounds, region, counts, cells, entry, length, overflow)
     assert overflow.tolist() == [0, 1]
     np.testing.assert_array_equal(counts, exact)                 # counts stay exact
     assert (cells[region[-1]:] == -7).all() and (length[region[-1]:] == -7).all()  # nothing past the end

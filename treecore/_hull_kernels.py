@@ -86,9 +86,10 @@ def _on_every_mask(x, y, z, P_all, intr_all, dist_all, masks, mask_size):
 
 
 @nb.njit("void(f8[:, ::1], f8, f8[:, :, ::1], f8[:, ::1], f8[:, ::1], u1[:, :, ::1], i8[:, ::1],"
-         " u8[:, ::1])", cache=True, parallel=True)
-def _hull_bits(corners, cell_size, P_all, intr_all, dist_all, masks, mask_size, out):
-    """out[c]: the hull bits of cell c (``treecore.hull``), cells in parallel.
+         " u8[:, ::1], i8, i8)", cache=True, nogil=True)
+def _hull_bits(corners, cell_size, P_all, intr_all, dist_all, masks, mask_size, out, c0, c1):
+    """out[c]: the hull bits of cells c0 <= c < c1 (``treecore.hull``; the cells in threads by
+    ``treecore._threads.over_range``).
 
     corners : (m, 3) world, each cell's lowest corner; cell_size : edge, world units
     P_all : (n, 3, 4) cv_from_world; intr_all : (n, 4) fx fy cx cy; dist_all : (n, 4) k1 k2 p1 p2
@@ -96,7 +97,7 @@ def _hull_bits(corners, cell_size, P_all, intr_all, dist_all, masks, mask_size, 
     out : (m, WORDS) uint64, overwritten
     """
     step = cell_size / SUB
-    for c in nb.prange(corners.shape[0]):
+    for c in range(c0, c1):
         for w in range(out.shape[1]):
             out[c, w] = 0
         for i in range(SUB):

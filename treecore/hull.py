@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from ._hull_kernels import SUB, UNITS, WORDS, _hull_bits
+from ._threads import over_range
 from .camera import Camera
 from .errors import InputError
 from .grid import Grid
@@ -74,8 +75,8 @@ def hull_bits(grid: Grid, cameras: Sequence[Camera], alphas: Sequence[np.ndarray
         stack[k, :mask.shape[0], :mask.shape[1]] = mask
     out = np.zeros((len(grid), WORDS), np.uint64)
     if len(grid):
-        _hull_bits(np.ascontiguousarray(grid.corners(), np.float64), float(grid.cell_size),
-                   np.ascontiguousarray([c.cv_from_world for c in scaled], np.float64),
+        over_range(_hull_bits, len(grid), np.ascontiguousarray(grid.corners(), np.float64),
+                   float(grid.cell_size), np.ascontiguousarray([c.cv_from_world for c in scaled], np.float64),
                    np.array([[c.fx, c.fy, c.cx, c.cy] for c in scaled], np.float64),
                    np.array([c.distortion for c in scaled], np.float64), stack,
                    np.array([[c.width, c.height] for c in scaled], np.int64), out)

@@ -75,7 +75,8 @@ class ReconstructParams(_Params):
     """Image pyramid: reconstruct at the coarsest resolution where a finest cell still spans
     this many pixels across (full resolution never exceeded)."""
     parallel: bool = True
-    """numba prange over rays; the result is deterministic for a fixed thread count."""
+    """Threads over chunks of rays (``treecore._threads``); the result is deterministic for a
+    fixed thread count."""
     hull: bool = True
     """Beyond the paper: also record each cell's sub-cell visual hull (``treecore.hull``,
     8^3 bits a cell), which the textures and the volume render use."""

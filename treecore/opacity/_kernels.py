@@ -13,9 +13,9 @@ import numpy as np
 from .._projection import _project
 
 
-@nb.njit("void(f8[:, ::1], f8, f8[:, ::1], f8[::1], f8[::1], f8[:, :, ::1], f8, f4[:, ::1], u1[::1])",
-         cache=True, parallel=True)
-def _cell_box_means(lo, size, P, intr, dist, sat, min_visible, out, visible):
+@nb.njit("void(f8[:, ::1], f8, f8[:, ::1], f8[::1], f8[::1], f8[:, :, ::1], f8, f4[:, ::1], u1[::1], i8, i8)",
+         cache=True, nogil=True)
+def _cell_box_means(lo, size, P, intr, dist, sat, min_visible, out, visible, c0, c1):
     """Mean of each channel of an image over every cell's projected bounding box.
 
     lo : (m, 3) lowest cell corners, world units; size: cell edge, world units
@@ -23,6 +23,7 @@ def _cell_box_means(lo, size, P, intr, dist, sat, min_visible, out, visible):
     sat : (h + 1, w + 1, c) summed-area table of the image (float64)
     min_visible : a box whose in-frame part is below this fraction of its area is not seen
     out : (m, c) means; visible : (m,) 1 where the view sees the cell
+    c0, c1 : the cells done by this call (``treecore._threads.over_range`` over m)
     A cell with a corner behind the camera is not seen.
     """
     h = sat.shape[0] - 1
@@ -30,7 +31,7 @@ def _cell_box_means(lo, size, P, intr, dist, sat, min_visible, out, visible):
     nc = sat.shape[2]
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     k1, k2, p1, p2 = dist[0], dist[1], dist[2], dist[3]
-    for c in nb.prange(lo.shape[0]):
+    for c in range(c0, c1):
         umin = np.inf
         umax = -np.inf
         vmin = np.inf
@@ -104,27 +105,33 @@ def _hull_votes(points, P, intr, dist, sx, sy, mask, keep, seen):
             keep[i] = 0
 
 
-@nb.njit("void(i8[::1], i4[::1], f4[::1], f4[::1], f4[::1], f4[::1], b1, f8, "
-         "f8[:, ::1], f8[:, ::1], f8[::1])", cache=True, parallel=True)
-def _iterate(offsets, cells, coef, weight, alpha_p, t, weighted, t_floor, acc_d, acc_w, abs_err):
+@nb.njit("void(f4[::1], f8, f8[::1])", cache=True, nogil=True)
+def _log_t(t, t_floor, out):
+    """out = log t per cell (t : (m,)), log t_floor at and below t_floor (``_iterate``'s q)."""
+    log_floor = np.log(t_floor)
+    for c in range(t.shape[0]):
+        out[c] = np.log(t[c]) if t[c] > t_floor else log_floor
+
+
+@nb.njit("void(i8[::1], i4[::1], f4[::1], f4[::1], f4[::1], f4[::1], f8[::1], b1, f8, "
+         "f8[:, ::1], f8[:, ::1], f8[::1], i8, i8)", cache=True, nogil=True)
+def _iterate(offsets, cells, coef, weight, alpha_p, t, q, weighted, t_floor, acc_d, acc_w, abs_err,
+             ch0, ch1):
     """One iteration of §5: project every ray's Q onto its plane, accumulate Eq. 13.
 
     offsets/cells : CSR crossings of n rays; coef : (nnz,) path length in cell edges (used by
     the weighted variant); weight : (nnz,) App. A weights; alpha_p : (n,) pixel alpha;
-    t : (m,) cell transparency (t >= 1: empty, skipped).
+    t : (m,) cell transparency (t >= 1: empty, skipped); q : (m,) its log (``_log_t``, once
+    per cell, so that a crossing costs one exp)
     weighted=False: q'_i = q_i + (q_p - sum q) / n                     (paper)
     weighted=True:  q'_i = q_i + a_i (q_p - sum a q) / sum a^2        (SART, a = coef)
     acc_d, acc_w : (n_chunks, m) outputs, sum of w (t' - t) and of w per cell
     abs_err : (n_chunks,) sum over rays of |alpha_render - alpha_p| before the update
+    ch0, ch1 : the chunks done by this call (``treecore._threads.over_range`` over n_chunks)
     """
     n_chunks = acc_d.shape[0]
     n = alpha_p.shape[0]
-    log_floor = np.log(t_floor)
-    # q = log t once per cell, not once per crossing (a crossing then costs one exp)
-    q = np.empty(t.shape[0], np.float64)
-    for c in nb.prange(t.shape[0]):
-        q[c] = np.log(t[c]) if t[c] > t_floor else log_floor
-    for ch in nb.prange(n_chunks):
+    for ch in range(ch0, ch1):
         err = 0.0
         for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
             a = offsets[r]

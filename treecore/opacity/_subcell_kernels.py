@@ -47,10 +47,11 @@ def _ray_update(units, coef, p0, p1, tau_photo, density, num_row, den_row):
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], f8[::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], i4[:, ::1],"
          " u8[:, ::1], f8[::1], b1, i8, f4[:, ::1], f8[:, ::1], f8[:, ::1], u1[::1], f8[::1],"
-         " i4[:, ::1], f4[:, ::1], i4[::1], i8[::1])",
-         cache=True, parallel=True)
+         " i4[:, ::1], f4[:, ::1], i4[::1], i8[::1], i8, i8)",
+         cache=True, nogil=True)
 def _refine_pass(origins, dirs, tau_photo, level, skip, corner, index, t, coords, bits, sigma,
-                 weighted, steps, density, num, den, hit, err, rec_units, rec_coef, rec_count, rec_used):
+                 weighted, steps, density, num, den, hit, err, rec_units, rec_coef, rec_count, rec_used,
+                 ch0, ch1):
     """One SART pass of the density factors over the rays, accumulated per thread chunk.
 
     A ray's model optical depth is tau = sum over its in-hull points of a * g, a = sigma[c] *
@@ -74,12 +75,13 @@ def _refine_pass(origins, dirs, tau_photo, level, skip, corner, index, t, coords
     rec_count : (n,) set to each recorded ray's number of terms
     rec_used : (n_chunks,) set to the terms chunk ch recorded, or -1 when they overflowed cap
         (then that chunk's record is incomplete and must not be used)
+    ch0, ch1 : the chunks done by this call (``treecore._threads.over_range`` over n_chunks)
     """
     n = origins.shape[0]
     n_chunks = num.shape[0]
     cap = max_crossings(level)
     rec_cap = rec_units.shape[1]
-    for ch in nb.prange(n_chunks):
+    for ch in range(ch0, ch1):
         cells = np.empty(cap, np.int32)
         entry = np.empty(cap, np.float64)
         length = np.empty(cap, np.float64)
@@ -129,19 +131,19 @@ def _refine_pass(origins, dirs, tau_photo, level, skip, corner, index, t, coords
         rec_used[ch] = used
 
 
-@nb.njit("void(i8[::1], i4[::1], f4[::1], f8[::1], f4[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
-         cache=True, parallel=True)
-def _refine_recorded(offsets, units, coef, tau_photo, density, num, den, err):
+@nb.njit("void(i8[::1], i4[::1], f4[::1], f8[::1], f4[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], i8, i8)",
+         cache=True, nogil=True)
+def _refine_recorded(offsets, units, coef, tau_photo, density, num, den, err, ch0, ch1):
     """``_refine_pass`` over rays whose terms it recorded: ray r's are units[offsets[r]:
     offsets[r + 1]] and coef[...] (every ray here met the hull). The chunks are split as there,
     so the accumulators are the same to the last bit.
 
     offsets : (n + 1,); units, coef : (offsets[n],); tau_photo : (n,)
-    density, num, den, err : as in ``_refine_pass``
+    density, num, den, err, ch0, ch1 : as in ``_refine_pass``
     """
     n = tau_photo.shape[0]
     n_chunks = num.shape[0]
-    for ch in nb.prange(n_chunks):
+    for ch in range(ch0, ch1):
         e = 0.0
         for r in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
             e += max(_ray_update(units, coef, offsets[r], offsets[r + 1], tau_photo[r], density,

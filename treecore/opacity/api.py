@@ -16,6 +16,7 @@ import cv2
 import numba
 import numpy as np
 
+from .._threads import over_range
 from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
@@ -194,9 +195,9 @@ def box_means(grid: Grid, camera: Camera, image: np.ndarray, min_visible: float 
         intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy])
         lo = grid.corners() if lo is None else lo
         size = grid.cell_size if size is None else size
-        _kernels._cell_box_means(np.ascontiguousarray(lo, dtype=np.float64), float(size),
-                                 np.ascontiguousarray(camera.cv_from_world), intr,
-                                 np.array(camera.distortion, dtype=np.float64), sat, min_visible, out, vis)
+        over_range(_kernels._cell_box_means, len(grid), np.ascontiguousarray(lo, dtype=np.float64),
+                   float(size), np.ascontiguousarray(camera.cv_from_world), intr,
+                   np.array(camera.distortion, dtype=np.float64), sat, min_visible, out, vis)
     return out, vis.astype(bool)
 
 
@@ -325,8 +326,10 @@ def iterate(grid: Grid, system: RaySystem, params: ReconstructParams) -> tuple[f
     err = np.zeros(n_chunks, np.float64)
     rc = system.crossings
     weighted = params.update == "weighted"
-    _kernels._iterate(rc.offsets, rc.cells, system.coef, system.weight, system.alpha, grid.t,
-                      weighted, params.t_floor, acc_d, acc_w, err)
+    q = np.empty(m, np.float64)
+    _kernels._log_t(grid.t, params.t_floor, q)
+    over_range(_kernels._iterate, n_chunks, rc.offsets, rc.cells, system.coef, system.weight,
+               system.alpha, grid.t, q, weighted, params.t_floor, acc_d, acc_w, err)
     d = acc_d.sum(axis=0)
     w = acc_w.sum(axis=0)
     live = (w > 0) & (grid.t < 1.0)

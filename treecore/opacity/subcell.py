@@ -14,8 +14,9 @@ each ray's residual tau_photo - tau_model spread over its units in proportion to
 coefficients and weighted by the ray's transmittance exp(-min(tau_model, tau_photo)), so the
 fit weighs alpha errors, not log-transmittance errors (synthetic tree, held-out alpha MAE:
 0.0305 after 4 passes unweighted; weighted 0.0304 / 0.0296 / 0.0288 after 1 / 2 / 3; README,
-Benchmarks). All units move together at the end of a pass (numba ``prange`` over fixed chunks
-of rays, one accumulator row per chunk, so the result is the same for a fixed thread count).
+Benchmarks). All units move together at the end of a pass (threads over fixed chunks of
+rays, ``treecore._threads``, one accumulator row per chunk, so the result is the same for a
+fixed thread count).
 
 Rays are those of the photos at ``subcell_pixels_per_cell`` pixels per cell, near the
 silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the reconstruction's
@@ -41,6 +42,7 @@ import numba
 import numpy as np
 
 from .._hull_kernels import UNITS
+from .._threads import over_range
 from ..camera import Camera
 from ..grid import Grid
 from ..hull import check_hull, hull_fraction
@@ -108,8 +110,8 @@ def _view_pass(view_rays, share: int, walk: tuple, density, num, den, err):
     hull (a ``_Recorded`` when every chunk's terms fitted, else their ``_Rays``) and the
     number of terms recorded."""
     if isinstance(view_rays, _Recorded):
-        _subcell_kernels._refine_recorded(view_rays.offsets, view_rays.units, view_rays.coef,
-                                          view_rays.tau, density, num, den, err)
+        over_range(_subcell_kernels._refine_recorded, num.shape[0], view_rays.offsets, view_rays.units,
+                   view_rays.coef, view_rays.tau, density, num, den, err)
         return view_rays, 0
     o, d, tau = view_rays
     chunks = num.shape[0]
@@ -118,8 +120,8 @@ def _view_pass(view_rays, share: int, walk: tuple, density, num, den, err):
     rec_count = np.zeros(len(tau), np.int32)
     rec_used = np.zeros(chunks, np.int64)
     hit = np.zeros(len(tau), np.uint8)
-    _subcell_kernels._refine_pass(o, d, tau, *walk, density, num, den, hit, err, rec_units, rec_coef,
-                                  rec_count, rec_used)
+    over_range(_subcell_kernels._refine_pass, chunks, o, d, tau, *walk, density, num, den, hit, err,
+               rec_units, rec_coef, rec_count, rec_used)
     keep = hit == 1
     if share > 0 and (rec_used >= 0).all():
         return _recorded(rec_units, rec_coef, rec_used, rec_count[keep], tau[keep]), int(rec_used.sum())

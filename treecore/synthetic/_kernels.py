@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 KIND_CONE = 0
 KIND_LEAF = 1
@@ -415,10 +415,10 @@ def _render_row(i, width, n_side, cam, kind, geo, rgb, vis, bin_size, nbx, b_sta
 
 @njit("void(f8[::1], i8, i4[::1], f8[:, ::1], f4[:, ::1], f4[::1], i8, i8, i4[::1], i4[::1], "
       "f8[::1], f8[:, ::1], f8[::1], i8, f8[::1], i4[::1], i4[::1], f8[::1], f8[:, ::1], i8, i8, "
-      "i8, f4[:, :, ::1])", cache=True, parallel=True)
+      "i8, f4[:, :, ::1], i8, i8)", cache=True, nogil=True)
 def _render_view(cam, n_side, kind, geo, rgb, vis, bin_size, nbx, b_start, b_items, b_zmin, b_box,
                  light, shadows, sproj, s_start, s_items, s_zmin, s_box, s_nbx, s_nby, row_stride,
-                 out):
+                 out, k0, k1):
     """Ray trace one view into ``out`` (h, w, 4): sRGB straight colour and coverage alpha.
 
     ``cam`` (``CAM_WIDTH``) is the camera, ``n_side`` the samples per pixel side, the ``b_*``
@@ -426,13 +426,14 @@ def _render_view(cam, n_side, kind, geo, rgb, vis, bin_size, nbx, b_start, b_ite
     the sun's bins for shadow rays (used when ``shadows`` != 0), ``vis[p]`` the sun
     visibility of leaf ``p`` in [0, 1], ``rgb[p]`` its linear albedo. Rows are visited in
     the order ``(k * row_stride) % h`` (``row_stride`` coprime with h), which spreads the
-    tree's rows evenly over the threads' static shares; every pixel is independent, so the
-    result does not depend on the order or the thread count.
+    tree's rows evenly over the threads' shares; every pixel is independent, so the result
+    does not depend on the order or the thread count. This call does k0 <= k < k1
+    (``treecore._threads.over_range`` over the h rows).
     """
     h = out.shape[0]
     w = out.shape[1]
     ns = n_side * n_side
-    for k in prange(h):
+    for k in range(k0, k1):
         i = (k * row_stride) % h
         dirs = np.empty((ns, 3), np.float64)
         best_t = np.empty(ns, np.float64)

@@ -27,6 +27,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from .._threads import over_range
 from ..camera import Camera, look_at
 from ..errors import InputError
 from ..imageio import write_image
@@ -435,10 +436,10 @@ class _Scene:
                                   [cam.fx, cam.fy, cam.cx, cam.cy]]).astype(np.float64)
         out = np.empty((cam.height, cam.width, 4), np.float32)
         s = self.sun
-        K._render_view(cam_arr, n_side, self.kind, self.geo, self.rgb, self.vis, _BIN_PX, bins.nbx,
-                       bins.start, bins.items, bins.zmin, bins.box, self.light, int(self.shadows),
-                       self.sun_proj, s.start, s.items, s.zmin, s.box, s.nbx, s.nby,
-                       _row_stride(cam.height), out)
+        over_range(K._render_view, cam.height, cam_arr, n_side, self.kind, self.geo, self.rgb, self.vis,
+                   _BIN_PX, bins.nbx, bins.start, bins.items, bins.zmin, bins.box, self.light,
+                   int(self.shadows), self.sun_proj, s.start, s.items, s.zmin, s.box, s.nbx, s.nby,
+                   _row_stride(cam.height), out)
         return out
 
 

@@ -165,10 +165,11 @@ def _count_crossings(origins, dirs, level, skip, corner, index, t, counts):
                           dummy_i, dummy_f, dummy_f, False)
 
 
-@nb.njit(cache=True, parallel=True)  # compiled on first use only: the fallback of the one pass
-def _fill_crossings(origins, dirs, level, skip, corner, index, t, offsets, cells, entry, length):
-    """Write each ray's crossings at offsets[r]:offsets[r + 1] (CSR layout, from counts)."""
-    for r in nb.prange(origins.shape[0]):
+@nb.njit(cache=True, nogil=True)  # compiled on first use only: the fallback of the one pass
+def _fill_crossings(origins, dirs, level, skip, corner, index, t, offsets, cells, entry, length, r0, r1):
+    """Write rays r0:r1's crossings at offsets[r]:offsets[r + 1] (CSR layout, from counts;
+    ``treecore._threads.over_range`` over the rays)."""
+    for r in range(r0, r1):
         a = offsets[r]
         b = offsets[r + 1]
         _walk(origins[r], dirs[r], level, skip, corner, index, t,
@@ -176,17 +177,18 @@ def _fill_crossings(origins, dirs, level, skip, corner, index, t, offsets, cells
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], i8[::1], "
-         "i8[::1], i8[::1], i4[::1], f8[::1], f8[::1], u1[::1])", cache=True, parallel=True)
+         "i8[::1], i8[::1], i4[::1], f8[::1], f8[::1], u1[::1], i8, i8)", cache=True, nogil=True)
 def _walk_into_regions(origins, dirs, level, skip, corner, index, t, bounds, region, counts,
-                       cells, entry, length, overflow):
+                       cells, entry, length, overflow, c0, c1):
     """One pass over the rays: chunk c walks rays bounds[c]:bounds[c + 1] and appends their
     crossings, ray after ray, to its own region region[c]:region[c + 1] of cells, entry and
     length; counts[r] = crossings of ray r. A chunk whose region is too small sets
     overflow[c] and writes no more (its counts stay exact), so nothing is written out of
-    bounds. Each ray is first walked into a scratch of ``max_crossings(level)``.
+    bounds. Each ray is first walked into a scratch of ``max_crossings(level)``. This call
+    does chunks c0:c1 (``treecore._threads.over_range`` over the chunks).
     """
     cap = max_crossings(level)
-    for c in nb.prange(bounds.shape[0] - 1):
+    for c in range(c0, c1):
         sc = np.empty(cap, np.int32)
         se = np.empty(cap, np.float64)
         sl = np.empty(cap, np.float64)

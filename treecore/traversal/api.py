@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .._threads import over_range
 from ..errors import InputError
 from ..grid import Grid
 from . import _kernels
@@ -127,7 +128,8 @@ def _trace_one_pass(args) -> RayCrossings | None:
     length = np.empty(int(region[-1]), np.float64)
     counts = np.empty(n, np.int64)
     overflow = np.zeros(n_chunks, np.uint8)
-    _kernels._walk_into_regions(*args, bounds, region, counts, cells, entry, length, overflow)
+    over_range(_kernels._walk_into_regions, n_chunks, *args, bounds, region, counts, cells, entry, length,
+               overflow)
     if overflow.any():
         return None
     offsets = np.zeros(n + 1, np.int64)
@@ -154,7 +156,7 @@ def _trace_two_passes(args) -> RayCrossings:
     entry = np.empty(nnz, np.float64)
     length = np.empty(nnz, np.float64)
     if nnz:
-        _kernels._fill_crossings(*args, offsets, cells, entry, length)
+        over_range(_kernels._fill_crossings, n, *args, offsets, cells, entry, length)
     return RayCrossings(offsets, cells, entry, length)
 
 
