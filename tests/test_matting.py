@@ -8,6 +8,7 @@ import pytest
 
 from tests.reference.matting import classify_reference, matte_reference
 from tests.scenes import composite, sheet, sky, tree_rgba
+from treecore._threads import over_range
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.matting import auto_trimap, background_model, matte_folder, matte_image, read_trimap
@@ -186,7 +187,7 @@ def test_kernels_match_the_numpy_reference():
     bg[::3] = rgb[::3] + 0.01  # some pixels within the noise
     inv_cov = np.ascontiguousarray(np.linalg.inv(np.diag([1e-3, 2e-3, 1.5e-3])), np.float32)
     cls = np.empty((h, w), np.uint8)
-    _classify(rgb, bg, inv_cov, np.float32(16.0), np.float32(0.3), cls)
+    over_range(_classify, h, rgb, bg, inv_cov, np.float32(16.0), np.float32(0.3), cls)
     ref_cls, _ = classify_reference(rgb, bg, inv_cov, 16.0, 0.3)
     assert np.array_equal(cls, ref_cls)
     assert set(np.unique(cls)) == {0, 1, 2}
@@ -196,7 +197,7 @@ def test_kernels_match_the_numpy_reference():
     final = np.empty_like(cls)
     sums = np.empty((5, 6, 3), np.float32)
     weights = np.empty((5, 6), np.float32)
-    _final_classes(rgb, cls, user, True, True, 2, final, sums, weights)
+    over_range(_final_classes, 5, rgb, cls, user, True, True, 2, final, sums, weights)
     eroded = cv2.erode((cls == 2).astype(np.uint8), np.ones((3, 3), np.uint8),
                        borderType=cv2.BORDER_REPLICATE)
     expect = np.where((cls == 2) & (eroded == 0), 1, cls)
@@ -213,8 +214,8 @@ def test_kernels_match_the_numpy_reference():
     for good_fit in (0.0, 0.01):
         alpha = np.zeros((h, w), np.float32)
         fg = fill.copy()
-        _matte(rgb, bg, cls, clusters, np.float32(2e-4), np.float32(good_fit), np.float32(0.05),
-               alpha, fg)
+        over_range(_matte, h, rgb, bg, cls, clusters, np.float32(2e-4), np.float32(good_fit),
+                   np.float32(0.05), alpha, fg)
         ref_alpha, ref_fg = matte_reference(rgb, bg, fill, cls, clusters, 2e-4, 0.05, good_fit)
         np.testing.assert_allclose(alpha, ref_alpha, atol=1e-5)
         np.testing.assert_allclose(fg, ref_fg, atol=1e-4)

@@ -43,6 +43,7 @@ from typing import Literal, Optional, Sequence, Union
 import numba
 import numpy as np
 
+from ._threads import over_range
 from .billboard.api import Textures
 from .camera import Camera
 from .errors import InputError
@@ -426,9 +427,9 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
         live = np.flatnonzero((ok == 1) & (view_of[:, 0] >= 0))
         order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
-        rk._composite(order, np.ascontiguousarray(rect), view_of, weight, rgb_slot, alpha_slot,
-                      np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
-                      float(texel_spread), np.concatenate(matches), float(alpha_blend), n_bands, out)
+        over_range(rk._composite, n_bands, order, np.ascontiguousarray(rect), view_of, weight, rgb_slot,
+                   alpha_slot, np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
+                   float(texel_spread), np.concatenate(matches), float(alpha_blend), n_bands, out)
     return finish(out, bg)
 
 

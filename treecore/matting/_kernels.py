@@ -7,24 +7,24 @@ photo's size by cv2.resize, which is faster than sampling them bilinearly here.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 CLASS_BACKGROUND, CLASS_UNKNOWN, CLASS_FOREGROUND = 0, 1, 2
 NO_CONSTRAINT = 255
 """Value of the user-class map where the user left the decision to us."""
 
 
-@njit("void(f4[:, :, ::1], f4[:, :, ::1], f4[:, ::1], f4, f4, u1[:, ::1])", cache=True,
-      parallel=True)
-def _classify(rgb, bg, inv_cov, t_bg2, t_fg, out_class):
-    """Class per pixel from its residual r = C - C_b to the background model ``bg``.
+@njit("void(f4[:, :, ::1], f4[:, :, ::1], f4[:, ::1], f4, f4, u1[:, ::1], i8, i8)", cache=True,
+      nogil=True)
+def _classify(rgb, bg, inv_cov, t_bg2, t_fg, out_class, i0, i1):
+    """Class per pixel of rows i0:i1 from its residual r = C - C_b to the background model ``bg``.
 
     background (0): r^T inv_cov r < t_bg2 (within the noise); foreground candidate (2):
     |r| > t_fg; unknown (1) otherwise.
     """
-    h, w = rgb.shape[0], rgb.shape[1]
+    w = rgb.shape[1]
     t_fg2 = t_fg * t_fg
-    for i in prange(h):
+    for i in range(i0, i1):
         for j in range(w):
             r0 = rgb[i, j, 0] - bg[i, j, 0]
             r1 = rgb[i, j, 1] - bg[i, j, 1]
@@ -41,20 +41,20 @@ def _classify(rgb, bg, inv_cov, t_bg2, t_fg, out_class):
 
 
 @njit("void(f4[:, :, ::1], u1[:, ::1], u1[:, ::1], b1, b1, i8, u1[:, ::1], f4[:, :, ::1], "
-      "f4[:, ::1])", cache=True, parallel=True)
-def _final_classes(rgb, raw, user, has_user, erode, block, out_class, out_sum, out_weight):
+      "f4[:, ::1], i8, i8)", cache=True, nogil=True)
+def _final_classes(rgb, raw, user, has_user, erode, block, out_class, out_sum, out_weight, a0, a1):
     """Final classes and the premultiplied foreground colours on block x block tiles.
 
     A foreground candidate stays foreground when its 3x3 neighbourhood is all candidates
     (``erode``; edges replicate), else it is unknown. A user class (``has_user``) wins:
     background and foreground are kept, and user-unknown demotes our foreground to unknown.
     ``out_sum[a, b]`` is the sum of the foreground colours of tile (a, b) over block**2,
-    ``out_weight[a, b]`` the foreground fraction of the tile.
+    ``out_weight[a, b]`` the foreground fraction of the tile. This call does the tile rows a0:a1.
     """
     h, w = raw.shape[0], raw.shape[1]
-    bh, bw = out_weight.shape[0], out_weight.shape[1]
+    bw = out_weight.shape[1]
     inv = np.float32(1.0 / (block * block))
-    for a in prange(bh):
+    for a in range(a0, a1):
         for b in range(bw):
             out_sum[a, b, 0] = 0.0
             out_sum[a, b, 1] = 0.0
@@ -133,18 +133,19 @@ def _unmix_pixel(c0, c1, c2, b0, b1, b2, f0, f1, f2, clusters, cluster_penalty, 
 
 
 @njit("void(f4[:, :, ::1], f4[:, :, ::1], u1[:, ::1], f4[:, ::1], f4, f4, f4, f4[:, ::1], "
-      "f4[:, :, ::1])", cache=True, parallel=True)
-def _matte(rgb, bg, cls, clusters, cluster_penalty, good_fit, lam, out_alpha, out_fg):
-    """Alpha and pure foreground colour C_f (Eq. 3) of the pixels that are not background.
+      "f4[:, :, ::1], i8, i8)", cache=True, nogil=True)
+def _matte(rgb, bg, cls, clusters, cluster_penalty, good_fit, lam, out_alpha, out_fg, i0, i1):
+    """Alpha and pure foreground colour C_f (Eq. 3) of the pixels of rows i0:i1 that are not
+    background.
 
     ``out_alpha`` arrives zero and ``out_fg`` holding the foreground fill F (what background
     pixels keep). Foreground: alpha 1, C_f = C. Unknown: the best candidate among F and the
     clusters, and the regularised C_f = (alpha (C - (1 - alpha) C_b) + lam F') / (alpha^2 + lam).
     """
-    h, w = rgb.shape[0], rgb.shape[1]
+    w = rgb.shape[1]
     one = np.float32(1.0)
     zero = np.float32(0.0)
-    for i in prange(h):
+    for i in range(i0, i1):
         for j in range(w):
             k = cls[i, j]
             if k == 2:

@@ -49,6 +49,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from .._threads import over_range
 from ..errors import InputError
 from ..imageio import image_orientation, read_image, stored_from_shown, write_image
 from ..params import MatteParams
@@ -361,13 +362,14 @@ def _classes(rgb, model: _Model, params, user):
     t_bg2, t_fg = np.float32(params.bg_threshold ** 2), np.float32(model.t_fg)
     erode = params.erode_px
     raw = np.empty((h, w), np.uint8)
-    _classify(rgb, model.bg, model.inv_cov, t_bg2, t_fg, raw)
+    over_range(_classify, h, rgb, model.bg, model.inv_cov, t_bg2, t_fg, raw)
     if erode > 1:  # the kernel below erodes once; the rest here
         fg = raw == CLASS_FOREGROUND
         core = cv2.erode(fg.view(np.uint8), np.ones((3, 3), np.uint8), iterations=erode - 1,
                          borderType=cv2.BORDER_REPLICATE)
         raw[fg & (core == 0)] = CLASS_UNKNOWN
-    _final_classes(rgb, raw, user, has_user, erode > 0, block, classes, sums, weights)
+    over_range(_final_classes, weights.shape[0], rgb, raw, user, has_user, erode > 0, block, classes, sums,
+               weights)
     return classes, sums, weights
 
 
@@ -400,8 +402,8 @@ def _unmix(rgb, model: _Model, classes, sums, weights, params):
     clusters = _foreground_clusters(sums, weights, params)
     alpha = np.zeros((h, w), np.float32)
     good_fit = 9.0 * model.noise_rms ** 2  # 3 x the mean residual of pure noise, chi2(3)
-    _matte(rgb, model.bg, classes, clusters, np.float32(params.cluster_penalty),
-           np.float32(good_fit), np.float32(params.fg_regularisation), alpha, fg)
+    over_range(_matte, h, rgb, model.bg, classes, clusters, np.float32(params.cluster_penalty),
+               np.float32(good_fit), np.float32(params.fg_regularisation), alpha, fg)
     return alpha, fg
 
 

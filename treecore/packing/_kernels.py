@@ -17,12 +17,13 @@ def _popcount(x):
     return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
 
 
-@nb.njit("void(u1[:, ::1], u8[:, ::1], i8[::1])", cache=True, parallel=True, nogil=True)
-def _support_masks(alpha, out_masks, out_count):
-    """Bit masks of alpha > 0. alpha : (n, M*M); out_masks : (n, W); out_count : (n,) popcounts."""
-    n, mm = alpha.shape
+@nb.njit("void(u1[:, ::1], u8[:, ::1], i8[::1], i8, i8)", cache=True, nogil=True)
+def _support_masks(alpha, out_masks, out_count, k0, k1):
+    """Bit masks of alpha > 0 of textures k0:k1 (``treecore._threads.over_range`` over n).
+    alpha : (n, M*M); out_masks : (n, W); out_count : (n,) popcounts."""
+    mm = alpha.shape[1]
     n_words = out_masks.shape[1]
-    for k in nb.prange(n):
+    for k in range(k0, k1):
         cnt = 0
         for w in range(n_words):
             out_masks[k, w] = np.uint64(0)

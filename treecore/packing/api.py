@@ -29,6 +29,7 @@ from typing import Literal, Optional
 
 import numpy as np
 
+from .._threads import over_range
 from ..billboard.api import Textures, occlusion_flags, working_scales
 from ..errors import InputError
 from ..imageio import read_image, write_image
@@ -161,7 +162,7 @@ def pack(textures: Textures, *, window: Optional[int] = None,
     masks = np.zeros((len(alpha), n_words), np.uint64)
     count = np.zeros(len(alpha), np.int64)
     if len(alpha):
-        _kernels._support_masks(alpha, masks, count)
+        over_range(_kernels._support_masks, len(alpha), alpha, masks, count)
     used = np.flatnonzero(count > 0)                   # textures that need slots
     n_used = len(used)
     if window is None:

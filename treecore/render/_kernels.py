@@ -268,9 +268,9 @@ def _composite_band(r0, r1, order, rect, view_of, weight, rgb_slot, alpha_slot, 
 
 
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], f4[:, ::1], i4[:, ::1], i4[:, ::1], u1[:, :, :, :],"
-         " u1[:, :, :], b1, f8, f4[::1], f8, i8, f4[:, :, ::1])", cache=True, parallel=True)
+         " u1[:, :, :], b1, f8, f4[::1], f8, i8, f4[:, :, ::1], i8, i8)", cache=True, nogil=True)
 def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, area, spread, match,
-               blend, n_bands, out):
+               blend, n_bands, out, b0, b1):
     """Splat the billboards of ``order`` (back to front) over ``out`` with the over operator.
 
     rect : (m, 4) footprints in the new camera; view_of, weight : (m, 2) from _choose_views
@@ -286,10 +286,11 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
     blend : how far the two views' alphas are combined by their weighted geometric mean
         instead of their weighted sum (``_blend``; 0: the weighted sum)
     out : (h, w, 4) premultiplied RGBA, composited in place (start from zeros or a background)
-    Rows are split into n_bands bands composited in parallel, each in the same cell order.
+    Rows are split into n_bands bands, each composited in the same cell order; this call does
+    bands b0:b1 (``treecore._threads.over_range`` over the bands runs them in threads).
     """
     h = out.shape[0]
-    for band in nb.prange(n_bands):
+    for band in range(b0, b1):
         _composite_band(band * h // n_bands, (band + 1) * h // n_bands, order, rect, view_of, weight,
                         rgb_slot, alpha_slot, rgb, alpha, area, spread, match, blend, out)
 

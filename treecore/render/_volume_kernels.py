@@ -68,9 +68,9 @@ def _render_rays(r0, r1, origins, dirs, level, skip, corner, index, t, colour, w
 
 
 @nb.njit("void(f8[:, ::1], f8[:, ::1], i8, u1[::1], i4[:, ::1], i4[::1], f4[::1], f4[:, ::1], b1, "
-         "f8, i4[:, ::1], u8[:, ::1], f8[::1], f4[:, ::1], i8, f4[:, ::1])", cache=True, parallel=True)
+         "f8, i4[:, ::1], u8[:, ::1], f8[::1], f4[:, ::1], i8, f4[:, ::1], i8, i8)", cache=True, nogil=True)
 def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighted, t_floor, coords,
-                   bits, phi, density, n_chunks, out):
+                   bits, phi, density, n_chunks, out, ch0, ch1):
     """Front-to-back compositing of the cells each ray crosses (absorption + cell colour).
 
     origins, dirs : (n, 3) grid units, unit dirs; t : (m,) transparency; colour : (m, 3)
@@ -82,10 +82,11 @@ def _render_volume(origins, dirs, level, skip, corner, index, t, colour, weighte
     density : (m, UNITS**3) the sub-cell density factors (``treecore.opacity.subcell``) that
         weigh l_hull point by point, or shape (0, UNITS**3) for none (factor 1); with them a
         cell with phi 0 is empty, as in the fit
-    n_chunks : fixed ray ranges, one per parallel task
+    n_chunks : fixed ray ranges; this call does chunks ch0:ch1 (``treecore._threads.over_range``
+        over the chunks runs them in threads)
     out : (n, 4) premultiplied RGB and alpha
     """
     n = origins.shape[0]
-    for ch in nb.prange(n_chunks):
+    for ch in range(ch0, ch1):
         _render_rays(ch * n // n_chunks, (ch + 1) * n // n_chunks, origins, dirs, level, skip, corner,
                      index, t, colour, weighted, t_floor, coords, bits, phi, density, out)

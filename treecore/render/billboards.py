@@ -48,6 +48,7 @@ from typing import Literal, Optional, Sequence, Union
 import numba
 import numpy as np
 
+from .._threads import over_range
 from ..billboard.api import Textures, working_scales
 from ..camera import Camera
 from ..errors import InputError
@@ -275,9 +276,9 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
         n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         match = pixel_match(camera, input_cameras, getattr(textures_or_packed, "working_scale", None))
-        _kernels._composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
-                            texel_filter == "area", float(texel_spread), nearer_match(view_of, weight, match),
-                            float(alpha_blend), n_bands, out)
+        over_range(_kernels._composite, n_bands, order, rect, view_of, weight, rgb_slot, alpha_slot, rgb,
+                   alpha, texel_filter == "area", float(texel_spread), nearer_match(view_of, weight, match),
+                   float(alpha_blend), n_bands, out)
     return finish(out, bg)
 
 

@@ -6,6 +6,7 @@ from typing import Optional
 import numba
 import numpy as np
 
+from .._threads import over_range
 from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
@@ -68,8 +69,9 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     for start in range(0, len(flat), batch):
         o, d = _ray_arrays(grid, camera.centre, camera.pixel_rays(px[start:start + batch]))
         traced = np.zeros((len(o), 4), np.float32)
-        _render_volume(o, d, grid.level, skip, corner, index, t, col, weighted, t_floor, coords,
-                       bits, phi, density, 4 * numba.get_num_threads(), traced)
+        n_chunks = 4 * numba.get_num_threads()
+        over_range(_render_volume, n_chunks, o, d, grid.level, skip, corner, index, t, col, weighted,
+                   t_floor, coords, bits, phi, density, n_chunks, traced)
         out[flat[start:start + batch]] = traced
     return straight_rgba(out.reshape(h, w, 4), 1e-6)
 
