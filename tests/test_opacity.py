@@ -118,6 +118,16 @@ def test_one_view_is_refused():
         reconstruct(cams, alphas, [None], _box_params())
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+@pytest.mark.parametrize("what", ["alpha", "colour"])
+def test_non_finite_input_is_refused_naming_the_view(what, bad):
+    cams, alphas = _ring_views(n=3)
+    colours = [np.full(a.shape + (3,), 0.5, np.float32) for a in alphas]
+    (alphas if what == "alpha" else colours)[1][2, 3] = bad
+    with pytest.raises(InputError, match=f"view 'v1': {what} holds non-finite"):
+        reconstruct(cams, alphas, colours, _box_params())
+
+
 def test_hull_box_encloses_the_object():
     cams, alphas = _ring_views(size=48, n=8)
     rec = reconstruct(cams, alphas, [None] * 8, ReconstructParams(grid=GridParams(level=2)))

@@ -527,3 +527,5 @@ def _check_inputs(cameras, alphas, colours) -> None:
             raise InputError(f"view {cam.name!r}: alpha holds non-finite values")
         if c is not None and c.shape != (cam.height, cam.width, 3):
             raise InputError(f"view {cam.name!r}: colour has shape {c.shape}")
+        if c is not None and not np.isfinite(c).all():
+            raise InputError(f"view {cam.name!r}: colour holds non-finite values")
