@@ -395,17 +395,18 @@ def input_view_fit(job_dir: Path, mode: str, progress: Callable[[int], None]) ->
     n = len(photoset)
     picks = np.unique(np.linspace(0, n - 1, min(PREVIEW_FIT_VIEWS, n)).round().astype(int)).tolist()
     alphas, colours = load_views(job_dir, photoset, picks)
-    maes, psnrs = [], []
+    maes, psnrs, sides = [], [], []
     for k, (view_index, alpha, colour) in enumerate(zip(picks, alphas, colours)):
         full = photoset.cameras[view_index]
         scale = min(1.0, PREVIEW_FIT_MAX_PX / max(full.width, full.height))
         cam, alpha, colour = resample_photo(full, alpha, colour, scale)
+        sides.append(max(cam.width, cam.height))
         ref = np.concatenate([colour, alpha[:, :, None]], axis=2)
         img = render_bundle(bundle, cam, mode=mode)
         maes.append(alpha_mae(img, ref))
         psnrs.append(psnr_over_white(img, ref))
         progress(k + 1)
-    return {"views": [photoset.cameras[i].name for i in picks], "size_px": PREVIEW_FIT_MAX_PX,
+    return {"views": [photoset.cameras[i].name for i in picks], "size_px": max(sides),
             "alpha_mae": round(float(np.mean(maes)), 5), "psnr_over_white_db": round(float(np.mean(psnrs)), 3)}
 
 
