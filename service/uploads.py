@@ -33,7 +33,8 @@ from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, image_size, read_image
 from treecore.jsonio import parse_json
 from treecore.params import parse_params
-from treecore.photoset import find_colmap_model, load_colmap, load_transforms, model_image_path, stem
+from treecore.photoset import (find_colmap_model, load_colmap, load_transforms, model_image_path,
+                               read_colmap_model, stem)
 
 from worker.jobs import JobStore, new_job_id, new_record
 from worker.settings import Settings
@@ -354,18 +355,17 @@ def _layout_transforms(path: Path, by_stem: dict[str, _Photo], input_dir: Path) 
 
 
 def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir: Path) -> None:
-    import pycolmap
-
     model_dir = input_dir / "sparse" / "0"
     model_dir.mkdir(parents=True)
     for name, p in files.items():
         if name in COLMAP_NAMES:
             os.replace(p, model_dir / name)
     try:
-        reconstruction = pycolmap.Reconstruction(str(model_dir))
-        names = [reconstruction.images[i].name for i in sorted(reconstruction.images)]
-    except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
-        raise _bad("bad_cameras", f"not a readable COLMAP model ({exc})") from None
+        reconstruction = read_colmap_model(model_dir)
+    except InputError as exc:  # say what is wrong without the server's folders
+        raise _bad("bad_cameras", str(exc).replace(f"{model_dir}: ", "", 1)
+                   .replace(str(model_dir), "the model's folder")) from None
+    names = [reconstruction.images[i].name for i in sorted(reconstruction.images)]
     if not names:
         raise _bad("bad_cameras", "the COLMAP model has no images")
     images_dir = input_dir / "images"

@@ -190,6 +190,34 @@ def test_colmap_text_model_round_trip(tmp_path):
         open_photoset(tmp_path)
 
 
+@pytest.mark.parametrize("ext", [".txt", ".bin"])
+def test_colmap_model_without_points_is_read(tmp_path, ext):
+    """Only the cameras and images are used: a model whose points3D file is missing reads as
+    one without points, in text and binary form, and the user's folder is left as it was."""
+    import pycolmap
+
+    write_image(tmp_path / "images" / "v0.png", np.zeros((48, 64, 3), np.float32))
+    model = tmp_path / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text("1 PINHOLE 64 48 60 60 32 24\n")
+    (model / "images.txt").write_text("1 1 0 0 0 0 0 4 1 v0.png\n\n")
+    (model / "points3D.txt").write_text("")
+    if ext == ".bin":
+        pycolmap.Reconstruction(str(model)).write_binary(str(model))
+        for f in model.glob("*.txt"):
+            f.unlink()
+    (model / f"points3D{ext}").unlink()
+    before = sorted(f.name for f in model.iterdir())
+    ps = open_photoset(tmp_path)
+    assert ps.kind == "colmap" and [v.camera.name for v in ps.views] == ["v0"]
+    assert ps.cameras[0].fx == pytest.approx(60.0) and ps.cameras[0].width == 64
+    assert sorted(f.name for f in model.iterdir()) == before
+    (model / f"images{ext}").write_bytes(b"\x01" * 7)  # broken: named, with the user's folder
+    with pytest.raises(InputError, match=r"sparse/0: not a readable COLMAP model") as info:
+        open_photoset(tmp_path)
+    assert "treecore-colmap-" not in str(info.value) and "\n" not in str(info.value)
+
+
 def _quat(r):
     w = math.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
     if w > 1e-6:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path, PurePosixPath
 
@@ -235,15 +237,40 @@ def find_colmap_model(folder: Path) -> Path | None:
     return None
 
 
-def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images: bool = True) -> PhotoSet:
-    """Read a COLMAP model with pycolmap; registered images become views."""
+def read_colmap_model(model_dir: str | Path):
+    """``pycolmap.Reconstruction`` of a COLMAP model folder (cameras and images, .bin or .txt).
+
+    Only the cameras and images are used, so a model without its points3D file is read as if
+    it had none (pycolmap insists on the file: it reads one in a temporary folder beside links
+    to the others). Raises InputError naming ``model_dir`` when pycolmap cannot read it.
+    """
     import pycolmap
 
-    model_dir, image_dir = Path(model_dir), Path(image_dir)
+    model_dir = Path(model_dir)
+    ext = ".bin" if (model_dir / "cameras.bin").is_file() and (model_dir / "images.bin").is_file() else ".txt"
+    read_from = str(model_dir)
     try:
-        rec = pycolmap.Reconstruction(str(model_dir))
+        if (model_dir / f"points3D{ext}").is_file():
+            return pycolmap.Reconstruction(read_from)
+        with tempfile.TemporaryDirectory(prefix="treecore-colmap-") as read_from:
+            for part in ("cameras", "images", "rigs", "frames"):
+                if (model_dir / f"{part}{ext}").is_file():
+                    os.symlink((model_dir / f"{part}{ext}").resolve(), Path(read_from) / f"{part}{ext}")
+            (Path(read_from) / f"points3D{ext}").write_bytes(bytes(8) if ext == ".bin" else b"")  # none
+            return pycolmap.Reconstruction(read_from)
     except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
-        raise InputError(f"{model_dir}: not a readable COLMAP model ({exc})") from None
+        why = _one_line(exc).replace(read_from, str(model_dir))
+        raise InputError(f"{model_dir}: not a readable COLMAP model ({why})") from None
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())
+
+
+def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images: bool = True) -> PhotoSet:
+    """Read a COLMAP model with pycolmap; registered images become views."""
+    model_dir, image_dir = Path(model_dir), Path(image_dir)
+    rec = read_colmap_model(model_dir)
     views, seen = [], set()
     for image_id in sorted(rec.images):
         img = rec.images[image_id]

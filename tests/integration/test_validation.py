@@ -18,6 +18,7 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.deps import get_settings
+from treecore.photoset import open_photoset
 from worker.settings import Settings
 
 from .conftest import (cameras_bytes, leftovers, photo_files, upload, wait_for, zip_of,
@@ -166,6 +167,7 @@ def test_bad_upload(api, photoset, case):
     body = r.json()
     assert body["error"]["code"] == code, body
     assert body["error"]["message"]
+    assert str(api.data_dir) not in body["error"]["message"]  # no server folder in what users see
     assert leftovers(api.data_dir) == []
 
 
@@ -221,11 +223,13 @@ def test_accepted_job_layout_and_409_until_finished(api, photoset, redis_db):
     assert not redis_db.exists(f"treecore:job:{job_id}", f"treecore:job:{job_id}:enqueued")
 
 
-def _colmap_model(names: list[str], size: int = 80) -> bytes:
-    """A zipped COLMAP text model: one pinhole camera, the images on a small arc."""
+def _colmap_model(names: list[str], size: int = 80, points: bool = True) -> bytes:
+    """A zipped COLMAP text model: one pinhole camera, the images on a small arc (and an
+    empty points3D.txt unless not ``points``)."""
     images = "".join(f"{k + 1} 1 0 0 0 {0.1 * k} 0 4 1 {name}\n\n" for k, name in enumerate(names))
-    return zip_of({"sparse/0/cameras.txt": f"1 PINHOLE {size} {size} 70 70 {size / 2} {size / 2}\n".encode(),
-                   "sparse/0/images.txt": images.encode(), "sparse/0/points3D.txt": b""})
+    files = {"sparse/0/cameras.txt": f"1 PINHOLE {size} {size} 70 70 {size / 2} {size / 2}\n".encode(),
+             "sparse/0/images.txt": images.encode()}
+    return zip_of(dict(files, **{"sparse/0/points3D.txt": b""}) if points else files)
 
 
 def test_colmap_cameras(api, photoset):
@@ -243,6 +247,12 @@ def test_colmap_cameras(api, photoset):
     assert sorted(p.relative_to(folder / "images").as_posix() for p in (folder / "images").rglob("*.jpg")) \
         == sorted(names)
     assert api.delete(f"/jobs/{job['id']}").status_code == 200
+    # the points are not needed: a model without its points3D file is taken, and reads
+    r = upload(api, photos, _colmap_model(names, points=False), cameras_name="sparse.zip")
+    assert r.status_code == 202, r.text
+    folder = api.data_dir / r.json()["id"] / "input"
+    assert len(open_photoset(folder).views) == len(names)
+    assert api.delete(f"/jobs/{r.json()['id']}").status_code == 200
 
     r = upload(api, photos[:3], _colmap_model(names[:4]), cameras_name="sparse.zip")
     assert r.status_code == 422 and r.json()["error"]["code"] == "missing_photo", r.text
