@@ -71,15 +71,34 @@ def test_images_with_more_than_four_channels(tmp_path):
         read_image(path)
 
 
-def test_a_truncated_image_is_one_line_naming_it(tmp_path):
-    """OpenImageIO reports a cut PNG in three lines; the error is one line that names the
-    file once (the CLI prints it after 'treecore run: error:')."""
+@pytest.mark.parametrize("damage, why", [
+    (lambda b: b[:3000], "ends at byte 3000, inside its 'IDAT' chunk"),
+    (lambda b: b[:-12], "ends at byte .*, before its IEND chunk"),
+    (lambda b: b[:2000] + bytes([b[2000] ^ 4]) + b[2001:], "'IDAT' chunk at byte .* fails its CRC"),
+])
+def test_a_damaged_png_is_one_line_naming_it(tmp_path, capfd, damage, why):
+    """A cut or damaged PNG is one error line that names the file once and says what is
+    wrong (the CLI prints it after 'treecore run: error:'), and nothing else reaches stderr:
+    libpng would print a line of its own, and OpenImageIO report it in three."""
     path = tmp_path / "cut.png"
     write_image(path, np.random.default_rng(0).random((64, 64, 4)).astype(np.float32))
-    path.write_bytes(path.read_bytes()[:3000])
-    with pytest.raises(InputError, match="cut.png: image is truncated or corrupt") as info:
+    path.write_bytes(damage(path.read_bytes()))
+    capfd.readouterr()
+    with pytest.raises(InputError, match=f"cut.png: image is truncated or corrupt \\(.*{why}") as info:
         read_image(path)
     assert "\n" not in str(info.value) and str(info.value).count("cut.png") == 1
+    assert capfd.readouterr().err == ""
+
+
+def test_a_corrupt_jpeg_is_one_line_naming_it(tmp_path, capfd):
+    path = tmp_path / "cut.jpg"
+    write_image(path, np.random.default_rng(0).random((64, 64, 3)).astype(np.float32))
+    path.write_bytes(path.read_bytes()[:1500])
+    capfd.readouterr()
+    with pytest.raises(InputError, match="cut.jpg: image is truncated or corrupt") as info:
+        read_image(path)
+    assert "\n" not in str(info.value) and str(info.value).count("cut.jpg") == 1
+    assert capfd.readouterr().err == ""
 
 
 @pytest.mark.parametrize("images, match", [

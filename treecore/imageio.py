@@ -10,6 +10,8 @@ coverage and is never gamma-converted.
 from __future__ import annotations
 
 import os
+import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -36,11 +38,14 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     path = Path(path)
     if not is_file(path):
         raise InputError(f"{path}: image file not found")
+    damage = _png_damage(path)
+    if damage:
+        raise InputError(f"{path}: image is truncated or corrupt ({damage})")
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight (PNG-style) alpha as stored
     inp = oiio.ImageInput.open(str(path), config)
     if inp is None:
-        raise InputError(f"{path}: not a readable image ({_oiio_error()})")
+        raise InputError(f"{path}: not a readable image ({_oiio_error(path)})")
     try:
         spec = inp.spec()
         if not 1 <= spec.nchannels <= 4:
@@ -50,7 +55,8 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     finally:
         inp.close()
     if pixels is None or err:
-        raise InputError(f"{path}: image is truncated or corrupt ({_one_line(err) or _oiio_error()})")
+        why = _one_line(err, path) or _oiio_error(path)
+        raise InputError(f"{path}: image is truncated or corrupt ({why})")
     # 'image' keeps straight (unassociated) alpha in its last channel when c in {2, 4}
     shape = (spec.height, spec.width, spec.nchannels)
     if uint8:
@@ -62,6 +68,35 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
         associated = spec.get_int_attribute("oiio:UnassociatedAlpha", 0) == 0
         image = _linear_to_srgb_straight(image, associated)
     return np.clip(image, 0.0, 1.0, out=image)
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_damage(path: Path) -> str:
+    """What is wrong with the chunks of a PNG file ('' when each is whole with a good CRC up
+    to IEND, and for any other format).
+
+    libpng prints a line of its own to stderr for a cut or damaged PNG before OpenImageIO
+    reports it, so such a file is found here first and its error is the one line it names.
+    """
+    with open(path, "rb") as f:
+        data = memoryview(f.read())
+    if bytes(data[:8]) != _PNG_SIGNATURE:
+        return ""
+    pos = 8
+    while pos + 12 <= len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        name = kind.decode("latin-1")
+        end = pos + 12 + length
+        if end > len(data):
+            return f"the file ends at byte {len(data)}, inside its {name!r} chunk"
+        if zlib.crc32(data[pos + 4:end - 4]) != int.from_bytes(data[end - 4:end], "big"):
+            return f"its {name!r} chunk at byte {pos} fails its CRC check"
+        if kind == b"IEND":
+            return ""
+        pos = end
+    return f"the file ends at byte {len(data)}, before its IEND chunk"
 
 
 def _is_float_file(spec) -> bool:
@@ -107,7 +142,7 @@ def _header(path: str | os.PathLike):
     """The ``oiio.ImageSpec`` of an image file, read from its header without decoding pixels."""
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise InputError(f"{path}: not a readable image ({_oiio_error()})")
+        raise InputError(f"{path}: not a readable image ({_oiio_error(path)})")
     try:
         return inp.spec()
     finally:
@@ -182,7 +217,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
     tmp = temp_sibling(path)
     out = oiio.ImageOutput.create(str(tmp))
     if out is None:
-        raise InputError(f"{path}: no image writer for this extension ({_oiio_error()})")
+        raise InputError(f"{path}: no image writer for this extension ({_oiio_error(path)})")
     spec = oiio.ImageSpec(w, h, c, fmt)
     if path.suffix.lower() == ".png":
         spec.attribute("png:compressionLevel", PNG_COMPRESSION)
@@ -199,12 +234,16 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
     return path
 
 
-def _oiio_error() -> str:
-    return _one_line(oiio.geterror()) or "unknown error"
+def _oiio_error(path: Path | None = None) -> str:
+    return _one_line(oiio.geterror(), path) or "unknown error"
 
 
-def _one_line(message: str) -> str:
+def _one_line(message: str, path: Path | None = None) -> str:
     """OpenImageIO's errors, one per line (a PNG's often three), joined on one line, repeats
-    dropped, for an error message that names the file once."""
-    lines = [line.strip() for line in (message or "").splitlines() if line.strip()]
+    and mentions of ``path`` dropped, for an error message that names the file once."""
+    message = message or ""
+    if path is not None:
+        message = message.replace(f' ("{path}")', "").replace(f'"{path}"', "the file")
+        message = message.replace(str(path), "the file")
+    lines = [line.strip() for line in message.splitlines() if line.strip()]
     return "; ".join(dict.fromkeys(lines))

@@ -77,6 +77,15 @@ def _frames(photoset) -> dict:
     return json.loads(cameras_bytes(photoset))
 
 
+def _jpeg(size: int) -> bytes:
+    """A JPEG of noise, size x size."""
+    import cv2
+
+    ok, data = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (size, size, 3), np.uint8))
+    assert ok
+    return data.tobytes()
+
+
 def _cases(photoset) -> dict:
     """name -> (request kwargs for `upload`, status, error code)."""
     photos = photo_files(photoset)
@@ -91,6 +100,8 @@ def _cases(photoset) -> dict:
         "empty_file": (dict(photos=[("r_0.png", b"")] + photos[1:], cameras=cams), 422, "not_an_image"),
         "truncated_png": (dict(photos=[("r_0.png", r0[: len(r0) // 2])] + photos[1:], cameras=cams),
                           422, "corrupt_image"),
+        "truncated_jpeg": (dict(photos=[("r_0.jpg", _jpeg(80)[:4000])] + photos[1:], cameras=cams),
+                           422, "corrupt_image"),
         "too_many_files": (dict(photos=[(f"p{k}.png", r0) for k in range(9)]), 413, "too_many_files"),
         "file_too_large": (dict(photos=photos[:2] + [("big.png", b"\0" * 250_000)]), 413, "file_too_large"),
         "job_too_large": (dict(photos=[(f"p{k}.png", b"\1" * 190_000) for k in range(6)]), 413,
@@ -149,7 +160,7 @@ def _cases(photoset) -> dict:
     }
 
 
-CASES = ["text_as_png", "text_file", "empty_file", "truncated_png", "too_many_files", "file_too_large",
+CASES = ["text_as_png", "text_file", "empty_file", "truncated_png", "truncated_jpeg", "too_many_files", "file_too_large",
          "job_too_large", "too_many_pixels", "zip_slip", "zip_slip_backslash", "zip_absolute_path",
          "zip_symlink", "zip_corrupt", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
          "duplicate_in_zip", "missing_photo", "unmatched_photo", "cameras_not_json",
