@@ -5,8 +5,6 @@ without compiling another stage's kernels.
 """
 from __future__ import annotations
 
-import math
-
 import numba as nb
 import numpy as np
 
@@ -18,10 +16,11 @@ UNITS = 4                  # density units along each axis of a cell (``treecore
 @nb.njit(cache=True)
 def _sub_cell(fx, fy, fz):
     """(i, j, k): the sub-cell holding the point (fx, fy, fz) of a cell's unit frame (corner 0,
-    edge 1; clamped to the cell)."""
-    return (min(max(int(math.floor(fx * SUB)), 0), SUB - 1),
-            min(max(int(math.floor(fy * SUB)), 0), SUB - 1),
-            min(max(int(math.floor(fz * SUB)), 0), SUB - 1))
+    edge 1; clamped to the cell). int() truncates where floor would round down, which the
+    clamp makes the same: both give 0 for every coordinate below 1 / SUB."""
+    return (min(max(int(fx * SUB), 0), SUB - 1),
+            min(max(int(fy * SUB), 0), SUB - 1),
+            min(max(int(fz * SUB), 0), SUB - 1))
 
 
 @nb.njit(cache=True)

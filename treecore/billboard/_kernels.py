@@ -446,6 +446,9 @@ def _hull_scores(order, rect, prange_, status, alpha, centres, cell_size, area, 
     tex_i = np.empty(mm, np.int32)
     tex_j = np.empty(mm, np.int32)
     runs = np.empty((4, size), np.int32)
+    along = np.empty(HULL_SAMPLES)  # the samples' offsets along the ray, in half edges
+    for s in range(HULL_SAMPLES):
+        along[s] = -1.0 + 2.0 * s / (HULL_SAMPLES - 1)
     for r in range(order.shape[0]):
         c = order[r]
         if status[c] != STATUS_VISIBLE:
@@ -480,7 +483,7 @@ def _hull_scores(order, rect, prange_, status, alpha, centres, cell_size, area, 
                 dx, dy, dz = 0.5 * dx / n, 0.5 * dy / n, 0.5 * dz / n  # half an edge along the ray
                 score = 0.0
                 for s in range(HULL_SAMPLES):
-                    f = -1.0 + 2.0 * s / (HULL_SAMPLES - 1)
+                    f = along[s]
                     u = _hull_unit(bits, c, px + f * dx, py + f * dy, pz + f * dz)
                     if u >= 0:
                         score += density[c, u] if use_density else 1.0
