@@ -10,7 +10,8 @@ from treecore.errors import InputError
 from treecore.hull import SUB, UNITS, WORDS, hull_fraction
 from treecore.metrics import alpha_mae
 from treecore.opacity import _subcell_kernels, reconstruct
-from treecore.opacity.subcell import refine_subcells
+from treecore.opacity.subcell import (RECORD_AUTO_MAX_MB, RECORD_FALLBACK_MB, record_budget_mb,
+                                      refine_subcells)
 from treecore.params import GridParams, ReconstructParams
 from treecore.render import render_volume
 from treecore.traversal import trace_rays
@@ -144,13 +145,14 @@ def test_a_chunk_whose_terms_overflow_says_so_and_the_pass_is_unchanged():
 
 @pytest.mark.parametrize("record_mb", [0.0, 4.0])
 def test_the_fit_with_recorded_terms_is_the_fit_without(tree128, record_mb):
-    """Level 3 at 128 px, 3 passes: every view recorded (the default budget), some (4 MB: the
-    first 7 of 18 views take it) or none (0) give the same factors to the last bit."""
+    """Level 3 at 128 px, 3 passes: every view recorded (the default budget, chosen from the
+    memory available), some (4 MB: the first 7 of 18 views take it) or none (0) give the same
+    factors to the last bit."""
     cams, alphas, colours = _load(tree128, "train")
     params = ReconstructParams(grid=GridParams(level=3), subcell_iterations=0)
     rec = reconstruct(cams, alphas, colours, params)
     runs = []
-    for mb in (256.0, record_mb):
+    for mb in (None, record_mb):
         history: list = []
         runs.append((refine_subcells(rec.grid, rec.hull, cams, alphas, params.model_copy(
             update={"subcell_iterations": 3, "subcell_record_mb": mb}), history), history))
@@ -161,10 +163,26 @@ def test_the_fit_with_recorded_terms_is_the_fit_without(tree128, record_mb):
     rays = history_a[0]["rays"]
     assert history_a[0]["rays_walked"] == history_b[0]["rays_walked"] > rays  # some miss the hull
     assert [h["rays_walked"] for h in history_a[1:]] == [0, 0]
+    assert history_b[0]["record_budget_mb"] == record_mb and "record_budget_mb" not in history_b[1]
     if record_mb == 0:
         assert [h["rays_walked"] for h in history_b[1:]] == [rays, rays]
     else:
         assert 0 < history_b[1]["rays_walked"] == history_b[2]["rays_walked"] < rays
+
+
+@pytest.mark.parametrize("meminfo, expected", [
+    ("MemTotal:       25000000 kB\nMemFree:  100 kB\nMemAvailable:    4194304 kB\n", 1024.0),
+    ("MemAvailable:   20971520 kB\n", RECORD_AUTO_MAX_MB),
+    ("MemTotal:       25000000 kB\n", RECORD_FALLBACK_MB),
+    ("MemAvailable:   lots\n", RECORD_FALLBACK_MB),
+    (None, RECORD_FALLBACK_MB),
+])
+def test_the_default_record_budget_is_a_quarter_of_the_memory_available(tmp_path, meminfo, expected):
+    path = tmp_path / "meminfo"
+    if meminfo is not None:
+        path.write_text(meminfo)
+    assert record_budget_mb(None, str(path)) == expected
+    assert record_budget_mb(3.5, str(path)) == 3.5 and record_budget_mb(0.0, str(path)) == 0.0
 
 
 @pytest.mark.parametrize("update", ["weighted", "paper"])

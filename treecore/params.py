@@ -95,12 +95,14 @@ class ReconstructParams(_Params):
     """The photos' resolution for those passes: a finest cell spans this many pixels (full
     resolution never exceeded). 6 keeps the synthetic tree's 512 px photos (5.1 px a cell) at
     full size; 5 shrinks them to 0.98, measured 0.0295 against 0.0288 (3 passes)."""
-    subcell_record_mb: float = Field(256.0, ge=0.0, le=65536.0)
+    subcell_record_mb: Optional[float] = Field(None, ge=0.0, le=65536.0)
     """Memory the first of those passes may fill with each ray's terms (8 bytes a unit it
     meets), so that the later passes read them instead of walking the rays again: the same
     factors to the last bit, faster. Views whose terms do not fit are walked each pass; 0:
-    every view. The synthetic tree needs 164 MB; lego-25 1.6 GB, its reconstruction 21.6 s
-    with 2048 against 28.3 s with 256 (README, Known limits)."""
+    every view. None (default): a quarter of the memory available when the fit starts, at
+    most 2048 MB (``treecore.opacity.subcell.record_budget_mb``). The synthetic tree needs
+    164 MB; lego-25 1.6 GB, its reconstruction 20.6 s with it all against 24.2 s with 256
+    (README, Known limits)."""
 
 
 class TextureParams(_Params):

@@ -23,9 +23,9 @@ silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the recon
 2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). Rays that meet no
 hull point are dropped after the first pass, as nothing they see can change. The first pass
 also records each kept ray's terms (the units it meets and their coefficients, 8 bytes a
-unit, up to ``subcell_record_mb``), and the later passes read those instead of walking the
-rays again, to the same bits: on the synthetic tree 20 terms a ray, 164 MB for the 1.03 M
-rays, the second pass 0.15 s instead of 2.4 s (README, Benchmarks). Measured ways to spend
+unit, up to ``subcell_record_mb``: by default a quarter of the memory available, at most
+2 GB), and the later passes read those instead of walking the rays again, to the same bits:
+on the synthetic tree 20 terms a ray, 164 MB for the 1.03 M rays, the second pass 0.15 s instead of 2.4 s (README, Benchmarks). Measured ways to spend
 less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes' 0.0296
 and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s with one
 point per crossing); tracing the rays' crossings once (``traversal.trace_rays``) and reusing
@@ -57,10 +57,28 @@ STEPS = 8
 """Points per ray-cell crossing in the fit (the render takes 16: same held-out error, measured)."""
 MAX_FACTOR = 64.0
 """Largest density factor: a unit may hold at most this many times its cell's even share."""
+RECORD_AUTO_MAX_MB = 2048.0
+"""The most the recorded terms take when ``subcell_record_mb`` is left to choose (None)."""
+RECORD_FALLBACK_MB = 256.0
+"""The budget chosen where the memory available cannot be read."""
 MARGIN_PX = 2
 """Pixels farther than this from a view's silhouette are not traced: the hull's sub-cells
 project inside every silhouette, so their rays meet no hull point (synthetic tree: none of
 the 1.03 M rays that meet one lies outside a 1 px margin)."""
+
+
+def record_budget_mb(setting: Optional[float], meminfo: str = "/proc/meminfo") -> float:
+    """MB the first pass may record: ``setting`` when given; for None a quarter of the memory
+    available now (``MemAvailable`` in ``meminfo``, Linux), at most RECORD_AUTO_MAX_MB, and
+    RECORD_FALLBACK_MB where that cannot be read. The factors are the same for any budget."""
+    if setting is not None:
+        return float(setting)
+    try:
+        with open(meminfo) as f:
+            kib = next(int(line.split()[1]) for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError, IndexError):
+        return RECORD_FALLBACK_MB
+    return min(RECORD_AUTO_MAX_MB, kib / 1024.0 / 4.0)
 
 
 class _Rays(NamedTuple):
@@ -154,7 +172,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
     history : a list to append one dict per pass to: iteration, fit_error
         (mean |alpha_model - alpha_photo| over the rays that meet the hull, before the pass),
         rays (that meet the hull), rays_walked (traced through the grid in the pass, the others
-        read from the terms the first pass recorded), seconds
+        read from the terms the first pass recorded), seconds; the first pass also
+        record_budget_mb (``record_budget_mb``)
     progress : progress(done, total) after each view of the first pass and after each later
         pass (total = views + passes - 1)
 
@@ -181,7 +200,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
               for cam in cameras]
     rays: list = [None] * len(cameras)  # made view by view in the first pass, then only those kept
     # entries (int32 unit + float32 coefficient) the first pass may record for the later ones
-    budget = int(params.subcell_record_mb * 2 ** 20) // 8 if m * UNITS ** 3 < 2 ** 31 else 0
+    budget_mb = record_budget_mb(params.subcell_record_mb)
+    budget = int(budget_mb * 2 ** 20) // 8 if m * UNITS ** 3 < 2 ** 31 else 0
     steps_total = len(cameras) + params.subcell_iterations - 1
     for it in range(params.subcell_iterations):
         start = time.perf_counter()
@@ -210,6 +230,8 @@ def refine_subcells(grid: Grid, hull: np.ndarray, cameras: Sequence[Camera],
         density = np.clip(density.ravel() + step, 0.0, MAX_FACTOR).astype(np.float32).reshape(m, -1)
         record = {"iteration": it, "fit_error": float(err.sum() / max(n_rays, 1)),
                   "rays": n_rays, "rays_walked": walked, "seconds": time.perf_counter() - start}
+        if it == 0:
+            record["record_budget_mb"] = round(budget_mb, 1)
         log.info("sub-cell pass %d: fit error %.4f over %d rays, %.2f s", it, record["fit_error"],
                  n_rays, record["seconds"])
         if history is not None:
