@@ -81,9 +81,9 @@ def _png_damage(path: Path) -> str:
     reports it, so such a file is found here first and its error is the one line it names.
     """
     with open(path, "rb") as f:
-        data = memoryview(f.read())
-    if bytes(data[:8]) != _PNG_SIGNATURE:
-        return ""
+        if f.read(8) != _PNG_SIGNATURE:
+            return ""
+        data = memoryview(_PNG_SIGNATURE + f.read())
     pos = 8
     while pos + 12 <= len(data):
         length, kind = struct.unpack(">I4s", data[pos:pos + 8])

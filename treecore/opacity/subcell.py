@@ -20,16 +20,17 @@ fixed thread count).
 
 Rays are those of the photos at ``subcell_pixels_per_cell`` pixels per cell, near the
 silhouettes (``MARGIN_PX``): the factors are finer than a cell, and at the reconstruction's
-2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). Rays that meet no
-hull point are dropped after the first pass, as nothing they see can change. The first pass
-also records each kept ray's terms (the units it meets and their coefficients, 8 bytes a
-unit, up to ``subcell_record_mb``: by default a quarter of the memory available, at most
-2 GB), and the later passes read those instead of walking the rays again, to the same bits:
-on the synthetic tree 20 terms a ray, 164 MB for the 1.03 M rays, the second pass 0.15 s instead of 2.4 s (README, Benchmarks). Measured ways to spend
-less, not kept: every other pixel (a checkerboard) needs 3 passes for the 2 passes' 0.0296
-and saves 1 s of 4.3; the walk, not the sampling, is most of a pass (1.55 s of 2.1 s with one
-point per crossing); tracing the rays' crossings once (``traversal.trace_rays``) and reusing
-them made the later passes 1.0 s instead of 1.9 s but the first 3.2 s instead of 2.4 s.
+2.5 pixels a cell the fit overfits the coarse pixels (0.0316 at half size). Rays that meet
+no hull point are dropped after the first pass, as nothing they see can change. The first
+pass also records each kept ray's terms (the units it meets and their coefficients, 8 bytes
+a unit, up to ``subcell_record_mb``: by default a quarter of the memory available, at most
+2 GB), and the later passes read those instead of walking the rays again, to the same bits: on
+the synthetic tree 20 terms a ray, 164 MB for the 1.03 M rays, the second pass 0.15 s
+instead of 2.4 s (README, Benchmarks). Measured ways to spend less, not kept: every other
+pixel (a checkerboard) needs 3 passes for the 2 passes' 0.0296 and saves 1 s of 4.3; the
+walk, not the sampling, is most of a pass (1.55 s of 2.1 s with one point per crossing);
+tracing the rays' crossings once (``traversal.trace_rays``) and reusing them made the later
+passes 1.0 s instead of 1.9 s but the first 3.2 s instead of 2.4 s.
 """
 from __future__ import annotations
 
