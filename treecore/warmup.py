@@ -218,9 +218,20 @@ def stop_background_warmup(proc: subprocess.Popen | None, timeout: float = 1.0) 
             proc.wait()
 
 
-if __name__ == "__main__":
-    if "--all" in sys.argv[1:]:
+def main(argv: list[str] | None = None) -> None:
+    """``python -m treecore.warmup [--all]``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m treecore.warmup",
+                                     description="Compile and cache treecore's numba kernels.")
+    parser.add_argument("--all", action="store_true",
+                        help="every kernel (default: the later stages' only)")
+    if parser.parse_args(argv).all:
         print(f"treecore: all kernels compiled and cached in {warm_all_kernels():.1f} s")
     else:
         print(f"treecore: late-stage kernels compiled and cached in {warm_late_kernels():.1f} s")
     write_stamp()
+
+
+if __name__ == "__main__":
+    main()
