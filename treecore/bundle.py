@@ -89,9 +89,9 @@ def estimate_up(cameras: list[Camera], orientations: Optional[list[int]] = None)
     ``camera.display_axes``). When the right axes do not span a plane (cameras all facing
     one way), the mean up, made normal to them, is used instead. +Z when there are no
     cameras or their up axes disagree (half of them upside down). nerf_synthetic sets give
-    +Z; our calibration puts the cameras' mean up on +Z, so its up is near +Z but not always
-    on it (kermit: 18.5 degrees off, past the snap); a COLMAP model is usually -Y (its first
-    camera's OpenCV frame)."""
+    +Z; our calibration puts the normal of the cameras' ring (or else their mean up) on +Z,
+    so its up is near +Z but not always on it (kermit: 18.5 degrees off, past the snap); a
+    COLMAP model is usually -Y (its first camera's OpenCV frame)."""
     z = np.array([0.0, 0.0, 1.0])
     if not cameras:
         return z
