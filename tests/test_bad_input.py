@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+import zlib
 
 import numpy as np
 import pytest
@@ -71,23 +72,73 @@ def test_images_with_more_than_four_channels(tmp_path):
         read_image(path)
 
 
+def _png_chunks(data: bytes) -> list[bytes]:
+    """The chunks of a PNG file's bytes, each whole (length, type, data, CRC)."""
+    chunks, pos = [], 8
+    while pos < len(data):
+        end = pos + 12 + int.from_bytes(data[pos:pos + 4], "big")
+        chunks.append(data[pos:end])
+        pos = end
+    return chunks
+
+
+def _chunk(kind: bytes, body: bytes, crc_off: int = 0) -> bytes:
+    crc = (zlib.crc32(kind + body) ^ crc_off).to_bytes(4, "big")
+    return len(body).to_bytes(4, "big") + kind + body + crc
+
+
+def _noise_png(path, split_idat: bool = False) -> bytes:
+    """A 64 x 64 RGBA PNG of noise at ``path`` (its image data in two IDAT chunks if asked)."""
+    write_image(path, np.random.default_rng(0).random((64, 64, 4)).astype(np.float32))
+    data = path.read_bytes()
+    if split_idat:
+        chunks = _png_chunks(data)
+        idat = b"".join(c[8:-4] for c in chunks if c[4:8] == b"IDAT")
+        rest = [c for c in chunks if c[4:8] not in (b"IDAT", b"IEND")]
+        data = data[:8] + b"".join(rest) + _chunk(b"IDAT", idat[:4000]) + _chunk(b"IDAT", idat[4000:]) \
+            + _chunk(b"IEND", b"")
+    return data
+
+
+def _cut_between_idats(data: bytes) -> bytes:
+    chunks = _png_chunks(data)
+    second = max(k for k, c in enumerate(chunks) if c[4:8] == b"IDAT")
+    return data[:8] + b"".join(chunks[:second])
+
+
 @pytest.mark.parametrize("damage, why", [
     (lambda b: b[:3000], "ends at byte 3000, inside its 'IDAT' chunk"),
-    (lambda b: b[:-12], "ends at byte .*, before its IEND chunk"),
+    (_cut_between_idats, "ends at byte .*, before its image data does"),
     (lambda b: b[:2000] + bytes([b[2000] ^ 4]) + b[2001:], "'IDAT' chunk at byte .* fails its CRC"),
+    (lambda b: b[:8], "ends at byte 8, before its image data does"),
 ])
 def test_a_damaged_png_is_one_line_naming_it(tmp_path, capfd, damage, why):
     """A cut or damaged PNG is one error line that names the file once and says what is
     wrong (the CLI prints it after 'treecore run: error:'), and nothing else reaches stderr:
     libpng would print a line of its own, and OpenImageIO report it in three."""
     path = tmp_path / "cut.png"
-    write_image(path, np.random.default_rng(0).random((64, 64, 4)).astype(np.float32))
-    path.write_bytes(damage(path.read_bytes()))
+    path.write_bytes(damage(_noise_png(path, split_idat=True)))
     capfd.readouterr()
     with pytest.raises(InputError, match=f"cut.png: image is truncated or corrupt \\(.*{why}") as info:
         read_image(path)
     assert "\n" not in str(info.value) and str(info.value).count("cut.png") == 1
     assert capfd.readouterr().err == ""
+
+
+@pytest.mark.parametrize("change", [
+    lambda c: [x for x in c if x[4:8] != b"IEND"],                                  # no IEND
+    lambda c: c[:1] + [_chunk(b"tEXt", b"Comment\x00hi", crc_off=1)] + c[1:],       # bad CRC, ancillary
+    lambda c: c[:-1] + [_chunk(b"tEXt", b"Comment\x00hi")[:10]],                    # cut after the image
+    lambda c: c + [b"trailing bytes"],
+])
+def test_png_damage_that_libpng_reads_past_still_reads(tmp_path, change):
+    """As libpng: a missing IEND, a bad CRC in an ancillary chunk and anything after the
+    image data do not stop a PNG from reading, with the same pixels."""
+    path = tmp_path / "a.png"
+    data = _noise_png(path, split_idat=True)
+    want = read_image(path)
+    path.write_bytes(data[:8] + b"".join(change(_png_chunks(data))))
+    np.testing.assert_array_equal(read_image(path), want)
 
 
 def test_a_corrupt_jpeg_is_one_line_naming_it(tmp_path, capfd):

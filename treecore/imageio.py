@@ -74,29 +74,46 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def _png_damage(path: Path) -> str:
-    """What is wrong with the chunks of a PNG file ('' when each is whole with a good CRC up
-    to IEND, and for any other format).
+    """What keeps libpng from reading a PNG file's image ('' when nothing does, and for any
+    other format).
 
     libpng prints a line of its own to stderr for a cut or damaged PNG before OpenImageIO
     reports it, so such a file is found here first and its error is the one line it names.
+    As libpng, this refuses a cut or a bad CRC in the chunks up to the image data (IHDR,
+    PLTE, IDAT; a bad CRC in an ancillary chunk is ignored) and does not look past the image
+    data: a missing IEND or a damaged chunk after the last IDAT still reads.
     """
     with open(path, "rb") as f:
         if f.read(8) != _PNG_SIGNATURE:
             return ""
         data = memoryview(_PNG_SIGNATURE + f.read())
-    pos = 8
-    while pos + 12 <= len(data):
+    pos, idat = 8, []
+    while pos + 8 <= len(data):
         length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        if idat and kind != b"IDAT":
+            return ""  # the image data ended with the chunk before
         name = kind.decode("latin-1")
         end = pos + 12 + length
         if end > len(data):
             return f"the file ends at byte {len(data)}, inside its {name!r} chunk"
-        if zlib.crc32(data[pos + 4:end - 4]) != int.from_bytes(data[end - 4:end], "big"):
+        if kind in (b"IHDR", b"PLTE", b"IDAT") and \
+                zlib.crc32(data[pos + 4:end - 4]) != int.from_bytes(data[end - 4:end], "big"):
             return f"its {name!r} chunk at byte {pos} fails its CRC check"
-        if kind == b"IEND":
-            return ""
+        if kind == b"IDAT":
+            idat.append(data[pos + 8:end - 4])
         pos = end
-    return f"the file ends at byte {len(data)}, before its IEND chunk"
+    if idat:  # the file ends right after an IDAT chunk: is the compressed image whole?
+        stream = zlib.decompressobj()
+        try:
+            for part in idat:
+                stream.decompress(part, 1 << 16)
+                while stream.unconsumed_tail and not stream.eof:
+                    stream.decompress(stream.unconsumed_tail, 1 << 16)
+        except zlib.error as exc:
+            return f"its image data does not decompress ({exc})"
+        if stream.eof:
+            return ""
+    return f"the file ends at byte {len(data)}, before its image data does"
 
 
 def _is_float_file(spec) -> bool:
