@@ -35,3 +35,10 @@ class ConvergenceError(TreecoreError):
     """An iterative solver stopped above its tolerance."""
 
     code = "not_converged"
+
+
+def one_line(message: str) -> str:
+    """A library's message (OpenImageIO's, pycolmap's: often several lines) on one line for
+    ours: its lines stripped, repeats dropped, joined by '; '."""
+    lines = [line.strip() for line in (message or "").splitlines() if line.strip()]
+    return "; ".join(dict.fromkeys(lines))

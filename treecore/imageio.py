@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from .errors import InputError
+from .errors import InputError, one_line
 from .paths import is_file, temp_sibling
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".webp")
@@ -256,11 +256,10 @@ def _oiio_error(path: Path | None = None) -> str:
 
 
 def _one_line(message: str, path: Path | None = None) -> str:
-    """OpenImageIO's errors, one per line (a PNG's often three), joined on one line, repeats
-    and mentions of ``path`` dropped, for an error message that names the file once."""
+    """OpenImageIO's errors (a PNG's often three lines) on one line, mentions of ``path``
+    dropped, for an error message that names the file once."""
     message = message or ""
     if path is not None:
         message = message.replace(f' ("{path}")', "").replace(f'"{path}"', "the file")
         message = message.replace(str(path), "the file")
-    lines = [line.strip() for line in message.splitlines() if line.strip()]
-    return "; ".join(dict.fromkeys(lines))
+    return one_line(message)

@@ -20,7 +20,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from .camera import MAX_IMAGE_SIDE, Camera
-from .errors import InputError
+from .errors import InputError, one_line
 from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import read_json
 from .paths import is_file
@@ -259,12 +259,8 @@ def read_colmap_model(model_dir: str | Path):
             (Path(read_from) / f"points3D{ext}").write_bytes(bytes(8) if ext == ".bin" else b"")  # none
             return pycolmap.Reconstruction(read_from)
     except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
-        why = _one_line(exc).replace(read_from, str(model_dir))
+        why = one_line(str(exc)).replace(read_from, str(model_dir))
         raise InputError(f"{model_dir}: not a readable COLMAP model ({why})") from None
-
-
-def _one_line(exc: Exception) -> str:
-    return " ".join(str(exc).split())
 
 
 def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images: bool = True) -> PhotoSet:
