@@ -86,7 +86,8 @@ def _png_damage(path: Path) -> str:
     with open(path, "rb") as f:
         if f.read(8) != _PNG_SIGNATURE:
             return ""
-        data = memoryview(_PNG_SIGNATURE + f.read())
+        f.seek(0)
+        data = memoryview(f.read())  # one copy of the file: no concatenation
     pos, idat = 8, []
     while pos + 8 <= len(data):
         length, kind = struct.unpack(">I4s", data[pos:pos + 8])
