@@ -34,6 +34,7 @@ from .camera import Camera, shown_axes
 from .errors import CalibrationError, InputError
 from .imageio import image_orientation, image_size, read_image
 from .params import CalibrateParams, MatteParams
+from .paths import replace_dir, temp_sibling
 from .photoset import list_photos, load_colmap, stem
 from .stages import Progress, write_json
 
@@ -99,8 +100,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     seconds: dict[str, float] = {}
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
-    work = out_dir / f".calibrate.tmp{os.getpid()}"
-    shutil.rmtree(work, ignore_errors=True)
+    work = temp_sibling(out_dir / "calibrate")
     work.mkdir()
     try:
         with _quiet_colmap(params.colmap_log_level):
@@ -162,13 +162,8 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
                   "pairs": len(pairs), "matching": kind, "seconds": seconds,
                   "transforms": "transforms.json"}
         # publish: the model, then transforms.json last (its presence means "done")
-        final_model = out_dir / "sparse" / "0"
-        final_model.parent.mkdir(exist_ok=True)
-        old = final_model.with_name(f".0.old{os.getpid()}")
-        if final_model.exists():
-            os.replace(final_model, old)
-        os.replace(model_dir, final_model)
-        shutil.rmtree(old, ignore_errors=True)
+        (out_dir / "sparse").mkdir(exist_ok=True)
+        replace_dir(model_dir, out_dir / "sparse" / "0")
         write_json(out_dir / "manifest.json", {"stage": "calibrate", "params": params.model_dump(),
                                                "pycolmap": pycolmap.__version__, **report})
         write_json(out_dir / "transforms.json", meta)

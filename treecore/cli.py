@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import shutil
 import sys
 import tempfile
@@ -16,7 +15,7 @@ import time
 from pathlib import Path
 
 from .errors import InputError, TreecoreError
-from .paths import nearest_existing
+from .paths import atomic_dir, nearest_existing
 
 log = logging.getLogger("treecore")
 
@@ -168,12 +167,8 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
             results.append(result)
             if not quiet:
                 bar.stage_done(result)
-        tmp_out = out.with_name(f".{out.name}.new")
-        shutil.rmtree(tmp_out, ignore_errors=True)
-        shutil.copytree(stages.finalise_bundle(job), tmp_out)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp_out, out)
+        with atomic_dir(out) as tmp_out:
+            shutil.copytree(stages.finalise_bundle(job), tmp_out, dirs_exist_ok=True)
         return results
     finally:
         if keep_work:

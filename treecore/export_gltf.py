@@ -50,7 +50,7 @@ import numpy as np
 from .bundle import bundle_up, load_bundle, orbit_axes
 from .errors import InputError
 from .imageio import write_image
-from .paths import temp_sibling
+from .paths import atomic_file
 
 log = logging.getLogger(__name__)
 
@@ -434,12 +434,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     data = scene.glb(extras)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_sibling(out_path)
-    try:
+    with atomic_file(out_path) as tmp:
         tmp.write_bytes(data)
-        tmp.replace(out_path)
-    finally:
-        tmp.unlink(missing_ok=True)
     log.info("GLB %s: %d cells, %d quads on %d faces, %d atlas page(s), front view %d, %d bytes",
              out_path, m, n_quads, len(normals), len(chunks), front, len(data))
     return {"cells": m, "quads": n_quads, "planes": planes, "faces": len(normals), "pages": len(chunks),

@@ -18,7 +18,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from .errors import InputError, one_line
-from .paths import is_file, temp_sibling
+from .paths import atomic_file, is_file
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp", ".webp")
 
@@ -231,11 +231,6 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         if fmt == oiio.FLOAT:
             arr = _srgb_to_linear_premultiplied(arr)
     h, w, c = arr.shape
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_sibling(path)
-    out = oiio.ImageOutput.create(str(tmp))
-    if out is None:
-        raise InputError(f"{path}: no image writer for this extension ({_oiio_error(path)})")
     spec = oiio.ImageSpec(w, h, c, fmt)
     if path.suffix.lower() == ".png":
         spec.attribute("png:compressionLevel", PNG_COMPRESSION)
@@ -243,12 +238,16 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         spec.alpha_channel = 3
         if fmt != oiio.FLOAT:
             spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
-    try:
-        if not out.open(str(tmp), spec) or not out.write_image(np.ascontiguousarray(arr)):
-            raise InputError(f"{path}: could not write image ({out.geterror()})")
-    finally:
-        out.close()
-    os.replace(tmp, path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise InputError(f"{path}: no image writer for this extension ({_oiio_error(tmp)})")
+        try:
+            if not out.open(str(tmp), spec) or not out.write_image(np.ascontiguousarray(arr)):
+                raise InputError(f"{path}: could not write image ({_one_line(out.geterror(), tmp)})")
+        finally:
+            out.close()
     return path
 
 

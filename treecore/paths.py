@@ -1,11 +1,20 @@
-"""File-system queries on paths users give: a name the file system cannot hold (over 255
-bytes, a NUL byte) raises OSError or ValueError in ``Path.is_file``; here it is an InputError."""
+"""Paths: queries on paths users give, and the one way files and folders are written.
+
+A name the file system cannot hold (over 255 bytes, a NUL byte) raises OSError or
+ValueError in ``Path.is_file``; here it is an InputError. Every file or folder treecore
+publishes is written under a temporary sibling name and renamed into place
+(``atomic_file``, ``atomic_dir``, ``replace_dir``): a reader sees the old one or the new
+one, never half of one, and a failed write leaves nothing behind.
+"""
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import uuid
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 from .errors import InputError
 
@@ -32,3 +41,44 @@ def temp_sibling(path: Path, kind: str = "tmp") -> Path:
     path = Path(path)
     unique = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     return path.with_name(f".{path.stem}.{kind}-{unique}{path.suffix}")
+
+
+@contextmanager
+def atomic_file(path: Path) -> Iterator[Path]:
+    """Yield a temporary sibling of the file ``path`` (``temp_sibling``: same folder, same
+    suffix) to write; when the body returns it replaces ``path`` with one rename, when the
+    body raises it is removed and ``path`` is untouched."""
+    path = Path(path)
+    tmp = temp_sibling(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def replace_dir(src: Path, final: Path) -> None:
+    """Move the folder ``src`` to ``final`` (same volume), replacing a folder there: the old one
+    is renamed aside, ``src`` renamed in, then the old one deleted."""
+    final = Path(final)
+    old = temp_sibling(final, "old")
+    if final.exists():
+        os.replace(final, old)
+    os.replace(src, final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+@contextmanager
+def atomic_dir(final: Path) -> Iterator[Path]:
+    """Yield a fresh temporary folder beside ``final`` to fill; when the body returns it
+    replaces ``final`` (``replace_dir``), when the body raises it is deleted."""
+    final = Path(final)
+    tmp = temp_sibling(final)
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    replace_dir(tmp, final)

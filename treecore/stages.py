@@ -20,20 +20,18 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Optional
+from typing import Callable, Optional
 
 import numpy as np
 
 from .errors import InputError
 from .jsonio import format_json
-from .paths import temp_sibling
+from .paths import atomic_dir, atomic_file
 
 log = logging.getLogger(__name__)
 
@@ -61,31 +59,11 @@ def _noop(done: int, total: int) -> None:
     return None
 
 
-@contextmanager
-def atomic_dir(final: Path) -> Iterator[Path]:
-    """Yield a fresh temporary folder beside ``final``; on success it replaces ``final``."""
-    final = Path(final)
-    tmp = temp_sibling(final)
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = temp_sibling(final, "old")
-    if final.exists():
-        os.replace(final, old)
-    os.replace(tmp, final)
-    shutil.rmtree(old, ignore_errors=True)
-
-
 def write_json(path: Path, data) -> None:
     """Write JSON atomically (``treecore.jsonio.format_json``: lists of numbers on one line)."""
-    path = Path(path)
-    tmp = temp_sibling(path)
-    tmp.write_text(format_json(data))
-    os.replace(tmp, path)
+    text = format_json(data)
+    with atomic_file(path) as tmp:
+        tmp.write_text(text)
 
 
 # --------------------------------------------------------------------------- the contract
@@ -419,9 +397,8 @@ def finalise_bundle(job_dir: Path) -> Path:
         raise InputError(f"{job_dir}: no bundle yet (run the pack stage)")
     preview = Path(job_dir) / "preview" / "preview.png"
     if preview.is_file():
-        tmp = temp_sibling(bundle / "preview.png")
-        shutil.copy2(preview, tmp)
-        os.replace(tmp, bundle / "preview.png")
+        with atomic_file(bundle / "preview.png") as tmp:
+            shutil.copy2(preview, tmp)
     manifest = json.loads((bundle / "manifest.json").read_text())
     manifest["stages"] = _stage_records(job_dir)
     write_json(bundle / "manifest.json", manifest)

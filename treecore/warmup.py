@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .paths import nearest_existing, temp_sibling
+from .paths import atomic_file, nearest_existing
 
 log = logging.getLogger(__name__)
 
@@ -170,9 +170,8 @@ def write_stamp() -> None:
         return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = temp_sibling(path)
-        tmp.write_text(source_stamp() + "\n")
-        os.replace(tmp, path)
+        with atomic_file(path) as tmp:
+            tmp.write_text(source_stamp() + "\n")
     except OSError as exc:
         log.info("no warm-up stamp written: %s", exc)
 

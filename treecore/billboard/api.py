@@ -63,7 +63,7 @@ from ..errors import InputError
 from ..grid import Grid
 from ..hull import UNITS, check_hull, check_subcell
 from ..params import TextureParams
-from ..paths import temp_sibling
+from ..paths import atomic_file
 from ..resample import resample_photo
 from . import _kernels
 
@@ -102,13 +102,13 @@ class ViewTextures:
         self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write one view's textures as an .npz (atomically: a temporary name, then a rename)."""
-        path = Path(path)
+        """Write one view's textures as ``path`` with the suffix .npz (atomically: a temporary
+        name, then a rename); returns the path written."""
+        path = Path(path).with_suffix(".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = temp_sibling(path.with_suffix(".npz"))
-        np.savez(tmp, rgba=self.rgba, valid=self.valid, occluded=self.occluded,
-                 billboard=np.str_(self.billboard), stats=np.str_(json.dumps(self.stats)))
-        os.replace(tmp, path)
+        with atomic_file(path) as tmp:
+            np.savez(tmp, rgba=self.rgba, valid=self.valid, occluded=self.occluded,
+                     billboard=np.str_(self.billboard), stats=np.str_(json.dumps(self.stats)))
         return path
 
     @classmethod

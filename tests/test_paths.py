@@ -1,0 +1,58 @@
+"""treecore.paths: what every writer relies on. A write that fails leaves the old file or
+folder as it was and no temporary name behind; one that succeeds leaves only the new one."""
+import numpy as np
+import pytest
+
+from treecore.errors import InputError
+from treecore.imageio import read_image, write_image
+from treecore.paths import atomic_dir, atomic_file, replace_dir
+from treecore.stages import write_json
+
+
+def test_atomic_file_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
+    path = tmp_path / "a.json"
+    path.write_text("old")
+    with atomic_file(path) as tmp:
+        assert tmp.parent == tmp_path and tmp.suffix == ".json" and tmp.name.startswith(".a.")
+        tmp.write_text("new")
+        assert path.read_text() == "old"            # nothing shows before the body returns
+    assert path.read_text() == "new"
+    with pytest.raises(RuntimeError):
+        with atomic_file(path) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("the writer failed midway")
+    assert path.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_atomic_dir_and_replace_dir_swap_whole_folders(tmp_path):
+    final = tmp_path / "bundle"
+    with atomic_dir(final) as tmp:
+        (tmp / "x").write_text("1")
+    assert [p.name for p in final.iterdir()] == ["x"]
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_dir(final) as tmp:
+            (tmp / "y").write_text("2")
+            raise KeyboardInterrupt
+    assert [p.name for p in final.iterdir()] == ["x"]
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "z").write_text("3")
+    replace_dir(src, final)
+    assert [p.name for p in final.iterdir()] == ["z"] and not src.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+
+
+def test_writers_that_fail_leave_the_old_file_and_no_temporary(tmp_path):
+    image = tmp_path / "photo.png"
+    write_image(image, np.full((4, 4, 3), 0.5, np.float32))
+    before = read_image(image)
+    with pytest.raises(InputError, match=r"photo\.xyz: no image writer") as err:
+        write_image(tmp_path / "photo.xyz", np.zeros((4, 4, 3), np.float32))
+    assert ".tmp-" not in str(err.value)             # the temporary name never shows
+    with pytest.raises(InputError, match="could not write image"):
+        write_image(tmp_path / "photo.jpg", np.zeros((70000, 1, 3), np.uint8))  # over JPEG's limit
+    with pytest.raises(TypeError):
+        write_json(tmp_path / "m.json", {"bad": object()})
+    np.testing.assert_array_equal(read_image(image), before)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["photo.png"]
