@@ -93,73 +93,25 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     params = params or CalibrateParams()
     progress = progress or (lambda done, total: None)
     photos_dir, out_dir = Path(photos_dir), Path(out_dir)
-    photos = _check_photos(photos_dir)
-    n = len(photos)
-    names = [p.name for p in photos]
-    total_steps = 3 * n
-    seconds: dict[str, float] = {}
+    names = [p.name for p in _check_photos(photos_dir)]
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     work = temp_sibling(out_dir / "calibrate")
     work.mkdir()
     try:
-        with _quiet_colmap(params.colmap_log_level):
-            if params.seed is not None:
-                pycolmap.set_random_seed(params.seed)
-            database = work / "database.db"
-            t = time.perf_counter()
-            _extract(pycolmap, database, photos_dir, names, params,
-                     lambda k: progress(k, total_steps))
-            seconds["extract"] = time.perf_counter() - t
-
-            t = time.perf_counter()
-            pairs, kind = match_pairs(names, params)
-            _match(pycolmap, database, work, pairs, params,
-                   lambda k: progress(n + k, total_steps), n)
-            seconds["match"] = time.perf_counter() - t
-
-            t = time.perf_counter()
-            rec = _map(pycolmap, database, photos_dir, work / "sparse", params, n,
-                       lambda k: progress(2 * n + k, total_steps))
-            seconds["map"] = time.perf_counter() - t
-
+        rec, pairs, kind, seconds = _reconstruct(pycolmap, photos_dir, names, work, params, progress)
         t = time.perf_counter()
-        registered = sorted(rec.images[i].name for i in rec.reg_image_ids())
-        registered_set = set(registered)
-        unregistered = [name for name in names if name not in registered_set]
-        needed = max(params.min_registered, int(np.ceil(params.min_registered_fraction * n)))
-        if len(registered) < needed:
-            raise CalibrationError(
-                f"{photos_dir}: only {len(registered)} of {n} photos registered (at least "
-                f"{needed} needed); not registered: {_names(unregistered)}. The photos need more "
-                "overlap and texture (a tree against the sky is matched on its trunk and branches).")
-        if unregistered:
-            log.warning("%s: %d of %d photos did not register: %s", photos_dir,
-                        len(unregistered), n, _names(unregistered))
-        mean_err = float(rec.compute_mean_reprojection_error())
+        registered, unregistered = _registered(rec, names, photos_dir, params)
         model_dir = work / "model"
         model_dir.mkdir()
         rec.write(str(model_dir))
-        photoset = load_colmap(model_dir, photos_dir)
-        photoset_views = sorted(photoset.views, key=lambda v: v.image_path.name)
-        points = np.array([p.xyz for p in rec.points3D.values()
-                           if p.track.length() >= 3], dtype=np.float64).reshape(-1, 3)
-        if len(points) < 8:
-            points = np.array([p.xyz for p in rec.points3D.values()],
-                              dtype=np.float64).reshape(-1, 3)
-        cameras = [v.camera for v in photoset_views]
-        orientations = [image_orientation(v.image_path) for v in photoset_views]
-        world_from_colmap = normalise_scene(cameras, points, target_size=params.target_size,
-                                            orientations=orientations)
-        cameras = [_transformed(c, world_from_colmap) for c in cameras]
-        frames_files = [_path_from(out_dir, v.image_path) for v in photoset_views]
-        meta = _transforms_json(cameras, frames_files, world_from_colmap, unregistered)
+        meta = _normalised_transforms(rec, model_dir, photos_dir, out_dir, params, unregistered)
         seconds["normalise"] = time.perf_counter() - t
         seconds["total"] = time.perf_counter() - start
-        seconds = {k: round(v, 3) for k, v in seconds.items()}
-        report = {"registered": len(registered), "total": n, "unregistered": unregistered,
-                  "mean_reprojection_px": round(mean_err, 4), "num_points": int(rec.num_points3D()),
-                  "pairs": len(pairs), "matching": kind, "seconds": seconds,
+        report = {"registered": len(registered), "total": len(names), "unregistered": unregistered,
+                  "mean_reprojection_px": round(float(rec.compute_mean_reprojection_error()), 4),
+                  "num_points": int(rec.num_points3D()), "pairs": len(pairs), "matching": kind,
+                  "seconds": {k: round(v, 3) for k, v in seconds.items()},
                   "transforms": "transforms.json"}
         # publish: the model, then transforms.json last (its presence means "done")
         (out_dir / "sparse").mkdir(exist_ok=True)
@@ -167,13 +119,83 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         write_json(out_dir / "manifest.json", {"stage": "calibrate", "params": params.model_dump(),
                                                "pycolmap": pycolmap.__version__, **report})
         write_json(out_dir / "transforms.json", meta)
-        progress(total_steps, total_steps)
+        progress(3 * len(names), 3 * len(names))
         log.info("calibrated %s: %d/%d photos registered, mean reprojection error %.3f px, "
-                 "%d points, %.1f s -> %s", photos_dir, len(registered), n, mean_err,
-                 report["num_points"], seconds["total"], out_dir / "transforms.json")
+                 "%d points, %.1f s -> %s", photos_dir, len(registered), len(names),
+                 report["mean_reprojection_px"], report["num_points"], seconds["total"],
+                 out_dir / "transforms.json")
         return report
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _reconstruct(pycolmap, photos_dir: Path, names: list[str], work: Path,
+                 params: CalibrateParams, progress: Progress):
+    """COLMAP's feature extraction, matching and incremental mapping in ``work``.
+
+    ``progress(done, 3 * len(names))`` advances by one per photo in each of the three.
+    Returns (the best pycolmap.Reconstruction, the pairs matched, "exhaustive" |
+    "sequential", seconds of extract, match and map)."""
+    n = len(names)
+    seconds: dict[str, float] = {}
+    with _quiet_colmap(params.colmap_log_level):
+        if params.seed is not None:
+            pycolmap.set_random_seed(params.seed)
+        database = work / "database.db"
+        t = time.perf_counter()
+        _extract(pycolmap, database, photos_dir, names, params, lambda k: progress(k, 3 * n))
+        seconds["extract"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        pairs, kind = match_pairs(names, params)
+        _match(pycolmap, database, work, pairs, params, lambda k: progress(n + k, 3 * n), n)
+        seconds["match"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        rec = _map(pycolmap, database, photos_dir, work / "sparse", params, n,
+                   lambda k: progress(2 * n + k, 3 * n))
+        seconds["map"] = time.perf_counter() - t
+    return rec, pairs, kind, seconds
+
+
+def _registered(rec, names: list[str], photos_dir: Path,
+                params: CalibrateParams) -> tuple[list[str], list[str]]:
+    """(registered, unregistered) photo names of ``rec``; CalibrationError naming the photos
+    left out when fewer than ``max(min_registered, min_registered_fraction * n)`` registered."""
+    n = len(names)
+    registered = sorted(rec.images[i].name for i in rec.reg_image_ids())
+    registered_set = set(registered)
+    unregistered = [name for name in names if name not in registered_set]
+    needed = max(params.min_registered, int(np.ceil(params.min_registered_fraction * n)))
+    if len(registered) < needed:
+        raise CalibrationError(
+            f"{photos_dir}: only {len(registered)} of {n} photos registered (at least "
+            f"{needed} needed); not registered: {_names(unregistered)}. The photos need more "
+            "overlap and texture (a tree against the sky is matched on its trunk and branches).")
+    if unregistered:
+        log.warning("%s: %d of %d photos did not register: %s", photos_dir,
+                    len(unregistered), n, _names(unregistered))
+    return registered, unregistered
+
+
+def _normalised_transforms(rec, model_dir: Path, photos_dir: Path, out_dir: Path,
+                           params: CalibrateParams, unregistered: list[str]) -> dict:
+    """The content of ``out_dir/transforms.json``: the cameras of the model written in
+    ``model_dir``, moved by ``normalise_scene`` (up, centre, size from the cameras, the
+    points seen in 3 or more photos, or all points when fewer than 8 are, and the photos'
+    orientation tags), with file paths relative to ``out_dir``."""
+    photoset = load_colmap(model_dir, photos_dir)
+    views = sorted(photoset.views, key=lambda v: v.image_path.name)
+    points = np.array([p.xyz for p in rec.points3D.values()
+                       if p.track.length() >= 3], dtype=np.float64).reshape(-1, 3)
+    if len(points) < 8:
+        points = np.array([p.xyz for p in rec.points3D.values()], dtype=np.float64).reshape(-1, 3)
+    cameras = [v.camera for v in views]
+    world_from_colmap = normalise_scene(cameras, points, target_size=params.target_size,
+                                        orientations=[image_orientation(v.image_path) for v in views])
+    cameras = [_transformed(c, world_from_colmap) for c in cameras]
+    file_paths = [_path_from(out_dir, v.image_path) for v in views]
+    return _transforms_json(cameras, file_paths, world_from_colmap, unregistered)
 
 
 def _path_from(folder: Path, image: Path) -> str:
