@@ -369,22 +369,8 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     (32, True)
     """
     start = time.perf_counter()
-    if params.mode not in _MODES:
-        raise InputError(f"unknown texture mode {params.mode!r}; one of {', '.join(_MODES)}")
-    if alpha_mode not in _ALPHA_MODES:
-        raise InputError(f"unknown alpha_mode {alpha_mode!r}; one of {', '.join(_ALPHA_MODES)}")
-    if pixels_per_texel is not None and not (np.isfinite(pixels_per_texel) and pixels_per_texel > 0):
-        raise InputError(f"pixels_per_texel must be positive or None, got {pixels_per_texel}")
-    if billboard not in BILLBOARD_RULES:
-        raise InputError(f"unknown billboard rule {billboard!r}; one of {', '.join(BILLBOARD_RULES)}")
-    if ties not in ("dither", "index"):
-        raise InputError(f"unknown ties {ties!r}; one of dither, index")
-    if not (np.isfinite(eps) and eps > 0):
-        raise InputError(f"eps must be positive, got {eps}")
-    if not (np.isfinite(max_enlarge) and 1.0 <= max_enlarge <= 4.0):
-        raise InputError(f"max_enlarge must be in [1, 4], got {max_enlarge}")
-    if not (np.isfinite(cull_below) and 0.0 <= cull_below <= 1.0):
-        raise InputError(f"cull_below must be in [0, 1], got {cull_below}")
+    _check_options(params.mode, alpha_mode, pixels_per_texel, billboard, ties, eps, max_enlarge,
+                   cull_below)
     colour, alpha = _check_view(camera, colour, alpha, f"view {getattr(camera, 'name', '?')!r}")
     centres, t = _check_grid(grid)
     density = np.zeros((0, UNITS ** 3), np.float32)
@@ -424,15 +410,44 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
                                 _ALPHA_MODES[alpha_mode], float(eps), bool(skip_background),
                                 tie_order(size, ties), bool(fill), bool(complete), float(cull_below),
                                 scores, rgba, valid, stats_arr)
-    stats = {k: int(v) for k, v in zip(STATS_NAMES, stats_arr)}
-    stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"]
-                                         - stats["cells_occluded"])
-    stats["working_size"] = [cam.width, cam.height]
-    stats["working_scale"] = cam.width / camera.width
-    stats["seconds"] = round(time.perf_counter() - start, 4)
+    stats = _view_stats(stats_arr, m, cam, camera, time.perf_counter() - start)
     log.info("textures of view %r: %d of %d cells textured at %dx%d, %d texels selected",
              camera.name, stats["cells_textured"], m, cam.width, cam.height, stats["texels_selected"])
     return ViewTextures(rgba, valid == 1, stats, billboard, valid == _kernels.TEXTURE_OCCLUDED)
+
+
+def _check_options(mode: str, alpha_mode: str, pixels_per_texel: Optional[float], billboard: str,
+                   ties: str, eps: float, max_enlarge: float, cull_below: float) -> None:
+    """InputError naming the first of ``generate_view_textures``' options out of its range."""
+    if mode not in _MODES:
+        raise InputError(f"unknown texture mode {mode!r}; one of {', '.join(_MODES)}")
+    if alpha_mode not in _ALPHA_MODES:
+        raise InputError(f"unknown alpha_mode {alpha_mode!r}; one of {', '.join(_ALPHA_MODES)}")
+    if pixels_per_texel is not None and not (np.isfinite(pixels_per_texel) and pixels_per_texel > 0):
+        raise InputError(f"pixels_per_texel must be positive or None, got {pixels_per_texel}")
+    if billboard not in BILLBOARD_RULES:
+        raise InputError(f"unknown billboard rule {billboard!r}; one of {', '.join(BILLBOARD_RULES)}")
+    if ties not in ("dither", "index"):
+        raise InputError(f"unknown ties {ties!r}; one of dither, index")
+    if not (np.isfinite(eps) and eps > 0):
+        raise InputError(f"eps must be positive, got {eps}")
+    if not (np.isfinite(max_enlarge) and 1.0 <= max_enlarge <= 4.0):
+        raise InputError(f"max_enlarge must be in [1, 4], got {max_enlarge}")
+    if not (np.isfinite(cull_below) and 0.0 <= cull_below <= 1.0):
+        raise InputError(f"cull_below must be in [0, 1], got {cull_below}")
+
+
+def _view_stats(counts: np.ndarray, m: int, working: Camera, camera: Camera, seconds: float) -> dict:
+    """One view's ``ViewTextures.stats``: the kernel's ``counts`` [shape=(len(STATS_NAMES),),
+    int64] by name, the cells left (behind the camera or empty), the working size and scale
+    of the photo (``working`` against ``camera``) and the seconds taken."""
+    stats = {k: int(v) for k, v in zip(STATS_NAMES, counts)}
+    stats["cells_behind_or_empty"] = int(m - stats["cells_textured"] - stats["cells_partly_out_of_frame"]
+                                         - stats["cells_occluded"])
+    stats["working_size"] = [working.width, working.height]
+    stats["working_scale"] = working.width / camera.width
+    stats["seconds"] = round(seconds, 4)
+    return stats
 
 
 # ---------------------------------------------------------------------------- all views
