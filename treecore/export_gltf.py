@@ -359,23 +359,13 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     """
     if isinstance(planes, bool) or not isinstance(planes, int) or not 1 <= planes <= MAX_PLANES:
         raise InputError(f"planes must be an integer from 1 to {MAX_PLANES}, got {planes!r}")
-    from .render.billboards import bundle_packed
-
-    bundle = load_bundle(bundle_dir)
-    if not isinstance(bundle.manifest.get("textures"), dict):
-        raise InputError(f"{bundle.path}: the bundle has no billboard textures to export")
-    packed = bundle_packed(bundle)
+    bundle, packed = _exportable(bundle_dir)
     grid = bundle.grid
-    m, n_views, size = len(grid), packed.n_views, packed.size
-    if m == 0:
-        raise InputError(f"{bundle.path}: the bundle has no cells to export")
     up = bundle_up(bundle)
     to_gltf = gltf_from_scene(up)
     centres = grid.centres()
     tree_centre = centres.mean(axis=0)
     eyes = np.array([c.centre for c in bundle.cameras], np.float64).reshape(-1, 3)
-    if n_views == 0:
-        raise InputError(f"{bundle.path}: the bundle has no input views to take textures from")
     dirs = _unit_directions(tree_centre, eyes)
     front, f = _front(dirs, up)
     planes_n = plane_directions(f, up, planes)
@@ -388,34 +378,15 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     edges = np.full(len(normals), float(grid.cell_size))
     if packed.billboard == "area":
         edges *= np.sqrt(np.abs(normals).sum(axis=1))
-    rights = np.cross(up, normals)                         # a camera's right looking along -n
-    rights /= np.linalg.norm(rights, axis=1, keepdims=True)
-    per_side = MAX_ATLAS_SIDE // (size + 2)
-    chunks = _chunks(quads["face"], per_side * per_side)
     scene = _Scene()
-    for p, chunk in enumerate(chunks):
-        cells, face = quads["cell"][chunk], quads["face"][chunk]
-        atlas, cols = _atlas(_gutter_tiles(quads["tex"][chunk]), per_side)
-        at = (centres[cells] + FACE_OFFSET * float(grid.cell_size) * normals[face]) @ to_gltf.T
-        positions, uv, indices = _quad_mesh(at, rights[face] @ to_gltf.T, to_gltf @ up, edges[face],
-                                            size, cols, atlas.shape[1], atlas.shape[0])
-        origin = 0.5 * (positions.min(axis=0) + positions.max(axis=0))   # the node: its bounds' centre
-        positions = (positions - origin).astype(np.float32)
-        scene.add_billboards(f"tree_face_{int(face[0])}_{p}", atlas, positions, uv, indices, origin,
-                             {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
-                                       "extras.treecore.quad_cell"})
-
-    views_json = []
-    for cam in bundle.cameras:
-        d = cam.to_json()
-        d["eye_gltf"] = [float(v) for v in to_gltf @ cam.centre]
-        views_json.append(d)
+    pages = _add_pages(scene, quads, centres, float(grid.cell_size), normals, edges, up, to_gltf,
+                       packed.size)
     extras = {
         "format": EXTRAS_FORMAT, "version": EXTRAS_VERSION,
         "axes": "glTF (x, y, z) = gltf_from_bundle @ bundle (x, y, z); the bundle's up is glTF +Y",
         "gltf_from_bundle": to_gltf.tolist(), "bundle_up": up.tolist(),
         "units": bundle.manifest.get("units"),
-        "cell_count": m, "cell_size": float(grid.cell_size), "texture_size": size,
+        "cell_count": len(grid), "cell_size": float(grid.cell_size), "texture_size": packed.size,
         "billboard": packed.billboard, "front_view": front,
         "front_direction_gltf": [float(v) for v in to_gltf @ f],
         "tree_centre_gltf": [float(v) for v in to_gltf @ tree_centre],
@@ -426,7 +397,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         "quad_cell": scene.bin.add(quads["cell"].astype("<i4").tobytes()),
         "quad_face": scene.bin.add(quads["face"].astype(np.uint8).tobytes()),
         "quad_view": scene.bin.add(quads["view"].astype("<i4").tobytes()),
-        "views": views_json,
+        "views": [{**cam.to_json(), "eye_gltf": [float(v) for v in to_gltf @ cam.centre]}
+                  for cam in bundle.cameras],
         "view_dependent": _view_dependent(bundle, packed, scene) if view_dependent else None,
         "buffer_views": "quad_cell, quad_face, quad_view, rgb_slot, alpha_slot, valid are "
                         "bufferView indices (little-endian int32; quad_face and valid uint8)",
@@ -437,6 +409,50 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     with atomic_file(out_path) as tmp:
         tmp.write_bytes(data)
     log.info("GLB %s: %d cells, %d quads on %d faces, %d atlas page(s), front view %d, %d bytes",
-             out_path, m, n_quads, len(normals), len(chunks), front, len(data))
-    return {"cells": m, "quads": n_quads, "planes": planes, "faces": len(normals), "pages": len(chunks),
-            "front_view": front, "bytes": len(data)}
+             out_path, len(grid), n_quads, len(normals), pages, front, len(data))
+    return {"cells": len(grid), "quads": n_quads, "planes": planes, "faces": len(normals),
+            "pages": pages, "front_view": front, "bytes": len(data)}
+
+
+def _exportable(bundle_dir: Union[str, Path]):
+    """(Bundle, PackedTextures) of a bundle that has textures, cells and input views;
+    InputError naming the bundle otherwise."""
+    from .render.billboards import bundle_packed
+
+    bundle = load_bundle(bundle_dir)
+    if not isinstance(bundle.manifest.get("textures"), dict):
+        raise InputError(f"{bundle.path}: the bundle has no billboard textures to export")
+    packed = bundle_packed(bundle)
+    if len(bundle.grid) == 0:
+        raise InputError(f"{bundle.path}: the bundle has no cells to export")
+    if packed.n_views == 0:
+        raise InputError(f"{bundle.path}: the bundle has no input views to take textures from")
+    return bundle, packed
+
+
+def _add_pages(scene: "_Scene", quads: dict, centres: np.ndarray, cell_size: float,
+               normals: np.ndarray, edges: np.ndarray, up: np.ndarray, to_gltf: np.ndarray,
+               size: int) -> int:
+    """Add the quads to ``scene`` as meshes of up to MAX_ATLAS_SIDE-square atlas pages, one
+    face per page; returns the number of pages.
+
+    quads: ``_quads``' cell, face, tex; centres [shape=(m, 3), float64] the cells' centres
+    in bundle units; normals [shape=(faces, 3)] unit, bundle axes; edges [shape=(faces,)]
+    the billboard edge per face; up [shape=(3,)] the bundle's up; to_gltf [shape=(3, 3)]
+    glTF from bundle axes; size M, the texture side in texels."""
+    rights = np.cross(up, normals)                         # a camera's right looking along -n
+    rights /= np.linalg.norm(rights, axis=1, keepdims=True)
+    per_side = MAX_ATLAS_SIDE // (size + 2)
+    chunks = _chunks(quads["face"], per_side * per_side)
+    for p, chunk in enumerate(chunks):
+        cells, face = quads["cell"][chunk], quads["face"][chunk]
+        atlas, cols = _atlas(_gutter_tiles(quads["tex"][chunk]), per_side)
+        at = (centres[cells] + FACE_OFFSET * cell_size * normals[face]) @ to_gltf.T
+        positions, uv, indices = _quad_mesh(at, rights[face] @ to_gltf.T, to_gltf @ up, edges[face],
+                                            size, cols, atlas.shape[1], atlas.shape[0])
+        origin = 0.5 * (positions.min(axis=0) + positions.max(axis=0))   # the node: its bounds' centre
+        positions = (positions - origin).astype(np.float32)
+        scene.add_billboards(f"tree_face_{int(face[0])}_{p}", atlas, positions, uv, indices, origin,
+                             {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
+                                       "extras.treecore.quad_cell"})
+    return len(chunks)
