@@ -399,18 +399,7 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     timings: dict = {}
     start = time.perf_counter()
     gp = params.grid
-    if gp.box_min is not None:  # GridParams checks both are given, finite and ordered
-        lo, hi = np.array(gp.box_min, float), np.array(gp.box_max, float)
-        box_min, side = (lo + hi) / 2 - (hi - lo).max() / 2, float((hi - lo).max())
-    else:
-        masks = [_foreground_mask(a, params.carve_alpha) for a in alphas]
-        empty = [cameras[k].name for k in views_without_foreground(alphas, params.carve_alpha, masks)]
-        if empty:  # one view without foreground empties the hull: say which
-            raise InputError(f"{len(empty)} of {len(cameras)} views hold no foreground (alpha > "
-                             f"{params.carve_alpha:.4f}): {', '.join(empty[:8])}"
-                             + (" ..." if len(empty) > 8 else "")
-                             + "; check their mattes, or leave those photos out")
-        box_min, side = hull_box(cameras, masks, resolution=gp.hull_resolution, padding=gp.hull_padding)
+    box_min, side = _scene_box(cameras, alphas, params)
     timings["box"] = time.perf_counter() - start
 
     history: list = []
@@ -441,38 +430,16 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         timings[f"init_level{level}"] = time.perf_counter() - step
         if final:
             t_init = grid.t.copy()
-        if not solve_here or len(grid) == 0 or params.max_iterations == 0:
-            continue
-        step = time.perf_counter()
-        system, sys_skips = build_system(grid, views, params)
-        for k, v in sys_skips.items():
-            skips[k] = skips.get(k, 0) + v
-        skips["crossings"] = skips.get("crossings", 0) + int(system.crossings.offsets[-1])
-        timings[f"trace_level{level}"] = time.perf_counter() - step
-        step = time.perf_counter()
-        n_before = int((grid.t < 1).sum())
-        # a coarse cell's opacity is diluted over its volume: the cutoff applies at the finest level only
-        level_params = params if final else params.model_copy(update={"cutoff": 1.0})
-        solve(grid, system, level_params, progress, history)
-        skips["cells_removed_by_cutoff"] += n_before - int((grid.t < 1).sum())
-        timings[f"solve_level{level}"] = time.perf_counter() - step
+        if solve_here and len(grid) > 0 and params.max_iterations > 0:
+            _trace_and_solve(grid, views, params, level, final, progress, history, skips, timings)
     keep = grid.t < 1.0
     t_init = (grid.t if t_init is None else t_init)[keep]  # taken on the same cells, before the solve
     grid = grid.compact()
     step = time.perf_counter()
     colour = cell_colours(grid, views)
     timings["colour"] = time.perf_counter() - step
-    hull = None
-    if params.hull:
-        step = time.perf_counter()
-        hull = hull_bits(grid, cameras, alphas, threshold=params.carve_alpha,
-                         dilate_px=params.hull_dilate_px)
-        timings["hull"] = time.perf_counter() - step
-    subcell, subcell_history = None, []
-    if hull is not None and params.subcell_iterations > 0:
-        step = time.perf_counter()
-        subcell = refine_subcells(grid, hull, cameras, alphas, params, subcell_history, progress)
-        timings["subcell"] = time.perf_counter() - step
+    hull, subcell, subcell_history = _sub_cell_detail(grid, cameras, alphas, params, progress,
+                                                      timings)
     timings["total"] = time.perf_counter() - start
     iterations = sum(1 for h in history if h["iteration"] != "final")
     skips["iterations_saved"] = max(0, params.max_iterations * (gp.level if params.coarse_to_fine else 1) - iterations)
@@ -483,6 +450,65 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
                           skips=skips, timings=timings,
                           working_sizes=[list(v.alpha.shape[::-1]) for v in views], hull=hull,
                           subcell=subcell, subcell_history=subcell_history)
+
+
+def _scene_box(cameras: list[Camera], alphas: list[np.ndarray],
+               params: ReconstructParams) -> tuple[np.ndarray, float]:
+    """The root cell (box_min [shape=(3,)], side) in world units: ``params.grid``'s box made
+    a cube, or the visual hull's bounds (``hull_box``). InputError naming the views without
+    foreground, which would empty the hull."""
+    gp = params.grid
+    if gp.box_min is not None:  # GridParams checks both are given, finite and ordered
+        lo, hi = np.array(gp.box_min, float), np.array(gp.box_max, float)
+        return (lo + hi) / 2 - (hi - lo).max() / 2, float((hi - lo).max())
+    masks = [_foreground_mask(a, params.carve_alpha) for a in alphas]
+    empty = [cameras[k].name for k in views_without_foreground(alphas, params.carve_alpha, masks)]
+    if empty:
+        raise InputError(f"{len(empty)} of {len(cameras)} views hold no foreground (alpha > "
+                         f"{params.carve_alpha:.4f}): {', '.join(empty[:8])}"
+                         + (" ..." if len(empty) > 8 else "")
+                         + "; check their mattes, or leave those photos out")
+    return hull_box(cameras, masks, resolution=gp.hull_resolution, padding=gp.hull_padding)
+
+
+def _trace_and_solve(grid: Grid, views: list[ViewImages], params: ReconstructParams, level: int,
+                     final: bool, progress: Optional[Progress], history: list, skips: dict,
+                     timings: dict) -> None:
+    """One level's §5 system (rays through the grid) and its solve, updating ``grid.t`` in
+    place; adds to ``history``, the ``skips`` counts and ``timings`` (trace_level<k>,
+    solve_level<k>)."""
+    step = time.perf_counter()
+    system, sys_skips = build_system(grid, views, params)
+    for k, v in sys_skips.items():
+        skips[k] = skips.get(k, 0) + v
+    skips["crossings"] = skips.get("crossings", 0) + int(system.crossings.offsets[-1])
+    timings[f"trace_level{level}"] = time.perf_counter() - step
+    step = time.perf_counter()
+    n_before = int((grid.t < 1).sum())
+    # a coarse cell's opacity is diluted over its volume: the cutoff applies at the finest level only
+    level_params = params if final else params.model_copy(update={"cutoff": 1.0})
+    solve(grid, system, level_params, progress, history)
+    skips["cells_removed_by_cutoff"] += n_before - int((grid.t < 1).sum())
+    timings[f"solve_level{level}"] = time.perf_counter() - step
+
+
+def _sub_cell_detail(grid: Grid, cameras: list[Camera], alphas: list[np.ndarray],
+                     params: ReconstructParams, progress: Optional[Progress], timings: dict):
+    """Beyond the paper: (hull bits [shape=(m, hull.WORDS), uint64] or None, sub-cell density
+    factors [shape=(m, hull.UNITS**3), float32] or None, the fit's history) of the final
+    grid, as ``params.hull`` and ``params.subcell_iterations`` ask; adds their timings."""
+    if not params.hull:
+        return None, None, []
+    step = time.perf_counter()
+    hull = hull_bits(grid, cameras, alphas, threshold=params.carve_alpha,
+                     dilate_px=params.hull_dilate_px)
+    timings["hull"] = time.perf_counter() - step
+    subcell, subcell_history = None, []
+    if params.subcell_iterations > 0:
+        step = time.perf_counter()
+        subcell = refine_subcells(grid, hull, cameras, alphas, params, subcell_history, progress)
+        timings["subcell"] = time.perf_counter() - step
+    return hull, subcell, subcell_history
 
 
 def initial_state(cameras, alphas, colours, params: ReconstructParams) -> tuple[Reconstruction, list]:
