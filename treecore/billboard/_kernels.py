@@ -490,6 +490,129 @@ def _hull_scores(order, rect, prange_, status, alpha, centres, cell_size, area, 
                 out[c, t] = np.uint8(min(int(score + 0.5), 255))
 
 
+@nb.njit(cache=True)
+def _stencil_counts(order, prange_, h, w):
+    """(h, w) int32: the paper's stencil count, the non-empty billboards over each pixel."""
+    n_total = np.zeros((h, w), np.int32)
+    for r in range(order.shape[0]):
+        c = order[r]
+        for i in range(prange_[c, 0], prange_[c, 1]):
+            for j in range(prange_[c, 2], prange_[c, 3]):
+                n_total[i, j] += 1
+    return n_total
+
+
+@nb.njit(cache=True)
+def _naive_texture(c, size, tex_i, tex_j, n_total, colour, alpha, out_rgba):
+    """Fig. 7's projective texturing of cell ``c``: every texel takes its pixel's colour and
+    an equal share of its opacity among the ``n_total`` billboards over it."""
+    for x in range(size * size):
+        pi, pj = tex_i[x], tex_j[x]
+        nt = max(n_total[pi, pj], 1)
+        q = _u8(1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / nt))
+        if q == 0:
+            continue
+        ti, tj = x // size, x % size
+        out_rgba[c, ti, tj, 0] = _u8(colour[pi, pj, 0])
+        out_rgba[c, ti, tj, 1] = _u8(colour[pi, pj, 1])
+        out_rgba[c, ti, tj, 2] = _u8(colour[pi, pj, 2])
+        out_rgba[c, ti, tj, 3] = q
+
+
+@nb.njit(cache=True)
+def _texel_keys(c, tc, tex_i, tex_j, n_curr, t_curr, age, alpha, eps, skip_background, hull, key):
+    """Sort keys of cell ``c``'s texels (ascending = taken first): older pixels first, then
+    larger importance H = 1 / (|t_curr - tc ** N_curr| + eps) (Eq. 14), with the hull score
+    ahead of both when ``hull`` has rows. Texels that may never be taken (over alpha 0 with
+    ``skip_background``, or off the hull) get +inf. Writes ``key`` (M*M,); returns how
+    many texels may be taken."""
+    use_hull = hull.shape[0] > 0
+    n_avail = 0
+    for x in range(key.shape[0]):
+        pi, pj = tex_i[x], tex_j[x]
+        if (skip_background and alpha[pi, pj] <= 0.0) or (use_hull and hull[c, x] == 0):
+            key[x] = np.inf  # sorted last, never picked
+            continue
+        n_avail += 1
+        hh = 1.0 / (abs(t_curr[pi, pj] - tc ** n_curr[pi, pj]) + eps)
+        # (more hull,) older first, then larger H: age + H / (H + 1) orders lexicographically
+        key[x] = -(age[pi, pj] + hh / (hh + 1.0))
+        if use_hull:
+            key[x] -= HULL_FIRST * hull[c, x]
+    return n_avail
+
+
+@nb.njit(cache=True)
+def _take_texels(c, n_pick, idx, tex_i, tex_j, runs, size, colour, alpha, stamp, times, chosen,
+                 out_rgba):
+    """Take cell ``c``'s texels in the order ``idx`` until ``n_pick`` are taken: a pixel goes
+    to all of the cell's texels over it (``runs``), which take its colour and alpha. Marks
+    them in ``chosen`` (cleared first) and the pixels in ``stamp`` (= c) and ``times``;
+    returns the texels taken."""
+    mm = size * size
+    for x in range(mm):
+        chosen[x] = False
+    n_taken = 0
+    for k in range(mm):
+        if n_taken >= n_pick:
+            break
+        x = idx[k]
+        pi, pj = tex_i[x], tex_j[x]
+        if stamp[pi, pj] == c:
+            continue
+        stamp[pi, pj] = c
+        times[pi, pj] += 1
+        q = _u8(alpha[pi, pj])
+        b, a = x // size, x % size
+        for tb in range(runs[0, b], runs[1, b]):
+            for ta in range(runs[2, a], runs[3, a]):
+                chosen[tb * size + ta] = True
+                n_taken += 1
+                if q > 0:
+                    out_rgba[c, tb, ta, 0] = _u8(colour[pi, pj, 0])
+                    out_rgba[c, tb, ta, 1] = _u8(colour[pi, pj, 1])
+                    out_rgba[c, tb, ta, 2] = _u8(colour[pi, pj, 2])
+                    out_rgba[c, tb, ta, 3] = q
+    return n_taken
+
+
+@nb.njit(cache=True)
+def _remove_taken(c, chosen, tex_i, tex_j, do_fill, colour, alpha, stamp, touched, fill):
+    """Remove the pixels cell ``c`` took from the working ``colour``: each once (``touched``
+    = c), filled from its neighbours not taken (``_fill``) when ``do_fill``. Returns (pixels
+    removed, pixels with no neighbour to fill from)."""
+    n_removed = 0
+    n_unfilled = 0
+    for x in range(chosen.shape[0]):
+        if not chosen[x]:
+            continue
+        pi, pj = tex_i[x], tex_j[x]
+        if touched[pi, pj] == c:
+            continue
+        touched[pi, pj] = c
+        n_removed += 1
+        if not do_fill:
+            continue
+        if _fill(colour, alpha, stamp, c, pi, pj, fill):
+            colour[pi, pj, 0] = fill[0]
+            colour[pi, pj, 1] = fill[1]
+            colour[pi, pj, 2] = fill[2]
+        else:
+            n_unfilled += 1
+    return n_removed, n_unfilled
+
+
+@nb.njit(cache=True)
+def _age_left_out(c, chosen, tex_i, tex_j, stamp, touched, age):
+    """The pixels under cell ``c``'s texels it did not take grow one older (each once)."""
+    for x in range(chosen.shape[0]):
+        pi, pj = tex_i[x], tex_j[x]
+        if chosen[x] or stamp[pi, pj] == c or touched[pi, pj] == c:
+            continue
+        touched[pi, pj] = c
+        age[pi, pj] += 1
+
+
 @nb.njit("void(i8[::1], f8[:, ::1], i4[:, ::1], u1[::1], f4[::1], f4[:, :, ::1], f4[:, ::1], i8, i8,"
          " i8, f8, b1, i8[::1], b1, b1, f8, u1[:, ::1], u1[:, :, :, ::1], u1[::1], i8[::1])",
          cache=True, nogil=True)
@@ -524,14 +647,7 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
     h = alpha.shape[0]
     w = alpha.shape[1]
     mm = size * size
-    use_hull = hull.shape[0] > 0
-    # stencil count: the non-empty billboards covering each pixel
-    n_total = np.zeros((h, w), np.int32)
-    for r in range(order.shape[0]):
-        c = order[r]
-        for i in range(prange_[c, 0], prange_[c, 1]):
-            for j in range(prange_[c, 2], prange_[c, 3]):
-                n_total[i, j] += 1
+    n_total = _stencil_counts(order, prange_, h, w)
     n_curr = n_total.copy()
     t_curr = np.empty((h, w), np.float64)
     for i in range(h):
@@ -563,85 +679,22 @@ def _view_textures(order, rect, prange_, status, t_cell, colour, alpha, size, mo
             out_valid[c] = 1
             _cell_texel_pixels(c, rect, prange_, size, tex_i, tex_j)
             if mode == MODE_NAIVE:
-                for x in range(mm):
-                    pi, pj = tex_i[x], tex_j[x]
-                    nt = max(n_total[pi, pj], 1)
-                    a_px = 1.0 - (1.0 - alpha[pi, pj]) ** (1.0 / nt)
-                    q = _u8(a_px)
-                    ti, tj = x // size, x % size
-                    if q == 0:
-                        continue
-                    out_rgba[c, ti, tj, 0] = _u8(colour[pi, pj, 0])
-                    out_rgba[c, ti, tj, 1] = _u8(colour[pi, pj, 1])
-                    out_rgba[c, ti, tj, 2] = _u8(colour[pi, pj, 2])
-                    out_rgba[c, ti, tj, 3] = q
+                _naive_texture(c, size, tex_i, tex_j, n_total, colour, alpha, out_rgba)
             else:
-                n_pick = int(math.floor((1.0 - tc) * mm + 1e-6))
-                n_avail = 0
-                for x in range(mm):
-                    pi, pj = tex_i[x], tex_j[x]
-                    chosen[x] = False
-                    if (skip_background and alpha[pi, pj] <= 0.0) or (use_hull and hull[c, x] == 0):
-                        key[x] = np.inf  # sorted last, never picked
-                        continue
-                    n_avail += 1
-                    target = tc ** n_curr[pi, pj]
-                    hh = 1.0 / (abs(t_curr[pi, pj] - target) + eps)
-                    # (more hull,) older first, then larger H: age + H / (H + 1) orders lexicographically
-                    key[x] = -(age[pi, pj] + hh / (hh + 1.0))
-                    if use_hull:
-                        key[x] -= HULL_FIRST * hull[c, x]
-                n_pick = min(n_pick, n_avail)
+                n_avail = _texel_keys(c, tc, tex_i, tex_j, n_curr, t_curr, age, alpha, eps,
+                                      skip_background, hull, key)
+                n_pick = min(int(math.floor((1.0 - tc) * mm + 1e-6)), n_avail)
                 for x in range(mm):  # stable sort in tie order: ties keep that order
                     idx[x] = tie_order[x]
                 _stable_sort_by_key(idx, key, sort_tmp)
                 _texel_runs(tex_i, tex_j, size, runs)
-                n_taken = 0
-                for k in range(mm):  # a pixel goes to all of the cell's texels over it
-                    if n_taken >= n_pick:
-                        break
-                    x = idx[k]
-                    pi, pj = tex_i[x], tex_j[x]
-                    if stamp[pi, pj] == c:
-                        continue
-                    stamp[pi, pj] = c
-                    times[pi, pj] += 1
-                    q = _u8(alpha[pi, pj])
-                    b, a = x // size, x % size
-                    for tb in range(runs[0, b], runs[1, b]):
-                        for ta in range(runs[2, a], runs[3, a]):
-                            chosen[tb * size + ta] = True
-                            n_taken += 1
-                            if q > 0:
-                                out_rgba[c, tb, ta, 0] = _u8(colour[pi, pj, 0])
-                                out_rgba[c, tb, ta, 1] = _u8(colour[pi, pj, 1])
-                                out_rgba[c, tb, ta, 2] = _u8(colour[pi, pj, 2])
-                                out_rgba[c, tb, ta, 3] = q
-                n_sel += n_taken
-                # remove the selected pixels: fill each from its other neighbours
-                for x in range(mm):
-                    if not chosen[x]:
-                        continue
-                    pi, pj = tex_i[x], tex_j[x]
-                    if touched[pi, pj] == c:
-                        continue
-                    touched[pi, pj] = c
-                    n_removed += 1
-                    if not do_fill:
-                        continue
-                    if _fill(colour, alpha, stamp, c, pi, pj, fill):
-                        colour[pi, pj, 0] = fill[0]
-                        colour[pi, pj, 1] = fill[1]
-                        colour[pi, pj, 2] = fill[2]
-                    else:
-                        n_unfilled += 1
-                # the pixels of the texels left out grow older
-                for x in range(mm):
-                    pi, pj = tex_i[x], tex_j[x]
-                    if chosen[x] or stamp[pi, pj] == c or touched[pi, pj] == c:
-                        continue
-                    touched[pi, pj] = c
-                    age[pi, pj] += 1
+                n_sel += _take_texels(c, n_pick, idx, tex_i, tex_j, runs, size, colour, alpha,
+                                      stamp, times, chosen, out_rgba)
+                removed, unfilled = _remove_taken(c, chosen, tex_i, tex_j, do_fill, colour, alpha,
+                                                  stamp, touched, fill)
+                n_removed += removed
+                n_unfilled += unfilled
+                _age_left_out(c, chosen, tex_i, tex_j, stamp, touched, age)
         elif status[c] == STATUS_PARTIAL:
             n_partial += 1
         # the cell is done: remove its influence over its footprint
