@@ -69,57 +69,15 @@ async def create_job(request: Request, response: Response,
                      store: JobStore = Depends(get_store),
                      celery: Celery = Depends(get_celery)) -> JobOut:
     """Upload a photo set; the job is queued and its record returned (202)."""
-    content_type = request.headers.get("content-type", "")
-    if not content_type.lower().startswith("multipart/form-data"):
-        raise ApiError(400, "bad_request", "send multipart/form-data with the fields photos "
-                       "(files or one zip), cameras (optional file) and params (optional JSON)")
-    length = request.headers.get("content-length")
-    if length is None or not length.isdigit():
-        raise ApiError(411, "length_required", "the upload needs a Content-Length header")
-    if int(length) > settings.max_job_bytes:
-        raise ApiError(413, "job_too_large", f"the upload is {length} bytes, more than "
-                       f"{settings.max_job_bytes} (TREECORE_MAX_JOB_BYTES)")
-    try:
-        form = await request.form(max_files=settings.max_files + 2, max_fields=16,
-                                  max_part_size=1024 * 1024)
-    except StarletteHTTPException as exc:
-        detail = str(exc.detail)
-        if "Too many files" in detail:
-            raise ApiError(413, "too_many_files", f"more than {settings.max_files} files "
-                           "(TREECORE_MAX_FILES)") from None
-        raise ApiError(400, "bad_request", f"malformed multipart body ({detail})") from None
+    _check_upload_headers(request, settings)
+    form = await _read_form(request, settings)
     try:
         unknown = sorted(set(form.keys()) - set(FIELDS))
         if unknown:
             raise ApiError(400, "bad_request", f"unknown field(s) {', '.join(unknown)}; "
                            f"expected {', '.join(FIELDS)}")
-        photos = []
-        for k, value in enumerate(form.getlist("photos")):
-            if not isinstance(value, UploadFile):
-                raise ApiError(400, "bad_request", f"photos[{k}] is text, not a file")
-            photos.append(uploads.Incoming(value.filename or "", value.file))
-        cameras = None
-        value = _one_field(form, "cameras")
-        if value is not None:
-            if isinstance(value, UploadFile):
-                cameras = uploads.Incoming(value.filename or "cameras", value.file)
-            else:
-                cameras = uploads.Incoming("cameras.json", io.BytesIO(value.encode()))
-        params_text = None
-        value = _one_field(form, "params")
-        if value is not None:
-            if isinstance(value, UploadFile):
-                raw = await value.read(1024 * 1024 + 1)
-                if len(raw) > 1024 * 1024:
-                    raise ApiError(413, "file_too_large", "params: larger than 1 MiB")
-                try:
-                    params_text = raw.decode("utf-8-sig")
-                except UnicodeDecodeError:
-                    raise ApiError(422, "bad_params", "params is not UTF-8 text") from None
-            else:
-                params_text = value
-        job_id = await run_in_threadpool(uploads.accept, photos, cameras, params_text, settings,
-                                         store)
+        job_id = await run_in_threadpool(uploads.accept, _photos_field(form), _cameras_field(form),
+                                         await _params_field(form), settings, store)
     finally:
         await form.close()
     record = store.get(job_id)
@@ -130,6 +88,70 @@ async def create_job(request: Request, response: Response,
     record = store.get(job_id) or record
     response.headers["Location"] = f"/jobs/{job_id}"
     return job_out(record)
+
+
+def _check_upload_headers(request: Request, settings: Settings) -> None:
+    """400 unless multipart, 411 without a Content-Length, 413 over TREECORE_MAX_JOB_BYTES:
+    before a byte of the body is read."""
+    content_type = request.headers.get("content-type", "")
+    if not content_type.lower().startswith("multipart/form-data"):
+        raise ApiError(400, "bad_request", "send multipart/form-data with the fields photos "
+                       "(files or one zip), cameras (optional file) and params (optional JSON)")
+    length = request.headers.get("content-length")
+    if length is None or not length.isdigit():
+        raise ApiError(411, "length_required", "the upload needs a Content-Length header")
+    if int(length) > settings.max_job_bytes:
+        raise ApiError(413, "job_too_large", f"the upload is {length} bytes, more than "
+                       f"{settings.max_job_bytes} (TREECORE_MAX_JOB_BYTES)")
+
+
+async def _read_form(request: Request, settings: Settings):
+    """The multipart form (files spooled by Starlette); 413 over TREECORE_MAX_FILES files,
+    400 for a malformed body."""
+    try:
+        return await request.form(max_files=settings.max_files + 2, max_fields=16,
+                                  max_part_size=1024 * 1024)
+    except StarletteHTTPException as exc:
+        detail = str(exc.detail)
+        if "Too many files" in detail:
+            raise ApiError(413, "too_many_files", f"more than {settings.max_files} files "
+                           "(TREECORE_MAX_FILES)") from None
+        raise ApiError(400, "bad_request", f"malformed multipart body ({detail})") from None
+
+
+def _photos_field(form) -> list:
+    """The ``photos`` parts as ``uploads.Incoming``; 400 for a part that is text."""
+    photos = []
+    for k, value in enumerate(form.getlist("photos")):
+        if not isinstance(value, UploadFile):
+            raise ApiError(400, "bad_request", f"photos[{k}] is text, not a file")
+        photos.append(uploads.Incoming(value.filename or "", value.file))
+    return photos
+
+
+def _cameras_field(form) -> Optional[uploads.Incoming]:
+    """The optional ``cameras`` part, a file or text (taken as cameras.json)."""
+    value = _one_field(form, "cameras")
+    if value is None:
+        return None
+    if isinstance(value, UploadFile):
+        return uploads.Incoming(value.filename or "cameras", value.file)
+    return uploads.Incoming("cameras.json", io.BytesIO(value.encode()))
+
+
+async def _params_field(form) -> Optional[str]:
+    """The optional ``params`` part as text, a file or a field; 413 over 1 MiB, 422 when not
+    UTF-8."""
+    value = _one_field(form, "params")
+    if not isinstance(value, UploadFile):
+        return value
+    raw = await value.read(1024 * 1024 + 1)
+    if len(raw) > 1024 * 1024:
+        raise ApiError(413, "file_too_large", "params: larger than 1 MiB")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise ApiError(422, "bad_params", "params is not UTF-8 text") from None
 
 
 @router.get("/{job_id}", response_model=JobOut)
