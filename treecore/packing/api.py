@@ -141,47 +141,20 @@ def pack(textures: Textures, *, window: Optional[int] = None,
     Packed; ``unpack(pack(t))`` equals ``t`` on every texel with alpha > 0, and in alpha everywhere.
     """
     start = time.perf_counter()
-    rgba = np.asarray(textures.rgba)
-    if rgba.dtype != np.uint8 or rgba.ndim != 5 or rgba.shape[4] != 4 or rgba.shape[2] != rgba.shape[3]:
-        raise InputError(f"textures.rgba must be uint8 (n_views, m, M, M, 4), got {rgba.dtype} {rgba.shape}")
-    valid = np.asarray(textures.valid, bool)
-    if valid.shape != rgba.shape[:2]:
-        raise InputError(f"textures.valid has shape {valid.shape}, expected {rgba.shape[:2]}")
-    if window is not None and window < 1:
-        raise InputError(f"window must be >= 1, got {window}")
-    if order not in ("size", "view"):
-        raise InputError(f"unknown order {order!r}; one of size, view")
-    if max_per_slot < 0 or max_per_slot == 1:
-        raise InputError(f"max_per_slot must be 0 (any) or >= 2, got {max_per_slot}")
+    rgba, valid = _check_pack_args(textures, window, order, max_per_slot)
     n_views, m, size = rgba.shape[0], rgba.shape[1], rgba.shape[2]
     mm = size * size
     flat = rgba.reshape(n_views * m, mm, 4)
     alpha = np.ascontiguousarray(flat[:, :, 3])
     alpha[~valid.reshape(-1)] = 0                      # an invalid texture holds nothing
-    n_words = (mm + 63) // 64
-    masks = np.zeros((len(alpha), n_words), np.uint64)
-    count = np.zeros(len(alpha), np.int64)
-    if len(alpha):
-        over_range(_kernels._support_masks, len(alpha), alpha, masks, count)
+    masks, count = _supports(alpha)
     used = np.flatnonzero(count > 0)                   # textures that need slots
     n_used = len(used)
     if window is None:
         window = int(np.clip(SCAN_BUDGET / max(n_used, 1), 256, 16384))
     alpha_slot = np.full(n_views * m, -1, np.int32)
     alpha_slot[used] = np.arange(n_used, dtype=np.int32)
-    if order == "size":
-        visit = np.argsort(-count[used], kind="stable").astype(np.int64)
-    else:
-        visit = np.arange(n_used, dtype=np.int64)
-    slot_of = np.zeros(n_used, np.int32)
-    full_bits = mm
-    sub_masks = np.ascontiguousarray(masks[used])
-    sub_count = np.ascontiguousarray(count[used])
-    n_rgb = 0
-    if n_used:
-        scratch = np.zeros((n_used, n_words), np.uint64)
-        n_rgb = int(_kernels._first_fit(sub_masks, sub_count, visit, int(window), full_bits,
-                                        int(max_per_slot), slot_of, scratch))
+    slot_of, n_rgb = _rgb_slots(masks[used], count[used], order, window, mm, max_per_slot)
     rgb_slot = np.full(n_views * m, -1, np.int32)
     rgb_slot[used] = slot_of
     # fill the atlases: texel x of texture k goes to slot rgb_slot[k] where its alpha > 0
@@ -207,6 +180,54 @@ def pack(textures: Textures, *, window: Optional[int] = None,
              "alpha slots: %.1f%% of %d bytes", int(valid.sum()), n_used, packed.stats["textures_occluded"], n_rgb,
              n_used, 100 * packed.packed_fraction, packed.unpacked_nbytes)
     return packed
+
+
+def _check_pack_args(textures: Textures, window: Optional[int], order: str,
+                     max_per_slot: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rgba [shape=(n_views, m, M, M, 4), uint8], valid [shape=(n_views, m), bool]) of
+    ``textures``; InputError naming the first argument out of its range."""
+    rgba = np.asarray(textures.rgba)
+    if rgba.dtype != np.uint8 or rgba.ndim != 5 or rgba.shape[4] != 4 or rgba.shape[2] != rgba.shape[3]:
+        raise InputError(f"textures.rgba must be uint8 (n_views, m, M, M, 4), got {rgba.dtype} {rgba.shape}")
+    valid = np.asarray(textures.valid, bool)
+    if valid.shape != rgba.shape[:2]:
+        raise InputError(f"textures.valid has shape {valid.shape}, expected {rgba.shape[:2]}")
+    if window is not None and window < 1:
+        raise InputError(f"window must be >= 1, got {window}")
+    if order not in ("size", "view"):
+        raise InputError(f"unknown order {order!r}; one of size, view")
+    if max_per_slot < 0 or max_per_slot == 1:
+        raise InputError(f"max_per_slot must be 0 (any) or >= 2, got {max_per_slot}")
+    return rgba, valid
+
+
+def _supports(alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each texture's support (its texels with alpha > 0): alpha [shape=(k, M*M), uint8] ->
+    (bit masks [shape=(k, ceil(M*M / 64)), uint64], texel counts [shape=(k,), int64])."""
+    masks = np.zeros((len(alpha), (alpha.shape[1] + 63) // 64), np.uint64)
+    count = np.zeros(len(alpha), np.int64)
+    if len(alpha):
+        over_range(_kernels._support_masks, len(alpha), alpha, masks, count)
+    return masks, count
+
+
+def _rgb_slots(masks: np.ndarray, count: np.ndarray, order: str, window: int, full_bits: int,
+               max_per_slot: int) -> tuple[np.ndarray, int]:
+    """First-fit of the supports into RGB slots whose supports do not intersect: (slot of each
+    texture [shape=(k,), int32], number of slots). ``order`` "size" visits the largest
+    supports first, "view" in the given order; ``window`` open slots are tried per texture."""
+    n = len(count)
+    if order == "size":
+        visit = np.argsort(-count, kind="stable").astype(np.int64)
+    else:
+        visit = np.arange(n, dtype=np.int64)
+    slot_of = np.zeros(n, np.int32)
+    if n == 0:
+        return slot_of, 0
+    scratch = np.zeros((n, masks.shape[1]), np.uint64)
+    n_rgb = int(_kernels._first_fit(np.ascontiguousarray(masks), np.ascontiguousarray(count), visit,
+                                    int(window), full_bits, int(max_per_slot), slot_of, scratch))
+    return slot_of, n_rgb
 
 
 def unpack(packed: Packed) -> Textures:
