@@ -18,7 +18,7 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     from .bundle import load_bundle
     from .cli import run_pipeline
     from .params import GridParams, PipelineParams, ReconstructParams
-    from .photoset import load_transforms, read_rgba
+    from .photoset import load_transforms
     from .synthetic import write_photoset
     from .warmup import late_kernels_warming
 
@@ -35,36 +35,10 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
         t0 = time.perf_counter()
         results = run_pipeline(photos, out / "bundle", params)
         t_run = time.perf_counter() - t0
-    from .render import render_bundle
-    from .render.billboards import render_billboards
-    from .render.guide import guide_bundle_render
-
     bundle = load_bundle(out / "bundle")
     test = load_transforms(photos / "transforms_test.json")
-    naive = _naive_textures(bundle, photos, params)
-    modes = ["billboards", "naive", "volume", "billboards-alone"]
-    shown = modes[:3]  # the side-by-side's columns after the photo
-    rows, errors = [], {m: [] for m in modes}
-    for k, view in enumerate(test.views):
-        rgb, alpha = read_rgba(view)
-        photo = np.concatenate([rgb, alpha[:, :, None]], axis=2)
-        alone = render_bundle(bundle, view.camera, guide=0.0)
-        renders = {}
-        for mode in modes:
-            if mode == "naive":
-                img = render_billboards(bundle.grid.centres(), bundle.grid.cell_size, naive,
-                                        bundle.cameras, view.camera)
-            elif mode == "billboards-alone":
-                img = alone
-            elif mode == "billboards":  # the compositor's default: the same render, guided
-                img = guide_bundle_render(bundle, view.camera, alone, params.render.guide)
-            else:
-                img = render_bundle(bundle, view.camera, mode=mode)
-            write_image(out / "renders" / mode / f"{view.camera.name}.png", img)
-            errors[mode].append((psnr_over_white(img, photo), alpha_mae(img, photo)))
-            renders[mode] = img
-        if k < 2:
-            rows.append(np.concatenate([over_white(photo)] + [over_white(renders[m]) for m in shown], axis=1))
+    errors, rows = _render_held_out(out, bundle, _naive_textures(bundle, photos, params), test,
+                                    params.render.guide)
     write_image(out / "side_by_side.png", np.concatenate(rows, axis=0).astype(np.float32))
     rec = next(r for r in results if r.name == "reconstruct")
     lines = [
@@ -73,17 +47,58 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
         "stages: " + ", ".join(f"{r.name} {'skipped' if r.skipped else f'{r.seconds:.2f} s'}" for r in results),
         f"grid level {level}: {rec.info['cells']} cells, training fit error {rec.info['fit_error']:.4f}",
     ]
-    for mode in modes:
+    for mode in MODES:
         psnr, mae = np.array(errors[mode]).mean(axis=0)
-        label = {"billboards": "§6 billboards, coverage guided by the volume (the compositor's default)",
-                 "billboards-alone": "§6 billboards alone (as the glTF export draws them)",
-                 "naive": "naive projective textures (Fig. 7)", "volume": "volume render"}[mode]
-        lines.append(f"held-out views, {label}: RGB PSNR over white {psnr:.2f} dB, alpha MAE {mae:.4f}")
-    lines.append(f"side by side (photo | {' | '.join(shown)}): {out / 'side_by_side.png'}")
+        lines.append(f"held-out views, {MODE_LABELS[mode]}: RGB PSNR over white {psnr:.2f} dB, "
+                     f"alpha MAE {mae:.4f}")
+    lines.append(f"side by side (photo | {' | '.join(SHOWN)}): {out / 'side_by_side.png'}")
     lines.append(f"bundle: {out / 'bundle'}   renders: {out / 'renders'}")
     summary = "\n".join(lines)
     (out / "summary.txt").write_text(summary + "\n")
     return summary
+
+
+MODES = ("billboards", "naive", "volume", "billboards-alone")
+"""The held-out renders the demo writes (``renders/<mode>/``) and scores."""
+SHOWN = MODES[:3]
+"""The side-by-side's columns after the photo."""
+MODE_LABELS = {"billboards": "§6 billboards, coverage guided by the volume (the compositor's default)",
+               "billboards-alone": "§6 billboards alone (as the glTF export draws them)",
+               "naive": "naive projective textures (Fig. 7)", "volume": "volume render"}
+
+
+def _render_held_out(out: Path, bundle, naive, test, guide: float) -> tuple[dict, list]:
+    """Render every held-out view of ``test`` in each of MODES into ``out/renders/<mode>/``.
+
+    Returns ({mode: [(RGB PSNR over white dB, alpha MAE) per view]}, the side-by-side's
+    rows for the first two views: [shape=(h, w * (1 + len(SHOWN)), 3), float] each)."""
+    from .photoset import read_rgba
+    from .render import render_bundle
+    from .render.billboards import render_billboards
+    from .render.guide import guide_bundle_render
+
+    rows, errors = [], {m: [] for m in MODES}
+    for k, view in enumerate(test.views):
+        rgb, alpha = read_rgba(view)
+        photo = np.concatenate([rgb, alpha[:, :, None]], axis=2)
+        alone = render_bundle(bundle, view.camera, guide=0.0)
+        renders = {}
+        for mode in MODES:
+            if mode == "naive":
+                img = render_billboards(bundle.grid.centres(), bundle.grid.cell_size, naive,
+                                        bundle.cameras, view.camera)
+            elif mode == "billboards-alone":
+                img = alone
+            elif mode == "billboards":  # the compositor's default: the same render, guided
+                img = guide_bundle_render(bundle, view.camera, alone, guide)
+            else:
+                img = render_bundle(bundle, view.camera, mode=mode)
+            write_image(out / "renders" / mode / f"{view.camera.name}.png", img)
+            errors[mode].append((psnr_over_white(img, photo), alpha_mae(img, photo)))
+            renders[mode] = img
+        if k < 2:
+            rows.append(np.concatenate([over_white(photo)] + [over_white(renders[m]) for m in SHOWN], axis=1))
+    return errors, rows
 
 
 def _naive_textures(bundle, photos: Path, params):
