@@ -111,41 +111,20 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
         lod_obj = lod
     lod_entry = bundle.manifest.get("lod") if isinstance(bundle.manifest.get("lod"), dict) else None
     data = ViewerData(Path(bundle.path), {})
-    levels = []
     size = int(entry["texture_size"])
+    levels = []
     for k, lv in enumerate(lod_obj.levels):
-        m = len(lv)
-        pk = lv.packed
-        parts = [np.ascontiguousarray(lv.coords, "<i4"), np.ascontiguousarray(lv.parent, "<i4"),
-                 np.ascontiguousarray(pk.rgb_slot, "<i4"), np.ascontiguousarray(pk.alpha_slot, "<i4"),
-                 np.ascontiguousarray(pk.valid, np.uint8)]
-        name = f"level_{lv.level}.bin"
-        data.blobs[name], offsets = _concat(parts)
-        # atlas pages: the bundle's files when they exist, else written to a temporary folder
-        if k == 0:
+        if k == 0:        # atlas pages: the bundle's own files where they exist
             folder, tex_entry = Path(bundle.path) / entry.get("folder", "textures"), entry
         elif lod_entry is not None and lod is True:
             tex_entry = lod_entry["levels"][k]["textures"]
             folder = Path(bundle.path) / tex_entry["folder"]
-        else:
+        else:             # else written to a temporary folder
             if data.tmp_dir is None:
                 data.tmp_dir = Path(tempfile.mkdtemp(prefix="treecore-viewer-"))
             folder = data.tmp_dir / f"level_{lv.level}"
-            tex_entry = write_packed(pk, folder)
-        atlases = {}
-        for kind in ("rgb", "alpha"):
-            pages = _pages(tex_entry[kind], size)
-            for pg in pages:
-                url = f"tex/{lv.level}/{pg['file']}"
-                data.files[url] = folder / pg["file"]
-                pg["url"] = url
-            atlases[kind] = {"columns": int(tex_entry[kind]["columns"]),
-                             "per_page": int(tex_entry[kind]["per_page"]), "pages": pages}
-        levels.append({"level": lv.level, "cells": m, "cell_size": lv.cell_size, "table": name,
-                       "offsets": {"coords": offsets[0], "parent": offsets[1], "rgb_slot": offsets[2],
-                                   "alpha_slot": offsets[3], "valid": offsets[4]},
-                       "bytes": len(data.blobs[name]), "atlas": atlases,
-                       "working_scale": [None if np.isnan(v) else float(v) for v in pk.working_scale]})
+            tex_entry = write_packed(lv.packed, folder)
+        levels.append(_level_entry(lv, folder, tex_entry, size, data))
     orbit = orbit_defaults(bundle)
     grid = bundle.grid
     data.header = {
@@ -168,6 +147,32 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
     log.info("viewer data for %s: %s", bundle.path, ", ".join(f"level {lv['level']}: {lv['cells']} cells"
                                                                for lv in levels))
     return data
+
+
+def _level_entry(lv, folder: Path, tex_entry: dict, size: int, data: ViewerData) -> dict:
+    """The header's entry of one LOD level ``lv``: its table blob (coords, parent, rgb_slot,
+    alpha_slot, valid; added to ``data.blobs``) and its atlas pages in ``folder`` as
+    ``tex_entry`` lists them (their URLs added to ``data.files``)."""
+    pk = lv.packed
+    parts = [np.ascontiguousarray(lv.coords, "<i4"), np.ascontiguousarray(lv.parent, "<i4"),
+             np.ascontiguousarray(pk.rgb_slot, "<i4"), np.ascontiguousarray(pk.alpha_slot, "<i4"),
+             np.ascontiguousarray(pk.valid, np.uint8)]
+    name = f"level_{lv.level}.bin"
+    data.blobs[name], offsets = _concat(parts)
+    atlases = {}
+    for kind in ("rgb", "alpha"):
+        pages = _pages(tex_entry[kind], size)
+        for pg in pages:
+            url = f"tex/{lv.level}/{pg['file']}"
+            data.files[url] = folder / pg["file"]
+            pg["url"] = url
+        atlases[kind] = {"columns": int(tex_entry[kind]["columns"]),
+                         "per_page": int(tex_entry[kind]["per_page"]), "pages": pages}
+    return {"level": lv.level, "cells": len(lv), "cell_size": lv.cell_size, "table": name,
+            "offsets": {"coords": offsets[0], "parent": offsets[1], "rgb_slot": offsets[2],
+                        "alpha_slot": offsets[3], "valid": offsets[4]},
+            "bytes": len(data.blobs[name]), "atlas": atlases,
+            "working_scale": [None if np.isnan(v) else float(v) for v in pk.working_scale]}
 
 
 def volume_blob(coords: np.ndarray, t: np.ndarray, colour: np.ndarray, hull: np.ndarray,
