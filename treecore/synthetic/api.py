@@ -331,6 +331,53 @@ def _build_bins(corners: np.ndarray, proj: np.ndarray, perspective: bool, width:
     return _Bins(start, items, zmin, box, nbx, nby)
 
 
+def _cone_geometry(tree: Tree, geo: np.ndarray, corners: np.ndarray) -> None:
+    """The kernels' rows of the tree's cones (branches), written into ``geo`` [shape=(n_cones,
+    GEO_WIDTH), float64]: base, unit axis, length, the two radii and their slope; and
+    ``corners`` [shape=(n_cones, 8, 3)]: a box around each cone (4 at the base, 4 at the tip)."""
+    axis = tree.cone_b - tree.cone_a
+    length = np.linalg.norm(axis, axis=1)
+    w = axis / length[:, None]
+    ra, rb = tree.cone_radius[:, 0], tree.cone_radius[:, 1]
+    geo[:, 0:3] = tree.cone_a
+    geo[:, 3:6] = w
+    geo[:, 6] = length
+    geo[:, 7] = ra
+    geo[:, 8] = rb
+    geo[:, 9] = (rb - ra) / length
+    helper = np.where(np.abs(w[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(w, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(w, e1)
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], np.float64)
+    for c, (s1, s2) in enumerate(signs):
+        off = s1 * e1 + s2 * e2
+        corners[:, c] = tree.cone_a + off * ra[:, None]
+        corners[:, 4 + c] = tree.cone_b + off * rb[:, None]
+
+
+def _leaf_geometry(tree: Tree, geo: np.ndarray, corners: np.ndarray) -> None:
+    """The kernels' rows of the tree's leaves (parallelograms), written into ``geo``
+    [shape=(n_leaves, GEO_WIDTH), float64]: centre, unit normal and the dual basis of the
+    leaf's plane; and ``corners`` [shape=(n_leaves, 8, 3)]: its 4 corners, twice."""
+    u, v = tree.leaf_u, tree.leaf_v
+    n = np.cross(u, v)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    # dual basis in the leaf plane: u* = (|v|^2 u - (u.v) v) / det, v* likewise
+    uu = np.einsum("ij,ij->i", u, u)
+    vv = np.einsum("ij,ij->i", v, v)
+    uv = np.einsum("ij,ij->i", u, v)
+    det = uu * vv - uv * uv
+    geo[:, 0:3] = tree.leaf_centre
+    geo[:, 3:6] = n
+    geo[:, 6:9] = (vv[:, None] * u - uv[:, None] * v) / det[:, None]
+    geo[:, 9:12] = (uu[:, None] * v - uv[:, None] * u) / det[:, None]
+    for c, (s1, s2) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]):
+        p = tree.leaf_centre + s1 * u + s2 * v
+        corners[:, c] = p
+        corners[:, 4 + c] = p
+
+
 class _Scene:
     """A tree packed for the kernels, with its sun map and the sun visibility of its leaves."""
 
@@ -341,42 +388,9 @@ class _Scene:
         geo = np.zeros((nc + nl, K.GEO_WIDTH), np.float64)
         corners = np.empty((nc + nl, 8, 3), np.float64)
         if nc:
-            axis = tree.cone_b - tree.cone_a
-            length = np.linalg.norm(axis, axis=1)
-            w = axis / length[:, None]
-            ra, rb = tree.cone_radius[:, 0], tree.cone_radius[:, 1]
-            geo[:nc, 0:3] = tree.cone_a
-            geo[:nc, 3:6] = w
-            geo[:nc, 6] = length
-            geo[:nc, 7] = ra
-            geo[:nc, 8] = rb
-            geo[:nc, 9] = (rb - ra) / length
-            helper = np.where(np.abs(w[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-            e1 = np.cross(w, helper)
-            e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-            e2 = np.cross(w, e1)
-            signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], np.float64)
-            for c, (s1, s2) in enumerate(signs):
-                off = s1 * e1 + s2 * e2
-                corners[:nc, c] = tree.cone_a + off * ra[:, None]
-                corners[:nc, 4 + c] = tree.cone_b + off * rb[:, None]
+            _cone_geometry(tree, geo[:nc], corners[:nc])
         if nl:
-            u, v = tree.leaf_u, tree.leaf_v
-            n = np.cross(u, v)
-            n /= np.linalg.norm(n, axis=1, keepdims=True)
-            # dual basis in the leaf plane: u* = (|v|^2 u - (u.v) v) / det, v* likewise
-            uu = np.einsum("ij,ij->i", u, u)
-            vv = np.einsum("ij,ij->i", v, v)
-            uv = np.einsum("ij,ij->i", u, v)
-            det = uu * vv - uv * uv
-            geo[nc:, 0:3] = tree.leaf_centre
-            geo[nc:, 3:6] = n
-            geo[nc:, 6:9] = (vv[:, None] * u - uv[:, None] * v) / det[:, None]
-            geo[nc:, 9:12] = (uu[:, None] * v - uv[:, None] * u) / det[:, None]
-            for c, (s1, s2) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]):
-                p = tree.leaf_centre + s1 * u + s2 * v
-                corners[nc:, c] = p
-                corners[nc:, 4 + c] = p
+            _leaf_geometry(tree, geo[nc:], corners[nc:])
         self.geo = geo
         self.corners = corners
         self.rgb = np.ascontiguousarray(np.concatenate([tree.bark_rgb, tree.leaf_rgb]), np.float32)
