@@ -43,7 +43,6 @@ from typing import Literal, Optional, Sequence, Union
 import numba
 import numpy as np
 
-from ._threads import over_range
 from .billboard.api import Textures
 from .camera import Camera
 from .errors import InputError
@@ -374,8 +373,8 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     np.ndarray [shape=(h, w, 4), dtype=float32, range [0, 1]]: as ``render_billboards``
     """
     from .render import _kernels as rk
-    from .render.billboards import (check_background, check_blend, check_spread, finish, nearer_match,
-                                    pixel_match, screen_rects)
+    from .render.billboards import (check_background, check_blend, check_spread, composite, finish,
+                                    nearer_match, pixel_match, screen_rects)
 
     lod = bundle_lod(bundle) if lod is None else lod
     if not isinstance(camera, Camera):
@@ -424,12 +423,9 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
         view_of, weight = np.concatenate(views), np.concatenate(weights)
         rgb_slot = np.ascontiguousarray(np.concatenate(rslots, axis=1), np.int32)
         alpha_slot = np.ascontiguousarray(np.concatenate(aslots, axis=1), np.int32)
-        live = np.flatnonzero((ok == 1) & (view_of[:, 0] >= 0))
-        order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
-        n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
-        over_range(rk._composite, n_bands, order, np.ascontiguousarray(rect), view_of, weight, rgb_slot,
-                   alpha_slot, np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
-                   float(texel_spread), np.concatenate(matches), float(alpha_blend), n_bands, out)
+        composite(out, np.ascontiguousarray(rect), depth, ok, view_of, weight, rgb_slot, alpha_slot,
+                  np.ascontiguousarray(rgb), np.ascontiguousarray(alpha), texel_filter == "area",
+                  texel_spread, np.concatenate(matches), alpha_blend, parallel)
     return finish(out, bg)
 
 

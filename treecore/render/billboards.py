@@ -272,14 +272,26 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
         weight = np.empty((m, 2), np.float32)
         _kernels._choose_views(centres, eyes, centres.mean(axis=0), np.ascontiguousarray(camera.centre),
                                view_selection == "cell", has_tex, view_of, weight)
-        live = np.flatnonzero((ok == 1) & (view_of[:, 0] >= 0))
-        order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
-        n_bands = max(1, min(h, 4 * numba.get_num_threads())) if parallel else 1
         match = pixel_match(camera, input_cameras, getattr(textures_or_packed, "working_scale", None))
-        over_range(_kernels._composite, n_bands, order, rect, view_of, weight, rgb_slot, alpha_slot, rgb,
-                   alpha, texel_filter == "area", float(texel_spread), nearer_match(view_of, weight, match),
-                   float(alpha_blend), n_bands, out)
+        composite(out, rect, depth, ok, view_of, weight, rgb_slot, alpha_slot, rgb, alpha,
+                  texel_filter == "area", texel_spread, nearer_match(view_of, weight, match),
+                  alpha_blend, parallel)
     return finish(out, bg)
+
+
+def composite(out: np.ndarray, rect: np.ndarray, depth: np.ndarray, ok: np.ndarray,
+              view_of: np.ndarray, weight: np.ndarray, rgb_slot: np.ndarray, alpha_slot: np.ndarray,
+              rgb: np.ndarray, alpha: np.ndarray, area: bool, spread: float, match: np.ndarray,
+              blend: float, parallel: bool) -> None:
+    """Splat the billboards on screen (``ok`` 1, a view chosen) over ``out`` [shape=(h, w, 4),
+    float32, premultiplied] back to front (``depth`` descending, ties in index order), in row
+    bands run in threads when ``parallel``. The arrays are as ``_kernels._composite`` takes
+    them: rect, depth, ok from ``screen_rects``; view_of, weight from ``_choose_views``."""
+    live = np.flatnonzero((ok == 1) & (view_of[:, 0] >= 0))
+    order = live[np.argsort(-depth[live], kind="stable")].astype(np.int64)
+    n_bands = max(1, min(out.shape[0], 4 * numba.get_num_threads())) if parallel else 1
+    over_range(_kernels._composite, n_bands, order, rect, view_of, weight, rgb_slot, alpha_slot, rgb,
+               alpha, area, float(spread), match, float(blend), n_bands, out)
 
 
 _PACKED_CACHE: dict = {}
