@@ -1,8 +1,11 @@
 """treecore.paths: what every writer relies on. A write that fails leaves the old file or
 folder as it was and no temporary name behind; one that succeeds leaves only the new one."""
+import shutil
+
 import numpy as np
 import pytest
 
+from treecore.billboard import ViewTextures
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.paths import atomic_dir, atomic_file, replace_dir
@@ -41,6 +44,29 @@ def test_atomic_dir_and_replace_dir_swap_whole_folders(tmp_path):
     replace_dir(src, final)
     assert [p.name for p in final.iterdir()] == ["z"] and not src.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+
+
+def test_replace_dir_replaces_a_file_or_a_link_and_leaves_nothing_aside(tmp_path):
+    for make in (lambda f: f.write_text("a file"), lambda f: f.symlink_to(tmp_path / "elsewhere")):
+        final = tmp_path / "out"
+        make(final)
+        src = tmp_path / "src"
+        src.mkdir()
+        (src / "x").write_text("1")
+        replace_dir(src, final)
+        assert final.is_dir() and not final.is_symlink() and [p.name for p in final.iterdir()] == ["x"]
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+        shutil.rmtree(final)
+
+
+def test_view_textures_save_writes_the_name_given(tmp_path):
+    vt = ViewTextures(np.zeros((2, 4, 4, 4), np.uint8), np.array([True, False]), {"k": 1})
+    for name in ("view_0.npz", "view.0001", "textures.bin"):
+        written = vt.save(tmp_path / name)
+        assert written == tmp_path / name
+        back = ViewTextures.load(written)
+        np.testing.assert_array_equal(back.valid, vt.valid)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["textures.bin", "view.0001", "view_0.npz"]
 
 
 def test_writers_that_fail_leave_the_old_file_and_no_temporary(tmp_path):

@@ -108,8 +108,9 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         meta = _normalised_transforms(rec, model_dir, photos_dir, out_dir, params, unregistered)
         seconds["normalise"] = time.perf_counter() - t
         seconds["total"] = time.perf_counter() - start
+        mean_err = float(rec.compute_mean_reprojection_error())
         report = {"registered": len(registered), "total": len(names), "unregistered": unregistered,
-                  "mean_reprojection_px": round(float(rec.compute_mean_reprojection_error()), 4),
+                  "mean_reprojection_px": round(mean_err, 4),
                   "num_points": int(rec.num_points3D()), "pairs": len(pairs), "matching": kind,
                   "seconds": {k: round(v, 3) for k, v in seconds.items()},
                   "transforms": "transforms.json"}
@@ -121,8 +122,8 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         write_json(out_dir / "transforms.json", meta)
         progress(3 * len(names), 3 * len(names))
         log.info("calibrated %s: %d/%d photos registered, mean reprojection error %.3f px, "
-                 "%d points, %.1f s -> %s", photos_dir, len(registered), len(names),
-                 report["mean_reprojection_px"], report["num_points"], seconds["total"],
+                 "%d points, %.1f s -> %s", photos_dir, len(registered), len(names), mean_err,
+                 report["num_points"], seconds["total"],
                  out_dir / "transforms.json")
         return report
     finally:

@@ -47,7 +47,8 @@ def temp_sibling(path: Path, kind: str = "tmp") -> Path:
 def atomic_file(path: Path) -> Iterator[Path]:
     """Yield a temporary sibling of the file ``path`` (``temp_sibling``: same folder, same
     suffix) to write; when the body returns it replaces ``path`` with one rename, when the
-    body raises it is removed and ``path`` is untouched."""
+    body raises it is removed and ``path`` is untouched. The body must write that very name
+    (``np.savez`` adds ".npz" to a name without it: give it an open file instead)."""
     path = Path(path)
     tmp = temp_sibling(path)
     try:
@@ -58,14 +59,17 @@ def atomic_file(path: Path) -> Iterator[Path]:
 
 
 def replace_dir(src: Path, final: Path) -> None:
-    """Move the folder ``src`` to ``final`` (same volume), replacing a folder there: the old one
-    is renamed aside, ``src`` renamed in, then the old one deleted."""
+    """Move the folder ``src`` to ``final`` (same volume), replacing what is there (a folder,
+    a file or a link): that is renamed aside, ``src`` renamed in, then the old one deleted."""
     final = Path(final)
     old = temp_sibling(final, "old")
-    if final.exists():
+    if final.exists() or final.is_symlink():
         os.replace(final, old)
     os.replace(src, final)
-    shutil.rmtree(old, ignore_errors=True)
+    if old.is_dir() and not old.is_symlink():
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        old.unlink(missing_ok=True)
 
 
 @contextmanager

@@ -102,12 +102,12 @@ class ViewTextures:
         self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write one view's textures as ``path`` with the suffix .npz (atomically: a temporary
-        name, then a rename); returns the path written."""
-        path = Path(path).with_suffix(".npz")
+        """Write one view's textures as an .npz named ``path`` (atomically: a temporary name,
+        then a rename); returns ``path``."""
+        path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(path) as tmp:
-            np.savez(tmp, rgba=self.rgba, valid=self.valid, occluded=self.occluded,
+        with atomic_file(path) as tmp, open(tmp, "wb") as f:  # a file: savez adds no suffix
+            np.savez(f, rgba=self.rgba, valid=self.valid, occluded=self.occluded,
                      billboard=np.str_(self.billboard), stats=np.str_(json.dumps(self.stats)))
         return path
 
