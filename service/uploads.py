@@ -25,6 +25,7 @@ import shutil
 import stat
 import uuid
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO, Optional
@@ -199,9 +200,8 @@ def _extract_zip(item: Incoming, staging: Path, settings: Settings, budget: _Bud
                 with zf.open(info) as src:
                     _copy(src, dst, what, settings, budget)
             except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError,
-                    NotImplementedError, RuntimeError) as exc:
-                raise _bad("bad_zip", f"{what}: cannot be unpacked ({exc})") from None
-            except OSError as exc:  # zlib.error is not an OSError; this is truncation on read
+                    NotImplementedError, RuntimeError, zlib.error, OSError) as exc:
+                # zlib.error: a damaged deflate stream; OSError: truncation on read
                 raise _bad("bad_zip", f"{what}: cannot be unpacked ({exc})") from None
             if is_image:
                 name = client_basename(rel.name, what)

@@ -73,6 +73,18 @@ def _symlink_zip(target: str) -> bytes:
     return buf.getvalue()
 
 
+def _bad_deflate_zip(name: str, data: bytes) -> bytes:
+    """A zip whose directory and headers are sound but whose deflate stream is damaged
+    (zlib.error on reading, not zipfile.BadZipFile)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr(name, data)
+    raw = bytearray(buf.getvalue())
+    start = 30 + len(name.encode())                  # the local header, then the stream
+    raw[start:start + 16] = b"\xff" * 16
+    return bytes(raw)
+
+
 def _frames(photoset) -> dict:
     return json.loads(cameras_bytes(photoset))
 
@@ -115,6 +127,7 @@ def _cases(photoset) -> dict:
         "zip_absolute_path": (dict(photos=[("a.zip", zip_of({"/tmp/evil.png": r0}))]), 422, "unsafe_zip"),
         "zip_symlink": (dict(photos=[("a.zip", _symlink_zip("/etc/passwd"))]), 422, "unsafe_zip"),
         "zip_corrupt": (dict(photos=[("a.zip", b"PK\x03\x04 this is not really a zip")]), 422, "bad_zip"),
+        "zip_bad_deflate": (dict(photos=[("a.zip", _bad_deflate_zip("r_0.png", r0))]), 422, "bad_zip"),
         "zip_bomb": (dict(photos=[("a.zip", zip_of({"r_0.png": r0, "bomb.bin": b"\0" * 3_000_000}))]),
                      413, "job_too_large"),
         "zip_and_files": (dict(photos=[("a.zip", zipped_photoset(photoset))] + photos[:1]), 400,
@@ -162,7 +175,7 @@ def _cases(photoset) -> dict:
 
 CASES = ["text_as_png", "text_file", "empty_file", "truncated_png", "truncated_jpeg", "too_many_files", "file_too_large",
          "job_too_large", "too_many_pixels", "zip_slip", "zip_slip_backslash", "zip_absolute_path",
-         "zip_symlink", "zip_corrupt", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
+         "zip_symlink", "zip_corrupt", "zip_bad_deflate", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
          "duplicate_in_zip", "missing_photo", "unmatched_photo", "cameras_not_json",
          "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_too_deep", "cameras_zero_angle",
          "cameras_infinite_size", "colmap_garbage", "params_not_json", "params_not_object",
