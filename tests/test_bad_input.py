@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 import zipfile
 import zlib
 
@@ -285,3 +286,66 @@ def test_colmap_names_with_backslashes_are_subfolders(tmp_path):
     (model / "images.txt").write_bytes(b"1 1 0 0 0 0 0 3 1 sub\\a.png\n\n")
     ps = load_colmap(model, tmp_path)
     assert ps.views[0].image_path == tmp_path / "sub" / "a.png" and ps.views[0].camera.name == "a"
+
+
+def _damaged_copy(bundle_dir, tmp_path, case):
+    """A copy of a textured bundle with one kind of damage a hand edit or a cut copy makes."""
+    folder = tmp_path / "bundle"
+    shutil.copytree(bundle_dir, folder)
+    mpath = folder / "manifest.json"
+    m = json.loads(mpath.read_text())
+    tex, lod = m["textures"], m["lod"]
+    if case == "texture_size_0":
+        tex["texture_size"] = 0
+    elif case == "columns_missing":
+        del tex["rgb"]["columns"]
+    elif case == "columns_wrong":
+        tex["rgb"]["columns"] += 2
+    elif case == "files_null":
+        tex["rgb"]["files"] = None
+    elif case == "folder_number":
+        tex["folder"] = 5
+    elif case == "views_doubled":
+        m["views"] = m["views"] * 2
+    elif case == "lod_truncated":
+        level = folder / lod["levels"][1]["cells_file"]
+        level.write_bytes(level.read_bytes()[: level.stat().st_size // 2])
+    elif case == "lod_texel_px_text":
+        lod["texel_px"] = "abc"
+    elif case == "lod_parent_outside":
+        path = folder / lod["levels"][0]["parents"]
+        with np.load(path) as f:
+            parent = f["parent"].copy()
+        parent[0] = 10 ** 6
+        np.savez(path, parent=parent)
+    mpath.write_text(json.dumps(m))
+    return folder
+
+
+TEXTURE_DAMAGE = ["texture_size_0", "columns_missing", "columns_wrong", "files_null", "folder_number",
+                  "views_doubled"]
+LOD_DAMAGE = ["lod_truncated", "lod_texel_px_text", "lod_parent_outside"]
+
+
+@pytest.mark.parametrize("case", TEXTURE_DAMAGE + LOD_DAMAGE)
+def test_damaged_textured_bundles_are_input_errors_naming_them(tiny_bundle_dir, tmp_path, case):
+    """render, export and view refuse a bundle whose textures or levels of detail disagree
+    with its manifest: an InputError that names the bundle, never a raw exception."""
+    from treecore.export_gltf import export_glb
+    from treecore.lod import render_lod
+    from treecore.render import render_bundle
+    from treecore.render.billboards import _PACKED_CACHE
+    from treecore.viewer.data import viewer_data
+
+    folder = _damaged_copy(tiny_bundle_dir, tmp_path, case)
+    _PACKED_CACHE.clear()
+    bundle = load_bundle(folder)
+    calls = [lambda: render_lod(bundle, bundle.cameras[0]), lambda: viewer_data(folder)]
+    if case in TEXTURE_DAMAGE:
+        calls += [lambda: render_bundle(bundle, bundle.cameras[0], guide=0.0),
+                  lambda: export_glb(folder, tmp_path / "tree.glb")]
+    for call in calls:
+        with pytest.raises(InputError) as info:
+            call()
+        assert str(folder) in str(info.value)
+    assert not (tmp_path / "tree.glb").exists()

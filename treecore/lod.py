@@ -35,6 +35,8 @@ Switching rule (shared by the CPU compositor ``render_lod`` and the WebGL viewer
 from __future__ import annotations
 
 import logging
+import zipfile
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -277,14 +279,38 @@ def read_lod(bundle) -> Optional[Lod]:
             packed = read_packed(root / tex["folder"], tex)
             levels.append(LodLevel(int(e["level"]), coords.astype(np.int32), t.astype(np.float32),
                                    packed, parent.astype(np.int32), levels[0].box_min, levels[0].side))
+        tree_centre = np.asarray(entry.get("tree_centre", grid.centres().mean(axis=0)), np.float64)
+        texel_px = float(entry.get("texel_px", DEFAULT_TEXEL_PX))
+        if tree_centre.shape != (3,) or not np.isfinite(tree_centre).all():
+            raise ValueError("tree_centre must be 3 finite numbers")
+        if not (np.isfinite(texel_px) and texel_px > 0):
+            raise ValueError(f"texel_px must be a positive number, got {texel_px}")
+        _check_levels(levels)
     except InputError:
         raise  # a level's textures: read_packed names their folder and the problem
-    except (KeyError, IndexError, OSError, ValueError, TypeError) as exc:
+    except (KeyError, IndexError, OSError, ValueError, TypeError, EOFError, zipfile.BadZipFile,
+            zlib.error) as exc:
         raise InputError(f"{root}: unreadable LOD levels ({exc})") from None
-    if len(levels[0].parent) != len(grid):
-        raise InputError(f"{root}: LOD parents are for {len(levels[0].parent)} cells, the bundle has {len(grid)}")
-    return Lod(levels, np.asarray(entry.get("tree_centre", grid.centres().mean(axis=0)), np.float64),
-               float(entry.get("texel_px", DEFAULT_TEXEL_PX)))
+    return Lod(levels, tree_centre, texel_px)
+
+
+def _check_levels(levels: list[LodLevel]) -> None:
+    """ValueError unless each level's arrays agree (coords (m, 3), t (m,) in (0, 1], textures
+    of m cells for the same views) and each cell's parent is a cell of the next level (-1 at
+    the coarsest)."""
+    for k, lv in enumerate(levels):
+        m = len(lv.t)
+        if lv.coords.shape != (m, 3) or lv.parent.shape != (m,):
+            raise ValueError(f"level {lv.level}: coords {lv.coords.shape} and parent {lv.parent.shape} "
+                             f"for {m} cells")
+        if not (np.isfinite(lv.t).all() and (lv.t > 0).all() and (lv.t <= 1).all()):
+            raise ValueError(f"level {lv.level}: t outside (0, 1]")
+        if (lv.packed.n_cells, lv.packed.n_views) != (m, levels[0].packed.n_views):
+            raise ValueError(f"level {lv.level}: textures for {lv.packed.n_cells} cells of "
+                             f"{lv.packed.n_views} views, the level has {m} cells")
+        n_up = len(levels[k + 1].t) if k + 1 < len(levels) else 0
+        if m and n_up and not ((lv.parent >= 0).all() and (lv.parent < n_up).all()):
+            raise ValueError(f"level {lv.level}: a parent index outside 0 .. {n_up - 1}")
 
 
 _LOD_CACHE: dict = {}

@@ -22,6 +22,8 @@ import logging
 import math
 import os
 import time
+import zipfile
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -274,6 +276,8 @@ def _tile(slots: np.ndarray, layout: dict) -> list[np.ndarray]:
 
 
 def _untile(pages: list[np.ndarray], layout: dict, size: int, c: int) -> np.ndarray:
+    """The slots [shape=(n, M, M, c), uint8] of atlas pages laid out as ``_atlas_layouts``
+    reads them (each page's height a multiple of M, its width columns x M)."""
     n, cols = layout["slots"], layout["columns"]
     out = []
     for page in pages:
@@ -357,25 +361,29 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
     """
     folder = Path(folder)
     try:
-        size = int(table["texture_size"])
+        size, layouts = _atlas_layouts(table)
         rgb_slot, alpha_slot, valid, occluded = _read_table(folder, table)
-    except (KeyError, OSError, ValueError, TypeError) as exc:
+    except (KeyError, OSError, ValueError, TypeError, EOFError, zipfile.BadZipFile,
+            zlib.error) as exc:
         raise InputError(f"{folder}: unreadable packing table ({exc})") from None
-    slots = {}
-    names = [fname for name in ("rgb", "alpha") for fname in (table.get(name) or {}).get("files", [])]
+    names = [fname for name in ("rgb", "alpha") for fname in layouts[name]["files"]]
     with ThreadPoolExecutor(max_workers=max(1, min(len(names), os.cpu_count() or 1))) as pool:
         decoded = dict(zip(names, pool.map(lambda f: read_image(folder / f, uint8=True), names)))
+    slots = {}
     for name, c in (("rgb", 3), ("alpha", 1)):
-        info = table.get(name) or {}
+        info = layouts[name]
         pages = []
-        for fname in info.get("files", []):
+        for fname in info["files"]:
             img = decoded[fname]
             if img.shape[2] < c:
                 raise InputError(f"{folder / fname}: {img.shape[2]} channel(s), expected {c}")
+            if img.shape[0] % size or img.shape[1] != info["columns"] * size:
+                raise InputError(f"{folder / fname}: {img.shape[1]}x{img.shape[0]} px is not "
+                                 f"{info['columns']} columns of {size} px textures (the table's layout)")
             pages.append(np.ascontiguousarray(img[:, :, :c]))
         s = _untile(pages, info, size, c) if pages else np.zeros((0, size, size, c), np.uint8)
-        if len(s) != int(info.get("slots", 0)):
-            raise InputError(f"{folder}: {name} atlas holds {len(s)} slots, the table says {info.get('slots')}")
+        if len(s) != info["slots"]:
+            raise InputError(f"{folder}: {name} atlas holds {len(s)} slots, the table says {info['slots']}")
         slots[name] = s
     n_rgb, n_alpha = len(slots["rgb"]), len(slots["alpha"])
     if rgb_slot.max(initial=-1) >= n_rgb or alpha_slot.max(initial=-1) >= n_alpha:
@@ -385,6 +393,31 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
                   valid=valid.astype(bool), mode=str(table.get("mode", "paper")),
                   billboard=str(table.get("billboard", "cell")), occluded=occluded,
                   working_scale=_working_scale(table, folder, valid.shape[0]))
+
+
+def _atlas_layouts(table: dict) -> tuple[int, dict]:
+    """(texture size M, {"rgb"|"alpha": {"files": [str], "columns", "per_page", "slots": int}}) of a
+    manifest entry; ValueError or TypeError when a field is missing or out of its range (an
+    atlas absent from the entry holds no slot)."""
+    size = int(table["texture_size"])
+    if not 1 <= size <= 64:
+        raise ValueError(f"texture_size must be in 1 .. 64, got {size}")
+    layouts = {}
+    for name in ("rgb", "alpha"):
+        info = table.get(name) or {}
+        if not isinstance(info, dict):
+            raise TypeError(f"{name} must be an object, got {type(info).__name__}")
+        files = info.get("files", [])
+        if not isinstance(files, list) or not all(isinstance(f, str) and f for f in files):
+            raise TypeError(f"{name}.files must be a list of file names")
+        columns = int(info["columns"] if files else info.get("columns", 1))
+        per_page = int(info["per_page"] if files else info.get("per_page", 1))
+        slots = int(info.get("slots", 0))
+        if columns < 1 or per_page < 1 or slots < 0:
+            raise ValueError(f"{name}: columns and per_page must be >= 1 and slots >= 0, got "
+                             f"{columns}, {per_page}, {slots}")
+        layouts[name] = {"files": files, "columns": columns, "per_page": per_page, "slots": slots}
+    return size, layouts
 
 
 def _read_table(folder: Path, entry: dict) -> tuple:

@@ -308,7 +308,10 @@ def bundle_packed(bundle) -> Packed:
     entry = bundle.manifest.get("textures")
     if not isinstance(entry, dict):
         raise InputError(f"{bundle.path}: the bundle has no billboard textures")
-    folder = Path(bundle.path) / entry.get("folder", "textures")
+    name = entry.get("folder", "textures")
+    if not isinstance(name, str) or not name:
+        raise InputError(f"{bundle.path}: textures.folder must be a folder name, got {name!r}")
+    folder = Path(bundle.path) / name
     try:  # the manifest holds the table and names the atlases: its stamp stands for both
         stat = (Path(bundle.path) / "manifest.json").stat()
         stamp = (stat.st_mtime_ns, stat.st_size)
@@ -319,6 +322,10 @@ def bundle_packed(bundle) -> Packed:
     if hit is not None and (stamp is not None or hit[0] is entry):
         return hit[1]
     packed = read_packed(folder, entry)
+    if (packed.n_views, packed.n_cells) != (len(bundle.cameras), len(bundle.grid)):
+        raise InputError(f"{bundle.path}: the textures are for {packed.n_views} views of "
+                         f"{packed.n_cells} cells, the bundle has {len(bundle.cameras)} views of "
+                         f"{len(bundle.grid)} cells")
     _PACKED_CACHE.clear()  # one bundle at a time: the atlases can be large
     _PACKED_CACHE[key] = (entry, packed)
     return packed
