@@ -271,6 +271,10 @@ def test_malformed_bundles(bundle_parts, case, match):
     ({"reconstruct": {"grid": {"box_min": [0, 0, 0], "box_max": [1, 0, 1]}}}, "must exceed box_min"),
     ({"calibrate": {"max_image_size": 10 ** 400}}, "calibrate.max_image_size"),
     ({"calibrate": {"seed": -1}}, "calibrate.seed"),
+    ({"reconstruct": {"grid": {"box_min": [0, 0, 0], "box_max": [1e-30] * 3}}}, r"must lie in \[1e-06"),
+    ({"matte": {"bg_threshold": 1e308}}, "matte.bg_threshold"),
+    ({"calibrate": {"target_size": 1e308}}, "calibrate.target_size"),
+    ({"reconstruct": {"tolerance": 1e308}}, "reconstruct.tolerance"),
 ])
 def test_parameters_out_of_any_sensible_range(data, match):
     with pytest.raises(InputError, match=match):

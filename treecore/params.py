@@ -22,6 +22,11 @@ MAX_LEVEL = 5
 """Deepest grid level (243^3 finest cells; level 5 already takes 1.7 GB and 29 s here)."""
 
 
+MIN_BOX_EXTENT, MAX_BOX_EXTENT = 1e-6, 1e12
+"""A given scene box's extent on each axis, scene units: beyond these its cells' sizes
+underflow or overflow the projections (the cameras' units are the same)."""
+
+
 class GridParams(_Params):
     level: int = Field(4, ge=1, le=MAX_LEVEL)
     """Subdivision depth of the 3x3x3 recursive grid: level L has 3**L finest cells per axis."""
@@ -42,6 +47,9 @@ class GridParams(_Params):
             if not all(0.0 < e < float("inf") for e in extent):
                 raise ValueError(f"box_max {self.box_max} must exceed box_min {self.box_min} "
                                  "by a finite extent on every axis")
+            if not all(MIN_BOX_EXTENT <= e <= MAX_BOX_EXTENT for e in extent):
+                raise ValueError(f"the box's extent {extent} must lie in [{MIN_BOX_EXTENT:g}, "
+                                 f"{MAX_BOX_EXTENT:g}] scene units on every axis")
         return self
 
 
@@ -66,9 +74,9 @@ class ReconstructParams(_Params):
     t_floor: float = Field(1e-3, gt=0.0, lt=1.0)
     """Smallest transparency of a pixel or cell: alpha 1 gives log t = log t_floor, not -inf."""
     max_iterations: int = Field(8, ge=0, le=200)
-    tolerance: float = Field(2e-3, gt=0.0)
+    tolerance: float = Field(2e-3, gt=0.0, le=1.0)
     """Converged when max |change of t| over cells is below it."""
-    min_improvement: float = Field(1e-4, ge=0.0)
+    min_improvement: float = Field(1e-4, ge=0.0, le=1.0)
     """Stop early when the fit error improves by less than this between iterations."""
     rays_per_pixel: Literal[1, 4] = 1
     pixels_per_cell: float = Field(2.5, ge=0.5, le=64.0)
@@ -160,13 +168,13 @@ class MatteParams(_Params):
     """Colour statistics and the background fit work on the photo resized to this many pixels across."""
     bg_clusters: int = Field(6, ge=2, le=32)
     """LAB k-means clusters among which the background seed is chosen."""
-    bg_texture_l: float = Field(2.0, gt=0.0)
+    bg_texture_l: float = Field(2.0, gt=0.0, le=100.0)
     """Texture scale (std of L in 5x5 windows, LAB units) that halves a cluster's background score."""
     bg_poly_degree: int = Field(4, ge=0, le=8)
     """Degree of the polynomial in (x, y) fitted to the background (gradient, vignetting)."""
     bg_smoothing: float = Field(0.06, gt=0.0, le=1.0)
     """Blur (fraction of the image size) of the background residual the polynomial misses."""
-    bg_threshold: float = Field(4.0, gt=0.0)
+    bg_threshold: float = Field(4.0, gt=0.0, le=1000.0)
     """Certain background: the residual to the background model is within this many standard
     deviations of the photo's noise (Mahalanobis, noise covariance measured on the background)."""
     fg_threshold: float = Field(0.3, gt=0.0, le=1.0)
@@ -179,9 +187,9 @@ class MatteParams(_Params):
     filled outwards by push-pull (finer tiles follow colour changes closer, at more cost)."""
     fg_clusters: int = Field(6, ge=1, le=32)
     """LAB k-means clusters of the certain foreground: image-wide candidates for C_f."""
-    cluster_penalty: float = Field(2e-4, ge=0.0)
+    cluster_penalty: float = Field(2e-4, ge=0.0, le=3.0)
     """Squared RGB residual added to image-wide candidates so that the local one wins ties."""
-    fg_regularisation: float = Field(0.05, gt=0.0)
+    fg_regularisation: float = Field(0.05, gt=0.0, le=1000.0)
     """lambda of C_f = (a (C - (1 - a) C_b) + lambda F) / (a^2 + lambda): pulls C_f of faint pixels
     towards the candidate colour F instead of amplifying noise by 1 / a."""
     parallel: bool = True
@@ -211,7 +219,7 @@ class CalibrateParams(_Params):
     """Fewer registered photos than this is a CalibrationError."""
     min_registered_fraction: float = Field(0.5, ge=0.0, le=1.0)
     """Fewer registered photos than this fraction of the set is a CalibrationError."""
-    ba_global_ratio: float = Field(1.3, ge=1.01)
+    ba_global_ratio: float = Field(1.3, ge=1.01, le=100.0)
     """Global bundle adjustment runs when the model has grown by this factor (COLMAP: 1.1);
     local adjustments run after every photo, and a final global one at the end."""
     ba_global_max_iterations: int = Field(25, ge=1, le=10_000)
@@ -224,7 +232,7 @@ class CalibrateParams(_Params):
     None: refine when there are at least 20 photos, enough to constrain it."""
     max_num_models: int = Field(5, ge=1, le=1000)
     """Incremental mapping stops after this many separate models; the largest is kept."""
-    target_size: float = Field(2.0, gt=0.0)
+    target_size: float = Field(2.0, ge=1e-3, le=1e6)
     """The normalised scene (robust box of the sparse points) spans this many units."""
     num_threads: int = Field(-1, ge=-1, le=1024)
     """Threads of extraction, matching and mapping; -1 uses every core."""
