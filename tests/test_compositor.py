@@ -254,3 +254,40 @@ def test_two_views_blend_their_alphas_by_the_geometric_mean_as_far_as_alpha_blen
     assert plain[11, 12, 3] == pytest.approx(0.5 * (alpha_a + alpha_b) / 255, abs=1e-5)
     with pytest.raises(InputError, match="alpha_blend"):
         render_billboards(np.zeros((1, 3)), 0.5, Textures(rgba, valid), inputs, cam, alpha_blend=1.5)
+
+
+def _by_texel(pairs) -> dict:
+    out: dict = {}
+    for k, v in pairs:
+        out[k] = out.get(k, 0.0) + v
+    return out
+
+
+def test_texel_taps_match_the_reference_and_stay_quick_for_tiny_billboards():
+    """The kernel's 1-D taps against the plain-Python reference, from magnified pixels to
+    pixels millions of texels wide (a billboard far smaller than a pixel: such a footprint
+    once took a loop over every texel it spans, and a bundle of a tiny scene hung)."""
+    import time
+
+    from treecore.render._kernels import _taps
+
+    from .reference.billboard import taps as reference_taps
+
+    rng = np.random.default_rng(5)
+    idx, w = np.zeros(20, np.int64), np.zeros(20, np.float64)
+    cases = [(rng.uniform(-1, 9), scale, 8, spread)
+             for scale in (0.5, 1.5, 7.0, 40.0, 300.0, 4e3)
+             for spread in (0.0, 0.25, 0.5, 1.5) for _ in range(20)]
+    cases += [(-0.5 * 6e6, 6e6, 8, 0.5), (3e6, 6e6, 4, 0.0), (4.0, 6e6, 8, 0.25)]
+    for s, scale, size, spread in cases:
+        n = _taps(s, scale, size, True, spread, idx, w)
+        ref = _by_texel(reference_taps(s, scale, size, True, spread)) if scale < 1e5 else None
+        got = _by_texel(zip(idx[:n].tolist(), w[:n].tolist()))
+        assert abs(sum(got.values()) - 1.0) < 1e-9 and all(0 <= k < size for k in got)
+        if ref is not None:
+            assert got.keys() == ref.keys()
+            np.testing.assert_allclose([got[k] for k in ref], list(ref.values()), rtol=1e-9, atol=1e-12)
+    start = time.perf_counter()
+    for _ in range(1000):
+        _taps(1.0, 6e6, 8, True, 0.5, idx, w)
+    assert time.perf_counter() - start < 0.5          # a loop over 6e6 texels would take ~10 ms each

@@ -117,6 +117,12 @@ def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, o
             out_weight[c, 1] = r1 / s
 
 
+LONG_RUN = 64
+"""``_taps`` sums at once a run of more than this many texels beyond a texture's edge (a
+pixel's footprint far larger than the billboard: each weighs the same), so its time stays
+bounded by the texture's size; shorter runs are summed one texel at a time."""
+
+
 @nb.njit(cache=True)
 def _taps(s, scale, size, area, spread, out_idx, out_w):
     """1-D texel taps of a pixel whose centre is at texel coordinate ``s``; returns their count.
@@ -142,15 +148,28 @@ def _taps(s, scale, size, area, spread, out_idx, out_w):
     s1 = s + 0.5 * scale
     n = 0
     total = 0.0
-    for k in range(int(math.ceil(s0 - 0.5 - spread)), int(math.ceil(s1 - 0.5 + spread))):
-        c = k + 0.5                      # beyond the texture: its edge texel, repeated
-        if spread > 0.0:
-            wk = min(c + spread, s1) - max(c - spread, s0)
+    k = int(math.ceil(s0 - 0.5 - spread))
+    k_end = int(math.ceil(s1 - 0.5 + spread))
+    # the last texel wholly inside the footprint (spread 0: whose centre lies in it)
+    k_full = int(math.floor(s1 - spread - 0.5)) if spread > 0.0 else int(math.ceil(s1 - 0.5)) - 1
+    while k < k_end:
+        k0 = k
+        c = k0 + 0.5                     # beyond the texture: its edge texel, repeated
+        run = 0
+        if (k0 < 0 or k0 >= size) and c - spread >= s0:
+            run = min(k_full, -1 if k0 < 0 else k_end - 1, k_end - 1) - k0 + 1
+        if run > LONG_RUN:               # a pixel far larger than the billboard: such texels
+            wk = run * (2.0 * spread if spread > 0.0 else 1.0)   # weigh alike, summed at once
+            k += run
         else:
-            wk = 1.0 if s0 <= c < s1 else 0.0
+            if spread > 0.0:
+                wk = min(c + spread, s1) - max(c - spread, s0)
+            else:
+                wk = 1.0 if s0 <= c < s1 else 0.0
+            k += 1
         if wk <= 0.0:
             continue
-        kk = min(max(k, 0), size - 1)
+        kk = min(max(k0, 0), size - 1)
         if n > 0 and out_idx[n - 1] == kk:
             out_w[n - 1] += wk
         else:
