@@ -114,6 +114,9 @@ def test_cli_run_and_render(tree128, tmp_path):
     (["calibrate", "PHOTOS", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
     (["render", "BUNDLE", "--transforms", "PHOTOFILE", "--out", "OUT", "--guide", "2"],
      "guide must be a number in [0, 1]"),
+    (["render", "BUNDLE", "--transforms", "NOSIZE", "--out", "OUT", "--size", "200000x200000"],
+     "frame 'far' is 200000x200000 pixels, more than 67108864"),
+    (["export", "BUNDLE", "--glb", "GLBDIR"], "is a folder; give a file name ending in .glb"),
 ])
 def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args, message):
     mine = tmp_path / "mine"  # a folder of the user's: never replaced by a bundle
@@ -124,8 +127,13 @@ def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args,
     (broken / "manifest.json").write_text(json.dumps({"format": "treecore-bundle", "version": 1}))
     np.savez(broken / "cells.npz", coords=np.zeros((0, 3), np.int32), opacity=np.zeros(0, np.float32),
              colour=np.zeros((0, 3), np.float32))
+    nosize = tmp_path / "nosize.json"  # a frame without w/h or an image: --size sets it
+    nosize.write_text(json.dumps({"camera_angle_x": 0.7, "frames": [
+        {"file_path": "far", "transform_matrix": np.eye(4).tolist()}]}))
+    (tmp_path / "d.glb").mkdir()
     names = {"PHOTOS": tree128, "PHOTOFILE": tree128 / "transforms_train.json", "OUT": tmp_path / "o",
-             "MINE": mine, "BROKEN": broken, "BUNDLE": tiny_bundle_dir}
+             "MINE": mine, "BROKEN": broken, "BUNDLE": tiny_bundle_dir, "NOSIZE": nosize,
+             "GLBDIR": tmp_path / "d.glb"}
 
     def path(arg):  # NAME or NAME/rest
         name, _, rest = arg.partition("/")

@@ -183,6 +183,8 @@ def _glb_path(name: str) -> Path:
     path = Path(name)
     if path.suffix.lower() != ".glb":
         raise TreecoreError(f"--glb {path}: the file name must end in .glb")
+    if path.is_dir():
+        raise InputError(f"--glb {path}: is a folder; give a file name ending in .glb")
     _refuse_file_in_the_way(path, "--glb")
     return path
 
@@ -214,6 +216,12 @@ def cmd_run(args) -> int:
     return 0
 
 
+MAX_RENDER_SIDE = 8192
+MAX_RENDER_PIXELS = MAX_RENDER_SIDE ** 2
+"""The largest frame ``treecore render`` makes (an 8K frame is 33 Mpx; this one's float
+RGBA buffer alone takes 1 GiB)."""
+
+
 def cmd_render(args) -> int:
     from .bundle import load_bundle
     from .imageio import write_image
@@ -226,6 +234,11 @@ def cmd_render(args) -> int:
     bundle = load_bundle(args.bundle)
     tpath = Path(args.transforms)
     photoset = load_transforms(tpath, size=size, require_images=False)
+    for cam in photoset.cameras:
+        if cam.width * cam.height > MAX_RENDER_PIXELS:
+            raise InputError(f"{tpath}: frame {cam.name!r} is {cam.width}x{cam.height} pixels, more "
+                             f"than {MAX_RENDER_PIXELS} ({MAX_RENDER_SIDE}x{MAX_RENDER_SIDE}); give "
+                             "its w/h, or --size, smaller")
     out = out_folder(args.out)
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
     bar = ProgressLine()
