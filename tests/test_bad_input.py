@@ -42,10 +42,23 @@ def _transforms(tmp_path, frame=None, top=None, raw=None):
     (dict(raw=b"[" * 100_000), "JSON nested too deeply"),
     (dict(raw=b'{"frames": [' + b"1" * 5000 + b"]}"), "unreadable JSON"),
     (dict(raw=b'{"frames": "\xff"}'), "not UTF-8 text"),
+    (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, float("nan")], [0, 0, 0, 1]]}),
+     r"transforms\.json: frame 0: camera 'a': non-finite value"),
+    (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [1, 1e-9, 0, 0], [0, 0, 0, 1]]}),
+     r"transforms\.json: frame 0: camera 'a': world_from_cam is singular"),
 ])
 def test_malformed_transforms(tmp_path, kw, match):
     with pytest.raises(InputError, match=match):
         load_transforms(_transforms(tmp_path, **kw))
+
+
+def test_a_scaled_rotation_is_a_pose_at_any_scale(tmp_path):
+    """Some exporters scale the rotation: any uniform scale is re-orthonormalised away."""
+    for scale in (1e-3, 1.0, 1e3):
+        pose = np.diag([scale, scale, scale, 1.0])
+        pose[:3, 3] = [0, 0, 4]
+        cam = load_transforms(_transforms(tmp_path, frame={"transform_matrix": pose.tolist()})).cameras[0]
+        np.testing.assert_allclose(cam.world_from_cam[:3, :3], np.eye(3), atol=1e-12)
 
 
 def test_over_long_paths_and_sizes(tmp_path):

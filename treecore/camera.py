@@ -71,11 +71,11 @@ class Camera:
         if min(self.fx, self.fy) < MIN_FOCAL_FRACTION * max(self.width, self.height):
             raise InputError(f"{where}: focal lengths {self.fx}, {self.fy} px give a field of view "
                              f"of nearly 180 degrees on a {self.width}x{self.height} image")
-        rot = m[:3, :3]
-        if not np.allclose(m[3], [0, 0, 0, 1]) or abs(np.linalg.det(rot)) < 1e-6:
+        # Scaled rotations (some exporters), at any scale, are accepted; the pose is
+        # re-orthonormalised. A rotation part whose axes are (nearly) dependent is not a pose.
+        u, sv, vt = np.linalg.svd(m[:3, :3])
+        if not np.allclose(m[3], [0, 0, 0, 1]) or not sv[0] > 0 or sv[2] < 1e-6 * sv[0]:
             raise InputError(f"{where}: world_from_cam is singular or not a rigid pose")
-        # Scaled rotations (some exporters) are accepted; the pose is re-orthonormalised.
-        u, _, vt = np.linalg.svd(rot)
         ortho = u @ vt
         if np.linalg.det(ortho) < 0:
             raise InputError(f"{where}: world_from_cam has a reflection (det < 0)")

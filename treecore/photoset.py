@@ -162,8 +162,11 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
     if file_size is not None and file_size != (w, h):
         raise InputError(f"{image}: image is {file_size[0]}x{file_size[1]} but {path.name} "
                          f"says {w}x{h}")
-    camera = Camera(name=name, width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy,
-                    world_from_cam=matrix, distortion=dist)
+    try:
+        camera = Camera(name=name, width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy,
+                        world_from_cam=matrix, distortion=dist)
+    except InputError as exc:  # the camera's own checks (pose, finite values): say where
+        raise InputError(f"{where}: {exc}") from None
     return View(camera=camera, image_path=image)
 
 
