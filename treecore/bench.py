@@ -24,6 +24,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .metrics import alpha_mae, psnr_over_white, ssim_over_white
+from .paths import atomic_file
 from .params import PipelineParams
 
 log = logging.getLogger(__name__)
@@ -248,13 +249,14 @@ def run_bench(out: Path, *, quick: bool = False, lego: Optional[Path] = None,
         for j, i in enumerate(subset):
             rows[i]["pareto"] = j in front
     _write_csv(out / "bench.csv", rows)
-    (out / "bench.md").write_text(markdown_table(rows))
+    with atomic_file(out / "bench.md") as tmp:
+        tmp.write_text(markdown_table(rows))
     _plot(out / "bench.png", rows)
     return rows
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as f:
+    with atomic_file(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
         w.writeheader()
         for r in rows:

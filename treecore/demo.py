@@ -8,6 +8,7 @@ import numpy as np
 
 from .imageio import write_image
 from .metrics import alpha_mae, over_white, psnr_over_white
+from .paths import atomic_file
 
 
 def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n_test: int = 6) -> str:
@@ -54,7 +55,8 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
     lines.append(f"side by side (photo | {' | '.join(SHOWN)}): {out / 'side_by_side.png'}")
     lines.append(f"bundle: {out / 'bundle'}   renders: {out / 'renders'}")
     summary = "\n".join(lines)
-    (out / "summary.txt").write_text(summary + "\n")
+    with atomic_file(out / "summary.txt") as tmp:
+        tmp.write_text(summary + "\n")
     return summary
 
 
