@@ -366,3 +366,18 @@ def test_damaged_textured_bundles_are_input_errors_naming_them(tiny_bundle_dir, 
             call()
         assert str(folder) in str(info.value)
     assert not (tmp_path / "tree.glb").exists()
+
+
+def test_a_bundle_with_an_opaque_cell_still_renders_by_its_levels(tiny_bundle_dir, tmp_path):
+    """The level checks take t in [0, 1], as a bundle's opacity may be 1 (t = 0)."""
+    from treecore.lod import render_lod
+
+    folder = tmp_path / "bundle"
+    shutil.copytree(tiny_bundle_dir, folder)
+    with np.load(folder / "cells.npz") as f:
+        arrays = {k: f[k].copy() for k in f.files}
+    arrays["opacity"][0] = 1.0
+    np.savez(folder / "cells.npz", **arrays)
+    bundle = load_bundle(folder)
+    assert bundle.grid.t.min() == 0.0
+    assert np.isfinite(render_lod(bundle, bundle.cameras[0])).all()

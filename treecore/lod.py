@@ -295,16 +295,16 @@ def read_lod(bundle) -> Optional[Lod]:
 
 
 def _check_levels(levels: list[LodLevel]) -> None:
-    """ValueError unless each level's arrays agree (coords (m, 3), t (m,) in (0, 1], textures
-    of m cells for the same views) and each cell's parent is a cell of the next level (-1 at
-    the coarsest)."""
+    """ValueError unless each level's arrays agree (coords (m, 3), t (m,) in [0, 1] as a
+    bundle's opacity allows, textures of m cells for the same views) and each cell's parent
+    is a cell of the next level (-1 at the coarsest)."""
     for k, lv in enumerate(levels):
         m = len(lv.t)
         if lv.coords.shape != (m, 3) or lv.parent.shape != (m,):
             raise ValueError(f"level {lv.level}: coords {lv.coords.shape} and parent {lv.parent.shape} "
                              f"for {m} cells")
-        if not (np.isfinite(lv.t).all() and (lv.t > 0).all() and (lv.t <= 1).all()):
-            raise ValueError(f"level {lv.level}: t outside (0, 1]")
+        if not (np.isfinite(lv.t).all() and (lv.t >= 0).all() and (lv.t <= 1).all()):
+            raise ValueError(f"level {lv.level}: t outside [0, 1]")
         if (lv.packed.n_cells, lv.packed.n_views) != (m, levels[0].packed.n_views):
             raise ValueError(f"level {lv.level}: textures for {lv.packed.n_cells} cells of "
                              f"{lv.packed.n_views} views, the level has {m} cells")
