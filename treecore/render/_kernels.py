@@ -150,14 +150,14 @@ def _taps(s, scale, size, area, spread, out_idx, out_w):
     total = 0.0
     k = int(math.ceil(s0 - 0.5 - spread))
     k_end = int(math.ceil(s1 - 0.5 + spread))
-    # the last texel wholly inside the footprint (spread 0: whose centre lies in it)
+    # the last texel wholly inside the footprint (spread 0: whose centre lies in it); < k_end
     k_full = int(math.floor(s1 - spread - 0.5)) if spread > 0.0 else int(math.ceil(s1 - 0.5)) - 1
     while k < k_end:
         k0 = k
         c = k0 + 0.5                     # beyond the texture: its edge texel, repeated
         run = 0
         if (k0 < 0 or k0 >= size) and c - spread >= s0:
-            run = min(k_full, -1 if k0 < 0 else k_end - 1, k_end - 1) - k0 + 1
+            run = (min(k_full, -1) if k0 < 0 else k_full) - k0 + 1
         if run > LONG_RUN:               # a pixel far larger than the billboard: such texels
             wk = run * (2.0 * spread if spread > 0.0 else 1.0)   # weigh alike, summed at once
             k += run
