@@ -143,7 +143,7 @@ def test_a_version_1_bundle_reads_and_renders_as_its_version_2_self(bundle, tmp_
     import shutil
 
     from treecore.packing import read_packed
-    from treecore.stages import write_json
+    from treecore.jsonio import write_json
 
     old = tmp_path / "v1"
     shutil.copytree(bundle.path, old)

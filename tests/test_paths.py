@@ -9,7 +9,7 @@ from treecore.billboard import ViewTextures
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.paths import atomic_dir, atomic_file, replace_dir
-from treecore.stages import write_json
+from treecore.jsonio import write_json
 
 
 def test_atomic_file_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):

@@ -33,10 +33,11 @@ import numpy as np
 from .camera import Camera, shown_axes
 from .errors import CalibrationError, InputError
 from .imageio import image_orientation, image_size, read_image
+from .jsonio import write_json
 from .params import CalibrateParams, MatteParams
 from .paths import replace_dir, temp_sibling
 from .photoset import list_photos, load_colmap, stem
-from .stages import Progress, write_json
+from .stages import Progress
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ Read (``parse_json``, ``read_json``): JSON written by users (cameras, manifests,
 every way a text can fail to be JSON (invalid syntax or UTF-8, nesting too deep, an integer
 too long to convert) becomes one InputError naming where it came from.
 
-Written (``format_json``): indented, with each list of plain values on one line, so that a
+Written (``format_json``, and ``write_json`` to a file atomically): indented, with each list of plain values on one line, so that a
 manifest's large tables (one row per view) stay compact and its structure stays readable.
 """
 from __future__ import annotations
@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .paths import atomic_file
 
 _NESTED = (dict, list, tuple, np.ndarray)
 
@@ -74,6 +75,13 @@ def format_json(data, *, indent: int = 2) -> str:
         return f"{open_}\n{body}\n{pad}{close}"
 
     return text(data, "")
+
+
+def write_json(path: str | os.PathLike, data) -> None:
+    """Write ``format_json(data)`` to ``path`` atomically: the old file or none, never half."""
+    text = format_json(data)
+    with atomic_file(Path(path)) as tmp:
+        tmp.write_text(text)
 
 
 def _key(key) -> str:

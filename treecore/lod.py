@@ -49,6 +49,7 @@ from .billboard.api import Textures
 from .camera import Camera
 from .errors import InputError
 from .grid import Grid
+from .jsonio import write_json
 from .packing.api import Packed, pack, read_packed, unpack, write_packed
 from .render.billboards import ALPHA_BLEND, TEXEL_SPREAD
 
@@ -338,7 +339,6 @@ def add_lod(bundle_dir: Union[str, Path], *, coarse_levels: int = DEFAULT_COARSE
     manifest's ``lod`` entry, replacing any). Returns the entry."""
     from .bundle import load_bundle
     from .render.billboards import bundle_packed
-    from .stages import write_json
 
     bundle = load_bundle(bundle_dir)
     lod = build_lod(bundle.grid, bundle_packed(bundle), bundle.cameras, coarse_levels=coarse_levels)

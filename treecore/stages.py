@@ -30,7 +30,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .errors import InputError
-from .jsonio import format_json
+from .jsonio import write_json
 from .paths import atomic_dir, atomic_file
 
 log = logging.getLogger(__name__)
@@ -57,13 +57,6 @@ class StageResult:
 
 def _noop(done: int, total: int) -> None:
     return None
-
-
-def write_json(path: Path, data) -> None:
-    """Write JSON atomically (``treecore.jsonio.format_json``: lists of numbers on one line)."""
-    text = format_json(data)
-    with atomic_file(path) as tmp:
-        tmp.write_text(text)
 
 
 # --------------------------------------------------------------------------- the contract

@@ -31,7 +31,8 @@ from typing import Callable, Iterator, Optional
 
 import redis
 
-from treecore.stages import STAGES, write_json
+from treecore.jsonio import write_json
+from treecore.stages import STAGES
 
 from .settings import Settings
 

@@ -91,7 +91,7 @@ def make_big_bundle(folder: Path, n_cells: int = 50_000, n_views: int = 24, size
     from treecore.camera import look_at
     from treecore.grid import Grid
     from treecore.packing.api import Packed, write_packed
-    from treecore.stages import write_json
+    from treecore.jsonio import write_json
 
     rng = np.random.default_rng(seed)
     level = 5

@@ -52,8 +52,9 @@ import numpy as np
 from .._threads import over_range
 from ..errors import InputError
 from ..imageio import image_orientation, read_image, stored_from_shown, write_image
+from ..jsonio import write_json
 from ..params import MatteParams
-from ..stages import Progress, write_json
+from ..stages import Progress
 from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, NO_CONSTRAINT,
                        _classify, _final_classes, _matte)
 

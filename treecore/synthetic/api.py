@@ -31,8 +31,8 @@ from .._threads import over_range
 from ..camera import Camera, look_at
 from ..errors import InputError
 from ..imageio import write_image
+from ..jsonio import write_json
 from ..paths import atomic_dir
-from ..stages import write_json
 from . import _kernels as K
 from ._growth import STYLES, grow
 
