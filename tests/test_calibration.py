@@ -258,3 +258,48 @@ def test_calibration_file_paths_survive_a_symlinked_output_folder(tmp_path):
     view = load_transforms(tmp_path / "calib" / "transforms.json").views[0]
     assert view.image_path.resolve() == (tmp_path / "photos" / "a.png").resolve()
     assert _path_from(tmp_path / "photos", tmp_path / "photos" / "a.png") == "a.png"
+
+
+@pytest.mark.parametrize("fail_at", ["sparse", "manifest", "transforms"])
+def test_a_calibration_stopped_while_publishing_leaves_files_of_one_run(tmp_path, monkeypatch, fail_at):
+    """Whenever publishing stops, every file in the output folder comes from one run:
+    transforms.json (which says "done") is never beside a model it was not made from."""
+    import treecore.calibration as calibration
+    from treecore.jsonio import write_json
+
+    out = tmp_path / "calib"
+    (out / "sparse" / "0").mkdir(parents=True)
+    (out / "sparse" / "0" / "cameras.txt").write_text("old")
+    write_json(out / "manifest.json", {"run": "old"})
+    write_json(out / "transforms.json", {"run": "old"})
+    model = tmp_path / "work" / "model"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text("new")
+
+    def replace_dir(src, final):
+        if fail_at == "sparse":
+            raise OSError("disk full")
+        calibration_replace_dir(src, final)
+
+    def write(path, data):
+        if Path(path).name == f"{fail_at}.json":
+            raise OSError("disk full")
+        write_json(path, data)
+
+    calibration_replace_dir = calibration.replace_dir
+    monkeypatch.setattr(calibration, "replace_dir", replace_dir)
+    monkeypatch.setattr(calibration, "write_json", write)
+    with pytest.raises(OSError, match="disk full"):
+        calibration._publish(out, model, {"run": "new"}, {"run": "new"})
+    runs = {p.name: json.loads(p.read_text())["run"] for p in out.glob("*.json")}
+    runs["sparse"] = (out / "sparse" / "0" / "cameras.txt").read_text()
+    assert "transforms.json" not in runs
+    assert set(runs.values()) == {"old" if fail_at == "sparse" else "new"}, runs
+    assert sorted(p.name for p in out.rglob(".*")) == []
+
+    monkeypatch.undo()
+    model.mkdir(exist_ok=True)
+    (model / "cameras.txt").write_text("newer")
+    calibration._publish(out, model, {"run": "newer"}, {"run": "newer"})
+    assert [json.loads((out / n).read_text())["run"] for n in ("manifest.json", "transforms.json")] == ["newer"] * 2
+    assert (out / "sparse" / "0" / "cameras.txt").read_text() == "newer"

@@ -181,3 +181,47 @@ def test_build_lod_takes_the_packing_it_is_given(bundle):
     other = pack(Textures(textures.rgba[:, :-1], textures.valid[:, :-1]))
     with pytest.raises(InputError, match="packed textures are"):
         build_lod(bundle.grid, textures, bundle.cameras, packed=other)
+
+
+@pytest.mark.parametrize("fail_at", ["write_lod", "manifest"])
+def test_add_lod_stopped_midway_leaves_a_whole_bundle(bundle, tmp_path, monkeypatch, fail_at):
+    """Wherever add_lod stops, the manifest's lod entry (if any) matches the files in lod/;
+    a bundle left without one renders and builds its levels in memory."""
+    import shutil
+
+    import treecore.lod as lod_module
+    from treecore.jsonio import write_json
+
+    copy = tmp_path / "bundle"
+    shutil.copytree(bundle.path, copy)
+    assert len(load_bundle(copy).manifest["lod"]["levels"]) == 3
+    real_write_lod, writes = lod_module.write_lod, []
+
+    def write_lod(folder, lod, **kw):
+        if fail_at == "write_lod":
+            real_write_lod(folder, lod, **kw)
+            raise OSError("disk full")
+        return real_write_lod(folder, lod, **kw)
+
+    def write_manifest(path, data):
+        writes.append(data)
+        if fail_at == "manifest" and "lod" in data:
+            raise OSError("disk full")
+        write_json(path, data)
+
+    monkeypatch.setattr(lod_module, "write_lod", write_lod)
+    monkeypatch.setattr(lod_module, "write_json", write_manifest)
+    with pytest.raises(OSError, match="disk full"):
+        lod_module.add_lod(copy, coarse_levels=1)
+    left = load_bundle(copy)
+    assert "lod" not in left.manifest
+    assert sorted(p.name for p in copy.iterdir() if p.name.startswith(".")) == []  # no temporary left
+    levels = len([p for p in (copy / "lod").iterdir() if p.is_dir()])
+    assert levels == (2 if fail_at == "write_lod" else 1)  # the old lod/ untouched, or the new one whole
+    cam = orbit_camera(left, azimuth_deg=40.0, elevation_deg=20.0, distance=None, width=48, height=48)
+    np.testing.assert_array_equal(render_bundle_billboards(left, cam), render_bundle_billboards(bundle, cam))
+    assert len(bundle_lod(left, coarse_levels=1).levels) == 2
+
+    monkeypatch.undo()
+    lod_module.add_lod(copy, coarse_levels=1)
+    assert len(load_bundle(copy).manifest["lod"]["levels"]) == len(read_lod(load_bundle(copy)).levels) == 2

@@ -63,7 +63,9 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         ``transform_matrix`` camera-to-world in OpenGL axes, shared intrinsics at the top
         level and per-frame ones where cameras differ), ``sparse/0`` (the COLMAP model,
         before normalisation) and ``manifest.json`` (params, figures, timings).
-        Files are replaced atomically; nothing else in ``out_dir`` is touched.
+        Each is replaced atomically and ``transforms.json`` last, after the old one and the
+        old manifest are removed: the files there always come from one run (``_publish``).
+        Nothing else in ``out_dir`` is touched.
     params : :class:`treecore.params.CalibrateParams` (defaults when None)
     progress : optional ``progress(done, total)``; ``total`` is 3 x the number of photos
         (feature extraction, matching and registration each advance it by one per photo).
@@ -115,12 +117,8 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
                   "num_points": int(rec.num_points3D()), "pairs": len(pairs), "matching": kind,
                   "seconds": {k: round(v, 3) for k, v in seconds.items()},
                   "transforms": "transforms.json"}
-        # publish: the model, then transforms.json last (its presence means "done")
-        (out_dir / "sparse").mkdir(exist_ok=True)
-        replace_dir(model_dir, out_dir / "sparse" / "0")
-        write_json(out_dir / "manifest.json", {"stage": "calibrate", "params": params.model_dump(),
-                                               "pycolmap": pycolmap.__version__, **report})
-        write_json(out_dir / "transforms.json", meta)
+        _publish(out_dir, model_dir, {"stage": "calibrate", "params": params.model_dump(),
+                                      "pycolmap": pycolmap.__version__, **report}, meta)
         progress(3 * len(names), 3 * len(names))
         log.info("calibrated %s: %d/%d photos registered, mean reprojection error %.3f px, "
                  "%d points, %.1f s -> %s", photos_dir, len(registered), len(names), mean_err,
@@ -129,6 +127,19 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         return report
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _publish(out_dir: Path, model_dir: Path, manifest: dict, transforms: dict) -> None:
+    """Put a calibration's three outputs in ``out_dir`` so that, whenever the process stops,
+    the files there all come from one run: the old ``transforms.json`` and ``manifest.json``
+    are removed first, then ``sparse/0`` is replaced, the manifest written, and
+    ``transforms.json`` (its presence means "done") written last."""
+    for name in ("transforms.json", "manifest.json"):
+        (out_dir / name).unlink(missing_ok=True)
+    (out_dir / "sparse").mkdir(exist_ok=True)
+    replace_dir(model_dir, out_dir / "sparse" / "0")
+    write_json(out_dir / "manifest.json", manifest)
+    write_json(out_dir / "transforms.json", transforms)
 
 
 def _reconstruct(pycolmap, photos_dir: Path, names: list[str], work: Path,

@@ -50,6 +50,7 @@ from .camera import Camera
 from .errors import InputError
 from .grid import Grid
 from .jsonio import write_json
+from .paths import atomic_dir
 from .packing.api import Packed, pack, read_packed, unpack, write_packed
 from .render.billboards import ALPHA_BLEND, TEXEL_SPREAD
 
@@ -230,15 +231,17 @@ def build_lod(grid: Grid, textures: Union[Textures, Packed], cameras: Sequence[C
 
 
 # ----------------------------------------------------------------------------- files
-def write_lod(folder: Union[str, Path], lod: Lod) -> dict:
+def write_lod(folder: Union[str, Path], lod: Lod, *, name: Optional[str] = None) -> dict:
     """Write the coarse levels into ``folder`` (``level_<k>/cells.npz`` + ``level_<k>/textures/``)
     and the finest level's parent indices (``level_<L>.npz``); returns the manifest entry
-    (paths relative to the bundle folder, i.e. ``folder``'s parent)."""
+    (paths relative to the bundle folder, i.e. ``folder``'s parent, where the folder is
+    called ``name``: ``folder.name`` unless it is written under a temporary name)."""
     folder = Path(folder)
+    name = name or folder.name
     folder.mkdir(parents=True, exist_ok=True)
     entries = []
     for k, lv in enumerate(lod.levels):
-        rel = f"{folder.name}/level_{lv.level}"
+        rel = f"{name}/level_{lv.level}"
         if k == 0:
             np.savez_compressed(folder / f"level_{lv.level}.npz", parent=lv.parent.astype(np.int32))
             entries.append({"level": lv.level, "cells": len(lv), "cell_size": lv.cell_size,
@@ -336,16 +339,23 @@ def bundle_lod(bundle, *, coarse_levels: int = DEFAULT_COARSE_LEVELS) -> Lod:
 
 def add_lod(bundle_dir: Union[str, Path], *, coarse_levels: int = DEFAULT_COARSE_LEVELS) -> dict:
     """Build the LOD levels of an existing bundle and write them into it (``lod/`` and the
-    manifest's ``lod`` entry, replacing any). Returns the entry."""
+    manifest's ``lod`` entry, replacing any). Returns the entry.
+
+    Whenever the process stops, the bundle is whole: the manifest first drops its old
+    entry (a bundle without one builds its levels in memory), ``lod/`` is replaced in one
+    rename, and the manifest then gets the new entry."""
     from .bundle import load_bundle
     from .render.billboards import bundle_packed
 
+    bundle_dir = Path(bundle_dir)
     bundle = load_bundle(bundle_dir)
     lod = build_lod(bundle.grid, bundle_packed(bundle), bundle.cameras, coarse_levels=coarse_levels)
-    entry = write_lod(Path(bundle_dir) / "lod", lod)
-    manifest = dict(bundle.manifest)
-    manifest["lod"] = entry
-    write_json(Path(bundle_dir) / "manifest.json", manifest)
+    manifest = {k: v for k, v in bundle.manifest.items() if k != "lod"}
+    if "lod" in bundle.manifest:
+        write_json(bundle_dir / "manifest.json", manifest)
+    with atomic_dir(bundle_dir / "lod") as tmp:
+        entry = write_lod(tmp, lod, name="lod")
+    write_json(bundle_dir / "manifest.json", {**manifest, "lod": entry})
     return entry
 
 
