@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import socket
 import time
 from pathlib import Path
 
@@ -118,14 +119,17 @@ def test_identical_photos_are_an_input_error(tmp_path):
         calibrate_folder(tmp_path / "same", tmp_path / "out")
 
 
-def test_photos_of_nothing_are_a_calibration_error(tmp_path):
+def test_photos_of_nothing_are_a_calibration_error(tmp_path, dead_pid):
     (tmp_path / "grey").mkdir()
     for k in range(5):
         write_image(tmp_path / "grey" / f"grey{k}.png", np.full((120, 160, 3), 0.3 + 0.1 * k,
                                                                 np.float32))
+    left = tmp_path / "out" / f".calibrate.tmp-{socket.gethostname()}-{dead_pid}-0123abcd"
+    (left / "model").mkdir(parents=True)  # what a killed calibration leaves
     with pytest.raises(CalibrationError, match=r"5 of 5 photos have almost no image features.*"
                                                r"grey0.png, grey1.png"):
         calibrate_folder(tmp_path / "grey", tmp_path / "out")
+    assert list((tmp_path / "out").iterdir()) == []  # that one deleted, this one's own too
     # textured but unrelated photos: features, no matches
     (tmp_path / "noise").mkdir()
     rng = np.random.default_rng(0)

@@ -8,8 +8,8 @@ import pytest
 from treecore.billboard import ViewTextures
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
-from treecore.paths import atomic_dir, atomic_file, replace_dir
 from treecore.jsonio import write_json
+from treecore.paths import atomic_dir, atomic_file, remove_stale_siblings, replace_dir, temp_sibling
 
 
 def test_atomic_file_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
@@ -82,3 +82,57 @@ def test_writers_that_fail_leave_the_old_file_and_no_temporary(tmp_path):
         write_json(tmp_path / "m.json", {"bad": object()})
     np.testing.assert_array_equal(read_image(image), before)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["photo.png"]
+
+
+def test_remove_stale_siblings_deletes_only_what_a_stopped_process_of_this_host_left(tmp_path, dead_pid):
+    import os
+    import socket
+
+    out = tmp_path / "tree"
+    host, dead = socket.gethostname(), dead_pid
+    stale = [tmp_path / f".tree.{kind}-{host}-{dead}-0123abcd" for kind in ("job", "tmp", "old")]
+    for folder in stale[:2]:
+        (folder / "sub").mkdir(parents=True)
+    stale[2].write_text("a file renamed aside")
+    kept = [tmp_path / f".tree.job-{host}-{os.getpid()}-0123abcd",      # a running process's
+            tmp_path / f".tree.job-elsewhere-{dead}-0123abcd",         # another host's
+            tmp_path / f".trees.job-{host}-{dead}-0123abcd",           # another target's
+            tmp_path / f".tree.kept-{host}-{dead}-0123abcd",           # a kept work folder
+            temp_sibling(out, "job"), out]
+    for folder in kept:
+        folder.mkdir()
+    assert sorted(remove_stale_siblings(out)) == sorted(stale)
+    assert not any(p.exists() for p in stale) and all(p.is_dir() for p in kept)
+    assert remove_stale_siblings(tmp_path / "missing" / "tree") == []
+
+
+def test_a_run_clears_the_job_folder_a_killed_run_left(tmp_path, dead_pid):
+    import socket
+
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.params import PipelineParams
+
+    left = tmp_path / f".bundle.job-{socket.gethostname()}-{dead_pid}-0123abcd"
+    (left / "reconstruct").mkdir(parents=True)
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    with pytest.raises(InputError):  # an empty folder: the run stops at once, after the clean-up
+        run_pipeline(photos, tmp_path / "bundle", PipelineParams(), quiet=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["photos"]
+
+
+def test_a_kept_work_folder_survives_the_next_run(tmp_path, capsys):
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.params import PipelineParams
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    with pytest.raises(InputError):
+        run_pipeline(photos, tmp_path / "bundle", PipelineParams(), quiet=True, keep_work=True)
+    kept = capsys.readouterr().err.split("work directory kept: ")[1].strip()
+    assert (tmp_path / kept).parent == tmp_path and (tmp_path / kept / "input").is_symlink()
+    with pytest.raises(InputError):
+        run_pipeline(photos, tmp_path / "bundle", PipelineParams(), quiet=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["photos", (tmp_path / kept).name])

@@ -35,7 +35,7 @@ from .errors import CalibrationError, InputError
 from .imageio import image_orientation, image_size, read_image
 from .jsonio import write_json
 from .params import CalibrateParams, MatteParams
-from .paths import replace_dir, temp_sibling
+from .paths import remove_stale_siblings, replace_dir, temp_sibling
 from .photoset import list_photos, load_colmap, stem
 from .stages import Progress
 
@@ -99,6 +99,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     names = [p.name for p in _check_photos(photos_dir)]
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_siblings(out_dir / "calibrate")  # a killed calibration's work folder
     work = temp_sibling(out_dir / "calibrate")
     work.mkdir()
     try:

@@ -10,12 +10,11 @@ import json
 import logging
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 from .errors import InputError, TreecoreError
-from .paths import atomic_dir, nearest_existing
+from .paths import atomic_dir, nearest_existing, remove_stale_siblings, temp_sibling
 
 log = logging.getLogger("treecore")
 
@@ -153,7 +152,9 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
     out = Path(out).resolve()
     check_bundle_target(input_path, out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    job = Path(tempfile.mkdtemp(prefix=f".{out.name}.job-", dir=out.parent))
+    remove_stale_siblings(out)  # a killed run's job folder and half-copied bundle
+    job = temp_sibling(out, "job")
+    job.mkdir()
     try:
         (job / "input").symlink_to(input_path, target_is_directory=True)
         bar = ProgressLine()
@@ -171,8 +172,10 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
             shutil.copytree(stages.finalise_bundle(job), tmp_out, dirs_exist_ok=True)
         return results
     finally:
-        if keep_work:
-            print(f"work directory kept: {job}", file=sys.stderr)
+        if keep_work:  # under a name the next run's clean-up leaves alone
+            kept = temp_sibling(out, "kept")
+            job.rename(kept)
+            print(f"work directory kept: {kept}", file=sys.stderr)
         else:
             shutil.rmtree(job, ignore_errors=True)
 

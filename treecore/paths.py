@@ -4,11 +4,15 @@ A name the file system cannot hold (over 255 bytes, a NUL byte) raises OSError o
 ValueError in ``Path.is_file``; here it is an InputError. Every file or folder treecore
 publishes is written under a temporary sibling name and renamed into place
 (``atomic_file``, ``atomic_dir``, ``replace_dir``): a reader sees the old one or the new
-one, never half of one, and a failed write leaves nothing behind.
+one, never half of one, and a failed write leaves nothing behind. What a killed process
+left under such a name, the next ``treecore run`` or calibration beside it deletes
+(``remove_stale_siblings``).
 """
 from __future__ import annotations
 
+import logging
 import os
+import re
 import shutil
 import socket
 import uuid
@@ -17,6 +21,8 @@ from pathlib import Path
 from typing import Iterator
 
 from .errors import InputError
+
+log = logging.getLogger(__name__)
 
 
 def is_file(path: Path, what: str = "path") -> bool:
@@ -41,6 +47,42 @@ def temp_sibling(path: Path, kind: str = "tmp") -> Path:
     path = Path(path)
     unique = f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     return path.with_name(f".{path.stem}.{kind}-{unique}{path.suffix}")
+
+
+def remove_stale_siblings(path: Path, kinds: tuple[str, ...] = ("tmp", "old", "job")) -> list[Path]:
+    """Delete the temporary siblings of ``path`` (``temp_sibling`` names of these ``kinds``)
+    that a process of this host left when it was killed: those whose process id no longer
+    runs. Another host's, and a running process's, are left alone. Returns what was deleted."""
+    path = Path(path)
+    name = re.compile(rf"\.{re.escape(path.stem)}\.(?:{'|'.join(map(re.escape, kinds))})-"
+                      rf"{re.escape(socket.gethostname())}-(\d+)-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return []
+    removed = []
+    for entry in entries:
+        match = name.fullmatch(entry.name)
+        if match is None or _running(int(match.group(1))):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        log.info("removed %s, left by a stopped process", entry)
+        removed.append(entry)
+    return removed
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host (one of another user's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
 
 
 @contextmanager
