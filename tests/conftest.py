@@ -20,17 +20,6 @@ def folder_bytes(root: Path) -> dict:
             if p.is_file()}
 
 
-@pytest.fixture
-def dead_pid() -> int:
-    """The process id of a process that has exited (what a killed run's temporary names hold)."""
-    import subprocess
-    import sys
-
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
-    child.wait()
-    return child.pid
-
-
 @pytest.fixture(scope="session")
 def lego():
     return shared_data("lego-25")

@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import socket
 import time
 from pathlib import Path
 
@@ -16,6 +15,7 @@ from treecore.camera import Camera, look_at
 from treecore.errors import CalibrationError, InputError
 from treecore.imageio import write_image
 from treecore.params import CalibrateParams
+from treecore.paths import work_dir
 from treecore.photoset import load_transforms
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -119,13 +119,13 @@ def test_identical_photos_are_an_input_error(tmp_path):
         calibrate_folder(tmp_path / "same", tmp_path / "out")
 
 
-def test_photos_of_nothing_are_a_calibration_error(tmp_path, dead_pid):
+def test_photos_of_nothing_are_a_calibration_error(tmp_path):
     (tmp_path / "grey").mkdir()
     for k in range(5):
         write_image(tmp_path / "grey" / f"grey{k}.png", np.full((120, 160, 3), 0.3 + 0.1 * k,
                                                                 np.float32))
-    left = tmp_path / "out" / f".calibrate.tmp-{socket.gethostname()}-{dead_pid}-0123abcd"
-    (left / "model").mkdir(parents=True)  # what a killed calibration leaves
+    with work_dir(tmp_path / "out" / "calibrate", keep=True) as left:  # as a killed calibration leaves it
+        (left / "model").mkdir()
     with pytest.raises(CalibrationError, match=r"5 of 5 photos have almost no image features.*"
                                                r"grey0.png, grey1.png"):
         calibrate_folder(tmp_path / "grey", tmp_path / "out")

@@ -1,6 +1,7 @@
 """treecore.paths: what every writer relies on. A write that fails leaves the old file or
 folder as it was and no temporary name behind; one that succeeds leaves only the new one."""
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ from treecore.billboard import ViewTextures
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.jsonio import write_json
-from treecore.paths import atomic_dir, atomic_file, remove_stale_siblings, replace_dir, temp_sibling
+from treecore.paths import atomic_dir, atomic_file, remove_stale_work, replace_dir, temp_sibling, work_dir
 
 
 def test_atomic_file_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
@@ -84,37 +85,59 @@ def test_writers_that_fail_leave_the_old_file_and_no_temporary(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["photo.png"]
 
 
-def test_remove_stale_siblings_deletes_only_what_a_stopped_process_of_this_host_left(tmp_path, dead_pid):
-    import os
-    import socket
 
-    out = tmp_path / "tree"
-    host, dead = socket.gethostname(), dead_pid
-    stale = [tmp_path / f".tree.{kind}-{host}-{dead}-0123abcd" for kind in ("job", "tmp", "old")]
-    for folder in stale[:2]:
-        (folder / "sub").mkdir(parents=True)
-    stale[2].write_text("a file renamed aside")
-    kept = [tmp_path / f".tree.job-{host}-{os.getpid()}-0123abcd",      # a running process's
-            tmp_path / f".tree.job-elsewhere-{dead}-0123abcd",         # another host's
-            tmp_path / f".trees.job-{host}-{dead}-0123abcd",           # another target's
-            tmp_path / f".tree.kept-{host}-{dead}-0123abcd",           # a kept work folder
-            temp_sibling(out, "job"), out]
-    for folder in kept:
-        folder.mkdir()
-    assert sorted(remove_stale_siblings(out)) == sorted(stale)
-    assert not any(p.exists() for p in stale) and all(p.is_dir() for p in kept)
-    assert remove_stale_siblings(tmp_path / "missing" / "tree") == []
+_HOLDER = """
+import sys, time
+from treecore.paths import work_dir
+with work_dir(sys.argv[1]) as folder:
+    print(folder, flush=True)
+    time.sleep(600)
+"""
 
 
-def test_a_run_clears_the_job_folder_a_killed_run_left(tmp_path, dead_pid):
-    import socket
+def test_a_killed_process_work_folder_is_deleted_and_a_live_one_kept(tmp_path):
+    """A real process holds a work folder; the sweep leaves it while that process runs and
+    deletes it once the process is killed (SIGKILL: no clean-up of its own)."""
+    import subprocess
+    import sys
 
+    target = tmp_path / "tree.v2"
+    holder = subprocess.Popen([sys.executable, "-c", _HOLDER, str(target)], stdout=subprocess.PIPE, text=True)
+    try:
+        folder = Path(holder.stdout.readline().strip())
+        assert folder.parent == tmp_path and (folder / ".lock").is_file()
+        assert remove_stale_work(target) == [] and folder.is_dir()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert folder.is_dir()  # killed: nothing deleted it
+    assert remove_stale_work(target) == [folder] and not folder.exists()
+
+
+def test_remove_stale_work_takes_only_unlocked_work_folders_of_its_target(tmp_path):
+    target = tmp_path / "tree"
+    with work_dir(target, keep=True) as stale:        # as a killed process leaves it
+        (stale / "sub").mkdir()
+    with work_dir(target, "kept", keep=True) as kept:  # --keep-work's
+        pass
+    with work_dir(tmp_path / "trees", keep=True) as other:  # another target's
+        pass
+    unlocked = temp_sibling(target, "work")            # no .lock: a file system without locks
+    unlocked.mkdir()
+    with work_dir(target) as live:                     # this process's own, in use
+        assert remove_stale_work(target) == [stale]
+        assert all(p.is_dir() for p in (kept, other, unlocked, live))
+    assert not live.exists()
+    assert remove_stale_work(tmp_path / "missing" / "tree") == []
+
+
+def test_a_run_clears_the_work_folder_a_killed_run_left(tmp_path):
     from treecore.cli import run_pipeline
     from treecore.errors import InputError
     from treecore.params import PipelineParams
 
-    left = tmp_path / f".bundle.job-{socket.gethostname()}-{dead_pid}-0123abcd"
-    (left / "reconstruct").mkdir(parents=True)
+    with work_dir(tmp_path / "bundle", keep=True) as left:
+        (left / "reconstruct").mkdir()
     photos = tmp_path / "photos"
     photos.mkdir()
     with pytest.raises(InputError):  # an empty folder: the run stops at once, after the clean-up

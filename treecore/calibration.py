@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -35,7 +34,7 @@ from .errors import CalibrationError, InputError
 from .imageio import image_orientation, image_size, read_image
 from .jsonio import write_json
 from .params import CalibrateParams, MatteParams
-from .paths import remove_stale_siblings, replace_dir, temp_sibling
+from .paths import remove_stale_work, replace_dir, work_dir
 from .photoset import list_photos, load_colmap, stem
 from .stages import Progress
 
@@ -64,8 +63,10 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
         level and per-frame ones where cameras differ), ``sparse/0`` (the COLMAP model,
         before normalisation) and ``manifest.json`` (params, figures, timings).
         Each is replaced atomically and ``transforms.json`` last, after the old one and the
-        old manifest are removed: the files there always come from one run (``_publish``).
-        Nothing else in ``out_dir`` is touched.
+        old manifest are removed: wherever one calibration into ``out_dir`` stops, the files
+        there come from one run (``_publish``). The work goes in a hidden locked folder there
+        (``treecore.paths.work_dir``), and one that a killed calibration left is deleted;
+        nothing else in ``out_dir`` is touched.
     params : :class:`treecore.params.CalibrateParams` (defaults when None)
     progress : optional ``progress(done, total)``; ``total`` is 3 x the number of photos
         (feature extraction, matching and registration each advance it by one per photo).
@@ -99,10 +100,8 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     names = [p.name for p in _check_photos(photos_dir)]
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
-    remove_stale_siblings(out_dir / "calibrate")  # a killed calibration's work folder
-    work = temp_sibling(out_dir / "calibrate")
-    work.mkdir()
-    try:
+    remove_stale_work(out_dir / "calibrate")  # what a killed calibration left
+    with work_dir(out_dir / "calibrate") as work:
         rec, pairs, kind, seconds = _reconstruct(pycolmap, photos_dir, names, work, params, progress)
         t = time.perf_counter()
         registered, unregistered = _registered(rec, names, photos_dir, params)
@@ -126,15 +125,14 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
                  report["num_points"], seconds["total"],
                  out_dir / "transforms.json")
         return report
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
 
 
 def _publish(out_dir: Path, model_dir: Path, manifest: dict, transforms: dict) -> None:
     """Put a calibration's three outputs in ``out_dir`` so that, whenever the process stops,
-    the files there all come from one run: the old ``transforms.json`` and ``manifest.json``
-    are removed first, then ``sparse/0`` is replaced, the manifest written, and
-    ``transforms.json`` (its presence means "done") written last."""
+    the files there all come from one run (with one calibration at a time into ``out_dir``):
+    the old ``transforms.json`` and ``manifest.json`` are removed first, then ``sparse/0``
+    is replaced, the manifest written, and ``transforms.json`` (its presence means "done")
+    written last."""
     for name in ("transforms.json", "manifest.json"):
         (out_dir / name).unlink(missing_ok=True)
     (out_dir / "sparse").mkdir(exist_ok=True)

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from .errors import InputError, TreecoreError
-from .paths import atomic_dir, nearest_existing, remove_stale_siblings, temp_sibling
+from .paths import nearest_existing, remove_stale_work, replace_dir, work_dir
 
 log = logging.getLogger("treecore")
 
@@ -152,32 +152,39 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
     out = Path(out).resolve()
     check_bundle_target(input_path, out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_siblings(out)  # a killed run's job folder and half-copied bundle
-    job = temp_sibling(out, "job")
-    job.mkdir()
-    try:
-        (job / "input").symlink_to(input_path, target_is_directory=True)
-        bar = ProgressLine()
-        results = []
-        for name in stages.STAGES:
-            try:
-                result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
-            except TreecoreError as exc:  # name the user's folder, not the job directory's link to it
-                raise type(exc)(str(exc).replace(str(job / "input"), str(input_path))) from None
-            stages.record(job, result)
-            results.append(result)
-            if not quiet:
-                bar.stage_done(result)
-        with atomic_dir(out) as tmp_out:
-            shutil.copytree(stages.finalise_bundle(job), tmp_out, dirs_exist_ok=True)
-        return results
-    finally:
-        if keep_work:  # under a name the next run's clean-up leaves alone
-            kept = temp_sibling(out, "kept")
-            job.rename(kept)
-            print(f"work directory kept: {kept}", file=sys.stderr)
-        else:
-            shutil.rmtree(job, ignore_errors=True)
+    remove_stale_work(out)  # what a killed run left beside --out
+    # a kept folder is named so that no later run's clean-up takes it
+    with work_dir(out, "kept" if keep_work else "work", keep=keep_work) as job:
+        try:
+            results = _run_stages(job, input_path, params, quiet)
+            bundle = stages.finalise_bundle(job)
+            if keep_work:
+                bundle = Path(shutil.copytree(bundle, job / "published"))
+            replace_dir(bundle, out)
+            return results
+        finally:
+            if keep_work:
+                print(f"work directory kept: {job}", file=sys.stderr)
+
+
+def _run_stages(job: Path, input_path: Path, params, quiet: bool) -> list:
+    """Every stage on ``job`` (whose ``input`` becomes a link to ``input_path``), in order,
+    each recorded; errors name ``input_path``, not the link."""
+    from . import stages
+
+    (job / "input").symlink_to(input_path, target_is_directory=True)
+    bar = ProgressLine()
+    results = []
+    for name in stages.STAGES:
+        try:
+            result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
+        except TreecoreError as exc:
+            raise type(exc)(str(exc).replace(str(job / "input"), str(input_path))) from None
+        stages.record(job, result)
+        results.append(result)
+        if not quiet:
+            bar.stage_done(result)
+    return results
 
 
 def _glb_path(name: str) -> Path:
@@ -392,7 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--update", choices=["paper", "weighted"], help="solver update")
     r.add_argument("--cutoff", type=float, help="transparency cutoff (default 0.94)")
     r.add_argument("--texture-size", type=int, choices=[4, 8, 16], help="billboard texture size M")
-    r.add_argument("--keep-work", action="store_true", help="keep the job directory")
+    r.add_argument("--keep-work", action="store_true",
+                   help="keep the job directory (.<out>.kept-* beside --out; its path is printed)")
     r.add_argument("--glb", help="also export the bundle as glTF 2.0 binary to this .glb file")
     r.add_argument("--cutoff-strip", action="store_true",
                    help="add the Fig. 10 cutoff comparison (0.9, 0.94, 1.0) to the report")

@@ -4,8 +4,9 @@ Read (``parse_json``, ``read_json``): JSON written by users (cameras, manifests,
 every way a text can fail to be JSON (invalid syntax or UTF-8, nesting too deep, an integer
 too long to convert) becomes one InputError naming where it came from.
 
-Written (``format_json``, and ``write_json`` to a file atomically): indented, with each list of plain values on one line, so that a
-manifest's large tables (one row per view) stay compact and its structure stays readable.
+Written (``format_json``, and ``write_json`` to a file atomically): indented, with each
+list of plain values on one line, so that a manifest's large tables (one row per view) stay
+compact and its structure stays readable.
 """
 from __future__ import annotations
 

@@ -4,12 +4,13 @@ A name the file system cannot hold (over 255 bytes, a NUL byte) raises OSError o
 ValueError in ``Path.is_file``; here it is an InputError. Every file or folder treecore
 publishes is written under a temporary sibling name and renamed into place
 (``atomic_file``, ``atomic_dir``, ``replace_dir``): a reader sees the old one or the new
-one, never half of one, and a failed write leaves nothing behind. What a killed process
-left under such a name, the next ``treecore run`` or calibration beside it deletes
-(``remove_stale_siblings``).
+one, never half of one, and a failed write leaves nothing behind. A long job's files go
+in a locked work folder (``work_dir``); what a killed job left there, the next job beside
+it deletes (``remove_stale_work``).
 """
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import re
@@ -49,40 +50,66 @@ def temp_sibling(path: Path, kind: str = "tmp") -> Path:
     return path.with_name(f".{path.stem}.{kind}-{unique}{path.suffix}")
 
 
-def remove_stale_siblings(path: Path, kinds: tuple[str, ...] = ("tmp", "old", "job")) -> list[Path]:
-    """Delete the temporary siblings of ``path`` (``temp_sibling`` names of these ``kinds``)
-    that a process of this host left when it was killed: those whose process id no longer
-    runs. Another host's, and a running process's, are left alone. Returns what was deleted."""
-    path = Path(path)
-    name = re.compile(rf"\.{re.escape(path.stem)}\.(?:{'|'.join(map(re.escape, kinds))})-"
-                      rf"{re.escape(socket.gethostname())}-(\d+)-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+WORK_LOCK = ".lock"
+"""The file in a work folder (``work_dir``) that its process holds an flock on."""
+
+
+@contextmanager
+def work_dir(target: Path, kind: str = "work", *, keep: bool = False) -> Iterator[Path]:
+    """Yield a fresh hidden folder beside ``target`` (``temp_sibling(target, kind)``) for a
+    long job's files, held by this process (an flock on its ``.lock``) until the body ends;
+    then it is deleted, unless ``keep``. The folder gets its name only once locked, so
+    ``remove_stale_work`` never takes a live one for a killed one's. On a file system
+    without locks it has no ``.lock``, and no sweep touches it."""
+    target = Path(target)
+    new = temp_sibling(target, "new")
+    new.mkdir(parents=True)
+    lock = None
     try:
-        entries = list(path.parent.iterdir())
+        lock = os.open(new / WORK_LOCK, os.O_CREAT | os.O_RDWR, 0o644)
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        (new / WORK_LOCK).unlink(missing_ok=True)
+    folder = temp_sibling(target, kind)
+    try:
+        os.rename(new, folder)
+        yield folder
+    finally:
+        if lock is not None:
+            os.close(lock)
+        if not keep:
+            shutil.rmtree(folder, ignore_errors=True)
+        shutil.rmtree(new, ignore_errors=True)
+
+
+def remove_stale_work(target: Path, kind: str = "work") -> list[Path]:
+    """Delete the ``work_dir(target, kind)`` folders whose process has gone (killed before it
+    could delete its own): those whose ``.lock`` this process can take. A live process's,
+    a folder without a lock and anything that will not delete are left. Returns what went."""
+    target = Path(target)
+    name = re.compile(rf"\.{re.escape(target.stem)}\.{re.escape(kind)}-.+-\d+-[0-9a-f]{{8}}"
+                      rf"{re.escape(target.suffix)}")
+    try:
+        entries = [e for e in target.parent.iterdir() if name.fullmatch(e.name)]
     except OSError:
         return []
     removed = []
     for entry in entries:
-        match = name.fullmatch(entry.name)
-        if match is None or _running(int(match.group(1))):
+        try:
+            lock = os.open(entry / WORK_LOCK, os.O_RDWR | os.O_NOFOLLOW)
+        except OSError:
             continue
-        if entry.is_dir() and not entry.is_symlink():
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             shutil.rmtree(entry, ignore_errors=True)
-        else:
-            entry.unlink(missing_ok=True)
-        log.info("removed %s, left by a stopped process", entry)
-        removed.append(entry)
+        except OSError:
+            continue
+        finally:
+            os.close(lock)
+        if not entry.exists():
+            log.info("removed %s, left by a process that was stopped", entry)
+            removed.append(entry)
     return removed
-
-
-def _running(pid: int) -> bool:
-    """Whether process ``pid`` exists on this host (one of another user's counts)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OverflowError):
-        return True
-    return True
 
 
 @contextmanager
