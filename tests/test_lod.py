@@ -213,6 +213,7 @@ def test_add_lod_stopped_midway_leaves_a_whole_bundle(bundle, tmp_path, monkeypa
     monkeypatch.setattr(lod_module, "write_json", write_manifest)
     with pytest.raises(OSError, match="disk full"):
         lod_module.add_lod(copy, coarse_levels=1)
+    assert ["lod" in w for w in writes] == ([False] if fail_at == "write_lod" else [False, True])
     left = load_bundle(copy)
     assert "lod" not in left.manifest
     assert sorted(p.name for p in copy.iterdir() if p.name.startswith(".")) == []  # no temporary left
