@@ -124,9 +124,13 @@ def test_remove_stale_work_takes_only_unlocked_work_folders_of_its_target(tmp_pa
         pass
     unlocked = temp_sibling(target, "work")            # no .lock: a file system without locks
     unlocked.mkdir()
+    users = tmp_path / "users"                         # a link to a folder holding a .lock
+    users.mkdir()
+    (users / ".lock").write_text("")
+    temp_sibling(target, "work").symlink_to(users, target_is_directory=True)
     with work_dir(target) as live:                     # this process's own, in use
         assert remove_stale_work(target) == [stale]
-        assert all(p.is_dir() for p in (kept, other, unlocked, live))
+        assert all(p.is_dir() for p in (kept, other, unlocked, live, users))
     assert not live.exists()
     assert remove_stale_work(tmp_path / "missing" / "tree") == []
 

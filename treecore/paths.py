@@ -90,7 +90,7 @@ def remove_stale_work(target: Path, kind: str = "work") -> list[Path]:
     name = re.compile(rf"\.{re.escape(target.stem)}\.{re.escape(kind)}-.+-\d+-[0-9a-f]{{8}}"
                       rf"{re.escape(target.suffix)}")
     try:
-        entries = [e for e in target.parent.iterdir() if name.fullmatch(e.name)]
+        entries = [e for e in target.parent.iterdir() if name.fullmatch(e.name) and not e.is_symlink()]
     except OSError:
         return []
     removed = []
