@@ -231,6 +231,9 @@ def _stage_photos(photos: list[Incoming], staging: Path, settings: Settings, bud
         if name in TRANSFORMS_NAMES or name.lower().endswith(".json"):
             raise _bad("not_an_image", f"{what}: a JSON file among the photos; send cameras in "
                        "the 'cameras' field")
+        if PurePosixPath(name).suffix.lower() not in IMAGE_EXTENSIONS:  # a job reads no other
+            raise _bad("not_an_image", f"{what}: not a photo's name; photos end in one of "
+                       f"{', '.join(IMAGE_EXTENSIONS)}")
         dst = staging / f"p{k:06d}"
         _copy(item.file, dst, what, settings, budget)
         staged.photos.append(_Photo(name=name, source=what, path=dst))

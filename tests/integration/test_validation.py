@@ -64,6 +64,11 @@ def png(width: int, height: int, channels: int = 4, ext: str = ".png", noise: bo
         return path.read_bytes()
 
 
+GIF_1PX = (b"GIF89a\x01\x00\x01\x00\x80\x00\x00\xff\xff\xff\x00\x00\x00!\xf9\x04\x01\x00\x00\x00"
+           b"\x00,\x00\x00\x00\x00\x01\x00\x01\x00\x00\x02\x02D\x01\x00;")
+"""A valid one-pixel GIF: an image OpenImageIO reads, under an extension no job lists."""
+
+
 def _symlink_zip(target: str) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
@@ -109,6 +114,8 @@ def _cases(photoset) -> dict:
     return {
         "text_as_png": (dict(photos=[("a.png", b"hello, not an image")] + photos[1:]), 422, "not_an_image"),
         "text_file": (dict(photos=photos + [("notes.txt", b"some notes")]), 422, "not_an_image"),
+        "gif_photo": (dict(photos=photos + [("leaf.gif", GIF_1PX)]), 422, "not_an_image"),
+        "no_extension": (dict(photos=photos + [("r_9", r0)]), 422, "not_an_image"),
         "empty_file": (dict(photos=[("r_0.png", b"")] + photos[1:], cameras=cams), 422, "not_an_image"),
         "truncated_png": (dict(photos=[("r_0.png", r0[: len(r0) // 2])] + photos[1:], cameras=cams),
                           422, "corrupt_image"),
@@ -173,7 +180,7 @@ def _cases(photoset) -> dict:
     }
 
 
-CASES = ["text_as_png", "text_file", "empty_file", "truncated_png", "truncated_jpeg", "too_many_files", "file_too_large",
+CASES = ["text_as_png", "text_file", "gif_photo", "no_extension", "empty_file", "truncated_png", "truncated_jpeg", "too_many_files", "file_too_large",
          "job_too_large", "too_many_pixels", "zip_slip", "zip_slip_backslash", "zip_absolute_path",
          "zip_symlink", "zip_corrupt", "zip_bad_deflate", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
          "duplicate_in_zip", "missing_photo", "unmatched_photo", "cameras_not_json",
