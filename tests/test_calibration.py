@@ -307,3 +307,14 @@ def test_a_calibration_stopped_while_publishing_leaves_files_of_one_run(tmp_path
     calibration._publish(out, model, {"run": "newer"}, {"run": "newer"})
     assert [json.loads((out / n).read_text())["run"] for n in ("manifest.json", "transforms.json")] == ["newer"] * 2
     assert (out / "sparse" / "0" / "cameras.txt").read_text() == "newer"
+
+
+def test_photos_under_other_extensions_are_named_when_too_few_remain(tmp_path):
+    """An iPhone's .heic photos are not read: the error says so, naming them."""
+    write_image(tmp_path / "k0.png", np.random.default_rng(0).random((64, 64, 3)).astype(np.float32))
+    for k in (1, 2):
+        shutil.copy(tmp_path / "k0.png", tmp_path / f"k{k}.heic")
+    (tmp_path / "notes.txt").write_text("taken at noon")
+    with pytest.raises(InputError, match=r"only k0.png; .*passed over, by their extension: "
+                                         r"k1.heic, k2.heic \(photos end in one of .png, .jpg"):
+        calibrate_folder(tmp_path, tmp_path / "out")

@@ -31,7 +31,7 @@ import numpy as np
 
 from .camera import Camera, shown_axes
 from .errors import CalibrationError, InputError
-from .imageio import image_orientation, image_size, read_image
+from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import write_json
 from .params import CalibrateParams, MatteParams
 from .paths import remove_stale_work, replace_dir, work_dir
@@ -333,15 +333,30 @@ def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
 
 
 # --------------------------------------------------------------------------- steps
+def _not_photos_by_name(photos_dir: Path) -> str:
+    """"; passed over, by their extension: a.heic, b.gif (photos end in ...)" for the files
+    in ``photos_dir`` that are not photos by name (JSON and text files aside), else ""."""
+    others = sorted(p.name for p in photos_dir.iterdir()
+                    if p.is_file() and not p.name.startswith(".")
+                    and p.suffix.lower() not in IMAGE_EXTENSIONS + (".json", ".txt", ".md", ".tsv"))
+    if not others:
+        return ""
+    return (f"; passed over, by their extension: {', '.join(others[:6])}{' ...' if len(others) > 6 else ''}"
+            f" (photos end in one of {', '.join(IMAGE_EXTENSIONS)})")
+
+
 def _check_photos(photos_dir: Path) -> list[Path]:
     if not photos_dir.is_dir():
         raise InputError(f"{photos_dir}: no such photo folder")
     trimap_suffix = MatteParams().trimap_suffix  # <name>.trimap.png beside a photo: not a photo
     photos = [p for p in list_photos(photos_dir) if not stem(p.name).endswith(trimap_suffix)]
+    passed_over = _not_photos_by_name(photos_dir)
     if len(photos) < 2:
         found = f"only {photos[0].name}" if photos else "no photos"
         raise InputError(f"{photos_dir}: {found}; calibration needs at least 2 photos of the "
-                         "tree from different viewpoints (20-30 around it)")
+                         f"tree from different viewpoints (20-30 around it){passed_over}")
+    if passed_over:
+        log.warning("calibrating %d photos%s", len(photos), passed_over)  # the folder may be a job's link
     unreadable = _unreadable(photos)
     if unreadable:
         raise InputError(f"{photos_dir}: {len(unreadable)} of {len(photos)} photos cannot be read: "
