@@ -50,8 +50,30 @@ ERROR_RESPONSES = {
 }
 
 
+def document(app: FastAPI) -> dict:
+    """The app's OpenAPI spec with every error response (4xx, 5xx) documented as what the
+    app sends: JSON ``ErrorResponse`` (FastAPI writes 422 as its own ``HTTPValidationError``,
+    which the handlers below never send, and an HTML route's errors as HTML)."""
+    if app.openapi_schema is not None:
+        return app.openapi_schema
+    schema = FastAPI.openapi(app)  # FastAPI's own, which it keeps in app.openapi_schema
+    schemas = schema["components"]["schemas"]
+    assert "ErrorResponse" in schemas, "some route must name the ErrorResponse model"
+    for operations in schema["paths"].values():
+        for operation in operations.values():
+            for status, response in operation.get("responses", {}).items():
+                if status[:1] in ("4", "5"):
+                    example = response.get("content", {}).get("application/json", {}).get("example")
+                    doc = {"schema": {"$ref": "#/components/schemas/ErrorResponse"}}
+                    response["content"] = {"application/json": doc | ({"example": example} if example else {})}
+    for unused in ("HTTPValidationError", "ValidationError"):
+        schemas.pop(unused, None)
+    return schema
+
+
 def install(app: FastAPI) -> None:
-    """Map every exception to the JSON error shape at the edge of the app."""
+    """Map every exception to the JSON error shape at the edge of the app, and document it."""
+    app.openapi = lambda: document(app)
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError):

@@ -35,7 +35,7 @@ _UPLOAD_DOC = {
             "type": "object",
             "required": ["photos"],
             "properties": {
-                "photos": {"type": "array", "items": {"type": "string", "format": "binary"},
+                "photos": {"type": "array", "items": {"type": "string", "format": "binary"}, "minItems": 1,
                            "description": "the photos (PNG, JPEG, TIFF, EXR, ...), or one zip "
                                           "of them (it may hold the cameras file too)"},
                 "cameras": {"type": "string", "format": "binary",

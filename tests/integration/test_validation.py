@@ -350,3 +350,22 @@ def test_no_500_for_garbage_bodies(api):
         assert 400 <= r.status_code < 500, r.text
         assert "error" in r.json()
     assert wait_for(lambda: leftovers(api.data_dir) == [], 2, "no leftovers")
+
+
+def test_the_spec_documents_every_error_in_the_shape_sent(api, photoset):
+    """/openapi.json: every 4xx and 5xx of every operation is the JSON ErrorResponse the
+    handlers send (FastAPI would document 422 as its own HTTPValidationError, and the
+    viewer's errors as HTML), and an upload needs at least one photo."""
+    spec = api.get("/openapi.json").json()
+    errors = {(path, method, status): response["content"]
+              for path, operations in spec["paths"].items() for method, operation in operations.items()
+              for status, response in operation["responses"].items() if status[0] in "45"}
+    assert ("/jobs/{job_id}/preview", "get", "422") in errors and ("/jobs/{job_id}/viewer", "get", "409") in errors
+    ref = {"$ref": "#/components/schemas/ErrorResponse"}
+    assert {key: list(content) for key, content in errors.items() if content["application/json"]["schema"] != ref
+            or list(content) != ["application/json"]} == {}
+    assert "HTTPValidationError" not in spec["components"]["schemas"]
+    upload_form = spec["paths"]["/jobs"]["post"]["requestBody"]["content"]["multipart/form-data"]["schema"]
+    assert upload_form["properties"]["photos"]["minItems"] == 1
+    r = upload(api, **_cases(photoset)["params_not_json"][0])
+    assert r.status_code == 422 and set(r.json()) == set(spec["components"]["schemas"]["ErrorResponse"]["required"])
