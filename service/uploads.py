@@ -231,9 +231,6 @@ def _stage_photos(photos: list[Incoming], staging: Path, settings: Settings, bud
         if name in TRANSFORMS_NAMES or name.lower().endswith(".json"):
             raise _bad("not_an_image", f"{what}: a JSON file among the photos; send cameras in "
                        "the 'cameras' field")
-        if PurePosixPath(name).suffix.lower() not in IMAGE_EXTENSIONS:  # a job reads no other
-            raise _bad("not_an_image", f"{what}: not a photo's name; photos end in one of "
-                       f"{', '.join(IMAGE_EXTENSIONS)}")
         dst = staging / f"p{k:06d}"
         _copy(item.file, dst, what, settings, budget)
         staged.photos.append(_Photo(name=name, source=what, path=dst))
@@ -249,6 +246,15 @@ def _check_names(photos: list[_Photo]) -> dict[str, _Photo]:
                        "extension)")
         by_stem[key] = photo
     return by_stem
+
+
+def _check_listed(photos: list[_Photo]) -> None:
+    """A job without cameras finds its photos by extension (``list_photos``): refuse any
+    photo it would pass over. (With cameras, each frame names its photo exactly.)"""
+    for photo in photos:
+        if PurePosixPath(photo.name).suffix.lower() not in IMAGE_EXTENSIONS:
+            raise _bad("not_an_image", f"{photo.source}: not a photo's name; without cameras a "
+                       f"job reads only photos ending in one of {', '.join(IMAGE_EXTENSIONS)}")
 
 
 def _check_images(photos: list[_Photo], settings: Settings) -> None:
@@ -445,6 +451,8 @@ def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Opt
                        f"{settings.min_files}")
         by_stem = _check_names(staged.photos)
         kind, source = _pick_cameras(staged)  # cheap checks before decoding every image
+        if kind == "none":
+            _check_listed(staged.photos)
         _check_images(staged.photos, settings)
         if kind == "transforms":
             _layout_transforms(source, by_stem, input_dir)
