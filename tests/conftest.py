@@ -20,6 +20,19 @@ def folder_bytes(root: Path) -> dict:
             if p.is_file()}
 
 
+def work_left_by_a_stopped_process(target: Path, kind: str = "work") -> Path:
+    """A ``treecore.paths.work_dir`` folder beside ``target`` whose process has exited without
+    deleting it (as a killed run leaves it): made by a child process."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from treecore.paths import work_dir\n"
+            "with work_dir(sys.argv[1], sys.argv[2], keep=True) as folder: print(folder)")
+    out = subprocess.run([sys.executable, "-c", code, str(target), kind], check=True,
+                         capture_output=True, text=True).stdout
+    return Path(out.strip())
+
+
 @pytest.fixture(scope="session")
 def lego():
     return shared_data("lego-25")

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import work_left_by_a_stopped_process
 from treecore.calibration import calibrate_folder, match_pairs, normalise_scene
 from treecore.camera import Camera, look_at
 from treecore.errors import CalibrationError, InputError
 from treecore.imageio import write_image
 from treecore.params import CalibrateParams
-from treecore.paths import work_dir
 from treecore.photoset import load_transforms
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -124,8 +124,8 @@ def test_photos_of_nothing_are_a_calibration_error(tmp_path):
     for k in range(5):
         write_image(tmp_path / "grey" / f"grey{k}.png", np.full((120, 160, 3), 0.3 + 0.1 * k,
                                                                 np.float32))
-    with work_dir(tmp_path / "out" / "calibrate", keep=True) as left:  # as a killed calibration leaves it
-        (left / "model").mkdir()
+    left = work_left_by_a_stopped_process(tmp_path / "out" / "calibrate")  # as a killed calibration leaves it
+    (left / "model").mkdir()
     with pytest.raises(CalibrationError, match=r"5 of 5 photos have almost no image features.*"
                                                r"grey0.png, grey1.png"):
         calibrate_folder(tmp_path / "grey", tmp_path / "out")

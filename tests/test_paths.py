@@ -10,7 +10,8 @@ from treecore.billboard import ViewTextures
 from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.jsonio import write_json
-from treecore.paths import atomic_dir, atomic_file, remove_stale_work, replace_dir, temp_sibling, work_dir
+from tests.conftest import work_left_by_a_stopped_process
+from treecore.paths import atomic_dir, atomic_file, remove_stale_work, replace_dir, work_dir
 
 
 def test_atomic_file_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
@@ -114,24 +115,33 @@ def test_a_killed_process_work_folder_is_deleted_and_a_live_one_kept(tmp_path):
     assert remove_stale_work(target) == [folder] and not folder.exists()
 
 
-def test_remove_stale_work_takes_only_unlocked_work_folders_of_its_target(tmp_path):
+def test_remove_stale_work_takes_only_unlocked_work_folders_of_this_host_and_target(tmp_path, monkeypatch):
+    import socket
+
     target = tmp_path / "tree"
-    with work_dir(target, keep=True) as stale:        # as a killed process leaves it
-        (stale / "sub").mkdir()
-    with work_dir(target, "kept", keep=True) as kept:  # --keep-work's
-        pass
-    with work_dir(tmp_path / "trees", keep=True) as other:  # another target's
-        pass
-    unlocked = temp_sibling(target, "work")            # no .lock: a file system without locks
+    stale = work_left_by_a_stopped_process(target)
+    (stale / "sub").mkdir()
+    kept = work_left_by_a_stopped_process(target, "kept")           # --keep-work's
+    other = work_left_by_a_stopped_process(tmp_path / "trees")      # another target's
+    elsewhere = tmp_path / stale.name.replace(socket.gethostname(), "elsewhere")
+    shutil.copytree(work_left_by_a_stopped_process(tmp_path / "x"), elsewhere)  # another host's
+    host = socket.gethostname()
+    unlocked = tmp_path / f".tree.work-{host}-1-0123abcd"         # no .lock: no locks there
     unlocked.mkdir()
-    users = tmp_path / "users"                         # a link to a folder holding a .lock
+    users = tmp_path / "users"                                     # a link to a user's folder
     users.mkdir()
     (users / ".lock").write_text("")
-    temp_sibling(target, "work").symlink_to(users, target_is_directory=True)
-    with work_dir(target) as live:                     # this process's own, in use
+    link = tmp_path / f".tree.work-{host}-1-abcdef01"
+    link.symlink_to(users, target_is_directory=True)
+    with work_dir(target, keep=True) as mine:                      # this process's, lock let go
+        pass
+    deleted = []
+    real_rmtree = shutil.rmtree
+    monkeypatch.setattr(shutil, "rmtree", lambda path, **kw: (deleted.append(Path(path)), real_rmtree(path, **kw)))
+    with work_dir(target) as live:                                 # this process's, in use
         assert remove_stale_work(target) == [stale]
-        assert all(p.is_dir() for p in (kept, other, unlocked, live, users))
-    assert not live.exists()
+        assert all(p.is_dir() for p in (kept, other, elsewhere, unlocked, users, mine, live))
+    assert link not in deleted and not live.exists()  # rmtree never handed the link
     assert remove_stale_work(tmp_path / "missing" / "tree") == []
 
 
@@ -140,8 +150,8 @@ def test_a_run_clears_the_work_folder_a_killed_run_left(tmp_path):
     from treecore.errors import InputError
     from treecore.params import PipelineParams
 
-    with work_dir(tmp_path / "bundle", keep=True) as left:
-        (left / "reconstruct").mkdir()
+    left = work_left_by_a_stopped_process(tmp_path / "bundle")
+    (left / "reconstruct").mkdir()
     photos = tmp_path / "photos"
     photos.mkdir()
     with pytest.raises(InputError):  # an empty folder: the run stops at once, after the clean-up

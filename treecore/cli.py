@@ -316,7 +316,7 @@ def cmd_calibrate(args) -> int:
     from .calibration import calibrate_folder
     from .params import CalibrateParams
 
-    out = check_out_folder(args.out)  # calibrate_folder replaces its own files there and touches nothing else
+    out = check_out_folder(args.out)  # calibrate_folder replaces its own files there, works in .calibrate.work-*
     bar = ProgressLine()
     info = calibrate_folder(Path(args.photos), out, CalibrateParams(),
                             progress=lambda d, t: bar("calibrate", d, t))

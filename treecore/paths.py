@@ -63,7 +63,8 @@ def work_dir(target: Path, kind: str = "work", *, keep: bool = False) -> Iterato
     without locks it has no ``.lock``, and no sweep touches it."""
     target = Path(target)
     new = temp_sibling(target, "new")
-    new.mkdir(parents=True)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    new.mkdir(mode=0o700)  # intermediate files and the input's link: the user's own
     lock = None
     try:
         lock = os.open(new / WORK_LOCK, os.O_CREAT | os.O_RDWR, 0o644)
@@ -74,23 +75,26 @@ def work_dir(target: Path, kind: str = "work", *, keep: bool = False) -> Iterato
     try:
         os.rename(new, folder)
         yield folder
-    finally:
-        if lock is not None:
-            os.close(lock)
+    finally:  # deleted while still locked, so no sweep takes it for a killed one's
         if not keep:
             shutil.rmtree(folder, ignore_errors=True)
         shutil.rmtree(new, ignore_errors=True)
+        if lock is not None:
+            os.close(lock)
 
 
 def remove_stale_work(target: Path, kind: str = "work") -> list[Path]:
     """Delete the ``work_dir(target, kind)`` folders whose process has gone (killed before it
-    could delete its own): those whose ``.lock`` this process can take. A live process's,
-    a folder without a lock and anything that will not delete are left. Returns what went."""
+    could delete its own): those of this host, not of this process, whose ``.lock`` this
+    process can take. (Another host's are left: on some network mounts a lock is seen only
+    by the host that holds it.) A live process's, a folder without a lock and anything that
+    will not delete are left too. Returns what went."""
     target = Path(target)
-    name = re.compile(rf"\.{re.escape(target.stem)}\.{re.escape(kind)}-.+-\d+-[0-9a-f]{{8}}"
-                      rf"{re.escape(target.suffix)}")
+    name = re.compile(rf"\.{re.escape(target.stem)}\.{re.escape(kind)}-{re.escape(socket.gethostname())}"
+                      rf"-(\d+)-[0-9a-f]{{8}}{re.escape(target.suffix)}")
     try:
-        entries = [e for e in target.parent.iterdir() if name.fullmatch(e.name) and not e.is_symlink()]
+        entries = [e for e in target.parent.iterdir()
+                   if (m := name.fullmatch(e.name)) and int(m.group(1)) != os.getpid() and not e.is_symlink()]
     except OSError:
         return []
     removed = []
