@@ -34,8 +34,8 @@ from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, image_size, read_image
 from treecore.jsonio import parse_json
 from treecore.params import parse_params
-from treecore.photoset import (find_colmap_model, load_colmap, load_transforms, model_image_path,
-                               read_colmap_model, stem)
+from treecore.photoset import (find_colmap_model, is_photo_name, load_colmap, load_transforms,
+                               model_image_path, read_colmap_model, stem)
 
 from worker.jobs import JobStore, new_job_id, new_record
 from worker.settings import Settings
@@ -182,7 +182,7 @@ def _extract_zip(item: Incoming, staging: Path, settings: Settings, budget: _Bud
             if str(rel).startswith(_IGNORED_PREFIXES) or rel.name.startswith("."):
                 staged.ignored.append(str(rel))
                 continue
-            is_image = rel.suffix.lower() in IMAGE_EXTENSIONS
+            is_image = is_photo_name(rel)
             is_camera = rel.name in TRANSFORMS_NAMES or rel.name in COLMAP_NAMES
             if not ((is_image and want_photos) or is_camera):
                 staged.ignored.append(str(rel))
@@ -252,7 +252,7 @@ def _check_listed(photos: list[_Photo]) -> None:
     """A job without cameras finds its photos by extension (``list_photos``): refuse any
     photo it would pass over. (With cameras, each frame names its photo exactly.)"""
     for photo in photos:
-        if PurePosixPath(photo.name).suffix.lower() not in IMAGE_EXTENSIONS:
+        if not is_photo_name(photo.name):
             raise _bad("not_an_image", f"{photo.source}: not a photo's name; without cameras a "
                        f"job reads only photos ending in one of {', '.join(IMAGE_EXTENSIONS)}")
 

@@ -35,7 +35,7 @@ from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import write_json
 from .params import CalibrateParams, MatteParams
 from .paths import remove_stale_work, replace_dir, work_dir
-from .photoset import list_photos, load_colmap, stem
+from .photoset import is_photo_name, list_photos, load_colmap, stem
 from .stages import Progress
 
 log = logging.getLogger(__name__)
@@ -338,7 +338,7 @@ def _not_photos_by_name(photos_dir: Path) -> str:
     in ``photos_dir`` that are not photos by name (JSON and text files aside), else ""."""
     others = sorted(p.name for p in photos_dir.iterdir()
                     if p.is_file() and not p.name.startswith(".")
-                    and p.suffix.lower() not in IMAGE_EXTENSIONS + (".json", ".txt", ".md", ".tsv"))
+                    and not is_photo_name(p) and p.suffix.lower() not in (".json", ".txt", ".md", ".tsv"))
     if not others:
         return ""
     return (f"; passed over, by their extension: {', '.join(others[:6])}{' ...' if len(others) > 6 else ''}"

@@ -70,11 +70,17 @@ class PhotoSet:
         return self
 
 
+def is_photo_name(name: str | os.PathLike) -> bool:
+    """Whether a file called ``name`` is a photo by its extension (``IMAGE_EXTENSIONS``, any
+    case): what a folder without cameras is read for (``list_photos``)."""
+    return Path(name).suffix.lower() in IMAGE_EXTENSIONS
+
+
 def stem(file_path: str) -> str:
     """Frame name: ``./train/r_0`` -> ``r_0``, ``images/a.jpg`` -> ``a``."""
     name = Path(str(file_path).replace("\\", "/")).name
     suffix = Path(name).suffix
-    return name[: -len(suffix)] if suffix.lower() in IMAGE_EXTENSIONS else name
+    return name[: -len(suffix)] if is_photo_name(name) else name
 
 
 def model_image_path(name: str) -> PurePosixPath:
@@ -93,7 +99,7 @@ def find_image(folder: Path, file_path: str) -> Path | None:
     exact = folder / file_path
     if exact.is_file():
         return exact
-    base = exact if exact.suffix.lower() not in IMAGE_EXTENSIONS else exact.with_suffix("")
+    base = exact.with_suffix("") if is_photo_name(exact) else exact
     for ext in IMAGE_EXTENSIONS + tuple(e.upper() for e in IMAGE_EXTENSIONS):
         cand = base.with_name(base.name + ext)
         if cand.is_file():
@@ -104,7 +110,7 @@ def find_image(folder: Path, file_path: str) -> Path | None:
 def list_photos(folder: Path) -> list[Path]:
     """Image files directly in ``folder``, sorted by name."""
     return sorted(p for p in Path(folder).iterdir()
-                  if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS and not p.name.startswith("."))
+                  if p.is_file() and is_photo_name(p) and not p.name.startswith("."))
 
 
 # --------------------------------------------------------------------------- transforms.json
