@@ -15,8 +15,6 @@ Readers check ``format`` and ``version`` and refuse what they do not know.
 """
 from __future__ import annotations
 
-import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -24,7 +22,7 @@ from typing import Optional
 import numpy as np
 
 from .camera import Camera, shown_axes
-from .errors import InputError
+from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .hull import check_hull, check_subcell
 from .jsonio import read_json
@@ -189,7 +187,7 @@ def _read_cells(cpath: Path):
             arrays = [f[k] for k in ("coords", "opacity", "colour")]
             hull = f["hull"] if "hull" in f.files else None
             subcell = f["subcell"] if "subcell" in f.files else None
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+    except DAMAGED_NPZ as exc:
         raise InputError(f"{cpath}: unreadable cell arrays ({type(exc).__name__}: {exc})") from None
     if not all(isinstance(a, np.ndarray) and a.dtype.kind in "iuf" and a.ndim >= 1 for a in arrays):
         raise InputError(f"{cpath}: coords, opacity and colour must be numeric arrays")

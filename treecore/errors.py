@@ -5,6 +5,9 @@ pickling across a Celery worker (``Exception.__init__(self, message)``).
 """
 from __future__ import annotations
 
+import zipfile
+import zlib
+
 
 class TreecoreError(Exception):
     """Root of all treecore errors. ``code`` is a stable machine-readable name."""
@@ -35,6 +38,11 @@ class ConvergenceError(TreecoreError):
     """An iterative solver stopped above its tolerance."""
 
     code = "not_converged"
+
+
+DAMAGED_NPZ = (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
+"""What ``np.load`` of a damaged or cut .npz raises, and reading its arrays or a missing one:
+the readers of bundle files turn these into an InputError naming the file."""
 
 
 def one_line(message: str) -> str:

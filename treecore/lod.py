@@ -35,8 +35,6 @@ Switching rule (shared by the CPU compositor ``render_lod`` and the WebGL viewer
 from __future__ import annotations
 
 import logging
-import zipfile
-import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,7 +45,7 @@ import numpy as np
 
 from .billboard.api import Textures
 from .camera import Camera
-from .errors import InputError
+from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .jsonio import write_json
 from .paths import atomic_dir
@@ -292,8 +290,7 @@ def read_lod(bundle) -> Optional[Lod]:
         _check_levels(levels)
     except InputError:
         raise  # a level's textures: read_packed names their folder and the problem
-    except (KeyError, IndexError, OSError, ValueError, TypeError, EOFError, zipfile.BadZipFile,
-            zlib.error) as exc:
+    except (*DAMAGED_NPZ, IndexError, TypeError) as exc:
         raise InputError(f"{root}: unreadable LOD levels ({exc})") from None
     return Lod(levels, tree_centre, texel_px)
 

@@ -22,8 +22,6 @@ import logging
 import math
 import os
 import time
-import zipfile
-import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +31,7 @@ import numpy as np
 
 from .._threads import over_range
 from ..billboard.api import Textures, occlusion_flags, working_scales
-from ..errors import InputError
+from ..errors import DAMAGED_NPZ, InputError
 from ..imageio import read_image, write_image
 from . import _kernels
 
@@ -363,8 +361,7 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
     try:
         size, layouts = _atlas_layouts(table)
         rgb_slot, alpha_slot, valid, occluded = _read_table(folder, table)
-    except (KeyError, OSError, ValueError, TypeError, EOFError, zipfile.BadZipFile,
-            zlib.error) as exc:
+    except (*DAMAGED_NPZ, TypeError) as exc:
         raise InputError(f"{folder}: unreadable packing table ({exc})") from None
     names = [fname for name in ("rgb", "alpha") for fname in layouts[name]["files"]]
     with ThreadPoolExecutor(max_workers=max(1, min(len(names), os.cpu_count() or 1))) as pool:
