@@ -11,7 +11,8 @@ from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.jsonio import write_json
 from tests.conftest import work_left_by_a_stopped_process
-from treecore.paths import atomic_dir, atomic_file, remove_stale_work, replace_dir, work_dir
+from treecore.paths import (atomic_dir, atomic_file, remove, remove_stale_work, replace_dir, temp_sibling,
+                            temp_siblings, work_dir)
 
 
 def test_atomic_file_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
@@ -173,3 +174,31 @@ def test_a_kept_work_folder_survives_the_next_run(tmp_path, capsys):
     with pytest.raises(InputError):
         run_pipeline(photos, tmp_path / "bundle", PipelineParams(), quiet=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["photos", (tmp_path / kept).name])
+
+
+def test_temp_siblings_names_what_the_writers_of_that_path_leave_and_nothing_else(tmp_path):
+    bundle, manifest = tmp_path / "bundle", tmp_path / "manifest.json"
+    theirs = [temp_sibling(bundle), temp_sibling(bundle, "old"), temp_sibling(manifest),
+              tmp_path / ".bundle.tmp-other-host.example-17-0123abcd"]  # any host, any pid
+    not_theirs = [bundle, manifest, temp_sibling(bundle, "work"), temp_sibling(tmp_path / "bundle2"),
+                  temp_sibling(tmp_path / "manifest.txt"), tmp_path / ".bundle.tmp-host-17-0123abcd.old",
+                  tmp_path / ".bundle.tmp-notes", tmp_path / ".bundle.tmp-host-x-0123abcd"]
+    for path in theirs + not_theirs:
+        path.write_bytes(b"")
+    assert temp_siblings(bundle) == sorted(theirs[:2] + theirs[3:])
+    assert temp_siblings(manifest) == [theirs[2]]
+    assert temp_siblings(tmp_path / "missing" / "bundle") == []
+
+
+def test_remove_deletes_a_folder_a_file_or_a_link_but_never_what_a_link_points_to(tmp_path):
+    target = tmp_path / "target"
+    target.mkdir()
+    (target / "keep.txt").write_text("kept")
+    folder, file, link = tmp_path / "folder", tmp_path / "file.txt", tmp_path / "link"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "sub" / "a.txt").write_text("a")
+    file.write_text("f")
+    link.symlink_to(target)
+    assert all(remove(p) for p in (folder, file, link, tmp_path / "never-was"))
+    assert not folder.exists() and not file.exists() and not link.is_symlink()
+    assert (target / "keep.txt").read_text() == "kept"

@@ -6,7 +6,8 @@ publishes is written under a temporary sibling name and renamed into place
 (``atomic_file``, ``atomic_dir``, ``replace_dir``): a reader sees the old one or the new
 one, never half of one, and a failed write leaves nothing behind. A long job's files go
 in a locked work folder (``work_dir``); what a killed job left there, the next job beside
-it deletes (``remove_stale_work``).
+it deletes (``remove_stale_work``). The temporaries a killed writer left beside a path
+(``temp_siblings``) may go only by the hand of one that alone writes that path.
 """
 from __future__ import annotations
 
@@ -139,10 +140,35 @@ def replace_dir(src: Path, final: Path) -> None:
     if final.exists() or final.is_symlink():
         os.replace(final, old)
     os.replace(src, final)
-    if old.is_dir() and not old.is_symlink():
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        old.unlink(missing_ok=True)
+    remove(old)
+
+
+def remove(path: Path) -> bool:
+    """Delete ``path``: a folder with all it holds, a file, or a link itself (never what it
+    points to). True when nothing is left there (also when nothing was)."""
+    path = Path(path)
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+    except OSError:
+        pass
+    return not (path.exists() or path.is_symlink())
+
+
+def temp_siblings(path: Path) -> list[Path]:
+    """The temporaries of ``path`` that exist now: the names ``temp_sibling(path, "tmp")``
+    and ``temp_sibling(path, "old")`` give (what ``atomic_file``, ``atomic_dir`` and
+    ``replace_dir`` write), of any process on any host. A writer of ``path`` killed midway
+    leaves them; a live one is writing them, so only a caller that alone may write ``path``
+    (holding its writers' lock) may delete them."""
+    path = Path(path)
+    name = re.compile(rf"\.{re.escape(path.stem)}\.(?:tmp|old)-.+-\d+-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+    try:
+        return sorted(e for e in path.parent.iterdir() if name.fullmatch(e.name))
+    except OSError:
+        return []
 
 
 @contextmanager

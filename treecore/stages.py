@@ -79,6 +79,25 @@ def run(name: str, job_dir: Path, params, progress: Optional[Progress] = None) -
     return result
 
 
+_FOLDERS = {"calibrate": "calibrate", "matte": "matte", "reconstruct": "reconstruct", "pack": "bundle",
+            "preview": "preview"}
+"""The folder each stage publishes in the job folder (textures: one file per view)."""
+
+
+def outputs(job_dir: Path, name: str) -> list[Path]:
+    """What stage ``name`` (one of STAGES, or ``"finish"`` for ``finalise_bundle``) publishes
+    in ``job_dir``, each by one rename (``treecore.paths``), so that a run of it killed midway
+    leaves temporaries of these names only. The textures of each view, which a view's own
+    task and the textures stage (for views left missing) both write, are ``texture_path``."""
+    job_dir = Path(job_dir)
+    if name == "finish":
+        return [job_dir / "bundle" / "preview.png", job_dir / "bundle" / "manifest.json"]
+    if name not in STAGES:
+        raise InputError(f"unknown stage {name!r}; one of {', '.join(STAGES)}")
+    folder = [job_dir / _FOLDERS[name]] if name in _FOLDERS else []
+    return folder + [_record_path(job_dir, name)]
+
+
 # --------------------------------------------------------------------------- inputs
 def input_dir(job_dir: Path) -> Path:
     return Path(job_dir) / "input"
@@ -319,10 +338,9 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
 
 def _stage_records(job_dir: Path) -> dict:
     """Results of the stages run so far, as recorded in job/stages/<name>.json."""
-    folder = Path(job_dir) / "stages"
     out = {}
     for name in STAGES:
-        path = folder / f"{name}.json"
+        path = _record_path(job_dir, name)
         if path.is_file():
             out[name] = json.loads(path.read_text())
     return out
@@ -403,7 +421,8 @@ def view_count(job_dir: Path) -> int:
     return len(load_photoset(job_dir))
 
 
-def _texture_path(job_dir: Path, k: int) -> Path:
+def texture_path(job_dir: Path, k: int) -> Path:
+    """The textures of view ``k`` (``ViewTextures.save``)."""
     return Path(job_dir) / "textures" / f"view_{k:04d}.npz"
 
 
@@ -420,7 +439,7 @@ def textures_view(job_dir: Path, params, view_index: int, progress: Optional[Pro
     vt = generate_view_textures(grid, photoset.cameras[view_index], colours[0], alphas[0], params.textures,
                                 **texture_options(params.textures), hull=load_hull(job_dir),
                                 subcell=load_subcell(job_dir))
-    vt.save(_texture_path(job_dir, view_index))
+    vt.save(texture_path(job_dir, view_index))
     if progress:
         progress(1, 1)
     return StageResult(f"textures[{view_index}]", seconds=round(time.perf_counter() - start, 4),
@@ -432,7 +451,7 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
     from .billboard import generate_textures, texture_options
 
     photoset = load_photoset(job_dir)
-    missing = [k for k in range(len(photoset)) if not _texture_path(job_dir, k).is_file()]
+    missing = [k for k in range(len(photoset)) if not texture_path(job_dir, k).is_file()]
     if missing:
         grid, _, _ = load_reconstruction(job_dir)
         alphas, colours = load_views(job_dir, photoset, missing)
@@ -441,7 +460,7 @@ def _textures(job_dir: Path, params, progress: Progress) -> StageResult:
                                 hull=load_hull(job_dir),
                                 subcell=load_subcell(job_dir))
         for i, k in enumerate(missing):
-            tex.view(i).save(_texture_path(job_dir, k))
+            tex.view(i).save(texture_path(job_dir, k))
     return StageResult("textures", info={"views": len(photoset), "views_computed_here": len(missing)})
 
 
@@ -451,7 +470,7 @@ def load_textures(job_dir: Path, n_views: int):
 
     views = []
     for k in range(n_views):
-        path = _texture_path(job_dir, k)
+        path = texture_path(job_dir, k)
         if not path.is_file():
             raise InputError(f"{job_dir}: textures of view {k} are missing (run the textures stage)")
         views.append(ViewTextures.load(path))
@@ -470,9 +489,13 @@ _STAGE_FUNCTIONS: dict[str, Callable[[Path, object, Progress], StageResult]] = {
 
 def record(job_dir: Path, result: StageResult) -> None:
     """Keep a stage's result in job/stages/<name>.json (the bundle manifest gathers them)."""
-    folder = Path(job_dir) / "stages"
-    folder.mkdir(parents=True, exist_ok=True)
-    write_json(folder / f"{result.name}.json", result.to_json())
+    path = _record_path(job_dir, result.name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, result.to_json())
+
+
+def _record_path(job_dir: Path, name: str) -> Path:
+    return Path(job_dir) / "stages" / f"{name}.json"
 
 
 def run_all(job_dir: Path, params, progress: Optional[Callable[[str, int, int], None]] = None,

@@ -4,7 +4,8 @@ Tasks take a job id (and a view index), never data. They acknowledge late and ar
 redelivered when their worker dies; they are idempotent because every stage writes under a
 temporary name and renames, and because a stage the job record marks done is not run again.
 Only transient errors (OSError, lost Redis connection) are retried; a ``TreecoreError``
-(``InputError``, ...) fails the job with its code and message at once.
+(``InputError``, ...) fails the job with its code and message at once. What a killed run
+left half-written, the next run of its stage deletes (``remove_stale_temps``).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from celery.utils.log import get_task_logger
 from treecore import stages
 from treecore.errors import TreecoreError
 from treecore.params import parse_params
+from treecore.paths import remove, temp_siblings
 
 from . import jobs, pipeline
 from .app import celery_app, task_name
@@ -151,14 +153,15 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
         raise Ignore()  # deleted, cancelled, or already finished by a duplicate of this task
     if _stage_done(record, name, view):
         return job_id
-    lock = name if view is None else f"{name}_view_{view}"
     try:
-        with store.stage_lock(job_id, lock, still_wanted=lambda: _is_active(store.read_disk(job_id))):
+        with store.stage_lock(job_id, _lock_name(name, view),
+                              still_wanted=lambda: _is_active(store.read_disk(job_id))):
             record = store.read_disk(job_id)  # a duplicate may have finished it while we waited
             if not _is_active(record):
                 raise Ignore()
             if _stage_done(record, name, view):
                 return job_id
+            remove_stale_temps(store, job_id, name, view)
             _mark_running(store, job_id, name, view, task.request.id)
             params = parse_params(record["params"])
             job_dir = store.job_dir(job_id)
@@ -186,6 +189,40 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
     logger.info("job %s: %s%s %s in %.2f s", job_id, name, "" if view is None else f"[{view}]",
                 "skipped" if result.skipped else "done", result.seconds)
     return job_id
+
+
+def _lock_name(name: str, view: Optional[int]) -> str:
+    """The stage lock of stage ``name``, or of one view of it."""
+    return name if view is None else f"{name}_view_{view}"
+
+
+def remove_stale_temps(store: JobStore, job_id: str, name: str, view: Optional[int] = None) -> list[Path]:
+    """Delete the temporaries a killed run of stage ``name`` (of its view ``view``) left
+    beside what it publishes (``stages.outputs``): a half-written bundle, say. Called holding
+    the stage's lock, so no live run of the stage is writing them. A view's textures have a
+    second writer, the textures stage (the gather, for views left missing), so theirs go only
+    when that other's lock is free too: they are listed first, and the other writes only
+    while holding its lock. Returns what went; a failure to look or delete is only logged."""
+    try:
+        job_dir = store.job_dir(job_id)
+        if view is not None:  # (path, the lock its other writer holds, or None)
+            targets = [(stages.texture_path(job_dir, view), _lock_name(name, None))]
+        else:
+            targets = [(path, None) for path in stages.outputs(job_dir, name)]
+        if name == "textures" and view is None:
+            targets += [(stages.texture_path(job_dir, k), _lock_name(name, k))
+                        for k in range(stages.view_count(job_dir))]
+        removed = []
+        for path, other_writer in targets:
+            found = temp_siblings(path)
+            if found and (other_writer is None or store.stage_lock_free(job_id, other_writer)):
+                removed += [p for p in found if remove(p)]
+    except (OSError, TreecoreError, JobGone) as exc:
+        logger.warning("job %s: could not look for what a stopped %s left: %s", job_id, name, exc)
+        return []
+    for path in removed:
+        logger.info("job %s: removed %s, left half-written by a stopped run", job_id, path.name)
+    return removed
 
 
 def _with_fan_out(record: dict, name: str, result: stages.StageResult) -> stages.StageResult:
@@ -316,7 +353,12 @@ def finish(self: Task, job_id: str) -> str:
     missing = jobs.first_pending_stage(record)
     if missing is not None:
         raise RuntimeError(f"stage {missing!r} did not complete")
-    stages.finalise_bundle(store.job_dir(job_id))  # preview.png and every stage's record
+    try:
+        with store.stage_lock(job_id, "finish", still_wanted=lambda: _is_active(store.read_disk(job_id))):
+            remove_stale_temps(store, job_id, "finish")
+            stages.finalise_bundle(store.job_dir(job_id))  # preview.png and every stage's record
+    except JobGone:
+        raise Ignore() from None
 
     def mutate(r: dict) -> Optional[bool]:
         if r["state"] in TERMINAL:

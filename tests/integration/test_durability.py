@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import pytest
 import redis
 
-from .conftest import cameras_bytes, photo_files, tail, upload
+from treecore.paths import temp_sibling
+
+from .conftest import MAIN_REDIS_URL, cameras_bytes, make_photoset, photo_files, tail, upload
 
 pytestmark = pytest.mark.integration
 
@@ -37,6 +40,7 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
     time.sleep(0.5)
     job = stack.job(job_id)
     assert job["state"] == "running" and job["stage"] == "reconstruct"
+    half_written = _left_by_killed_writers(stack.data_dir / job_id)
 
     stack.start_worker("rescuer")
     job = stack.wait_done(job_id, timeout=120)
@@ -47,6 +51,8 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
     r = stack.client.get(f"/jobs/{job_id}/bundle")
     assert r.status_code == 200 and r.content[:2] == b"PK"
     log = tail(stack.workers[1].log, 5000)
+    assert not [p.name for p in half_written if p.exists()]  # each went when its stage ran again
+    assert "left half-written by a stopped run" in log
     if how == "orphan_scan":  # well before the broker's 60 s
         assert "stage reconstruct was left running by a lost worker" in log, log
     else:
@@ -55,6 +61,51 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
                   if "treecore.reconstruct[" in ln and "received" in ln]
         task_id = killed[-1].split("treecore.reconstruct[")[1].split("]")[0]
         assert f"treecore.reconstruct[{task_id}] received" in log  # the same task, redelivered
+
+
+def _left_by_killed_writers(job_dir: Path) -> list[Path]:
+    """What writers killed midway would leave beside outputs of the stages a job has still to
+    run (reconstruct, the textures of view 0, pack replacing a bundle, preview's record): the
+    ``temp_sibling`` names that ``atomic_dir``, ``replace_dir`` and ``atomic_file`` write."""
+    folders = [temp_sibling(job_dir / "reconstruct"), temp_sibling(job_dir / "bundle", "old")]
+    files = [temp_sibling(job_dir / "textures" / "view_0000.npz"), temp_sibling(job_dir / "stages" / "preview.json")]
+    for folder in folders:
+        folder.mkdir()
+        (folder / "grid.npz").write_bytes(b"half a file")
+    for file in files:
+        file.parent.mkdir(exist_ok=True)
+        file.write_bytes(b"half a file")
+    return folders + files
+
+
+def test_only_temporaries_no_live_run_writes_are_removed(tmp_path):
+    """A stage's run removes the temporaries beside its outputs, but a view's textures have two
+    writers (the view's task and the gather): while the other holds its lock, they stay."""
+    from worker.jobs import JobStore, new_job_id
+    from worker.settings import Settings
+    from worker.tasks import remove_stale_temps
+
+    store = JobStore(Settings(data_dir=tmp_path / "jobs", redis_url=MAIN_REDIS_URL))  # locks: files only
+    job_id = new_job_id()
+    job = store.job_dir(job_id)
+    make_photoset(job / "input", n=2, size=16)
+    view0, view1 = (temp_sibling(job / "textures" / f"view_{k:04d}.npz") for k in (0, 1))
+    record, other = temp_sibling(job / "stages" / "textures.json"), temp_sibling(job / "stages" / "pack.json")
+    manifest = temp_sibling(job / "bundle" / "manifest.json")
+    for path in (view0, view1, record, other, manifest):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"half a file")
+
+    with store.stage_lock(job_id, "textures_view_0"):  # view 0's task is live: the gather leaves its file
+        assert remove_stale_temps(store, job_id, "textures") == [record, view1]
+    assert view0.exists() and other.exists() and manifest.exists()
+    view1.write_bytes(b"half a file")
+    with store.stage_lock(job_id, "textures"):  # the gather is live: view 1's task leaves its file
+        assert remove_stale_temps(store, job_id, "textures", view=1) == []
+    assert remove_stale_temps(store, job_id, "textures", view=1) == [view1]
+    assert remove_stale_temps(store, job_id, "textures", view=0) == [view0]
+    assert remove_stale_temps(store, job_id, "finish") == [manifest]
+    assert other.exists()
 
 
 def test_redis_restarted_mid_job(own_stack, own_redis, photoset):
