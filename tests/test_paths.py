@@ -1,6 +1,7 @@
 """treecore.paths: what every writer relies on. A write that fails leaves the old file or
 folder as it was and no temporary name behind; one that succeeds leaves only the new one."""
 import shutil
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -178,11 +179,13 @@ def test_a_kept_work_folder_survives_the_next_run(tmp_path, capsys):
 
 def test_temp_siblings_names_what_the_writers_of_that_path_leave_and_nothing_else(tmp_path):
     bundle, manifest = tmp_path / "bundle", tmp_path / "manifest.json"
+    host = socket.gethostname()
     theirs = [temp_sibling(bundle), temp_sibling(bundle, "old"), temp_sibling(manifest),
-              tmp_path / ".bundle.tmp-other-host.example-17-0123abcd"]  # any host, any pid
+              tmp_path / f".bundle.tmp-{host}-17-0123abcd"]  # any process of this host
     not_theirs = [bundle, manifest, temp_sibling(bundle, "work"), temp_sibling(tmp_path / "bundle2"),
-                  temp_sibling(tmp_path / "manifest.txt"), tmp_path / ".bundle.tmp-host-17-0123abcd.old",
-                  tmp_path / ".bundle.tmp-notes", tmp_path / ".bundle.tmp-host-x-0123abcd"]
+                  temp_sibling(tmp_path / "manifest.txt"), tmp_path / f".bundle.tmp-{host}-17-0123abcd.old",
+                  tmp_path / ".bundle.tmp-other-host-17-0123abcd", tmp_path / ".bundle.tmp-notes",
+                  tmp_path / f".bundle.tmp-{host}-x-0123abcd"]
     for path in theirs + not_theirs:
         path.write_bytes(b"")
     assert temp_siblings(bundle) == sorted(theirs[:2] + theirs[3:])
@@ -199,6 +202,6 @@ def test_remove_deletes_a_folder_a_file_or_a_link_but_never_what_a_link_points_t
     (folder / "sub" / "a.txt").write_text("a")
     file.write_text("f")
     link.symlink_to(target)
-    assert all(remove(p) for p in (folder, file, link, tmp_path / "never-was"))
+    assert all(remove(p) for p in (folder, file, link)) and not remove(tmp_path / "never-was")
     assert not folder.exists() and not file.exists() and not link.is_symlink()
     assert (target / "keep.txt").read_text() == "kept"

@@ -145,8 +145,10 @@ def replace_dir(src: Path, final: Path) -> None:
 
 def remove(path: Path) -> bool:
     """Delete ``path``: a folder with all it holds, a file, or a link itself (never what it
-    points to). True when nothing is left there (also when nothing was)."""
+    points to). True when something was there and nothing is now."""
     path = Path(path)
+    if not (path.exists() or path.is_symlink()):
+        return False
     try:
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path, ignore_errors=True)
@@ -160,11 +162,13 @@ def remove(path: Path) -> bool:
 def temp_siblings(path: Path) -> list[Path]:
     """The temporaries of ``path`` that exist now: the names ``temp_sibling(path, "tmp")``
     and ``temp_sibling(path, "old")`` give (what ``atomic_file``, ``atomic_dir`` and
-    ``replace_dir`` write), of any process on any host. A writer of ``path`` killed midway
+    ``replace_dir`` write), of any process of this host. A writer of ``path`` killed midway
     leaves them; a live one is writing them, so only a caller that alone may write ``path``
-    (holding its writers' lock) may delete them."""
+    (holding its writers' lock) may delete them. (Another host's are not listed: on some
+    network mounts a lock is seen only by the host that holds it.)"""
     path = Path(path)
-    name = re.compile(rf"\.{re.escape(path.stem)}\.(?:tmp|old)-.+-\d+-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+    name = re.compile(rf"\.{re.escape(path.stem)}\.(?:tmp|old)-{re.escape(socket.gethostname())}"
+                      rf"-\d+-[0-9a-f]{{8}}{re.escape(path.suffix)}")
     try:
         return sorted(e for e in path.parent.iterdir() if name.fullmatch(e.name))
     except OSError:

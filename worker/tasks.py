@@ -202,7 +202,8 @@ def remove_stale_temps(store: JobStore, job_id: str, name: str, view: Optional[i
     the stage's lock, so no live run of the stage is writing them. A view's textures have a
     second writer, the textures stage (the gather, for views left missing), so theirs go only
     when that other's lock is free too: they are listed first, and the other writes only
-    while holding its lock. Returns what went; a failure to look or delete is only logged."""
+    while holding its lock. Returns what went. Only a help: whatever goes wrong here is
+    logged, and the stage runs (and reports a real problem itself)."""
     try:
         job_dir = store.job_dir(job_id)
         if view is not None:  # (path, the lock its other writer holds, or None)
@@ -217,7 +218,7 @@ def remove_stale_temps(store: JobStore, job_id: str, name: str, view: Optional[i
             found = temp_siblings(path)
             if found and (other_writer is None or store.stage_lock_free(job_id, other_writer)):
                 removed += [p for p in found if remove(p)]
-    except (OSError, TreecoreError, JobGone) as exc:
+    except Exception as exc:  # noqa: BLE001 (see the docstring)
         logger.warning("job %s: could not look for what a stopped %s left: %s", job_id, name, exc)
         return []
     for path in removed:
@@ -355,6 +356,8 @@ def finish(self: Task, job_id: str) -> str:
         raise RuntimeError(f"stage {missing!r} did not complete")
     try:
         with store.stage_lock(job_id, "finish", still_wanted=lambda: _is_active(store.read_disk(job_id))):
+            if not _is_active(store.read_disk(job_id)):  # a duplicate finished it while we waited
+                raise Ignore()
             remove_stale_temps(store, job_id, "finish")
             stages.finalise_bundle(store.job_dir(job_id))  # preview.png and every stage's record
     except JobGone:
