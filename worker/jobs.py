@@ -32,6 +32,7 @@ from typing import Callable, Iterator, Optional
 import redis
 
 from treecore.jsonio import write_json
+from treecore.paths import remove
 from treecore.stages import STAGES
 
 from .settings import Settings
@@ -280,8 +281,10 @@ class JobStore:
         return True
 
     def sweep(self, upload_expiry_s: float) -> int:
-        """Remove deleted jobs' trash and uploads abandoned (API killed mid-upload) for longer
-        than ``upload_expiry_s``. Returns the count of folders removed."""
+        """Remove what processes killed midway left: deleted jobs' trash, and for longer than
+        ``upload_expiry_s`` (no request runs that long) uploads abandoned (API killed
+        mid-upload) and the API's half-written previews and GLBs (``API_CACHES``). Returns
+        the count of entries removed."""
         removed = 0
         now = time.time()
         try:
@@ -289,6 +292,9 @@ class JobStore:
         except FileNotFoundError:
             return 0
         for p in entries:
+            if is_job_id(p.name):
+                removed += _remove_hidden(p, API_CACHES, before=now - upload_expiry_s)
+                continue
             try:
                 stale = p.name.startswith(".trash-") or (
                     p.name.startswith(".upload-") and now - p.stat().st_mtime > upload_expiry_s)
@@ -345,6 +351,26 @@ class JobStore:
             yield
         finally:
             os.close(fd)
+
+
+API_CACHES = ("previews", "exports")
+"""A job's folders that the API fills on request (previews, GLBs). Every file in them is
+written under a hidden temporary name and renamed (``treecore.paths.atomic_file``), so a
+hidden name there is one a request is writing or a killed one left."""
+
+
+def _remove_hidden(job_dir: Path, folders: tuple, before: float) -> int:
+    """Delete the hidden entries of ``job_dir/<folder>`` last changed before ``before``
+    (seconds since the epoch); returns how many went."""
+    removed = 0
+    for name in folders:
+        try:
+            old = [e for e in (job_dir / name).iterdir()
+                   if e.name.startswith(".") and e.lstat().st_mtime < before]
+        except OSError:  # no such folder (yet), or the job went meanwhile
+            continue
+        removed += sum(remove(e) for e in old)
+    return removed
 
 
 def fail(store: JobStore, job_id: str, code: str, message: str,

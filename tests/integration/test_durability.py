@@ -7,6 +7,7 @@ restart surely land inside a stage.
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -106,6 +107,40 @@ def test_only_temporaries_no_live_run_writes_are_removed(tmp_path):
     assert remove_stale_temps(store, job_id, "textures", view=0) == [view0]
     assert remove_stale_temps(store, job_id, "finish") == [manifest]
     assert other.exists()
+
+
+def test_the_sweep_removes_what_killed_processes_left_and_nothing_live(tmp_path):
+    """Deleted jobs' trash at once; abandoned uploads and the API's half-written previews and
+    GLBs once older than the upload expiry; a live upload, a live request's temporary and
+    every finished file stay."""
+    from worker.jobs import JobStore, new_job_id
+    from worker.settings import Settings
+
+    store = JobStore(Settings(data_dir=tmp_path / "jobs", redis_url=MAIN_REDIS_URL))  # files only
+    root, job = store.root, store.job_dir(new_job_id())
+    hour_ago = time.time() - 3600
+
+    def make(path: Path, *, folder: bool = False, old: bool = False) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if folder:
+            path.mkdir()
+            (path / "photo.png").write_bytes(b"x")
+        else:
+            path.write_bytes(b"x")
+        if old:
+            os.utime(path, (hour_ago, hour_ago))
+        return path
+
+    gone = [make(root / ".trash-abc", folder=True), make(root / ".upload-old", folder=True, old=True),
+            make(temp_sibling(job / "previews" / "az0_el0_dauto_64x64.png"), old=True),
+            make(temp_sibling(job / "exports" / "tree.glb"), old=True)]
+    kept = [make(root / ".upload-live", folder=True), make(temp_sibling(job / "previews" / "live.png")),
+            make(job / "previews" / "az0_el0_dauto_64x64.png", old=True), make(job / "job.json", old=True),
+            make(job / "exports" / "tree.glb", old=True), make(temp_sibling(job / "bundle"), folder=True, old=True)]
+    assert store.sweep(upload_expiry_s=600) == len(gone)
+    assert [p.name for p in gone if p.exists()] == []
+    assert [p.name for p in kept if not p.exists()] == []
+    assert store.sweep(upload_expiry_s=600) == 0
 
 
 def test_redis_restarted_mid_job(own_stack, own_redis, photoset):
