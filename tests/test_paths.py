@@ -12,8 +12,8 @@ from treecore.errors import InputError
 from treecore.imageio import read_image, write_image
 from treecore.jsonio import write_json
 from tests.conftest import work_left_by_a_stopped_process
-from treecore.paths import (atomic_dir, atomic_file, remove, remove_stale_work, replace_dir, temp_sibling,
-                            temp_siblings, work_dir)
+from treecore.paths import (atomic_dir, atomic_file, remove, remove_dead_temps, remove_stale_work, replace_dir,
+                            temp_sibling, temp_siblings, work_dir)
 
 
 def test_atomic_file_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
@@ -159,6 +159,95 @@ def test_a_run_clears_the_work_folder_a_killed_run_left(tmp_path):
     with pytest.raises(InputError):  # an empty folder: the run stops at once, after the clean-up
         run_pipeline(photos, tmp_path / "bundle", PipelineParams(), quiet=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["photos"]
+
+
+_WRITER = """
+import sys, time
+from pathlib import Path
+from treecore.paths import atomic_dir, atomic_file
+with (atomic_dir if sys.argv[2] == "dir" else atomic_file)(Path(sys.argv[1])) as tmp:
+    (tmp / "half.bin" if sys.argv[2] == "dir" else tmp).write_bytes(b"half")
+    print(tmp, flush=True)
+    time.sleep(600)
+"""
+
+
+class _Writer:
+    """A real process in the midst of writing ``path`` (``atomic_file``, or ``atomic_dir``
+    when ``kind`` is "dir"); ``tmp`` is the temporary it writes."""
+
+    def __init__(self, path: Path, kind: str = "file"):
+        import subprocess
+        import sys
+
+        self.process = subprocess.Popen([sys.executable, "-c", _WRITER, str(path), kind],
+                                        stdout=subprocess.PIPE, text=True)
+        self.tmp = Path(self.process.stdout.readline().strip())
+        assert self.tmp.parent == path.parent and self.tmp.exists()
+
+    def kill(self) -> Path:
+        """SIGKILL: it cleans up nothing; returns the temporary it left."""
+        self.process.kill()
+        self.process.wait()
+        self.process.stdout.close()
+        return self.tmp
+
+
+def _dead_pid() -> int:
+    """The pid of a process of this host that has exited."""
+    import subprocess
+    import sys
+
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              check=True, capture_output=True, text=True).stdout)
+
+
+def test_the_next_write_of_a_file_deletes_what_killed_writers_of_it_left_and_nothing_live(tmp_path):
+    glb = tmp_path / "tree.glb"
+    live, killed = _Writer(glb), _Writer(glb)
+    try:
+        left = killed.kill()
+        host = socket.gethostname()
+        others = [tmp_path / f".tree.tmp-elsewhere-{_dead_pid()}-0123abcd.glb",   # another host's
+                  tmp_path / f".trees.tmp-{host}-{_dead_pid()}-0123abcd.glb",     # another path's
+                  tmp_path / f".tree.tmp-{host}-{_dead_pid()}-0123abcd.gltf"]     # another path's
+        for path in others:
+            path.write_bytes(b"")
+        with atomic_file(glb) as tmp:
+            assert not left.exists() and live.tmp.read_bytes() == b"half"
+            tmp.write_bytes(b"whole")
+        assert glb.read_bytes() == b"whole" and live.tmp.exists() and all(p.exists() for p in others)
+        assert remove_dead_temps([glb]) == []  # the live writer's stays
+    finally:
+        live_left = live.kill()
+    assert remove_dead_temps([glb]) == [live_left]
+    assert sorted(tmp_path.iterdir()) == sorted([glb, *others])
+
+
+def test_a_folder_write_or_a_run_deletes_the_folders_killed_writers_left_beside_it(tmp_path):
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.params import PipelineParams
+
+    bundle = tmp_path / "bundle"
+    host = socket.gethostname()
+    left = [_Writer(bundle, "dir").kill(),                                    # atomic_dir's
+            tmp_path / f".bundle.old-{host}-{_dead_pid()}-0123abcd",         # replace_dir's old one
+            tmp_path / f".bundle.new-{host}-{_dead_pid()}-4567cdef"]         # work_dir's, not locked yet
+    for path in left[1:]:
+        (path / "textures").mkdir(parents=True)
+    kept = work_left_by_a_stopped_process(bundle, "kept")                     # --keep-work's: kept
+    with atomic_dir(bundle) as tmp:
+        assert not any(p.exists() for p in left)
+        (tmp / "manifest.json").write_text("{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["bundle", kept.name])
+    shutil.rmtree(bundle)  # (a run will not replace a folder that is not a bundle)
+    (tmp_path / f".bundle.old-{host}-{_dead_pid()}-89abcdef").mkdir()        # a run killed as it published
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    with pytest.raises(InputError):  # an empty folder: the run stops at once, after the clean-up
+        run_pipeline(photos, bundle, PipelineParams(), quiet=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([kept.name, "photos"])
 
 
 def test_a_kept_work_folder_survives_the_next_run(tmp_path, capsys):

@@ -7,7 +7,8 @@ publishes is written under a temporary sibling name and renamed into place
 one, never half of one, and a failed write leaves nothing behind. A long job's files go
 in a locked work folder (``work_dir``); what a killed job left there, the next job beside
 it deletes (``remove_stale_work``). The temporaries a killed writer left beside a path
-(``temp_siblings``) may go only by the hand of one that alone writes that path.
+(``temp_siblings``) may go only by the hand of one that alone writes that path, or, once
+their writer's process has gone, by anyone's (``remove_dead_temps``).
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import socket
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 from .errors import InputError
 
@@ -61,10 +62,13 @@ def work_dir(target: Path, kind: str = "work", *, keep: bool = False) -> Iterato
     long job's files, held by this process (an flock on its ``.lock``) until the body ends;
     then it is deleted, unless ``keep``. The folder gets its name only once locked, so
     ``remove_stale_work`` never takes a live one for a killed one's. On a file system
-    without locks it has no ``.lock``, and no sweep touches it."""
+    without locks it has no ``.lock``, and no sweep touches it. The temporaries a killed
+    writer of ``target`` left beside it go first (``remove_dead_temps``; its work folders
+    ``remove_stale_work``)."""
     target = Path(target)
     new = temp_sibling(target, "new")
     target.parent.mkdir(parents=True, exist_ok=True)
+    remove_dead_temps([target])
     new.mkdir(mode=0o700)  # intermediate files and the input's link: the user's own
     lock = None
     try:
@@ -122,8 +126,10 @@ def atomic_file(path: Path) -> Iterator[Path]:
     """Yield a temporary sibling of the file ``path`` (``temp_sibling``: same folder, same
     suffix) to write; when the body returns it replaces ``path`` with one rename, when the
     body raises it is removed and ``path`` is untouched. The body must write that very name
-    (``np.savez`` adds ".npz" to a name without it: give it an open file instead)."""
+    (``np.savez`` adds ".npz" to a name without it: give it an open file instead). What a
+    killed writer of ``path`` left beside it goes first (``remove_dead_temps``)."""
     path = Path(path)
+    remove_dead_temps([path])
     tmp = temp_sibling(path)
     try:
         yield tmp
@@ -159,27 +165,74 @@ def remove(path: Path) -> bool:
     return not (path.exists() or path.is_symlink())
 
 
-def temp_siblings(path: Path) -> list[Path]:
-    """The temporaries of ``path`` that exist now: the names ``temp_sibling(path, "tmp")``
-    and ``temp_sibling(path, "old")`` give (what ``atomic_file``, ``atomic_dir`` and
-    ``replace_dir`` write), of any process of this host. A writer of ``path`` killed midway
-    leaves them; a live one is writing them, so only a caller that alone may write ``path``
-    (holding its writers' lock) may delete them. (Another host's are not listed: on some
-    network mounts a lock is seen only by the host that holds it.)"""
+_WRITERS_KINDS = ("tmp", "old", "new")
+"""The ``temp_sibling`` kinds a writer of a path leaves when killed: ``atomic_file``'s and
+``atomic_dir``'s "tmp", ``replace_dir``'s "old" and ``work_dir``'s "new"."""
+
+
+def temp_siblings(path: Path, kinds: tuple[str, ...] = ("tmp", "old")) -> list[Path]:
+    """The temporaries of ``path`` that exist now: the names ``temp_sibling(path, kind)``
+    gives for each of ``kinds`` (by default what ``atomic_file``, ``atomic_dir`` and
+    ``replace_dir`` write; ``work_dir`` writes "new" before it locks), of any process of
+    this host. A writer of ``path`` killed midway leaves them; a live one is writing them,
+    so only a caller that alone may write ``path`` (holding its writers' lock) may delete
+    them. (Another host's are not listed: on some network mounts a lock is seen only by the
+    host that holds it.)"""
     path = Path(path)
-    name = re.compile(rf"\.{re.escape(path.stem)}\.(?:tmp|old)-{re.escape(socket.gethostname())}"
-                      rf"-\d+-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+    prefix, pattern = f".{path.stem}.", _temp_name(path, kinds)
     try:
-        return sorted(e for e in path.parent.iterdir() if name.fullmatch(e.name))
+        with os.scandir(path.parent) as entries:
+            return sorted(path.parent / e.name for e in entries
+                          if e.name.startswith(prefix) and pattern.fullmatch(e.name))
     except OSError:
         return []
+
+
+def remove_dead_temps(paths: Iterable[Path]) -> list[Path]:
+    """Delete the temporaries beside each of ``paths`` (``temp_siblings``, with
+    ``work_dir``'s not yet locked "new" folder) whose writer, a process of this host, has
+    gone: killed in the midst of a write or a rename. Those of a live process (this one
+    included, or one that has since taken a dead writer's pid) are left, so any writer may
+    call it before it writes. Returns what went."""
+    removed = []
+    for path in map(Path, paths):
+        pattern = _temp_name(path, _WRITERS_KINDS)
+        for entry in temp_siblings(path, _WRITERS_KINDS):
+            if not _alive(int(pattern.fullmatch(entry.name).group(1))) and remove(entry):
+                log.info("removed %s, left half-written by a process that was stopped", entry)
+                removed.append(entry)
+    return removed
+
+
+def _temp_name(path: Path, kinds: tuple[str, ...]) -> re.Pattern:
+    """The names ``temp_sibling(path, kind)`` gives in a process of this host, for each of
+    ``kinds``; group 1 is the writer's pid."""
+    return re.compile(rf"\.{re.escape(path.stem)}\.(?:{'|'.join(map(re.escape, kinds))})"
+                      rf"-{re.escape(socket.gethostname())}-(\d+)-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this host (another user's too)."""
+    if pid == os.getpid():
+        return True
+    if pid <= 0:  # os.kill would signal a process group: no writer has such a pid
+        return False
+    try:
+        os.kill(pid, 0)
+    except PermissionError:  # another user's
+        return True
+    except (ProcessLookupError, OverflowError):
+        return False
+    return True
 
 
 @contextmanager
 def atomic_dir(final: Path) -> Iterator[Path]:
     """Yield a fresh temporary folder beside ``final`` to fill; when the body returns it
-    replaces ``final`` (``replace_dir``), when the body raises it is deleted."""
+    replaces ``final`` (``replace_dir``), when the body raises it is deleted. What a killed
+    writer of ``final`` left beside it goes first (``remove_dead_temps``)."""
     final = Path(final)
+    remove_dead_temps([final])
     tmp = temp_sibling(final)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
