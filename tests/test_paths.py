@@ -230,10 +230,11 @@ def test_a_folder_write_or_a_run_deletes_the_folders_killed_writers_left_beside_
     from treecore.params import PipelineParams
 
     bundle = tmp_path / "bundle"
+    bundle.mkdir()
     host = socket.gethostname()
     left = [_Writer(bundle, "dir").kill(),                                    # atomic_dir's
-            tmp_path / f".bundle.old-{host}-{_dead_pid()}-0123abcd",         # replace_dir's old one
-            tmp_path / f".bundle.new-{host}-{_dead_pid()}-4567cdef"]         # work_dir's, not locked yet
+            tmp_path / f".bundle.old-{host}-{_dead_pid()}-0123abcd",         # replace_dir's old one,
+            tmp_path / f".bundle.new-{host}-{_dead_pid()}-4567cdef"]         # the new one in; work_dir's
     for path in left[1:]:
         (path / "textures").mkdir(parents=True)
     kept = work_left_by_a_stopped_process(bundle, "kept")                     # --keep-work's: kept
@@ -242,12 +243,60 @@ def test_a_folder_write_or_a_run_deletes_the_folders_killed_writers_left_beside_
         (tmp / "manifest.json").write_text("{}")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["bundle", kept.name])
     shutil.rmtree(bundle)  # (a run will not replace a folder that is not a bundle)
-    (tmp_path / f".bundle.old-{host}-{_dead_pid()}-89abcdef").mkdir()        # a run killed as it published
+    left = tmp_path / f".bundle.tmp-{host}-{_dead_pid()}-89abcdef"
+    left.mkdir()
     photos = tmp_path / "photos"
     photos.mkdir()
     with pytest.raises(InputError):  # an empty folder: the run stops at once, after the clean-up
         run_pipeline(photos, bundle, PipelineParams(), quiet=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([kept.name, "photos"])
+
+
+_SET_ASIDE_AND_KILLED = """
+import os, signal, sys
+from pathlib import Path
+from treecore.paths import replace_dir
+first_replace = os.replace
+def replace_then_die(src, dst):
+    first_replace(src, dst)
+    os.kill(os.getpid(), signal.SIGKILL)  # between replace_dir's two renames
+os.replace = replace_then_die
+replace_dir(Path(sys.argv[1]), Path(sys.argv[2]))
+"""
+
+
+def test_a_replace_killed_between_its_renames_leaves_the_last_version_standing(tmp_path):
+    """``replace_dir`` sets the old folder aside, then moves the new one in: a process killed
+    between the two leaves no folder under the name. The next writer of the name renames the
+    old one back before it writes, so a run that then fails leaves the last whole bundle."""
+    import subprocess
+    import sys
+
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.params import PipelineParams
+
+    bundle, new = tmp_path / "bundle", tmp_path / "new"
+    for folder, text in ((bundle, "the last whole one"), (new, "half published")):
+        folder.mkdir()
+        (folder / "manifest.json").write_text(text)
+    died = subprocess.run([sys.executable, "-c", _SET_ASIDE_AND_KILLED, str(new), str(bundle)])
+    assert died.returncode == -9 and not bundle.exists()
+    assert [p.name.split("-")[0] for p in tmp_path.iterdir() if p.name != "new"] == [".bundle.old"]
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    with pytest.raises(InputError):  # a run into it that fails at once
+        run_pipeline(photos, bundle, PipelineParams(), quiet=True)
+    assert (bundle / "manifest.json").read_text() == "the last whole one"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle", "new", "photos"]
+    with atomic_dir(bundle) as tmp:  # the next write replaces it as usual
+        (tmp / "manifest.json").write_text("the next one")
+    assert (bundle / "manifest.json").read_text() == "the next one"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle", "new", "photos"]
+    subprocess.run([sys.executable, "-c", _SET_ASIDE_AND_KILLED, str(new), str(bundle)])
+    (tmp_path / "third").mkdir()
+    replace_dir(tmp_path / "third", bundle)  # as calibrate replaces sparse/0: no folder write first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle", "new", "photos"]
 
 
 def test_a_kept_work_folder_survives_the_next_run(tmp_path, capsys):

@@ -140,8 +140,10 @@ def atomic_file(path: Path) -> Iterator[Path]:
 
 def replace_dir(src: Path, final: Path) -> None:
     """Move the folder ``src`` to ``final`` (same volume), replacing what is there (a folder,
-    a file or a link): that is renamed aside, ``src`` renamed in, then the old one deleted."""
+    a file or a link): that is renamed aside, ``src`` renamed in, then the old one deleted.
+    What a killed writer of ``final`` left beside it goes first (``remove_dead_temps``)."""
     final = Path(final)
+    remove_dead_temps([final])
     old = temp_sibling(final, "old")
     if final.exists() or final.is_symlink():
         os.replace(final, old)
@@ -193,22 +195,41 @@ def remove_dead_temps(paths: Iterable[Path]) -> list[Path]:
     ``work_dir``'s not yet locked "new" folder) whose writer, a process of this host, has
     gone: killed in the midst of a write or a rename. Those of a live process (this one
     included, or one that has since taken a dead writer's pid) are left, so any writer may
-    call it before it writes. Returns what went."""
+    call it before it writes. A path that is missing while a dead writer's "old" is there
+    was set aside by a ``replace_dir`` killed before it moved the new one in: the newest such
+    is renamed back, so the last whole version stands until a new one replaces it. Returns
+    what went."""
     removed = []
     for path in map(Path, paths):
         pattern = _temp_name(path, _WRITERS_KINDS)
-        for entry in temp_siblings(path, _WRITERS_KINDS):
-            if not _alive(int(pattern.fullmatch(entry.name).group(1))) and remove(entry):
+        dead = [(e, m["kind"]) for e in temp_siblings(path, _WRITERS_KINDS)
+                if not _alive(int((m := pattern.fullmatch(e.name))["pid"]))]
+        _restore_set_aside(path, [e for e, kind in dead if kind == "old"])
+        for entry, _ in dead:
+            if (entry.exists() or entry.is_symlink()) and remove(entry):
                 log.info("removed %s, left half-written by a process that was stopped", entry)
                 removed.append(entry)
     return removed
 
 
+def _restore_set_aside(path: Path, olds: list[Path]) -> None:
+    """Rename the newest of ``olds`` (``replace_dir``'s set-aside versions of ``path``, their
+    writers gone) back to ``path`` when nothing is there."""
+    if not olds or path.exists() or path.is_symlink():
+        return
+    try:
+        newest = max(olds, key=lambda e: e.lstat().st_ctime_ns)  # a rename sets the ctime
+        os.rename(newest, path)
+    except (OSError, ValueError):
+        return
+    log.warning("restored %s from %s: a process stopped while it replaced it", path, newest.name)
+
+
 def _temp_name(path: Path, kinds: tuple[str, ...]) -> re.Pattern:
     """The names ``temp_sibling(path, kind)`` gives in a process of this host, for each of
-    ``kinds``; group 1 is the writer's pid."""
-    return re.compile(rf"\.{re.escape(path.stem)}\.(?:{'|'.join(map(re.escape, kinds))})"
-                      rf"-{re.escape(socket.gethostname())}-(\d+)-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+    ``kinds``; groups "kind" and "pid" (the writer's)."""
+    return re.compile(rf"\.{re.escape(path.stem)}\.(?P<kind>{'|'.join(map(re.escape, kinds))})"
+                      rf"-{re.escape(socket.gethostname())}-(?P<pid>\d+)-[0-9a-f]{{8}}{re.escape(path.suffix)}")
 
 
 def _alive(pid: int) -> bool:
