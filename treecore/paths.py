@@ -94,14 +94,8 @@ def remove_stale_work(target: Path, kind: str = "work") -> list[Path]:
     process can take. (Another host's are left: on some network mounts a lock is seen only
     by the host that holds it.) A live process's, a folder without a lock and anything that
     will not delete are left too. Returns what went."""
-    target = Path(target)
-    name = re.compile(rf"\.{re.escape(target.stem)}\.{re.escape(kind)}-{re.escape(socket.gethostname())}"
-                      rf"-(\d+)-[0-9a-f]{{8}}{re.escape(target.suffix)}")
-    try:
-        entries = [e for e in target.parent.iterdir()
-                   if (m := name.fullmatch(e.name)) and int(m.group(1)) != os.getpid() and not e.is_symlink()]
-    except OSError:
-        return []
+    entries = [e for e, m in _temps(Path(target), (kind,))
+               if int(m["pid"]) != os.getpid() and not e.is_symlink()]
     removed = []
     for entry in entries:
         try:
@@ -145,7 +139,7 @@ def replace_dir(src: Path, final: Path) -> None:
     final = Path(final)
     remove_dead_temps([final])
     old = temp_sibling(final, "old")
-    if final.exists() or final.is_symlink():
+    if os.path.lexists(final):
         os.replace(final, old)
     os.replace(src, final)
     remove(old)
@@ -155,7 +149,7 @@ def remove(path: Path) -> bool:
     """Delete ``path``: a folder with all it holds, a file, or a link itself (never what it
     points to). True when something was there and nothing is now."""
     path = Path(path)
-    if not (path.exists() or path.is_symlink()):
+    if not os.path.lexists(path):
         return False
     try:
         if path.is_dir() and not path.is_symlink():
@@ -164,7 +158,7 @@ def remove(path: Path) -> bool:
             path.unlink(missing_ok=True)
     except OSError:
         pass
-    return not (path.exists() or path.is_symlink())
+    return not os.path.lexists(path)
 
 
 _WRITERS_KINDS = ("tmp", "old", "new")
@@ -180,14 +174,7 @@ def temp_siblings(path: Path, kinds: tuple[str, ...] = ("tmp", "old")) -> list[P
     so only a caller that alone may write ``path`` (holding its writers' lock) may delete
     them. (Another host's are not listed: on some network mounts a lock is seen only by the
     host that holds it.)"""
-    path = Path(path)
-    prefix, pattern = f".{path.stem}.", _temp_name(path, kinds)
-    try:
-        with os.scandir(path.parent) as entries:
-            return sorted(path.parent / e.name for e in entries
-                          if e.name.startswith(prefix) and pattern.fullmatch(e.name))
-    except OSError:
-        return []
+    return [entry for entry, _ in _temps(Path(path), kinds)]
 
 
 def remove_dead_temps(paths: Iterable[Path]) -> list[Path]:
@@ -201,12 +188,10 @@ def remove_dead_temps(paths: Iterable[Path]) -> list[Path]:
     what went."""
     removed = []
     for path in map(Path, paths):
-        pattern = _temp_name(path, _WRITERS_KINDS)
-        dead = [(e, m["kind"]) for e in temp_siblings(path, _WRITERS_KINDS)
-                if not _alive(int((m := pattern.fullmatch(e.name))["pid"]))]
+        dead = [(e, m["kind"]) for e, m in _temps(path, _WRITERS_KINDS) if not _alive(int(m["pid"]))]
         _restore_set_aside(path, [e for e, kind in dead if kind == "old"])
-        for entry, _ in dead:
-            if (entry.exists() or entry.is_symlink()) and remove(entry):
+        for entry, _ in dead:  # (the one renamed back is no longer there to remove)
+            if remove(entry):
                 log.info("removed %s, left half-written by a process that was stopped", entry)
                 removed.append(entry)
     return removed
@@ -215,7 +200,7 @@ def remove_dead_temps(paths: Iterable[Path]) -> list[Path]:
 def _restore_set_aside(path: Path, olds: list[Path]) -> None:
     """Rename the newest of ``olds`` (``replace_dir``'s set-aside versions of ``path``, their
     writers gone) back to ``path`` when nothing is there."""
-    if not olds or path.exists() or path.is_symlink():
+    if not olds or os.path.lexists(path):
         return
     try:
         newest = max(olds, key=lambda e: e.lstat().st_ctime_ns)  # a rename sets the ctime
@@ -225,11 +210,20 @@ def _restore_set_aside(path: Path, olds: list[Path]) -> None:
     log.warning("restored %s from %s: a process stopped while it replaced it", path, newest.name)
 
 
-def _temp_name(path: Path, kinds: tuple[str, ...]) -> re.Pattern:
-    """The names ``temp_sibling(path, kind)`` gives in a process of this host, for each of
-    ``kinds``; groups "kind" and "pid" (the writer's)."""
-    return re.compile(rf"\.{re.escape(path.stem)}\.(?P<kind>{'|'.join(map(re.escape, kinds))})"
-                      rf"-{re.escape(socket.gethostname())}-(?P<pid>\d+)-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+def _temps(path: Path, kinds: tuple[str, ...]) -> list[tuple[Path, re.Match]]:
+    """The entries beside ``path`` that exist now named as ``temp_sibling(path, kind)`` names
+    them in a process of this host, for each of ``kinds``, sorted, each with its name's match
+    (groups "kind" and "pid", the writer's); none when the folder cannot be read."""
+    prefix = f".{path.stem}."
+    pattern = re.compile(rf"\.{re.escape(path.stem)}\.(?P<kind>{'|'.join(map(re.escape, kinds))})"
+                         rf"-{re.escape(socket.gethostname())}-(?P<pid>\d+)-[0-9a-f]{{8}}{re.escape(path.suffix)}")
+    try:
+        with os.scandir(path.parent) as entries:
+            found = [(path.parent / e.name, m) for e in entries
+                     if e.name.startswith(prefix) and (m := pattern.fullmatch(e.name))]
+    except OSError:
+        return []
+    return sorted(found, key=lambda pair: pair[0])
 
 
 def _alive(pid: int) -> bool:
