@@ -112,6 +112,20 @@ def test_tiny_and_huge_scenes_give_the_same_grid(scale):
     np.testing.assert_allclose(a.grid.t, b.grid.t, atol=1e-4)
 
 
+@pytest.mark.parametrize("coarse_to_fine", [False, True])
+def test_the_reconstruction_reports_one_rising_count_to_its_end(coarse_to_fine):
+    # the trace, the solve, the hull and the sub-cell fit on one scale: a progress bar that
+    # neither restarts nor changes its total between phases
+    cams, alphas = _ring_views()
+    calls = []
+    reconstruct(cams, alphas, [None] * len(cams), _box_params(coarse_to_fine=coarse_to_fine),
+                progress=lambda done, total: calls.append((done, total)))
+    done = [d for d, _ in calls]
+    assert {t for _, t in calls} == {100}
+    assert done == sorted(done) and done[-1] == 100
+    assert len(set(done)) >= 8  # the levels' traces and solves, the hull, the fit view by view
+
+
 def test_one_view_is_refused():
     cams, alphas = _ring_views(n=1)
     with pytest.raises(InputError, match="at least 2"):

@@ -36,7 +36,7 @@ from .jsonio import write_json
 from .params import CalibrateParams, MatteParams
 from .paths import remove_stale_work, replace_dir, work_dir
 from .photoset import is_photo_name, list_photos, load_colmap, stem
-from .stages import Progress
+from .progress import Progress
 
 log = logging.getLogger(__name__)
 

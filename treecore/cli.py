@@ -30,10 +30,14 @@ class ProgressLine:
         self.start = self.last = time.perf_counter()
         self.log_every_s = log_every_s
 
+    def begin(self, stage: str) -> None:
+        """Time ``stage`` from now, not from its first report (which may come after its set-up)."""
+        self.current, self.start, self.last = stage, time.perf_counter(), -1e9
+
     def __call__(self, stage: str, done: int, total: int) -> None:
         now = time.perf_counter()
         if stage != self.current:
-            self.current, self.start, self.last = stage, now, -1e9
+            self.begin(stage)
         line = f"[{stage}] {done}/{total}  {now - self.start:.1f} s"
         if self.tty:
             self.stream.write("\r" + line.ljust(48))
@@ -176,6 +180,7 @@ def _run_stages(job: Path, input_path: Path, params, quiet: bool) -> list:
     bar = ProgressLine()
     results = []
     for name in stages.STAGES:
+        bar.begin(name)
         try:
             result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
         except TreecoreError as exc:

@@ -32,11 +32,10 @@ import numpy as np
 from .errors import InputError
 from .jsonio import write_json
 from .paths import atomic_dir, atomic_file
+from .progress import Progress
 
 log = logging.getLogger(__name__)
 
-Progress = Callable[[int, int], None]
-"""progress(done, total): called between steps of a long stage; treecore knows nothing else."""
 
 STAGES = ("calibrate", "matte", "reconstruct", "textures", "pack", "preview")
 

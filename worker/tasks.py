@@ -25,6 +25,7 @@ from treecore import stages
 from treecore.errors import TreecoreError
 from treecore.params import parse_params
 from treecore.paths import remove, temp_siblings
+from treecore.progress import Progress
 
 from . import jobs, pipeline
 from .app import celery_app, task_name
@@ -96,7 +97,7 @@ def _is_active(record: Optional[dict]) -> bool:
 
 
 def _reporter(task: Task, store: JobStore, job_id: str, name: str,
-              view: Optional[int]) -> stages.Progress:
+              view: Optional[int]) -> Progress:
     """A progress callback writing (stage, fraction) into the job record (what the service
     reads) and the task state, at most every ``progress_interval_s``; it raises JobCancelled
     once the job is cancelled or deleted."""

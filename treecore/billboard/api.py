@@ -53,7 +53,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal, Optional, Sequence
+from typing import Literal, Optional, Sequence
 
 import numba
 import numpy as np
@@ -64,12 +64,12 @@ from ..grid import Grid
 from ..hull import UNITS, check_hull, check_subcell
 from ..params import TextureParams
 from ..paths import atomic_file
+from ..progress import Progress
 from ..resample import resample_photo
 from . import _kernels
 
 log = logging.getLogger(__name__)
 
-Progress = Callable[[int, int], None]
 AlphaMode = Literal["pixel", "shared"]
 BillboardRule = Literal["cell", "area"]
 BILLBOARD_RULES = ("cell", "area")

@@ -54,7 +54,7 @@ from ..errors import InputError
 from ..imageio import image_orientation, read_image, stored_from_shown, write_image
 from ..jsonio import write_json
 from ..params import MatteParams
-from ..stages import Progress
+from ..progress import Progress
 from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, NO_CONSTRAINT,
                        _classify, _final_classes, _matte)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Optional
 
 import cv2
 import numba
@@ -22,6 +22,7 @@ from ..errors import InputError
 from ..grid import Grid
 from ..hull import hull_bits
 from ..params import ReconstructParams
+from ..progress import Phases, Progress
 from ..resample import resample_photo
 from ..traversal import RayCrossings, pixel_weights, trace_rays
 from . import _kernels
@@ -29,7 +30,6 @@ from .subcell import refine_subcells
 
 log = logging.getLogger(__name__)
 
-Progress = Callable[[int, int], None]
 _SUBPIXEL_4 = np.array([[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]])
 
 
@@ -396,6 +396,7 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
     InputError for fewer than 2 views, size mismatches, non-finite values, an empty hull.
     """
     _check_inputs(cameras, alphas, colours)
+    phases = _phases(progress, params)
     timings: dict = {}
     start = time.perf_counter()
     gp = params.grid
@@ -431,15 +432,16 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         if final:
             t_init = grid.t.copy()
         if solve_here and len(grid) > 0 and params.max_iterations > 0:
-            _trace_and_solve(grid, views, params, level, final, progress, history, skips, timings)
+            _trace_and_solve(grid, views, params, level, final, phases, history, skips, timings)
     keep = grid.t < 1.0
     t_init = (grid.t if t_init is None else t_init)[keep]  # taken on the same cells, before the solve
     grid = grid.compact()
     step = time.perf_counter()
     colour = cell_colours(grid, views)
     timings["colour"] = time.perf_counter() - step
-    hull, subcell, subcell_history = _sub_cell_detail(grid, cameras, alphas, params, progress,
+    hull, subcell, subcell_history = _sub_cell_detail(grid, cameras, alphas, params, phases,
                                                       timings)
+    phases.finish()
     timings["total"] = time.perf_counter() - start
     iterations = sum(1 for h in history if h["iteration"] != "final")
     skips["iterations_saved"] = max(0, params.max_iterations * (gp.level if params.coarse_to_fine else 1) - iterations)
@@ -471,8 +473,26 @@ def _scene_box(cameras: list[Camera], alphas: list[np.ndarray],
     return hull_box(cameras, masks, resolution=gp.hull_resolution, padding=gp.hull_padding)
 
 
+def _phases(progress: Optional[Progress], params: ReconstructParams) -> Phases:
+    """The reconstruction's progress on one scale: each solved level's trace and solve, the
+    hull bits, the sub-cell fit, weighted by their shares of the stage's time (measured at
+    level 4: the trace and solve 15-25 %, the hull 7-10 %, the fit 64-78 %, on the synthetic
+    tree and lego-25; a coarser level costs about a quarter of the next finer one, its working
+    images having a quarter of the pixels)."""
+    last = params.grid.level
+    weights = {}
+    for level in (range(1, last + 1) if params.coarse_to_fine else [last]):
+        share = 0.25 ** (last - level)
+        weights[f"trace{level}"], weights[f"solve{level}"] = 0.15 * share, 0.05 * share
+    if params.hull:
+        weights["hull"] = 0.1
+        if params.subcell_iterations > 0:
+            weights["subcell"] = 0.7
+    return Phases(progress, weights)
+
+
 def _trace_and_solve(grid: Grid, views: list[ViewImages], params: ReconstructParams, level: int,
-                     final: bool, progress: Optional[Progress], history: list, skips: dict,
+                     final: bool, phases: Phases, history: list, skips: dict,
                      timings: dict) -> None:
     """One level's §5 system (rays through the grid) and its solve, updating ``grid.t`` in
     place; adds to ``history``, the ``skips`` counts and ``timings`` (trace_level<k>,
@@ -483,17 +503,19 @@ def _trace_and_solve(grid: Grid, views: list[ViewImages], params: ReconstructPar
         skips[k] = skips.get(k, 0) + v
     skips["crossings"] = skips.get("crossings", 0) + int(system.crossings.offsets[-1])
     timings[f"trace_level{level}"] = time.perf_counter() - step
+    phases.finish(f"trace{level}")
     step = time.perf_counter()
     n_before = int((grid.t < 1).sum())
     # a coarse cell's opacity is diluted over its volume: the cutoff applies at the finest level only
     level_params = params if final else params.model_copy(update={"cutoff": 1.0})
-    solve(grid, system, level_params, progress, history)
+    solve(grid, system, level_params, phases.part(f"solve{level}"), history)
+    phases.finish(f"solve{level}")
     skips["cells_removed_by_cutoff"] += n_before - int((grid.t < 1).sum())
     timings[f"solve_level{level}"] = time.perf_counter() - step
 
 
 def _sub_cell_detail(grid: Grid, cameras: list[Camera], alphas: list[np.ndarray],
-                     params: ReconstructParams, progress: Optional[Progress], timings: dict):
+                     params: ReconstructParams, phases: Phases, timings: dict):
     """Beyond the paper: (hull bits [shape=(m, hull.WORDS), uint64] or None, sub-cell density
     factors [shape=(m, hull.UNITS**3), float32] or None, the fit's history) of the final
     grid, as ``params.hull`` and ``params.subcell_iterations`` ask; adds their timings."""
@@ -503,10 +525,12 @@ def _sub_cell_detail(grid: Grid, cameras: list[Camera], alphas: list[np.ndarray]
     hull = hull_bits(grid, cameras, alphas, threshold=params.carve_alpha,
                      dilate_px=params.hull_dilate_px)
     timings["hull"] = time.perf_counter() - step
+    phases.finish("hull")
     subcell, subcell_history = None, []
     if params.subcell_iterations > 0:
         step = time.perf_counter()
-        subcell = refine_subcells(grid, hull, cameras, alphas, params, subcell_history, progress)
+        subcell = refine_subcells(grid, hull, cameras, alphas, params, subcell_history,
+                                  phases.part("subcell"))
         timings["subcell"] = time.perf_counter() - step
     return hull, subcell, subcell_history
 

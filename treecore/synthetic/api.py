@@ -23,7 +23,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -33,12 +33,12 @@ from ..errors import InputError
 from ..imageio import write_image
 from ..jsonio import write_json
 from ..paths import atomic_dir
+from ..progress import Progress
 from . import _kernels as K
 from ._growth import STYLES, grow
 
 log = logging.getLogger(__name__)
 
-Progress = Callable[[int, int], None]
 
 FOV_X_RAD = math.radians(40.0)
 """Horizontal field of view of the generated cameras (``camera_angle_x``), radians."""
