@@ -26,12 +26,13 @@ import stat
 import uuid
 import zipfile
 import zlib
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO, Optional
 
 from treecore.errors import InputError
-from treecore.imageio import IMAGE_EXTENSIONS, image_size, read_image
+from treecore.imageio import IMAGE_EXTENSIONS, check_image, image_size
 from treecore.jsonio import parse_json
 from treecore.params import parse_params
 from treecore.photoset import (find_colmap_model, is_photo_name, load_colmap, load_transforms,
@@ -110,16 +111,35 @@ def _copy(src: BinaryIO, dst: Path, what: str, settings: Settings, budget: _Budg
     return n
 
 
+MAX_NAME_BYTES = 100
+"""Longest photo file name (or folder name in a COLMAP model's image path), in UTF-8 bytes.
+File systems allow 255, and the stages write beside each photo hidden temporaries named
+``.<name>.<output>.tmp-<host>-<pid>-<random>.<ext>``, up to about 100 bytes more (a host
+name may take 64): a longer name would fail a stage on every retry."""
+
+
 def client_basename(filename: Optional[str], what: str) -> str:
     """The last component of a client's file name; folders are dropped, odd names refused."""
     name = (filename or "").replace("\\", "/").rsplit("/", 1)[-1].strip()
     if not name:
         raise _bad("bad_name", f"{what}: the file has no name")
-    if name in (".", "..") or name.startswith(".") or len(name) > 200 or \
+    if name in (".", "..") or name.startswith(".") or \
             any(ord(c) < 32 or c in '<>:"|?*' for c in name):
-        raise _bad("bad_name", f"{what}: file name {name!r} is not allowed (hidden, too long, or "
+        raise _bad("bad_name", f"{what}: file name {name[:80]!r} is not allowed (hidden, or "
                    "with control or reserved characters)")
+    _check_name_bytes(name, what)
     return name
+
+
+def _check_name_bytes(name: str, what: str) -> None:
+    """``bad_name`` for a name that is not UTF-8 or longer than ``MAX_NAME_BYTES`` in it."""
+    try:
+        size = len(name.encode("utf-8"))
+    except UnicodeEncodeError:
+        raise _bad("bad_name", f"{what}: file name {name[:80]!r} is not valid UTF-8") from None
+    if size > MAX_NAME_BYTES:
+        raise _bad("bad_name", f"{what}: file name {name[:40]!r}... is {size} bytes long in "
+                   f"UTF-8; at most {MAX_NAME_BYTES} are allowed")
 
 
 def _is_zip(item: Incoming) -> bool:
@@ -258,7 +278,8 @@ def _check_listed(photos: list[_Photo]) -> None:
 
 
 def _check_images(photos: list[_Photo], settings: Settings) -> None:
-    """Decode every photo: header first (size limit), then all pixels (truncation)."""
+    """Decode every photo: header first (size limit), then all pixels (truncation), a block
+    of rows at a time: a small file may declare 80 megapixels (1.3 GB as float32)."""
     for photo in photos:
         if photo.path.stat().st_size == 0:
             raise _bad("not_an_image", f"{photo.source}: empty file")
@@ -270,7 +291,7 @@ def _check_images(photos: list[_Photo], settings: Settings) -> None:
             raise _bad("too_many_pixels", f"{photo.source}: {width}x{height} pixels, more than "
                        f"{settings.max_pixels} (TREECORE_MAX_PIXELS)", 413)
         try:
-            read_image(photo.path)
+            check_image(photo.path)  # every pixel decoded, in blocks of bounded memory
         except InputError as exc:
             detail = str(exc).replace(str(photo.path), "").lstrip(": ")
             raise _bad("corrupt_image", f"{photo.source}: {detail}") from None
@@ -322,7 +343,7 @@ def _pick_cameras(staged: _Staged) -> tuple[str, object]:
 def _match(frames: list[str], by_stem: dict[str, _Photo], what: str) -> list[_Photo]:
     """Photos for the frames' names; every frame needs one and every photo a frame."""
     keys = [stem(f) for f in frames]
-    dup = sorted({k for k in keys if keys.count(k) > 1})
+    dup = sorted(k for k, n in Counter(keys).items() if n > 1)  # linear: a frame list may be long
     if dup:
         raise _bad("bad_cameras", f"{what}: several frames name the photo(s) {', '.join(dup[:5])}")
     missing = [f for f, k in zip(frames, keys) if k not in by_stem]
@@ -363,6 +384,11 @@ def _layout_transforms(path: Path, by_stem: dict[str, _Photo], input_dir: Path) 
         raise _bad("bad_cameras", str(exc).replace(str(input_dir) + os.sep, "")) from None
 
 
+MAX_IMAGE_DEPTH = 9
+"""Most parts (folders and the file) of a COLMAP model's image path: with each at most
+``MAX_NAME_BYTES``, the job folder's paths stay far below the system's 4096-byte limit."""
+
+
 def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir: Path) -> None:
     model_dir = input_dir / "sparse" / "0"
     model_dir.mkdir(parents=True)
@@ -382,6 +408,12 @@ def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir
         relative = [model_image_path(name) for name in names]
     except InputError as exc:
         raise _bad("bad_cameras", f"the COLMAP model names an unsafe image path: {exc}") from None
+    for name, rel in zip(names, relative):
+        for part in rel.parts:
+            _check_name_bytes(part, f"the COLMAP model's image {name[:80]!r}")
+        if len(rel.parts) > MAX_IMAGE_DEPTH:
+            raise _bad("bad_name", f"the COLMAP model's image {name[:80]!r} lies {len(rel.parts) - 1} "
+                       f"folders deep; at most {MAX_IMAGE_DEPTH - 1} are allowed")
     photos = _match(names, by_stem, "the COLMAP model")
     for rel, photo in zip(relative, photos):
         dst = images_dir / rel

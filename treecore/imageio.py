@@ -36,6 +36,65 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     InputError if the file is missing, not an image, or truncated.
     """
     path = Path(path)
+    inp, spec = _open(path)
+    try:
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.UINT8 if uint8 else oiio.FLOAT)
+        _check_read(inp, pixels, path)
+    finally:
+        inp.close()
+    # 'image' keeps straight (unassociated) alpha in its last channel when c in {2, 4}
+    shape = (spec.height, spec.width, spec.nchannels)
+    if uint8:
+        return np.ascontiguousarray(np.asarray(pixels, dtype=np.uint8).reshape(shape))
+    image = np.ascontiguousarray(np.asarray(pixels, dtype=np.float32).reshape(shape))
+    _check_finite(image, path)
+    if _is_float_file(spec):  # linear light; EXR's alpha is associated, a float TIFF's may not be
+        associated = spec.get_int_attribute("oiio:UnassociatedAlpha", 0) == 0
+        image = _linear_to_srgb_straight(image, associated)
+    return np.clip(image, 0.0, 1.0, out=image)
+
+
+CHECK_BLOCK_BYTES = 32 << 20
+"""Most bytes of decoded pixels ``check_image`` holds at once (a block of whole rows)."""
+
+
+def check_image(path: str | os.PathLike) -> tuple[int, int, int]:
+    """Decode every pixel of an image file, a block of rows at a time, and return its
+    (width, height, channels).
+
+    Refuses what ``read_image`` refuses (missing, not an image, truncated or corrupt,
+    non-finite values), with the same messages, while holding about ``CHECK_BLOCK_BYTES``
+    of pixels whatever the image's size: the service checks every upload this way before a
+    job exists, and a PNG of 80 megapixels may be a 300 KB file.
+    """
+    path = Path(path)
+    inp, spec = _open(path)
+    try:
+        floats = _is_float_file(spec)  # only float files can hold NaN or infinity
+        fmt = oiio.FLOAT if floats else oiio.UINT8
+        tiled = spec.tile_width > 0
+        unit = max(1, spec.tile_height) if tiled else 1  # tiled files are read in whole tile rows
+        row_bytes = max(1, spec.width * spec.nchannels * (4 if floats else 1))
+        rows = max(unit, CHECK_BLOCK_BYTES // row_bytes // unit * unit)
+        end = spec.y + spec.height
+        for y in range(spec.y, end, rows):
+            y1 = min(y + rows, end)
+            if tiled:
+                block = inp.read_tiles(0, 0, spec.x, spec.x + spec.width, y, y1, spec.z,
+                                       spec.z + max(1, spec.depth), 0, spec.nchannels, fmt)
+            else:
+                block = inp.read_scanlines(0, 0, y, y1, spec.z, 0, spec.nchannels, fmt)
+            _check_read(inp, block, path)
+            if floats:
+                _check_finite(np.asarray(block), path)
+    finally:
+        inp.close()
+    return spec.width, spec.height, spec.nchannels
+
+
+def _open(path: Path):
+    """(an open ``oiio.ImageInput``, its spec) of an image file that exists, is not a cut
+    or damaged PNG, and has 1-4 channels; InputError naming the file otherwise."""
     if not is_file(path):
         raise InputError(f"{path}: image file not found")
     damage = _png_damage(path)
@@ -46,28 +105,24 @@ def read_image(path: str | os.PathLike, *, uint8: bool = False) -> np.ndarray:
     inp = oiio.ImageInput.open(str(path), config)
     if inp is None:
         raise InputError(f"{path}: not a readable image ({_oiio_error(path)})")
-    try:
-        spec = inp.spec()
-        if not 1 <= spec.nchannels <= 4:
-            raise InputError(f"{path}: {spec.nchannels} channels; grey, grey + alpha, RGB or RGBA expected")
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.UINT8 if uint8 else oiio.FLOAT)
-        err = inp.geterror() if inp.has_error else ""
-    finally:
+    spec = inp.spec()
+    if not 1 <= spec.nchannels <= 4:
         inp.close()
+        raise InputError(f"{path}: {spec.nchannels} channels; grey, grey + alpha, RGB or RGBA expected")
+    return inp, spec
+
+
+def _check_read(inp, pixels, path: Path) -> None:
+    """InputError when a read of ``inp`` returned nothing or left an error."""
+    err = inp.geterror() if inp.has_error else ""
     if pixels is None or err:
         why = _one_line(err, path) or _oiio_error(path)
         raise InputError(f"{path}: image is truncated or corrupt ({why})")
-    # 'image' keeps straight (unassociated) alpha in its last channel when c in {2, 4}
-    shape = (spec.height, spec.width, spec.nchannels)
-    if uint8:
-        return np.ascontiguousarray(np.asarray(pixels, dtype=np.uint8).reshape(shape))
-    image = np.ascontiguousarray(np.asarray(pixels, dtype=np.float32).reshape(shape))
-    if not np.isfinite(image).all():
+
+
+def _check_finite(pixels: np.ndarray, path: Path) -> None:
+    if not np.isfinite(pixels).all():
         raise InputError(f"{path}: image holds non-finite pixel values")
-    if _is_float_file(spec):  # linear light; EXR's alpha is associated, a float TIFF's may not be
-        associated = spec.get_int_attribute("oiio:UnassociatedAlpha", 0) == 0
-        image = _linear_to_srgb_straight(image, associated)
-    return np.clip(image, 0.0, 1.0, out=image)
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

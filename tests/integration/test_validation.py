@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import json
 import stat
+import time
 import zipfile
 
 import numpy as np
@@ -177,6 +178,14 @@ def _cases(photoset) -> dict:
         "one_photo": (dict(photos=photos[:1]), 422, "too_few_photos"),
         "no_photos": (dict(photos=[], cameras=cams), 400, "no_photos"),
         "hidden_name": (dict(photos=photos[:2] + [(".hidden.png", r0)]), 422, "bad_name"),
+        # 124 bytes in UTF-8 (40 characters): the stages' temporaries beside it would pass 255
+        "long_name": (dict(photos=photos[:2] + [("木" * 40 + ".png", r0)]), 422, "bad_name"),
+        "long_name_in_zip": (dict(photos=[("a.zip", zip_of({"r_0.png": r0, "木" * 40 + ".png": r0}))]),
+                             422, "bad_name"),
+        "colmap_long_folder": (dict(photos=photos[:3], cameras=_colmap_model(
+            ["木" * 40 + "/r_0.png", "r_1.png", "r_2.png"]), cameras_name="sparse.zip"), 422, "bad_name"),
+        "colmap_deep_path": (dict(photos=photos[:3], cameras=_colmap_model(
+            ["a/" * 12 + "r_0.png", "r_1.png", "r_2.png"]), cameras_name="sparse.zip"), 422, "bad_name"),
     }
 
 
@@ -187,7 +196,8 @@ CASES = ["text_as_png", "text_file", "gif_photo", "no_extension", "empty_file", 
          "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_too_deep", "cameras_zero_angle",
          "cameras_infinite_size", "colmap_garbage", "params_not_json", "params_not_object",
          "params_unknown_field", "params_out_of_range", "params_infinite", "params_nan", "params_too_deep", "params_huge_integer",
-         "one_photo", "no_photos", "hidden_name"]
+         "one_photo", "no_photos", "hidden_name", "long_name", "long_name_in_zip", "colmap_long_folder",
+         "colmap_deep_path"]
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -200,6 +210,23 @@ def test_bad_upload(api, photoset, case):
     assert body["error"]["message"]
     assert str(api.data_dir) not in body["error"]["message"]  # no server folder in what users see
     assert leftovers(api.data_dir) == []
+
+
+def test_a_long_frame_list_is_refused_in_linear_time(redis_db, tmp_path, photoset):
+    # matching frames to photos counted each name in the whole list: 40,000 frames (1.6 MB)
+    # took 14 s, and a cameras file may take 128 MB
+    settings = Settings(redis_url=REDIS_URL, data_dir=tmp_path / "jobs",
+                        **dict(LIMITS, max_file_bytes=4_000_000, max_job_bytes=8_000_000))
+    app = create_app()
+    app.dependency_overrides[get_settings] = lambda: settings
+    meta = dict(_frames(photoset), frames=[{"file_path": f"f{k}", "transform_matrix": 0}
+                                           for k in range(40_000)])
+    with TestClient(app) as client:
+        start = time.perf_counter()
+        r = upload(client, photo_files(photoset), json.dumps(meta).encode())
+        seconds = time.perf_counter() - start
+    assert r.status_code == 422 and r.json()["error"]["code"] == "missing_photo", r.text
+    assert seconds < 5, f"{seconds:.1f} s"
 
 
 def test_not_multipart(api):

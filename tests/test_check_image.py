@@ -1,0 +1,96 @@
+"""check_image: read_image's refusals, a block of rows at a time, in bounded memory."""
+import struct
+import subprocess
+import sys
+import zlib
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+import treecore.imageio as imageio
+from treecore.errors import InputError
+from treecore.imageio import check_image, read_image, write_image
+
+_IMAGE = np.random.default_rng(0).random((300, 257, 4)).astype(np.float32)
+
+
+def _tiled(path, fmt, image):
+    spec = oiio.ImageSpec(image.shape[1], image.shape[0], image.shape[2], fmt)
+    spec.tile_width = spec.tile_height = 64
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec) and out.write_image(image)
+    out.close()
+    return path
+
+
+def _files(tmp_path):
+    """Good files of every format and layout, one with NaN, and each cut at 50 and 90 %."""
+    nan = _IMAGE.copy()
+    nan[150, 100, 0] = np.nan
+    files = {ext: write_image(tmp_path / f"good.{ext}", _IMAGE[:, :, :3] if ext in ("jpg", "bmp") else _IMAGE)
+             for ext in ("png", "jpg", "exr", "tif", "webp", "bmp")}
+    files["png16"] = write_image(tmp_path / "good16.png", _IMAGE, bits=16)
+    files["tiled tif"] = _tiled(tmp_path / "tiled.tif", oiio.UINT8, _IMAGE)
+    files["tiled exr"] = _tiled(tmp_path / "tiled.exr", oiio.HALF, _IMAGE)
+    files["tiled exr, NaN"] = _tiled(tmp_path / "nan_tiled.exr", oiio.HALF, nan)
+    files["exr, NaN"] = tmp_path / "nan.exr"
+    out = oiio.ImageOutput.create(str(files["exr, NaN"]))
+    assert out.open(str(files["exr, NaN"]), oiio.ImageSpec(257, 300, 4, oiio.FLOAT)) and out.write_image(nan)
+    out.close()
+    for name, path in list(files.items()):
+        data = path.read_bytes()
+        for cut in (50, 90):
+            files[f"{name}, cut at {cut} %"] = tmp_path / f"cut{cut}_{path.name}"
+            files[f"{name}, cut at {cut} %"].write_bytes(data[:len(data) * cut // 100])
+    return files
+
+
+def _outcome(read, path):
+    try:
+        read(path)
+        return "read"
+    except InputError as exc:
+        return str(exc)
+
+
+def test_it_refuses_what_read_image_refuses_with_the_same_message(tmp_path):
+    files = _files(tmp_path)
+    outcomes = {name: (_outcome(read_image, p), _outcome(check_image, p)) for name, p in files.items()}
+    assert {name: b for name, (_, b) in outcomes.items()} == {name: a for name, (a, _) in outcomes.items()}
+    refused = {name for name, (a, _) in outcomes.items() if a != "read"}
+    assert refused == {name for name in files if "cut" in name or "NaN" in name}
+    assert check_image(files["tiled tif"]) == (257, 300, 4)
+
+
+def test_read_in_many_blocks_it_refuses_the_same_files_naming_them(tmp_path, monkeypatch):
+    # a file both cut and holding NaN may be refused for either, whichever block shows first
+    monkeypatch.setattr(imageio, "CHECK_BLOCK_BYTES", 3000)  # a few rows a block
+    for name, path in _files(tmp_path).items():
+        want, got = _outcome(read_image, path), _outcome(check_image, path)
+        assert (got == "read") == (want == "read"), name
+        assert got == "read" or got.startswith(f"{path}: "), name
+
+
+def _zero_png(path, side):
+    """An RGBA PNG of side x side zeros, written row by row: a small file, a large image."""
+    raw = zlib.compressobj(9)
+    body = b"".join(raw.compress(b"\0" * (1 + 4 * side)) for _ in range(side)) + raw.flush()
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", side, side, 8, 6, 0, 0, 0))
+                     + chunk(b"IDAT", body) + chunk(b"IEND", b""))
+    return path
+
+
+def test_a_small_file_of_a_large_image_is_checked_in_bounded_memory(tmp_path):
+    # 6000 x 6000 RGBA: 576 MB as read_image's float32, a 100 KB file
+    path = _zero_png(tmp_path / "large.png", 6000)
+    assert path.stat().st_size < 200_000
+    probe = ("import resource, sys; from treecore.imageio import check_image; "
+             "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
+             "assert check_image(sys.argv[1]) == (6000, 6000, 4); "
+             "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) // 1024)")
+    grew_mb = int(subprocess.run([sys.executable, "-c", probe, str(path)], check=True,
+                                 capture_output=True, text=True).stdout)
+    assert grew_mb < 200, f"checking grew the process by {grew_mb} MB"
