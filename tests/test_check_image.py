@@ -1,4 +1,5 @@
 """check_image: read_image's refusals, a block of rows at a time, in bounded memory."""
+import os
 import struct
 import subprocess
 import sys
@@ -94,3 +95,15 @@ def test_a_small_file_of_a_large_image_is_checked_in_bounded_memory(tmp_path):
     grew_mb = int(subprocess.run([sys.executable, "-c", probe, str(path)], check=True,
                                  capture_output=True, text=True).stdout)
     assert grew_mb < 200, f"checking grew the process by {grew_mb} MB"
+
+
+def test_a_file_name_that_is_not_utf8_is_an_input_error_naming_it(tmp_path):
+    # an old camera's or archive's Latin-1 "été": bytes OpenImageIO's bindings cannot take
+    path = tmp_path / os.fsdecode(b"\xe9t\xe9.png")
+    path.write_bytes(write_image(tmp_path / "ok.png", _IMAGE).read_bytes())
+    for read in (read_image, check_image):
+        with pytest.raises(InputError, match=r"xe9t\\xe9\.png'?: the file name is not UTF-8"):
+            read(path)
+    with pytest.raises(InputError, match="the file name is not UTF-8"):
+        write_image(tmp_path / os.fsdecode(b"out\xff.png"), _IMAGE)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, "ok.png"])

@@ -153,6 +153,25 @@ def test_photos_with_alpha_are_skipped_and_outputs_are_16_bit(tmp_path):
     assert np.abs(back - direct).max() <= 1 / 65535 + 1e-6
 
 
+def test_a_bad_photo_stops_the_folder_before_any_photo_is_matted(tmp_path):
+    fg, alpha = tree_rgba(96, 72, seed=2)
+    write_image(tmp_path / "good.png", composite(fg, alpha, sky(96, 72), noise=0.01))
+    (tmp_path / "bad.jpg").write_bytes(b"")
+    with pytest.raises(InputError, match=r"bad\.jpg: empty file"):
+        matte_folder([("good", tmp_path / "good.png"), ("bad", tmp_path / "bad.jpg")], tmp_path / "out")
+    assert list((tmp_path / "out").iterdir()) == []
+
+
+def test_a_photo_with_no_foreground_is_named_in_the_warning(tmp_path, caplog):
+    bark = np.zeros((72, 96, 3), np.float32)
+    write_image(tmp_path / "sky.png", composite(bark, np.zeros((72, 96), np.float32), sky(96, 72),
+                                                noise=0.004))
+    with caplog.at_level("WARNING"):
+        matte_folder([("sky", tmp_path / "sky.png")], tmp_path / "out")
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert warnings == [f"{tmp_path / 'sky.png'}: no foreground found: the photo shows only background"]
+
+
 def test_bad_inputs_are_input_errors(tmp_path):
     with pytest.raises(InputError, match="shape"):
         matte_image(np.zeros((10, 10), np.float32))

@@ -1,5 +1,6 @@
 """End to end on the synthetic tree: held-out alpha within a bound we can justify."""
 import json
+from pathlib import Path
 import subprocess
 import sys
 
@@ -93,6 +94,30 @@ def test_cli_run_and_render(tree128, tmp_path):
     assert read_image(tmp_path / "r" / f"{name}.png").shape == (30, 40, 4)  # its own w/h wins
 
 
+def test_a_run_with_no_solver_iteration_still_summarises_and_exports(tree128, tmp_path):
+    # max_iterations 0 is allowed (the §5 initialisation alone): it has no fit error to print
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out",
+                        str(tmp_path / "b"), "--level", "2", "--glb", str(tmp_path / "t.glb"),
+                        "--params", '{"reconstruct": {"max_iterations": 0}}'],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "training fit error n/a;" in r.stdout and "Traceback" not in r.stderr
+    assert (tmp_path / "t.glb").read_bytes()[:4] == b"glTF"
+
+
+def test_render_refuses_an_out_inside_the_bundle_it_reads(tiny_bundle_dir, tree128, tmp_path):
+    import shutil
+
+    bundle = Path(shutil.copytree(tiny_bundle_dir, tmp_path / "bundle"))
+    before = {p: p.stat().st_mtime_ns for p in bundle.rglob("*")}
+    for out in (bundle, bundle / "textures", bundle / "new"):
+        r = subprocess.run([sys.executable, "-m", "treecore.cli", "render", str(bundle), "--transforms",
+                            str(tree128 / "transforms_test.json"), "--out", str(out)],
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 2 and "inside the bundle" in r.stderr, r.stderr
+    assert {p: p.stat().st_mtime_ns for p in bundle.rglob("*")} == before
+
+
 @pytest.mark.parametrize("args, message", [
     (["run", "/nonexistent/photos", "--out", "OUT"], "/nonexistent/photos: no such folder"),
     (["run", "PHOTOFILE", "--out", "OUT"], "transforms_train.json: a file, not a photo folder"),
@@ -117,6 +142,14 @@ def test_cli_run_and_render(tree128, tmp_path):
     (["render", "BUNDLE", "--transforms", "NOSIZE", "--out", "OUT", "--size", "200000x200000"],
      "frame 'far' is 200000x200000 pixels, more than 67108864"),
     (["export", "BUNDLE", "--glb", "GLBDIR"], "is a folder; give a file name ending in .glb"),
+    (["export", "BUNDLE", "--glb", "MINE"], "is a folder; give a file name ending in .glb"),
+    (["demo", "--out", "OUT", "--level", "0"], "reconstruct.grid.level"),
+    (["demo", "--out", "OUT", "--size", "100000"], "the demo's photos are 64 to 2048 pixels a side"),
+    (["matte", "PHOTOS", "--out", "PHOTOS"], "the photo folder itself"),
+    (["matte", "OUT", "--out", "MINE"], "no such folder"),
+    # a name of bytes that are not UTF-8 (here 0xff), refused before any work
+    (["run", "PHOTOS", "--out", "OUT/\udcff"], "not a UTF-8 name"),
+    (["render", "BUNDLE", "--transforms", "PHOTOFILE", "--out", "OUT/\udcff"], "not a UTF-8 name"),
 ])
 def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args, message):
     mine = tmp_path / "mine"  # a folder of the user's: never replaced by a bundle
@@ -148,6 +181,7 @@ def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args,
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr
     assert sorted(p.name for p in tree128.iterdir()) == before
     assert (mine / "notes.txt").read_text() == "keep me"
+    assert not names["OUT"].exists()  # checked before any work: nothing written
 
 
 def test_photos_without_alpha_say_so(tmp_path, tree128):

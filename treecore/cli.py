@@ -100,6 +100,16 @@ def _params_json(value: str) -> dict:
     return data
 
 
+def _check_utf8(path: Path, option: str) -> None:
+    """InputError for a path that is not UTF-8: the images written there could not be
+    (OpenImageIO takes UTF-8 names only), so say it before any work."""
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"{option} {str(path).encode('utf-8', 'surrogateescape')!r}: not a UTF-8 "
+                         "name; OpenImageIO writes only UTF-8 file names") from None
+
+
 def _refuse_file_in_the_way(path: Path, option: str) -> None:
     """InputError when the nearest existing ancestor of ``path`` is a file: nothing can be
     made under it."""
@@ -108,9 +118,10 @@ def _refuse_file_in_the_way(path: Path, option: str) -> None:
         raise InputError(f"{option} {path}: {parent} is a file, not a folder")
 
 
-def check_out_folder(path) -> Path:
+def check_out_folder(path, option: str = "--out") -> Path:
     """``--out`` as a folder that exists or can be made; InputError naming it otherwise."""
     out = Path(path)
+    _check_utf8(out, option)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
     _refuse_file_in_the_way(out, "--out")
@@ -196,12 +207,19 @@ def _glb_path(name: str) -> Path:
     """The --glb file, checked before any work: a binary glTF under any other suffix would
     mislead the engine that opens it."""
     path = Path(name)
-    if path.suffix.lower() != ".glb":
-        raise TreecoreError(f"--glb {path}: the file name must end in .glb")
+    _check_utf8(path, "--glb")
     if path.is_dir():
         raise InputError(f"--glb {path}: is a folder; give a file name ending in .glb")
+    if path.suffix.lower() != ".glb":
+        raise TreecoreError(f"--glb {path}: the file name must end in .glb")
     _refuse_file_in_the_way(path, "--glb")
     return path
+
+
+def _figure(value, spec: str) -> str:
+    """A figure of a summary line, or "n/a" where the run measured none (no solver iteration
+    with ``max_iterations`` 0, no input view to re-render)."""
+    return "n/a" if value is None else format(value, spec)
 
 
 def cmd_run(args) -> int:
@@ -216,9 +234,9 @@ def cmd_run(args) -> int:
     rec = next(r for r in results if r.name == "reconstruct")
     fit = next(r for r in results if r.name == "preview").info.get("input_view_fit") or {}
     print(f"bundle written to {args.out}: {rec.info.get('cells')} cells, "
-          f"training fit error {rec.info.get('fit_error', float('nan')):.4f}; the bundle re-rendered "
-          f"from {len(fit.get('views', []))} input views: alpha MAE {fit.get('alpha_mae', float('nan')):.4f}, "
-          f"RGB PSNR over white {fit.get('psnr_over_white_db', float('nan')):.2f} dB")
+          f"training fit error {_figure(rec.info.get('fit_error'), '.4f')}; the bundle re-rendered "
+          f"from {len(fit.get('views', []))} input views: alpha MAE {_figure(fit.get('alpha_mae'), '.4f')}, "
+          f"RGB PSNR over white {_figure(fit.get('psnr_over_white_db'), '.2f')} dB")
     if glb is not None:
         from .export_gltf import export_glb
 
@@ -254,6 +272,10 @@ def cmd_render(args) -> int:
             raise InputError(f"{tpath}: frame {cam.name!r} is {cam.width}x{cam.height} pixels, more "
                              f"than {MAX_RENDER_PIXELS} ({MAX_RENDER_SIDE}x{MAX_RENDER_SIDE}); give "
                              "its w/h, or --size, smaller")
+    out, bundle_dir = Path(args.out).resolve(), Path(args.bundle).resolve()
+    if out == bundle_dir or bundle_dir in out.parents:
+        raise InputError(f"--out {args.out}: inside the bundle {args.bundle}, whose files the "
+                         "frames could replace; render to a folder of its own")
     out = out_folder(args.out)
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
     bar = ProgressLine()
@@ -292,7 +314,7 @@ def _frame_error(view, rgba):
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
-    summary = run_demo(out_folder(args.out), size=args.size, level=args.level)
+    summary = run_demo(check_out_folder(args.out), size=args.size, level=args.level)
     print(summary)
     return 0
 
@@ -336,6 +358,13 @@ def cmd_matte(args) -> int:
     from .photoset import list_photos, load_transforms, stem, TRANSFORMS_NAMES
 
     folder = Path(args.photos)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: {'a file' if folder.exists() else 'no such folder'}; give "
+                         "the folder that holds the photos")
+    if Path(args.out).resolve() == folder.resolve():
+        raise InputError(f"--out {args.out}: the photo folder itself; the mattes (*.alpha.png, "
+                         "*.fg.png) would be taken for photos by the next run: give a folder "
+                         "of their own")
     tfile = next((folder / n for n in TRANSFORMS_NAMES if (folder / n).is_file()), None)
     if tfile is not None:
         photos = [(v.camera.name, v.image_path) for v in load_transforms(tfile).views]

@@ -6,23 +6,33 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .imageio import write_image
 from .metrics import alpha_mae, over_white, psnr_over_white
 from .paths import atomic_file
 
 
+DEMO_SIZES = (64, 2048)
+"""Smallest and largest photo side of the demo (24 + 6 photos of 2048 px take 0.5 GB as float)."""
+
+
 def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n_test: int = 6) -> str:
     """Write photos, bundle, held-out renders, a side-by-side image and summary.txt into ``out``.
 
-    Returns the summary text.
+    Returns the summary text. InputError, before anything is written, for a ``size`` outside
+    ``DEMO_SIZES`` or a ``level`` the grid does not allow.
     """
     from .bundle import load_bundle
     from .cli import run_pipeline
-    from .params import GridParams, PipelineParams, ReconstructParams
+    from .params import PipelineParams, parse_params
     from .photoset import load_transforms
     from .synthetic import write_photoset
     from .warmup import late_kernels_warming
 
+    if not DEMO_SIZES[0] <= size <= DEMO_SIZES[1]:
+        raise InputError(f"--size {size}: the demo's photos are {DEMO_SIZES[0]} to {DEMO_SIZES[1]} "
+                         "pixels a side")
+    params = parse_params({"reconstruct": {"grid": {"level": level}}}, PipelineParams)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     # on a first run, a second process compiles the kernels of the textures, pack and render
@@ -32,7 +42,6 @@ def run_demo(out: Path, *, size: int = 512, level: int = 4, n_train: int = 24, n
         photos = write_photoset(out / "photos", style="sparse", seed=0, n_train=n_train,
                                 n_test=n_test, width=size, height=size)
         t_photos = time.perf_counter() - start
-        params = PipelineParams(reconstruct=ReconstructParams(grid=GridParams(level=level)))
         t0 = time.perf_counter()
         results = run_pipeline(photos, out / "bundle", params)
         t_run = time.perf_counter() - t0

@@ -97,12 +97,15 @@ def _open(path: Path):
     or damaged PNG, and has 1-4 channels; InputError naming the file otherwise."""
     if not is_file(path):
         raise InputError(f"{path}: image file not found")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: empty file, not an image")
+    name = _oiio_name(path)
     damage = _png_damage(path)
     if damage:
         raise InputError(f"{path}: image is truncated or corrupt ({damage})")
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight (PNG-style) alpha as stored
-    inp = oiio.ImageInput.open(str(path), config)
+    inp = oiio.ImageInput.open(name, config)
     if inp is None:
         raise InputError(f"{path}: not a readable image ({_oiio_error(path)})")
     spec = inp.spec()
@@ -213,7 +216,7 @@ def _srgb_to_linear_premultiplied(image: np.ndarray) -> np.ndarray:
 
 def _header(path: str | os.PathLike):
     """The ``oiio.ImageSpec`` of an image file, read from its header without decoding pixels."""
-    inp = oiio.ImageInput.open(str(path))
+    inp = oiio.ImageInput.open(_oiio_name(path))
     if inp is None:
         raise InputError(f"{path}: not a readable image ({_oiio_error(path)})")
     try:
@@ -294,6 +297,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         if fmt != oiio.FLOAT:
             spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
     path.parent.mkdir(parents=True, exist_ok=True)
+    _oiio_name(path)  # and so its temporary's: the same folder, the same stem
     with atomic_file(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
@@ -304,6 +308,18 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         finally:
             out.close()
     return path
+
+
+def _oiio_name(path: Path) -> str:
+    """``path`` as OpenImageIO takes it: a str that encodes to UTF-8. A file name of other
+    bytes (a Latin-1 'é' from an old camera or archive) is an InputError naming it."""
+    name = str(path)
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"{name.encode('utf-8', 'surrogateescape')!r}: the file name is not "
+                         "UTF-8, and OpenImageIO reads and writes only UTF-8 names; rename it") from None
+    return name
 
 
 def _oiio_error(path: Path | None = None) -> str:

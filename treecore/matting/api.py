@@ -51,7 +51,7 @@ import numpy as np
 
 from .._threads import over_range
 from ..errors import InputError
-from ..imageio import image_orientation, read_image, stored_from_shown, write_image
+from ..imageio import check_image, image_orientation, read_image, stored_from_shown, write_image
 from ..jsonio import write_json
 from ..params import MatteParams
 from ..progress import Progress
@@ -381,14 +381,14 @@ def _unmix(rgb, model: _Model, classes, sums, weights, params):
         # only thin structures, no certain foreground: the clearest unknown pixels seed
         unknown = classes == CLASS_UNKNOWN
         if not unknown.any():
-            log.warning("no foreground found: the photo shows only background")
+            log.debug("no foreground found: the photo shows only background")
             return np.zeros((h, w), np.float32), np.ascontiguousarray(rgb.copy())
         resid = rgb - model.bg
         dist = np.linalg.norm(resid, axis=2)
         d2 = np.einsum("ijk,kl,ijl->ij", resid, model.inv_cov, resid)
         clear = unknown & (d2 >= (2 * params.bg_threshold) ** 2)  # not a noise outlier
         if not clear.any():
-            log.warning("no foreground found: the photo shows only background")
+            log.debug("no foreground found: the photo shows only background")
             return np.zeros((h, w), np.float32), np.ascontiguousarray(rgb.copy())
         seeds = clear & (dist >= np.percentile(dist[clear], 90))
         sums, weights = _tile_sums(rgb, seeds, block)
@@ -500,7 +500,9 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
 
     Raises
     ------
-    InputError naming the photo or trimap file that is unreadable or does not fit.
+    InputError naming the photo or trimap file that is unreadable or does not fit; every
+    photo is decoded once first (``check_image``), so a bad one stops the run before any
+    photo is matted.
     """
     params = params or MatteParams()
     progress = progress or (lambda done, total: None)
@@ -512,6 +514,8 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(f"photos share the name(s) {', '.join(dup[:5])}")
+    for _, path in photos:  # a bad photo found before any is matted: no half-matted folder
+        check_image(path)
     for k, (name, path) in enumerate(photos):
         path = Path(path)
         name = str(name)
@@ -533,6 +537,8 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
             matte = matte_image(np.ascontiguousarray(rgb), trimap, params)
         except InputError as exc:
             raise InputError(f"{path}: {exc}") from None
+        if not (matte.alpha > 0).any():
+            log.warning("%s: no foreground found: the photo shows only background", path)
         write_image(out_dir / f"{name}.alpha.png", matte.alpha, bits=16)
         write_image(out_dir / f"{name}.fg.png", matte.foreground, bits=8)
         report["matted"].append(name)
