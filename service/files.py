@@ -86,3 +86,24 @@ def render_preview_png(bundle_dir: Path, out: Path, *, azimuth: Optional[float],
     out.parent.mkdir(parents=True, exist_ok=True)
     write_image(out, rgba)
     return out
+
+
+def evict_previews(folder: Path, keep: int) -> list[Path]:
+    """Delete all but the ``keep`` newest cached previews (``*.png``, by modification time) of
+    ``folder``; returns what went. Hidden half-written ones are the recovery sweep's."""
+    cached = sorted(folder.glob("[!.]*.png"), key=_mtime_ns, reverse=True)
+    gone = []
+    for path in cached[keep:]:
+        try:
+            path.unlink()
+            gone.append(path)
+        except FileNotFoundError:  # another request evicted it first
+            pass
+    return gone
+
+
+def _mtime_ns(path: Path) -> int:
+    try:
+        return path.stat().st_mtime_ns
+    except FileNotFoundError:  # evicted meanwhile: first in line to go anyway
+        return -1

@@ -9,8 +9,9 @@ and enqueued from its first stage that is neither done nor skipped. Duplicates t
 still be in flight are harmless: stages are idempotent, serialised by a per-stage lock,
 and skipped once the record says done.
 
-A worker killed mid-task needs no help from here: its task was never acknowledged and the
-broker gives it to another worker after ``visibility_timeout_s``.
+A worker killed mid-task is found here too (``recover_orphans``): its stage, or one view of
+the textures fan-out, shows running while its lock is free. Without this scan its task,
+never acknowledged, would wait for the broker's ``visibility_timeout_s`` (an hour).
 """
 from __future__ import annotations
 
@@ -70,41 +71,58 @@ class Recovery:
         return enqueued
 
     def _orphan(self, job_id: str, record: dict, now: float, seen: set) -> bool:
-        """Enqueue again a job whose running stage no process runs (its worker died).
+        """Enqueue again a job whose running stage, or running view of the textures fan-out,
+        no process runs (its worker died).
 
-        A task takes the stage lock before it marks the stage running and marks it done before
-        it lets go, so "running" with a free lock, seen twice ``recovery_grace_s`` apart, is a
-        dead worker. (The textures fan-out is left to the broker's redelivery: its entry is
-        running while view tasks wait in the queue, holding no lock.)
+        A task takes its lock (the stage's, or the view's) before it marks itself running and
+        marks itself done before it lets go, so "running" with a free lock, seen twice
+        ``recovery_grace_s`` apart, is a dead worker. A fanned-out stage is running while its
+        view tasks wait in the queue, holding no lock: only the views in its
+        ``running_views`` count. The job is enqueued again from that stage; what is done is
+        skipped, and a duplicate of the lost task, redelivered later, finds it done.
         """
         if record["state"] != "running":
             return False
         for name, entry in record["stages"].items():
-            if entry["state"] != "running" or "views" in entry:
+            if entry["state"] != "running":
                 continue
-            key = f"{job_id}:{name}"
-            seen.add(key)
-            if not self.store.stage_lock_free(job_id, name):
-                self.missing_since.pop(key, None)
-                continue
-            first = self.missing_since.setdefault(key, now)
-            if now - first < self.settings.recovery_grace_s:
-                continue
-            self.missing_since.pop(key, None)
+            views = entry.get("running_views", []) if "views" in entry else [None]
+            for view in views:
+                lock = name if view is None else f"{name}_view_{view}"
+                if not self._dead(job_id, lock, now, seen):
+                    continue
 
-            def claim(r: dict, name=name):
-                e = r["stages"][name]
-                if r["state"] != "running" or e["state"] != "running" or \
-                        not self.store.stage_lock_free(job_id, name):
-                    return False  # finished meanwhile, or another worker claimed it
-                e["state"] = "pending"
-                return None
+                def claim(r: dict, name=name, view=view, lock=lock):
+                    e = r["stages"][name]
+                    if r["state"] != "running" or e["state"] != "running" or \
+                            (view is not None and view not in e.get("running_views", [])) or \
+                            not self.store.stage_lock_free(job_id, lock):
+                        return False  # finished meanwhile, or another worker claimed it
+                    e["state"] = "pending"
+                    if view is not None:
+                        e["running_views"].remove(view)
+                    return None
 
-            claimed = self.store.update(job_id, claim)
-            if claimed is None or claimed["stages"][name]["state"] != "pending":
-                continue
-            return self._recover(job_id, claimed, f"stage {name} was left running by a lost worker")
+                claimed = self.store.update(job_id, claim)
+                if claimed is None or claimed["stages"][name]["state"] != "pending":
+                    continue
+                what = f"stage {name}" if view is None else f"stage {name}, view {view},"
+                return self._recover(job_id, claimed, f"{what} was left running by a lost worker")
         return False
+
+    def _dead(self, job_id: str, lock: str, now: float, seen: set) -> bool:
+        """Whether ``lock`` has been free since a scan ``recovery_grace_s`` ago (the first
+        scan that finds it free starts the clock; one that finds it held stops it)."""
+        key = f"{job_id}:{lock}"
+        seen.add(key)
+        if not self.store.stage_lock_free(job_id, lock):
+            self.missing_since.pop(key, None)
+            return False
+        first = self.missing_since.setdefault(key, now)
+        if now - first < self.settings.recovery_grace_s:
+            return False
+        self.missing_since.pop(key, None)
+        return True
 
     def _recover(self, job_id: str, record: dict, why: str) -> bool:
         if int(record.get("recoveries") or 0) >= self.settings.max_recoveries:

@@ -253,6 +253,8 @@ def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], 
             entry["started_at"] = stamp  # a gather after a fan-out keeps the first view's start
         entry["state"] = "running"
         entry["attempts"] = int(entry.get("attempts") or 0) + (1 if view is None else 0)
+        if view is not None:  # what the recovery scan looks at: a view running, its lock free
+            entry["running_views"] = sorted({*entry.get("running_views", []), str(view)})
         if task_id:
             record["task_ids"] = (record.get("task_ids") or [])[-40:] + [task_id]
 
@@ -262,9 +264,15 @@ def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], 
 
 def _mark_pending(store: JobStore, job_id: str, name: str, view: Optional[int]) -> None:
     def mutate(record: dict) -> Optional[bool]:
-        if view is not None or record["stages"][name]["state"] != "running":
+        entry = record["stages"][name]
+        if view is not None:  # a view waiting for its retry is not running
+            if str(view) not in entry.get("running_views", []):
+                return False
+            entry["running_views"].remove(str(view))
+            return None
+        if entry["state"] != "running":
             return False
-        record["stages"][name]["state"] = "pending"
+        entry["state"] = "pending"
         return None
 
     try:
@@ -277,6 +285,7 @@ def _mark_done(record: dict, name: str, view: Optional[int], result: stages.Stag
     entry = record["stages"][name]
     if view is not None:
         entry.setdefault("views", {})[str(view)] = 1.0
+        entry["running_views"] = [v for v in entry.get("running_views", []) if v != str(view)]
         entry["progress"] = round(_mean(entry["views"]), 4)
         entry.setdefault("view_seconds", {})[str(view)] = result.seconds
     else:

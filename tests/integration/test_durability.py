@@ -16,7 +16,8 @@ import redis
 
 from treecore.paths import temp_sibling
 
-from .conftest import MAIN_REDIS_URL, cameras_bytes, make_photoset, photo_files, tail, upload
+from .conftest import (MAIN_REDIS_URL, cameras_bytes, make_photoset, photo_files, tail, upload,
+                       wait_for)
 
 pytestmark = pytest.mark.integration
 
@@ -62,6 +63,39 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
                   if "treecore.reconstruct[" in ln and "received" in ln]
         task_id = killed[-1].split("treecore.reconstruct[")[1].split("]")[0]
         assert f"treecore.reconstruct[{task_id}] received" in log  # the same task, redelivered
+
+
+def test_worker_killed_in_a_view_of_the_fan_out(own_stack, photoset):
+    """A view task of the textures fan-out whose worker died shows running with its lock free:
+    the recovery scan fans the stage out again and the job finishes, where the lost task,
+    never acknowledged, would wait for the broker's redelivery (here 300 s; an hour by
+    default) with the job showing 'running textures' all along."""
+    stack = own_stack(TREECORE_IT_STAGE_DELAY="4", TREECORE_VISIBILITY_TIMEOUT_S="300")
+    first = stack.start_worker("doomed")
+    stack.start_api()
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    record = stack.data_dir / job_id / "job.json"
+
+    def a_view_running():
+        try:
+            entry = json.loads(record.read_text())["stages"]["textures"]
+        except (OSError, ValueError):  # between its atomic rewrites
+            return None
+        return entry.get("running_views")
+
+    running = wait_for(a_view_running, 90, "a view of the fan-out to run", stack.logs, every=0.05)
+    first.kill9()
+    stack.start_worker("rescuer")
+    job = stack.wait_done(job_id, timeout=150)
+    stages = {s["name"]: s for s in job["stages"]}
+    assert stages["textures"]["views_done"] == stages["textures"]["views_total"]
+    assert json.loads(record.read_text())["stages"]["textures"]["running_views"] == []
+    log = tail(stack.workers[1].log, 5000)
+    assert f"stage textures, view {running[0]}, was left running by a lost worker" in log, log
+    r = stack.client.get(f"/jobs/{job_id}/bundle")
+    assert r.status_code == 200 and r.content[:2] == b"PK"
 
 
 def _left_by_killed_writers(job_dir: Path) -> list[Path]:
