@@ -26,7 +26,7 @@ from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .hull import check_hull, check_subcell
 from .jsonio import read_json
-from .params import MAX_LEVEL
+from .params import MAX_BOX_EXTENT, MAX_LEVEL
 from .paths import is_file
 
 FORMAT = "treecore-bundle"
@@ -34,6 +34,8 @@ VERSION = 2
 READS = (1, 2)
 """Versions this treecore reads: 1 kept the packing table in ``textures/packing.npz``, 2 in
 the manifest."""
+BILLBOARD_RULES = ("cell", "area")
+"""The billboard rules a manifest's ``textures.billboard`` may name."""
 
 
 @dataclass
@@ -59,17 +61,35 @@ def write_cells(folder: Path, grid: Grid, colour: np.ndarray, hull: Optional[np.
                 subcell: Optional[np.ndarray] = None) -> Path:
     """Write cells.npz for ``grid`` (non-empty cells) into ``folder``; ``hull`` the cells'
     sub-cell hull bits (m, hull.WORDS) uint64, ``subcell`` their density factors
-    (m, hull.UNITS**3) float32, each or None."""
+    (m, hull.UNITS**3) float32, each or None. InputError naming the file, which is not
+    written, for a scene box ``load_bundle`` would refuse or a non-finite value."""
     path = Path(folder) / "cells.npz"
+    problem = _box_problem(grid.box_min, grid.side)
+    if problem:
+        raise InputError(f"{path}: not written: {problem}")
     extra = {} if hull is None else {"hull": check_hull(hull, len(grid), str(path))}
     if subcell is not None:
         extra["subcell"] = check_subcell(subcell, len(grid), str(path))
-    np.savez_compressed(path, coords=grid.coords.astype(np.int32),
-                        centres=grid.centres().astype(np.float32),
-                        opacity=(1.0 - grid.t).astype(np.float32),
-                        colour=np.asarray(colour, np.float32),
-                        size=np.float32(grid.cell_size), **extra)
+    arrays = dict(centres=grid.centres().astype(np.float32), opacity=(1.0 - grid.t).astype(np.float32),
+                  colour=np.asarray(colour, np.float32), size=np.float32(grid.cell_size))
+    bad = [name for name, a in arrays.items() if not np.isfinite(a).all()]
+    if bad:
+        raise InputError(f"{path}: not written: the cells' {' and '.join(bad)} hold non-finite values")
+    np.savez_compressed(path, coords=grid.coords.astype(np.int32), **arrays, **extra)
     return path
+
+
+def _box_problem(box_min: np.ndarray, side: float) -> Optional[str]:
+    """What is wrong with a scene box (box_min [shape=(3,)], side), or None when it is finite,
+    its side positive and both within ``params.MAX_BOX_EXTENT`` scene units (beyond, the cells'
+    float32 centres and sizes overflow)."""
+    box_min = np.asarray(box_min, np.float64)
+    if box_min.shape != (3,) or not np.isfinite(box_min).all() or not (np.isfinite(side) and side > 0):
+        return "scene_box needs a finite 3-vector 'min' and a positive 'side'"
+    if side > MAX_BOX_EXTENT or np.abs(box_min).max() > MAX_BOX_EXTENT:
+        return (f"scene_box (min {box_min.tolist()}, side {side:g}) lies beyond {MAX_BOX_EXTENT:g} "
+                "scene units")
+    return None
 
 
 UP_SNAP_DEG = 15.0
@@ -165,10 +185,16 @@ def load_bundle(path: str | Path) -> Bundle:
         raise InputError(f"{mpath}: format {manifest.get('format')!r} version "
                          f"{manifest.get('version')!r}; this treecore reads {FORMAT} "
                          f"{' and '.join(map(str, READS))}")
-    coords, opacity, colour, hull, subcell = _read_cells(path / "cells.npz")
+    coords, opacity, colour, size, hull, subcell = _read_cells(path / "cells.npz")
     try:
-        grid = _grid(manifest, coords, opacity, mpath)
-        cameras = [Camera.from_json(v) for v in manifest.get("views", [])]
+        grid = _grid(manifest, coords, opacity, size, mpath)
+        cameras = []
+        for k, view in enumerate(manifest.get("views", [])):
+            try:
+                cameras.append(Camera.from_json(view))
+            except InputError as exc:  # the camera's own checks: say where
+                raise InputError(f"{mpath}: view {k}: {exc}") from None
+        _check_billboard_rules(manifest, mpath)
     except InputError:
         raise
     except (KeyError, TypeError, ValueError, OverflowError) as exc:
@@ -180,11 +206,12 @@ def load_bundle(path: str | Path) -> Bundle:
 
 def _read_cells(cpath: Path):
     """coords (m, 3) int32, opacity (m,) float32 in [0, 1], colour (m, 3) float32, and the
-    optional hull bits (m, hull.WORDS) uint64 and density factors (m, hull.UNITS**3) float32
-    (None when absent) of cells.npz."""
+    optional cell edge (a float), hull bits (m, hull.WORDS) uint64 and density factors
+    (m, hull.UNITS**3) float32 (None when absent) of cells.npz."""
     try:
         with np.load(cpath, allow_pickle=False) as f:
             arrays = [f[k] for k in ("coords", "opacity", "colour")]
+            size = f["size"] if "size" in f.files else None
             hull = f["hull"] if "hull" in f.files else None
             subcell = f["subcell"] if "subcell" in f.files else None
     except DAMAGED_NPZ as exc:
@@ -199,25 +226,60 @@ def _read_cells(cpath: Path):
     if not (np.isfinite(opacity).all() and np.isfinite(colour).all()) \
             or (m and not (opacity.min() >= 0 and opacity.max() <= 1)):
         raise InputError(f"{cpath}: opacity must lie in [0, 1] and colours be finite")
+    if size is not None:
+        if size.shape != () or size.dtype.kind not in "iuf" or not np.isfinite(size):
+            raise InputError(f"{cpath}: size must be one finite number (the cell edge), got "
+                             f"{size.dtype} {size.shape}")
+        size = float(size)
     if hull is not None:
         hull = check_hull(hull, m, str(cpath))
     if subcell is not None:
         subcell = check_subcell(subcell, m, str(cpath))
-    return coords.astype(np.int32), opacity.astype(np.float32), colour.astype(np.float32), hull, subcell
+    return (coords.astype(np.int32), opacity.astype(np.float32), colour.astype(np.float32), size,
+            hull, subcell)
 
 
-def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, mpath: Path) -> Grid:
+def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, size: Optional[float],
+          mpath: Path) -> Grid:
+    """The bundle's grid; InputError naming the manifest when its scene box is not finite or
+    beyond ``params.MAX_BOX_EXTENT``, or disagrees with its grid entry or with cells.npz's
+    cell edge ``size`` (None: not given)."""
     box = manifest["scene_box"]
     box_min = np.asarray(box["min"], np.float64)
     side = float(box["side"])
     level = manifest["grid"]["level"]
-    if box_min.shape != (3,) or not np.isfinite(box_min).all() or not (np.isfinite(side) and side > 0):
-        raise InputError(f"{mpath}: scene_box needs a finite 3-vector 'min' and a positive 'side'")
+    problem = _box_problem(box_min, side)
+    if problem:
+        raise InputError(f"{mpath}: {problem}")
     if not isinstance(level, int) or not 1 <= level <= MAX_LEVEL:
         raise InputError(f"{mpath}: grid level {level!r} is not an integer in 1..{MAX_LEVEL}")
     if len(coords) and (coords.min() < 0 or coords.max() >= 3 ** level):
         raise InputError(f"{mpath}: cell coords lie outside the level-{level} grid")
+    cell = side / 3 ** level
+    given = {"grid.cell_size": manifest["grid"].get("cell_size"), "the cell size of cells.npz": size}
+    for what, value in given.items():
+        if value is not None and not abs(float(value) - cell) <= 1e-5 * cell:
+            raise InputError(f"{mpath}: scene_box side {side:g} at grid level {level} makes cells "
+                             f"of {cell:g}, but {what} is {value!r}")
+    if manifest["grid"].get("cells_per_axis", 3 ** level) != 3 ** level:
+        raise InputError(f"{mpath}: grid.cells_per_axis {manifest['grid']['cells_per_axis']!r} is "
+                         f"not 3 ** level ({3 ** level})")
     return Grid(box_min, side, level, coords, (1.0 - opacity).astype(np.float32))
+
+
+def _check_billboard_rules(manifest: dict, mpath: Path) -> None:
+    """InputError naming the manifest when its textures, or a level of detail's, name a
+    billboard rule that is not one of ``BILLBOARD_RULES``."""
+    lod = manifest.get("lod")
+    levels = lod.get("levels") if isinstance(lod, dict) else None
+    entries = {"textures": manifest.get("textures")}
+    for k, level in enumerate(levels if isinstance(levels, list) else []):
+        entries[f"lod.levels[{k}].textures"] = level.get("textures") if isinstance(level, dict) else None
+    for where, entry in entries.items():
+        rule = entry.get("billboard", "cell") if isinstance(entry, dict) else "cell"
+        if rule not in BILLBOARD_RULES:
+            raise InputError(f"{mpath}: {where}.billboard {rule!r} is not a billboard rule; one of "
+                             f"{', '.join(BILLBOARD_RULES)}")
 
 
 DEFAULT_AZIMUTH_DEG = 30.0

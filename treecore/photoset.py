@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import logging
 import math
+import mmap
 import os
+import struct
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path, PurePosixPath
@@ -23,6 +25,7 @@ from .camera import MAX_IMAGE_SIDE, Camera
 from .errors import InputError, one_line
 from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import read_json
+from .params import MAX_BOX_EXTENT
 from .paths import is_file
 
 log = logging.getLogger(__name__)
@@ -81,6 +84,28 @@ def stem(file_path: str) -> str:
     name = Path(str(file_path).replace("\\", "/")).name
     suffix = Path(name).suffix
     return name[: -len(suffix)] if is_photo_name(name) else name
+
+
+def _frame_name(file_path: str, where: str, what: str = "file_path") -> str:
+    """``stem(file_path)``; InputError naming ``where`` and ``what`` the path is when that is
+    "", "." or "..": no file's name (the frame's outputs would be hidden or land beside their
+    folder)."""
+    name = stem(file_path)
+    if name in ("", ".", ".."):
+        raise InputError(f"{where}: {what} {file_path[:80]!r} is not a usable path: it names no "
+                         "image file")
+    return name
+
+
+def _check_position(camera: Camera, where: str) -> Camera:
+    """``camera``; InputError naming ``where`` when its centre lies more than
+    ``params.MAX_BOX_EXTENT`` scene units from the origin on an axis (finite, but its scene
+    box and cells would overflow: a unit or parsing mistake)."""
+    if np.abs(camera.centre).max() > MAX_BOX_EXTENT:
+        raise InputError(f"{where}: camera {camera.name!r} lies at "
+                         f"({', '.join(f'{v:.3g}' for v in camera.centre)}), beyond "
+                         f"{MAX_BOX_EXTENT:g} scene units from the origin")
+    return camera
 
 
 def model_image_path(name: str) -> PurePosixPath:
@@ -148,11 +173,11 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
         raise InputError(f"{where}: needs a 'file_path' string and a 'transform_matrix'")
     merged = {key: meta[key] for key in _INTRINSIC_KEYS if key in meta}
     merged.update({key: frame[key] for key in _INTRINSIC_KEYS if key in frame})
+    name = _frame_name(frame["file_path"], where)
     try:
         image = find_image(root, frame["file_path"])
-    except (OSError, ValueError) as exc:  # a name too long, or no name at all ("/")
+    except (OSError, ValueError) as exc:  # a name too long
         raise InputError(f"{where}: file_path {frame['file_path'][:80]!r} is not a usable path ({exc})") from None
-    name = stem(frame["file_path"])
     if image is None and require_images:
         raise InputError(f"{where}: image {frame['file_path']!r} not found under {root}")
     file_size = image_size(image) if image is not None else None
@@ -173,7 +198,7 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
                         world_from_cam=matrix, distortion=dist)
     except InputError as exc:  # the camera's own checks (pose, finite values): say where
         raise InputError(f"{where}: {exc}") from None
-    return View(camera=camera, image_path=image)
+    return View(camera=_check_position(camera, where), image_path=image)
 
 
 def _number(merged: dict, key: str, where: str, default: float | None = None) -> float:
@@ -246,17 +271,25 @@ def find_colmap_model(folder: Path) -> Path | None:
     return None
 
 
+def _model_ext(model_dir: Path) -> str:
+    """".bin" when the model folder holds cameras.bin and images.bin, else ".txt"."""
+    return ".bin" if (model_dir / "cameras.bin").is_file() and (model_dir / "images.bin").is_file() else ".txt"
+
+
 def read_colmap_model(model_dir: str | Path):
     """``pycolmap.Reconstruction`` of a COLMAP model folder (cameras and images, .bin or .txt).
 
     Only the cameras and images are used, so a model without its points3D file is read as if
     it had none (pycolmap insists on the file: it reads one in a temporary folder beside links
-    to the others). Raises InputError naming ``model_dir`` when pycolmap cannot read it.
+    to the others). A binary model's record counts are checked first (``check_binary_model``).
+    Raises InputError naming ``model_dir`` when pycolmap cannot read it.
     """
     import pycolmap
 
     model_dir = Path(model_dir)
-    ext = ".bin" if (model_dir / "cameras.bin").is_file() and (model_dir / "images.bin").is_file() else ".txt"
+    ext = _model_ext(model_dir)
+    if ext == ".bin":
+        check_binary_model(model_dir)
     read_from = str(model_dir)
     try:
         if (model_dir / f"points3D{ext}").is_file():
@@ -272,10 +305,132 @@ def read_colmap_model(model_dir: str | Path):
         raise InputError(f"{model_dir}: not a readable COLMAP model ({why})") from None
 
 
+# COLMAP's camera models (src/colmap/sensor/models.h): model id -> number of parameters
+_COLMAP_NUM_PARAMS = {0: 3, 1: 4, 2: 4, 3: 5, 4: 8, 5: 8, 6: 12, 7: 5, 8: 4, 9: 5, 10: 12, 11: 16,
+                      12: 4, 13: 5, 14: 3, 15: 4, 16: 6, 17: 2}
+
+
+class _Records:
+    """A binary COLMAP file walked record by record, stepping over the entries its counts
+    declare without reading them. ``data``: its bytes (memory-mapped), ``pos``: the offset.
+    Its InputErrors say what is wrong in the file; ``check_binary_model`` names it."""
+
+    def __init__(self, data):
+        self.data, self.pos = data, 0
+
+    def skip(self, size: int, what: str) -> int:
+        """The offset of the next ``size`` bytes (of ``what``), stepped over; InputError when
+        fewer are left."""
+        if size > len(self.data) - self.pos:
+            raise InputError(f"the file ends inside {what}: it is cut or damaged")
+        self.pos += size
+        return self.pos - size
+
+    def number(self, fmt: str, what: str) -> int:
+        return struct.unpack_from(fmt, self.data, self.skip(struct.calcsize(fmt), what))[0]
+
+    def count(self, fmt: str, record: str, what: str, each: int, step: bool = True) -> int:
+        """A count of ``what`` (read as ``fmt``) in ``record``, each entry at least ``each``
+        bytes; InputError naming the record unless they fit in the bytes left.
+        Fixed-size entries are stepped over (``step``)."""
+        n = self.number(fmt, record)
+        left = len(self.data) - self.pos
+        if n * each > left:
+            raise InputError(f"{record} declares {n} {what}, which take at least "
+                             f"{n * each} bytes, but {left} are left")
+        self.pos += n * each if step else 0
+        return n
+
+
+def _walk_rigs(r: _Records) -> None:
+    for k in range(r.count("<Q", "the header", "rigs", 8, step=False)):
+        rig = f"rig {k + 1}"
+        r.skip(4, rig)
+        for j in range(r.count("<I", rig, "sensors", 8, step=False)):
+            r.skip(8, rig)  # sensor type and id; after the reference sensor, has_pose [pose]
+            if j and r.number("<B", rig):
+                r.skip(56, rig)
+
+
+def _walk_cameras(r: _Records) -> None:
+    for k in range(r.count("<Q", "the header", "cameras", 24, step=False)):
+        camera_id, model = struct.unpack_from("<ii", r.data, r.skip(24, f"camera {k + 1}"))
+        if model not in _COLMAP_NUM_PARAMS:
+            raise InputError(f"camera {k + 1} (id {camera_id}) has the unknown camera model id {model}")
+        r.skip(8 * _COLMAP_NUM_PARAMS[model], f"camera {k + 1} (id {camera_id})")
+
+
+def _walk_frames(r: _Records) -> None:
+    for k in range(r.count("<Q", "the header", "frames", 68, step=False)):
+        r.skip(64, f"frame {k + 1}")  # frame and rig ids, rig_from_world
+        r.count("<I", f"frame {k + 1}", "data ids", 16)
+
+
+def _walk_images(r: _Records) -> None:
+    for k in range(r.count("<Q", "the header", "images", 73, step=False)):
+        image_id = struct.unpack_from("<i", r.data, r.skip(64, f"image {k + 1}"))[0]
+        end = r.data.find(b"\0", r.pos)
+        if end < 0:
+            raise InputError(f"the name of image {k + 1} (id {image_id}) has no closing NUL byte")
+        name = bytes(r.data[r.pos:min(end, r.pos + 80)]).decode("utf-8", "replace")
+        r.pos = end + 1
+        r.count("<Q", f"image {k + 1} (id {image_id}, {name!r})", "points2D", 24)
+
+
+def _walk_points3d(r: _Records) -> None:
+    data, size, track_length = r.data, len(r.data), struct.Struct("<Q").unpack_from
+    for k in range(r.count("<Q", "the header", "points", 51, step=False)):
+        at = r.pos  # the fast path for millions of points: id, xyz, rgb, error, track length
+        if at + 51 <= size:
+            r.pos = at + 51 + 8 * track_length(data, at + 43)[0]
+            if r.pos <= size:
+                continue
+            r.pos = at
+        r.skip(43, f"point {k + 1}")  # the slow path says what does not fit
+        r.count("<Q", f"point {k + 1}", "track elements", 8)
+
+
+def check_binary_model(model_dir: str | Path) -> None:
+    """Walk the records of a binary COLMAP model's files (rigs, cameras, frames, images,
+    points3D .bin) and check each count they declare against the bytes left, before pycolmap
+    reads them: it reserves memory for a count before reading the entries (a 309-byte
+    images.bin declaring 2^26 points2D took 4 GB). Linear in the number of records; the
+    per-point arrays are stepped over, not read.
+
+    Raises
+    ------
+    InputError naming ``model_dir`` and the file, and the record whose count cannot fit in it,
+    or that it ends inside, or whose camera model is unknown.
+    """
+    for part, walk in (("rigs", _walk_rigs), ("cameras", _walk_cameras), ("frames", _walk_frames),
+                       ("images", _walk_images), ("points3D", _walk_points3d)):
+        path = Path(model_dir) / f"{part}.bin"
+        if not path.is_file():
+            continue
+        try:
+            with open(path, "rb") as f:
+                if os.fstat(f.fileno()).st_size == 0:
+                    walk(_Records(b""))
+                    continue
+                with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+                    walk(_Records(data))
+        except (OSError, InputError) as exc:
+            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            raise InputError(f"{model_dir}: not a readable COLMAP model ({path.name}: {why})") from None
+
+
 def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images: bool = True) -> PhotoSet:
-    """Read a COLMAP model with pycolmap; registered images become views."""
+    """Read a COLMAP model with pycolmap; registered images become views.
+
+    A rotation quaternion is normalised, as COLMAP does. InputError naming the model file and
+    the image for a quaternion of norm below 1e-6, a non-finite pose, a camera centre beyond
+    ``params.MAX_BOX_EXTENT`` on an axis, and intrinsics ``Camera`` refuses."""
+    import pycolmap
+
     model_dir, image_dir = Path(model_dir), Path(image_dir)
     rec = read_colmap_model(model_dir)
+    ext = _model_ext(model_dir)
+    poses = model_dir / (f"frames{ext}" if (model_dir / f"frames{ext}").is_file() else f"images{ext}")
     views, seen = [], set()
     for image_id in sorted(rec.images):
         img = rec.images[image_id]
@@ -292,14 +447,27 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images:
         if name in seen:
             raise InputError(f"{model_dir}: two images are named {name[:80]!r}")
         seen.add(name)
+        where = f"{poses}: image {image_id} ({name[:80]!r})"
+        _frame_name(name, where, "the image name")
         cam = rec.cameras[img.camera_id]
         model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
         if model not in _COLMAP_MODELS:
             raise InputError(f"{model_dir}: camera model {model} of {name} is not supported; "
                              f"use one of {', '.join(_COLMAP_MODELS)}")
         fx, fy, cx, cy, *dist = _COLMAP_MODELS[model](list(cam.params))
+        pose = img.cam_from_world()
+        quat, shift = np.asarray(pose.rotation.quat, np.float64), np.asarray(pose.translation, np.float64)
+        norm = float(np.linalg.norm(quat))
+        if not np.isfinite([norm, *shift]).all():
+            raise InputError(f"{where}: the pose (QW QX QY QZ TX TY TZ) "
+                             f"{' '.join(f'{v:g}' for v in (quat[3], *quat[:3], *shift))} is not finite")
+        if norm < 1e-6:
+            raise InputError(f"{where}: the rotation quaternion (QW QX QY QZ) "
+                             f"{' '.join(f'{v:g}' for v in (quat[3], *quat[:3]))} has norm {norm:g}: "
+                             "not a rotation (one of norm 1e-6 or more is normalised)")
         cam_from_world = np.eye(4)
-        cam_from_world[:3, :] = img.cam_from_world().matrix()
+        cam_from_world[:3, :3] = pycolmap.Rotation3d(quat / norm).matrix()
+        cam_from_world[:3, 3] = shift
         world_from_cv = np.linalg.inv(cam_from_world)
         world_from_cam = world_from_cv @ np.diag([1.0, -1.0, -1.0, 1.0])
         path = image_dir / relative
@@ -311,9 +479,14 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *, require_images:
             w, h = image_size(path)
             raise InputError(f"{path}: image is {w}x{h} but the COLMAP camera of {name} "
                              f"says {cam.width}x{cam.height}")
-        views.append(View(Camera(name=stem(name), width=cam.width, height=cam.height, fx=fx,
-                                 fy=fy, cx=cx, cy=cy, world_from_cam=world_from_cam,
-                                 distortion=np.array(dist, dtype=np.float64)), path))
+        try:
+            camera = Camera(name=stem(name), width=cam.width, height=cam.height, fx=fx, fy=fy,
+                            cx=cx, cy=cy, world_from_cam=world_from_cam,
+                            distortion=np.array(dist, dtype=np.float64))
+        except InputError as exc:  # the pose is a rotation by now: the camera's intrinsics
+            raise InputError(f"{model_dir / f'cameras{ext}'}: camera {img.camera_id} of image "
+                             f"{name[:80]!r}: {exc}") from None
+        views.append(View(_check_position(camera, where), path))
     if not views:
         raise InputError(f"{model_dir}: the COLMAP model has no registered images")
     return PhotoSet(root=image_dir, views=tuple(views), kind="colmap")

@@ -21,7 +21,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
 from ..hull import hull_bits
-from ..params import ReconstructParams
+from ..params import MAX_BOX_EXTENT, MIN_BOX_EXTENT, ReconstructParams
 from ..progress import Phases, Progress
 from ..resample import resample_photo
 from ..traversal import RayCrossings, pixel_weights, trace_rays
@@ -90,6 +90,12 @@ def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int 
     Parameters
     ----------
     masks : per camera, bool (h, w) at any resolution: True where alpha > 0 (dilated)
+
+    Raises
+    ------
+    InputError when the cameras look at no common region, the hull is empty, or the cube is
+    not finite, lies beyond ``params.MAX_BOX_EXTENT`` or has a side outside [MIN_BOX_EXTENT,
+    MAX_BOX_EXTENT] (its cells' float32 centres and sizes would overflow or underflow).
     """
     centres = np.array([c.centre for c in cameras])
     dirs = np.array([c.forward for c in cameras])
@@ -118,8 +124,14 @@ def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int 
     lo = pts[keep].min(0) - voxel
     hi = pts[keep].max(0) + voxel
     side = float((hi - lo).max() * (1 + 2 * padding))
-    mid = 0.5 * (lo + hi)
-    return mid - side / 2, side
+    box_min = 0.5 * (lo + hi) - side / 2
+    if not (np.isfinite(box_min).all() and MIN_BOX_EXTENT <= side <= MAX_BOX_EXTENT
+            and np.abs(box_min).max() <= MAX_BOX_EXTENT):
+        raise InputError(f"the scene box the cameras' visual hull gives (min {box_min.tolist()}, side "
+                         f"{side:g}) is not within {MAX_BOX_EXTENT:g} scene units of the origin with "
+                         f"a side of {MIN_BOX_EXTENT:g} to {MAX_BOX_EXTENT:g}: check the cameras' "
+                         "positions and units (or give box_min/box_max)")
+    return box_min, side
 
 
 def _nearest_point_to_lines(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
