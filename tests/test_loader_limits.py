@@ -175,3 +175,20 @@ def test_cameras_beyond_the_box_limit_are_refused_naming_the_frame(tmp_path):
     far[:3, 3] = [0, -9e11, 0]  # within the limit
     path, _ = _transforms(tmp_path, [{"file_path": "r_1", "transform_matrix": far.tolist()}])
     assert load_transforms(path, require_images=False).cameras[0].centre[1] == -9e11
+
+
+@pytest.mark.parametrize("scale, refused", [((2.0, 2.0, 2.0), False), ((1.0, 1.0, 1.005), False),
+                                            ((1.0, 1.0, 1.5), True), ((1.0, 0.5, 1.0), True)])
+def test_a_rotation_scaled_unevenly_is_not_a_pose(tmp_path, scale, refused):
+    """Evenly scaled rotations (some exporters) are poses; a sheared or squashed one was
+    orthonormalised into a rotation nobody gave (the reviewer's d11)."""
+    _, cam = _transforms(tmp_path, [{}])
+    bent = cam.world_from_cam.copy()
+    bent[:3, :3] = bent[:3, :3] @ np.diag(scale)
+    path, _ = _transforms(tmp_path, [{"file_path": "r_1", "transform_matrix": bent.tolist()}])
+    if refused:
+        with pytest.raises(InputError, match=r"transforms\.json: frame 0: .*scaled unevenly"):
+            load_transforms(path, require_images=False)
+    else:
+        got = load_transforms(path, require_images=False).cameras[0].world_from_cam[:3, :3]
+        np.testing.assert_allclose(got, cam.world_from_cam[:3, :3], atol=5e-3)

@@ -282,3 +282,44 @@ def test_a_view_without_foreground_is_left_out_and_named(tmp_path):
     with pytest.raises(InputError, match="1 of 8 views hold no foreground.*r_3"):
         run_pipeline(photos, tmp_path / "strict", parse_params({**params, "drop_empty_views": 0},
                                                                PipelineParams), quiet=True)
+
+
+def test_a_scene_level_error_names_the_photo_folder(tree128, tmp_path):
+    """Every camera at one pose: no scene box can be found, and the error says whose photos."""
+    import shutil
+
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.params import PipelineParams
+
+    photos = Path(shutil.copytree(tree128, tmp_path / "photos"))
+    meta = json.loads((photos / "transforms_train.json").read_text())
+    for frame in meta["frames"]:
+        frame["transform_matrix"] = meta["frames"][0]["transform_matrix"]
+    (photos / "transforms_train.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=rf"^{photos}: .*scene box"):
+        run_pipeline(photos, tmp_path / "out", PipelineParams(), quiet=True)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_run_stopped_by_sigterm_cleans_up_as_ctrl_c_does(tree128, tiny_bundle_dir, tmp_path):
+    """kill (a container stop) once left the whole work folder (182 MB for lego-25) beside
+    --out until the next run there; the last bundle stays in --out either way."""
+    import shutil
+    import signal
+    import time
+
+    out = Path(shutil.copytree(tiny_bundle_dir, tmp_path / "out"))
+    before = (out / "manifest.json").read_bytes()
+    proc = subprocess.Popen([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),
+                             "--level", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".out.work-*/reconstruct")) and time.monotonic() < deadline:
+        time.sleep(0.05)  # until the reconstruction has written its output, mid-run
+    assert list(tmp_path.glob(".out.work-*")), "the run never got going"
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "treecore run: terminated" in stderr, stderr
+    assert "Traceback" not in stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert (out / "manifest.json").read_bytes() == before

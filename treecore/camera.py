@@ -23,6 +23,9 @@ MAX_IMAGE_SIDE = 1_000_000
 MIN_FOCAL_FRACTION = 1e-3
 """Shortest focal length, as a fraction of the image's larger side (a field of view of
 179.9 degrees): anything shorter is a unit or parsing mistake, not a lens."""
+MAX_POSE_ANISOTROPY = 1.01
+"""Largest ratio of a pose's rotation-part singular values: a rotation scaled evenly (some
+exporters write one) has 1, float32 rounding about 1 + 1e-6; 1 % more is a shear."""
 
 # OpenGL camera axes (x right, y up, looking down -z) to OpenCV axes (x right, y down, z forward)
 _CV_FROM_GL = np.diag([1.0, -1.0, -1.0])
@@ -72,10 +75,15 @@ class Camera:
             raise InputError(f"{where}: focal lengths {self.fx}, {self.fy} px give a field of view "
                              f"of nearly 180 degrees on a {self.width}x{self.height} image")
         # Scaled rotations (some exporters), at any scale, are accepted; the pose is
-        # re-orthonormalised. A rotation part whose axes are (nearly) dependent is not a pose.
+        # re-orthonormalised. A rotation part whose axes are (nearly) dependent is not a pose,
+        # nor one scaled unevenly (sheared or squashed: which rotation it meant is a guess).
         u, sv, vt = np.linalg.svd(m[:3, :3])
         if not np.allclose(m[3], [0, 0, 0, 1]) or not sv[0] > 0 or sv[2] < 1e-6 * sv[0]:
             raise InputError(f"{where}: world_from_cam is singular or not a rigid pose")
+        if sv[0] > MAX_POSE_ANISOTROPY * sv[2]:
+            raise InputError(f"{where}: world_from_cam's rotation part is scaled unevenly (its "
+                             f"axes scaled {sv[2]:.4g} to {sv[0]:.4g}): not a rigid pose, even "
+                             "scaled; check the exporter's camera scale")
         ortho = u @ vt
         if np.linalg.det(ortho) < 0:
             raise InputError(f"{where}: world_from_cam has a reflection (det < 0)")

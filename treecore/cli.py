@@ -9,7 +9,9 @@ import argparse
 import json
 import logging
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -491,8 +493,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a container or service manager stopping the command), raised in the
+    main thread so that it unwinds as Ctrl-C does: work folders and temporaries go, ``--out``
+    keeps the last whole bundle."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated()
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_terminated)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -503,6 +517,9 @@ def main(argv=None) -> int:
     except (OSError, json.JSONDecodeError) as exc:
         print(f"treecore {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"treecore {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"treecore {args.command}: interrupted", file=sys.stderr)
         return 130

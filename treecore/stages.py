@@ -212,7 +212,10 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
         photoset = photoset.without(dropped)
         alphas = [a for k, a in enumerate(alphas) if k not in empty]
         colours = [c for k, c in enumerate(colours) if k not in empty]
-    rec = reconstruct(photoset.cameras, alphas, colours, rp, progress=progress)
+    try:
+        rec = reconstruct(photoset.cameras, alphas, colours, rp, progress=progress)
+    except InputError as exc:  # about the scene as a whole (no scene box, an empty hull): say whose
+        raise InputError(f"{input_dir(job_dir)}: {exc}") from None
     rec.skips["views_dropped_without_foreground"] = len(dropped)
     if len(rec.grid) == 0:
         raise InputError(f"{input_dir(job_dir)}: reconstruction left no cell: the alpha images "
