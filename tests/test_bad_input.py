@@ -42,6 +42,7 @@ def _transforms(tmp_path, frame=None, top=None, raw=None):
     (dict(raw=b"[" * 100_000), "JSON nested too deeply"),
     (dict(raw=b'{"frames": [' + b"1" * 5000 + b"]}"), "unreadable JSON"),
     (dict(raw=b'{"frames": "\xff"}'), "not UTF-8 text"),
+    (dict(raw=b'{"frames": []}'), r"transforms\.json: its 'frames' list is empty"),
     (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, float("nan")], [0, 0, 0, 1]]}),
      r"transforms\.json: frame 0: camera 'a': non-finite value"),
     (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [1, 1e-9, 0, 0], [0, 0, 0, 1]]}),

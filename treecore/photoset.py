@@ -152,8 +152,10 @@ def load_transforms(path: str | Path, *, image_root: Path | None = None,
     """
     path = Path(path)
     meta = read_json(path)
-    if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list) or not meta["frames"]:
+    if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list):
         raise InputError(f"{path}: no 'frames' list")
+    if not meta["frames"]:
+        raise InputError(f"{path}: its 'frames' list is empty: no camera to read")
     root = image_root or path.parent
     views = []
     for k, frame in enumerate(meta["frames"]):
