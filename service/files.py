@@ -88,10 +88,10 @@ def render_preview_png(bundle_dir: Path, out: Path, *, azimuth: Optional[float],
     return out
 
 
-def evict_previews(folder: Path, keep: int) -> list[Path]:
-    """Delete all but the ``keep`` newest cached previews (``*.png``, by modification time) of
+def evict_oldest(folder: Path, suffix: str, keep: int) -> list[Path]:
+    """Delete all but the ``keep`` newest cached files ``*<suffix>`` (by modification time) of
     ``folder``; returns what went. Hidden half-written ones are the recovery sweep's."""
-    cached = sorted(folder.glob("[!.]*.png"), key=_mtime_ns, reverse=True)
+    cached = sorted(folder.glob(f"[!.]*{suffix}"), key=_mtime_ns, reverse=True)
     gone = []
     for path in cached[keep:]:
         try:

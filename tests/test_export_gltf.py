@@ -37,6 +37,13 @@ def read_glb(source) -> tuple[dict, bytes]:
     return gltf, binary
 
 
+def mesh_nodes(gltf: dict) -> list[dict]:
+    """The mesh nodes of a GLB: the children, in order, of its one root node ``tree``."""
+    (root,) = [gltf["nodes"][k] for k in gltf["scenes"][gltf["scene"]]["nodes"]]
+    assert root["name"] == "tree" and "mesh" not in root
+    return [gltf["nodes"][k] for k in root["children"]]
+
+
 def view_directions(extras: dict) -> np.ndarray:
     """(n_views, 3) unit directions, glTF axes, from the tree centre to the input cameras of a
     GLB's ``extras.treecore``."""
@@ -91,7 +98,7 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
     assert "extensionsRequired" not in gltf               # any engine loads it as it is
     assert gltf["extensionsUsed"] == ["KHR_materials_unlit"]
     n_quads = 0
-    for node in gltf["nodes"]:
+    for node in mesh_nodes(gltf):
         (prim,) = gltf["meshes"][node["mesh"]]["primitives"]
         n_vert = gltf["accessors"][prim["attributes"]["POSITION"]]["count"]
         indices = _accessor(gltf, binary, prim["indices"])
@@ -103,7 +110,7 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
         assert material["alphaMode"] == "BLEND" and material["doubleSided"] is False
         n_quads += n_vert // 4
     ex = gltf["extras"]["treecore"]
-    assert ex["format"] == "treecore-gltf-extras" and ex["version"] == 2 and ex["cell_count"] == m
+    assert ex["format"] == "treecore-gltf-extras" and ex["version"] == 3 and ex["cell_count"] == m
     q = _quad_table(gltf, binary)
     assert n_quads == ex["quad_count"] == len(q["cell"]) == len(q["face"]) == len(q["view"])
     # each face has one quad for every cell with texels in some view, and no other
@@ -113,14 +120,14 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
         assert np.array_equal(np.sort(q["cell"][q["face"] == k]), np.flatnonzero(textured))
     # and a mesh holds the quads of one face
     first = 0
-    for node in gltf["nodes"]:
+    for node in mesh_nodes(gltf):
         n = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]["POSITION"]]["count"] // 4
         assert len(np.unique(q["face"][first:first + n])) == 1
         first += n
     assert len(ex["views"]) == len(bundle.cameras)
     vd = ex["view_dependent"]
     if vd is None:                                        # the default: what an engine reads, only
-        assert len(gltf["images"]) == len(gltf["nodes"])
+        assert len(gltf["images"]) == len(mesh_nodes(gltf))
         return
     # the bundle's own atlas pages, byte for byte, and its packing table
     entry = bundle.manifest["textures"]
@@ -143,7 +150,7 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     np.testing.assert_allclose(np.asarray(ex["gltf_from_bundle"]), to_gltf, atol=1e-12)
     pos = np.concatenate([_accessor(gltf, binary, gltf["meshes"][n["mesh"]]["primitives"][0]
                                     ["attributes"]["POSITION"]) + n["translation"]
-                          for n in gltf["nodes"]]).reshape(-1, 4, 3)
+                          for n in mesh_nodes(gltf)]).reshape(-1, 4, 3)
     centres = bundle.grid.centres()[q["cell"]] @ to_gltf.T
     front = np.asarray(ex["front_direction_gltf"])
     normals = np.array([f["normal_gltf"] for f in ex["faces"]])
@@ -174,7 +181,7 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     # moved FACE_OFFSET cells along its normal, so from any direction d the faces' centres lie
     # in the order of their turning to d (an engine's back-to-front sort by bounds centre)
     first, bounds_centre, face_of = 0, [], []
-    for node in gltf["nodes"]:
+    for node in mesh_nodes(gltf):
         acc = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]["POSITION"]]
         np.testing.assert_allclose(np.add(acc["min"], acc["max"]), 0, atol=1e-5 * bundle.grid.cell_size)
         bounds_centre.append(node["translation"])
@@ -218,7 +225,7 @@ def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, 
     expected = unpack(packed).rgba[q["view"], q["cell"]]
     size, first = packed.size, 0
     shown = np.zeros_like(expected)
-    for p, node in enumerate(gltf["nodes"]):
+    for p, node in enumerate(mesh_nodes(gltf)):
         prim = gltf["meshes"][node["mesh"]]["primitives"][0]
         tex = gltf["textures"][gltf["materials"][prim["material"]]["pbrMetallicRoughness"]
                                ["baseColorTexture"]["index"]]
@@ -240,6 +247,42 @@ def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, 
     seen = expected[..., 3] > 0
     assert seen.any() and np.array_equal(shown[..., :3][seen], expected[..., :3][seen])
     assert len(np.unique(shown.reshape(len(shown), -1), axis=0)) > 0.5 * len(shown)   # not one tile
+
+
+def _world_positions(gltf, binary) -> np.ndarray:
+    """Every quad vertex [shape=(n, 3)] where an engine puts it: root(mesh node(vertex))."""
+    (root,) = [gltf["nodes"][k] for k in gltf["scenes"][0]["nodes"]]
+    local = np.concatenate([_accessor(gltf, binary, gltf["meshes"][n["mesh"]]["primitives"][0]
+                                      ["attributes"]["POSITION"]) + n["translation"]
+                            for n in mesh_nodes(gltf)])
+    return np.asarray(root["scale"]) * local + np.asarray(root["translation"])
+
+
+@pytest.mark.parametrize("height", [None, 12.5])
+def test_the_tree_stands_on_the_origin_at_its_height_in_metres(bundle, tmp_path, height):
+    """glTF readers take units for metres and place a model's origin on the ground: the root
+    node puts the foot of the tree (below its lowest cells) at the origin and, given the
+    tree's height, scales it to metres."""
+    info = export_glb(bundle.path, tmp_path / "t.glb", height=height)
+    gltf, binary = read_glb(tmp_path / "t.glb")
+    ex = gltf["extras"]["treecore"]
+    world = _world_positions(gltf, binary)
+    tall = world[:, 1].max() - world[:, 1].min()
+    np.testing.assert_allclose(world[:, 1].min(), 0, atol=1e-6 * tall)          # on the ground
+    np.testing.assert_allclose(tall, ex["height"] if height is None else height, rtol=1e-6)
+    assert info["height"] == pytest.approx(ex["height"])
+    assert ex["metres_per_unit"] == (None if height is None else pytest.approx(height / ex["height"]))
+    # the origin is under the lowest cells, whose centres lie about it
+    lowest = world[world[:, 1] <= world[:, 1].min() + 2.5 * bundle.grid.cell_size * (ex["metres_per_unit"] or 1)]
+    spread = np.ptp(world[:, [0, 2]], axis=0).max()
+    assert np.abs(lowest[:, [0, 2]].mean(axis=0)).max() < 0.1 * spread
+
+
+@pytest.mark.parametrize("height", [0, -3, float("nan"), 1e6, True])
+def test_a_height_out_of_range_is_a_clear_error(bundle, tmp_path, height):
+    with pytest.raises(InputError, match="height must be a number of metres"):
+        export_glb(bundle.path, tmp_path / "x.glb", height=height)
+    assert not (tmp_path / "x.glb").exists()
 
 
 @pytest.mark.parametrize("planes", [0, 5, 1.5, True, "2"])

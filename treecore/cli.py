@@ -388,9 +388,12 @@ def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
     info = export_glb(Path(args.bundle), _glb_path(args.glb), planes=args.planes,
-                      view_dependent=args.view_dependent)
+                      view_dependent=args.view_dependent, height=args.height)
+    tall = (f"{info['height_m']:.2f} m tall" if info["height_m"] is not None else
+            f"{info['height']:.3g} scene units tall (--height METRES scales it to metres)")
     print(f"{args.glb}: plain glTF 2.0, {info['cells']} cells as {info['quads']} billboard quads on "
-          f"{info['faces']} faces, {info['pages']} mesh(es), {info['bytes']} bytes")
+          f"{info['faces']} faces, {info['pages']} mesh(es), {info['bytes']} bytes; the tree stands "
+          f"on the origin, {tall}")
     return 0
 
 
@@ -469,6 +472,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="planes of quads per cell, crossed about the up axis, each with a quad for either "
                         "side (default 2: front, back, left, right; 1: front and back only, slivers "
                         "from the side)")
+    e.add_argument("--height", type=float, metavar="METRES",
+                   help="the tree's real height: the GLB's root node scales it to metres (glTF's "
+                        "unit; without it the scene's units, about 2 across for a calibrated tree)")
     e.add_argument("--view-dependent", action="store_true",
                    help="also carry every input view's textures and the packing table in the extras, "
                         "for a renderer of our own (about 3x the file; engines do not read them)")

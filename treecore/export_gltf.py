@@ -33,7 +33,12 @@ Layout
   (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8), for a renderer that
   blends the two closest views as ``treecore view`` does.
 * Axes: glTF is +Y up; a bundle point (x, y, z) (+Z up) is stored as (x, z, -y). Units: the
-  bundle's scene units (metres when the cameras were metric).
+  bundle's scene units (metres when the cameras were metric; a calibrated tree is about 2
+  across), scaled to metres by ``height``.
+* One root node, ``tree``, holds the mesh nodes: its translation puts the *foot* of the
+  tree at the origin (the lowest quad's height, below the mean of the lowest cells), its
+  scale is ``extras.treecore.metres_per_unit`` (1 without ``height``). Every ``*_gltf``
+  point and the views in the extras are in its local frame, before that transform.
 """
 from __future__ import annotations
 
@@ -43,7 +48,7 @@ import math
 import struct
 import tempfile
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 import numpy as np
 
@@ -56,10 +61,17 @@ log = logging.getLogger(__name__)
 
 MAX_ATLAS_SIDE = 4096
 MAX_PLANES = 4
+MIN_HEIGHT_M, MAX_HEIGHT_M = 0.01, 1000.0
+"""The ``height`` a GLB may be scaled to, in metres (a sprig to the tallest trees, with room)."""
 FACE_OFFSET = 0.05
 """How far a face's quads stand out from their cells' centres, in cell edges (see Layout)."""
+FOOT_LAYER = 2.0
+"""The lowest cells, whose mean gives the foot's horizontal place: within this many cell
+edges of the lowest cell's centre."""
 EXTRAS_FORMAT = "treecore-gltf-extras"
-EXTRAS_VERSION = 2
+EXTRAS_VERSION = 3
+"""3 (2026-12-24): the root node `tree` (foot at the origin, scale to metres) and its extras;
+2: one quad per cell and face; 1: an instanced quad with a shader patch."""
 
 
 def gltf_from_scene(up) -> np.ndarray:
@@ -128,6 +140,7 @@ class _Scene:
         self.materials: list = []
         self.meshes: list = []
         self.nodes: list = []
+        self.lo, self.hi = np.full(3, np.inf), np.full(3, -np.inf)  # the quads' bounds, glTF axes
 
     def add_image(self, data: bytes, name: str) -> int:
         self.images.append({"bufferView": self.bin.add(data), "mimeType": "image/png", "name": name})
@@ -152,6 +165,15 @@ class _Scene:
             "attributes": attributes, "indices": a_idx, "material": len(self.materials) - 1, "mode": 4}]})
         self.nodes.append({"name": name, "mesh": len(self.meshes) - 1,
                            "translation": [float(v) for v in origin], "extras": extras})
+        self.lo = np.minimum(self.lo, origin + positions.min(axis=0))
+        self.hi = np.maximum(self.hi, origin + positions.max(axis=0))
+
+    def add_root(self, foot: np.ndarray, scale: float) -> None:
+        """The node ``tree`` over every mesh node: ``foot`` (glTF axes) to the origin, then
+        ``scale``."""
+        self.nodes.append({"name": "tree", "children": list(range(len(self.nodes))),
+                           "translation": [float(-scale * v) for v in foot],
+                           "scale": [float(scale)] * 3})
 
     def glb(self, extras: dict) -> bytes:
         """The binary glTF file: header, JSON chunk, binary chunk."""
@@ -159,7 +181,7 @@ class _Scene:
         gltf = {
             "asset": {"version": "2.0", "generator": "treecore export_glb"},
             "extensionsUsed": ["KHR_materials_unlit"],
-            "scene": 0, "scenes": [{"name": "tree", "nodes": list(range(len(self.nodes)))}],
+            "scene": 0, "scenes": [{"name": "treecore", "nodes": [len(self.nodes) - 1]}],  # the root
             "nodes": self.nodes, "meshes": self.meshes, "materials": self.materials,
             "textures": self.textures, "images": self.images,
             "samplers": [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}],
@@ -337,7 +359,7 @@ def _view_dependent(bundle, packed, scene: _Scene) -> dict:
 
 
 def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, planes: int = 2,
-               view_dependent: bool = False) -> dict:
+               view_dependent: bool = False, height: Optional[float] = None) -> dict:
     """Write the bundle as a binary glTF 2.0 file (layout: the module docstring).
 
     Parameters
@@ -348,17 +370,25 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         and the back only)
     view_dependent : also carry every input view's textures and the packing table in the
         extras (the bundle's atlases: most of the file; engines do not read them)
+    height : the tree's height in metres (the quads' extent along up), for the root's scale;
+        None keeps the scene units (glTF readers take them for metres)
 
     Returns
     -------
-    dict: cells, quads, planes, faces, pages (atlas pages = meshes = nodes), front_view, bytes
+    dict: cells, quads, planes, faces, pages (atlas pages = meshes = mesh nodes), front_view,
+    bytes, height (the quads' extent along up, scene units), height_m (``height``)
 
     Raises
     ------
-    InputError when the folder is not a bundle with textures, or ``planes`` is out of range.
+    InputError when the folder is not a bundle with textures, or ``planes`` or ``height`` is
+    out of range.
     """
     if isinstance(planes, bool) or not isinstance(planes, int) or not 1 <= planes <= MAX_PLANES:
         raise InputError(f"planes must be an integer from 1 to {MAX_PLANES}, got {planes!r}")
+    if height is not None and (isinstance(height, bool) or not isinstance(height, (int, float))
+                               or not MIN_HEIGHT_M <= height <= MAX_HEIGHT_M):
+        raise InputError(f"height must be a number of metres from {MIN_HEIGHT_M:g} to {MAX_HEIGHT_M:g}, "
+                         f"got {height!r}")
     bundle, packed = _exportable(bundle_dir)
     grid = bundle.grid
     up = bundle_up(bundle)
@@ -381,6 +411,10 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     scene = _Scene()
     pages = _add_pages(scene, quads, centres, float(grid.cell_size), normals, edges, up, to_gltf,
                        packed.size)
+    foot = _foot(centres[np.unique(quads["cell"])] @ to_gltf.T, float(grid.cell_size), scene.lo[1])
+    tall = float(scene.hi[1] - scene.lo[1])
+    metres_per_unit = None if height is None else float(height) / tall
+    scene.add_root(foot, 1.0 if metres_per_unit is None else metres_per_unit)
     extras = {
         "format": EXTRAS_FORMAT, "version": EXTRAS_VERSION,
         "axes": "glTF (x, y, z) = gltf_from_bundle @ bundle (x, y, z); the bundle's up is glTF +Y",
@@ -391,6 +425,10 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         "front_direction_gltf": [float(v) for v in to_gltf @ f],
         "tree_centre_gltf": [float(v) for v in to_gltf @ tree_centre],
         "planes": planes,
+        "root": "node 'tree': its translation puts foot_gltf at the origin, its scale is "
+                "metres_per_unit (1 when unknown); every *_gltf point here and the views' "
+                "transform_matrix (bundle axes: gltf_from_bundle turns them) are in its local frame",
+        "foot_gltf": [float(v) for v in foot], "height": tall, "metres_per_unit": metres_per_unit,
         "faces": [{"normal_gltf": [float(v) for v in to_gltf @ n], "edge": float(e)}
                   for n, e in zip(normals, edges)],
         "quad_count": n_quads,
@@ -411,7 +449,16 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     log.info("GLB %s: %d cells, %d quads on %d faces, %d atlas page(s), front view %d, %d bytes",
              out_path, len(grid), n_quads, len(normals), pages, front, len(data))
     return {"cells": len(grid), "quads": n_quads, "planes": planes, "faces": len(normals),
-            "pages": pages, "front_view": front, "bytes": len(data)}
+            "pages": pages, "front_view": front, "bytes": len(data), "height": tall,
+            "height_m": None if height is None else float(height)}
+
+
+def _foot(cells: np.ndarray, cell_size: float, lowest: float) -> np.ndarray:
+    """The foot of the tree, glTF axes: below the mean of the lowest textured cells (within
+    ``FOOT_LAYER`` cell edges of the lowest centre; cells [shape=(m, 3)] their centres), at
+    ``lowest``, the lowest quad's height."""
+    low = cells[cells[:, 1] <= cells[:, 1].min() + FOOT_LAYER * cell_size]
+    return np.array([low[:, 0].mean(), lowest, low[:, 2].mean()])
 
 
 def _exportable(bundle_dir: Union[str, Path]):

@@ -42,9 +42,9 @@ class Settings(BaseSettings):
     """Largest width x height of one photo (checked from its header before decoding)."""
     max_preview_pixels: int = Field(4096 * 4096, ge=256)
     """Largest width x height of an on-demand preview."""
-    max_cached_previews: int = Field(64, ge=1)
-    """Most previews kept per job; the oldest go first (each camera a client asks for is a
-    file: up to 4 MB at 4096 px)."""
+    max_cached_files: int = Field(64, ge=1)
+    """Most previews, and most GLB variants, kept per job; the oldest go first (each camera or
+    GLB variant a client asks for is a file: a preview up to 4 MB at 4096 px, a GLB 10-30 MB)."""
 
     visibility_timeout_s: int = Field(3600, ge=1)
     """Redis broker: a task not acknowledged this long after delivery is given to another

@@ -209,7 +209,7 @@ def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(ge
     if not cached.is_file():
         files.render_preview_png(job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation,
                                  distance=distance, width=width, height=height)
-        files.evict_previews(cached.parent, settings.max_cached_previews)
+        files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
     return FileResponse(cached, media_type="image/png")
 
 

@@ -25,13 +25,14 @@ from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials
 
 from treecore.errors import InputError
-from treecore.export_gltf import MAX_PLANES
+from treecore.export_gltf import MAX_HEIGHT_M, MAX_PLANES, MIN_HEIGHT_M
 from treecore.viewer.data import CONTENT_TYPES, ViewerData, index_html, static_file, viewer_data
 from worker.jobs import JobStore
 from worker.settings import Settings
 
 from ..deps import _bearer, get_settings, get_store, job_record, require_token
 from ..errors import ERROR_RESPONSES, ApiError
+from ..files import evict_oldest
 from .jobs import _error_doc, _require_succeeded
 
 log = logging.getLogger(__name__)
@@ -147,21 +148,26 @@ def get_viewer_data(name: str, record: dict = Depends(job_record), store: JobSto
             responses={200: {"content": {"model/gltf-binary": {}}, "description": "glTF 2.0 binary"},
                        **_error_doc((409, "the job has not succeeded"))})
 def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
+            settings: Settings = Depends(get_settings),
             planes: int = Query(2, ge=1, le=MAX_PLANES, description="planes of quads per cell, two faces "
                                                                     "each (treecore export --planes)"),
             view_dependent: bool = Query(False, description="also carry every input view's textures "
-                                                            "in the extras (about 3x the file)")):
+                                                            "in the extras (about 3x the file)"),
+            height: Optional[float] = Query(None, ge=MIN_HEIGHT_M, le=MAX_HEIGHT_M,
+                                            description="the tree's height in metres: the root node "
+                                                        "scales it (treecore export --height)")):
     """The bundle as glTF 2.0 (.glb): billboard quads on 2 x ``planes`` faces (layout:
     docs/viewer.md). Made on the first request for each variant and kept in the job folder,
     one file per layout version (a job done before an upgrade gets the new layout)."""
     from treecore.export_gltf import EXTRAS_VERSION, export_glb
 
     folder = _bundle_dir(record, store, "GLB")
-    variant = f"p{planes}" + ("-vd" if view_dependent else "")
+    variant = f"p{planes}" + ("-vd" if view_dependent else "") + ("" if height is None else f"-h{height:g}")
     out = store.job_dir(record["id"]) / "exports" / f"tree.layout{EXTRAS_VERSION}.{variant}.glb"
     manifest = folder / "manifest.json"
     if not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns:
         # written under a temporary name of its own, then renamed: concurrent requests are safe
-        export_glb(folder, out, planes=planes, view_dependent=view_dependent)
+        export_glb(folder, out, planes=planes, view_dependent=view_dependent, height=height)
+        evict_oldest(out.parent, ".glb", settings.max_cached_files)
     return FileResponse(out, media_type="model/gltf-binary", headers={
         "Content-Disposition": f'attachment; filename="tree-{record["id"]}.glb"'})

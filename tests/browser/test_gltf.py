@@ -23,10 +23,11 @@ pytestmark = pytest.mark.browser
 @pytest.fixture(scope="module")
 def glb(small_bundle, tmp_path_factory):
     out = tmp_path_factory.mktemp("glb") / "tree.glb"
-    r = subprocess.run([sys.executable, "-m", "treecore.cli", "export", str(small_bundle), "--glb", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    # scaled to metres: the page places the input cameras through the root node's transform
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", "export", str(small_bundle), "--glb", str(out),
+                        "--height", "7"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "billboard quads on 4 faces" in r.stdout
+    assert "billboard quads on 4 faces" in r.stdout and "on the origin, 7.00 m tall" in r.stdout
     return out
 
 

@@ -100,13 +100,16 @@ def test_upload_poll_download(stack: Stack, photoset):
     # the GLB: four faces by default, the variant asked for, each kept once made
     from tests.test_export_gltf import read_glb
     extras = {}
-    for query in ({}, {"planes": 1, "view_dependent": "true"}):
+    for query in ({}, {"planes": 1, "view_dependent": "true"}, {"height": 9.5}):
         r = stack.client.get(f"/jobs/{job_id}/glb", params=query)
         assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
-        extras[len(query)] = read_glb(r.content)[0]["extras"]["treecore"]
-    assert len(extras[0]["faces"]) == 4 and extras[0]["view_dependent"] is None
-    assert len(extras[2]["faces"]) == 2 and extras[2]["view_dependent"]["table_shape"][1] == manifest["cell_count"]
-    assert len(list((stack.data_dir / job_id / "exports").glob("*.glb"))) == 2
+        extras[tuple(query)] = read_glb(r.content)[0]["extras"]["treecore"]
+    assert len(extras[()]["faces"]) == 4 and extras[()]["view_dependent"] is None
+    assert extras[()]["metres_per_unit"] is None
+    vd = extras[("planes", "view_dependent")]
+    assert len(vd["faces"]) == 2 and vd["view_dependent"]["table_shape"][1] == manifest["cell_count"]
+    assert extras[("height",)]["metres_per_unit"] == pytest.approx(9.5 / extras[()]["height"])
+    assert len(list((stack.data_dir / job_id / "exports").glob("*.glb"))) == 3
     bad = stack.client.get(f"/jobs/{job_id}/glb", params={"planes": 9})
     assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_request"
 
