@@ -107,6 +107,27 @@ def test_packed_and_unpacked_render_the_same():
     np.testing.assert_array_equal(a, b)
 
 
+def test_a_clear_texture_blends_the_same_packed_as_unpacked():
+    """A view that sees a cell and finds no texel above 0 has no slot in the packing: it
+    still blends as zeros, pulling alpha down, as unpacked and in the numpy reference (it
+    once counted as no texture: twice the alpha between the two views)."""
+    inputs = [look_at(f"v{k}", [6 * np.cos(a), 6 * np.sin(a), 0.0], [0, 0, 0], [0, 0, 1], width=16,
+                      height=16, fov_x_rad=0.5) for k, a in enumerate([0.0, 0.6])]
+    rgba = np.zeros((2, 1, 8, 8, 4), np.uint8)
+    rgba[1, 0] = [200, 100, 50, 255]                 # view 1 opaque; view 0 clear, yet valid
+    tex = Textures(rgba, np.ones((2, 1), bool))
+    packed = pack(tex)
+    assert packed.alpha_slot[0, 0] == -1 and packed.alpha_slot[1, 0] == 0
+    cam = look_at("mid", [6 * np.cos(0.25), 6 * np.sin(0.25), 0.0], [0, 0, 0], [0, 0, 1], width=16,
+                  height=16, fov_x_rad=0.5)
+    centres = np.zeros((1, 3))
+    want = reference_composite(centres, 0.5, tex.rgba, tex.valid, inputs, cam)
+    for t in (tex, packed):
+        got = render_billboards(centres, 0.5, t, inputs, cam)
+        np.testing.assert_allclose(premultiplied(got.astype(np.float64)), want, atol=2e-5)
+    assert 0 < want[..., 3].max() < 0.5                 # between an opaque and a clear view
+
+
 @pytest.mark.parametrize("floor", [1e-8, 1e-6])
 def test_straight_rgba_is_numpys_expression_to_the_bit(floor):
     rng = np.random.default_rng(11)

@@ -189,3 +189,27 @@ def test_a_region_too_small_stops_its_chunk_writing_and_is_flagged():
     np.testing.assert_array_equal(counts, exact)                 # counts stay exact
     assert (cells[region[-1]:] == -7).all() and (length[region[-1]:] == -7).all()  # nothing past the end
     np.testing.assert_array_equal(cells[:need[0]], two.cells[:need[0]])
+
+
+def test_a_camera_far_from_the_grid_sees_what_a_near_one_sees():
+    """From 1e8 box sides away, s + EPS == s in double precision: the walk stalled and traced
+    a few cells of each ray (the volume render lost 90 % of its alpha, a reconstruction
+    most of its crossings). A far ray is walked from where it meets the grid."""
+    from treecore.camera import look_at
+    from treecore.render import render_volume
+
+    g = Grid.root(np.zeros(3), 1.0)
+    for _ in range(3):
+        g = g.subdivide()                      # level 3, every cell present
+    g.t[:] = 0.9
+    colour = np.full((len(g), 3), 0.5, np.float32)
+    target, direction = np.full(3, 0.5), np.array([0.3, 0.5, 0.81]) / np.linalg.norm([0.3, 0.5, 0.81])
+    alphas = []
+    for dist in (1e3, 1e8, 1e9):
+        cam = look_at("far", target + dist * direction, target, [0, 0, 1], width=16, height=16,
+                      fov_x_rad=2 * np.arctan(0.9 / dist))   # the box fills the frame alike
+        alphas.append(render_volume(g, colour, cam, weighted=True)[..., 3])
+    assert alphas[0].mean() > 0.3
+    for far in alphas[1:]:  # the same picture, to the rays' own rounding from so far off
+        assert abs(far.mean() - alphas[0].mean()) < 1e-4
+        np.testing.assert_allclose(far, alphas[0], atol=0.01)

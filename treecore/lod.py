@@ -407,7 +407,7 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
     """
     from .render import _kernels as rk
     from .render.billboards import (check_background, check_blend, check_spread, composite, finish,
-                                    nearer_match, pixel_match, screen_rects)
+                                    kernel_slots, nearer_match, pixel_match, screen_rects)
 
     lod = bundle_lod(bundle) if lod is None else lod
     if not isinstance(camera, Camera):
@@ -437,13 +437,12 @@ def render_lod(bundle, camera: Camera, *, lod: Optional[Lod] = None, texel_px: O
             weight = np.empty((len(idx), 2), np.float32)
             rk._choose_views(centres, eyes, lod.tree_centre, np.ascontiguousarray(camera.centre),
                              False, has, view_of, weight)
-            rs = pk.rgb_slot[:, idx]
-            as_ = pk.alpha_slot[:, idx]
+            rs, as_ = kernel_slots(pk.valid[:, idx], pk.rgb_slot[:, idx], pk.alpha_slot[:, idx], r_off, a_off)
             matches.append(nearer_match(view_of, weight, pixel_match(camera, cams, pk.working_scale)))
             rects.append(rect), depths.append(depth), oks.append(ok), views.append(view_of)
             weights.append(weight)
-            rslots.append(np.where(rs >= 0, rs + r_off, -1))
-            aslots.append(np.where(as_ >= 0, as_ + a_off, -1))
+            rslots.append(rs)
+            aslots.append(as_)
         rgb_parts.append(pk.rgb)
         alpha_parts.append(pk.alpha)
         r_off += len(pk.rgb)

@@ -117,6 +117,9 @@ def _choose_views(centres, view_eyes, tree_centre, eye, per_cell, has_texture, o
             out_weight[c, 1] = r1 / s
 
 
+CLEAR_SLOT = -4
+"""The slot of a texture the view has, with no texel of alpha > 0 (packing stores no slot
+for it): it blends as zeros, as an unpacked one does."""
 LONG_RUN = 64
 """``_taps`` sums at once a run of more than this many texels beyond a texture's edge (a
 pixel's footprint far larger than the billboard: each weighs the same), so its time stays
@@ -254,8 +257,8 @@ def _composite_band(r0, r1, order, rect, view_of, weight, rgb_slot, alpha_slot, 
         aa = alpha_slot[va, c] if va >= 0 else -1
         rb = rgb_slot[vb, c] if vb >= 0 else -1
         ab = alpha_slot[vb, c] if vb >= 0 else -1
-        use_a = aa >= 0 and wa > 0.0
-        use_b = ab >= 0 and wb > 0.0
+        use_a = (aa >= 0 or aa == CLEAR_SLOT) and wa > 0.0  # a clear texture blends as zeros
+        use_b = (ab >= 0 or ab == CLEAR_SLOT) and wb > 0.0
         if not (use_a or use_b):
             continue
         w_near = max(wa if use_a else 0.0, wb if use_b else 0.0)
@@ -270,10 +273,10 @@ def _composite_band(r0, r1, order, rect, view_of, weight, rgb_slot, alpha_slot, 
                 for k in range(4):
                     acc[k] = 0.0
                     acc_b[k] = 0.0
-                if use_a:
+                if use_a and aa >= 0:
                     _accumulate(rgb, alpha, ra, aa, wa, row_i, row_w, nr, col_i[j], col_w[j],
                                 col_n[j], acc)
-                if use_b:
+                if use_b and ab >= 0:
                     _accumulate(rgb, alpha, rb, ab, wb, row_i, row_w, nr, col_i[j], col_w[j],
                                 col_n[j], acc_b)
                 _blend(acc, acc_b, wa, wb, use_a and use_b, blend)
@@ -293,7 +296,7 @@ def _composite(order, rect, view_of, weight, rgb_slot, alpha_slot, rgb, alpha, a
     """Splat the billboards of ``order`` (back to front) over ``out`` with the over operator.
 
     rect : (m, 4) footprints in the new camera; view_of, weight : (m, 2) from _choose_views
-    rgb_slot, alpha_slot : (n_views, m) slot of each texture (-1: none)
+    rgb_slot, alpha_slot : (n_views, m) slot of each texture (-1: none; CLEAR_SLOT: clear)
     rgb : (n_rgb, M, M, 3) uint8; alpha : (n_alpha, M, M) uint8 (any strides)
     area : minified billboards (a pixel spans more than a texel) are box filtered over each
         pixel's footprint (``_taps``); False: one bilinear sample at the pixel centre

@@ -74,15 +74,27 @@ MATCH_OCTAVES = 0.25
 counts as that view's pixel grid (``pixel_match``)."""
 
 
+def kernel_slots(valid: np.ndarray, rgb_slot: np.ndarray, alpha_slot: np.ndarray, rgb_offset: int = 0,
+                 alpha_offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A packing table as the compositor's kernel reads it: (rgb_slot, alpha_slot) int32
+    [shape=(n_views, m)], slots moved by the offsets (atlases concatenated), -1 where the view
+    has no texture, ``_kernels.CLEAR_SLOT`` where it has one with no texel above 0 (no slot:
+    it blends as zeros). valid [shape=(n_views, m), bool]; the slots as ``Packed`` holds them."""
+    valid, rgb_slot, alpha_slot = np.asarray(valid, bool), np.asarray(rgb_slot), np.asarray(alpha_slot)
+    clear = valid & (alpha_slot < 0)
+    rgb = np.where(clear, _kernels.CLEAR_SLOT, np.where(rgb_slot >= 0, rgb_slot + rgb_offset, -1))
+    alpha = np.where(clear, _kernels.CLEAR_SLOT, np.where(alpha_slot >= 0, alpha_slot + alpha_offset, -1))
+    return np.ascontiguousarray(rgb, np.int32), np.ascontiguousarray(alpha, np.int32)
+
+
 def _tables(tex: Union[Textures, Packed]):
     """(rgb, alpha, rgb_slot, alpha_slot, has_texture) for the kernels, without copying texels."""
     if isinstance(tex, Packed):
         rgb, alpha = tex.rgb, tex.alpha
         if rgb.dtype != np.uint8 or alpha.dtype != np.uint8:
             raise InputError("packed atlases must be uint8")
-        rgb_slot = np.ascontiguousarray(tex.rgb_slot, np.int32)
-        alpha_slot = np.ascontiguousarray(tex.alpha_slot, np.int32)
         valid = np.asarray(tex.valid, bool)
+        rgb_slot, alpha_slot = kernel_slots(valid, tex.rgb_slot, tex.alpha_slot)
         size = tex.size
         if len(alpha) == 0:  # nothing to draw: a dummy slot keeps the kernel's shapes valid
             rgb = np.zeros((1, max(size, 1), max(size, 1), 3), np.uint8)

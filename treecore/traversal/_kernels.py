@@ -24,6 +24,10 @@ import numba as nb
 import numpy as np
 
 EPS = 1e-7  # grid units; coordinates are <= 3**5, so double precision resolves ~1e-13
+FAR = 1e4
+"""A ray that meets the grid farther than this many grid sides from its origin is walked from
+its entry point: from a camera 1e8 sides away, s + EPS == s in double precision and the walk
+stalled, silently tracing a few cells of every ray."""
 
 
 @nb.njit(cache=True)
@@ -127,6 +131,11 @@ def _walk(o, d, level, skip, corner, index, t, cells_out, entry_out, length_out,
     count = 0
     if not s < s_end:
         return 0
+    base = 0.0  # the entry parameters written are from the ray's own origin
+    if s > FAR * n:
+        base = s
+        ox, oy, oz = ox + dx * s, oy + dy * s, oz + dz * s
+        s, s_end = 0.0, s_end - base
     steps = 0
     max_steps = 8 * n * (level + 1) + 16
     while s < s_end and steps < max_steps:
@@ -145,7 +154,7 @@ def _walk(o, d, level, skip, corner, index, t, cells_out, entry_out, length_out,
             if cell >= 0 and t[cell] < 1.0 and s_exit > s:
                 if write:
                     cells_out[count] = cell
-                    entry_out[count] = s
+                    entry_out[count] = base + s
                     length_out[count] = s_exit - s
                 count += 1
         if s_exit <= s:  # numerical stall at a boundary: step past it

@@ -269,6 +269,7 @@ float tapWeight(Taps t, int k) {
   return w * t.inv;
 }
 vec4 filtered(ivec4 t, Taps tr, Taps tc) {
+  if (t.z < 0) return vec4(0.0);   // a clear texture (no slot): it blends as zeros
   ivec3 rb = ivec3(t.x & 0xFFFF, t.y, t.x >> 16);
   ivec3 ab = ivec3(t.z & 0xFFFF, t.w, t.z >> 16);
   vec4 acc = vec4(0.0);
@@ -813,6 +814,11 @@ void main() {
           if (as >= 0 && rs >= 0 && wt > 0) {
             const [rx, ry] = tile(lv.atlas.rgb, rs), [ax, ay] = tile(lv.atlas.alpha, as);
             instI[o] = rx; instI[o + 1] = ry; instI[o + 2] = ax; instI[o + 3] = ay;
+            instF[base + 4 + s] = wt;
+          } else if (v >= 0 && wt > 0 && lv.valid[v * lv.m + c]) {
+            // the view has the texture, with no texel above 0, so no slot: zeros in the blend
+            // (render/_kernels.CLEAR_SLOT)
+            instI[o] = 0; instI[o + 1] = 0; instI[o + 2] = -1; instI[o + 3] = 0;
             instF[base + 4 + s] = wt;
           } else {
             instI[o] = 0; instI[o + 1] = 0; instI[o + 2] = 0; instI[o + 3] = 0;
