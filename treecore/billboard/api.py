@@ -416,6 +416,10 @@ def generate_view_textures(grid: Grid, camera: Camera, colour: np.ndarray, alpha
     return ViewTextures(rgba, valid == 1, stats, billboard, valid == _kernels.TEXTURE_OCCLUDED)
 
 
+MIN_EPS = 1e-300
+"""The least ``eps`` of Eq. 14: 1 / eps stays finite, and so do the texels' sort keys."""
+
+
 def _check_options(mode: str, alpha_mode: str, pixels_per_texel: Optional[float], billboard: str,
                    ties: str, eps: float, max_enlarge: float, cull_below: float) -> None:
     """InputError naming the first of ``generate_view_textures``' options out of its range."""
@@ -429,8 +433,8 @@ def _check_options(mode: str, alpha_mode: str, pixels_per_texel: Optional[float]
         raise InputError(f"unknown billboard rule {billboard!r}; one of {', '.join(BILLBOARD_RULES)}")
     if ties not in ("dither", "index"):
         raise InputError(f"unknown ties {ties!r}; one of dither, index")
-    if not (np.isfinite(eps) and eps > 0):
-        raise InputError(f"eps must be positive, got {eps}")
+    if not (np.isfinite(eps) and MIN_EPS <= eps):  # below, 1 / eps overflows and H / (H + 1) is NaN
+        raise InputError(f"eps must be a number >= {MIN_EPS:g}, got {eps}")
     if not (np.isfinite(max_enlarge) and 1.0 <= max_enlarge <= 4.0):
         raise InputError(f"max_enlarge must be in [1, 4], got {max_enlarge}")
     if not (np.isfinite(cull_below) and 0.0 <= cull_below <= 1.0):

@@ -587,6 +587,9 @@ def _check_inputs(cameras, alphas, colours) -> None:
                              f"is {cam.width}x{cam.height}")
         if not np.isfinite(a).all():
             raise InputError(f"view {cam.name!r}: alpha holds non-finite values")
+        if a.size and not (a.min() >= 0.0 and a.max() <= 1.0):
+            raise InputError(f"view {cam.name!r}: alpha holds values outside [0, 1] ({a.min():g} "
+                             f"to {a.max():g}); coverage is a fraction")
         if c is not None and c.shape != (cam.height, cam.width, 3):
             raise InputError(f"view {cam.name!r}: colour has shape {c.shape}")
         if c is not None and not np.isfinite(c).all():

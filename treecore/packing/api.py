@@ -83,8 +83,16 @@ class Packed:
     working_scale: Optional[np.ndarray] = None
 
     def __post_init__(self):
-        self.occluded = occlusion_flags(self.occluded, np.shape(self.valid))
-        self.working_scale = working_scales(self.working_scale, int(np.shape(self.valid)[0]))
+        shape = np.shape(self.valid)
+        for name in ("rgb_slot", "alpha_slot"):  # the kernels index the atlases by them unchecked
+            if np.shape(getattr(self, name)) != shape:
+                raise InputError(f"packed textures: {name} is {np.shape(getattr(self, name))}, valid {shape}")
+        if np.max(self.rgb_slot, initial=-1) >= len(self.rgb) or \
+                np.max(self.alpha_slot, initial=-1) >= len(self.alpha):
+            raise InputError(f"packed textures: the packing table points past the atlases "
+                             f"({len(self.rgb)} RGB and {len(self.alpha)} alpha slots)")
+        self.occluded = occlusion_flags(self.occluded, shape)
+        self.working_scale = working_scales(self.working_scale, int(shape[0]))
 
     @property
     def size(self) -> int:

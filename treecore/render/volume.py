@@ -44,6 +44,7 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
     out = np.zeros((h * w, 4), np.float32)
     if len(grid) == 0:
         return out.reshape(h, w, 4)
+    _check_grid_and_colour(grid, colour)
     skip, corner = walk_tables(grid)
     index = grid.flat_index()
     t = np.ascontiguousarray(grid.t, np.float32)
@@ -74,6 +75,21 @@ def render_volume(grid: Grid, colour: np.ndarray, camera: Camera, *, weighted: b
                    t_floor, coords, bits, phi, density, n_chunks, traced)
         out[flat[start:start + batch]] = traced
     return straight_rgba(out.reshape(h, w, 4), 1e-6)
+
+
+def _check_grid_and_colour(grid: Grid, colour) -> None:
+    """InputError unless the grid's coords lie in its level's grid, its t are finite in
+    [0, 1], and ``colour`` is (len(grid), 3) finite: the kernel indexes by them unchecked."""
+    m, n = len(grid), 3 ** grid.level
+    coords, t, colour = np.asarray(grid.coords), np.asarray(grid.t), np.asarray(colour)
+    if coords.shape != (m, 3) or coords.min() < 0 or coords.max() >= n:
+        raise InputError(f"render_volume: grid coords must be (m, 3) in [0, {n}) at level {grid.level}")
+    if t.shape != (m,) or not np.isfinite(t).all() or not (t.min() >= 0 and t.max() <= 1):
+        raise InputError("render_volume: grid.t must be m finite transparencies in [0, 1]")
+    if colour.shape != (m, 3):
+        raise InputError(f"render_volume: colour must be ({m}, 3), one RGB a cell, got {colour.shape}")
+    if not np.isfinite(colour).all():
+        raise InputError("render_volume: colour holds non-finite values")
 
 
 def bundle_volume_model(bundle) -> dict:
