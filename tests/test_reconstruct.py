@@ -98,11 +98,14 @@ def test_a_run_with_no_solver_iteration_still_summarises_and_exports(tree128, tm
     # max_iterations 0 is allowed (the §5 initialisation alone): it has no fit error to print
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out",
                         str(tmp_path / "b"), "--level", "2", "--glb", str(tmp_path / "t.glb"),
-                        "--params", '{"reconstruct": {"max_iterations": 0}}'],
+                        "--params", '{"reconstruct": {"max_iterations": 0}}', "--height", "4"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "training fit error n/a;" in r.stdout and "Traceback" not in r.stderr
     assert (tmp_path / "t.glb").read_bytes()[:4] == b"glTF"
+    from tests.test_export_gltf import read_glb
+    extras = read_glb(tmp_path / "t.glb")[0]["extras"]["treecore"]
+    assert extras["metres_per_unit"] * extras["height"] == pytest.approx(4.0)
 
 
 def test_render_refuses_an_out_inside_the_bundle_it_reads(tiny_bundle_dir, tree128, tmp_path):
@@ -134,6 +137,9 @@ def test_render_refuses_an_out_inside_the_bundle_it_reads(tiny_bundle_dir, tree1
     (["demo", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
     (["matte", "PHOTOS", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),
     (["run", "PHOTOS", "--out", "PHOTOFILE/sub"], "transforms_train.json is a file, not a folder"),
+    (["run", "PHOTOS", "--out", "OUT", "--height", "7"], "--height scales the --glb export"),
+    (["run", "PHOTOS", "--out", "OUT", "--glb", "OUT.glb", "--height", "-7"],
+     "height must be a number of metres from 0.01 to 1000"),
     (["run", "PHOTOS", "--out", "OUT", "--glb", "PHOTOFILE/tree.glb"],
      "transforms_train.json is a file, not a folder"),
     (["calibrate", "PHOTOS", "--out", "PHOTOFILE"], "transforms_train.json: exists and is not a folder"),

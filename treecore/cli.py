@@ -227,6 +227,12 @@ def _figure(value, spec: str) -> str:
 def cmd_run(args) -> int:
     params = _params(args)
     glb = _glb_path(args.glb) if args.glb else None
+    if args.height is not None:
+        from .export_gltf import check_height
+
+        if glb is None:
+            raise InputError("--height scales the --glb export: give --glb OUT.glb too")
+        check_height(args.height)
     from .warmup import late_kernels_warming
 
     # on a first run the later stages' kernels compile beside it; a job done before them does
@@ -242,7 +248,7 @@ def cmd_run(args) -> int:
     if glb is not None:
         from .export_gltf import export_glb
 
-        info = export_glb(Path(args.out), glb)
+        info = export_glb(Path(args.out), glb, height=args.height)
         print(f"{glb}: glTF 2.0 of the bundle, {info['cells']} cells as {info['quads']} billboard quads, "
               f"{info['bytes']} bytes")
     report = Path(args.out) / "report"
@@ -441,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--keep-work", action="store_true",
                    help="keep the job directory (.<out>.kept-* beside --out; its path is printed)")
     r.add_argument("--glb", help="also export the bundle as glTF 2.0 binary to this .glb file")
+    r.add_argument("--height", type=float, metavar="METRES",
+                   help="with --glb: the tree's real height, to which the GLB is scaled (as export --height)")
     r.add_argument("--cutoff-strip", action="store_true",
                    help="add the Fig. 10 cutoff comparison (0.9, 0.94, 1.0) to the report")
     r.set_defaults(func=cmd_run)

@@ -385,10 +385,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     """
     if isinstance(planes, bool) or not isinstance(planes, int) or not 1 <= planes <= MAX_PLANES:
         raise InputError(f"planes must be an integer from 1 to {MAX_PLANES}, got {planes!r}")
-    if height is not None and (isinstance(height, bool) or not isinstance(height, (int, float))
-                               or not MIN_HEIGHT_M <= height <= MAX_HEIGHT_M):
-        raise InputError(f"height must be a number of metres from {MIN_HEIGHT_M:g} to {MAX_HEIGHT_M:g}, "
-                         f"got {height!r}")
+    check_height(height)
     bundle, packed = _exportable(bundle_dir)
     grid = bundle.grid
     up = bundle_up(bundle)
@@ -459,6 +456,14 @@ def _foot(cells: np.ndarray, cell_size: float, lowest: float) -> np.ndarray:
     ``lowest``, the lowest quad's height."""
     low = cells[cells[:, 1] <= cells[:, 1].min() + FOOT_LAYER * cell_size]
     return np.array([low[:, 0].mean(), lowest, low[:, 2].mean()])
+
+
+def check_height(height) -> None:
+    """InputError unless ``height`` is None or a number of metres in [MIN_HEIGHT_M, MAX_HEIGHT_M]."""
+    if height is not None and (isinstance(height, bool) or not isinstance(height, (int, float))
+                               or not MIN_HEIGHT_M <= height <= MAX_HEIGHT_M):
+        raise InputError(f"height must be a number of metres from {MIN_HEIGHT_M:g} to {MAX_HEIGHT_M:g}, "
+                         f"got {height!r}")
 
 
 def _exportable(bundle_dir: Union[str, Path]):
