@@ -44,8 +44,16 @@ def test_packed_textures_whose_table_points_past_their_atlases_are_refused():
     packed = pack(Textures(rgba, np.ones((2, 3), bool)))
     bad = packed.alpha_slot.copy()
     bad[1, 2] = 99
-    with pytest.raises(InputError, match="points past the atlases"):
+    with pytest.raises(InputError, match="points outside the atlases"):
         Packed(packed.rgb, packed.alpha, packed.rgb_slot, bad, packed.valid)
+    low = packed.rgb_slot.copy()
+    low[0, 0] = -(1 << 30)                   # unpack once read there and crashed (SIGSEGV)
+    with pytest.raises(InputError, match="points outside the atlases"):
+        Packed(packed.rgb, packed.alpha, low, packed.alpha_slot, packed.valid)
+    lone = packed.rgb_slot.copy()
+    lone[0, 0] = -1                          # an alpha slot without its RGB slot
+    with pytest.raises(InputError, match="RGB slot without an alpha slot"):
+        Packed(packed.rgb, packed.alpha, lone, packed.alpha_slot, packed.valid)
     with pytest.raises(InputError, match="alpha_slot is"):
         Packed(packed.rgb, packed.alpha, packed.rgb_slot, packed.alpha_slot[:1], packed.valid)
 

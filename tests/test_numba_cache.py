@@ -46,3 +46,13 @@ def test_the_digest_changes_with_any_module(tmp_path):
     assert source_stamp(tmp_path) == before
     (tmp_path / "sub" / "b.py").write_text("y = 3\n")  # another module than the kernel's
     assert source_stamp(tmp_path) != before
+
+
+def test_an_editors_dangling_lock_file_does_not_break_the_digest(tmp_path):
+    # Emacs leaves .#cli.py, a symbolic link to nowhere, beside a file being edited: the
+    # digest stat()ed it, and every kernel module failed to import
+    (tmp_path / "cli.py").write_text("x = 1\n")
+    before = source_stamp(tmp_path)
+    (tmp_path / ".#cli.py").symlink_to("user@host.1234:1700000000")
+    (tmp_path / "gone.py").symlink_to(tmp_path / "nowhere.py")
+    assert source_stamp(tmp_path) == before

@@ -44,7 +44,13 @@ def _package_stamped(locator: type) -> type:
     class PackageStamped(locator):
         def get_source_stamp(self):
             stamp = super().get_source_stamp()
-            return (stamp, package_digest()) if _in_package(self._py_file) else stamp
+            if not _in_package(self._py_file):
+                return stamp
+            try:
+                return stamp, package_digest()
+            except Exception as exc:  # noqa: BLE001 (a cache key must never stop an import)
+                log.warning("treecore's cache digest failed (%s): numba's own stamp is used", exc)
+                return stamp
 
     PackageStamped.__name__ = PackageStamped.__qualname__ = f"PackageStamped{locator.__name__}"
     return PackageStamped

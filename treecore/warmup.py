@@ -131,7 +131,12 @@ def source_stamp(root: Path = PACKAGE) -> str:
     h = hashlib.blake2b(digest_size=16)
     h.update(f"{sys.version}|{numba.__version__}|{platform.machine()}".encode())
     for path in sorted(root.rglob("*.py")):
-        st = path.stat()
+        if path.name.startswith("."):  # an editor's lock or backup, not a module (may dangle)
+            continue
+        try:
+            st = path.stat()
+        except OSError:  # gone meanwhile, or a dangling link: not code numba compiles
+            continue
         h.update(f"|{path.relative_to(root)}:{st.st_mtime_ns}:{st.st_size}".encode())
     return h.hexdigest()
 

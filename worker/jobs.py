@@ -100,6 +100,11 @@ def overall_progress(record: dict) -> float:
     return round(min(max(total / len(STAGES), 0.0), 1.0), 4)
 
 
+def lock_name(stage: str, view=None) -> str:
+    """The lock of stage ``stage``, or of its view ``view`` (of the textures fan-out)."""
+    return stage if view is None else f"{stage}_view_{view}"
+
+
 def first_pending_stage(record: dict) -> Optional[str]:
     """The first stage neither done nor skipped (None: every stage is)."""
     for name in STAGES:

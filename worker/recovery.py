@@ -87,27 +87,30 @@ class Recovery:
             if entry["state"] != "running":
                 continue
             views = entry.get("running_views", []) if "views" in entry else [None]
-            for view in views:
-                lock = name if view is None else f"{name}_view_{view}"
-                if not self._dead(job_id, lock, now, seen):
-                    continue
+            # every lock is looked at, so that no clock restarts; one crash, one recovery
+            dead = [v for v in views if self._dead(job_id, jobs.lock_name(name, v), now, seen)]
+            if not dead:
+                continue
 
-                def claim(r: dict, name=name, view=view, lock=lock):
-                    e = r["stages"][name]
-                    if r["state"] != "running" or e["state"] != "running" or \
-                            (view is not None and view not in e.get("running_views", [])) or \
-                            not self.store.stage_lock_free(job_id, lock):
-                        return False  # finished meanwhile, or another worker claimed it
-                    e["state"] = "pending"
-                    if view is not None:
-                        e["running_views"].remove(view)
-                    return None
+            def claim(r: dict, name=name, dead=dead):
+                e = r["stages"][name]
+                if r["state"] != "running" or e["state"] != "running":
+                    return False  # finished meanwhile, or another worker claimed it
+                gone = [v for v in dead if (v is None or v in e.get("running_views", []))
+                        and self.store.stage_lock_free(job_id, jobs.lock_name(name, v))]
+                if not gone:
+                    return False
+                e["state"] = "pending"
+                if "running_views" in e:
+                    e["running_views"] = [v for v in e["running_views"] if v not in gone]
+                return None
 
-                claimed = self.store.update(job_id, claim)
-                if claimed is None or claimed["stages"][name]["state"] != "pending":
-                    continue
-                what = f"stage {name}" if view is None else f"stage {name}, view {view},"
-                return self._recover(job_id, claimed, f"{what} was left running by a lost worker")
+            claimed = self.store.update(job_id, claim)
+            if claimed is None or claimed["stages"][name]["state"] != "pending":
+                continue
+            what = (f"stage {name}" if dead == [None] else
+                    f"stage {name}, view{'s' if len(dead) > 1 else ''} {', '.join(dead)},")
+            return self._recover(job_id, claimed, f"{what} was left running by a lost worker")
         return False
 
     def _dead(self, job_id: str, lock: str, now: float, seen: set) -> bool:

@@ -155,7 +155,7 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
     if _stage_done(record, name, view):
         return job_id
     try:
-        with store.stage_lock(job_id, _lock_name(name, view),
+        with store.stage_lock(job_id, jobs.lock_name(name, view),
                               still_wanted=lambda: _is_active(store.read_disk(job_id))):
             record = store.read_disk(job_id)  # a duplicate may have finished it while we waited
             if not _is_active(record):
@@ -192,11 +192,6 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
     return job_id
 
 
-def _lock_name(name: str, view: Optional[int]) -> str:
-    """The stage lock of stage ``name``, or of one view of it."""
-    return name if view is None else f"{name}_view_{view}"
-
-
 def remove_stale_temps(store: JobStore, job_id: str, name: str, view: Optional[int] = None) -> list[Path]:
     """Delete the temporaries a killed run of stage ``name`` (of its view ``view``) left
     beside what it publishes (``stages.outputs``): a half-written bundle, say. Called holding
@@ -208,11 +203,11 @@ def remove_stale_temps(store: JobStore, job_id: str, name: str, view: Optional[i
     try:
         job_dir = store.job_dir(job_id)
         if view is not None:  # (path, the lock its other writer holds, or None)
-            targets = [(stages.texture_path(job_dir, view), _lock_name(name, None))]
+            targets = [(stages.texture_path(job_dir, view), jobs.lock_name(name, None))]
         else:
             targets = [(path, None) for path in stages.outputs(job_dir, name)]
         if name == "textures" and view is None:
-            targets += [(stages.texture_path(job_dir, k), _lock_name(name, k))
+            targets += [(stages.texture_path(job_dir, k), jobs.lock_name(name, k))
                         for k in range(stages.view_count(job_dir))]
         removed = []
         for path, other_writer in targets:

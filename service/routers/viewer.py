@@ -162,7 +162,8 @@ def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_st
     from treecore.export_gltf import EXTRAS_VERSION, export_glb
 
     folder = _bundle_dir(record, store, "GLB")
-    variant = f"p{planes}" + ("-vd" if view_dependent else "") + ("" if height is None else f"-h{height:g}")
+    height = None if height is None else round(height, 3)  # to the millimetre: one file a height
+    variant = f"p{planes}" + ("-vd" if view_dependent else "") + ("" if height is None else f"-h{height:.3f}")
     out = store.job_dir(record["id"]) / "exports" / f"tree.layout{EXTRAS_VERSION}.{variant}.glb"
     manifest = folder / "manifest.json"
     if not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns:

@@ -98,6 +98,45 @@ def test_worker_killed_in_a_view_of_the_fan_out(own_stack, photoset):
     assert r.status_code == 200 and r.content[:2] == b"PK"
 
 
+def test_one_crash_in_the_fan_out_costs_one_recovery(tmp_path, monkeypatch):
+    """A worker running several views dies: one scan takes every dead view back and fans the
+    stage out once (each view once cost a recovery of its own: six views, a job 'gave_up')."""
+    from worker import jobs, pipeline
+    from worker.jobs import JobStore
+    from worker.recovery import Recovery
+    from worker.settings import Settings
+
+    settings = Settings(data_dir=tmp_path / "jobs", redis_url=MAIN_REDIS_URL, recovery_grace_s=60)
+    store = JobStore(settings)
+    job_id = jobs.new_job_id()
+    record = jobs.new_record(job_id, {}, {})
+    record["state"] = "running"
+    for name in ("calibrate", "matte", "reconstruct"):
+        record["stages"][name]["state"] = "done"
+    record["stages"]["textures"].update(state="running", views={str(k): 0.0 for k in range(6)},
+                                        running_views=["0", "1", "2"])
+    (store.root / job_id).mkdir(parents=True)
+    JobStore.write_initial(store.root / job_id, record)
+    store.set_marker(job_id)
+    enqueued = []
+
+    def enqueue(store_, job_id_, start="calibrate", app=None):  # the fan-out task, run at once
+        enqueued.append(start)
+        store_.update(job_id_, lambda r: r["stages"]["textures"].update(state="running") and None)
+        return []
+
+    monkeypatch.setattr(pipeline, "enqueue", enqueue)
+    recovery = Recovery(store, settings)
+    try:
+        for t in range(0, 400, 30):
+            recovery.scan(now=float(t))
+        after = store.read_disk(job_id)
+        assert enqueued == ["textures"] and after["recoveries"] == 1 and after["state"] == "running"
+        assert after["stages"]["textures"]["running_views"] == []
+    finally:
+        store.clear_marker(job_id)
+
+
 def _left_by_killed_writers(job_dir: Path) -> list[Path]:
     """What writers killed midway would leave beside outputs of the stages a job has still to
     run (reconstruct, the textures of view 0, pack replacing a bundle, preview's record): the

@@ -88,9 +88,13 @@ class Packed:
             if np.shape(getattr(self, name)) != shape:
                 raise InputError(f"packed textures: {name} is {np.shape(getattr(self, name))}, valid {shape}")
         if np.max(self.rgb_slot, initial=-1) >= len(self.rgb) or \
-                np.max(self.alpha_slot, initial=-1) >= len(self.alpha):
-            raise InputError(f"packed textures: the packing table points past the atlases "
-                             f"({len(self.rgb)} RGB and {len(self.alpha)} alpha slots)")
+                np.max(self.alpha_slot, initial=-1) >= len(self.alpha) or \
+                min(np.min(self.rgb_slot, initial=-1), np.min(self.alpha_slot, initial=-1)) < -1:
+            raise InputError(f"packed textures: the packing table points outside the atlases "
+                             f"({len(self.rgb)} RGB and {len(self.alpha)} alpha slots; -1: none)")
+        if not np.array_equal(np.asarray(self.rgb_slot) >= 0, np.asarray(self.alpha_slot) >= 0):
+            raise InputError("packed textures: a texture has an RGB slot without an alpha slot, "
+                             "or the other way round")
         self.occluded = occlusion_flags(self.occluded, shape)
         self.working_scale = working_scales(self.working_scale, int(shape[0]))
 
