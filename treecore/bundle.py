@@ -26,7 +26,7 @@ from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .hull import check_hull, check_subcell
 from .jsonio import read_json
-from .params import MAX_BOX_EXTENT, MAX_LEVEL
+from .params import BILLBOARD_RULES, MAX_BOX_EXTENT, MAX_LEVEL
 from .paths import is_file
 
 FORMAT = "treecore-bundle"
@@ -34,8 +34,6 @@ VERSION = 2
 READS = (1, 2)
 """Versions this treecore reads: 1 kept the packing table in ``textures/packing.npz``, 2 in
 the manifest."""
-BILLBOARD_RULES = ("cell", "area")
-"""The billboard rules a manifest's ``textures.billboard`` may name."""
 
 
 @dataclass

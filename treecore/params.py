@@ -22,6 +22,9 @@ MAX_LEVEL = 5
 """Deepest grid level (243^3 finest cells; level 5 already takes 1.7 GB and 29 s here)."""
 
 
+BillboardRule = Literal["cell", "area"]
+BILLBOARD_RULES = ("cell", "area")
+"""The billboard edge rules (``TextureParams.billboard``): a textures' or a manifest's must be one."""
 MIN_BOX_EXTENT, MAX_BOX_EXTENT = 1e-6, 1e12
 """A given scene box's extent on each axis, scene units: beyond these its cells' sizes
 underflow or overflow the projections (the cameras' units are the same)."""
@@ -118,7 +121,7 @@ class TextureParams(_Params):
     """M: every (cell, view) texture is M x M texels."""
     mode: Literal["paper", "naive"] = "paper"
     """'paper': the §6 selection heuristic; 'naive': projective texturing (Fig. 7 baseline)."""
-    billboard: Literal["cell", "area"] = "area"
+    billboard: BillboardRule = "area"
     """Billboard edge: 'cell' (the paper: the cell's edge) or 'area' (scaled so the square has
     the area of the cell's projection). 'area' measured better on held-out and training views
     of the synthetic tree (README, Benchmarks), so it is the default."""

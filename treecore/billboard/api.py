@@ -62,7 +62,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
 from ..hull import UNITS, check_hull, check_subcell
-from ..params import TextureParams
+from ..params import BILLBOARD_RULES, BillboardRule, TextureParams
 from ..paths import atomic_file
 from ..progress import Progress
 from ..resample import resample_photo
@@ -71,8 +71,6 @@ from . import _kernels
 log = logging.getLogger(__name__)
 
 AlphaMode = Literal["pixel", "shared"]
-BillboardRule = Literal["cell", "area"]
-BILLBOARD_RULES = ("cell", "area")
 _ALPHA_MODES = {"pixel": _kernels.ALPHA_PIXEL, "shared": _kernels.ALPHA_SHARED}
 _MODES = {"paper": _kernels.MODE_PAPER, "naive": _kernels.MODE_NAIVE}
 STATS_NAMES = ("texels_selected", "pixels_removed", "pixels_unfilled", "cells_textured",

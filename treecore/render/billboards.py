@@ -53,6 +53,7 @@ from ..billboard.api import Textures, working_scales
 from ..camera import Camera
 from ..errors import InputError
 from ..packing.api import Packed
+from ..params import BILLBOARD_RULES
 from . import _kernels
 
 log = logging.getLogger(__name__)
@@ -267,8 +268,8 @@ def render_billboards(cells_centres: np.ndarray, cell_size: float,
     rgb, alpha, rgb_slot, alpha_slot, has_tex = _tables(textures_or_packed)
     if billboard is None:
         billboard = getattr(textures_or_packed, "billboard", "cell")
-    if billboard not in ("cell", "area"):
-        raise InputError(f"unknown billboard rule {billboard!r}; one of cell, area")
+    if billboard not in BILLBOARD_RULES:
+        raise InputError(f"unknown billboard rule {billboard!r}; one of {', '.join(BILLBOARD_RULES)}")
     n_views, m = has_tex.shape
     if m != len(centres):
         raise InputError(f"textures are for {m} cells, cells_centres holds {len(centres)}")
