@@ -102,16 +102,6 @@ def _params_json(value: str) -> dict:
     return data
 
 
-def _check_utf8(path: Path, option: str) -> None:
-    """InputError for a path that is not UTF-8: the images written there could not be
-    (OpenImageIO takes UTF-8 names only), so say it before any work."""
-    try:
-        str(path).encode("utf-8")
-    except UnicodeEncodeError:
-        raise InputError(f"{option} {str(path).encode('utf-8', 'surrogateescape')!r}: not a UTF-8 "
-                         "name; OpenImageIO writes only UTF-8 file names") from None
-
-
 def _refuse_file_in_the_way(path: Path, option: str) -> None:
     """InputError when the nearest existing ancestor of ``path`` is a file: nothing can be
     made under it."""
@@ -120,10 +110,13 @@ def _refuse_file_in_the_way(path: Path, option: str) -> None:
         raise InputError(f"{option} {path}: {parent} is a file, not a folder")
 
 
-def check_out_folder(path, option: str = "--out") -> Path:
-    """``--out`` as a folder that exists or can be made; InputError naming it otherwise."""
+def check_out_folder(path) -> Path:
+    """``--out`` as a folder that exists or can be made, with a UTF-8 name (the images
+    written there could not be otherwise); InputError naming it otherwise."""
+    from .imageio import utf8_name
+
     out = Path(path)
-    _check_utf8(out, option)
+    utf8_name(out, "--out")
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
     _refuse_file_in_the_way(out, "--out")
@@ -208,8 +201,10 @@ def _run_stages(job: Path, input_path: Path, params, quiet: bool) -> list:
 def _glb_path(name: str) -> Path:
     """The --glb file, checked before any work: a binary glTF under any other suffix would
     mislead the engine that opens it."""
+    from .imageio import utf8_name
+
     path = Path(name)
-    _check_utf8(path, "--glb")
+    utf8_name(path, "--glb")
     if path.is_dir():
         raise InputError(f"--glb {path}: is a folder; give a file name ending in .glb")
     if path.suffix.lower() != ".glb":

@@ -99,7 +99,7 @@ def _open(path: Path):
         raise InputError(f"{path}: image file not found")
     if path.stat().st_size == 0:
         raise InputError(f"{path}: empty file, not an image")
-    name = _oiio_name(path)
+    name = utf8_name(path)
     damage = _png_damage(path)
     if damage:
         raise InputError(f"{path}: image is truncated or corrupt ({damage})")
@@ -216,7 +216,7 @@ def _srgb_to_linear_premultiplied(image: np.ndarray) -> np.ndarray:
 
 def _header(path: str | os.PathLike):
     """The ``oiio.ImageSpec`` of an image file, read from its header without decoding pixels."""
-    inp = oiio.ImageInput.open(_oiio_name(path))
+    inp = oiio.ImageInput.open(utf8_name(path))
     if inp is None:
         raise InputError(f"{path}: not a readable image ({_oiio_error(path)})")
     try:
@@ -297,7 +297,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         if fmt != oiio.FLOAT:
             spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
     path.parent.mkdir(parents=True, exist_ok=True)
-    _oiio_name(path)  # and so its temporary's: the same folder, the same stem
+    utf8_name(path)  # and so its temporary's: the same folder, the same stem
     with atomic_file(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
@@ -310,15 +310,20 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
     return path
 
 
-def _oiio_name(path: Path) -> str:
+def utf8_name(path: str | os.PathLike, option: str | None = None) -> str:
     """``path`` as OpenImageIO takes it: a str that encodes to UTF-8. A file name of other
-    bytes (a Latin-1 'é' from an old camera or archive) is an InputError naming it."""
+    bytes (a Latin-1 'é' from an old camera or archive) is an InputError naming it, after the
+    command-line ``option`` that gave it when there is one."""
     name = str(path)
     try:
         name.encode("utf-8")
     except UnicodeEncodeError:
-        raise InputError(f"{name.encode('utf-8', 'surrogateescape')!r}: the file name is not "
-                         "UTF-8, and OpenImageIO reads and writes only UTF-8 names; rename it") from None
+        shown = repr(name.encode("utf-8", "surrogateescape"))
+        if option:
+            raise InputError(f"{option} {shown}: not a UTF-8 name; OpenImageIO writes only UTF-8 "
+                             "file names") from None
+        raise InputError(f"{shown}: the file name is not UTF-8, and OpenImageIO reads and writes "
+                         "only UTF-8 names; rename it") from None
     return name
 
 
