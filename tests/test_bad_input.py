@@ -225,8 +225,9 @@ def _changed(manifest, path, value):
     ("manifest_not_utf8", "not UTF-8"),
     ("manifest_deep", "nested too deeply"),
     ("side_huge", "malformed manifest"),
-    ("side_zero", "positive 'side'"),
-    ("min_nan", "finite 3-vector"),
+    ("side_zero", r"scene_box \(min \[0, 0, 0\], side 0\) is not within 1e\+12 scene units of "
+                  r"the origin with a side of 1e-06 to 1e\+12"),
+    ("min_nan", "scene_box needs a finite 3-vector corner and a finite side"),
     ("level_99", "not an integer in 1..5"),
     ("level_inf", "not an integer in 1..5"),
     ("view_w_inf", "malformed manifest"),
@@ -286,6 +287,10 @@ def test_malformed_bundles(bundle_parts, case, match):
     ({"calibrate": {"max_image_size": 10 ** 400}}, "calibrate.max_image_size"),
     ({"calibrate": {"seed": -1}}, "calibrate.seed"),
     ({"reconstruct": {"grid": {"box_min": [0, 0, 0], "box_max": [1e-30] * 3}}}, r"must lie in \[1e-06"),
+    # a far box: refused before any work, not by write_cells at the end of a run
+    ({"reconstruct": {"grid": {"box_min": [2e12, 0, 0], "box_max": [2e12 + 1e6, 1, 1]}}},
+     r"box_min, box_max: their cube \(min \[2e\+12, -500000, -500000\], side 1e\+06\) is not within "
+     r"1e\+12 scene units of the origin"),
     ({"matte": {"bg_threshold": 1e308}}, "matte.bg_threshold"),
     ({"calibrate": {"target_size": 1e308}}, "calibrate.target_size"),
     ({"reconstruct": {"tolerance": 1e308}}, "reconstruct.tolerance"),

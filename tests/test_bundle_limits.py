@@ -44,10 +44,10 @@ def bundle(tmp_path):
 
 @pytest.mark.parametrize("change, match", [
     # the reviewer's d3: side 1e39 exported a GLB with Infinity in it
-    (lambda m: m["scene_box"].update(side=1e39), r"scene_box \(min \[0\.0, 0\.0, 0\.0\], side 1e\+39\) lies "
-                                                  r"beyond 1e\+12 scene units"),
-    (lambda m: m["scene_box"].update(min=[1e39, 0, 0]), r"scene_box \(min \[1e\+39, 0\.0, 0\.0\], side 2\) "
-                                                         r"lies beyond 1e\+12"),
+    (lambda m: m["scene_box"].update(side=1e39), r"scene_box \(min \[0, 0, 0\], side 1e\+39\) is "
+                                                  r"not within 1e\+12 scene units"),
+    (lambda m: m["scene_box"].update(min=[1e39, 0, 0]), r"scene_box \(min \[1e\+39, 0, 0\], side 2\) "
+                                                         r"is not within 1e\+12"),
     (lambda m: m["scene_box"].update(side=3.0), r"scene_box side 3 at grid level 2 makes cells of 0\.333333, "
                                                 r"but grid\.cell_size is 0\.2222"),
     (lambda m: (m["scene_box"].update(side=3.0), m["grid"].update(cell_size=3.0 / 9)),
@@ -85,8 +85,8 @@ def test_an_unknown_billboard_rule_names_the_manifest_when_rendering(tiny_bundle
 
 
 def test_cells_are_never_written_with_non_finite_values(tmp_path):
-    with pytest.raises(InputError, match=r"cells\.npz: not written: scene_box \(min .*, side 1e\+39\) lies "
-                                         r"beyond 1e\+12 scene units"):
+    with pytest.raises(InputError, match=r"cells\.npz: not written: scene_box \(min .*, side 1e\+39\) is "
+                                         r"not within 1e\+12 scene units"):
         write_cells(tmp_path, _grid(side=1e39), np.zeros((2, 3), np.float32))
     with pytest.raises(InputError, match=r"cells\.npz: not written: the cells' opacity and colour hold "
                                          r"non-finite values"):

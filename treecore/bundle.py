@@ -26,7 +26,7 @@ from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .hull import check_hull, check_subcell
 from .jsonio import read_json
-from .params import BILLBOARD_RULES, MAX_BOX_EXTENT, MAX_LEVEL
+from .params import BILLBOARD_RULES, MAX_LEVEL, box_problem
 from .paths import is_file
 
 FORMAT = "treecore-bundle"
@@ -60,11 +60,11 @@ def write_cells(folder: Path, grid: Grid, colour: np.ndarray, hull: Optional[np.
     """Write cells.npz for ``grid`` (non-empty cells) into ``folder``; ``hull`` the cells'
     sub-cell hull bits (m, hull.WORDS) uint64, ``subcell`` their density factors
     (m, hull.UNITS**3) float32, each or None. InputError naming the file, which is not
-    written, for a scene box ``load_bundle`` would refuse or a non-finite value."""
+    written, for a scene box ``params.box_problem`` refuses or a non-finite value."""
     path = Path(folder) / "cells.npz"
-    problem = _box_problem(grid.box_min, grid.side)
+    problem = box_problem(grid.box_min, grid.side)
     if problem:
-        raise InputError(f"{path}: not written: {problem}")
+        raise InputError(f"{path}: not written: scene_box {problem}")
     extra = {} if hull is None else {"hull": check_hull(hull, len(grid), str(path))}
     if subcell is not None:
         extra["subcell"] = check_subcell(subcell, len(grid), str(path))
@@ -75,19 +75,6 @@ def write_cells(folder: Path, grid: Grid, colour: np.ndarray, hull: Optional[np.
         raise InputError(f"{path}: not written: the cells' {' and '.join(bad)} hold non-finite values")
     np.savez_compressed(path, coords=grid.coords.astype(np.int32), **arrays, **extra)
     return path
-
-
-def _box_problem(box_min: np.ndarray, side: float) -> Optional[str]:
-    """What is wrong with a scene box (box_min [shape=(3,)], side), or None when it is finite,
-    its side positive and both within ``params.MAX_BOX_EXTENT`` scene units (beyond, the cells'
-    float32 centres and sizes overflow)."""
-    box_min = np.asarray(box_min, np.float64)
-    if box_min.shape != (3,) or not np.isfinite(box_min).all() or not (np.isfinite(side) and side > 0):
-        return "scene_box needs a finite 3-vector 'min' and a positive 'side'"
-    if side > MAX_BOX_EXTENT or np.abs(box_min).max() > MAX_BOX_EXTENT:
-        return (f"scene_box (min {box_min.tolist()}, side {side:g}) lies beyond {MAX_BOX_EXTENT:g} "
-                "scene units")
-    return None
 
 
 UP_SNAP_DEG = 15.0
@@ -239,16 +226,15 @@ def _read_cells(cpath: Path):
 
 def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, size: Optional[float],
           mpath: Path) -> Grid:
-    """The bundle's grid; InputError naming the manifest when its scene box is not finite or
-    beyond ``params.MAX_BOX_EXTENT``, or disagrees with its grid entry or with cells.npz's
+    """The bundle's grid; InputError naming the manifest when its scene box fails
+    ``params.box_problem``, or disagrees with its grid entry or with cells.npz's
     cell edge ``size`` (None: not given)."""
     box = manifest["scene_box"]
-    box_min = np.asarray(box["min"], np.float64)
-    side = float(box["side"])
-    level = manifest["grid"]["level"]
-    problem = _box_problem(box_min, side)
+    problem = box_problem(box["min"], box["side"])
     if problem:
-        raise InputError(f"{mpath}: {problem}")
+        raise InputError(f"{mpath}: scene_box {problem}")
+    box_min, side = np.asarray(box["min"], np.float64), float(box["side"])
+    level = manifest["grid"]["level"]
     if not isinstance(level, int) or not 1 <= level <= MAX_LEVEL:
         raise InputError(f"{mpath}: grid level {level!r} is not an integer in 1..{MAX_LEVEL}")
     if len(coords) and (coords.min() < 0 or coords.max() >= 3 ** level):

@@ -26,8 +26,27 @@ BillboardRule = Literal["cell", "area"]
 BILLBOARD_RULES = ("cell", "area")
 """The billboard edge rules (``TextureParams.billboard``): a textures' or a manifest's must be one."""
 MIN_BOX_EXTENT, MAX_BOX_EXTENT = 1e-6, 1e12
-"""A given scene box's extent on each axis, scene units: beyond these its cells' sizes
-underflow or overflow the projections (the cameras' units are the same)."""
+"""A scene box's extent on each axis and its corner's distance from the origin on each
+axis, scene units: beyond these its cells' float32 centres and sizes underflow or overflow
+the projections (the cameras' units are the same)."""
+
+
+def box_problem(box_min, side: float) -> Optional[str]:
+    """What is wrong with a root cell (``box_min`` 3 floats, ``side``, scene units), as the
+    end of a sentence naming it, or None when the corner is finite and within
+    ``MAX_BOX_EXTENT`` of the origin on every axis and the side in [MIN_BOX_EXTENT,
+    MAX_BOX_EXTENT]. The one test of every scene box: a user's, the visual hull's, a bundle's."""
+    try:
+        corner = [float(x) for x in box_min]
+        side = float(side)
+    except (TypeError, ValueError):
+        corner, side = [], float("nan")
+    if len(corner) != 3 or not all(abs(x) < float("inf") for x in corner + [side]):
+        return "needs a finite 3-vector corner and a finite side"
+    if max(abs(x) for x in corner) <= MAX_BOX_EXTENT and MIN_BOX_EXTENT <= side <= MAX_BOX_EXTENT:
+        return None
+    return (f"(min [{', '.join(f'{x:g}' for x in corner)}], side {side:g}) is not within {MAX_BOX_EXTENT:g} scene units of the "
+            f"origin with a side of {MIN_BOX_EXTENT:g} to {MAX_BOX_EXTENT:g}")
 
 
 class GridParams(_Params):
@@ -53,7 +72,19 @@ class GridParams(_Params):
             if not all(MIN_BOX_EXTENT <= e <= MAX_BOX_EXTENT for e in extent):
                 raise ValueError(f"the box's extent {extent} must lie in [{MIN_BOX_EXTENT:g}, "
                                  f"{MAX_BOX_EXTENT:g}] scene units on every axis")
+            problem = box_problem(*self.root_cell())
+            if problem:
+                raise ValueError(f"box_min, box_max: their cube {problem}")
         return self
+
+    def root_cell(self) -> Optional[tuple[tuple[float, float, float], float]]:
+        """The given box made a cube about its centre, (corner, side) in scene units, or None
+        without a given box (the visual hull's box is used)."""
+        if self.box_min is None:
+            return None
+        side = max(hi - lo for lo, hi in zip(self.box_min, self.box_max))
+        corner = tuple((lo + hi) / 2 - side / 2 for lo, hi in zip(self.box_min, self.box_max))
+        return corner, side
 
 
 class ReconstructParams(_Params):

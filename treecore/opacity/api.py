@@ -21,7 +21,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..grid import Grid
 from ..hull import hull_bits
-from ..params import MAX_BOX_EXTENT, MIN_BOX_EXTENT, ReconstructParams
+from ..params import ReconstructParams, box_problem
 from ..progress import Phases, Progress
 from ..resample import resample_photo
 from ..traversal import RayCrossings, pixel_weights, trace_rays
@@ -93,9 +93,9 @@ def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int 
 
     Raises
     ------
-    InputError when the cameras look at no common region, the hull is empty, or the cube is
-    not finite, lies beyond ``params.MAX_BOX_EXTENT`` or has a side outside [MIN_BOX_EXTENT,
-    MAX_BOX_EXTENT] (its cells' float32 centres and sizes would overflow or underflow).
+    InputError when the cameras look at no common region, the hull is empty, or the cube
+    fails ``params.box_problem`` (its cells' float32 centres and sizes would overflow or
+    underflow).
     """
     centres = np.array([c.centre for c in cameras])
     dirs = np.array([c.forward for c in cameras])
@@ -125,11 +125,9 @@ def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int 
     hi = pts[keep].max(0) + voxel
     side = float((hi - lo).max() * (1 + 2 * padding))
     box_min = 0.5 * (lo + hi) - side / 2
-    if not (np.isfinite(box_min).all() and MIN_BOX_EXTENT <= side <= MAX_BOX_EXTENT
-            and np.abs(box_min).max() <= MAX_BOX_EXTENT):
-        raise InputError(f"the scene box the cameras' visual hull gives (min {box_min.tolist()}, side "
-                         f"{side:g}) is not within {MAX_BOX_EXTENT:g} scene units of the origin with "
-                         f"a side of {MIN_BOX_EXTENT:g} to {MAX_BOX_EXTENT:g}: check the cameras' "
+    problem = box_problem(box_min, side)
+    if problem:
+        raise InputError(f"the scene box the cameras' visual hull gives {problem}: check the cameras' "
                          "positions and units (or give box_min/box_max)")
     return box_min, side
 
@@ -472,9 +470,9 @@ def _scene_box(cameras: list[Camera], alphas: list[np.ndarray],
     a cube, or the visual hull's bounds (``hull_box``). InputError naming the views without
     foreground, which would empty the hull."""
     gp = params.grid
-    if gp.box_min is not None:  # GridParams checks both are given, finite and ordered
-        lo, hi = np.array(gp.box_min, float), np.array(gp.box_max, float)
-        return (lo + hi) / 2 - (hi - lo).max() / 2, float((hi - lo).max())
+    if gp.box_min is not None:  # GridParams checks it with params.box_problem
+        corner, side = gp.root_cell()
+        return np.array(corner, np.float64), side
     masks = [_foreground_mask(a, params.carve_alpha) for a in alphas]
     empty = [cameras[k].name for k in views_without_foreground(alphas, params.carve_alpha, masks)]
     if empty:
