@@ -156,3 +156,36 @@ def test_views_without_foreground_are_named():
     alphas[2] = np.zeros_like(alphas[2])
     with pytest.raises(InputError, match=r"1 of 4 views hold no foreground.*v2"):
         reconstruct(cams, alphas, [None] * 4, ReconstructParams(grid=GridParams(level=2)))
+
+
+# ---------------------------------------------------------------------------- init and carving
+def _frontal_view(alpha):
+    """Looks down -Z from (0, 0, 10): the unit cells at x = -1, 0, 1 of ``_row_of_three`` have
+    projected boxes over the pixel columns [3, 12), [12, 20), [20, 29), rows [12, 20); their
+    central cubes of half the edge (carving's core 0.5) over [6, 10), [14, 18), [22, 26) by
+    rows [14, 18)."""
+    fov = 2 * np.arctan(0.5 * 32 / (8 * 10.0))
+    cam = look_at("f", [0, 0, 10.0], [0, 0, 0], [0, 1, 0], width=32, height=32, fov_x_rad=fov)
+    return api.ViewImages(cam, np.ascontiguousarray(alpha, np.float32))
+
+
+def _row_of_three(t=0.5):
+    return Grid(np.full(3, -1.5), 3.0, 1, np.array([[0, 1, 1], [1, 1, 1], [2, 1, 1]], np.int32),
+                np.full(3, t, np.float32))
+
+
+def test_initialisation_takes_the_least_opacity_any_view_sees_in_the_cell():
+    a = np.zeros((32, 32), np.float32)
+    b = np.zeros((32, 32), np.float32)
+    a[12:20, 3:12], a[12:20, 12:20], a[12:20, 20:29] = 0.3, 0.8, 0.6
+    b[12:20, 3:12], b[12:20, 12:20] = 0.7, 0.2
+    b[12:16, 20:29], b[16:20, 20:29] = 0.4, 0.6                  # mean 0.5 over the third box
+    away = api.ViewImages(look_at("away", [0, 0, 10.0], [0, 0, 20.0], [0, 1, 0], width=32, height=32,
+                                  fov_x_rad=0.4), np.zeros((32, 32), np.float32))
+    g = _row_of_three()
+    t = api.initialise(g, [_frontal_view(a), _frontal_view(b), away])
+    # alpha_c = min over the views that see c of the mean alpha over its box; the view
+    # looking away sees no cell and does not vote (its mean would be 0)
+    np.testing.assert_allclose(t, 1 - np.array([0.3, 0.2, 0.5]), atol=1e-6)
+    assert api.initialise(g, [away]).tolist() == [1.0, 1.0, 1.0]   # seen by none: alpha 0
+
