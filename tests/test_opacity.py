@@ -189,3 +189,17 @@ def test_initialisation_takes_the_least_opacity_any_view_sees_in_the_cell():
     np.testing.assert_allclose(t, 1 - np.array([0.3, 0.2, 0.5]), atol=1e-6)
     assert api.initialise(g, [away]).tolist() == [1.0, 1.0, 1.0]   # seen by none: alpha 0
 
+
+
+def test_a_view_carves_a_cell_only_where_all_of_its_core_is_background():
+    alpha = np.zeros((32, 32), np.float32)
+    alpha[12:20, 3:12] = 1.0
+    alpha[14:18, 6:10] = 0.0          # cell 0: foreground all round its core, none in it: carved
+    alpha[15, 15] = 0.5               # cell 1: one pixel of 16 in its core: kept
+    alpha[12:20, 20:29] = 0.5 / 255   # cell 2: below carve_alpha everywhere: carved
+    seen_full = _frontal_view(np.ones((32, 32)))   # a view seeing foreground everywhere carves nothing
+    g = _row_of_three()
+    assert api.carve(g, [seen_full, _frontal_view(alpha)], carve_alpha=1 / 255, core=0.5) == 2
+    assert g.t.tolist() == [1.0, 0.5, 1.0]
+    g = _row_of_three()
+    assert api.carve(g, [seen_full], carve_alpha=1 / 255, core=0.5) == 0 and (g.t == 0.5).all()
