@@ -203,3 +203,29 @@ def test_a_view_carves_a_cell_only_where_all_of_its_core_is_background():
     assert g.t.tolist() == [1.0, 0.5, 1.0]
     g = _row_of_three()
     assert api.carve(g, [seen_full], carve_alpha=1 / 255, core=0.5) == 0 and (g.t == 0.5).all()
+
+
+def test_a_rays_weight_factor_is_the_solid_angle_of_its_share_of_the_pixel():
+    """App. A: A'_s / d_e^2 is the solid angle of the ray's share of its pixel, for a pinhole
+    cos^3(theta) / (f_x f_y N) to second order in the pixel's size. Checked against the exact
+    solid angle of each pixel's rectangle on the plane z = 1 (F(x, y) = atan(x y / sqrt(1 + x^2
+    + y^2)) summed over its corners) on a 100-degree view: measured within 1.6e-4 (cos^2 would
+    be off by 1 / cos, up to 1.7 at the corners)."""
+    cam = look_at("wide", [0, 0, 5.0], [0, 0, 0], [0, 1, 0], width=96, height=64,
+                  fov_x_rad=np.radians(100))
+    view = api.ViewImages(cam, np.zeros((64, 96), np.float32))
+
+    def f(x, y):
+        return np.arctan(x * y / np.sqrt(1 + x * x + y * y))
+
+    i, j = np.divmod(np.arange(64 * 96), 96)
+    x0, x1 = (j - cam.cx) / cam.fx, (j + 1 - cam.cx) / cam.fx
+    y0, y1 = (i - cam.cy) / cam.fy, (i + 1 - cam.cy) / cam.fy
+    omega = f(x1, y1) - f(x0, y1) - f(x1, y0) + f(x0, y0)
+    origin, dirs, _, factor, pixel = api.view_rays(view)
+    np.testing.assert_array_equal(pixel, np.arange(64 * 96))
+    np.testing.assert_allclose(origin, [0, 0, 5.0])
+    np.testing.assert_allclose(factor, omega, rtol=1e-3)
+    assert factor.min() < 0.25 * factor.max()   # the obliquity matters here (0.19 at the corners)
+    _, _, _, f4, p4 = api.view_rays(view, rays_per_pixel=4)   # N rays share their pixel's
+    np.testing.assert_allclose(np.bincount(p4, f4), omega, rtol=1e-3)
