@@ -312,3 +312,35 @@ def test_texel_taps_match_the_reference_and_stay_quick_for_tiny_billboards():
     for _ in range(1000):
         _taps(1.0, 6e6, 8, True, 0.5, idx, w)
     assert time.perf_counter() - start < 0.5          # a loop over 6e6 texels would take ~10 ms each
+
+
+def test_at_its_own_size_a_pixel_takes_exactly_the_texels_whose_samples_fell_in_it():
+    """Spread 0: a pixel's footprint [s - scale/2, s + scale/2) is half-open as texture
+    generation's floor is (``_texel_pixel``: a texel whose centre lies on a pixel boundary
+    sampled the pixel to its right). Billboards whose texel centres land on pixel boundaries
+    exactly (quarter-pixel corners), no texel clamped into the pixel range: the texels each
+    pixel's taps hold are those that sampled it (beyond the texture, its edge texel repeats)."""
+    from treecore.billboard._kernels import _pixel_range, _texel_pixel
+    from treecore.render._kernels import _taps
+
+    from .reference.billboard import taps as reference_taps
+
+    idx, w = np.zeros(40, np.int64), np.zeros(40, np.float64)
+    cases = [(11.75, 13.75, 4), (11.875, 13.875, 8), (12.125, 13.875, 7), (3.75, 5.75, 4), (0.875, 3.875, 12)]
+    for u0, u1, size in cases:
+        j0, j1 = _pixel_range(u0, u1, 64)
+        sampled = {}
+        for k in range(size):
+            sampled.setdefault(_texel_pixel(u0, u1, k, size, j0, j1), set()).add(k)
+        centres = [u0 + (k + 0.5) * (u1 - u0) / size for k in range(size)]
+        assert any(float(c).is_integer() for c in centres)
+        assert all(j0 <= np.floor(c) < j1 for c in centres)   # no texel clamped into the range
+        su = size / (u1 - u0)
+        for j in range(j0, j1):
+            s = (j + 0.5 - u0) * su
+            n = _taps(s, su, size, True, 0.0, idx, w)
+            got = _by_texel(zip(idx[:n].tolist(), w[:n].tolist()))
+            assert set(got) == sampled[j], (u0, u1, size, j)
+            ref = _by_texel(reference_taps(s, su, size, True, 0.0))   # edge texels repeat outside
+            assert ref.keys() == got.keys()
+            np.testing.assert_allclose([got[k] for k in ref], list(ref.values()), rtol=1e-12)
