@@ -276,3 +276,18 @@ def test_completion_gives_unselected_pixels_to_the_front_most_billboard():
     assert (back[..., 3] == 0).all()
     # the front billboard covers its footprint fully where the photo has alpha
     assert (front[..., 3] > 0).mean() > 0.5
+
+
+def test_shared_alpha_never_drops_a_selected_texel():
+    """ALPHA_SHARED: a texel's alpha becomes 1 - t_p ** (1 / k) but stays at least 1/255 where
+    selected. Three opaque cells in a row each take 63 texels over pixels of alpha 1/255: most
+    are taken 3 times, 1 - (254/255) ** (1/3) rounds to 0, and every texel taken in the
+    pixel mode must still show."""
+    g = cells([[1, 1, 2], [1, 1, 1], [1, 1, 0]], [1e-3, 1e-3, 1e-3])
+    alpha = region(np.full((8, 8), 1 / 255))
+    pixel = run(g, alpha)
+    shared = run(g, alpha, alpha_mode="shared")
+    taken = pixel.rgba[..., 3] > 0
+    assert taken.sum() >= 3 * 60
+    np.testing.assert_array_equal(shared.rgba[..., 3] > 0, taken)
+    assert (shared.rgba[..., 3][taken] == 1).all()
