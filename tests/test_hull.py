@@ -152,3 +152,20 @@ def test_the_pipeline_records_the_hull_and_the_bundle_carries_it(tiny_bundle_dir
     phi = hull_fraction(bundle.hull)
     # every kept cell is in the photos' hull somewhere, and the hull is finer than the cells
     assert (phi > 0).mean() > 0.9 and phi.mean() < 0.9
+
+
+@pytest.mark.parametrize("front_half", ["far", "near"])
+def test_a_cells_near_and_far_halves_score_alike_along_the_ray(front_half):
+    """The hull score samples the ray evenly over the cell's depth (HULL_SAMPLES points from -1
+    to +1 half edges): the near half of a cell (seen from +z, z > 0.5) scores as much as the
+    far half. So where two cells on the line of sight hold one half of their hull each, their
+    scores tie and completion gives the pixels to the front-most, as with no hull at all."""
+    grid = cells([[1, 1, 2], [1, 1, 1]], [0.995, 0.995])   # (1, 1, 2) in front; no texel selected
+    alpha = region(np.full((8, 8), 0.6))
+    near = bits_where(lambda i, j, k: k >= SUB // 2)
+    far = bits_where(lambda i, j, k: k < SUB // 2)
+    hull = np.concatenate([far, near] if front_half == "far" else [near, far])
+    out = run(grid, alpha, complete=True, hull=hull)
+    plain = run(grid, alpha, complete=True)
+    assert (out.rgba[0, ..., 3] > 0).sum() > 32 and (out.rgba[1, ..., 3] == 0).all()
+    np.testing.assert_array_equal(out.rgba, plain.rgba)
