@@ -344,3 +344,25 @@ def test_at_its_own_size_a_pixel_takes_exactly_the_texels_whose_samples_fell_in_
             ref = _by_texel(reference_taps(s, su, size, True, 0.0))   # edge texels repeat outside
             assert ref.keys() == got.keys()
             np.testing.assert_allclose([got[k] for k in ref], list(ref.values()), rtol=1e-12)
+
+
+@pytest.mark.parametrize("side", ["left", "right", "top", "bottom"])
+def test_a_billboard_across_the_frame_edge_is_drawn_on_its_visible_part(side):
+    """A cell whose billboard straddles an edge of the new view is splatted over the pixels of
+    it in frame (the compositor culls only billboards wholly off screen), as in the reference."""
+    from treecore.render.billboards import screen_rects
+
+    inputs = ring(4)
+    cam = look_at("new", [6.0, 0.0, 0.0], [0, 0, 0], [0, 0, 1], width=24, height=20, fov_x_rad=0.45)
+    offset = {"left": [0, -1.3, 0], "right": [0, 1.3, 0], "top": [0, 0, 1.1], "bottom": [0, 0, -1.1]}[side]
+    centres = np.array([offset], float)
+    rgba = np.zeros((4, 1, 4, 4, 4), np.uint8)
+    rgba[:, 0] = [200, 100, 50, 255]
+    tex = Textures(rgba, np.ones((4, 1), bool))
+    rect, _, _ = screen_rects(centres, 0.5, cam, False)
+    u0, u1, v0, v1 = rect[0]
+    assert {"left": u0 < 0 < u1, "right": u0 < 24 < u1, "top": v0 < 0 < v1, "bottom": v0 < 20 < v1}[side]
+    got = render_billboards(centres, 0.5, tex, inputs, cam)
+    want = reference_composite(centres, 0.5, tex.rgba, tex.valid, inputs, cam)
+    assert (want[..., 3] > 0.99).sum() >= 4
+    np.testing.assert_allclose(premultiplied(got.astype(np.float64)), want, atol=2e-5)
