@@ -190,7 +190,6 @@ def test_initialisation_takes_the_least_opacity_any_view_sees_in_the_cell():
     assert api.initialise(g, [away]).tolist() == [1.0, 1.0, 1.0]   # seen by none: alpha 0
 
 
-
 def test_a_view_carves_a_cell_only_where_all_of_its_core_is_background():
     alpha = np.zeros((32, 32), np.float32)
     alpha[12:20, 3:12] = 1.0
