@@ -101,13 +101,31 @@ def test_one_photo_is_an_input_error(tmp_path):
     photos = _kermit()
     (tmp_path / "one").mkdir()
     shutil.copy(photos / "kermit000.jpg", tmp_path / "one")
-    with pytest.raises(InputError, match="only kermit000.jpg.*at least 2 photos"):
+    with pytest.raises(InputError, match="only kermit000.jpg.*at least 3 photos"):
         calibrate_folder(tmp_path / "one", tmp_path / "out")
     (tmp_path / "none").mkdir()
     with pytest.raises(InputError, match="no photos"):
         calibrate_folder(tmp_path / "none", tmp_path / "out")
     with pytest.raises(InputError, match="no such photo folder"):
         calibrate_folder(tmp_path / "missing", tmp_path / "out")
+
+
+def test_fewer_photos_than_can_register_is_an_input_error_saying_so(tmp_path):
+    """Two good photos can never reach min_registered (3): said before any feature is
+    extracted, not blamed on features ("0 of 2 photos have almost no image features")."""
+    photos = _kermit()
+    (tmp_path / "two").mkdir()
+    for name in ("kermit000.jpg", "kermit001.jpg"):
+        shutil.copy(photos / name, tmp_path / "two")
+    with pytest.raises(InputError, match=r"only kermit000.jpg, kermit001.jpg; calibration needs "
+                                         r"at least 3 photos"):
+        calibrate_folder(tmp_path / "two", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    # a lower min_registered lets two photos through to structure from motion
+    try:
+        calibrate_folder(tmp_path / "two", tmp_path / "out", CalibrateParams(min_registered=2))
+    except CalibrationError as exc:
+        assert "almost no image features" not in str(exc)
 
 
 def test_identical_photos_are_an_input_error(tmp_path):

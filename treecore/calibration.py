@@ -81,7 +81,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     Raises
     ------
     InputError
-        fewer than two photos, an unreadable photo, or all photos identical copies.
+        fewer photos than ``min_registered`` (3), an unreadable photo, or all photos identical copies.
     CalibrationError
         photos without features, or fewer than ``max(min_registered,
         min_registered_fraction * total)`` photos registered; the message names the
@@ -97,7 +97,7 @@ def calibrate_folder(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
     params = params or CalibrateParams()
     progress = progress or (lambda done, total: None)
     photos_dir, out_dir = Path(photos_dir), Path(out_dir)
-    names = [p.name for p in _check_photos(photos_dir)]
+    names = [p.name for p in _check_photos(photos_dir, params.min_registered)]
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     remove_stale_work(out_dir / "calibrate")  # what a killed calibration left
@@ -345,15 +345,19 @@ def _not_photos_by_name(photos_dir: Path) -> str:
             f" (photos end in one of {', '.join(IMAGE_EXTENSIONS)})")
 
 
-def _check_photos(photos_dir: Path) -> list[Path]:
+def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
+    """The photos of ``photos_dir``, checked: at least ``min_photos`` of them (the fewest
+    that may register, ``min_registered``: fewer could only fail after the feature
+    extraction, under another name), each decoding whole, not all one photo."""
     if not photos_dir.is_dir():
         raise InputError(f"{photos_dir}: no such photo folder")
     trimap_suffix = MatteParams().trimap_suffix  # <name>.trimap.png beside a photo: not a photo
     photos = [p for p in list_photos(photos_dir) if not stem(p.name).endswith(trimap_suffix)]
     passed_over = _not_photos_by_name(photos_dir)
-    if len(photos) < 2:
-        found = f"only {photos[0].name}" if photos else "no photos"
-        raise InputError(f"{photos_dir}: {found}; calibration needs at least 2 photos of the "
+    min_photos = max(2, min_photos)
+    if len(photos) < min_photos:
+        found = f"only {_names([p.name for p in photos])}" if photos else "no photos"
+        raise InputError(f"{photos_dir}: {found}; calibration needs at least {min_photos} photos of the "
                          f"tree from different viewpoints (20-30 around it){passed_over}")
     if passed_over:
         log.warning("calibrating %d photos%s", len(photos), passed_over)  # the folder may be a job's link
