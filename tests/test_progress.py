@@ -1,5 +1,6 @@
 """Phases (several phases' progress on one rising scale) and the command line's progress line."""
 import io
+import json
 import time
 
 import pytest
@@ -69,3 +70,34 @@ def test_the_command_line_times_a_stage_from_its_start_not_from_its_first_report
     lines = stream.getvalue().splitlines()
     assert [line.split()[1] for line in lines] == ["15/100", "100/100"]
     assert float(lines[0].split()[2]) >= 0.2
+
+
+def test_a_bar_not_begun_never_shows_a_negative_time():
+    stream = io.StringIO()
+    bar = ProgressLine(stream)
+    bar("render", 1, 1)  # before, "[render] 1/1  -0.0 s": the time was read before begin()
+    assert float(stream.getvalue().split()[2]) >= 0.0
+
+
+def test_render_is_timed_from_before_its_first_frame(tmp_path, monkeypatch, capfd):
+    """``treecore render`` printed "[render] 1/6  -0.0 s" after a first frame of seconds."""
+    import numpy as np
+
+    import treecore.bundle
+    import treecore.render
+    from treecore.cli import main
+
+    def slow_render(bundle, cam, **kw):
+        time.sleep(0.2)
+        return np.zeros((cam.height, cam.width, 4), np.float32)
+
+    monkeypatch.setattr(treecore.bundle, "load_bundle", lambda path: type("B", (), {"manifest": {}})())
+    monkeypatch.setattr(treecore.render, "render_bundle", slow_render)
+    eye = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 3], [0, 0, 0, 1]]
+    (tmp_path / "t.json").write_text(json.dumps({
+        "camera_angle_x": 0.7, "w": 16, "h": 16,
+        "frames": [{"file_path": f"./test/r_{k}", "transform_matrix": eye} for k in range(2)]}))
+    assert main(["render", str(tmp_path / "b"), "--transforms", str(tmp_path / "t.json"),
+                 "--out", str(tmp_path / "out")]) == 0
+    lines = [line for line in capfd.readouterr().err.splitlines() if line.startswith("[render]")]
+    assert lines[0].split()[1] == "1/2" and float(lines[0].split()[2]) >= 0.2

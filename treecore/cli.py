@@ -25,9 +25,9 @@ log = logging.getLogger("treecore")
 class ProgressLine:
     """One updating stderr line per stage: ``[reconstruct] 3/8  1.2 s``."""
 
-    def __init__(self, stream=sys.stderr, log_every_s: float = 5.0):
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream=None, log_every_s: float = 5.0):
+        self.stream = sys.stderr if stream is None else stream  # the one of now, not of import
+        self.tty = self.stream.isatty()
         self.current = None
         self.start = self.last = time.perf_counter()
         self.log_every_s = log_every_s
@@ -37,9 +37,9 @@ class ProgressLine:
         self.current, self.start, self.last = stage, time.perf_counter(), -1e9
 
     def __call__(self, stage: str, done: int, total: int) -> None:
-        now = time.perf_counter()
-        if stage != self.current:
+        if stage != self.current:  # not begun: timed from this report (never a negative time)
             self.begin(stage)
+        now = time.perf_counter()
         line = f"[{stage}] {done}/{total}  {now - self.start:.1f} s"
         if self.tty:
             self.stream.write("\r" + line.ljust(48))
@@ -282,6 +282,7 @@ def cmd_render(args) -> int:
     out = out_folder(args.out)
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
     bar = ProgressLine()
+    bar.begin("render")
     errors = []
     for k, view in enumerate(photoset.views):
         cam = view.camera  # its size: the frame's w/h, else its image's, else --size
@@ -327,6 +328,7 @@ def cmd_bench(args) -> int:
 
     lego = Path(args.lego) if args.lego else _default_lego()
     bar = ProgressLine()
+    bar.begin("bench")
     rows = run_bench(check_out_folder(args.out), quick=args.quick, lego=lego,
                      progress=lambda d, t: bar("bench", d, t))
     print(f"{len(rows)} points: {Path(args.out) / 'bench.md'}, bench.csv, bench.png")
@@ -348,6 +350,7 @@ def cmd_calibrate(args) -> int:
 
     out = check_out_folder(args.out)  # calibrate_folder replaces its own files there, works in .calibrate.work-*
     bar = ProgressLine()
+    bar.begin("calibrate")
     info = calibrate_folder(Path(args.photos), out, CalibrateParams(),
                             progress=lambda d, t: bar("calibrate", d, t))
     print(f"{out / 'transforms.json'}: {info.get('registered')}/{info.get('total')} photos registered, "
@@ -377,6 +380,7 @@ def cmd_matte(args) -> int:
         raise TreecoreError(f"{folder}: no photos to matte")
     bar = ProgressLine()
     out = out_folder(args.out)
+    bar.begin("matte")
     info = matte_folder(photos, out, MatteParams(), progress=lambda d, t: bar("matte", d, t))
     skipped = info.get("skipped") or {}
     print(f"{len(photos) - len(skipped)} photos matted into {out}"
