@@ -71,6 +71,8 @@ def test_cli_run_and_render(tree128, tmp_path):
     from treecore.imageio import read_image
     for name in ("opacity_slices", "fit_error", "cutoff_strip"):
         assert (out / "report" / f"{name}.png").is_file() and name in manifest["report"]
+    for name, path in manifest["report"].items():  # each the path of an image in the bundle
+        assert (out / path).is_file(), (name, path)
     strip = read_image(out / "report" / "cutoff_strip.png")
     assert strip.shape[1] == 3 * 128 and strip.shape[0] == 128  # three cutoffs side by side
     assert manifest["format"] == "treecore-bundle" and manifest["cell_count"] > 0

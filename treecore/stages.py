@@ -324,7 +324,7 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
         strip = Path(job_dir) / "reconstruct" / "cutoff_strip.png"
         if strip.is_file():
             shutil.copy2(strip, tmp / "report" / "cutoff_strip.png")
-            manifest["report"]["cutoff_strip"] = "report/cutoff_strip.png (cutoffs 0.9, 0.94, 1.0)"
+            manifest["report"]["cutoff_strip"] = "report/cutoff_strip.png"  # cutoffs 0.9, 0.94, 1.0
         packed, atlases = packing.result()
         progress(2, 4)
         # levels of detail (treecore.lod, issue 7): coarser billboards for distant views, lod/
