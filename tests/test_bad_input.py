@@ -387,3 +387,27 @@ def test_a_bundle_with_an_opaque_cell_still_renders_by_its_levels(tiny_bundle_di
     bundle = load_bundle(folder)
     assert bundle.grid.t.min() == 0.0
     assert np.isfinite(render_lod(bundle, bundle.cameras[0])).all()
+
+
+def test_a_runs_warnings_name_the_photo_folder_not_the_jobs_link_to_it(tmp_path, monkeypatch, caplog):
+    """fox: "WARNING treecore.stages: /tmp/.foxb.work-vm-1-ab/input: 1 of 67 views hold no
+    foreground" named a hidden folder the run deleted, not the folder the user gave."""
+    import logging
+    from types import SimpleNamespace
+
+    from treecore import cli, stages
+
+    def run(name, job, params, progress):
+        logging.getLogger("treecore.stages").warning("%s: a view is left out", job / "input")
+        return SimpleNamespace(name=name)
+
+    monkeypatch.setattr(stages, "run", run)
+    monkeypatch.setattr(stages, "record", lambda job, result: None)
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "job").mkdir()
+    with caplog.at_level(logging.WARNING):
+        cli._run_stages(tmp_path / "job", tmp_path / "photos", None, quiet=True)
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages and all(m == f"{tmp_path / 'photos'}: a view is left out" for m in messages)
+    logging.getLogger("treecore.stages").warning("%s: after the run", "x")  # the filter is gone
+    assert caplog.records[-1].args == ("x",)

@@ -13,6 +13,7 @@ import signal
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import InputError, TreecoreError
@@ -185,17 +186,47 @@ def _run_stages(job: Path, input_path: Path, params, quiet: bool) -> list:
     (job / "input").symlink_to(input_path, target_is_directory=True)
     bar = ProgressLine()
     results = []
-    for name in stages.STAGES:
-        bar.begin(name)
-        try:
-            result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
-        except TreecoreError as exc:
-            raise type(exc)(str(exc).replace(str(job / "input"), str(input_path))) from None
-        stages.record(job, result)
-        results.append(result)
-        if not quiet:
-            bar.stage_done(result)
+    with _logged_as(str(job / "input"), str(input_path)):
+        for name in stages.STAGES:
+            bar.begin(name)
+            try:
+                result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
+            except TreecoreError as exc:
+                raise type(exc)(str(exc).replace(str(job / "input"), str(input_path))) from None
+            stages.record(job, result)
+            results.append(result)
+            if not quiet:
+                bar.stage_done(result)
     return results
+
+
+class _Renamed(logging.Filter):
+    """Rewrites ``link`` as ``real`` in every record a handler emits."""
+
+    def __init__(self, link: str, real: str):
+        super().__init__()
+        self.link, self.real = link, real
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if self.link in message:
+            record.msg, record.args = message.replace(self.link, self.real), None
+        return True
+
+
+@contextmanager
+def _logged_as(link: str, real: str):
+    """While the stages run, their warnings name the photos as the user gave them
+    (``real``), not by the job folder's link to them, which is gone when the run ends."""
+    renamed = _Renamed(link, real)
+    handlers = list(logging.getLogger().handlers)
+    for handler in handlers:
+        handler.addFilter(renamed)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(renamed)
 
 
 def _glb_path(name: str) -> Path:
