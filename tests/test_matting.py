@@ -162,6 +162,18 @@ def test_a_bad_photo_stops_the_folder_before_any_photo_is_matted(tmp_path):
     assert list((tmp_path / "out").iterdir()) == []
 
 
+def test_a_trimap_that_does_not_fit_stops_the_folder_before_any_photo_is_matted(tmp_path):
+    """kermit with a 100x100 kermit002.trimap.png: kermit000's and kermit001's mattes were
+    written before the trimap was refused."""
+    fg, alpha = tree_rgba(96, 72, seed=2)
+    for name in ("a", "b"):
+        write_image(tmp_path / f"{name}.png", composite(fg, alpha, sky(96, 72), noise=0.01))
+    write_image(tmp_path / "b.trimap.png", np.full((40, 40, 1), 0.5, np.float32))
+    with pytest.raises(InputError, match=r"b\.trimap\.png: trimap is 40x40 but its photo is 96x72"):
+        matte_folder([("a", tmp_path / "a.png"), ("b", tmp_path / "b.png")], tmp_path / "out")
+    assert list((tmp_path / "out").iterdir()) == []
+
+
 def test_a_photo_with_no_foreground_is_named_in_the_warning(tmp_path, caplog):
     bark = np.zeros((72, 96, 3), np.float32)
     write_image(tmp_path / "sky.png", composite(bark, np.zeros((72, 96), np.float32), sky(96, 72),

@@ -514,8 +514,12 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(f"photos share the name(s) {', '.join(dup[:5])}")
-    for _, path in photos:  # a bad photo found before any is matted: no half-matted folder
-        check_image(path)
+    for name, path in photos:  # a bad photo or trimap found before any is matted: no half-matted folder
+        width, height, channels = check_image(path)
+        tri_path = Path(path).with_name(f"{name}{params.trimap_suffix}.png")
+        if (not str(name).endswith(params.trimap_suffix) and channels not in (2, 4)
+                and tri_path.is_file()):  # a photo matted with its trimap: the trimap must fit
+            read_trimap(tri_path, (height, width), image_orientation(path))
     for k, (name, path) in enumerate(photos):
         path = Path(path)
         name = str(name)
