@@ -88,11 +88,13 @@ def _params_json(value: str) -> dict:
 
     path = Path(value)
     try:
-        is_file = path.is_file()
+        is_file, is_dir = path.is_file(), path.is_dir()
     except (OSError, ValueError):  # JSON text longer than a file name may be
-        is_file = False
+        is_file = is_dir = False
     if is_file:
         where, text = str(path), path.read_bytes()
+    elif is_dir:
+        raise InputError(f"--params {value}: a folder, not a JSON file of parameters")
     elif value.lstrip().startswith("{"):
         where, text = "--params", value
     else:
