@@ -110,6 +110,21 @@ def test_a_run_with_no_solver_iteration_still_summarises_and_exports(tree128, tm
     assert extras["metres_per_unit"] * extras["height"] == pytest.approx(4.0)
 
 
+def test_render_refuses_an_out_where_it_would_replace_the_frames_own_images(tiny_bundle_dir, tree128,
+                                                                            tmp_path):
+    """--out the held-out photos' folder replaced them with the renders, then scored the renders
+    against themselves (64.93 dB)."""
+    import shutil
+
+    photos = Path(shutil.copytree(tree128, tmp_path / "photos"))
+    before = {p: p.read_bytes() for p in (photos / "test").iterdir()}
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", "render", str(tiny_bundle_dir),
+                        "--transforms", str(photos / "transforms_test.json"), "--out",
+                        str(photos / "test")], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "render would replace the image" in r.stderr, r.stderr
+    assert {p: p.read_bytes() for p in (photos / "test").iterdir()} == before
+
+
 def test_render_refuses_an_out_inside_the_bundle_it_reads(tiny_bundle_dir, tree128, tmp_path):
     import shutil
 

@@ -312,6 +312,12 @@ def cmd_render(args) -> int:
     if out == bundle_dir or bundle_dir in out.parents:
         raise InputError(f"--out {args.out}: inside the bundle {args.bundle}, whose files the "
                          "frames could replace; render to a folder of its own")
+    images = {v.image_path.resolve() for v in photoset.views if v.image_path is not None}
+    for cam in photoset.cameras:
+        if out / f"{cam.name}.png" in images:  # the photo the renders are scored against
+            raise InputError(f"--out {args.out}: frame {cam.name!r}'s render would replace the "
+                             f"image {out / f'{cam.name}.png'} that {tpath} names; render to a "
+                             "folder of its own")
     out = out_folder(args.out)
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
     bar = ProgressLine()
