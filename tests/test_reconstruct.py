@@ -147,6 +147,7 @@ def test_render_refuses_an_out_inside_the_bundle_it_reads(tiny_bundle_dir, tree1
     (["run", "PHOTOS", "--out", "MINE"], "exists and is not a treecore bundle"),
     (["run", "PHOTOS", "--out", "OUT", "--params", "typo.json"], "no such file, and not JSON text"),
     (["run", "PHOTOS", "--out", "OUT", "--params", "MINE"], "mine: a folder, not a JSON file"),
+    (["run", "BUNDLE", "--out", "OUT"], "a treecore bundle, not a photo set"),
     (["run", "PHOTOS", "--out", "OUT", "--params", '{"reconstruct": {"tolerance": Infinity}}'],
      "reconstruct.tolerance"),
     (["render", "BROKEN", "--transforms", "t.json", "--out", "OUT"], "malformed manifest"),

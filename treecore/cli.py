@@ -162,6 +162,11 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
     if not input_path.is_dir():
         raise InputError(f"{input_path}: a file, not a photo folder (give the folder that holds "
                          "the photos)")
+    from .bundle import is_bundle
+
+    if is_bundle(input_path):
+        raise InputError(f"{input_path}: a treecore bundle, not a photo set (render, export or "
+                         "view it; run takes the folder of the photos it was made from)")
     out = Path(out).resolve()
     check_bundle_target(input_path, out)
     out.parent.mkdir(parents=True, exist_ok=True)
