@@ -44,7 +44,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Optional
 
 import cv2
 import numpy as np
@@ -516,9 +516,8 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
         raise InputError(f"photos share the name(s) {', '.join(dup[:5])}")
     for name, path in photos:  # a bad photo or trimap found before any is matted: no half-matted folder
         width, height, channels = check_image(path)
-        tri_path = Path(path).with_name(f"{name}{params.trimap_suffix}.png")
-        if (not str(name).endswith(params.trimap_suffix) and channels not in (2, 4)
-                and tri_path.is_file()):  # a photo matted with its trimap: the trimap must fit
+        tri_path = _trimap_of(str(name), Path(path), channels, params)
+        if tri_path is not None:
             read_trimap(tri_path, (height, width), image_orientation(path))
     for k, (name, path) in enumerate(photos):
         path = Path(path)
@@ -534,9 +533,9 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
             progress(k + 1, len(photos))
             continue
         rgb = np.repeat(img, 3, axis=2) if img.shape[2] == 1 else img[:, :, :3]
-        tri_path = path.with_name(f"{name}{params.trimap_suffix}.png")
+        tri_path = _trimap_of(name, path, img.shape[2], params)
         trimap = (read_trimap(tri_path, rgb.shape[:2], image_orientation(path))
-                  if tri_path.is_file() else None)
+                  if tri_path is not None else None)
         try:
             matte = matte_image(np.ascontiguousarray(rgb), trimap, params)
         except InputError as exc:
@@ -583,6 +582,15 @@ def _threads(parallel: bool) -> Iterator[None]:
         yield
     finally:
         numba.set_num_threads(old)
+
+
+def _trimap_of(name: str, path: Path, channels: int, params: MatteParams) -> Optional[Path]:
+    """The user's trimap ``<name><trimap_suffix>.png`` beside photo ``path`` when the photo is
+    matted with it (a photo, not itself a trimap, without alpha), else None."""
+    if name.endswith(params.trimap_suffix) or channels in (2, 4):
+        return None
+    tri_path = path.with_name(f"{name}{params.trimap_suffix}.png")
+    return tri_path if tri_path.is_file() else None
 
 
 def _user_classes(trimap, shape) -> np.ndarray | None:
