@@ -458,6 +458,14 @@ def resolve_params(text: Optional[str], settings: Settings) -> dict:
         raise _bad("bad_params", str(exc)) from None
 
 
+def _check_calibratable(n_photos: int, min_registered: int) -> None:
+    """Photos without cameras are calibrated, which registers at least ``min_registered``
+    of them or fails: fewer are refused now, not after a job's queue and feature extraction."""
+    if n_photos < min_registered:
+        raise _bad("too_few_photos", f"{n_photos} photo(s) and no cameras: calibration needs at least "
+                   f"{min_registered} (20-30 around the tree), or send their cameras too")
+
+
 # --------------------------------------------------------------------------- entry point
 def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Optional[str],
            settings: Settings, store: JobStore) -> str:
@@ -485,6 +493,7 @@ def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Opt
         kind, source = _pick_cameras(staged)  # cheap checks before decoding every image
         if kind == "none":
             _check_listed(staged.photos)
+            _check_calibratable(len(staged.photos), params["calibrate"]["min_registered"])
         _check_images(staged.photos, settings)
         if kind == "transforms":
             _layout_transforms(source, by_stem, input_dir)

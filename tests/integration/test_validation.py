@@ -176,6 +176,8 @@ def _cases(photoset) -> dict:
         "params_nan": (dict(photos=photos, cameras=cams, params='{"matte": {"bg_threshold": NaN}}'), 422,
                        "bad_params"),
         "one_photo": (dict(photos=photos[:1]), 422, "too_few_photos"),
+        # calibration registers at least 3 or fails: refused at once, not as a failed job
+        "two_photos_no_cameras": (dict(photos=photos[:2]), 422, "too_few_photos"),
         "no_photos": (dict(photos=[], cameras=cams), 400, "no_photos"),
         "hidden_name": (dict(photos=photos[:2] + [(".hidden.png", r0)]), 422, "bad_name"),
         # 124 bytes in UTF-8 (40 characters): the stages' temporaries beside it would pass 255
@@ -196,7 +198,7 @@ CASES = ["text_as_png", "text_file", "gif_photo", "no_extension", "empty_file", 
          "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_too_deep", "cameras_zero_angle",
          "cameras_infinite_size", "colmap_garbage", "params_not_json", "params_not_object",
          "params_unknown_field", "params_out_of_range", "params_infinite", "params_nan", "params_too_deep", "params_huge_integer",
-         "one_photo", "no_photos", "hidden_name", "long_name", "long_name_in_zip", "colmap_long_folder",
+         "one_photo", "two_photos_no_cameras", "no_photos", "hidden_name", "long_name", "long_name_in_zip", "colmap_long_folder",
          "colmap_deep_path"]
 
 
