@@ -110,6 +110,20 @@ def test_one_photo_is_an_input_error(tmp_path):
         calibrate_folder(tmp_path / "missing", tmp_path / "out")
 
 
+def test_a_folder_whose_photos_are_in_a_subfolder_says_which(tmp_path):
+    """`treecore run DIR` with the photos in DIR/images (and no cameras): the error points
+    at the subfolder instead of saying only "no photos"."""
+    for k in range(3):
+        write_image(tmp_path / "set" / "images" / f"p{k}.png", np.full((8, 8, 3), 0.5, np.float32))
+    (tmp_path / "set" / "notes").mkdir()
+    with pytest.raises(InputError, match=r"set: no photos; calibration needs at least 3 photos .*; its "
+                                         r"subfolder images holds 3 photo\(s\): give that folder$"):
+        calibrate_folder(tmp_path / "set", tmp_path / "out")
+    (tmp_path / "flat").mkdir()
+    with pytest.raises(InputError, match=r"\(20-30 around it\)$"):  # no subfolder: no hint
+        calibrate_folder(tmp_path / "flat", tmp_path / "out")
+
+
 def test_fewer_photos_than_can_register_is_an_input_error_saying_so(tmp_path):
     """Two good photos can never reach min_registered (3): said before any feature is
     extracted, not blamed on features ("0 of 2 photos have almost no image features")."""

@@ -345,6 +345,19 @@ def _not_photos_by_name(photos_dir: Path) -> str:
             f" (photos end in one of {', '.join(IMAGE_EXTENSIONS)})")
 
 
+def _photos_below(photos_dir: Path) -> str:
+    """"; its subfolder images holds 24 photos: give that folder" for the first subfolder of
+    ``photos_dir`` (by name) that holds photos, else "": a photo set is one flat folder."""
+    try:
+        for sub in sorted(p for p in photos_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            count = len(list_photos(sub))
+            if count:
+                return f"; its subfolder {sub.name} holds {count} photo(s): give that folder"
+    except OSError:  # only a hint
+        pass
+    return ""
+
+
 def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
     """The photos of ``photos_dir``, checked: at least ``min_photos`` of them (the fewest
     that may register, ``min_registered``: fewer could only fail after the feature
@@ -358,7 +371,8 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
     if len(photos) < min_photos:
         found = f"only {_names([p.name for p in photos])}" if photos else "no photos"
         raise InputError(f"{photos_dir}: {found}; calibration needs at least {min_photos} photos of the "
-                         f"tree from different viewpoints (20-30 around it){passed_over}")
+                         f"tree from different viewpoints (20-30 around it){passed_over}"
+                         f"{_photos_below(photos_dir) if not photos else ''}")
     if passed_over:
         log.warning("calibrating %d photos%s", len(photos), passed_over)  # the folder may be a job's link
     unreadable = _unreadable(photos)
