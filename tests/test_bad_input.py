@@ -47,6 +47,9 @@ def _transforms(tmp_path, frame=None, top=None, raw=None):
      r"transforms\.json: frame 0: camera 'a': non-finite value"),
     (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [1, 1e-9, 0, 0], [0, 0, 0, 1]]}),
      r"transforms\.json: frame 0: camera 'a': world_from_cam is singular"),
+    # the file's own word, not the internal world_from_cam
+    (dict(frame={"transform_matrix": [[1, 0, 0], [0, 1, 0]]}),
+     r"transforms\.json: frame 0: transform_matrix has shape \(2, 3\), expected 4 rows of 4"),
 ])
 def test_malformed_transforms(tmp_path, kw, match):
     with pytest.raises(InputError, match=match):

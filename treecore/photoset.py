@@ -185,6 +185,8 @@ def _frame_view(path, root, k, frame, meta, size, require_images) -> View:
     file_size = image_size(image) if image is not None else None
     try:
         matrix = np.asarray(frame["transform_matrix"], dtype=np.float64)
+        if matrix.shape != (4, 4):
+            raise InputError(f"{where}: transform_matrix has shape {matrix.shape}, expected 4 rows of 4")
         w, h = _frame_size(merged, file_size, size, where)
         fx, fy, cx, cy = _frame_intrinsics(merged, w, h, where)
         dist = np.array([_number(merged, key, where, 0.0) for key in ("k1", "k2", "p1", "p2")])
