@@ -64,6 +64,19 @@ def test_a_view_that_sees_only_background_empties_the_hull_and_one_outside_tests
     assert np.array_equal(hull_bits(grid, [away], [np.zeros((W, W), np.float32)]), ALL)
 
 
+def test_a_shrunk_silhouette_holds_every_pixel_a_photo_pixel_under_it_covers():
+    # one faint foreground pixel (alpha 1.5 / 255, just over the threshold) in every 2 x 2 block
+    # over the cell: at full size they leave holes in the hull; shrunk to half size (area
+    # average: 0.375 / 255 a pixel) every shrunk pixel still holds foreground, so the whole cell
+    grid = cells([[1, 1, 1]], [0.5])
+    faint = np.zeros((W, W), np.float32)
+    faint[12:20:2, 12:20:2] = 1.5 / 255
+    assert not np.array_equal(hull_bits(grid, [frontal_camera()], [faint]), ALL)
+    assert np.array_equal(hull_bits(grid, [frontal_camera()], [faint], max_side=W // 2), ALL)
+    # and below the threshold at full size, nothing is foreground at half size either
+    assert not hull_bits(grid, [frontal_camera()], [faint / 2], max_side=W // 2).any()
+
+
 # ---------------------------------------------------------------------------- textures
 def test_a_pixel_goes_to_the_cell_its_ray_crosses_inside_the_hull():
     # two cells on the line of sight, opaque pixels over both; the hull holds only the back cell
