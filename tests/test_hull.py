@@ -77,6 +77,26 @@ def test_a_shrunk_silhouette_holds_every_pixel_a_photo_pixel_under_it_covers():
     assert not hull_bits(grid, [frontal_camera()], [faint / 2], max_side=W // 2).any()
 
 
+def _dilated(mask, d):
+    """Plain numpy: the maximum of ``mask`` over the (2 d + 1)^2 window about each pixel."""
+    h, w = mask.shape
+    pad = np.pad(mask, d)
+    return np.max([pad[d + dy:d + dy + h, d + dx:d + dx + w] for dy in range(-d, d + 1)
+                   for dx in range(-d, d + 1)], axis=0)
+
+
+def test_dilated_silhouettes_give_the_hull_of_the_masks_grown_by_that_many_pixels():
+    rng = np.random.default_rng(7)
+    grid = cells([[1, 1, 1], [0, 1, 1], [2, 0, 1]], [0.5, 0.7, 0.9])
+    cams = [look_at(f"v{k}", [8 * np.cos(a), 1.5 * k - 1, 8 * np.sin(a)], [0, 0, 0], [0, 1, 0],
+                    width=40, height=30, fov_x_rad=0.9) for k, a in enumerate([0.1, 1.3, 2.9])]
+    masks = [(rng.uniform(size=(30, 40)) < 0.08).astype(np.float32) for _ in cams]   # sparse specks
+    got = {d: hull_bits(grid, cams, masks, max_side=4096, dilate_px=d) for d in (1, 2)}
+    for d in (1, 2):
+        assert np.array_equal(got[d], reference_bits(grid, cams, [_dilated(m, d) for m in masks]))
+    assert not np.array_equal(got[1], got[2])
+
+
 # ---------------------------------------------------------------------------- textures
 def test_a_pixel_goes_to_the_cell_its_ray_crosses_inside_the_hull():
     # two cells on the line of sight, opaque pixels over both; the hull holds only the back cell
