@@ -160,6 +160,20 @@ def test_volume_render_concentrates_the_opacity_on_the_hull():
     assert np.isfinite(none).all() and np.allclose(none[15, 15, 3], 1 - t, atol=2e-3)
 
 
+@pytest.mark.parametrize("weighted", [True, False])
+def test_a_ray_through_the_cells_depth_sees_its_transparency_whichever_slab_holds_the_hull(weighted):
+    # the hull one slab of sub-cells across the line of sight (phi 1/8): a ray along it through
+    # the whole depth of the cell crosses the slab for 1/8 of its length, t ** ((1/8) / (1/8)),
+    # for the slabs at the cell's near and far faces as for those inside
+    t = 0.6
+    grid = cells([[1, 1, 1]], [t])
+    for k0 in range(SUB):
+        hull = bits_where(lambda i, j, k: k == k0)
+        a = render_volume(grid, np.full((1, 3), 0.5, np.float32), axis_camera(), weighted=weighted,
+                          hull=hull)[..., 3]
+        np.testing.assert_allclose(a[13:19, 13:19], 1 - t, atol=2e-3, err_msg=f"slab k = {k0}")
+
+
 # ---------------------------------------------------------------------------- bundle
 def test_bundle_cells_carry_the_hull_and_refuse_a_malformed_one(tmp_path):
     import json
