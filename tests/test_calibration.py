@@ -246,6 +246,25 @@ def test_normalise_scene_recovers_up_centre_and_size():
     assert abs(math.atan2(first[1], first[0]) + math.pi / 2) < 0.05  # camera 0 on the -Y side
 
 
+def test_transforms_json_keeps_each_cameras_own_intrinsics(tmp_path):
+    """Cameras of two sizes and focal lengths: what they share goes to the top level, the
+    rest to each frame, and the file loads back to the same cameras."""
+    from treecore.calibration import _transforms_json
+
+    cams = [look_at("a", [4, 0, 0], [0, 0, 0], [0, 0, 1], width=64, height=48, fov_x_rad=0.8),
+            look_at("b", [0, 4, 1], [0, 0, 0], [0, 0, 1], width=64, height=48, fov_x_rad=0.6),
+            look_at("c", [-4, 0, 1], [0, 0, 0], [0, 0, 1], width=48, height=64, fov_x_rad=0.6)]
+    meta = _transforms_json(cams, ["a.png", "b.png", "c.png"], np.eye(4), [])
+    assert meta["camera_model"] == "OPENCV" and "fl_x" not in meta and meta["k1"] == 0
+    (tmp_path / "transforms.json").write_text(json.dumps(meta))
+    back = load_transforms(tmp_path / "transforms.json", require_images=False).cameras
+    assert [c.name for c in back] == ["a", "b", "c"]
+    for cam, got in zip(cams, back):
+        assert (got.width, got.height) == (cam.width, cam.height)
+        np.testing.assert_allclose([got.fx, got.fy, got.cx, got.cy], [cam.fx, cam.fy, cam.cx, cam.cy], rtol=1e-12)
+        np.testing.assert_allclose(got.world_from_cam, cam.world_from_cam, atol=1e-12)
+
+
 def test_cli_calibrate_into_the_photo_folder_keeps_every_photo(tmp_path):
     from treecore.cli import main
 
