@@ -158,6 +158,15 @@ def test_held_out_cameras_without_images_take_their_size(tmp_path):
     assert (ps.views[0].camera.width, ps.views[0].camera.height) == (64, 48)
 
 
+def test_each_field_of_view_gives_the_focal_length_of_its_own_axis(tmp_path):
+    meta = {"camera_angle_x": 0.9, "camera_angle_y": 0.5, "w": 40, "h": 20,
+            "frames": [{"file_path": "a", "transform_matrix": np.eye(4).tolist()}]}
+    (tmp_path / "transforms.json").write_text(json.dumps(meta))
+    (cam,) = load_transforms(tmp_path / "transforms.json", require_images=False).cameras
+    assert cam.fx == pytest.approx(0.5 * 40 / math.tan(0.45), rel=1e-12)
+    assert cam.fy == pytest.approx(0.5 * 20 / math.tan(0.25), rel=1e-12)
+
+
 def test_plain_photos_without_cameras_is_a_clear_error(tmp_path):
     write_image(tmp_path / "a.jpg", np.zeros((8, 8, 3), np.float32))
     with pytest.raises(InputError, match="no cameras"):
