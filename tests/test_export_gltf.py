@@ -315,3 +315,15 @@ def test_the_cli_refuses_a_glb_name_without_the_glb_suffix_before_any_work(bundl
     assert main(["export", str(bundle.path), "--glb", str(tmp_path / "tree.GLB"), "--planes", "1"]) == 0
     assert read_glb(tmp_path / "tree.GLB")[0]["extras"]["treecore"]["planes"] == 1
 
+
+
+def test_every_position_accessor_bounds_its_own_vertices(glb):
+    """glTF requires a POSITION accessor's min and max: engines cull and sort meshes by them."""
+    (gltf, binary), _ = glb
+    for node in mesh_nodes(gltf):
+        index = gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]["POSITION"]
+        pos = _accessor(gltf, binary, index)
+        acc = gltf["accessors"][index]
+        np.testing.assert_array_equal(acc["min"], pos.min(axis=0))
+        np.testing.assert_array_equal(acc["max"], pos.max(axis=0))
+        assert np.all(np.less(acc["min"], acc["max"]))
