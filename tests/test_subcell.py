@@ -224,6 +224,17 @@ def test_factors_of_one_are_the_even_spread_and_no_passes_give_them():
         assert np.allclose(even, same, atol=1e-6)
 
 
+def test_with_factors_a_cell_outside_every_silhouette_renders_empty():
+    """The fit sees a cell without hull (phi 0) as empty, and so does the render with its
+    factors; without them the cell keeps its uniform t (``test_hull``)."""
+    grid = cells([[1, 1, 1]], [0.6])
+    none = np.zeros((1, WORDS), np.uint64)
+    for weighted in (False, True):
+        img = render_volume(grid, np.full((1, 3), 0.5, np.float32), frontal_camera(), weighted=weighted,
+                            hull=none, subcell=np.ones((1, UNITS ** 3), np.float32))
+        assert (img == 0).all()
+
+
 def test_the_volume_render_refuses_malformed_factors():
     grid = cells([[1, 1, 1]], [0.5])
     for bad in (np.ones((2, UNITS ** 3), np.float32), np.full((1, UNITS ** 3), np.nan, np.float32),
