@@ -65,6 +65,27 @@ def test_every_finest_cell_is_drawn_once(bundle):
                                        width=16, height=16), texel_px=-1)
 
 
+def test_coarse_levels_leave_cells_behind_the_camera_to_their_children(bundle):
+    """A camera amid the tree looking out: a coarse cell whose centre is behind it may have
+    children in front, so it never stands for them; every cell a coarse level draws is in
+    front of the camera, and the finest cells are each still drawn once."""
+    from treecore.bundle import bundle_up, orbit_axes
+    from treecore.camera import look_at
+
+    lod = bundle_lod(bundle)
+    e1, _, up = orbit_axes(bundle_up(bundle))
+    cam = look_at("amid", lod.tree_centre, lod.tree_centre + e1, up, width=64, height=64, fov_x_rad=1.2)
+    picks = select_cells(lod, cam, texel_px=1e6)          # everything in front may go coarse
+    row = cam.cv_from_world[2]
+    behind = 0
+    for k in range(1, len(lod.levels)):
+        depth = lod.levels[k].centres() @ row[:3] + row[3]
+        assert (depth[picks[k]] > 0).all(), k
+        behind += int((depth <= 0).sum())
+    assert behind > 0 and len(picks[0]) > 0 and sum(len(p) for p in picks[1:]) > 0
+    assert len(picks[0]) + sum(len(p) for p in picks[1:]) < len(lod.levels[0])
+
+
 def test_render_lod_is_the_compositor_at_full_detail(bundle):
     cam = orbit_camera(bundle, azimuth_deg=35, elevation_deg=12, distance=None, width=96, height=80)
     a = render_lod(bundle, cam, texel_px=0.0)
