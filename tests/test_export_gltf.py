@@ -11,7 +11,7 @@ import pytest
 
 from treecore.bundle import load_bundle
 from treecore.errors import InputError
-from treecore.export_gltf import FACE_OFFSET, _bleed, export_glb, gltf_from_scene
+from treecore.export_gltf import FACE_OFFSET, _bleed, _foot, export_glb, gltf_from_scene
 from treecore.imageio import read_image
 from treecore.packing import unpack
 from treecore.render.billboards import bundle_packed
@@ -276,6 +276,13 @@ def test_the_tree_stands_on_the_origin_at_its_height_in_metres(bundle, tmp_path,
     lowest = world[world[:, 1] <= world[:, 1].min() + 2.5 * bundle.grid.cell_size * (ex["metres_per_unit"] or 1)]
     spread = np.ptp(world[:, [0, 2]], axis=0).max()
     assert np.abs(lowest[:, [0, 2]].mean(axis=0)).max() < 0.1 * spread
+
+
+def test_the_foot_is_below_the_lowest_cells_not_below_the_crown():
+    # a leaning tree (glTF axes, +Y up): two trunk cells near the ground about x = 0.1, the
+    # crown off to +x and higher; the lowest cells are those within FOOT_LAYER = 2 edges (1.0)
+    cells = np.array([[0.0, 0.0, 0.0], [0.2, 0.9, 0.0], [3.0, 1.2, 1.0], [4.0, 5.0, 1.0], [5.0, 4.0, 2.0]])
+    np.testing.assert_allclose(_foot(cells, 0.5, -0.3), [0.1, -0.3, 0.0])
 
 
 @pytest.mark.parametrize("height", [0, -3, float("nan"), 1e6, True])
