@@ -265,6 +265,39 @@ def test_transforms_json_keeps_each_cameras_own_intrinsics(tmp_path):
         np.testing.assert_allclose(got.world_from_cam, cam.world_from_cam, atol=1e-12)
 
 
+def _in_an_sfm_frame(cams, points):
+    """(cameras, points, sfm_from_true): the scene moved by an arbitrary similarity, as SfM
+    would return it (the rotation, scale 3.7 and shift of the test above)."""
+    angle = 0.7
+    rot = np.array([[1, 0, 0], [0, math.cos(angle), -math.sin(angle)],
+                    [0, math.sin(angle), math.cos(angle)]]) @ \
+        np.array([[math.cos(1.1), -math.sin(1.1), 0], [math.sin(1.1), math.cos(1.1), 0], [0, 0, 1]])
+    sfm_from_true = np.eye(4)
+    sfm_from_true[:3, :3] = 3.7 * rot
+    sfm_from_true[:3, 3] = [5.0, -2.0, 9.0]
+    sfm_cams = []
+    for c in cams:
+        m = sfm_from_true @ c.world_from_cam
+        m[:3, :3] /= 3.7
+        sfm_cams.append(Camera(c.name, c.width, c.height, c.fx, c.fy, c.cx, c.cy, m))
+    return sfm_cams, points @ sfm_from_true[:3, :3].T + sfm_from_true[:3, 3], sfm_from_true
+
+
+def test_cameras_on_a_vertical_arc_take_up_from_the_photos_not_from_their_plane():
+    """Six upright photos on an arc from 30 degrees below to 50 above the tree: their centres
+    span a vertical plane, whose normal is 90 degrees from the photos' up; up is then the
+    photos' mean up vector."""
+    rng = np.random.default_rng(0)
+    cams = [look_at(f"c{k}", [4 * math.cos(e), 0.0, 4 * math.sin(e) + 0.2], [0, 0, 0.2], [0, 0, 1],
+                    width=64, height=48, fov_x_rad=0.8)
+            for k, e in enumerate(np.radians(np.linspace(-30, 50, 6)))]
+    sfm_cams, sfm_points, sfm_from_true = _in_an_sfm_frame(cams, rng.normal([0, 0, 0.2], [0.4, 0.4, 0.6], (500, 3)))
+    new_from_true = normalise_scene(sfm_cams, sfm_points) @ sfm_from_true
+    rot = new_from_true[:3, :3] / np.cbrt(np.linalg.det(new_from_true[:3, :3]))
+    mean_up = np.sum([c.world_from_cam[:3, 1] for c in cams], axis=0)
+    np.testing.assert_allclose(rot @ (mean_up / np.linalg.norm(mean_up)), [0, 0, 1], atol=1e-6)
+
+
 def test_cli_calibrate_into_the_photo_folder_keeps_every_photo(tmp_path):
     from treecore.cli import main
 
