@@ -298,6 +298,23 @@ def test_cameras_on_a_vertical_arc_take_up_from_the_photos_not_from_their_plane(
     np.testing.assert_allclose(rot @ (mean_up / np.linalg.norm(mean_up)), [0, 0, 1], atol=1e-6)
 
 
+def test_background_points_far_from_the_cameras_focus_do_not_move_the_centre_or_size():
+    """The tree's 500 points and 300 of a background wall beyond the ring (farther from the
+    cameras' common focus than 0.9 x the camera distance): centre and size are the tree's."""
+    rng = np.random.default_rng(0)
+    cams = [look_at(f"c{k}", [4 * math.cos(a), 4 * math.sin(a), 1.2], [0, 0, 0.2], [0, 0, 1],
+                    width=64, height=48, fov_x_rad=0.8)
+            for k, a in enumerate(np.linspace(0, 2 * math.pi, 16, endpoint=False))]
+    points = rng.normal([0, 0, 0.2], [0.4, 0.4, 0.6], (500, 3))
+    wall = rng.uniform(-1, 1, (300, 3)) + [12.0, 3.0, 0.0]
+    sfm_cams, sfm_points, sfm_from_true = _in_an_sfm_frame(cams, np.concatenate([points, wall]))
+    new_from_true = normalise_scene(sfm_cams, sfm_points, target_size=2.0) @ sfm_from_true
+    pts = points @ new_from_true[:3, :3].T + new_from_true[:3, 3]
+    lo, hi = np.percentile(pts, 5, axis=0), np.percentile(pts, 95, axis=0)
+    np.testing.assert_allclose(0.5 * (lo + hi), 0, atol=1e-6)
+    assert abs(np.max(hi - lo) - 2.0) < 1e-6
+
+
 def test_cli_calibrate_into_the_photo_folder_keeps_every_photo(tmp_path):
     from treecore.cli import main
 
