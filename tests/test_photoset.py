@@ -227,6 +227,24 @@ def test_colmap_model_without_points_is_read(tmp_path, ext):
     assert "treecore-colmap-" not in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize("line, want", [
+    ("SIMPLE_PINHOLE 64 48 50 30 20", (50, 50, 30, 20, 0, 0, 0, 0)),
+    ("PINHOLE 64 48 50 55 30 20", (50, 55, 30, 20, 0, 0, 0, 0)),
+    ("SIMPLE_RADIAL 64 48 50 30 20 0.01", (50, 50, 30, 20, 0.01, 0, 0, 0)),
+    ("RADIAL 64 48 50 30 20 0.01 -0.002", (50, 50, 30, 20, 0.01, -0.002, 0, 0)),
+    ("OPENCV 64 48 50 55 30 20 0.01 -0.002 0.001 0.0005", (50, 55, 30, 20, 0.01, -0.002, 0.001, 0.0005)),
+])
+def test_each_colmap_camera_model_gives_its_own_intrinsics_and_distortion(tmp_path, line, want):
+    write_image(tmp_path / "images" / "v0.png", np.zeros((48, 64, 3), np.float32))
+    model = tmp_path / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text(f"1 {line}\n")
+    (model / "images.txt").write_text("1 1 0 0 0 0 0 4 1 v0.png\n\n")
+    (model / "points3D.txt").write_text("")
+    cam = open_photoset(tmp_path).cameras[0]   # (fx, fy, cx, cy, k1, k2, p1, p2)
+    np.testing.assert_allclose([cam.fx, cam.fy, cam.cx, cam.cy, *cam.distortion], want, rtol=1e-9, atol=1e-12)
+
+
 def _quat(r):
     w = math.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
     if w > 1e-6:
