@@ -219,20 +219,7 @@ def test_normalise_scene_recovers_up_centre_and_size():
                     width=64, height=48, fov_x_rad=0.8)
             for k, a in enumerate(np.linspace(0, 2 * math.pi, 16, endpoint=False))]
     points = rng.normal([0, 0, 0.2], [0.4, 0.4, 0.6], (500, 3))
-    # the SfM frame: an arbitrary similarity of the true one
-    angle = 0.7
-    rot = np.array([[1, 0, 0], [0, math.cos(angle), -math.sin(angle)],
-                    [0, math.sin(angle), math.cos(angle)]]) @ \
-        np.array([[math.cos(1.1), -math.sin(1.1), 0], [math.sin(1.1), math.cos(1.1), 0], [0, 0, 1]])
-    sfm_from_true = np.eye(4)
-    sfm_from_true[:3, :3] = 3.7 * rot
-    sfm_from_true[:3, 3] = [5.0, -2.0, 9.0]
-    sfm_cams = []
-    for c in cams:
-        m = sfm_from_true @ c.world_from_cam
-        m[:3, :3] /= 3.7
-        sfm_cams.append(Camera(c.name, c.width, c.height, c.fx, c.fy, c.cx, c.cy, m))
-    sfm_points = points @ sfm_from_true[:3, :3].T + sfm_from_true[:3, 3]
+    sfm_cams, sfm_points, sfm_from_true = _in_an_sfm_frame(cams, points)
     new_from_sfm = normalise_scene(sfm_cams, sfm_points, target_size=2.0)
     new_from_true = new_from_sfm @ sfm_from_true
     scale = np.cbrt(np.linalg.det(new_from_true[:3, :3]))
@@ -266,8 +253,8 @@ def test_transforms_json_keeps_each_cameras_own_intrinsics(tmp_path):
 
 
 def _in_an_sfm_frame(cams, points):
-    """(cameras, points, sfm_from_true): the scene moved by an arbitrary similarity, as SfM
-    would return it (the rotation, scale 3.7 and shift of the test above)."""
+    """(cameras, points, sfm_from_true): the scene moved by an arbitrary similarity (a
+    rotation, scale 3.7 and a shift), as SfM would return it."""
     angle = 0.7
     rot = np.array([[1, 0, 0], [0, math.cos(angle), -math.sin(angle)],
                     [0, math.sin(angle), math.cos(angle)]]) @ \

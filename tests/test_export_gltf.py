@@ -323,7 +323,6 @@ def test_the_cli_refuses_a_glb_name_without_the_glb_suffix_before_any_work(bundl
     assert read_glb(tmp_path / "tree.GLB")[0]["extras"]["treecore"]["planes"] == 1
 
 
-
 def test_every_position_accessor_bounds_its_own_vertices(glb):
     """glTF requires a POSITION accessor's min and max: engines cull and sort meshes by them."""
     (gltf, binary), _ = glb
