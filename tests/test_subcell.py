@@ -211,6 +211,24 @@ def test_one_pass_fits_a_cell_whose_halves_differ(update):
     assert history[0]["rays"] == 64  # the 8 x 8 pixels over the cell; the rest meet no hull
 
 
+@pytest.mark.parametrize("update", ["weighted", "paper"])
+def test_a_photo_of_the_even_spread_over_a_half_hull_keeps_the_factors_at_one(update):
+    """The fit starts from the cell's opacity spread evenly over its hull (sigma / phi a
+    unit): a photo of that very render is already met, so the factors stay 1 and the fit
+    error is about 0, with the hull only half the cell (phi 1/2)."""
+    grid = cells([[1, 1, 1]], [0.5])
+    cam = frontal_camera()
+    hull = bits_where(lambda i, j, k: i < SUB // 2)
+    photo = render_volume(grid, np.ones((1, 3), np.float32), cam, weighted=update == "weighted",
+                          hull=hull)[..., 3]
+    assert photo[16, 13] == pytest.approx(0.75, abs=2e-3)   # the hull's half: 1 - 0.5 ** 2
+    history: list = []
+    density = refine_subcells(grid, hull, [cam], [photo], ReconstructParams(
+        update=update, subcell_iterations=1, subcell_pixels_per_cell=64), history)
+    assert history[0]["fit_error"] < 2e-3 and history[0]["rays"] == 32
+    np.testing.assert_allclose(density, 1.0, atol=1e-2)
+
+
 def test_factors_of_one_are_the_even_spread_and_no_passes_give_them():
     grid = cells([[1, 1, 1], [1, 1, 2]], [0.3, 0.6])
     colour = np.array([[0.2, 0.5, 0.8], [0.9, 0.1, 0.1]], np.float32)
