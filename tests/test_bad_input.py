@@ -231,6 +231,7 @@ def _changed(manifest, path, value):
     ("side_zero", r"scene_box \(min \[0, 0, 0\], side 0\) is not within 1e\+12 scene units of "
                   r"the origin with a side of 1e-06 to 1e\+12"),
     ("min_nan", "scene_box needs a finite 3-vector corner and a finite side"),
+    ("min_text", "scene_box needs a finite 3-vector corner and a finite side"),  # not 3 digits
     ("level_99", "not an integer in 1..5"),
     ("level_inf", "not an integer in 1..5"),
     ("view_w_inf", "malformed manifest"),
@@ -262,6 +263,7 @@ def test_malformed_bundles(bundle_parts, case, match):
         "side_huge": lambda: write(_changed(manifest, ["scene_box", "side"], 10 ** 400)),
         "side_zero": lambda: write(_changed(manifest, ["scene_box", "side"], 0)),
         "min_nan": lambda: write(_changed(manifest, ["scene_box", "min"], [float("nan")] * 3)),
+        "min_text": lambda: write(_changed(manifest, ["scene_box", "min"], "000")),
         "level_99": lambda: write(_changed(manifest, ["grid", "level"], 99)),
         "level_inf": lambda: write(_changed(manifest, ["grid", "level"], float("inf"))),
         "view_w_inf": lambda: write(_changed(manifest, ["views", 0, "w"], float("inf"))),
@@ -414,3 +416,17 @@ def test_a_runs_warnings_name_the_photo_folder_not_the_jobs_link_to_it(tmp_path,
     assert messages and all(m == f"{tmp_path / 'photos'}: a view is left out" for m in messages)
     logging.getLogger("treecore.stages").warning("%s: after the run", "x")  # the filter is gone
     assert caplog.records[-1].args == ("x",)
+
+
+def test_the_renaming_filter_lets_a_malformed_log_call_through_to_its_handler():
+    """A library's "%d files" % "many" raised out of the filter (filters run outside the
+    handler's own error handling) and stopped the run; the handler reports it instead."""
+    import logging
+
+    from treecore.cli import _Renamed
+
+    bad = logging.LogRecord("somelib", logging.WARNING, __file__, 1, "%d files", ("many",), None)
+    assert _Renamed("/job/input", "/photos").filter(bad) is True
+    assert (bad.msg, bad.args) == ("%d files", ("many",))   # left for the handler to report
+    good = logging.LogRecord("x", logging.WARNING, __file__, 1, "%s: 50%% left out", ("/job/input/a",), None)
+    assert _Renamed("/job/input", "/photos").filter(good) and good.getMessage() == "/photos/a: 50% left out"

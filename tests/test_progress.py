@@ -76,7 +76,7 @@ def test_a_bar_not_begun_never_shows_a_negative_time():
     stream = io.StringIO()
     bar = ProgressLine(stream)
     bar("render", 1, 1)  # before, "[render] 1/1  -0.0 s": the time was read before begin()
-    assert float(stream.getvalue().split()[2]) >= 0.0
+    assert not stream.getvalue().split()[2].startswith("-")  # float("-0.0") >= 0 holds
 
 
 def test_render_is_timed_from_before_its_first_frame(tmp_path, monkeypatch, capfd):

@@ -123,6 +123,16 @@ def test_render_refuses_an_out_where_it_would_replace_the_frames_own_images(tiny
                         str(photos / "test")], capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "render would replace the image" in r.stderr, r.stderr
     assert {p: p.read_bytes() for p in (photos / "test").iterdir()} == before
+    # linked photos: the render would replace the link, so the link's folder entry counts
+    linked = tmp_path / "linked"
+    shutil.copytree(photos, linked, ignore=shutil.ignore_patterns("*.png"))
+    for p in (photos / "test").glob("*.png"):
+        (linked / "test" / p.name).symlink_to(p)
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", "render", str(tiny_bundle_dir),
+                        "--transforms", str(linked / "transforms_test.json"), "--out",
+                        str(linked / "test")], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "render would replace the image" in r.stderr, r.stderr
+    assert all(p.is_symlink() for p in (linked / "test").glob("*.png"))
 
 
 def test_render_refuses_an_out_inside_the_bundle_it_reads(tiny_bundle_dir, tree128, tmp_path):

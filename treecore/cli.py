@@ -215,7 +215,10 @@ class _Renamed(logging.Filter):
         self.link, self.real = link, real
 
     def filter(self, record: logging.LogRecord) -> bool:
-        message = record.getMessage()
+        try:
+            message = record.getMessage()
+        except Exception:  # a malformed call: the handler reports it, as without the filter
+            return True
         if self.link in message:
             record.msg, record.args = message.replace(self.link, self.real), None
         return True
@@ -317,7 +320,9 @@ def cmd_render(args) -> int:
     if out == bundle_dir or bundle_dir in out.parents:
         raise InputError(f"--out {args.out}: inside the bundle {args.bundle}, whose files the "
                          "frames could replace; render to a folder of its own")
-    images = {v.image_path.resolve() for v in photoset.views if v.image_path is not None}
+    # the folder entries the frames name (a linked photo is replaced by the render, not its target)
+    images = {v.image_path.parent.resolve() / v.image_path.name for v in photoset.views
+              if v.image_path is not None}
     for cam in photoset.cameras:
         if out / f"{cam.name}.png" in images:  # the photo the renders are scored against
             raise InputError(f"--out {args.out}: frame {cam.name!r}'s render would replace the "

@@ -37,6 +37,8 @@ def box_problem(box_min, side: float) -> Optional[str]:
     ``MAX_BOX_EXTENT`` of the origin on every axis and the side in [MIN_BOX_EXTENT,
     MAX_BOX_EXTENT]. The one test of every scene box: a user's, the visual hull's, a bundle's."""
     try:
+        if isinstance(box_min, (str, bytes)):  # "123" is no 3-vector
+            raise TypeError
         corner = [float(x) for x in box_min]
         side = float(side)
     except (TypeError, ValueError):
@@ -45,7 +47,8 @@ def box_problem(box_min, side: float) -> Optional[str]:
         return "needs a finite 3-vector corner and a finite side"
     if max(abs(x) for x in corner) <= MAX_BOX_EXTENT and MIN_BOX_EXTENT <= side <= MAX_BOX_EXTENT:
         return None
-    return (f"(min [{', '.join(f'{x:g}' for x in corner)}], side {side:g}) is not within {MAX_BOX_EXTENT:g} scene units of the "
+    shown = ", ".join(f"{x:.9g}" for x in corner)  # 9 digits: 1.0000001e+12 is not 1e+12
+    return (f"(min [{shown}], side {side:.9g}) is not within {MAX_BOX_EXTENT:g} scene units of the "
             f"origin with a side of {MIN_BOX_EXTENT:g} to {MAX_BOX_EXTENT:g}")
 
 

@@ -178,6 +178,8 @@ def _cases(photoset) -> dict:
         "one_photo": (dict(photos=photos[:1]), 422, "too_few_photos"),
         # calibration registers at least 3 or fails: refused at once, not as a failed job
         "two_photos_no_cameras": (dict(photos=photos[:2]), 422, "too_few_photos"),
+        "two_photos_and_a_trimap": (dict(photos=photos[:2] + [("r_0.trimap.png", r0)]), 422,
+                                    "too_few_photos"),  # calibration passes over trimaps
         "no_photos": (dict(photos=[], cameras=cams), 400, "no_photos"),
         "hidden_name": (dict(photos=photos[:2] + [(".hidden.png", r0)]), 422, "bad_name"),
         # 124 bytes in UTF-8 (40 characters): the stages' temporaries beside it would pass 255
@@ -198,7 +200,7 @@ CASES = ["text_as_png", "text_file", "gif_photo", "no_extension", "empty_file", 
          "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_too_deep", "cameras_zero_angle",
          "cameras_infinite_size", "colmap_garbage", "params_not_json", "params_not_object",
          "params_unknown_field", "params_out_of_range", "params_infinite", "params_nan", "params_too_deep", "params_huge_integer",
-         "one_photo", "two_photos_no_cameras", "no_photos", "hidden_name", "long_name", "long_name_in_zip", "colmap_long_folder",
+         "one_photo", "two_photos_no_cameras", "two_photos_and_a_trimap", "no_photos", "hidden_name", "long_name", "long_name_in_zip", "colmap_long_folder",
          "colmap_deep_path"]
 
 
