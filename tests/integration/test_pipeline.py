@@ -172,9 +172,10 @@ def test_cancel_running_job(stack: Stack, photoset):
 
 def test_a_failed_job_names_photos_not_server_paths(stack: Stack):
     """Flat photos without cameras fail in calibration; the error names the photos as they
-    were uploaded and shows nothing of the server's disk."""
+    were uploaded and shows nothing of the server's disk. (Three: fewer than
+    calibrate.min_registered are refused at upload.)"""
     flat = []
-    for name, grey in (("front.png", 100), ("side.png", 160)):
+    for name, grey in (("front.png", 100), ("side.png", 160), ("back.png", 220)):
         path = stack.data_dir.parent / name
         out = oiio.ImageOutput.create(str(path))
         out.open(str(path), oiio.ImageSpec(80, 80, 3, oiio.UINT8))
@@ -187,7 +188,7 @@ def test_a_failed_job_names_photos_not_server_paths(stack: Stack):
     job = stack.wait_job(job_id, lambda j: j["state"] in ("succeeded", "failed"), 120, "to end")
     message = job["error"]["message"]
     assert job["state"] == "failed" and job["error"]["code"] == "calibration_failed", job
-    assert "front.png" in message and "side.png" in message, message
+    assert all(name in message for name in ("front.png", "side.png", "back.png")), message
     assert str(stack.data_dir) not in message and job_id not in message, message
     stack.client.delete(f"/jobs/{job_id}")
 
