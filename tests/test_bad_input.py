@@ -294,8 +294,8 @@ def test_malformed_bundles(bundle_parts, case, match):
     ({"reconstruct": {"grid": {"box_min": [0, 0, 0], "box_max": [1e-30] * 3}}}, r"must lie in \[1e-06"),
     # a far box: refused before any work, not by write_cells at the end of a run
     ({"reconstruct": {"grid": {"box_min": [2e12, 0, 0], "box_max": [2e12 + 1e6, 1, 1]}}},
-     r"box_min, box_max: their cube \(min \[2e\+12, -500000, -500000\], side 1e\+06\) is not within "
-     r"1e\+12 scene units of the origin"),
+     r"box_min, box_max: their cube \(min \[2e\+12, -499999\.5, -499999\.5\], side 1000000\) is not "
+     r"within 1e\+12 scene units of the origin"),
     ({"matte": {"bg_threshold": 1e308}}, "matte.bg_threshold"),
     ({"calibrate": {"target_size": 1e308}}, "calibrate.target_size"),
     ({"reconstruct": {"tolerance": 1e308}}, "reconstruct.tolerance"),
