@@ -46,7 +46,9 @@ def _transforms(tmp_path, frame=None, top=None, raw=None):
     (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, float("nan")], [0, 0, 0, 1]]}),
      r"transforms\.json: frame 0: camera 'a': non-finite value"),
     (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [1, 1e-9, 0, 0], [0, 0, 0, 1]]}),
-     r"transforms\.json: frame 0: camera 'a': world_from_cam is singular"),
+     r"transforms\.json: frame 0: camera 'a': its pose \(camera-to-world matrix\) is singular"),
+    (dict(frame={"transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]}),
+     r"transforms\.json: frame 0: camera 'a': its pose \(camera-to-world matrix\) has a reflection"),
     # the file's own word, not the internal world_from_cam
     (dict(frame={"transform_matrix": [[1, 0, 0], [0, 1, 0]]}),
      r"transforms\.json: frame 0: transform_matrix has shape \(2, 3\), expected 4 rows of 4"),

@@ -79,14 +79,14 @@ class Camera:
         # nor one scaled unevenly (sheared or squashed: which rotation it meant is a guess).
         u, sv, vt = np.linalg.svd(m[:3, :3])
         if not np.allclose(m[3], [0, 0, 0, 1]) or not sv[0] > 0 or sv[2] < 1e-6 * sv[0]:
-            raise InputError(f"{where}: world_from_cam is singular or not a rigid pose")
+            raise InputError(f"{where}: its pose (camera-to-world matrix) is singular or not a rigid pose")
         if sv[0] > MAX_POSE_ANISOTROPY * sv[2]:
-            raise InputError(f"{where}: world_from_cam's rotation part is scaled unevenly (its "
+            raise InputError(f"{where}: its pose's rotation is scaled unevenly (its "
                              f"axes scaled {sv[2]:.4g} to {sv[0]:.4g}): not a rigid pose, even "
                              "scaled; check the exporter's camera scale")
         ortho = u @ vt
         if np.linalg.det(ortho) < 0:
-            raise InputError(f"{where}: world_from_cam has a reflection (det < 0)")
+            raise InputError(f"{where}: its pose (camera-to-world matrix) has a reflection (det < 0)")
         m = m.copy()
         m[:3, :3] = ortho
         m.setflags(write=False)
