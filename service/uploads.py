@@ -34,9 +34,9 @@ from typing import BinaryIO, Optional
 from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, check_image, image_size
 from treecore.jsonio import parse_json
-from treecore.params import MatteParams, parse_params
-from treecore.photoset import (find_colmap_model, is_photo_name, load_colmap, load_transforms,
-                               model_image_path, read_colmap_model, stem)
+from treecore.params import parse_params
+from treecore.photoset import (find_colmap_model, is_photo_name, is_trimap_name, load_colmap,
+                               load_transforms, model_image_path, read_colmap_model, stem)
 
 from worker.jobs import JobStore, new_job_id, new_record
 from worker.settings import Settings
@@ -493,8 +493,7 @@ def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Opt
         kind, source = _pick_cameras(staged)  # cheap checks before decoding every image
         if kind == "none":
             _check_listed(staged.photos)
-            trimap = MatteParams().trimap_suffix  # calibration passes over <name>.trimap.png
-            _check_calibratable(sum(not stem(p.name).endswith(trimap) for p in staged.photos),
+            _check_calibratable(sum(not is_trimap_name(p.name) for p in staged.photos),
                                 params["calibrate"]["min_registered"])
         _check_images(staged.photos, settings)
         if kind == "transforms":

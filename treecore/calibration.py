@@ -33,9 +33,9 @@ from .camera import Camera, shown_axes
 from .errors import CalibrationError, InputError
 from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import write_json
-from .params import CalibrateParams, MatteParams
+from .params import CalibrateParams
 from .paths import remove_stale_work, replace_dir, work_dir
-from .photoset import is_photo_name, list_photos, load_colmap, stem
+from .photoset import is_photo_name, is_trimap_name, list_photos, load_colmap
 from .progress import Progress
 
 log = logging.getLogger(__name__)
@@ -364,8 +364,7 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
     extraction, under another name), each decoding whole, not all one photo."""
     if not photos_dir.is_dir():
         raise InputError(f"{photos_dir}: no such photo folder")
-    trimap_suffix = MatteParams().trimap_suffix  # <name>.trimap.png beside a photo: not a photo
-    photos = [p for p in list_photos(photos_dir) if not stem(p.name).endswith(trimap_suffix)]
+    photos = [p for p in list_photos(photos_dir) if not is_trimap_name(p.name)]
     passed_over = _not_photos_by_name(photos_dir)
     min_photos = max(2, min_photos)
     if len(photos) < min_photos:

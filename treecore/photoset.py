@@ -25,7 +25,7 @@ from .camera import MAX_IMAGE_SIDE, Camera
 from .errors import InputError, one_line
 from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import read_json
-from .params import MAX_BOX_EXTENT
+from .params import MAX_BOX_EXTENT, MatteParams
 from .paths import is_file
 
 log = logging.getLogger(__name__)
@@ -77,6 +77,12 @@ def is_photo_name(name: str | os.PathLike) -> bool:
     """Whether a file called ``name`` is a photo by its extension (``IMAGE_EXTENSIONS``, any
     case): what a folder without cameras is read for (``list_photos``)."""
     return Path(name).suffix.lower() in IMAGE_EXTENSIONS
+
+
+def is_trimap_name(name: str | os.PathLike) -> bool:
+    """Whether a file called ``name`` is a user's trimap beside a photo (``<photo>.trimap.png``,
+    ``MatteParams``' default suffix), which calibration passes over: not a photo of the set."""
+    return stem(str(name)).endswith(MatteParams().trimap_suffix)
 
 
 def stem(file_path: str) -> str:
