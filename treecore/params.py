@@ -5,7 +5,7 @@ the environment. Unknown fields are rejected so that a typo in a params JSON is 
 """
 from __future__ import annotations
 
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Literal, Optional, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -23,7 +23,7 @@ MAX_LEVEL = 5
 
 
 BillboardRule = Literal["cell", "area"]
-BILLBOARD_RULES = ("cell", "area")
+BILLBOARD_RULES = get_args(BillboardRule)
 """The billboard edge rules (``TextureParams.billboard``): a textures' or a manifest's must be one."""
 MIN_BOX_EXTENT, MAX_BOX_EXTENT = 1e-6, 1e12
 """A scene box's extent on each axis and its corner's distance from the origin on each
