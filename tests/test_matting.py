@@ -159,7 +159,7 @@ def test_a_bad_photo_stops_the_folder_before_any_photo_is_matted(tmp_path):
     (tmp_path / "bad.jpg").write_bytes(b"")
     with pytest.raises(InputError, match=r"bad\.jpg: empty file"):
         matte_folder([("good", tmp_path / "good.png"), ("bad", tmp_path / "bad.jpg")], tmp_path / "out")
-    assert list((tmp_path / "out").iterdir()) == []
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_trimap_that_does_not_fit_stops_the_folder_before_any_photo_is_matted(tmp_path):
@@ -171,7 +171,7 @@ def test_a_trimap_that_does_not_fit_stops_the_folder_before_any_photo_is_matted(
     write_image(tmp_path / "b.trimap.png", np.full((40, 40, 1), 0.5, np.float32))
     with pytest.raises(InputError, match=r"b\.trimap\.png: trimap is 40x40 but its photo is 96x72"):
         matte_folder([("a", tmp_path / "a.png"), ("b", tmp_path / "b.png")], tmp_path / "out")
-    assert list((tmp_path / "out").iterdir()) == []
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_photo_with_no_foreground_is_named_in_the_warning(tmp_path, caplog):

@@ -182,6 +182,7 @@ def test_render_refuses_an_out_inside_the_bundle_it_reads(tiny_bundle_dir, tree1
     (["demo", "--out", "OUT", "--size", "100000"], "the demo's photos are 64 to 2048 pixels a side"),
     (["matte", "PHOTOS", "--out", "PHOTOS"], "the photo folder itself"),
     (["matte", "OUT", "--out", "MINE"], "no such folder"),
+    (["matte", "BADPHOTOS", "--out", "OUT"], "bad.jpg: empty file"),  # no empty --out left
     # a name of bytes that are not UTF-8 (here 0xff), refused before any work
     (["run", "PHOTOS", "--out", "OUT/\udcff"], "not a UTF-8 name"),
     (["render", "BUNDLE", "--transforms", "PHOTOFILE", "--out", "OUT/\udcff"], "not a UTF-8 name"),
@@ -199,7 +200,9 @@ def test_cli_errors_are_one_clear_line(tree128, tiny_bundle_dir, tmp_path, args,
     nosize.write_text(json.dumps({"camera_angle_x": 0.7, "frames": [
         {"file_path": "far", "transform_matrix": np.eye(4).tolist()}]}))
     (tmp_path / "d.glb").mkdir()
-    names = {"PHOTOS": tree128, "PHOTOFILE": tree128 / "transforms_train.json", "OUT": tmp_path / "o",
+    (tmp_path / "badphotos").mkdir()
+    (tmp_path / "badphotos" / "bad.jpg").write_bytes(b"")
+    names = {"BADPHOTOS": tmp_path / "badphotos", "PHOTOS": tree128, "PHOTOFILE": tree128 / "transforms_train.json", "OUT": tmp_path / "o",
              "MINE": mine, "BROKEN": broken, "BUNDLE": tiny_bundle_dir, "NOSIZE": nosize,
              "GLBDIR": tmp_path / "d.glb"}
 

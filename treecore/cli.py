@@ -410,7 +410,7 @@ def cmd_calibrate(args) -> int:
 def cmd_matte(args) -> int:
     from .matting import matte_folder
     from .params import MatteParams
-    from .photoset import list_photos, load_transforms, stem, TRANSFORMS_NAMES
+    from .photoset import is_trimap_name, list_photos, load_transforms, stem, TRANSFORMS_NAMES
 
     folder = Path(args.photos)
     if not folder.is_dir():
@@ -424,11 +424,11 @@ def cmd_matte(args) -> int:
     if tfile is not None:
         photos = [(v.camera.name, v.image_path) for v in load_transforms(tfile).views]
     else:
-        photos = [(stem(p.name), p) for p in list_photos(folder) if ".trimap" not in p.name]
+        photos = [(stem(p.name), p) for p in list_photos(folder) if not is_trimap_name(p.name)]
     if not photos:
         raise TreecoreError(f"{folder}: no photos to matte")
     bar = ProgressLine()
-    out = out_folder(args.out)
+    out = check_out_folder(args.out)  # matte_folder makes it once every photo has been checked
     bar.begin("matte")
     info = matte_folder(photos, out, MatteParams(), progress=lambda d, t: bar("matte", d, t))
     skipped = info.get("skipped") or {}

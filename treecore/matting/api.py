@@ -489,7 +489,7 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     Parameters
     ----------
     photos : list of (name, path): frame name (``stem`` of the file) and image file
-    out_dir : output folder (created)
+    out_dir : output folder (created once every photo and trimap has been checked)
     params : MatteParams
     progress : optional ``progress(done, total)``, once per photo
 
@@ -502,12 +502,11 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     ------
     InputError naming the photo or trimap file that is unreadable or does not fit; every
     photo is decoded once first (``check_image``), so a bad one stops the run before any
-    photo is matted.
+    photo is matted or ``out_dir`` is made.
     """
     params = params or MatteParams()
     progress = progress or (lambda done, total: None)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     report: dict = {"matted": [], "skipped": {}, "photos": {}}
     names = [str(name) for name, _ in photos]
@@ -519,6 +518,7 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
         tri_path = _trimap_of(str(name), Path(path), channels, params)
         if tri_path is not None:
             read_trimap(tri_path, (height, width), image_orientation(path))
+    out_dir.mkdir(parents=True, exist_ok=True)
     for k, (name, path) in enumerate(photos):
         path = Path(path)
         name = str(name)
