@@ -191,8 +191,9 @@ def test_a_table_pointing_past_the_atlases_is_refused(tmp_path):
     entry = manifest_copy(write_packed(pack(sparse_textures()), tmp_path))
     codes = np.asarray(entry["table"]["rgb_slot"])
     codes[codes >= 0] = entry["rgb"]["slots"]
-    with pytest.raises(InputError, match="points past the atlases"):
+    with pytest.raises(InputError, match="points outside the atlases") as err:
         read_packed(tmp_path, {**entry, "table": {"rgb_slot": codes.tolist()}})
+    assert str(err.value).startswith(f"{tmp_path}: ")
 
 
 def test_read_packed_reports_a_missing_file(tmp_path):
@@ -224,8 +225,9 @@ def test_working_scales_round_trip_and_bad_ones_are_refused(tmp_path):
     assert np.isnan(read_packed(tmp_path, old).working_scale).all()
     for bad, match in (("abc", "must be a list"), ([1.0, 0.5], "2 working scales for 3 views"),
                        ([1.0, "x", 1.0], "must be numbers"), ([1.0, [2.0], 1.0], "must be numbers")):
-        with pytest.raises(InputError, match=match):
+        with pytest.raises(InputError, match=match) as err:
             read_packed(tmp_path, {**entry, "working_scale": bad})
+        assert str(err.value).startswith(f"{tmp_path}: ") and str(err.value).count(str(tmp_path)) == 1
     # zero, negative or infinite scales mean unknown
     assert np.isnan(read_packed(tmp_path, {**entry, "working_scale": [0, -1, 1e999]}).working_scale).all()
 

@@ -394,14 +394,17 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
         if len(s) != info["slots"]:
             raise InputError(f"{folder}: {name} atlas holds {len(s)} slots, the table says {info['slots']}")
         slots[name] = s
-    n_rgb, n_alpha = len(slots["rgb"]), len(slots["alpha"])
-    if rgb_slot.max(initial=-1) >= n_rgb or alpha_slot.max(initial=-1) >= n_alpha:
-        raise InputError(f"{folder}: the packing table points past the atlases")
-    return Packed(rgb=slots["rgb"], alpha=np.ascontiguousarray(slots["alpha"][..., 0]),
-                  rgb_slot=rgb_slot.astype(np.int32), alpha_slot=alpha_slot.astype(np.int32),
-                  valid=valid.astype(bool), mode=str(table.get("mode", "paper")),
-                  billboard=str(table.get("billboard", "cell")), occluded=occluded,
-                  working_scale=_working_scale(table, folder, valid.shape[0]))
+    scales = table.get("working_scale")  # absent in bundles written before them: unknown, NaN
+    if scales is not None and not isinstance(scales, list):
+        raise InputError(f"{folder}: working_scale must be a list, got {type(scales).__name__}")
+    try:  # Packed checks the table against the atlases, and the working scales
+        return Packed(rgb=slots["rgb"], alpha=np.ascontiguousarray(slots["alpha"][..., 0]),
+                      rgb_slot=rgb_slot.astype(np.int32), alpha_slot=alpha_slot.astype(np.int32),
+                      valid=valid.astype(bool), mode=str(table.get("mode", "paper")),
+                      billboard=str(table.get("billboard", "cell")), occluded=occluded,
+                      working_scale=scales)
+    except InputError as exc:
+        raise InputError(f"{folder}: {exc}") from None
 
 
 def _atlas_layouts(table: dict) -> tuple[int, dict]:
@@ -447,14 +450,3 @@ def _read_table(folder: Path, entry: dict) -> tuple:
     if codes.min(initial=0) < HIDDEN or codes.max(initial=0) > np.iinfo(np.int32).max:
         raise ValueError(f"table.rgb_slot holds a code outside [{HIDDEN}, int32]")
     return _from_codes(codes.astype(np.int32))
-
-
-def _working_scale(table: dict, folder: Path, n_views: int) -> np.ndarray:
-    """The entry's per-view working scales (bundles written before them: unknown, NaN)."""
-    scales = table.get("working_scale")
-    if scales is not None and not isinstance(scales, list):
-        raise InputError(f"{folder}: working_scale must be a list, got {type(scales).__name__}")
-    try:
-        return working_scales(scales, n_views)
-    except InputError as exc:
-        raise InputError(f"{folder}: {exc}") from None
