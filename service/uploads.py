@@ -279,22 +279,34 @@ def _check_listed(photos: list[_Photo]) -> None:
 
 def _check_images(photos: list[_Photo], settings: Settings) -> None:
     """Decode every photo: header first (size limit), then all pixels (truncation), a block
-    of rows at a time: a small file may declare 80 megapixels (1.3 GB as float32)."""
-    for photo in photos:
-        if photo.path.stat().st_size == 0:
-            raise _bad("not_an_image", f"{photo.source}: empty file")
-        try:
-            width, height = image_size(photo.path)
-        except InputError:
-            raise _bad("not_an_image", f"{photo.source}: not an image OpenImageIO can read") from None
-        if width * height > settings.max_pixels:
-            raise _bad("too_many_pixels", f"{photo.source}: {width}x{height} pixels, more than "
-                       f"{settings.max_pixels} (TREECORE_MAX_PIXELS)", 413)
-        try:
-            check_image(photo.path)  # every pixel decoded, in blocks of bounded memory
-        except InputError as exc:
-            detail = str(exc).replace(str(photo.path), "").lstrip(": ")
-            raise _bad("corrupt_image", f"{photo.source}: {detail}") from None
+    of rows at a time: a small file may declare 80 megapixels (1.3 GB as float32). Every
+    photo that cannot be read is named in one error (the first one's code), so a user with
+    several interrupted copies re-sends once."""
+    bad = [error for error in (_image_error(photo, settings) for photo in photos) if error]
+    if len(bad) == 1:
+        raise bad[0]
+    if bad:
+        raise _bad(bad[0].code, f"{len(bad)} of {len(photos)} photos cannot be used: "
+                   + "; ".join(e.message for e in bad[:10]) + (" ..." if len(bad) > 10 else ""))
+
+
+def _image_error(photo: _Photo, settings: Settings) -> Optional[ApiError]:
+    """What is wrong with one photo (None: nothing); 413 over TREECORE_MAX_PIXELS is raised."""
+    if photo.path.stat().st_size == 0:
+        return _bad("not_an_image", f"{photo.source}: empty file")
+    try:
+        width, height = image_size(photo.path)
+    except InputError:
+        return _bad("not_an_image", f"{photo.source}: not an image OpenImageIO can read")
+    if width * height > settings.max_pixels:
+        raise _bad("too_many_pixels", f"{photo.source}: {width}x{height} pixels, more than "
+                   f"{settings.max_pixels} (TREECORE_MAX_PIXELS)", 413)
+    try:
+        check_image(photo.path)  # every pixel decoded, in blocks of bounded memory
+    except InputError as exc:
+        detail = str(exc).replace(str(photo.path), "").lstrip(": ")
+        return _bad("corrupt_image", f"{photo.source}: {detail}")
+    return None
 
 
 # --------------------------------------------------------------------------- cameras

@@ -1,0 +1,53 @@
+"""The upload's checks of its photos (``service.uploads``), without Redis or HTTP."""
+import numpy as np
+import pytest
+
+from service.errors import ApiError
+from service.uploads import _check_images, _Photo
+from treecore.imageio import write_image
+from worker.settings import Settings
+
+
+def _photos(tmp_path, contents: dict) -> list[_Photo]:
+    good = tmp_path / "good.png"
+    write_image(good, np.random.default_rng(0).random((40, 40, 4), dtype=np.float32))
+    photos = []
+    for k, (name, data) in enumerate(contents.items()):
+        path = tmp_path / f"p{k:06d}"
+        path.write_bytes(good.read_bytes() if data == "good" else data(good.read_bytes()))
+        photos.append(_Photo(name=name, source=f"photos[{k}] ({name!r})", path=path))
+    return photos
+
+
+def test_every_unreadable_photo_is_named_in_one_answer(tmp_path):
+    # 3 bad photos among 24 cost 3 uploads when only the first was named
+    photos = _photos(tmp_path, {"r_0.png": "good", "r_1.png": lambda b: b[:300], "r_2.png": "good",
+                                "r_3.png": lambda b: b"hello", "r_4.png": lambda b: b""})
+    with pytest.raises(ApiError) as caught:
+        _check_images(photos, Settings())
+    error = caught.value
+    assert error.status == 422 and error.code == "corrupt_image"
+    assert error.message.startswith("3 of 5 photos cannot be used:")
+    for part in ("photos[1] ('r_1.png'): image is truncated or corrupt",
+                 "photos[3] ('r_3.png'): not an image OpenImageIO can read",
+                 "photos[4] ('r_4.png'): empty file"):
+        assert part in error.message
+    assert "r_0.png" not in error.message and "r_2.png" not in error.message
+    assert str(tmp_path) not in error.message
+
+
+def test_one_bad_photo_keeps_its_own_code_and_message(tmp_path):
+    photos = _photos(tmp_path, {"r_0.png": "good", "r_1.png": lambda b: b"hello"})
+    with pytest.raises(ApiError) as caught:
+        _check_images(photos, Settings())
+    assert caught.value.code == "not_an_image"
+    assert caught.value.message == "photos[1] ('r_1.png'): not an image OpenImageIO can read"
+
+
+def test_many_bad_photos_are_counted_and_the_first_ten_named(tmp_path):
+    photos = _photos(tmp_path, {f"r_{k}.png": lambda b: b"hello" for k in range(14)})
+    with pytest.raises(ApiError) as caught:
+        _check_images(photos, Settings())
+    message = caught.value.message
+    assert message.startswith("14 of 14 photos cannot be used:") and message.endswith(" ...")
+    assert "('r_9.png')" in message and "('r_10.png')" not in message
