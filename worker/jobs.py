@@ -64,6 +64,11 @@ def now_iso() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
+def _parse_iso(stamp: str) -> datetime:
+    """A ``now_iso`` stamp back to an aware datetime."""
+    return datetime.fromisoformat(stamp.replace("Z", "+00:00"))
+
+
 def new_record(job_id: str, params: dict, inputs: dict) -> dict:
     """The record of a job that was just accepted."""
     stamp = now_iso()
@@ -390,7 +395,11 @@ def fail(store: JobStore, job_id: str, code: str, message: str,
         record["finished_at"] = now_iso()
         name = stage or record.get("stage")
         if name in record["stages"] and record["stages"][name]["state"] == "running":
-            record["stages"][name]["state"] = "failed"
+            entry = record["stages"][name]
+            entry.update(state="failed", finished_at=record["finished_at"])
+            if entry.get("started_at"):  # how long it ran before it failed
+                entry["seconds"] = round((_parse_iso(entry["finished_at"])
+                                          - _parse_iso(entry["started_at"])).total_seconds(), 4)
         return None
 
     record = store.update(job_id, mutate)
