@@ -210,7 +210,8 @@ def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(ge
         files.render_preview_png(job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation,
                                  distance=distance, width=width, height=height)
         files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
-    return FileResponse(cached, media_type="image/png")
+    return FileResponse(cached, media_type="image/png", headers={  # shown, and saved by its camera
+        "Content-Disposition": f'inline; filename="tree-{record["id"]}-{cached.name}"'})
 
 
 @router.delete("/{job_id}", response_model=JobOut)

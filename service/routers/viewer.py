@@ -170,5 +170,6 @@ def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_st
         # written under a temporary name of its own, then renamed: concurrent requests are safe
         export_glb(folder, out, planes=planes, view_dependent=view_dependent, height=height)
         evict_oldest(out.parent, ".glb", settings.max_cached_files)
+    name = f"tree-{record['id']}" + ("" if variant == "p2" else f"-{variant}")  # one name a variant
     return FileResponse(out, media_type="model/gltf-binary", headers={
-        "Content-Disposition": f'attachment; filename="tree-{record["id"]}.glb"'})
+        "Content-Disposition": f'attachment; filename="{name}.glb"'})
