@@ -479,9 +479,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="synthetic tree through the whole pipeline (no services)")
-    d.add_argument("--out", required=True, help="output folder")
-    d.add_argument("--size", type=int, default=512, help="photo size in pixels (square)")
-    d.add_argument("--level", type=int, default=4, help="grid level (3**level cells per axis)")
+    d.add_argument("--out", required=True, help="output folder: photos/ (the synthetic photo set, to "
+                   "upload or to treecore run), bundle/, renders/, side_by_side.png, summary.txt")
+    d.add_argument("--size", type=int, default=512, help="photo size in pixels (square), 64-2048 "
+                   "(default 512)")
+    d.add_argument("--level", type=int, default=4, help="grid level, 1..5 (3**level cells per axis; "
+                   "default 4)")
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="whole pipeline in-process on a photo set")
@@ -489,9 +492,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="bundle folder to write")
     r.add_argument("--params", help="pipeline parameters: a JSON file or JSON text")
     r.add_argument("--level", type=int, help="grid level, 1..5 (default 4)")
-    r.add_argument("--update", choices=["paper", "weighted"], help="solver update")
+    r.add_argument("--update", choices=["paper", "weighted"], help="solver update (default weighted)")
     r.add_argument("--cutoff", type=float, help="transparency cutoff (default 0.94)")
-    r.add_argument("--texture-size", type=int, choices=[4, 8, 16], help="billboard texture size M")
+    r.add_argument("--texture-size", type=int, choices=[4, 8, 16], help="billboard texture size M (default 8)")
     r.add_argument("--keep-work", action="store_true",
                    help="keep the job directory (.<out>.kept-* beside --out; its path is printed)")
     r.add_argument("--glb", help="also export the bundle as glTF 2.0 binary to this .glb file")
@@ -502,7 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     v = sub.add_parser("render", help="render a bundle for the cameras of a transforms file")
-    v.add_argument("bundle")
+    v.add_argument("bundle", help="bundle folder (treecore run --out, or an unzipped download)")
     v.add_argument("--transforms", required=True, help="transforms.json naming the cameras")
     v.add_argument("--out", required=True, help="folder for one RGBA PNG per frame")
     v.add_argument("--size", help="WIDTHxHEIGHT of frames that give neither w/h nor an existing image")
@@ -516,13 +519,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bench", help="run time against error table + plot")
-    b.add_argument("--out", required=True)
+    b.add_argument("--out", required=True, help="folder for bench.csv, bench.md and bench.png")
     b.add_argument("--quick", action="store_true", help="256 px, fewer points (under 3 minutes)")
     b.add_argument("--lego", help="lego-25 folder (default: ../shared/data/lego-25 when present)")
     b.set_defaults(func=cmd_bench)
 
     e = sub.add_parser("export", help="glTF 2.0 binary (.glb) of a bundle for engines")
-    e.add_argument("bundle")
+    e.add_argument("bundle", help="bundle folder (treecore run --out, or an unzipped download)")
     e.add_argument("--glb", required=True, help="the .glb file to write")
     e.add_argument("--planes", type=int, default=2,
                    help="planes of quads per cell, crossed about the up axis, each with a quad for either "
@@ -537,20 +540,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_export)
 
     w = sub.add_parser("view", help="serve the interactive WebGL viewer of a bundle")
-    w.add_argument("bundle")
+    w.add_argument("bundle", help="bundle folder (treecore run --out, or an unzipped download)")
     w.add_argument("--port", type=int, default=8000, help="port (0: any free one; default 8000)")
     w.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     w.add_argument("--no-lod", action="store_true", help="finest cells only (no levels of detail)")
     w.set_defaults(func=cmd_view)
 
     c = sub.add_parser("calibrate", help="structure from motion -> OUT/transforms.json")
-    c.add_argument("photos")
-    c.add_argument("--out", required=True)
+    c.add_argument("photos", help="folder of photos")
+    c.add_argument("--out", required=True, help="folder for transforms.json, sparse/0 and manifest.json "
+                   "(may be the photo folder itself)")
     c.set_defaults(func=cmd_calibrate)
 
     m = sub.add_parser("matte", help="alpha + pure foreground per photo")
-    m.add_argument("photos")
-    m.add_argument("--out", required=True)
+    m.add_argument("photos", help="folder of photos (a <name>.trimap.png beside one overrides the "
+                   "automatic trimap)")
+    m.add_argument("--out", required=True, help="folder for <name>.alpha.png and <name>.fg.png per "
+                   "photo (not the photo folder)")
     m.set_defaults(func=cmd_matte)
     return p
 
