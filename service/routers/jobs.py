@@ -184,7 +184,8 @@ def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get
 
 @router.get("/{job_id}/preview", response_class=FileResponse,
             responses={200: {"content": {"image/png": {}}, "description": "RGBA PNG"},
-                       **_error_doc((409, "the job has not succeeded"))})
+                       **_error_doc((409, "the job has not succeeded"),
+                                    (413, "width x height over TREECORE_MAX_PREVIEW_PIXELS"))})
 def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
                 settings: Settings = Depends(get_settings),
                 azimuth: Optional[float] = Query(None, ge=-360.0, le=360.0,
