@@ -5,7 +5,7 @@
     GET /viewer/static/{name}             the viewer's script (treecore/viewer/static)
     GET /jobs/{id}/viewer                 the viewer page of the job's bundle
     GET /jobs/{id}/viewer/data/{name}     its data (``treecore.viewer.data``: header, tables, atlases)
-    GET /jobs/{id}/glb[?planes=&view_dependent=]  the bundle as glTF 2.0 binary (made once, kept in the job)
+    GET /jobs/{id}/glb[?planes=&view_dependent=&height=]  the bundle as glTF 2.0 binary (made once, kept in the job)
 
 The page and script files are public (no job data in them). Job routes need the bearer token
 when ``TREECORE_API_TOKEN`` is set; since a browser cannot add a header to a link or an
