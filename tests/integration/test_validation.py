@@ -216,6 +216,22 @@ def test_bad_upload(api, photoset, case):
     assert leftovers(api.data_dir) == []
 
 
+def test_every_bad_photo_of_an_upload_is_named_in_one_answer(api, photoset):
+    """A truncated photo and a text file among good ones: one 422 names both (it named the
+    first only, so each bad photo cost an upload)."""
+    photos = photo_files(photoset)
+    r0 = photos[0][1]
+    bad = [(photos[0][0], r0[: len(r0) // 2]), (photos[1][0], b"hello, not an image")] + photos[2:]
+    r = upload(api, photos=bad, cameras=cameras_bytes(photoset))
+    assert r.status_code == 422, r.text
+    error = r.json()["error"]
+    assert error["code"] == "corrupt_image"
+    assert error["message"].startswith(f"2 of {len(photos)} photos cannot be used: ")
+    assert f"photos[0] ({photos[0][0]!r}): image is truncated" in error["message"]
+    assert f"photos[1] ({photos[1][0]!r}): not an image" in error["message"]
+    assert leftovers(api.data_dir) == []
+
+
 def test_a_long_frame_list_is_refused_in_linear_time(redis_db, tmp_path, photoset):
     # matching frames to photos counted each name in the whole list: 40,000 frames (1.6 MB)
     # took 14 s, and a cameras file may take 128 MB
