@@ -17,9 +17,16 @@ def test_every_argument_of_every_command_has_a_help_text():
     assert bare == []
 
 
-def test_the_help_gives_the_defaults_the_readme_gives():
+def test_the_help_gives_the_defaults_a_run_uses():
+    from treecore.demo import DEMO_SIZES
+    from treecore.params import MAX_LEVEL, PipelineParams
+
     helps = {(name, a.dest): a.help for name, sub in _subcommands().items() for a in sub._actions}
-    assert "512" in helps["demo", "size"] and "64-2048" in helps["demo", "size"]
-    assert "default 4" in helps["demo", "level"]
-    assert "default weighted" in helps["run", "update"]
-    assert "default 8" in helps["run", "texture_size"]
+    defaults = PipelineParams()
+    assert "default 512" in helps["demo", "size"] and "%d-%d" % DEMO_SIZES in helps["demo", "size"]
+    for command in ("demo", "run"):
+        assert f"1..{MAX_LEVEL}" in helps[command, "level"]
+        assert f"default {defaults.reconstruct.grid.level}" in helps[command, "level"]
+    assert f"default {defaults.reconstruct.update}" in helps["run", "update"]
+    assert f"default {defaults.reconstruct.cutoff}" in helps["run", "cutoff"]
+    assert f"default {defaults.textures.size}" in helps["run", "texture_size"]

@@ -473,6 +473,10 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 # ----------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
+    from .params import MAX_LEVEL, PipelineParams
+
+    defaults = PipelineParams()  # what a run without --params uses, for the help texts
+    rec, grid = defaults.reconstruct, defaults.reconstruct.grid
     p = argparse.ArgumentParser(prog="treecore", description="Capture a tree from photographs "
                                 "as a compact billboard asset (Reche, Martin & Drettakis 2004).")
     p.add_argument("-v", "--verbose", action="store_true", help="log every step")
@@ -483,18 +487,19 @@ def build_parser() -> argparse.ArgumentParser:
                    "upload or to treecore run), bundle/, renders/, side_by_side.png, summary.txt")
     d.add_argument("--size", type=int, default=512, help="photo size in pixels (square), 64-2048 "
                    "(default 512)")
-    d.add_argument("--level", type=int, default=4, help="grid level, 1..5 (3**level cells per axis; "
-                   "default 4)")
+    d.add_argument("--level", type=int, default=grid.level, help=f"grid level, 1..{MAX_LEVEL} (3**level "
+                   f"cells per axis; default {grid.level})")
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="whole pipeline in-process on a photo set")
     r.add_argument("input", help="photo folder (transforms.json, COLMAP model, or plain photos)")
     r.add_argument("--out", required=True, help="bundle folder to write")
     r.add_argument("--params", help="pipeline parameters: a JSON file or JSON text")
-    r.add_argument("--level", type=int, help="grid level, 1..5 (default 4)")
-    r.add_argument("--update", choices=["paper", "weighted"], help="solver update (default weighted)")
-    r.add_argument("--cutoff", type=float, help="transparency cutoff (default 0.94)")
-    r.add_argument("--texture-size", type=int, choices=[4, 8, 16], help="billboard texture size M (default 8)")
+    r.add_argument("--level", type=int, help=f"grid level, 1..{MAX_LEVEL} (default {grid.level})")
+    r.add_argument("--update", choices=["paper", "weighted"], help=f"solver update (default {rec.update})")
+    r.add_argument("--cutoff", type=float, help=f"transparency cutoff (default {rec.cutoff})")
+    r.add_argument("--texture-size", type=int, choices=[4, 8, 16],
+                   help=f"billboard texture size M (default {defaults.textures.size})")
     r.add_argument("--keep-work", action="store_true",
                    help="keep the job directory (.<out>.kept-* beside --out; its path is printed)")
     r.add_argument("--glb", help="also export the bundle as glTF 2.0 binary to this .glb file")

@@ -64,7 +64,7 @@ def now_iso() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
-def _parse_iso(stamp: str) -> datetime:
+def parse_iso(stamp: str) -> datetime:
     """A ``now_iso`` stamp back to an aware datetime."""
     return datetime.fromisoformat(stamp.replace("Z", "+00:00"))
 
@@ -398,8 +398,8 @@ def fail(store: JobStore, job_id: str, code: str, message: str,
             entry = record["stages"][name]
             entry.update(state="failed", finished_at=record["finished_at"])
             if entry.get("started_at"):  # how long it ran before it failed
-                entry["seconds"] = round((_parse_iso(entry["finished_at"])
-                                          - _parse_iso(entry["started_at"])).total_seconds(), 4)
+                entry["seconds"] = round((parse_iso(entry["finished_at"])
+                                          - parse_iso(entry["started_at"])).total_seconds(), 4)
         return None
 
     record = store.update(job_id, mutate)

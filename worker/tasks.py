@@ -29,7 +29,7 @@ from treecore.progress import Progress
 
 from . import jobs, pipeline
 from .app import celery_app, task_name
-from .jobs import TERMINAL, JobGone, JobStore, now_iso, overall_progress
+from .jobs import TERMINAL, JobGone, JobStore, now_iso, overall_progress, parse_iso
 from .settings import get_settings
 
 logger = get_task_logger(__name__)
@@ -230,7 +230,7 @@ def _with_fan_out(record: dict, name: str, result: stages.StageResult) -> stages
     view_seconds = list((entry.get("view_seconds") or {}).values())
     if not view_seconds or not entry.get("fanout_started_at"):
         return result
-    began = datetime.fromisoformat(entry["fanout_started_at"].replace("Z", "+00:00"))
+    began = parse_iso(entry["fanout_started_at"])
     wall = (datetime.now(timezone.utc) - began).total_seconds()
     info = {**result.info, "views_fanned_out": len(view_seconds),
             "view_seconds_total": round(sum(view_seconds), 3), "view_seconds_max": round(max(view_seconds), 3)}

@@ -10,6 +10,8 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
+from worker.jobs import parse_iso
+
 from .conftest import (Stack, cameras_bytes, leftovers, photo_files, tail, upload, wait_for,
                        zipped_photoset)
 
@@ -69,6 +71,10 @@ def test_upload_poll_download(stack: Stack, photoset):
     r = stack.client.get(f"/jobs/{job_id}/preview", params={"azimuth": 60, "elevation": 10,
                                                             "width": 48, "height": 32})
     assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    # shown inline, saved under a name of its camera (without one every preview was "preview")
+    from service.files import preview_name
+    assert r.headers["content-disposition"] == \
+        f'inline; filename="tree-{job_id}-{preview_name(60.0, 10.0, None, 48, 32)}"'
     assert r.content[:8] == b"\x89PNG\r\n\x1a\n"
     path = stack.data_dir / "preview.png"
     path.write_bytes(r.content)
@@ -100,9 +106,12 @@ def test_upload_poll_download(stack: Stack, photoset):
     # the GLB: four faces by default, the variant asked for, each kept once made
     from tests.test_export_gltf import read_glb
     extras = {}
+    saved_as = {(): f"tree-{job_id}.glb", ("planes", "view_dependent"): f"tree-{job_id}-p1-vd.glb",
+                ("height",): f"tree-{job_id}-p2-h9.500.glb"}  # a name a variant: none overwrites another
     for query in ({}, {"planes": 1, "view_dependent": "true"}, {"height": 9.5}):
         r = stack.client.get(f"/jobs/{job_id}/glb", params=query)
         assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
+        assert r.headers["content-disposition"] == f'attachment; filename="{saved_as[tuple(query)]}"'
         extras[tuple(query)] = read_glb(r.content)[0]["extras"]["treecore"]
     assert len(extras[()]["faces"]) == 4 and extras[()]["view_dependent"] is None
     assert extras[()]["metres_per_unit"] is None
@@ -211,6 +220,10 @@ def test_failing_job_reports_its_error(stack: Stack, photoset):
     assert job["error"]["code"] == "bad_input" and job["error"]["message"]
     failed = [s for s in job["stages"] if s["state"] == "failed"]
     assert len(failed) == 1 and failed[0]["attempts"] == 1
+    # when it stopped and how long it ran (both were null: an instant failure looked like a long one)
+    assert failed[0]["finished_at"] == job["finished_at"]
+    ran = (parse_iso(failed[0]["finished_at"]) - parse_iso(failed[0]["started_at"])).total_seconds()
+    assert 0 <= failed[0]["seconds"] == pytest.approx(ran, abs=2e-3)
     r = stack.client.get(f"/jobs/{job_id}/bundle")
     assert r.status_code == 409 and "failed" in r.json()["error"]["message"]
     stack.client.delete(f"/jobs/{job_id}")
