@@ -1,8 +1,9 @@
 """Fixtures of the integration suite: a real Redis, real Celery worker processes, the API over
 real HTTP (uvicorn), and small synthetic photo sets.
 
-The machine's Redis on 127.0.0.1:6379 is used through database 15 only (flushed); tests that
-restart Redis start their own ``redis-server`` on a free port. Workers run
+The machine's Redis on 127.0.0.1:6379 is used through databases 15 and 14 only (flushed;
+``TREECORE_TEST_REDIS_PORT`` takes another port, so that two suites can run at once); tests
+that restart Redis start their own ``redis-server`` on a free port. Workers run
 ``tests/integration/_worker.py`` (``celery -A worker.app worker`` plus the test-only switches
 described there). Logs of every process go to the test's tmp folder and are printed when a
 wait times out.
@@ -28,7 +29,10 @@ import redis
 
 ROOT = Path(__file__).resolve().parents[2]
 WORKER = Path(__file__).with_name("_worker.py")
-MAIN_REDIS_URL = "redis://127.0.0.1:6379/15"
+REDIS_PORT = int(os.environ.get("TREECORE_TEST_REDIS_PORT", "6379"))
+MAIN_REDIS_URL = f"redis://127.0.0.1:{REDIS_PORT}/15"
+SECOND_REDIS_URL = f"redis://127.0.0.1:{REDIS_PORT}/14"
+"""The databases of the suite: the shared stack's (15) and the validation tests' own (14)."""
 
 FAST_ENV = {
     # a lost task comes back within seconds; a lost job is recovered within seconds
@@ -307,10 +311,10 @@ def main_redis() -> str:
     client = redis.Redis.from_url(MAIN_REDIS_URL, socket_connect_timeout=1)
     if not _pings(client):
         if shutil.which("redis-server") is None:
-            pytest.skip("no Redis on 127.0.0.1:6379 and no redis-server binary")
-        subprocess.run(["redis-server", "--daemonize", "yes", "--bind", "127.0.0.1", "--port", "6379",
-                        "--save", "", "--appendonly", "no"], check=True)
-        wait_for(lambda: _pings(client), 10, "redis on 6379")
+            pytest.skip(f"no Redis on 127.0.0.1:{REDIS_PORT} and no redis-server binary")
+        subprocess.run(["redis-server", "--daemonize", "yes", "--bind", "127.0.0.1", "--port",
+                        str(REDIS_PORT), "--save", "", "--appendonly", "no"], check=True)
+        wait_for(lambda: _pings(client), 10, f"redis on {REDIS_PORT}")
     client.flushdb()
     yield MAIN_REDIS_URL
     client.flushdb()

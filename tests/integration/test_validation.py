@@ -22,12 +22,12 @@ from service.deps import get_settings
 from treecore.photoset import open_photoset
 from worker.settings import Settings
 
-from .conftest import (cameras_bytes, leftovers, photo_files, upload, wait_for, zip_of,
-                       zipped_photoset)
+from .conftest import (SECOND_REDIS_URL, cameras_bytes, leftovers, photo_files, upload, wait_for,
+                       zip_of, zipped_photoset)
 
 pytestmark = pytest.mark.integration
 
-REDIS_URL = "redis://127.0.0.1:6379/14"
+REDIS_URL = SECOND_REDIS_URL
 LIMITS = dict(max_files=8, max_file_bytes=200_000, max_job_bytes=1_000_000, max_pixels=200 * 200)
 
 
