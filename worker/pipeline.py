@@ -63,7 +63,11 @@ def enqueue(store: JobStore, job_id: str, start: Optional[str] = "calibrate",
     store.set_marker(job_id)
     sig = graph(job_id, start, app=app)
     try:
-        result = sig.apply_async()
+        # No one reads a task's result (the job record is the truth): without ignore_result the
+        # sender subscribes to the first task's, and with Redis away that subscription retries
+        # for about 20 s before it fails, holding the upload or whichever request the garbage
+        # collector runs in.
+        result = sig.apply_async(ignore_result=True)
     except Exception:
         store.clear_marker(job_id)
         raise
