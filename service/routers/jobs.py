@@ -1,6 +1,7 @@
 """/jobs: upload a photo set, follow its job, download the bundle and previews, delete it."""
 from __future__ import annotations
 
+import copy
 import io
 import logging
 from typing import Optional
@@ -228,7 +229,12 @@ def delete_job(record: dict = Depends(job_record), store: JobStore = Depends(get
         r.update(state="cancelled", finished_at=now_iso())
         return None
 
-    final = store.update(job_id, cancel) or record
+    try:
+        final = store.update(job_id, cancel) or record
+    except OSError as exc:  # a full disk, say: the job goes all the same, and frees its space
+        log.warning("job %s: cancel not recorded (%s); deleting it anyway", job_id, exc)
+        final = copy.deepcopy(record)
+        cancel(final)
     task_ids = final.get("task_ids") or []
     if final["state"] == "cancelled" and task_ids:
         try:

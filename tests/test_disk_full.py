@@ -1,0 +1,52 @@
+"""A full job storage: what the API still does, and what it says (no Redis needed: the
+job records are read from their folders and Redis is asked on a port where none listens)."""
+import errno
+
+import pytest
+
+from service.routers.jobs import delete_job
+from worker import jobs
+from worker.jobs import JobStore
+from worker.settings import Settings
+
+NOBODY = "redis://127.0.0.1:1/0"
+
+
+def _disk_full(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+class _Control:
+    def __init__(self):
+        self.revoked = []
+
+    def revoke(self, task_ids):
+        self.revoked += task_ids
+
+
+class _Celery:
+    def __init__(self):
+        self.control = _Control()
+
+
+@pytest.fixture
+def running_job(tmp_path):
+    store = JobStore(Settings(data_dir=tmp_path / "jobs", redis_url=NOBODY))
+    job_id = jobs.new_job_id()
+    record = jobs.new_record(job_id, {}, {})
+    record.update(state="running", stage="reconstruct", task_ids=["t1", "t2"])
+    (store.root / job_id).mkdir(parents=True)
+    JobStore.write_initial(store.root / job_id, record)
+    return store, job_id
+
+
+def test_a_running_job_is_deleted_when_the_disk_is_full(running_job, monkeypatch):
+    """Deleting is how a user frees space: the cancel, which rewrites job.json, failed with
+    ENOSPC, and the job stayed (a 500) while its tasks ran on."""
+    store, job_id = running_job
+    monkeypatch.setattr(jobs, "write_json", _disk_full)
+    celery = _Celery()
+    out = delete_job(record=store.get(job_id), store=store, celery=celery)
+    assert out.state == "cancelled" and out.deleted
+    assert celery.control.revoked == ["t1", "t2"]
+    assert store.get(job_id) is None and list(store.root.iterdir()) == []
