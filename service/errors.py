@@ -2,6 +2,7 @@
 for bad input."""
 from __future__ import annotations
 
+import errno
 import logging
 from typing import Optional
 
@@ -17,7 +18,7 @@ log = logging.getLogger(__name__)
 _HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
                405: "method_not_allowed", 409: "not_finished", 411: "length_required",
                413: "too_large", 415: "unsupported_media_type", 422: "bad_input",
-               501: "not_implemented", 503: "unavailable"}
+               501: "not_implemented", 503: "unavailable", 507: "insufficient_storage"}
 
 
 class ApiError(Exception):
@@ -95,6 +96,14 @@ def install(app: FastAPI) -> None:
     async def _http_error(request: Request, exc: StarletteHTTPException):
         code = _HTTP_CODES.get(exc.status_code, "http_error")
         return error_response(exc.status_code, code, str(exc.detail), getattr(exc, "headers", None))
+
+    @app.exception_handler(OSError)
+    async def _os_error(request: Request, exc: OSError):
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):  # the server's fault, but not a bug
+            log.error("job storage full on %s %s: %s", request.method, request.url.path, exc)
+            return error_response(507, "insufficient_storage", "the server's job storage is full; "
+                                  "try again later (deleting finished jobs frees space)")
+        return await _unexpected(request, exc)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):

@@ -3,7 +3,11 @@ job records are read from their folders and Redis is asked on a port where none 
 import errno
 
 import pytest
+from fastapi.testclient import TestClient
 
+from service import uploads
+from service.app import create_app
+from service.deps import get_settings
 from service.routers.jobs import delete_job
 from worker import jobs
 from worker.jobs import JobStore
@@ -50,3 +54,16 @@ def test_a_running_job_is_deleted_when_the_disk_is_full(running_job, monkeypatch
     assert out.state == "cancelled" and out.deleted
     assert celery.control.revoked == ["t1", "t2"]
     assert store.get(job_id) is None and list(store.root.iterdir()) == []
+
+
+def test_an_upload_to_a_full_disk_says_so(tmp_path, monkeypatch):
+    """507 ``insufficient_storage`` (a 500 ``internal_error`` read as a bug of the server),
+    and nothing left behind."""
+    settings = Settings(data_dir=tmp_path / "jobs", redis_url=NOBODY)
+    app = create_app()
+    app.dependency_overrides[get_settings] = lambda: settings
+    monkeypatch.setattr(uploads, "_copy", _disk_full)
+    with TestClient(app) as client:
+        r = client.post("/jobs", files=[("photos", (f"p{k}.png", b"png", "image/png")) for k in range(3)])
+    assert r.status_code == 507 and r.json()["error"]["code"] == "insufficient_storage", r.text
+    assert list(settings.data_root.iterdir()) == []
