@@ -67,3 +67,22 @@ def test_an_upload_to_a_full_disk_says_so(tmp_path, monkeypatch):
         r = client.post("/jobs", files=[("photos", (f"p{k}.png", b"png", "image/png")) for k in range(3)])
     assert r.status_code == 507 and r.json()["error"]["code"] == "insufficient_storage", r.text
     assert list(settings.data_root.iterdir()) == []
+
+
+def test_a_job_that_gives_up_on_a_full_disk_says_why(running_job, monkeypatch):
+    """Transient errors (ENOSPC is an OSError) are retried, then the job is enqueued again up
+    to ``max_recoveries`` times; it failed with 'restarted 5 times without finishing' and
+    nothing on what kept it from finishing."""
+    from worker import tasks
+    from worker.recovery import Recovery
+
+    store, job_id = running_job
+    monkeypatch.setattr(tasks, "_store", store)
+    where = store.job_dir(job_id) / ".reconstruct.tmp-host-1-abcdef12" / "grid.npz"
+    exc = OSError(errno.ENOSPC, "No space left on device", str(where))
+    tasks.reconstruct.on_failure(exc, "task-id", (job_id,), {}, None)
+    settings = Settings(data_dir=store.root, redis_url=NOBODY, max_recoveries=0)
+    assert Recovery(store, settings)._recover(job_id, store.read_disk(job_id), "lost") is False
+    error = store.get(job_id)["error"]
+    assert error["code"] == "gave_up" and "No space left on device" in error["message"], error
+    assert str(store.root) not in error["message"]

@@ -73,6 +73,12 @@ class StageTask(Task):
             # job to the recovery loop (it enqueues jobs that have no enqueued marker).
             logger.warning("job %s: %s gave up on a transient error (%r); left for recovery",
                            job_id, self.name, exc)
+            if jobs.is_job_id(job_id):  # what a job that gives up at last says it gave up on
+                message = public_message(f"{type(exc).__name__}: {exc}", store.job_dir(job_id))
+                try:
+                    store.update(job_id, lambda r: r.update(last_error=message))
+                except OSError:  # the disk that is full, say: the log has it
+                    pass
             store.clear_marker(job_id)
             return
         code = getattr(exc, "code", None) if isinstance(exc, TreecoreError) else None
