@@ -168,6 +168,8 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
                 raise Ignore()
             if _stage_done(record, name, view):
                 return job_id
+            if _left_running(record, name, view) and not _count_lost_run(store, job_id, name, view):
+                raise Ignore()
             remove_stale_temps(store, job_id, name, view)
             _mark_running(store, job_id, name, view, task.request.id)
             params = parse_params(record["params"])
@@ -196,6 +198,43 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
     logger.info("job %s: %s%s %s in %.2f s", job_id, name, "" if view is None else f"[{view}]",
                 "skipped" if result.skipped else "done", result.seconds)
     return job_id
+
+
+def _left_running(record: dict, name: str, view: Optional[int]) -> bool:
+    """Whether the record says a run of stage ``name`` (of its view ``view``) is going on while
+    this task holds its lock: that run died midway (its process was killed). Every other way
+    out of a run marks it done, pending or failed. (Not told for the gather of a fanned-out
+    stage, which runs while the stage is running.)"""
+    entry = record["stages"][name]
+    if view is not None:
+        return str(view) in entry.get("running_views", [])
+    return entry["state"] == "running" and "views" not in entry
+
+
+def _count_lost_run(store: JobStore, job_id: str, name: str, view: Optional[int]) -> bool:
+    """Count a run that died as a recovery of the job (the broker gives a task back at once
+    when its worker process dies: a crash or the OOM killer would have it run forever); False
+    when the job has had ``max_recoveries`` and fails ``gave_up`` instead."""
+    limit = get_settings().max_recoveries
+    what = f"stage {name}" + ("" if view is None else f" (view {view})")
+    counted = []
+
+    def count(record: dict) -> Optional[bool]:
+        if int(record.get("recoveries") or 0) >= limit:
+            return False
+        record["recoveries"] = int(record.get("recoveries") or 0) + 1
+        counted.append(True)
+        return None
+
+    if store.update(job_id, count) is None:
+        raise JobGone(job_id)
+    if counted:
+        logger.warning("job %s: the last run of %s died with its worker; running it again", job_id, what)
+        return True
+    jobs.fail(store, job_id, "gave_up", f"the job was restarted {limit} times without finishing, "
+              f"the last after its worker process stopped (killed, or crashed) in {what}")
+    logger.error("job %s: gave up after the last run of %s died with its worker", job_id, what)
+    return False
 
 
 def remove_stale_temps(store: JobStore, job_id: str, name: str, view: Optional[int] = None) -> list[Path]:
