@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 from typing import Optional
 
+import kombu.exceptions
 from celery import Celery, chain
 from celery.canvas import Signature
 
@@ -56,11 +57,14 @@ def enqueue(store: JobStore, job_id: str, start: Optional[str] = "calibrate",
             app: Celery = celery_app) -> list[str]:
     """Hand the job to the broker from stage ``start``; returns the task ids (for revoke).
 
-    The enqueued marker is set first, so a recovery scan never takes a job in flight for lost.
-    Raises kombu's OperationalError when the broker is unreachable (the marker is then
-    removed, if Redis allows, and the recovery loop enqueues the job later).
+    The enqueued marker is set first, so a recovery scan never takes a job in flight for lost;
+    when Redis does not answer that, nothing is sent. Raises kombu's OperationalError when the
+    broker is unreachable (the marker is then removed, if Redis allows, and the recovery loop
+    enqueues the job later).
     """
-    store.set_marker(job_id)
+    if not store.set_marker(job_id):  # Redis did not answer: the publish would wait on it too
+        raise kombu.exceptions.OperationalError("Redis did not answer: the job's enqueued marker "
+                                                "is not set, so the recovery loop enqueues it")
     sig = graph(job_id, start, app=app)
     try:
         # No one reads a task's result (the job record is the truth): without ignore_result the
