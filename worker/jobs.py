@@ -46,6 +46,9 @@ RECORD_NAME = "job.json"
 RECORD_VERSION = 1
 _JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 _REDIS_BACKOFF_S = 5.0
+_redis_down_until: dict[int, float] = {}
+"""Until when (``time.monotonic``) each Redis client (by ``id``; ``redis_client`` keeps one a
+URL) is taken for down: shared by every store of the process, as the API makes one a request."""
 
 
 class JobGone(Exception):
@@ -133,7 +136,6 @@ class JobStore:
     def __init__(self, settings: Settings, client: Optional[redis.Redis] = None):
         self.root = settings.data_root
         self.redis = client if client is not None else redis_client(settings.redis_url)
-        self._redis_down_until = 0.0
 
     # ------------------------------------------------------------------ paths
     def job_dir(self, job_id: str) -> Path:
@@ -199,10 +201,10 @@ class JobStore:
 
     # ------------------------------------------------------------------ redis
     def redis_ok(self) -> bool:
-        return time.monotonic() >= self._redis_down_until
+        return time.monotonic() >= _redis_down_until.get(id(self.redis), 0.0)
 
     def _redis_failed(self, what: str, exc: Exception) -> None:
-        self._redis_down_until = time.monotonic() + _REDIS_BACKOFF_S
+        _redis_down_until[id(self.redis)] = time.monotonic() + _REDIS_BACKOFF_S
         log.warning("redis unavailable (%s: %s); using the job folders only for %.0f s",
                     what, exc, _REDIS_BACKOFF_S)
 
