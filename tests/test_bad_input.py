@@ -301,6 +301,11 @@ def test_malformed_bundles(bundle_parts, case, match):
     ({"matte": {"bg_threshold": 1e308}}, "matte.bg_threshold"),
     ({"calibrate": {"target_size": 1e308}}, "calibrate.target_size"),
     ({"reconstruct": {"tolerance": 1e308}}, "reconstruct.tolerance"),
+    # a suffix that no file name can take: a ValueError in the matte stage (the service's
+    # internal_error), or an OSError 'File name too long' retried as transient, then gave_up
+    ({"matte": {"trimap_suffix": "/../x"}}, "matte.trimap_suffix"),
+    ({"matte": {"trimap_suffix": "a" * 300}}, "matte.trimap_suffix"),
+    ({"matte": {"trimap_suffix": ""}}, "matte.trimap_suffix"),  # every photo would be a trimap
 ])
 def test_parameters_out_of_any_sensible_range(data, match):
     with pytest.raises(InputError, match=match):

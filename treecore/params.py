@@ -196,8 +196,9 @@ class RenderParams(_Params):
 
 
 class MatteParams(_Params):
-    trimap_suffix: str = ".trimap"
-    """A user trimap beside a photo: ``<name>.trimap.png`` (0 background, 1 foreground, grey unknown)."""
+    trimap_suffix: str = Field(".trimap", pattern=r"^[^/\\\x00-\x1f]{1,32}$")
+    """A user trimap beside a photo: ``<name>.trimap.png`` (0 background, 1 foreground, grey unknown).
+    1 to 32 characters, no folder separator or control character: part of a file name."""
     method: Literal["unmix", "closed_form"] = "unmix"
     """'unmix': per-pixel unmixing against the smooth background model (fast); 'closed_form':
     Levin et al.'s closed-form matting on the same trimap (pymatting; the slow baseline)."""
