@@ -1,4 +1,7 @@
 """The recovery scan's sweep of the data dir (``JobStore.sweep``), without Redis."""
+import os
+import time
+
 from worker import jobs
 from worker.jobs import JobStore
 from worker.settings import Settings
@@ -17,6 +20,10 @@ def test_a_deleted_jobs_folder_made_again_by_a_late_writer_goes(tmp_path):
     (store.root / live / "previews" / "az0_el0_dauto_64x64.png").write_bytes(b"png")
     (store.root / orphan / "previews").mkdir(parents=True)
     (store.root / orphan / "previews" / "az0_el0_dauto_64x64.png").write_bytes(b"png")
+    assert store.sweep(upload_expiry_s=600) == 0  # it may be a folder arriving over a network mount
+    hour_ago = time.time() - 3600
+    for folder in (live, orphan):
+        os.utime(store.root / folder, (hour_ago, hour_ago))
     assert store.sweep(upload_expiry_s=600) == 1
     assert sorted(p.name for p in store.root.iterdir()) == [live]
     assert (store.root / live / "previews" / "az0_el0_dauto_64x64.png").is_file()

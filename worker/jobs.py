@@ -293,11 +293,11 @@ class JobStore:
         return True
 
     def sweep(self, upload_expiry_s: float) -> int:
-        """Remove what processes killed midway left: deleted jobs' trash, job folders that a
-        writer running on after a delete made again (without a record), and for longer than
+        """Remove what processes killed midway left: deleted jobs' trash, and for longer than
         ``upload_expiry_s`` (no request runs that long) uploads abandoned (API killed
-        mid-upload) and the API's half-written previews and GLBs (``API_CACHES``). Returns
-        the count of entries removed."""
+        mid-upload), the API's half-written previews and GLBs (``API_CACHES``) and job folders
+        that a writer running on after a delete made again (without a record). Returns the
+        count of entries removed."""
         removed = 0
         now = time.time()
         try:
@@ -305,18 +305,14 @@ class JobStore:
         except FileNotFoundError:
             return 0
         for p in entries:
-            if is_job_id(p.name) and not (p / RECORD_NAME).exists() and p.is_dir():
-                # a job folder always holds its record (it is renamed into place with it); one
-                # without was made again by a preview or a stage that ran on after a delete
-                shutil.rmtree(p, ignore_errors=True)
-                removed += 1
-                continue
-            if is_job_id(p.name):
+            if is_job_id(p.name) and (p / RECORD_NAME).exists():
                 removed += _remove_hidden(p, API_CACHES, before=now - upload_expiry_s)
                 continue
-            try:
+            try:  # a job folder always holds its record (it is renamed into place with it): one
+                # without was made again by a preview or a stage that ran on after a delete
                 stale = p.name.startswith(".trash-") or (
-                    p.name.startswith(".upload-") and now - p.stat().st_mtime > upload_expiry_s)
+                    (p.name.startswith(".upload-") or is_job_id(p.name))
+                    and now - p.stat().st_mtime > upload_expiry_s)
             except FileNotFoundError:
                 continue
             if stale and p.is_dir():
