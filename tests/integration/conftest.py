@@ -161,9 +161,12 @@ def service_env(redis_url: str, data_dir: Path, **extra: str) -> dict:
     return env
 
 
-def start_worker(env: dict, logdir: Path, name: str) -> Proc:
+def start_worker(env: dict, logdir: Path, name: str, pool: str = "solo") -> Proc:
+    """A worker process; ``pool="prefork"`` runs its tasks in one child process, which the
+    worker replaces when it dies (as in production), instead of in the worker itself."""
     log = logdir / f"worker-{name}.log"
-    proc = Proc([sys.executable, str(WORKER), "worker", "--pool=solo", "--loglevel=INFO",
+    options = ["--pool=prefork", "--concurrency=1"] if pool == "prefork" else ["--pool=solo"]
+    proc = Proc([sys.executable, str(WORKER), "worker", *options, "--loglevel=INFO",
                  "-n", f"{name}@%h", "--without-gossip", "--without-mingle", "--without-heartbeat"],
                 env, log)
     wait_for(lambda: "ready." in tail(log, 400) or not proc.alive(), 60, f"worker {name}", [log])
@@ -211,8 +214,8 @@ class Stack:
         self.client = httpx.Client(base_url=self.url, timeout=60)
         return self
 
-    def start_worker(self, name: Optional[str] = None) -> Proc:
-        proc = start_worker(self.env, self.logdir, name or f"w{len(self.workers) + 1}")
+    def start_worker(self, name: Optional[str] = None, pool: str = "solo") -> Proc:
+        proc = start_worker(self.env, self.logdir, name or f"w{len(self.workers) + 1}", pool)
         self.workers.append(proc)
         return proc
 

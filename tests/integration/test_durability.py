@@ -16,8 +16,8 @@ import redis
 
 from treecore.paths import temp_sibling
 
-from .conftest import (MAIN_REDIS_URL, cameras_bytes, make_photoset, photo_files, tail, upload,
-                       wait_for)
+from .conftest import (MAIN_REDIS_URL, cameras_bytes, leftovers, make_photoset, photo_files, tail,
+                       upload, wait_for)
 
 pytestmark = pytest.mark.integration
 
@@ -253,8 +253,11 @@ def test_queued_jobs_survive_redis_restart(own_stack, own_redis, photoset):
     assert client.llen("celery") == 2
 
     own_redis.stop()
+    began = time.monotonic()
     r = upload(stack.client, photos, cams)  # Redis is down: the job is kept on disk
     assert r.status_code == 202, r.text
+    # at once: subscribing to the first task's result (which nothing reads) held it 19 s
+    assert time.monotonic() - began < 8
     queued.append(r.json()["id"])
     own_redis.start()
     assert client.llen("celery") == 0  # the broker lost them all
@@ -267,3 +270,165 @@ def test_queued_jobs_survive_redis_restart(own_stack, own_redis, photoset):
         assert job["progress"] == 1.0
     log = tail(stack.workers[0].log, 5000)
     assert log.count("lost by the broker") >= 3, log
+
+
+def test_a_deleted_jobs_folder_made_again_by_a_late_writer_goes(tmp_path):
+    """A preview (or GLB, or a stage) that was rendering when its job was deleted wrote its
+    file into a new folder of the job's name, without job.json: no request could reach it
+    (404) and nothing removed it. It goes once older than the upload expiry (it may be a
+    folder still arriving over a network mount)."""
+    from worker.jobs import JobStore, new_job_id, new_record
+    from worker.settings import Settings
+
+    store = JobStore(Settings(data_dir=tmp_path / "jobs", redis_url=MAIN_REDIS_URL))
+    live, orphan = new_job_id(), new_job_id()
+    preview = Path("previews") / "az0_el0_dauto_64x64.png"
+    for job_id in (live, orphan):
+        (store.root / job_id / preview).parent.mkdir(parents=True)
+        (store.root / job_id / preview).write_bytes(b"png")
+    JobStore.write_initial(store.root / live, new_record(live, {}, {}))
+    assert store.sweep(upload_expiry_s=600) == 0
+    hour_ago = time.time() - 3600
+    for job_id in (live, orphan):
+        os.utime(store.root / job_id, (hour_ago, hour_ago))
+    assert store.sweep(upload_expiry_s=600) == 1
+    assert sorted(p.name for p in store.root.iterdir()) == [live]
+    assert (store.root / live / preview).is_file()
+
+
+def test_a_stage_that_kills_its_worker_gives_up(own_stack, photoset):
+    """A stage that kills the process running it (a segfault, the OOM killer): the worker
+    replaces its pool process and the broker gives the task back at once
+    (``task_reject_on_worker_lost``). Each such run counts a recovery, so the job fails
+    ``gave_up`` after ``TREECORE_MAX_RECOVERIES`` (it ran for ever: eight kills, still
+    running, 0 recoveries)."""
+    stack = own_stack(TREECORE_IT_CRASH_STAGE="reconstruct", TREECORE_MAX_RECOVERIES="2",
+                      TREECORE_RECOVER_ORPHANS="false")
+    worker = stack.start_worker("crashing", pool="prefork")
+    stack.start_api()
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    job = stack.wait_job(job_id, lambda j: j["state"] != "running" and j["state"] != "queued", 120,
+                         "to give up")
+    assert job["state"] == "failed" and job["error"]["code"] == "gave_up", job
+    assert "stopped (killed, or crashed) in stage reconstruct" in job["error"]["message"]
+    assert json.loads((stack.data_dir / job_id / "job.json").read_text())["recoveries"] == 2
+    log = tail(worker.log, 20000)
+    assert log.count("the last run of stage reconstruct died with its worker; running it again") == 2, log
+    assert worker.alive()  # the worker itself lives on and takes the next job
+
+
+def test_a_redis_that_hangs_holds_no_request(own_stack, own_redis, photoset):
+    """A Redis that stops answering (paused, or cut off) rather than refusing: an upload took
+    61 s before its 202 (longer than many clients wait: they upload again), and every status
+    poll 3 s. The job, kept on disk, runs once Redis is back."""
+    import signal
+
+    stack = own_stack()
+    stack.start_worker()
+    stack.start_api()
+    redis_pid = own_redis.proc.p.pid
+    os.kill(redis_pid, signal.SIGSTOP)
+    try:
+        began = time.monotonic()
+        r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+        took = time.monotonic() - began
+        assert r.status_code == 202 and took < 15, (r.status_code, took)
+        job_id = r.json()["id"]
+        stack.job(job_id)  # the first request after a failure may wait out the client's timeout
+        polls = []
+        for _ in range(3):
+            began = time.monotonic()
+            assert stack.job(job_id)["state"] == "queued"
+            polls.append(time.monotonic() - began)
+        assert max(polls) < 1.0, polls
+    finally:
+        os.kill(redis_pid, signal.SIGCONT)
+    job = stack.wait_done(job_id, timeout=150)
+    assert job["progress"] == 1.0
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 24 MB tmpfs for the job storage (skipped where this process may not mount one)."""
+    import subprocess
+
+    mount = tmp_path / "small"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def _fill(disk: Path) -> Path:
+    """Write a file until ``disk`` has no space left; returns it (remove it to free the space)."""
+    filler = disk / "filler"
+    with open(filler, "wb") as f:
+        try:
+            while True:
+                f.write(b"\0" * 65536)
+                f.flush()
+        except OSError:
+            pass
+    return filler
+
+
+def test_a_full_job_storage(own_stack, photoset, small_disk):
+    """An upload to a full disk answers 507 insufficient_storage (it was a 500 internal_error,
+    read as a bug) and leaves nothing; DELETE, how a user frees space, deletes a running job
+    even though its record cannot be rewritten (it answered 500 and the job stayed)."""
+    stack = own_stack(TREECORE_IT_STAGE_DELAY="30", TREECORE_RECOVER_ORPHANS="false")
+    stack.data_dir = small_disk / "jobs"
+    stack.env["TREECORE_DATA_DIR"] = str(stack.data_dir)
+    stack.start_worker()
+    stack.start_api()
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    stack.wait_job(job_id, lambda j: j["stage"] == "calibrate", 60, "to be running")
+    before = leftovers(stack.data_dir)
+    filler = _fill(small_disk)
+    try:
+        r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+        assert r.status_code == 507 and r.json()["error"]["code"] == "insufficient_storage", r.text
+        assert [p for p in leftovers(stack.data_dir) if p not in before
+                and not p.startswith(job_id)] == []
+        r = stack.client.delete(f"/jobs/{job_id}")
+        assert r.status_code == 200 and r.json()["deleted"] and r.json()["state"] == "cancelled", r.text
+        assert not (stack.data_dir / job_id).exists()
+    finally:
+        filler.unlink()
+    assert stack.client.get(f"/jobs/{job_id}").status_code == 404
+
+
+def test_a_job_that_gives_up_says_on_what(tmp_path, monkeypatch):
+    """A stage's transient errors (a full disk: OSError) are retried, then the job is enqueued
+    again up to ``max_recoveries`` times; it failed 'restarted 5 times without finishing',
+    with nothing on what kept it from finishing. The last such error now ends the message,
+    without server paths."""
+    import errno
+
+    from worker import jobs, tasks
+    from worker.jobs import JobStore
+    from worker.recovery import Recovery
+    from worker.settings import Settings
+
+    settings = Settings(data_dir=tmp_path / "jobs", redis_url=MAIN_REDIS_URL, max_recoveries=0)
+    store = JobStore(settings)
+    job_id = jobs.new_job_id()
+    record = jobs.new_record(job_id, {}, {})
+    record.update(state="running", stage="reconstruct")
+    (store.root / job_id).mkdir(parents=True)
+    JobStore.write_initial(store.root / job_id, record)
+    monkeypatch.setattr(tasks, "_store", store)  # the worker's store, on this data dir
+    where = store.job_dir(job_id) / ".reconstruct.tmp-host-1-abcdef12" / "grid.npz"
+    exc = OSError(errno.ENOSPC, "No space left on device", str(where))
+    tasks.reconstruct.on_failure(exc, "task-id", (job_id,), {}, None)  # retries spent
+    assert Recovery(store, settings)._recover(job_id, store.read_disk(job_id), "lost") is False
+    error = store.get(job_id)["error"]
+    assert error["code"] == "gave_up" and "No space left on device" in error["message"], error
+    assert str(store.root) not in error["message"]
