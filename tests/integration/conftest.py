@@ -228,6 +228,12 @@ class Stack:
             self.api.stop()
 
     # -------------------------------------------------------------- jobs
+    def submit(self, photoset: Path) -> str:
+        """Upload a photo set with its cameras; the new job's id."""
+        r = upload(self.client, photo_files(photoset), cameras_bytes(photoset))
+        assert r.status_code == 202, r.text
+        return r.json()["id"]
+
     def job(self, job_id: str) -> dict:
         r = self.client.get(f"/jobs/{job_id}")
         assert r.status_code == 200, r.text

@@ -33,9 +33,7 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
                       TREECORE_VISIBILITY_TIMEOUT_S="60" if how == "orphan_scan" else "8")
     first = stack.start_worker("doomed")
     stack.start_api()
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
+    job_id = stack.submit(photoset)
     job = stack.wait_job(job_id, lambda j: j["stage"] == "reconstruct" and j["progress"] > 0.35,
                          60, "to be inside reconstruct")
     first.kill9()
@@ -73,9 +71,7 @@ def test_worker_killed_in_a_view_of_the_fan_out(own_stack, photoset):
     stack = own_stack(TREECORE_IT_STAGE_DELAY="4", TREECORE_VISIBILITY_TIMEOUT_S="300")
     first = stack.start_worker("doomed")
     stack.start_api()
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
+    job_id = stack.submit(photoset)
     record = stack.data_dir / job_id / "job.json"
 
     def a_view_running():
@@ -220,9 +216,7 @@ def test_redis_restarted_mid_job(own_stack, own_redis, photoset):
     stack = own_stack(TREECORE_IT_STAGE_DELAY=DELAY)
     stack.start_worker()
     stack.start_api()
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
+    job_id = stack.submit(photoset)
     stack.wait_job(job_id, lambda j: j["stage"] == "reconstruct", 60, "to be inside reconstruct")
 
     own_redis.stop()  # everything in Redis is gone: queue, unacked task, records, markers
@@ -306,9 +300,7 @@ def test_a_stage_that_kills_its_worker_gives_up(own_stack, photoset):
                       TREECORE_RECOVER_ORPHANS="false")
     worker = stack.start_worker("crashing", pool="prefork")
     stack.start_api()
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
+    job_id = stack.submit(photoset)
     job = stack.wait_job(job_id, lambda j: j["state"] != "running" and j["state"] != "queued", 120,
                          "to give up")
     assert job["state"] == "failed" and job["error"]["code"] == "gave_up", job
@@ -386,9 +378,7 @@ def test_a_full_job_storage(own_stack, photoset, small_disk):
     stack.env["TREECORE_DATA_DIR"] = str(stack.data_dir)
     stack.start_worker()
     stack.start_api()
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
+    job_id = stack.submit(photoset)
     stack.wait_job(job_id, lambda j: j["stage"] == "calibrate", 60, "to be running")
     before = leftovers(stack.data_dir)
     filler = _fill(small_disk)
