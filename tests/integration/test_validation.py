@@ -91,6 +91,15 @@ def _bad_deflate_zip(name: str, data: bytes) -> bytes:
     return bytes(raw)
 
 
+def _deflated_zip(entries: dict[str, bytes]) -> bytes:
+    """A zip of ``entries``, compressed: small on the wire, large once unpacked."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in entries.items():
+            zf.writestr(name, data)
+    return buf.getvalue()
+
+
 def _frames(photoset) -> dict:
     return json.loads(cameras_bytes(photoset))
 
@@ -136,8 +145,10 @@ def _cases(photoset) -> dict:
         "zip_symlink": (dict(photos=[("a.zip", _symlink_zip("/etc/passwd"))]), 422, "unsafe_zip"),
         "zip_corrupt": (dict(photos=[("a.zip", b"PK\x03\x04 this is not really a zip")]), 422, "bad_zip"),
         "zip_bad_deflate": (dict(photos=[("a.zip", _bad_deflate_zip("r_0.png", r0))]), 422, "bad_zip"),
-        "zip_bomb": (dict(photos=[("a.zip", zip_of({"r_0.png": r0, "bomb.bin": b"\0" * 3_000_000}))]),
-                     413, "job_too_large"),
+        # deflated, so that the request is small: only the zip's directory tells (a stored
+        # bomb was refused by its Content-Length, and an unchecked directory went unnoticed)
+        "zip_bomb": (dict(photos=[("a.zip", _deflated_zip(dict(photos, **{
+            "transforms_train.json": cams, "bomb.bin": b"\0" * 3_000_000})))]), 413, "job_too_large"),
         "zip_and_files": (dict(photos=[("a.zip", zipped_photoset(photoset))] + photos[:1]), 400,
                           "bad_request"),
         "duplicate_name": (dict(photos=photos + photos[:1], cameras=cams), 422, "duplicate_name"),
