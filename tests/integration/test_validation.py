@@ -11,6 +11,7 @@ import stat
 import time
 import zipfile
 
+import httpx
 import numpy as np
 import OpenImageIO as oiio
 import pytest
@@ -224,6 +225,50 @@ def test_bad_upload(api, photoset, case):
     assert body["error"]["code"] == code, body
     assert body["error"]["message"]
     assert str(api.data_dir) not in body["error"]["message"]  # no server folder in what users see
+    assert leftovers(api.data_dir) == []
+
+
+def _at_limits(photoset) -> dict:
+    """name -> request kwargs for `upload` of an upload at exactly one of LIMITS."""
+    photos = photo_files(photoset)
+    extra = [(f"x_{k}.png", png(80 + k, 80)) for k in range(LIMITS["max_files"] - len(photos))]
+    return {
+        "max_files": dict(photos=photos + extra),
+        "max_files_in_zip": dict(photos=[("a.zip", zip_of(dict(photos + extra)))]),
+        "max_file_bytes": dict(photos=photos, cameras=cameras_bytes(photoset).ljust(LIMITS["max_file_bytes"])),
+        "max_pixels": dict(photos=photos[:2] + [("edge.png", png(200, 200, noise=False))]),
+    }
+
+
+@pytest.mark.parametrize("limit", ["max_files", "max_files_in_zip", "max_file_bytes", "max_pixels"])
+def test_an_upload_at_a_limit_is_taken(api, photoset, limit):
+    """Each limit is the most allowed (8 photos, 200000 bytes, 200x200 pixels), not the
+    least refused."""
+    r = upload(api, **_at_limits(photoset)[limit])
+    assert r.status_code == 202, r.text
+    assert api.delete(f"/jobs/{r.json()['id']}").status_code == 200
+    assert leftovers(api.data_dir) == []
+
+
+def test_a_repeated_field_is_refused(api, photoset):
+    photos = [("photos", (name, data)) for name, data in photo_files(photoset)]
+    cams = cameras_bytes(photoset)
+    for files, data in (([("cameras", ("a.json", cams)), ("cameras", ("b.json", cams))], None),
+                        ([("cameras", ("a.json", cams))], {"params": ["{}", '{"preview_size": 32}']})):
+        r = api.post("/jobs", files=photos + files, data=data)
+        assert r.status_code == 400 and r.json()["error"]["code"] == "bad_request", r.text
+        assert "more than one" in r.json()["error"]["message"]
+    assert leftovers(api.data_dir) == []
+
+
+def test_an_upload_without_content_length_is_refused(api, photoset):
+    """A chunked upload has no Content-Length to check against TREECORE_MAX_JOB_BYTES before
+    the body is read: 411."""
+    request = httpx.Request("POST", "http://test/jobs", files=[
+        ("photos", (name, data)) for name, data in photo_files(photoset)])
+    body = request.read()
+    r = api.post("/jobs", content=iter([body]), headers={"content-type": request.headers["content-type"]})
+    assert r.status_code == 411 and r.json()["error"]["code"] == "length_required", r.text
     assert leftovers(api.data_dir) == []
 
 
