@@ -330,12 +330,18 @@ def test_unknown_and_malformed_job_ids(api):
 def test_accepted_job_layout_and_409_until_finished(api, photoset, redis_db):
     """A valid zip upload (cameras inside) is laid out for the stages; nothing to download
     until it has run; delete removes it everywhere."""
-    r = upload(api, [("tree.zip", zipped_photoset(photoset))], params='{"preview_size": 32}')
+    extra = {"tree/notes.txt": b"taken at noon", "__MACOSX/tree/train/._r_0.png": b"\0"}
+    zipped = zipfile.ZipFile(io.BytesIO(zipped_photoset(photoset)))
+    entries = dict({i.filename: zipped.read(i) for i in zipped.infolist()}, **extra)
+    r = upload(api, [("tree.zip", zip_of(entries))], params='{"preview_size": 32}')
     assert r.status_code == 202, r.text
     job = r.json()
     job_id = job["id"]
     assert job["state"] == "queued" and job["input"]["photos"] == 6
+    assert sorted(job["input"]["ignored"]) == sorted(extra)
     folder = api.data_dir / job_id
+    # the upload's staging copies went (only the record, its lock and the stages' input stay)
+    assert sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) == ["input", "job.json"]
     names = sorted(p.name for p in (folder / "input").iterdir())
     assert names == sorted([n for n, _ in photo_files(photoset)] + ["transforms.json"])
     meta = json.loads((folder / "input" / "transforms.json").read_text())
