@@ -363,6 +363,20 @@ def test_accepted_job_layout_and_409_until_finished(api, photoset, redis_db):
     assert not redis_db.exists(f"treecore:job:{job_id}", f"treecore:job:{job_id}:enqueued")
 
 
+def test_the_service_answers_from_disk_when_redis_holds_an_older_copy(api, photoset, redis_db):
+    """A Redis that missed an update (a write that timed out, then came back) holds an older
+    record: the newer job.json is answered, and the Redis copy repaired from it."""
+    r = upload(api, photo_files(photoset), cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    key = f"treecore:job:{job_id}"
+    older = dict(json.loads(redis_db.get(key)), state="running", updated_at="2020-01-01T00:00:00.000Z")
+    redis_db.set(key, json.dumps(older))
+    assert api.get(f"/jobs/{job_id}").json()["state"] == "queued"
+    assert json.loads(redis_db.get(key)) == json.loads((api.data_dir / job_id / "job.json").read_text())
+    assert api.delete(f"/jobs/{job_id}").status_code == 200
+
+
 def _colmap_model(names: list[str], size: int = 80, points: bool = True) -> bytes:
     """A zipped COLMAP text model: one pinhole camera, the images on a small arc (and an
     empty points3D.txt unless not ``points``)."""
