@@ -443,6 +443,14 @@ def test_bearer_token(redis_db, tmp_path, photoset):
         ok = {"Authorization": "Bearer s3cret-token"}
         assert client.get(job, headers=ok).status_code == 404
         assert client.delete(job, headers=ok).status_code == 404
+        # the browser's routes take the token as ?token= too, but only the right one
+        for path in (f"{job}/viewer", f"{job}/viewer/data/header.json", f"{job}/glb"):
+            for params in ({}, {"token": "wrong-token"}, {"token": ""}):
+                r = client.get(path, params=params)
+                assert r.status_code == 401, (path, params, r.text)
+                assert r.json()["error"]["code"] == "unauthorized"
+            assert client.get(path, params={"token": "s3cret-token"}).status_code == 404
+            assert client.get(path, headers=ok).status_code == 404
 
 
 def test_healthz_reports_redis_down(tmp_path):
