@@ -3,17 +3,20 @@ from __future__ import annotations
 
 import io
 import json
+import time
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 
+import httpx
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+import redis
 
 from worker.jobs import parse_iso
 
-from .conftest import (Stack, cameras_bytes, leftovers, photo_files, tail, upload, wait_for,
-                       zipped_photoset)
+from .conftest import (Stack, cameras_bytes, leftovers, photo_files, start_api, tail, upload,
+                       wait_for, zipped_photoset)
 
 pytestmark = pytest.mark.integration
 
@@ -48,6 +51,10 @@ def test_upload_poll_download(stack: Stack, photoset):
     for name in ("reconstruct", "pack", "preview"):
         assert stages[name]["state"] == "done" and stages[name]["seconds"] > 0, stages[name]
     assert all(s["state"] in ("done", "skipped") for s in job["stages"])
+    for s in job["stages"]:  # when each ran, in order
+        assert s["started_at"] <= s["finished_at"] <= job["finished_at"], s
+    # the enqueued marker goes when the job ends (it stayed, a key per job, for ever)
+    assert not redis.Redis.from_url(stack.redis_url).exists(f"treecore:job:{job_id}:enqueued")
 
     r = stack.client.get(f"/jobs/{job_id}/bundle")
     assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
