@@ -135,6 +135,33 @@ def test_upload_poll_download(stack: Stack, photoset):
     assert not (stack.data_dir / job_id).exists()
 
 
+def test_the_preview_limit_and_cache_of_an_api(stack: Stack, photoset):
+    """An API with TREECORE_MAX_PREVIEW_PIXELS=4096 and TREECORE_MAX_CACHED_FILES=2 (the
+    shared stack's defaults cannot be passed: 4096 x 4096 is the query's own limit) refuses a
+    larger preview and keeps the newest two of the previews it renders."""
+    from service.files import preview_name
+
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    stack.wait_done(job_id)
+    env = dict(stack.env, TREECORE_MAX_PREVIEW_PIXELS="4096", TREECORE_MAX_CACHED_FILES="2")
+    api, url = start_api(env, stack.logdir)
+    try:
+        with httpx.Client(base_url=url, timeout=60) as client:
+            r = client.get(f"/jobs/{job_id}/preview", params={"width": 65, "height": 64})
+            assert r.status_code == 413 and r.json()["error"]["code"] == "too_many_pixels", \
+                (r.status_code, r.headers["content-type"])
+            for azimuth in (0, 90, 180):
+                r = client.get(f"/jobs/{job_id}/preview", params={"azimuth": azimuth, "width": 64, "height": 64})
+                assert r.status_code == 200, r.text
+    finally:
+        api.stop()
+    kept = sorted(p.name for p in (stack.data_dir / job_id / "previews").glob("*.png"))
+    assert kept == sorted(preview_name(a, None, None, 64, 64) for a in (90.0, 180.0))
+    assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
+
+
 def test_five_jobs_at_once_on_two_workers(stack: Stack, photoset):
     """Five jobs, three upload forms, two workers sharing the queue."""
     extra = stack.start_worker("second")
