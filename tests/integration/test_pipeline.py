@@ -213,6 +213,23 @@ def test_cancel_running_job(stack: Stack, photoset):
     assert [p for p in leftovers(stack.data_dir) if not p.endswith("preview.png")] == []
 
 
+def test_a_cancelled_stage_stops_at_its_next_progress_report(own_stack, photoset):
+    """DELETE while a stage runs (20 s here, reporting every 2 s): the stage stops at its
+    next report and its worker takes the next job, rather than running the stage out."""
+    stack = own_stack(TREECORE_IT_STAGE_DELAY="20")
+    worker = stack.start_worker("only")
+    stack.start_api()
+    photos, cams = photo_files(photoset), cameras_bytes(photoset)
+    first = upload(stack.client, photos, cams).json()["id"]
+    stack.wait_job(first, lambda j: j["state"] == "running", 30, "to run")
+    second = upload(stack.client, photos, cams).json()["id"]
+    assert stack.client.delete(f"/jobs/{first}").status_code == 200
+    stack.wait_job(second, lambda j: j["state"] == "running", 8, "the next job to run")
+    assert f"job {first}: cancelled or deleted during calibrate" in tail(worker.log, 400)
+    assert not (stack.data_dir / first).exists()
+    assert stack.client.delete(f"/jobs/{second}").status_code == 200
+
+
 def test_a_failed_job_names_photos_not_server_paths(stack: Stack):
     """Flat photos without cameras fail in calibration; the error names the photos as they
     were uploaded and shows nothing of the server's disk. (Three: fewer than
