@@ -277,6 +277,11 @@ def test_failing_job_reports_its_error(stack: Stack, photoset):
     assert 0 <= failed[0]["seconds"] == pytest.approx(ran, abs=2e-3)
     r = stack.client.get(f"/jobs/{job_id}/bundle")
     assert r.status_code == 409 and "failed" in r.json()["error"]["message"]
+    # an ended job is no one's to recover: past the recovery grace (2 s, scans every 1 s) it
+    # has no enqueued marker and was not enqueued again
+    time.sleep(4.5)
+    assert not redis.Redis.from_url(stack.redis_url).exists(f"treecore:job:{job_id}:enqueued")
+    assert json.loads((stack.data_dir / job_id / "job.json").read_text())["recoveries"] == 0
     stack.client.delete(f"/jobs/{job_id}")
 
 
