@@ -296,6 +296,7 @@ def test_textures_fan_out_over_workers(own_stack, photoset):
     job = stack.wait_done(r.json()["id"])
     textures = next(s for s in job["stages"] if s["name"] == "textures")
     assert textures["state"] == "done" and textures["views_done"] == textures["views_total"] == 6
+    assert [s["attempts"] for s in job["stages"]] == [1] * 6  # the six view tasks are not attempts
     info = textures["info"]
     assert info["views_fanned_out"] == 6, info
     assert textures["seconds"] >= info["view_seconds_max"] > 0, textures
