@@ -43,7 +43,17 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
     half_written = _left_by_killed_writers(stack.data_dir / job_id)
 
     stack.start_worker("rescuer")
-    job = stack.wait_done(job_id, timeout=120)
+    seen = []  # (the job's progress, reconstruct's) at every poll, through the rescue
+
+    def ended(j: dict) -> bool:
+        seen.append((j["progress"], next(s["progress"] for s in j["stages"] if s["name"] == "reconstruct")))
+        return j["state"] in ("succeeded", "failed", "cancelled")
+
+    stack.wait_job(job_id, ended, 120, "to finish")
+    job = stack.wait_done(job_id)
+    # the second attempt counts from where the first got to: progress never falls
+    assert [p for p, _ in seen] == sorted(p for p, _ in seen), seen
+    assert [r for _, r in seen] == sorted(r for _, r in seen), seen
     stages = {s["name"]: s for s in job["stages"]}
     assert stages["reconstruct"]["attempts"] >= 2  # the killed attempt, and the redelivered one
     assert stages["calibrate"]["attempts"] == 1  # stages already done were not run again
