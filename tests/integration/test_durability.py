@@ -143,6 +143,33 @@ def test_one_crash_in_the_fan_out_costs_one_recovery(tmp_path, monkeypatch):
         store.clear_marker(job_id)
 
 
+def test_concurrent_updates_of_a_record_are_never_lost(main_redis, tmp_path):
+    """Workers and the API change one job.json at once (progress, views done, a cancel), each
+    a read-modify-write under the job's flock: none is lost. Four stores (their own file
+    descriptors, as four processes have) add 1 fifty times each."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from worker.jobs import JobStore, new_job_id, new_record
+    from worker.settings import Settings
+
+    settings = Settings(data_dir=tmp_path / "jobs", redis_url=main_redis)
+    job_id = new_job_id()
+    (settings.data_root / job_id).mkdir()
+    JobStore.write_initial(settings.data_root / job_id, new_record(job_id, {}, {}))
+
+    def add(_):
+        store = JobStore(settings)
+        for _ in range(50):
+            store.update(job_id, lambda r: r.update(recoveries=r["recoveries"] + 1))
+
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(add, range(4)))
+    store = JobStore(settings)
+    assert store.read_disk(job_id)["recoveries"] == 200
+    assert store.get_redis(job_id)["recoveries"] == 200  # the Redis copy is the last one written
+    assert store.delete(job_id)
+
+
 def _left_by_killed_writers(job_dir: Path) -> list[Path]:
     """What writers killed midway would leave beside outputs of the stages a job has still to
     run (reconstruct, the textures of view 0, pack replacing a bundle, preview's record): the
