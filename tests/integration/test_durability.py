@@ -276,7 +276,7 @@ def test_redis_restarted_mid_job(own_stack, own_redis, photoset):
 def test_queued_jobs_survive_redis_restart(own_stack, own_redis, photoset):
     """Jobs waiting in a queue that Redis forgets, and a job uploaded while Redis is down,
     all run once a worker comes up."""
-    stack = own_stack()
+    stack = own_stack(TREECORE_RECOVERY_GRACE_S="4")
     stack.start_api()
     photos, cams = photo_files(photoset), cameras_bytes(photoset)
     queued = [upload(stack.client, photos, cams).json()["id"] for _ in range(2)]
@@ -296,6 +296,11 @@ def test_queued_jobs_survive_redis_restart(own_stack, own_redis, photoset):
         assert stack.job(job_id)["state"] == "queued"
 
     stack.start_worker()
+    # a job looks lost for the recovery grace before it is enqueued again (not at first sight)
+    time.sleep(1.5)
+    for job_id in queued:
+        record = json.loads((stack.data_dir / job_id / "job.json").read_text())
+        assert (record["state"], record["recoveries"]) == ("queued", 0), job_id
     for job_id in queued:
         job = stack.wait_done(job_id, timeout=120)
         assert job["progress"] == 1.0
