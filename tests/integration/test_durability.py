@@ -464,3 +464,28 @@ def test_a_job_that_gives_up_says_on_what(tmp_path, monkeypatch):
     error = store.get(job_id)["error"]
     assert error["code"] == "gave_up" and "No space left on device" in error["message"], error
     assert str(store.root) not in error["message"]
+
+def test_a_job_lost_again_after_max_recoveries_fails(own_stack, own_redis, photoset):
+    """TREECORE_MAX_RECOVERIES=1: a job the broker lost is enqueued again once; lost a second
+    time, it fails with gave_up rather than run again."""
+    stack = own_stack(TREECORE_MAX_RECOVERIES="1", TREECORE_IT_STAGE_DELAY="30")
+    stack.start_api()
+    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    record = stack.data_dir / job_id / "job.json"
+    own_redis.restart()  # lost once
+    stack.start_worker()
+
+    def recovered_and_running():
+        try:
+            r = json.loads(record.read_text())
+        except (OSError, ValueError):  # between its atomic rewrites
+            return None
+        return r["recoveries"] == 1 and r["state"] == "running"
+
+    wait_for(recovered_and_running, 30, "the job to be recovered once and run", stack.logs)
+    own_redis.restart()  # lost again, inside its first (30 s) stage
+    job = stack.wait_job(job_id, lambda j: j["state"] != "running", 20, "to end")
+    assert job["state"] == "failed" and job["error"]["code"] == "gave_up", job
+    assert json.loads(record.read_text())["recoveries"] == 1
