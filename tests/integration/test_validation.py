@@ -150,6 +150,9 @@ def _cases(photoset) -> dict:
         # bomb was refused by its Content-Length, and an unchecked directory went unnoticed)
         "zip_bomb": (dict(photos=[("a.zip", _deflated_zip(dict(photos, **{
             "transforms_train.json": cams, "bomb.bin": b"\0" * 3_000_000})))]), 413, "job_too_large"),
+        # ignored entries count too: a zip's directory of millions of entries is refused unread
+        "zip_many_entries": (dict(photos=[("a.zip", zip_of(dict(
+            photos, **{f"notes/{k}.txt": b"" for k in range(181)})))]), 413, "too_many_files"),
         "zip_and_files": (dict(photos=[("a.zip", zipped_photoset(photoset))] + photos[:1]), 400,
                           "bad_request"),
         "duplicate_name": (dict(photos=photos + photos[:1], cameras=cams), 422, "duplicate_name"),
@@ -207,7 +210,7 @@ def _cases(photoset) -> dict:
 
 CASES = ["text_as_png", "text_file", "gif_photo", "no_extension", "empty_file", "truncated_png", "truncated_jpeg", "too_many_files", "file_too_large",
          "job_too_large", "too_many_pixels", "zip_slip", "zip_slip_backslash", "zip_absolute_path",
-         "zip_symlink", "zip_corrupt", "zip_bad_deflate", "zip_bomb", "zip_and_files", "duplicate_name", "duplicate_stem",
+         "zip_symlink", "zip_corrupt", "zip_bad_deflate", "zip_bomb", "zip_many_entries", "zip_and_files", "duplicate_name", "duplicate_stem",
          "duplicate_in_zip", "missing_photo", "unmatched_photo", "cameras_not_json",
          "cameras_no_frames", "cameras_bad_frame", "cameras_wrong_size", "cameras_too_deep", "cameras_zero_angle",
          "cameras_infinite_size", "colmap_garbage", "params_not_json", "params_not_object",
