@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import stat
+import subprocess
 import time
 import zipfile
 
@@ -464,6 +466,27 @@ def test_healthz_reports_redis_down(tmp_path):
         r = client.get("/healthz")
         assert r.status_code == 503
         assert r.json() == {"status": "degraded", "redis": False, "storage": True}
+
+
+def test_healthz_reports_storage_not_writable(redis_db, tmp_path):
+    settings = Settings(redis_url=REDIS_URL, data_dir=tmp_path / "jobs")
+    root = settings.data_root
+    root.chmod(0o555)
+    locked = ["chattr", "+i", str(root)] if os.access(root, os.W_OK) else None  # root: mode bits do not stop it
+    if locked and subprocess.run(locked, capture_output=True).returncode != 0:
+        root.chmod(0o755)
+        pytest.skip("cannot make a folder read-only here (root, and no chattr +i)")
+    app = create_app()
+    app.dependency_overrides[get_settings] = lambda: settings
+    try:
+        with TestClient(app) as client:
+            r = client.get("/healthz")
+    finally:
+        if locked:
+            subprocess.run(["chattr", "-i", str(root)], check=True)
+        root.chmod(0o755)
+    assert r.status_code == 503
+    assert r.json() == {"status": "degraded", "redis": True, "storage": False}
 
 
 def test_docs(api):
