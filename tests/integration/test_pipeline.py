@@ -51,6 +51,7 @@ def test_upload_poll_download(stack: Stack, photoset):
     for name in ("reconstruct", "pack", "preview"):
         assert stages[name]["state"] == "done" and stages[name]["seconds"] > 0, stages[name]
     assert all(s["state"] in ("done", "skipped") for s in job["stages"])
+    assert job["started_at"] == stages["calibrate"]["started_at"]  # the job started with its first stage
     for s in job["stages"]:  # when each ran, in order
         assert s["started_at"] <= s["finished_at"] <= job["finished_at"], s
     # the enqueued marker goes when the job ends (it stayed, a key per job, for ever)
