@@ -465,6 +465,7 @@ def test_a_job_that_gives_up_says_on_what(tmp_path, monkeypatch):
     assert error["code"] == "gave_up" and "No space left on device" in error["message"], error
     assert str(store.root) not in error["message"]
 
+
 def test_a_job_lost_again_after_max_recoveries_fails(own_stack, own_redis, photoset):
     """TREECORE_MAX_RECOVERIES=1: a job the broker lost is enqueued again once; lost a second
     time, it fails with gave_up rather than run again."""
