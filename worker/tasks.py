@@ -175,22 +175,21 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
             params = parse_params(record["params"])
             job_dir = store.job_dir(job_id)
             progress = _reporter(task, store, job_id, name, view)
-            try:
+            try:  # up to the record saying done: a retry must not find this run "running"
                 if view is None:
                     result = stages.run(name, job_dir, params, progress)
+                    result = _with_fan_out(store.read_disk(job_id) or record, name, result)
+                    stages.record(job_dir, result)  # job/stages/<name>.json, gathered into the manifest
                 else:
                     result = stages.textures_view(job_dir, params, view, progress)
+                if store.update(job_id, lambda r: _mark_done(r, name, view, result)) is None:
+                    raise JobGone(job_id)
             except Exception as exc:
                 if not _is_active(store.read_disk(job_id)):
                     raise JobCancelled(job_id) from None
                 if isinstance(exc, TRANSIENT):  # a retry follows: not running meanwhile
                     _mark_pending(store, job_id, name, view)
                 raise
-            if view is None:
-                result = _with_fan_out(store.read_disk(job_id) or record, name, result)
-                stages.record(job_dir, result)  # job/stages/<name>.json, gathered into the manifest
-            if store.update(job_id, lambda r: _mark_done(r, name, view, result)) is None:
-                raise JobGone(job_id)
     except (JobGone, JobCancelled):
         store.remove_leftovers(job_id)
         logger.info("job %s: cancelled or deleted during %s", job_id, name)

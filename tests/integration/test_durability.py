@@ -490,3 +490,25 @@ def test_a_job_lost_again_after_max_recoveries_fails(own_stack, own_redis, photo
     job = stack.wait_job(job_id, lambda j: j["state"] != "running", 20, "to end")
     assert job["state"] == "failed" and job["error"]["code"] == "gave_up", job
     assert json.loads(record.read_text())["recoveries"] == 1
+
+
+def test_a_transient_error_after_a_stage_ran_is_no_lost_worker(own_stack, photoset):
+    """A stage that ran, then could not keep its result (job/stages/<name>.json: an OSError,
+    transient): its retries run it again. The record showed it still running, so each retry
+    took it for a run that died with its worker: a recovery counted, and with
+    TREECORE_MAX_RECOVERIES=0 the job failed at the first retry, 'killed, or crashed'. It
+    gives up only once its retries and recoveries are spent, on the error itself."""
+    stack = own_stack(TREECORE_TASK_MAX_RETRIES="1", TREECORE_MAX_RECOVERIES="0",
+                      TREECORE_RECOVER_ORPHANS="false")
+    stack.start_api()
+    job_id = stack.submit(photoset)
+    (stack.data_dir / job_id / "stages" / "calibrate.json").mkdir(parents=True)  # cannot be written
+    worker = stack.start_worker()
+    job = stack.wait_job(job_id, lambda j: j["state"] == "failed", 60, "to give up")
+    assert job["error"]["code"] == "gave_up", job
+    assert "killed, or crashed" not in job["error"]["message"], job["error"]
+    assert "IsADirectoryError" in job["error"]["message"], job["error"]
+    calibrate = next(s for s in job["stages"] if s["name"] == "calibrate")
+    assert calibrate["attempts"] == 2, calibrate  # the run and its retry
+    assert "died with its worker" not in tail(worker.log, 5000)
+    assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
