@@ -21,6 +21,12 @@ _HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "
                501: "not_implemented", 503: "unavailable", 507: "insufficient_storage"}
 
 
+def storage_full(exc: BaseException) -> bool:
+    """Whether ``exc`` is the server's job storage out of space (answered 507, not blamed on
+    the request)."""
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
 class ApiError(Exception):
     """An error answered to the client: HTTP ``status``, a stable ``code`` and a message
     saying what was wrong and where."""
@@ -99,7 +105,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(OSError)
     async def _os_error(request: Request, exc: OSError):
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):  # the server's fault, but not a bug
+        if storage_full(exc):  # the server's fault, but not a bug
             log.error("job storage full on %s %s: %s", request.method, request.url.path, exc)
             return error_response(507, "insufficient_storage", "the server's job storage is full; "
                                   "try again later (deleting finished jobs frees space)")

@@ -41,7 +41,7 @@ from treecore.photoset import (find_colmap_model, is_photo_name, is_trimap_name,
 from worker.jobs import JobStore, new_job_id, new_record
 from worker.settings import Settings
 
-from .errors import ApiError
+from .errors import ApiError, storage_full
 
 log = logging.getLogger(__name__)
 
@@ -222,6 +222,8 @@ def _extract_zip(item: Incoming, staging: Path, settings: Settings, budget: _Bud
             except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError,
                     NotImplementedError, RuntimeError, zlib.error, OSError) as exc:
                 # zlib.error: a damaged deflate stream; OSError: truncation on read
+                if storage_full(exc):  # writing the entry out, not the zip's fault: 507
+                    raise
                 raise _bad("bad_zip", f"{what}: cannot be unpacked ({exc})") from None
             if is_image:
                 name = client_basename(rel.name, what)

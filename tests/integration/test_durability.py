@@ -17,7 +17,7 @@ import redis
 from treecore.paths import temp_sibling
 
 from .conftest import (MAIN_REDIS_URL, cameras_bytes, leftovers, make_photoset, photo_files, tail,
-                       upload, wait_for)
+                       upload, wait_for, zipped_photoset)
 
 pytestmark = pytest.mark.integration
 
@@ -426,6 +426,10 @@ def test_a_full_job_storage(own_stack, photoset, small_disk):
     filler = _fill(small_disk)
     try:
         r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
+        assert r.status_code == 507 and r.json()["error"]["code"] == "insufficient_storage", r.text
+        # a zip too: its entries could not be unpacked for want of space (422 bad_zip, "cannot
+        # be unpacked ([Errno 28] No space left on device)", blamed the user's zip)
+        r = upload(stack.client, [("tree.zip", zipped_photoset(photoset))])
         assert r.status_code == 507 and r.json()["error"]["code"] == "insufficient_storage", r.text
         assert [p for p in leftovers(stack.data_dir) if p not in before
                 and not p.startswith(job_id)] == []
