@@ -9,7 +9,9 @@ coverage and is never gamma-converted.
 """
 from __future__ import annotations
 
+import errno
 import os
+import shutil
 import struct
 import zlib
 from pathlib import Path
@@ -304,10 +306,34 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
             raise InputError(f"{path}: no image writer for this extension ({_oiio_error(tmp)})")
         try:
             if not out.open(str(tmp), spec) or not out.write_image(np.ascontiguousarray(arr)):
-                raise InputError(f"{path}: could not write image ({_one_line(out.geterror(), tmp)})")
+                raise _write_error(path, tmp, out.geterror(), arr.nbytes)
         finally:
             out.close()
+        # The PNG writer tells a write that fell short (a full disk) only here, and a good
+        # TIFF leaves a warning here too: only the first is an error.
+        error = out.geterror()
+        if error and _no_room(tmp, arr.nbytes):
+            raise _write_error(path, tmp, error, arr.nbytes)
     return path
+
+
+def _no_room(tmp: Path, nbytes: int) -> bool:
+    """Whether the folder of ``tmp`` has less room left than an image of ``nbytes`` pixel
+    bytes (or 1 MiB) needs."""
+    try:
+        return shutil.disk_usage(tmp.parent).free < max(nbytes, 1 << 20)
+    except OSError:
+        return False
+
+
+def _write_error(path: Path, tmp: Path, message: str, nbytes: int) -> Exception:
+    """The error of an image OpenImageIO could not write: OSError ENOSPC when its folder has
+    no room left (OpenImageIO says only that a write fell short), so that it is taken as the
+    server's (a worker retries it, the API answers 507), else InputError."""
+    text = f"{path}: could not write image ({_one_line(message, tmp)})"
+    if _no_room(tmp, nbytes):
+        return OSError(errno.ENOSPC, f"no space left on device: {text}")
+    return InputError(text)
 
 
 def utf8_name(path: str | os.PathLike, option: str | None = None) -> str:
