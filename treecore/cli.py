@@ -473,6 +473,7 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 # ----------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
+    from .demo import DEMO_SIZES
     from .params import MAX_LEVEL, PipelineParams
 
     defaults = PipelineParams()  # what a run without --params uses, for the help texts
@@ -485,8 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="synthetic tree through the whole pipeline (no services)")
     d.add_argument("--out", required=True, help="output folder: photos/ (the synthetic photo set, to "
                    "upload or to treecore run), bundle/, renders/, side_by_side.png, summary.txt")
-    d.add_argument("--size", type=int, default=512, help="photo size in pixels (square), 64-2048 "
-                   "(default 512)")
+    d.add_argument("--size", type=int, default=512, help="photo size in pixels (square), "
+                   "%d-%d (default 512)" % DEMO_SIZES)
     d.add_argument("--level", type=int, default=grid.level, help=f"grid level, 1..{MAX_LEVEL} (3**level "
                    f"cells per axis; default {grid.level})")
     d.set_defaults(func=cmd_demo)
