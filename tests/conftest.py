@@ -66,3 +66,31 @@ def tiny_bundle_dir(tmp_path_factory) -> Path:
     run_pipeline(photos, base / "bundle", parse_params({"reconstruct": {"grid": {"level": 3}}},
                                                        PipelineParams), quiet=True)
     return base / "bundle"
+
+
+@pytest.fixture
+def small_disk(tmp_path) -> Path:
+    """A 24 MB tmpfs, unmounted afterwards (skipped where this process may not mount one)."""
+    import subprocess
+
+    mount = tmp_path / "small"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def fill_disk(disk: Path) -> Path:
+    """Write a file until ``disk`` has no space left; returns it (remove it to free the space)."""
+    filler = disk / "filler"
+    with open(filler, "wb") as f:
+        try:
+            while True:
+                f.write(b"\0" * 65536)
+                f.flush()
+        except OSError:
+            pass
+    return filler

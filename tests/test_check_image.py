@@ -109,34 +109,20 @@ def test_a_file_name_that_is_not_utf8_is_an_input_error_naming_it(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, "ok.png"])
 
 
-def test_an_image_written_to_a_full_disk_is_an_oserror_not_an_empty_file(tmp_path):
+def test_an_image_written_to_a_full_disk_is_an_oserror_not_an_empty_file(small_disk):
     """OpenImageIO's PNG writer reports a write that found no space only in geterror(): every
     call returned True and write_image left a 0-byte PNG, which a stage published as done
     (and the API served, a cached empty preview). It is OSError ENOSPC, so that a worker
     retries it and the API answers 507."""
     import errno
-    import subprocess
 
+    from tests.conftest import fill_disk
     from treecore.imageio import write_image
 
-    disk = tmp_path / "small"
-    disk.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
-                      capture_output=True).returncode != 0:
-        pytest.skip("cannot mount a tmpfs here")
-    try:
-        with open(disk / "filler", "wb") as f:
-            try:
-                while True:
-                    f.write(b"\0" * 65536)
-                    f.flush()
-            except OSError:
-                pass
-        image = np.random.default_rng(0).random((256, 256, 4), dtype=np.float32)
-        for name in ("a.png", "a.exr"):
-            with pytest.raises(OSError) as caught:
-                write_image(disk / name, image)
-            assert caught.value.errno == errno.ENOSPC and name in str(caught.value)
-            assert not (disk / name).exists()
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
+    fill_disk(small_disk)
+    image = np.random.default_rng(0).random((256, 256, 4), dtype=np.float32)
+    for name in ("a.png", "a.exr"):
+        with pytest.raises(OSError) as caught:
+            write_image(small_disk / name, image)
+        assert caught.value.errno == errno.ENOSPC and name in str(caught.value)
+        assert not (small_disk / name).exists()

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import redis
 
+from tests.conftest import fill_disk
 from treecore.paths import temp_sibling
 
 from .conftest import (MAIN_REDIS_URL, cameras_bytes, leftovers, make_photoset, photo_files, tail,
@@ -383,34 +384,6 @@ def test_a_redis_that_hangs_holds_no_request(own_stack, own_redis, photoset):
     assert job["progress"] == 1.0
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 24 MB tmpfs for the job storage (skipped where this process may not mount one)."""
-    import subprocess
-
-    mount = tmp_path / "small"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
-    yield mount
-    subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
-def _fill(disk: Path) -> Path:
-    """Write a file until ``disk`` has no space left; returns it (remove it to free the space)."""
-    filler = disk / "filler"
-    with open(filler, "wb") as f:
-        try:
-            while True:
-                f.write(b"\0" * 65536)
-                f.flush()
-        except OSError:
-            pass
-    return filler
-
-
 def test_a_full_job_storage(own_stack, photoset, small_disk):
     """An upload to a full disk answers 507 insufficient_storage (it was a 500 internal_error,
     read as a bug) and leaves nothing; DELETE, how a user frees space, deletes a running job
@@ -423,7 +396,7 @@ def test_a_full_job_storage(own_stack, photoset, small_disk):
     job_id = stack.submit(photoset)
     stack.wait_job(job_id, lambda j: j["stage"] == "calibrate", 60, "to be running")
     before = leftovers(stack.data_dir)
-    filler = _fill(small_disk)
+    filler = fill_disk(small_disk)
     try:
         r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
         assert r.status_code == 507 and r.json()["error"]["code"] == "insufficient_storage", r.text
