@@ -321,6 +321,7 @@ def _mark_pending(store: JobStore, job_id: str, name: str, view: Optional[int]) 
 
 
 def _mark_done(record: dict, name: str, view: Optional[int], result: stages.StageResult) -> None:
+    record.pop("last_error", None)  # the job got past it: a later give-up is not its doing
     entry = record["stages"][name]
     if view is not None:
         entry.setdefault("views", {})[str(view)] = 1.0

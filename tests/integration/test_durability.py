@@ -421,6 +421,7 @@ def test_a_job_that_gives_up_says_on_what(tmp_path, monkeypatch):
     without server paths."""
     import errno
 
+    from treecore import stages
     from worker import jobs, tasks
     from worker.jobs import JobStore
     from worker.recovery import Recovery
@@ -437,6 +438,11 @@ def test_a_job_that_gives_up_says_on_what(tmp_path, monkeypatch):
     where = store.job_dir(job_id) / ".reconstruct.tmp-host-1-abcdef12" / "grid.npz"
     exc = OSError(errno.ENOSPC, "No space left on device", str(where))
     tasks.reconstruct.on_failure(exc, "task-id", (job_id,), {}, None)  # retries spent
+    assert "No space left on device" in store.read_disk(job_id)["last_error"]
+    # a stage done since: the job got past that error, and a later give-up does not cite it
+    store.update(job_id, lambda r: tasks._mark_done(r, "matte", None, stages.StageResult("matte")))
+    assert "last_error" not in store.read_disk(job_id)
+    tasks.reconstruct.on_failure(exc, "task-id", (job_id,), {}, None)  # and met it again
     assert Recovery(store, settings)._recover(job_id, store.read_disk(job_id), "lost") is False
     error = store.get(job_id)["error"]
     assert error["code"] == "gave_up" and "No space left on device" in error["message"], error
