@@ -410,3 +410,12 @@ def fail(store: JobStore, job_id: str, code: str, message: str,
     record = store.update(job_id, mutate)
     store.clear_marker(job_id)
     return record
+
+
+def give_up(store: JobStore, job_id: str, restarts: int, how: str = "") -> Optional[dict]:
+    """Fail a job restarted ``restarts`` times without finishing (code ``gave_up``): the
+    message says ``how`` the last one ended, and the last transient error a task gave up on
+    since the job last finished a stage (``last_error``), when there is one."""
+    last = (store.read_disk(job_id) or {}).get("last_error")
+    return fail(store, job_id, "gave_up", f"the job was restarted {restarts} times without "
+                f"finishing{how}" + (f"; the last error that stopped it: {last}" if last else ""))

@@ -129,10 +129,7 @@ class Recovery:
 
     def _recover(self, job_id: str, record: dict, why: str) -> bool:
         if int(record.get("recoveries") or 0) >= self.settings.max_recoveries:
-            last = record.get("last_error")
-            jobs.fail(self.store, job_id, "gave_up",
-                      f"the job was restarted {record.get('recoveries')} times without finishing"
-                      + (f"; the last error that stopped it: {last}" if last else ""))
+            jobs.give_up(self.store, job_id, int(record.get("recoveries") or 0))
             return False
 
         def count(r: dict) -> None:

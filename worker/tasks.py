@@ -230,8 +230,8 @@ def _count_lost_run(store: JobStore, job_id: str, name: str, view: Optional[int]
     if counted:
         logger.warning("job %s: the last run of %s died with its worker; running it again", job_id, what)
         return True
-    jobs.fail(store, job_id, "gave_up", f"the job was restarted {limit} times without finishing, "
-              f"the last after its worker process stopped (killed, or crashed) in {what}")
+    jobs.give_up(store, job_id, limit, f", the last after its worker process stopped (killed, or "
+                 f"crashed) in {what}")
     logger.error("job %s: gave up after the last run of %s died with its worker", job_id, what)
     return False
 
