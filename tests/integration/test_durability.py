@@ -454,9 +454,7 @@ def test_a_job_lost_again_after_max_recoveries_fails(own_stack, own_redis, photo
     time, it fails with gave_up rather than run again."""
     stack = own_stack(TREECORE_MAX_RECOVERIES="1", TREECORE_IT_STAGE_DELAY="30")
     stack.start_api()
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
+    job_id = stack.submit(photoset)
     record = stack.data_dir / job_id / "job.json"
     own_redis.restart()  # lost once
     stack.start_worker()

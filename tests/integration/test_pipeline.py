@@ -142,9 +142,7 @@ def test_the_preview_limit_and_cache_of_an_api(stack: Stack, photoset):
     larger preview and keeps the newest two of the previews it renders."""
     from service.files import preview_name
 
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
+    job_id = stack.submit(photoset)
     stack.wait_done(job_id)
     env = dict(stack.env, TREECORE_MAX_PREVIEW_PIXELS="4096", TREECORE_MAX_CACHED_FILES="2")
     api, url = start_api(env, stack.logdir)
@@ -292,9 +290,7 @@ def test_textures_fan_out_over_workers(own_stack, photoset):
     stack = own_stack()
     workers = [stack.start_worker("a"), stack.start_worker("b")]
     stack.start_api()
-    r = upload(stack.client, photo_files(photoset), cameras_bytes(photoset))
-    assert r.status_code == 202, r.text
-    job = stack.wait_done(r.json()["id"])
+    job = stack.wait_done(stack.submit(photoset))
     textures = next(s for s in job["stages"] if s["name"] == "textures")
     assert textures["state"] == "done" and textures["views_done"] == textures["views_total"] == 6
     assert [s["attempts"] for s in job["stages"]] == [1] * 6  # the six view tasks are not attempts
