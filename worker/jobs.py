@@ -412,10 +412,26 @@ def fail(store: JobStore, job_id: str, code: str, message: str,
     return record
 
 
-def give_up(store: JobStore, job_id: str, restarts: int, how: str = "") -> Optional[dict]:
-    """Fail a job restarted ``restarts`` times without finishing (code ``gave_up``): the
+def count_recovery(store: JobStore, job_id: str, limit: int) -> Optional[bool]:
+    """Count one more restart of a job (its ``recoveries``) unless it has had ``limit``: True
+    when counted, False when not (the caller gives up: ``give_up``), None when the job is gone."""
+    counted = []
+
+    def count(record: dict) -> Optional[bool]:
+        if int(record.get("recoveries") or 0) >= limit:
+            return False
+        record["recoveries"] = int(record.get("recoveries") or 0) + 1
+        counted.append(True)
+        return None
+
+    return None if store.update(job_id, count) is None else bool(counted)
+
+
+def give_up(store: JobStore, job_id: str, how: str = "") -> Optional[dict]:
+    """Fail a job restarted ``recoveries`` times without finishing (code ``gave_up``): the
     message says ``how`` the last one ended, and the last transient error a task gave up on
     since the job last finished a stage (``last_error``), when there is one."""
-    last = (store.read_disk(job_id) or {}).get("last_error")
-    return fail(store, job_id, "gave_up", f"the job was restarted {restarts} times without "
-                f"finishing{how}" + (f"; the last error that stopped it: {last}" if last else ""))
+    record = store.read_disk(job_id) or {}
+    last = record.get("last_error")
+    return fail(store, job_id, "gave_up", f"the job was restarted {int(record.get('recoveries') or 0)} "
+                f"times without finishing{how}" + (f"; the last error that stopped it: {last}" if last else ""))

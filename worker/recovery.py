@@ -128,14 +128,10 @@ class Recovery:
         return True
 
     def _recover(self, job_id: str, record: dict, why: str) -> bool:
-        if int(record.get("recoveries") or 0) >= self.settings.max_recoveries:
-            jobs.give_up(self.store, job_id, int(record.get("recoveries") or 0))
-            return False
-
-        def count(r: dict) -> None:
-            r["recoveries"] = int(r.get("recoveries") or 0) + 1
-
-        if self.store.update(job_id, count) is None:
+        counted = jobs.count_recovery(self.store, job_id, self.settings.max_recoveries)
+        if counted is False:
+            jobs.give_up(self.store, job_id)
+        if not counted:
             return False
         start = jobs.first_pending_stage(record)
         try:

@@ -214,24 +214,15 @@ def _count_lost_run(store: JobStore, job_id: str, name: str, view: Optional[int]
     """Count a run that died as a recovery of the job (the broker gives a task back at once
     when its worker process dies: a crash or the OOM killer would have it run forever); False
     when the job has had ``max_recoveries`` and fails ``gave_up`` instead."""
-    limit = get_settings().max_recoveries
     what = f"stage {name}" + ("" if view is None else f" (view {view})")
-    counted = []
-
-    def count(record: dict) -> Optional[bool]:
-        if int(record.get("recoveries") or 0) >= limit:
-            return False
-        record["recoveries"] = int(record.get("recoveries") or 0) + 1
-        counted.append(True)
-        return None
-
-    if store.update(job_id, count) is None:
+    counted = jobs.count_recovery(store, job_id, get_settings().max_recoveries)
+    if counted is None:
         raise JobGone(job_id)
     if counted:
         logger.warning("job %s: the last run of %s died with its worker; running it again", job_id, what)
         return True
-    jobs.give_up(store, job_id, limit, f", the last after its worker process stopped (killed, or "
-                 f"crashed) in {what}")
+    jobs.give_up(store, job_id, f", the last after its worker process stopped (killed, or crashed) "
+                 f"in {what}")
     logger.error("job %s: gave up after the last run of %s died with its worker", job_id, what)
     return False
 
