@@ -126,3 +126,31 @@ def test_an_image_written_to_a_full_disk_is_an_oserror_not_an_empty_file(small_d
             write_image(small_disk / name, image)
         assert caught.value.errno == errno.ENOSPC and name in str(caught.value)
         assert not (small_disk / name).exists()
+
+
+def test_a_jpeg_written_to_a_full_disk_is_an_oserror_and_the_process_lives(small_disk):
+    """libjpeg ends the process (exit status 1, "out of disk space?") when its write falls
+    short, before OpenImageIO can report it: a worker would die mid-stage. write_image must
+    refuse it first, as OSError ENOSPC, and leave nothing on the disk. In a child process, so
+    that a regression fails this test rather than ending the suite."""
+    import subprocess
+    import sys
+
+    from tests.conftest import fill_disk
+
+    filler = fill_disk(small_disk)
+    with open(filler, "r+b") as f:  # room for part of the image only: the write starts, then fails
+        f.truncate(filler.stat().st_size - 300_000)
+    code = (
+        "import errno, sys, numpy as np\n"
+        "from treecore.imageio import write_image\n"
+        "image = np.random.default_rng(0).random((512, 512, 3), dtype=np.float32)\n"
+        "try:\n"
+        "    write_image(sys.argv[1], image)\n"
+        "except OSError as exc:\n"
+        "    print('ENOSPC' if exc.errno == errno.ENOSPC else exc, sys.argv[1] in str(exc))\n")
+    for name in ("a.jpg", "b.JPEG"):
+        done = subprocess.run([sys.executable, "-c", code, str(small_disk / name)],
+                              capture_output=True, text=True, timeout=120)
+        assert (done.returncode, done.stdout.strip()) == (0, "ENOSPC True"), done.stderr
+        assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]

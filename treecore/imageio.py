@@ -300,6 +300,8 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
             spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
     path.parent.mkdir(parents=True, exist_ok=True)
     utf8_name(path)  # and so its temporary's: the same folder, the same stem
+    if path.suffix.lower() in _EXITS_WHEN_FULL and _no_room(path, arr.nbytes):
+        raise _write_error(path, path, "no room for the image's pixels", arr.nbytes)
     with atomic_file(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
@@ -315,6 +317,11 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         if error and _no_room(tmp, arr.nbytes):
             raise _write_error(path, tmp, error, arr.nbytes)
     return path
+
+
+# libjpeg's writer ends the whole process (exit(1), "out of disk space?") when a write falls
+# short, before OpenImageIO can report it: a JPEG is written only when its raw pixels would fit.
+_EXITS_WHEN_FULL = (".jpg", ".jpeg")
 
 
 def _no_room(tmp: Path, nbytes: int) -> bool:
