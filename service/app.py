@@ -2,13 +2,30 @@
 ``worker.settings``). Endpoints in DESIGN.md "HTTP API" and docs/service.md."""
 from __future__ import annotations
 
+import logging
+
 from fastapi import FastAPI
 
 from . import errors
 from .routers import health, jobs, viewer
 
 
+def log_to_stderr() -> None:
+    """Show the API's own log lines (a job accepted, a client gone, storage full) at INFO on
+    stderr beside uvicorn's, unless logging is set up already (``uvicorn --log-config`` with
+    a root or ``service`` logger): uvicorn configures only its own loggers, and Python alone
+    prints warnings and errors, bare."""
+    logger = logging.getLogger("service")
+    if logger.handlers or logging.getLogger().handlers:
+        return
+    handler = logging.StreamHandler()
+    handler.setFormatter(logging.Formatter("%(levelname)s:     %(name)s: %(message)s"))
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+
+
 def create_app() -> FastAPI:
+    log_to_stderr()
     app = FastAPI(
         title="treecore",
         version="0.1.0",

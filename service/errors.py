@@ -10,6 +10,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 from treecore.errors import InputError, TreecoreError
 
@@ -102,6 +103,14 @@ def install(app: FastAPI) -> None:
     async def _http_error(request: Request, exc: StarletteHTTPException):
         code = _HTTP_CODES.get(exc.status_code, "http_error")
         return error_response(exc.status_code, code, str(exc.detail), getattr(exc, "headers", None))
+
+    @app.exception_handler(ClientDisconnect)
+    async def _client_gone(request: Request, exc: ClientDisconnect):
+        # an upload the client gave up on: nothing of it is kept (its parts were spooled to
+        # anonymous temporaries), and there is no one to answer
+        log.info("%s %s: the client disconnected before its request body was read",
+                 request.method, request.url.path)
+        return error_response(400, "client_disconnected", "the request body ended early")
 
     @app.exception_handler(OSError)
     async def _os_error(request: Request, exc: OSError):
