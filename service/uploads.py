@@ -35,6 +35,7 @@ from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, check_image, image_size
 from treecore.jsonio import parse_json
 from treecore.params import parse_params
+from treecore.paths import fsync_path, fsync_tree
 from treecore.photoset import (find_colmap_model, is_photo_name, is_trimap_name, load_colmap,
                                load_transforms, model_image_path, read_colmap_model, stem)
 
@@ -523,7 +524,9 @@ def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Opt
             "photos": len(staged.photos), "cameras": kind, "bytes": budget.used,
             "ignored": staged.ignored[:50]})
         store.write_initial(tmp, record)
+        fsync_tree(tmp)  # the photos on the disk before the 202 says the job is safe
         os.rename(tmp, root / job_id)
+        fsync_path(root)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

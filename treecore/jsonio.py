@@ -78,10 +78,11 @@ def format_json(data, *, indent: int = 2) -> str:
     return text(data, "")
 
 
-def write_json(path: str | os.PathLike, data) -> None:
-    """Write ``format_json(data)`` to ``path`` atomically: the old file or none, never half."""
+def write_json(path: str | os.PathLike, data, *, durable: bool = False) -> None:
+    """Write ``format_json(data)`` to ``path`` atomically: the old file or none, never half
+    (``durable``: on the disk when this returns, see ``atomic_file``)."""
     text = format_json(data)
-    with atomic_file(Path(path)) as tmp:
+    with atomic_file(Path(path), durable=durable) as tmp:
         tmp.write_text(text)
 
 

@@ -116,20 +116,48 @@ def remove_stale_work(target: Path, kind: str = "work") -> list[Path]:
 
 
 @contextmanager
-def atomic_file(path: Path) -> Iterator[Path]:
+def atomic_file(path: Path, *, durable: bool = False) -> Iterator[Path]:
     """Yield a temporary sibling of the file ``path`` (``temp_sibling``: same folder, same
     suffix) to write; when the body returns it replaces ``path`` with one rename, when the
     body raises it is removed and ``path`` is untouched. The body must write that very name
     (``np.savez`` adds ".npz" to a name without it: give it an open file instead). What a
-    killed writer of ``path`` left beside it goes first (``remove_dead_temps``)."""
+    killed writer of ``path`` left beside it goes first (``remove_dead_temps``).
+
+    ``durable``: the new content is on the disk before the rename and the rename is too
+    when this returns (``fsync`` of both), so that a power cut leaves the old file or the
+    new one, not an empty one (for what must not be lost: a job's record)."""
     path = Path(path)
     remove_dead_temps([path])
     tmp = temp_sibling(path)
     try:
         yield tmp
+        if durable:
+            fsync_path(tmp)
         os.replace(tmp, path)
+        if durable:
+            fsync_path(path.parent)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def fsync_path(path: Path) -> None:
+    """Flush a file's content, or a folder's entries (a rename, a new file), to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_tree(folder: Path) -> None:
+    """``fsync_path`` every file and folder under ``folder`` and the folder itself: before a
+    folder written in full is renamed into place, so that what the rename publishes is on
+    the disk (links are not followed)."""
+    for parent, dirs, files in os.walk(folder):
+        for name in files:
+            if not os.path.islink(os.path.join(parent, name)):
+                fsync_path(Path(parent, name))
+        fsync_path(Path(parent))
 
 
 def replace_dir(src: Path, final: Path) -> None:

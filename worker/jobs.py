@@ -165,7 +165,7 @@ class JobStore:
     @staticmethod
     def write_initial(folder: Path, record: dict) -> None:
         """Write the first record into a job folder that is not yet in place (see the service)."""
-        write_json(Path(folder) / RECORD_NAME, record)
+        write_json(Path(folder) / RECORD_NAME, record, durable=True)
 
     @contextmanager
     def _locked(self, job_id: str, name: str = ".job.lock") -> Iterator[None]:
@@ -193,7 +193,7 @@ class JobStore:
                 if mutate(record) is False:
                     return record
                 record["updated_at"] = now_iso()
-                write_json(self.root / job_id / RECORD_NAME, record)
+                write_json(self.root / job_id / RECORD_NAME, record, durable=True)
                 self.put_redis(record)
                 return record
         except JobGone:

@@ -24,7 +24,7 @@ from celery.utils.log import get_task_logger
 from treecore import stages
 from treecore.errors import TreecoreError
 from treecore.params import parse_params
-from treecore.paths import remove, temp_siblings
+from treecore.paths import fsync_path, fsync_tree, remove, temp_siblings
 from treecore.progress import Progress
 
 from . import jobs, pipeline
@@ -182,6 +182,8 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
                     stages.record(job_dir, result)  # job/stages/<name>.json, gathered into the manifest
                 else:
                     result = stages.textures_view(job_dir, params, view, progress)
+                flush_to_disk(stages.outputs(job_dir, name) if view is None
+                              else [stages.texture_path(job_dir, view)])
                 if store.update(job_id, lambda r: _mark_done(r, name, view, result)) is None:
                     raise JobGone(job_id)
             except Exception as exc:
@@ -270,6 +272,21 @@ def _with_fan_out(record: dict, name: str, result: stages.StageResult) -> stages
     info = {**result.info, "views_fanned_out": len(view_seconds),
             "view_seconds_total": round(sum(view_seconds), 3), "view_seconds_max": round(max(view_seconds), 3)}
     return dataclasses.replace(result, seconds=round(max(wall, result.seconds), 3), info=info)
+
+
+def flush_to_disk(paths: list[Path]) -> None:
+    """Put what a stage published (``stages.outputs``: folders and files, each renamed into
+    place) on the disk before the durable record says the stage is done, so that a power cut
+    cannot leave a job "done" with empty outputs. What is not there (a stage that publishes
+    no folder) is passed over."""
+    for path in paths:
+        if path.is_dir():
+            fsync_tree(path)
+        elif path.is_file():
+            fsync_path(path)
+        else:
+            continue
+        fsync_path(path.parent)
 
 
 def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], task_id) -> None:
@@ -401,6 +418,7 @@ def finish(self: Task, job_id: str) -> str:
                 raise Ignore()
             remove_stale_temps(store, job_id, "finish")
             stages.finalise_bundle(store.job_dir(job_id))  # preview.png and every stage's record
+            flush_to_disk(stages.outputs(store.job_dir(job_id), pipeline.FINISH))
     except JobGone:
         raise Ignore() from None
 
