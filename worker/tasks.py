@@ -168,10 +168,10 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
                 raise Ignore()
             if _stage_done(record, name, view):
                 return job_id
-            if _left_running(record, name, view) and not _count_lost_run(store, job_id, name, view):
+            if _left_running(record, name, view, task) and not _count_lost_run(store, job_id, name, view):
                 raise Ignore()
             remove_stale_temps(store, job_id, name, view)
-            _mark_running(store, job_id, name, view, task.request.id)
+            _mark_running(store, job_id, name, view, task)
             params = parse_params(record["params"])
             job_dir = store.job_dir(job_id)
             progress = _reporter(task, store, job_id, name, view)
@@ -201,15 +201,31 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
     return job_id
 
 
-def _left_running(record: dict, name: str, view: Optional[int]) -> bool:
+def _left_running(record: dict, name: str, view: Optional[int], task: Task) -> bool:
     """Whether the record says a run of stage ``name`` (of its view ``view``) is going on while
     this task holds its lock: that run died midway (its process was killed). Every other way
-    out of a run marks it done, pending or failed. (Not told for the gather of a fanned-out
-    stage, which runs while the stage is running.)"""
+    out of a run marks it done, pending or failed, but for a transient error whose mark
+    could not be written (a full disk): that run was this very task's, before its retry
+    (``_run_of``). (Not told for the gather of a fanned-out stage, which runs while the
+    stage is running.)"""
     entry = record["stages"][name]
     if view is not None:
-        return str(view) in entry.get("running_views", [])
-    return entry["state"] == "running" and "views" not in entry
+        running = str(view) in entry.get("running_views", [])
+    else:
+        running = entry["state"] == "running" and "views" not in entry
+    last = (entry.get("run_by") or {}).get(_run_key(view))
+    retried = last is not None and last[0] == task.request.id and last[1] < _run_of(task)[1]
+    return running and not retried
+
+
+def _run_key(view: Optional[int]) -> str:
+    return "stage" if view is None else str(view)
+
+
+def _run_of(task: Task) -> list:
+    """[task id, retries] of this run: a retry keeps the task's id and counts one more, the
+    broker's redelivery of a run that died keeps both."""
+    return [task.request.id, int(task.request.retries or 0)]
 
 
 def _count_lost_run(store: JobStore, job_id: str, name: str, view: Optional[int]) -> bool:
@@ -289,7 +305,9 @@ def flush_to_disk(paths: list[Path]) -> None:
         fsync_path(path.parent)
 
 
-def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], task_id) -> None:
+def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], task: Task) -> None:
+    task_id = task.request.id
+
     def mutate(record: dict) -> None:
         stamp = now_iso()
         record["state"] = "running"
@@ -302,6 +320,7 @@ def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], 
         entry["attempts"] = int(entry.get("attempts") or 0) + (1 if view is None else 0)
         if view is not None:  # what the recovery scan looks at: a view running, its lock free
             entry["running_views"] = sorted({*entry.get("running_views", []), str(view)})
+        entry.setdefault("run_by", {})[_run_key(view)] = _run_of(task)
         if task_id:
             record["task_ids"] = (record.get("task_ids") or [])[-40:] + [task_id]
 

@@ -493,3 +493,37 @@ def test_a_transient_error_after_a_stage_ran_is_no_lost_worker(own_stack, photos
     assert calibrate["attempts"] == 2, calibrate  # the run and its retry
     assert "died with its worker" not in tail(worker.log, 5000)
     assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
+
+
+def test_a_retry_whose_mark_could_not_be_written_is_no_lost_worker(own_stack, photoset):
+    """A transient error while the job record itself cannot be written (a full disk; here the
+    job folder made immutable, so that no file can be created in it): the record keeps the
+    stage "running", since marking it pending failed too. The retry took that for a run that
+    died with its worker: a recovery counted, and with TREECORE_MAX_RECOVERIES=0 the job
+    failed 'killed, or crashed'. The record names the run (task id, retries), so the retry
+    knows the run as its own, and the job finishes once the folder is writable again."""
+    import subprocess
+
+    stack = own_stack(TREECORE_IT_STAGE_DELAY=DELAY, TREECORE_MAX_RECOVERIES="0",
+                      TREECORE_RECOVER_ORPHANS="false", TREECORE_TASK_MAX_RETRIES="10")
+    stack.start_api()
+    worker = stack.start_worker()
+    job_id = stack.submit(photoset)
+    stack.wait_job(job_id, lambda j: j["stage"] == "calibrate" and j["progress"] > 0, 60,
+                   "calibrate to be running")
+    job_dir = stack.data_dir / job_id
+    done = subprocess.run(["chattr", "+i", str(job_dir)], capture_output=True, text=True)
+    if done.returncode:
+        pytest.skip(f"cannot make a folder immutable here: {done.stderr.strip()}")
+    try:
+        wait_for(lambda: "PermissionError" in tail(worker.log, 2000), 30,
+                 "the stage to fail on its record", [worker.log])
+        time.sleep(1.5)  # a retry or two find the record still unwritable
+    finally:
+        subprocess.run(["chattr", "-i", str(job_dir)], check=True)
+    job = stack.wait_done(job_id, timeout=180)
+    assert job["state"] == "succeeded", job
+    assert "died with its worker" not in tail(worker.log, 5000)
+    calibrate = next(s for s in job["stages"] if s["name"] == "calibrate")
+    assert calibrate["attempts"] >= 2, calibrate
+    assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
