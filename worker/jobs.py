@@ -46,9 +46,9 @@ RECORD_NAME = "job.json"
 RECORD_VERSION = 1
 _JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 _REDIS_BACKOFF_S = 5.0
-_redis_down_until: dict[int, float] = {}
-"""Until when (``time.monotonic``) each Redis client (by ``id``; ``redis_client`` keeps one a
-URL) is taken for down: shared by every store of the process, as the API makes one a request."""
+_redis_down_until: dict[tuple, float] = {}
+"""Until when (``time.monotonic``) each Redis server (``_server``) is taken for down: shared
+by every store and client of the process, as the API makes a store a request."""
 
 
 class JobGone(Exception):
@@ -128,6 +128,13 @@ def redis_client(url: str) -> redis.Redis:
                                 health_check_interval=10)
 
 
+def _server(client: redis.Redis) -> tuple:
+    """The server a client talks to: (host, port), or the socket's path (a server that does
+    not answer does not answer any client, whatever its database)."""
+    kwargs = client.connection_pool.connection_kwargs
+    return (kwargs.get("path"),) if kwargs.get("path") else (kwargs.get("host"), kwargs.get("port"))
+
+
 class JobStore:
     """Job folders under ``settings.data_dir`` and their records (see the module docstring)."""
 
@@ -201,10 +208,10 @@ class JobStore:
 
     # ------------------------------------------------------------------ redis
     def redis_ok(self) -> bool:
-        return time.monotonic() >= _redis_down_until.get(id(self.redis), 0.0)
+        return time.monotonic() >= _redis_down_until.get(_server(self.redis), 0.0)
 
     def _redis_failed(self, what: str, exc: Exception) -> None:
-        _redis_down_until[id(self.redis)] = time.monotonic() + _REDIS_BACKOFF_S
+        _redis_down_until[_server(self.redis)] = time.monotonic() + _REDIS_BACKOFF_S
         log.warning("redis unavailable (%s: %s); using the job folders only for %.0f s",
                     what, exc, _REDIS_BACKOFF_S)
 

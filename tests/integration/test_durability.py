@@ -384,6 +384,29 @@ def test_a_redis_that_hangs_holds_no_request(own_stack, own_redis, photoset):
     assert job["progress"] == 1.0
 
 
+def test_the_redis_backoff_is_the_server_s(own_redis, tmp_path):
+    """A Redis that failed is passed over for a few seconds by every store of the process that
+    talks to that server, whatever its client or database (it was keyed by the client's
+    ``id``, which a freed client's successor may take), and by no store of another server."""
+    from worker.jobs import JobStore, new_record, redis_client
+    from worker.settings import Settings
+
+    def store(url: str) -> JobStore:
+        return JobStore(Settings(redis_url=url, data_dir=tmp_path), redis.Redis.from_url(
+            url, socket_timeout=2, socket_connect_timeout=2))
+
+    own_redis.stop()
+    try:
+        down = store(own_redis.url.rsplit("/", 1)[0] + "/3")
+        assert down.put_redis(new_record("0" * 32, {}, {})) is False and not down.redis_ok()
+        assert not store(own_redis.url.rsplit("/", 1)[0] + "/5").redis_ok()  # its other dbs
+        assert not JobStore(Settings(redis_url=own_redis.url, data_dir=tmp_path)).redis_ok()
+        live = JobStore(Settings(redis_url=MAIN_REDIS_URL, data_dir=tmp_path), redis_client(MAIN_REDIS_URL))
+        assert live.redis_ok()
+    finally:
+        own_redis.start()
+
+
 def test_a_full_job_storage(own_stack, photoset, small_disk):
     """An upload to a full disk answers 507 insufficient_storage (it was a 500 internal_error,
     read as a bug) and leaves nothing; DELETE, how a user frees space, deletes a running job
