@@ -113,6 +113,17 @@ def lock_name(stage: str, view=None) -> str:
     return stage if view is None else f"{stage}_view_{view}"
 
 
+def marked_running(entry: dict) -> list[Optional[str]]:
+    """The runs a stage's record entry marks as going on, each of which holds its lock
+    (``lock_name``) while it runs: its views in ``running_views`` (a fanned-out stage), and
+    None for the stage's own run (a fanned-out stage's only once its gather has begun,
+    ``gathering``: before that it is running while its views wait, and no one holds its
+    lock)."""
+    running = entry["state"] == "running"
+    own = [None] if running and ("views" not in entry or entry.get("gathering")) else []
+    return list(entry.get("running_views", [])) + own
+
+
 def first_pending_stage(record: dict) -> Optional[str]:
     """The first stage neither done nor skipped (None: every stage is)."""
     for name in STAGES:

@@ -78,15 +78,16 @@ class Recovery:
         marks itself done before it lets go, so "running" with a free lock, seen twice
         ``recovery_grace_s`` apart, is a dead worker. A fanned-out stage is running while its
         view tasks wait in the queue, holding no lock: only the views in its
-        ``running_views`` count. The job is enqueued again from that stage; what is done is
-        skipped, and a duplicate of the lost task, redelivered later, finds it done.
+        ``running_views`` count, and its gather once that marks itself ``gathering``. The job
+        is enqueued again from that stage; what is done is skipped, and a duplicate of the
+        lost task, redelivered later, finds it done.
         """
         if record["state"] != "running":
             return False
         for name, entry in record["stages"].items():
             if entry["state"] != "running":
                 continue
-            views = entry.get("running_views", []) if "views" in entry else [None]
+            views = jobs.marked_running(entry)
             # every lock is looked at, so that no clock restarts; one crash, one recovery
             dead = [v for v in views if self._dead(job_id, jobs.lock_name(name, v), now, seen)]
             if not dead:
@@ -96,11 +97,12 @@ class Recovery:
                 e = r["stages"][name]
                 if r["state"] != "running" or e["state"] != "running":
                     return False  # finished meanwhile, or another worker claimed it
-                gone = [v for v in dead if (v is None or v in e.get("running_views", []))
+                gone = [v for v in dead if v in jobs.marked_running(e)
                         and self.store.stage_lock_free(job_id, jobs.lock_name(name, v))]
                 if not gone:
                     return False
                 e["state"] = "pending"
+                e.pop("gathering", None)
                 if "running_views" in e:
                     e["running_views"] = [v for v in e["running_views"] if v not in gone]
                 return None
@@ -108,8 +110,9 @@ class Recovery:
             claimed = self.store.update(job_id, claim)
             if claimed is None or claimed["stages"][name]["state"] != "pending":
                 continue
-            what = (f"stage {name}" if dead == [None] else
-                    f"stage {name}, view{'s' if len(dead) > 1 else ''} {', '.join(dead)},")
+            views = [v for v in dead if v is not None]
+            what = (f"stage {name}" if not views else
+                    f"stage {name}, view{'s' if len(views) > 1 else ''} {', '.join(views)},")
             return self._recover(job_id, claimed, f"{what} was left running by a lost worker")
         return False
 

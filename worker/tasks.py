@@ -202,17 +202,13 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
 
 
 def _left_running(record: dict, name: str, view: Optional[int], task: Task) -> bool:
-    """Whether the record says a run of stage ``name`` (of its view ``view``) is going on while
-    this task holds its lock: that run died midway (its process was killed). Every other way
-    out of a run marks it done, pending or failed, but for a transient error whose mark
-    could not be written (a full disk): that run was this very task's, before its retry
-    (``_run_of``). (Not told for the gather of a fanned-out stage, which runs while the
-    stage is running.)"""
+    """Whether the record says a run of stage ``name`` (of its view ``view``; of the gather
+    of a fanned-out stage, ``gathering``) is going on while this task holds its lock: that
+    run died midway (its process was killed). Every other way out of a run marks it done,
+    pending or failed, but for a transient error whose mark could not be written (a full
+    disk): that run was this very task's, before its retry (``_run_of``)."""
     entry = record["stages"][name]
-    if view is not None:
-        running = str(view) in entry.get("running_views", [])
-    else:
-        running = entry["state"] == "running" and "views" not in entry
+    running = (None if view is None else str(view)) in jobs.marked_running(entry)
     last = (entry.get("run_by") or {}).get(_run_key(view))
     retried = last is not None and last[0] == task.request.id and last[1] < _run_of(task)[1]
     return running and not retried
@@ -320,6 +316,8 @@ def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], 
         entry["attempts"] = int(entry.get("attempts") or 0) + (1 if view is None else 0)
         if view is not None:  # what the recovery scan looks at: a view running, its lock free
             entry["running_views"] = sorted({*entry.get("running_views", []), str(view)})
+        elif entry.get("views"):  # the gather of a fan-out: likewise
+            entry["gathering"] = True
         entry.setdefault("run_by", {})[_run_key(view)] = _run_of(task)
         if task_id:
             record["task_ids"] = (record.get("task_ids") or [])[-40:] + [task_id]
@@ -339,6 +337,7 @@ def _mark_pending(store: JobStore, job_id: str, name: str, view: Optional[int]) 
         if entry["state"] != "running":
             return False
         entry["state"] = "pending"
+        entry.pop("gathering", None)
         return None
 
     try:
@@ -356,6 +355,7 @@ def _mark_done(record: dict, name: str, view: Optional[int], result: stages.Stag
         entry["progress"] = round(_mean(entry["views"]), 4)
         entry.setdefault("view_seconds", {})[str(view)] = result.seconds
     else:
+        entry.pop("gathering", None)
         entry.update(state="skipped" if result.skipped else "done", skipped=result.skipped,
                      reason=result.reason, seconds=result.seconds, info=result.info,
                      progress=1.0, finished_at=now_iso())

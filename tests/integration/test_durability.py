@@ -74,6 +74,53 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
         assert f"treecore.reconstruct[{task_id}] received" in log  # the same task, redelivered
 
 
+def test_a_gather_that_kills_its_worker_gives_up(own_stack, photoset):
+    """The textures stage's gather (the chord's callback, after every view's task) killing
+    the process that runs it: the broker gives it back at once, as any stage's task, but the
+    record showed only a fanned-out stage running, which the gather's rerun did not take for
+    a dead run: it ran, and killed its worker, for ever. The gather marks itself running
+    (``gathering``), so each such run counts a recovery and the job fails ``gave_up``."""
+    stack = own_stack(TREECORE_IT_CRASH_STAGE="textures", TREECORE_MAX_RECOVERIES="2",
+                      TREECORE_RECOVER_ORPHANS="false")
+    worker = stack.start_worker("crashing", pool="prefork")
+    stack.start_api()
+    job_id = stack.submit(photoset)
+    job = stack.wait_job(job_id, lambda j: j["state"] != "running" and j["state"] != "queued", 120,
+                         "to give up")
+    assert job["state"] == "failed" and job["error"]["code"] == "gave_up", job
+    assert "stopped (killed, or crashed) in stage textures" in job["error"]["message"]
+    textures = next(s for s in job["stages"] if s["name"] == "textures")
+    assert textures["views_done"] == textures["views_total"]  # the views themselves ran
+    log = tail(worker.log, 20000)
+    assert log.count("the last run of stage textures died with its worker; running it again") == 2, log
+    assert worker.alive()
+
+
+def test_a_gather_whose_worker_died_is_recovered(own_stack, photoset):
+    """A gather whose worker died without the broker knowing (a host gone: no pool parent
+    to give the task back): the recovery scan finds the gather marked running with its lock
+    free, and enqueues the job again from the textures stage, where the lost task would
+    wait for the broker's redelivery (here 300 s; an hour by default)."""
+    stack = own_stack(TREECORE_IT_STAGE_DELAY="6", TREECORE_VISIBILITY_TIMEOUT_S="300")
+    first = stack.start_worker("doomed")
+    stack.start_api()
+    job_id = stack.submit(photoset)
+    record = stack.data_dir / job_id / "job.json"
+
+    def gathering():
+        try:
+            return json.loads(record.read_text())["stages"]["textures"].get("gathering")
+        except (OSError, ValueError):  # between its atomic rewrites
+            return None
+
+    wait_for(gathering, 120, "the gather to run", stack.logs, every=0.05)
+    first.kill9()
+    rescuer = stack.start_worker("rescuer")
+    job = stack.wait_done(job_id, timeout=150)
+    assert job["state"] == "succeeded"
+    assert "stage textures was left running by a lost worker" in tail(rescuer.log, 5000)
+
+
 def test_worker_killed_in_a_view_of_the_fan_out(own_stack, photoset):
     """A view task of the textures fan-out whose worker died shows running with its lock free:
     the recovery scan fans the stage out again and the job finishes, where the lost task,
