@@ -128,11 +128,12 @@ def test_an_image_written_to_a_full_disk_is_an_oserror_not_an_empty_file(small_d
         assert not (small_disk / name).exists()
 
 
-def test_a_jpeg_written_to_a_full_disk_is_an_oserror_and_the_process_lives(small_disk):
+def test_a_jpeg_or_webp_written_to_a_full_disk_is_an_oserror_and_the_process_lives(small_disk):
     """libjpeg ends the process (exit status 1, "out of disk space?") when its write falls
-    short, before OpenImageIO can report it: a worker would die mid-stage. write_image must
-    refuse it first, as OSError ENOSPC, and leave nothing on the disk. In a child process, so
-    that a regression fails this test rather than ending the suite."""
+    short, before OpenImageIO can report it, and the WebP writer spins for ever: a worker
+    would die, or hang, mid-stage. write_image must refuse them first, as OSError ENOSPC, and
+    leave nothing on the disk. In a child process with a time limit, so that a regression
+    fails this test rather than ending or stalling the suite."""
     import subprocess
     import sys
 
@@ -140,7 +141,7 @@ def test_a_jpeg_written_to_a_full_disk_is_an_oserror_and_the_process_lives(small
 
     filler = fill_disk(small_disk)
     with open(filler, "r+b") as f:  # room for part of the image only: the write starts, then fails
-        f.truncate(filler.stat().st_size - 300_000)
+        f.truncate(filler.stat().st_size - 150_000)
     code = (
         "import errno, sys, numpy as np\n"
         "from treecore.imageio import write_image\n"
@@ -149,8 +150,8 @@ def test_a_jpeg_written_to_a_full_disk_is_an_oserror_and_the_process_lives(small
         "    write_image(sys.argv[1], image)\n"
         "except OSError as exc:\n"
         "    print('ENOSPC' if exc.errno == errno.ENOSPC else exc, sys.argv[1] in str(exc))\n")
-    for name in ("a.jpg", "b.JPEG"):
+    for name in ("a.jpg", "b.JPEG", "c.webp"):
         done = subprocess.run([sys.executable, "-c", code, str(small_disk / name)],
-                              capture_output=True, text=True, timeout=120)
+                              capture_output=True, text=True, timeout=60)
         assert (done.returncode, done.stdout.strip()) == (0, "ENOSPC True"), done.stderr
         assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]
