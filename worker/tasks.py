@@ -116,8 +116,11 @@ def _reporter(task: Task, store: JobStore, job_id: str, name: str,
         entry = record["stages"][name]
         if view is None:
             entry["progress"] = round(max(float(entry.get("progress") or 0.0), fraction), 4)
-        else:
-            entry.setdefault("views", {})[str(view)] = round(fraction, 4)
+        else:  # a view at 1.0 is done (``_stage_done``): only ``_mark_done`` says so, once
+            # its file is on the disk (``flush_to_disk``), not the stage's last progress call
+            views = entry.setdefault("views", {})
+            if float(views.get(str(view), 0.0)) < 1.0:
+                views[str(view)] = min(round(fraction, 4), _VIEW_RUNNING_MAX)
             entry["progress"] = round(_mean(entry["views"]), 4)
         record["progress"] = overall_progress(record)
         return None
@@ -139,6 +142,10 @@ def _reporter(task: Task, store: JobStore, job_id: str, name: str,
                 pass
 
     return progress
+
+
+_VIEW_RUNNING_MAX = 0.9999
+"""The most a view's progress says before the view is done (1.0)."""
 
 
 def _mean(views: dict) -> float:
