@@ -189,8 +189,7 @@ def run_stage(task: Task, name: str, job_id: str, view: Optional[int] = None) ->
                     stages.record(job_dir, result)  # job/stages/<name>.json, gathered into the manifest
                 else:
                     result = stages.textures_view(job_dir, params, view, progress)
-                flush_to_disk(stages.outputs(job_dir, name) if view is None
-                              else [stages.texture_path(job_dir, view)])
+                flush_to_disk(_published(job_dir, name, view))
                 if store.update(job_id, lambda r: _mark_done(r, name, view, result)) is None:
                     raise JobGone(job_id)
             except Exception as exc:
@@ -293,11 +292,25 @@ def _with_fan_out(record: dict, name: str, result: stages.StageResult) -> stages
     return dataclasses.replace(result, seconds=round(max(wall, result.seconds), 3), info=info)
 
 
+def _published(job_dir: Path, name: str, view: Optional[int]) -> list[Path]:
+    """What a run of stage ``name`` (of its view ``view``) may have published: its
+    ``stages.outputs``, a view's textures, and for the textures stage (the gather) every
+    view's textures too, for it computes those whose file is missing (the fan-out's own are
+    flushed already: flushing them again costs a system call each)."""
+    if view is not None:
+        return [stages.texture_path(job_dir, view)]
+    paths = stages.outputs(job_dir, name)
+    if name == "textures":
+        paths += [stages.texture_path(job_dir, k) for k in range(stages.view_count(job_dir))]
+    return paths
+
+
 def flush_to_disk(paths: list[Path]) -> None:
     """Put what a stage published (``stages.outputs``: folders and files, each renamed into
     place) on the disk before the durable record says the stage is done, so that a power cut
     cannot leave a job "done" with empty outputs. What is not there (a stage that publishes
     no folder) is passed over."""
+    parents = {}
     for path in paths:
         if path.is_dir():
             fsync_tree(path)
@@ -305,7 +318,9 @@ def flush_to_disk(paths: list[Path]) -> None:
             fsync_path(path)
         else:
             continue
-        fsync_path(path.parent)
+        parents[path.parent] = None
+    for parent in parents:  # the renames, each folder once
+        fsync_path(parent)
 
 
 def _mark_running(store: JobStore, job_id: str, name: str, view: Optional[int], task: Task) -> None:

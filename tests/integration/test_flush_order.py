@@ -116,3 +116,32 @@ def test_a_view_is_on_the_disk_before_the_record_says_it_done(own_stack, photose
                 (r["stages"]["textures"].get("views") or {}).get(k, 0.0)) >= 1.0)
     assert problems == []
 
+
+def test_the_views_the_textures_stage_computes_are_on_the_disk_before_it_is_done(
+        own_stack, photoset, tmp_path):
+    """The textures stage's gather computes the views whose file is missing (here one
+    deleted while the gather waits: lost as a power cut loses a rename), and those files
+    must be flushed before the record says textures done; the gather flushed only its
+    ``stages/textures.json``."""
+    stack = own_stack(TREECORE_IT_STAGE_DELAY="4")
+    trace = tmp_path / "worker.strace"
+    _traced_worker(stack, trace)
+    stack.start_api()
+    job_id = stack.submit(photoset)
+    job_dir = stack.data_dir / job_id
+
+    def gathering():
+        try:
+            return json.loads((job_dir / "job.json").read_text())["stages"]["textures"].get("gathering")
+        except (OSError, ValueError):
+            return None
+
+    wait_for(gathering, 240, "the gather to start", stack.logs, every=0.05)
+    lost = job_dir / "textures" / "view_0002.npz"
+    lost.unlink()  # the gather sleeps TREECORE_IT_STAGE_DELAY before it looks
+    job = stack.wait_done(job_id, timeout=300)
+    textures = next(s for s in job["stages"] if s["name"] == "textures")
+    assert textures["info"]["views_computed_here"] == 1, textures
+    events = _events(trace, job_dir)
+    assert _unflushed_when_done(events, str(lost),
+                                lambda r: r["stages"]["textures"]["state"] == "done") == []
