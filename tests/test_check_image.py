@@ -155,3 +155,31 @@ def test_a_jpeg_or_webp_written_to_a_full_disk_is_an_oserror_and_the_process_liv
                               capture_output=True, text=True, timeout=60)
         assert (done.returncode, done.stdout.strip()) == (0, "ENOSPC True"), done.stderr
         assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]
+
+
+def test_a_grey_jpeg_larger_than_its_pixels_is_refused_too(small_disk):
+    """A JPEG is not always smaller than its raw pixels: one 8-bit grey channel of fine
+    detail (noise, foliage) comes out 1.3 times its pixel bytes at OpenImageIO's default
+    quality, so a disk with room for the pixels but not for the JPEG passed the check and
+    libjpeg ended the process. The room asked for is the JPEG's bound, not the pixels'."""
+    import subprocess
+    import sys
+
+    from tests.conftest import fill_disk
+
+    filler = fill_disk(small_disk)
+    pixels = 2048 * 2048  # bytes of the grey image below; its JPEG is about 5.4 MB
+    with open(filler, "r+b") as f:
+        f.truncate(filler.stat().st_size - (pixels + 400_000))
+    code = (
+        "import errno, sys, numpy as np\n"
+        "from treecore.imageio import write_image\n"
+        "image = np.random.default_rng(0).integers(0, 256, (2048, 2048), dtype=np.uint8)\n"
+        "try:\n"
+        "    write_image(sys.argv[1], image)\n"
+        "except OSError as exc:\n"
+        "    print('ENOSPC' if exc.errno == errno.ENOSPC else exc, sys.argv[1] in str(exc))\n")
+    done = subprocess.run([sys.executable, "-c", code, str(small_disk / "grey.jpg")],
+                          capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stdout.strip()) == (0, "ENOSPC True"), done.stderr
+    assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]

@@ -300,8 +300,9 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
             spec.attribute("oiio:UnassociatedAlpha", 1)  # our arrays hold straight alpha
     path.parent.mkdir(parents=True, exist_ok=True)
     utf8_name(path)  # and so its temporary's: the same folder, the same stem
-    if path.suffix.lower() in _FAILS_BADLY_WHEN_FULL and _no_room(path, 2 * h * w * c):
-        raise _write_error(path, path, "no room for the image", 2 * h * w * c)
+    need = 2 * h * w * c + (64 << 10)  # a grey JPEG of fine detail is 1.3x its pixels
+    if path.suffix.lower() in _FAILS_BADLY_WHEN_FULL and _no_room(path, need):
+        raise _write_error(path, path, "no room for the image", need)
     with atomic_file(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
@@ -322,7 +323,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
 # Writers that do not report a write that falls short (a full disk): libjpeg's ends the
 # whole process (exit(1), "out of disk space?"), the WebP writer spins at 100 % CPU for ever
 # (measured: 10 minutes, on a 1 MB tmpfs). Such a file is written only when twice its 8-bit
-# pixels would fit, more than any encoding of them takes.
+# pixels and headers would fit, more than any encoding of them takes.
 _FAILS_BADLY_WHEN_FULL = (".jpg", ".jpeg", ".webp")
 
 
