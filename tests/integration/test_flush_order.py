@@ -97,7 +97,8 @@ def test_a_view_is_on_the_disk_before_the_record_says_it_done(own_stack, photose
     """Each view of the textures fan-out: its file flushed before the first record that
     marks it done (``views[k] == 1.0``, what ``run_stage`` skips on). The view's progress
     callback, told (1, 1) as the view ends, wrote that 1.0 into the record before the task
-    flushed the file."""
+    flushed the file. Likewise each stage's files before the record says it done (what
+    tests/test_durable_writes.py checks of ``flush_to_disk`` alone, here of ``run_stage``)."""
     stack = own_stack()
     trace = tmp_path / "worker.strace"
     _traced_worker(stack, trace)
@@ -114,6 +115,12 @@ def test_a_view_is_on_the_disk_before_the_record_says_it_done(own_stack, photose
         problems += _unflushed_when_done(
             events, str(path), lambda r, k=k: float(
                 (r["stages"]["textures"].get("views") or {}).get(k, 0.0)) >= 1.0)
+    # and each stage's own: its record file, and the folder it publishes
+    for name, folder in (("calibrate", None), ("matte", None), ("reconstruct", "reconstruct"),
+                         ("textures", None), ("pack", "bundle"), ("preview", "preview")):
+        for path in [job_dir / "stages" / f"{name}.json"] + ([job_dir / folder] if folder else []):
+            problems += _unflushed_when_done(
+                events, str(path), lambda r, name=name: r["stages"][name]["state"] in ("done", "skipped"))
     assert problems == []
 
 
