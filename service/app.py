@@ -11,17 +11,22 @@ from .routers import health, jobs, viewer
 
 
 def log_to_stderr() -> None:
-    """Show the API's own log lines (a job accepted, a client gone, storage full) at INFO on
-    stderr beside uvicorn's, unless logging is set up already (``uvicorn --log-config`` with
-    a root or ``service`` logger): uvicorn configures only its own loggers, and Python alone
-    prints warnings and errors, bare."""
-    logger = logging.getLogger("service")
-    if logger.handlers or logging.getLogger().handlers:
+    """Show the API's own log lines (a job accepted, a client gone, storage full, Redis
+    away: the ``service`` and ``worker`` loggers) on stderr beside uvicorn's, at the level
+    of uvicorn's ``--log-level`` (INFO outside uvicorn), unless logging is set up already
+    (``uvicorn --log-config`` with a root logger, or those loggers): uvicorn configures only
+    its own loggers, and Python alone prints warnings and errors, bare."""
+    if logging.getLogger().handlers:
         return
-    handler = logging.StreamHandler()
-    handler.setFormatter(logging.Formatter("%(levelname)s:     %(name)s: %(message)s"))
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
+    level = logging.getLogger("uvicorn.error").level or logging.INFO
+    for name in ("service", "worker"):
+        logger = logging.getLogger(name)
+        if logger.handlers:
+            continue
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("%(levelname)s:     %(name)s: %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(level)
 
 
 def create_app() -> FastAPI:

@@ -12,6 +12,7 @@ their writer's process has gone, by anyone's (``remove_dead_temps``).
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import logging
 import os
@@ -141,10 +142,15 @@ def atomic_file(path: Path, *, durable: bool = False) -> Iterator[Path]:
 
 
 def fsync_path(path: Path) -> None:
-    """Flush a file's content, or a folder's entries (a rename, a new file), to the disk."""
+    """Flush a file's content, or a folder's entries (a rename, a new file), to the disk. A
+    file system that cannot flush a folder (EINVAL on some network mounts) is let be, as
+    PostgreSQL does: it orders its renames itself, or cannot be asked to."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in (errno.EINVAL, errno.ENOTSUP) or not os.path.isdir(path):
+            raise
     finally:
         os.close(fd)
 

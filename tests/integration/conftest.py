@@ -174,11 +174,11 @@ def start_worker(env: dict, logdir: Path, name: str, pool: str = "solo") -> Proc
     return proc
 
 
-def start_api(env: dict, logdir: Path) -> tuple[Proc, str]:
+def start_api(env: dict, logdir: Path, log_level: str = "warning") -> tuple[Proc, str]:
     port = free_port()
     log = logdir / f"api-{port}.log"
     proc = Proc([sys.executable, "-m", "uvicorn", "service.app:app", "--host", "127.0.0.1",
-                 "--port", str(port), "--log-level", "warning"], env, log)
+                 "--port", str(port), "--log-level", log_level], env, log)
     url = f"http://127.0.0.1:{port}"
 
     def up() -> bool:

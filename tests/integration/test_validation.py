@@ -528,31 +528,42 @@ def test_the_spec_documents_every_error_in_the_shape_sent(api, photoset):
     assert r.status_code == 422 and set(r.json()) == set(spec["components"]["schemas"]["ErrorResponse"]["required"])
 
 
+def _abandon_an_upload(url: str) -> None:
+    """Send the start of an upload, then close the connection while the API reads it."""
+    import socket
+
+    host, port = url.removeprefix("http://").split(":")
+    head = (b'--b\r\nContent-Disposition: form-data; name="photos"; filename="r_0.png"\r\n'
+            b"Content-Type: image/png\r\n\r\n\x89PNG" + b"x" * 200_000)
+    with socket.create_connection((host, int(port))) as conn:
+        conn.sendall(b"POST /jobs HTTP/1.1\r\nHost: x\r\n"
+                     b"Content-Type: multipart/form-data; boundary=b\r\n"
+                     b"Content-Length: %d\r\n\r\n" % (len(head) + 1_000_000) + head)
+        time.sleep(0.5)  # the API is reading the body when the client goes
+
+
 def test_an_upload_the_client_abandons_leaves_nothing_and_no_traceback(redis_db, tmp_path):
     """A client that closes its connection midway through an upload (a dropped phone
     connection, a cancelled curl) is not an error of the server: Starlette raises
     ClientDisconnect from request.form(), which the API logged twice, with two tracebacks
-    (its own handler and uvicorn's). One line now, and nothing of the upload on disk."""
-    import socket
-
+    (its own handler and uvicorn's). One INFO line now, and nothing of the upload on disk;
+    under ``--log-level warning`` not even that (the API's loggers follow uvicorn's level)."""
     from .conftest import service_env, start_api, tail
 
     data_dir = tmp_path / "jobs"
-    proc, url = start_api(service_env(REDIS_URL, data_dir), tmp_path)
-    try:
-        host, port = url.removeprefix("http://").split(":")
-        head = (b'--b\r\nContent-Disposition: form-data; name="photos"; filename="r_0.png"\r\n'
-                b"Content-Type: image/png\r\n\r\n\x89PNG" + b"x" * 200_000)
-        with socket.create_connection((host, int(port))) as conn:
-            conn.sendall(b"POST /jobs HTTP/1.1\r\nHost: x\r\n"
-                         b"Content-Type: multipart/form-data; boundary=b\r\n"
-                         b"Content-Length: %d\r\n\r\n" % (len(head) + 1_000_000) + head)
-            time.sleep(0.5)  # the API is reading the body when the client goes
-        wait_for(lambda: "disconnected" in tail(proc.log), 10, "the API to log the disconnect",
-                 [proc.log])
-        assert httpx.get(url + "/healthz", timeout=5).status_code == 200
-        log = tail(proc.log, 400)
-        assert "Traceback" not in log and "ERROR" not in log, log
-        assert leftovers(data_dir) == []
-    finally:
-        proc.stop()
+    for level in ("info", "warning"):
+        proc, url = start_api(service_env(REDIS_URL, data_dir), tmp_path, log_level=level)
+        try:
+            _abandon_an_upload(url)
+            assert httpx.get(url + "/healthz", timeout=5).status_code == 200
+            if level == "info":
+                wait_for(lambda: "disconnected" in tail(proc.log), 10,
+                         "the API to log the disconnect", [proc.log])
+            else:
+                time.sleep(1.0)
+            log = tail(proc.log, 400)
+            assert "Traceback" not in log and "ERROR" not in log, log
+            assert ("disconnected" in log) == (level == "info"), log
+            assert leftovers(data_dir) == []
+        finally:
+            proc.stop()
