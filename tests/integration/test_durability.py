@@ -101,7 +101,7 @@ def test_a_gather_whose_worker_died_is_recovered(own_stack, photoset):
     to give the task back): the recovery scan finds the gather marked running with its lock
     free, and enqueues the job again from the textures stage, where the lost task would
     wait for the broker's redelivery (here 300 s; an hour by default)."""
-    stack = own_stack(TREECORE_IT_STAGE_DELAY="6", TREECORE_VISIBILITY_TIMEOUT_S="300")
+    stack = own_stack(TREECORE_IT_STAGE_DELAY="2", TREECORE_VISIBILITY_TIMEOUT_S="300")
     first = stack.start_worker("doomed")
     stack.start_api()
     job_id = stack.submit(photoset)

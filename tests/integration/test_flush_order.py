@@ -130,7 +130,7 @@ def test_the_views_the_textures_stage_computes_are_on_the_disk_before_it_is_done
     deleted while the gather waits: lost as a power cut loses a rename), and those files
     must be flushed before the record says textures done; the gather flushed only its
     ``stages/textures.json``."""
-    stack = own_stack(TREECORE_IT_STAGE_DELAY="4")
+    stack = own_stack(TREECORE_IT_STAGE_DELAY="1.5")  # time enough to delete a view
     trace = tmp_path / "worker.strace"
     _traced_worker(stack, trace)
     stack.start_api()
