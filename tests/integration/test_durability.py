@@ -74,26 +74,12 @@ def test_worker_killed_mid_stage(own_stack, photoset, how):
         assert f"treecore.reconstruct[{task_id}] received" in log  # the same task, redelivered
 
 
-def test_a_gather_that_kills_its_worker_gives_up(own_stack, photoset):
-    """The textures stage's gather (the chord's callback, after every view's task) killing
-    the process that runs it: the broker gives it back at once, as any stage's task, but the
-    record showed only a fanned-out stage running, which the gather's rerun did not take for
-    a dead run: it ran, and killed its worker, for ever. The gather marks itself running
-    (``gathering``), so each such run counts a recovery and the job fails ``gave_up``."""
-    stack = own_stack(TREECORE_IT_CRASH_STAGE="textures", TREECORE_MAX_RECOVERIES="2",
-                      TREECORE_RECOVER_ORPHANS="false")
-    worker = stack.start_worker("crashing", pool="prefork")
-    stack.start_api()
-    job_id = stack.submit(photoset)
-    job = stack.wait_job(job_id, lambda j: j["state"] != "running" and j["state"] != "queued", 120,
-                         "to give up")
-    assert job["state"] == "failed" and job["error"]["code"] == "gave_up", job
-    assert "stopped (killed, or crashed) in stage textures" in job["error"]["message"]
-    textures = next(s for s in job["stages"] if s["name"] == "textures")
-    assert textures["views_done"] == textures["views_total"]  # the views themselves ran
-    log = tail(worker.log, 20000)
-    assert log.count("the last run of stage textures died with its worker; running it again") == 2, log
-    assert worker.alive()
+def _textures_entry(record: Path) -> dict:
+    """The textures stage's entry of a job record; {} while the record is being replaced."""
+    try:
+        return json.loads(record.read_text())["stages"]["textures"]
+    except (OSError, ValueError):  # between its atomic rewrites
+        return {}
 
 
 def test_a_gather_whose_worker_died_is_recovered(own_stack, photoset):
@@ -106,14 +92,8 @@ def test_a_gather_whose_worker_died_is_recovered(own_stack, photoset):
     stack.start_api()
     job_id = stack.submit(photoset)
     record = stack.data_dir / job_id / "job.json"
-
-    def gathering():
-        try:
-            return json.loads(record.read_text())["stages"]["textures"].get("gathering")
-        except (OSError, ValueError):  # between its atomic rewrites
-            return None
-
-    wait_for(gathering, 120, "the gather to run", stack.logs, every=0.05)
+    wait_for(lambda: _textures_entry(record).get("gathering"), 120, "the gather to run",
+             stack.logs, every=0.05)
     first.kill9()
     rescuer = stack.start_worker("rescuer")
     job = stack.wait_done(job_id, timeout=150)
@@ -131,15 +111,8 @@ def test_worker_killed_in_a_view_of_the_fan_out(own_stack, photoset):
     stack.start_api()
     job_id = stack.submit(photoset)
     record = stack.data_dir / job_id / "job.json"
-
-    def a_view_running():
-        try:
-            entry = json.loads(record.read_text())["stages"]["textures"]
-        except (OSError, ValueError):  # between its atomic rewrites
-            return None
-        return entry.get("running_views")
-
-    running = wait_for(a_view_running, 90, "a view of the fan-out to run", stack.logs, every=0.05)
+    running = wait_for(lambda: _textures_entry(record).get("running_views"), 90,
+                       "a view of the fan-out to run", stack.logs, every=0.05)
     first.kill9()
     stack.start_worker("rescuer")
     job = stack.wait_done(job_id, timeout=150)
@@ -380,13 +353,16 @@ def test_a_deleted_jobs_folder_made_again_by_a_late_writer_goes(tmp_path):
     assert (store.root / live / preview).is_file()
 
 
-def test_a_stage_that_kills_its_worker_gives_up(own_stack, photoset):
+@pytest.mark.parametrize("stage", ["reconstruct", "textures"])
+def test_a_stage_that_kills_its_worker_gives_up(own_stack, photoset, stage):
     """A stage that kills the process running it (a segfault, the OOM killer): the worker
     replaces its pool process and the broker gives the task back at once
     (``task_reject_on_worker_lost``). Each such run counts a recovery, so the job fails
     ``gave_up`` after ``TREECORE_MAX_RECOVERIES`` (it ran for ever: eight kills, still
-    running, 0 recoveries)."""
-    stack = own_stack(TREECORE_IT_CRASH_STAGE="reconstruct", TREECORE_MAX_RECOVERIES="2",
+    running, 0 recoveries). So for the textures stage's gather (the chord's callback, after
+    every view's task), whose record showed only a fanned-out stage running, which its rerun
+    did not take for a dead run (55 kills in 120 s): it marks itself ``gathering``."""
+    stack = own_stack(TREECORE_IT_CRASH_STAGE=stage, TREECORE_MAX_RECOVERIES="2",
                       TREECORE_RECOVER_ORPHANS="false")
     worker = stack.start_worker("crashing", pool="prefork")
     stack.start_api()
@@ -394,10 +370,13 @@ def test_a_stage_that_kills_its_worker_gives_up(own_stack, photoset):
     job = stack.wait_job(job_id, lambda j: j["state"] != "running" and j["state"] != "queued", 120,
                          "to give up")
     assert job["state"] == "failed" and job["error"]["code"] == "gave_up", job
-    assert "stopped (killed, or crashed) in stage reconstruct" in job["error"]["message"]
+    assert f"stopped (killed, or crashed) in stage {stage}" in job["error"]["message"]
     assert json.loads((stack.data_dir / job_id / "job.json").read_text())["recoveries"] == 2
+    if stage == "textures":
+        textures = next(s for s in job["stages"] if s["name"] == "textures")
+        assert textures["views_done"] == textures["views_total"]  # the views themselves ran
     log = tail(worker.log, 20000)
-    assert log.count("the last run of stage reconstruct died with its worker; running it again") == 2, log
+    assert log.count(f"the last run of stage {stage} died with its worker; running it again") == 2, log
     assert worker.alive()  # the worker itself lives on and takes the next job
 
 
