@@ -64,6 +64,7 @@ class Recovery:
             if not self.store.set_marker(job_id, only_if_missing=True):
                 continue  # another worker claimed it
             self.missing_since.pop(job_id, None)
+            self._release_dead_runs(job_id)
             if self._recover(job_id, record, "lost by the broker"):
                 enqueued.append(job_id)
         for job_id in set(self.missing_since) - seen:
@@ -97,15 +98,7 @@ class Recovery:
                 e = r["stages"][name]
                 if r["state"] != "running" or e["state"] != "running":
                     return False  # finished meanwhile, or another worker claimed it
-                gone = [v for v in dead if v in jobs.marked_running(e)
-                        and self.store.stage_lock_free(job_id, jobs.lock_name(name, v))]
-                if not gone:
-                    return False
-                e["state"] = "pending"
-                e.pop("gathering", None)
-                if "running_views" in e:
-                    e["running_views"] = [v for v in e["running_views"] if v not in gone]
-                return None
+                return None if self._release(job_id, name, e, dead) else False
 
             claimed = self.store.update(job_id, claim)
             if claimed is None or claimed["stages"][name]["state"] != "pending":
@@ -115,6 +108,33 @@ class Recovery:
                     f"stage {name}, view{'s' if len(views) > 1 else ''} {', '.join(views)},")
             return self._recover(job_id, claimed, f"{what} was left running by a lost worker")
         return False
+
+    def _release(self, job_id: str, name: str, entry: dict, runs: list) -> list:
+        """Mark stage ``name`` pending in its record ``entry`` (under the record's lock) when
+        any of ``runs`` (views, None for the stage's own run) is marked running with its
+        lock free: that run died, and the task enqueued again must not count it a second
+        time (``worker.tasks._left_running``). Returns the runs released."""
+        gone = [v for v in runs if v in jobs.marked_running(entry)
+                and self.store.stage_lock_free(job_id, jobs.lock_name(name, v))]
+        if gone:
+            entry["state"] = "pending"
+            entry.pop("gathering", None)
+            if "running_views" in entry:
+                entry["running_views"] = [v for v in entry["running_views"] if v not in gone]
+        return gone
+
+    def _release_dead_runs(self, job_id: str) -> None:
+        """Before a job the broker lost is enqueued again: release every run its record marks
+        running whose lock is free (its worker died with the broker's state: a power cut).
+        A run whose lock is held goes on, and the task enqueued again waits for it."""
+        def release(r: dict) -> Optional[bool]:
+            if r["state"] != "running":
+                return False
+            released = [self._release(job_id, name, e, jobs.marked_running(e))
+                        for name, e in r["stages"].items() if e["state"] == "running"]
+            return None if any(released) else False
+
+        self.store.update(job_id, release)
 
     def _dead(self, job_id: str, lock: str, now: float, seen: set) -> bool:
         """Whether ``lock`` has been free since a scan ``recovery_grace_s`` ago (the first

@@ -294,6 +294,26 @@ def test_redis_restarted_mid_job(own_stack, own_redis, photoset):
     assert json.loads(client.get(f"treecore:job:{job_id}"))["state"] == "succeeded"
 
 
+def test_a_power_cut_mid_stage_costs_one_recovery(own_stack, own_redis, photoset):
+    """A power cut: the worker dies mid-stage and Redis comes back empty. The recovery scan
+    enqueued the job again (a recovery counted), and the task it sent found the stage still
+    marked running by the dead run and counted a second recovery for the same cut (of
+    TREECORE_MAX_RECOVERIES, 5 by default). The scan releases the dead run's mark first."""
+    stack = own_stack(TREECORE_IT_STAGE_DELAY=DELAY)
+    first = stack.start_worker("doomed")
+    stack.start_api()
+    job_id = stack.submit(photoset)
+    stack.wait_job(job_id, lambda j: j["stage"] == "reconstruct", 60, "to be inside reconstruct")
+    first.kill9()
+    own_redis.restart()  # empty: queue, unacked task, markers
+    rescuer = stack.start_worker("rescuer")
+    job = stack.wait_done(job_id, timeout=150)
+    assert job["state"] == "succeeded"
+    record = json.loads((stack.data_dir / job_id / "job.json").read_text())
+    assert record["recoveries"] == 1, record
+    assert "died with its worker" not in tail(rescuer.log, 5000)
+
+
 def test_queued_jobs_survive_redis_restart(own_stack, own_redis, photoset):
     """Jobs waiting in a queue that Redis forgets, and a job uploaded while Redis is down,
     all run once a worker comes up."""
