@@ -302,7 +302,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
     utf8_name(path)  # and so its temporary's: the same folder, the same stem
     need = 2 * h * w * c + (64 << 10)  # a grey JPEG of fine detail is 1.3x its pixels
     if path.suffix.lower() in _FAILS_BADLY_WHEN_FULL and _no_room(path, need):
-        raise _write_error(path, path, "no room for the image", need)
+        raise _disk_full(path, path, "no room for the image")
     with atomic_file(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
@@ -316,7 +316,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, bits: int = 8) ->
         # TIFF leaves a warning here too: only the first is an error.
         error = out.geterror()
         if error and _no_room(tmp, arr.nbytes):
-            raise _write_error(path, tmp, error, arr.nbytes)
+            raise _disk_full(path, tmp, error)
     return path
 
 
@@ -337,13 +337,18 @@ def _no_room(tmp: Path, nbytes: int) -> bool:
 
 
 def _write_error(path: Path, tmp: Path, message: str, nbytes: int) -> Exception:
-    """The error of an image OpenImageIO could not write: OSError ENOSPC when its folder has
-    no room left (OpenImageIO says only that a write fell short), so that it is taken as the
-    server's (a worker retries it, the API answers 507), else InputError."""
-    text = f"{path}: could not write image ({_one_line(message, tmp)})"
+    """The error of an image OpenImageIO could not write: ``_disk_full`` when its folder has
+    no room left (OpenImageIO says only that a write fell short), else InputError."""
     if _no_room(tmp, nbytes):
-        return OSError(errno.ENOSPC, f"no space left on device: {text}")
-    return InputError(text)
+        return _disk_full(path, tmp, message)
+    return InputError(f"{path}: could not write image ({_one_line(message, tmp)})")
+
+
+def _disk_full(path: Path, tmp: Path, message: str) -> OSError:
+    """OSError ENOSPC for an image that found, or would find, no room: taken as the server's
+    (a worker retries it, the API answers 507), not the input's."""
+    return OSError(errno.ENOSPC, f"no space left on device: {path}: could not write image "
+                   f"({_one_line(message, tmp)})")
 
 
 def utf8_name(path: str | os.PathLike, option: str | None = None) -> str:
