@@ -140,6 +140,10 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
     for key in ("rgb_slot", "alpha_slot"):
         table = np.frombuffer(_view_bytes(gltf, binary, vd[key]), "<i4").reshape(len(bundle.cameras), m)
         assert np.array_equal(table, getattr(packed, key))
+    # and the scale each view's textures were sampled at, which a texel filter needs
+    scales = np.array([np.nan if s is None else s for s in vd["working_scale"]], float)
+    assert np.isfinite(scales).all() and (scales > 0).all()
+    np.testing.assert_allclose(scales, packed.working_scale, rtol=1e-6)
 
 
 def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, bundle):

@@ -30,7 +30,8 @@ Layout
 * The input cameras ride along in the root's ``extras.treecore.views``; with
   ``view_dependent``, so do the view-dependent sets (every input view's textures, paper §6):
   the packed RGB and alpha atlas pages as PNG images of the GLB and the packing table
-  (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8), for a renderer that
+  (``rgb_slot``, ``alpha_slot`` int32 [n_views, m], ``valid`` uint8) with each view's
+  ``working_scale`` (textured size / photo size, ``null``: unknown), for a renderer that
   blends the two closest views as ``treecore view`` does.
 * Axes: glTF is +Y up; a bundle point (x, y, z) (+Z up) is stored as (x, z, -y). Units: the
   bundle's scene units (metres when the cameras were metric; a calibrated tree is about 2
@@ -355,7 +356,8 @@ def _view_dependent(bundle, packed, scene: _Scene) -> dict:
         "rgb_slot": scene.bin.add(packed.rgb_slot.astype("<i4").tobytes()),
         "alpha_slot": scene.bin.add(packed.alpha_slot.astype("<i4").tobytes()),
         "valid": scene.bin.add(packed.valid.astype(np.uint8).tobytes()),
-        "table_shape": [packed.n_views, packed.n_cells]}
+        "table_shape": [packed.n_views, packed.n_cells],
+        "working_scale": [None if np.isnan(v) else round(float(v), 6) for v in packed.working_scale]}
 
 
 def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, planes: int = 2,
