@@ -30,3 +30,16 @@ def test_the_help_gives_the_defaults_a_run_uses():
     assert f"default {defaults.reconstruct.update}" in helps["run", "update"]
     assert f"default {defaults.reconstruct.cutoff}" in helps["run", "cutoff"]
     assert f"default {defaults.textures.size}" in helps["run", "texture_size"]
+
+
+def test_python_m_treecore_is_the_command_line():
+    # `python -m treecore` said "No module named treecore.__main__": where the console script
+    # is not on PATH (a --user install, a venv not activated) it is the way to call it
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "treecore", "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("usage: treecore ") and "demo" in done.stdout
+    done = subprocess.run([sys.executable, "-m", "treecore", "render"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "usage: treecore render" in done.stderr
