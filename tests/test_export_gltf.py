@@ -14,7 +14,6 @@ from treecore.errors import InputError
 from treecore.export_gltf import FACE_OFFSET, _bleed, _foot, export_glb, gltf_from_scene
 from treecore.imageio import read_image
 from treecore.packing import unpack
-from treecore.render.billboards import bundle_packed
 
 
 @pytest.fixture(scope="module")
@@ -73,28 +72,47 @@ def _quad_table(gltf, binary) -> dict:
             "view": np.frombuffer(_view_bytes(gltf, binary, ex["quad_view"]), "<i4")}
 
 
-@pytest.fixture(scope="module", params=[(2, False, None), (1, True, None), (2, False, 100)],
-                ids=["two_planes", "one_plane_view_dependent", "many_pages"])
+@pytest.fixture(scope="module", params=[(2, False, None, 0), (1, True, None, 0), (2, False, 100, 0),
+                                        (2, True, None, 1)],
+                ids=["two_planes", "one_plane_view_dependent", "many_pages", "level_of_detail_1"])
 def glb(request, bundle, tmp_path_factory):
-    """The small tree exported three ways; "many_pages" caps atlases at 100 px (100 tiles of
-    8 + 2 texels), so every face spills over many pages, meshes and nodes."""
+    """The small tree exported four ways; "many_pages" caps atlases at 100 px (100 tiles of
+    8 + 2 texels), so every face spills over many pages, meshes and nodes; "level_of_detail_1"
+    shows the first coarser level of detail (with its view-dependent sets)."""
     import treecore.export_gltf as export_gltf
 
-    planes, view_dependent, max_side = request.param
+    planes, view_dependent, max_side, lod = request.param
     path = tmp_path_factory.mktemp("glb") / "tree.glb"
     with pytest.MonkeyPatch.context() as mp:
         if max_side:
             mp.setattr(export_gltf, "MAX_ATLAS_SIDE", max_side)
-        info = export_glb(bundle.path, path, planes=planes, view_dependent=view_dependent)
-    assert info["bytes"] == path.stat().st_size and info["planes"] == planes
+        info = export_glb(bundle.path, path, planes=planes, view_dependent=view_dependent, lod=lod)
+    assert info["bytes"] == path.stat().st_size and info["planes"] == planes and info["lod"] == lod
     if max_side:
         assert info["pages"] >= 4 * (len(bundle.grid) // 100)
     return read_glb(path), tmp_path_factory.mktemp("pages")
 
 
-def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
+@pytest.fixture(scope="module")
+def shown(glb, bundle):
+    """The cells the GLB shows, read from the bundle: its level of detail (``treecore.lod``;
+    level 0 is the bundle's own cells), with ``textures`` its manifest entry."""
+    from types import SimpleNamespace
+
+    from treecore.lod import read_lod
+
+    (gltf, _), _ = glb
+    index = gltf["extras"]["treecore"]["lod"]["index"]
+    level = read_lod(bundle).levels[index]
+    entry = bundle.manifest["textures"] if index == 0 else bundle.manifest["lod"]["levels"][index]["textures"]
+    assert (level.level == bundle.grid.level) == (index == 0)
+    return SimpleNamespace(centres=level.centres(), cell_size=level.cell_size, packed=level.packed,
+                           count=len(level), textures=entry, grid_level=level.level)
+
+
+def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle, shown):
     (gltf, binary), _ = glb
-    m = len(bundle.grid)
+    m = shown.count
     assert "extensionsRequired" not in gltf               # any engine loads it as it is
     assert gltf["extensionsUsed"] == ["KHR_materials_unlit"]
     n_quads = 0
@@ -110,12 +128,13 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
         assert material["alphaMode"] == "BLEND" and material["doubleSided"] is False
         n_quads += n_vert // 4
     ex = gltf["extras"]["treecore"]
-    assert ex["format"] == "treecore-gltf-extras" and ex["version"] == 3 and ex["cell_count"] == m
+    assert ex["format"] == "treecore-gltf-extras" and ex["version"] == 4 and ex["cell_count"] == m
+    assert ex["lod"]["grid_level"] == shown.grid_level and ex["cell_size"] == pytest.approx(shown.cell_size)
     q = _quad_table(gltf, binary)
     assert n_quads == ex["quad_count"] == len(q["cell"]) == len(q["face"]) == len(q["view"])
     # each face has one quad for every cell with texels in some view, and no other
     assert len(ex["faces"]) == 2 * ex["planes"]
-    textured = (bundle_packed(bundle).alpha_slot >= 0).any(axis=0)
+    textured = (shown.packed.alpha_slot >= 0).any(axis=0)
     for k in range(len(ex["faces"])):
         assert np.array_equal(np.sort(q["cell"][q["face"] == k]), np.flatnonzero(textured))
     # and a mesh holds the quads of one face
@@ -129,24 +148,25 @@ def test_the_glb_is_plain_gltf_with_one_quad_per_cell_and_face(glb, bundle):
     if vd is None:                                        # the default: what an engine reads, only
         assert len(gltf["images"]) == len(mesh_nodes(gltf))
         return
-    # the bundle's own atlas pages, byte for byte, and its packing table
-    entry = bundle.manifest["textures"]
+    # the bundle's own atlas pages (its level of detail's), byte for byte, and its packing table
+    entry = shown.textures
     folder = bundle.path / entry.get("folder", "textures")
     for kind in ("rgb", "alpha"):
         got = [_view_bytes(gltf, binary, gltf["images"][i]["bufferView"]) for i in vd[kind]["images"]]
         assert got == [(folder / name).read_bytes() for name in entry[kind]["files"]]
-    packed = bundle_packed(bundle)
+    packed = shown.packed
     assert vd["table_shape"] == [len(bundle.cameras), m]
     for key in ("rgb_slot", "alpha_slot"):
         table = np.frombuffer(_view_bytes(gltf, binary, vd[key]), "<i4").reshape(len(bundle.cameras), m)
         assert np.array_equal(table, getattr(packed, key))
     # and the scale each view's textures were sampled at, which a texel filter needs
     scales = np.array([np.nan if s is None else s for s in vd["working_scale"]], float)
-    assert np.isfinite(scales).all() and (scales > 0).all()
-    np.testing.assert_allclose(scales, packed.working_scale, rtol=1e-6)
+    np.testing.assert_allclose(scales, packed.working_scale, rtol=1e-6, equal_nan=True)
+    if ex["lod"]["index"] == 0:                           # (a coarser level's are composited: unknown)
+        assert np.isfinite(scales).all() and (scales > 0).all()
 
 
-def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, bundle):
+def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, bundle, shown):
     (gltf, binary), _ = glb
     ex = gltf["extras"]["treecore"]
     q = _quad_table(gltf, binary)
@@ -155,19 +175,19 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     pos = np.concatenate([_accessor(gltf, binary, gltf["meshes"][n["mesh"]]["primitives"][0]
                                     ["attributes"]["POSITION"]) + n["translation"]
                           for n in mesh_nodes(gltf)]).reshape(-1, 4, 3)
-    centres = bundle.grid.centres()[q["cell"]] @ to_gltf.T
+    centres = shown.centres[q["cell"]] @ to_gltf.T
     front = np.asarray(ex["front_direction_gltf"])
     normals = np.array([f["normal_gltf"] for f in ex["faces"]])
     # a quad stands FACE_OFFSET of a cell edge out from its cell's centre, along its face's normal
-    out = FACE_OFFSET * bundle.grid.cell_size * normals[q["face"]]
-    np.testing.assert_allclose(pos.mean(axis=1), centres + out, atol=1e-4 * bundle.grid.cell_size)
+    out = FACE_OFFSET * shown.cell_size * normals[q["face"]]
+    np.testing.assert_allclose(pos.mean(axis=1), centres + out, atol=1e-4 * shown.cell_size)
     n_planes = ex["planes"]
     # the faces: the front turned about +Y by k * 180 / planes degrees, each both ways
     turns = (180.0 * np.arange(n_planes)[:, None] / n_planes + [0.0, 180.0]).reshape(-1)
     turn = np.degrees(np.arctan2(np.cross(front, normals)[:, 1], normals @ front)) % 360
     np.testing.assert_allclose(np.minimum(np.abs(turn - turns), 360 - np.abs(turn - turns)), 0, atol=1e-6)
     np.testing.assert_allclose(normals[:, 1], 0, atol=1e-12)
-    edge = np.full(len(normals), bundle.grid.cell_size)              # the billboard edge rule:
+    edge = np.full(len(normals), shown.cell_size)              # the billboard edge rule:
     if ex["billboard"] == "area":                                   # the cell's area seen along the normal
         edge *= np.sqrt(np.abs(normals @ to_gltf).sum(axis=1))
     np.testing.assert_allclose([f["edge"] for f in ex["faces"]], edge, rtol=1e-12)
@@ -180,14 +200,14 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     np.testing.assert_allclose(facing, n, atol=1e-4)
     for k in range(len(normals)):                                   # back to front seen from the face
         depth = centres[q["face"] == k] @ normals[k]
-        assert np.all(np.diff(depth) >= -1e-6 * bundle.grid.cell_size)
+        assert np.all(np.diff(depth) >= -1e-6 * shown.cell_size)
     # each node sits at its mesh's bounds centre; a one-page face's centre is the common centre
     # moved FACE_OFFSET cells along its normal, so from any direction d the faces' centres lie
     # in the order of their turning to d (an engine's back-to-front sort by bounds centre)
     first, bounds_centre, face_of = 0, [], []
     for node in mesh_nodes(gltf):
         acc = gltf["accessors"][gltf["meshes"][node["mesh"]]["primitives"][0]["attributes"]["POSITION"]]
-        np.testing.assert_allclose(np.add(acc["min"], acc["max"]), 0, atol=1e-5 * bundle.grid.cell_size)
+        np.testing.assert_allclose(np.add(acc["min"], acc["max"]), 0, atol=1e-5 * shown.cell_size)
         bounds_centre.append(node["translation"])
         face_of.append(int(q["face"][first]))
         first += acc["count"] // 4
@@ -195,8 +215,8 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     if len(face_of) == len(normals):                                # one page a face
         assert np.array_equal(face_of, np.arange(len(normals)))
         moved = bounds_centre - bounds_centre.mean(axis=0)
-        np.testing.assert_allclose(moved, FACE_OFFSET * bundle.grid.cell_size * (normals - normals.mean(axis=0)),
-                                   atol=1e-4 * bundle.grid.cell_size)
+        np.testing.assert_allclose(moved, FACE_OFFSET * shown.cell_size * (normals - normals.mean(axis=0)),
+                                   atol=1e-4 * shown.cell_size)
         for az in np.radians(np.arange(0, 360, 15)):                 # cameras all round
             d = np.array([np.cos(az), 0.3, np.sin(az)])
             for j in range(len(normals)):
@@ -207,17 +227,17 @@ def test_every_quad_sits_on_its_cell_upright_facing_its_face_back_to_front(glb, 
     else:                                                           # a face's pages: slabs back to front
         for k in range(len(normals)):
             along = bounds_centre[face_of == k] @ normals[k]
-            assert len(along) > 1 and np.all(np.diff(along) >= -1e-6 * bundle.grid.cell_size)
+            assert len(along) > 1 and np.all(np.diff(along) >= -1e-6 * shown.cell_size)
 
 
-def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, bundle):
+def test_every_quad_shows_its_cells_texture_from_the_view_nearest_its_face(glb, shown):
     """The atlas texels under each quad's texture coordinates, decoded from the GLB's own PNG
     (OpenImageIO), are the texels of the cell's texture in the quad's view (``unpack``): alpha
     exactly, colour exactly where alpha > 0; that view is the one closest to the face's
     normal among those with texels for the cell."""
     (gltf, binary), tmp = glb
     ex = gltf["extras"]["treecore"]
-    packed = bundle_packed(bundle)
+    packed = shown.packed
     q = _quad_table(gltf, binary)
     has = packed.alpha_slot >= 0
     assert np.all(has[q["view"], q["cell"]])
@@ -280,6 +300,59 @@ def test_the_tree_stands_on_the_origin_at_its_height_in_metres(bundle, tmp_path,
     lowest = world[world[:, 1] <= world[:, 1].min() + 2.5 * bundle.grid.cell_size * (ex["metres_per_unit"] or 1)]
     spread = np.ptp(world[:, [0, 2]], axis=0).max()
     assert np.abs(lowest[:, [0, 2]].mean(axis=0)).max() < 0.1 * spread
+
+
+def test_the_levels_of_detail_line_up_as_one_tree(bundle, tmp_path):
+    """An engine's LOD group swaps one file for the next with the distance: every level's
+    root places and scales it as level 0's (the same foot and height), and its quads, fewer,
+    cover the same tree: their bounds about level 0's, within a coarse quad's edge."""
+    from treecore.lod import read_lod
+
+    levels = read_lod(bundle).levels
+    assert len(levels) == 3                               # the tiny tree: grid levels 3, 2, 1
+    got = []
+    for lod in range(len(levels)):
+        info = export_glb(bundle.path, tmp_path / f"lod{lod}.glb", height=7.5, lod=lod)
+        gltf, binary = read_glb(tmp_path / f"lod{lod}.glb")
+        (root,) = [gltf["nodes"][k] for k in gltf["scenes"][0]["nodes"]]
+        got.append((info, gltf["extras"]["treecore"], root, _world_positions(gltf, binary)))
+    info0, ex0, root0, world0 = got[0]
+    for lod, (info, ex, root, world) in enumerate(got[1:], start=1):
+        assert info["cells"] == len(levels[lod]) < got[lod - 1][0]["cells"]
+        assert info["quads"] < got[lod - 1][0]["quads"] and info["bytes"] < got[lod - 1][0]["bytes"]
+        assert info["grid_level"] == bundle.grid.level - lod == ex["lod"]["grid_level"]
+        assert root["translation"] == root0["translation"] and root["scale"] == root0["scale"]
+        assert ex["foot_gltf"] == ex0["foot_gltf"] and ex["height"] == ex0["height"] == info["height"]
+        reach = np.sqrt(2) * levels[lod].cell_size * ex["metres_per_unit"]   # a quad's widest edge
+        np.testing.assert_allclose(world.min(axis=0), world0.min(axis=0), atol=reach)
+        np.testing.assert_allclose(world.max(axis=0), world0.max(axis=0), atol=reach)
+
+
+@pytest.mark.parametrize("lod", [3, -1, 1.0, True])
+def test_a_level_of_detail_the_bundle_lacks_is_a_clear_error(bundle, tmp_path, lod):
+    match = "no level of detail 3: the bundle has levels 0 to 2" if lod == 3 else "lod must be"
+    with pytest.raises(InputError, match=match):
+        export_glb(bundle.path, tmp_path / "x.glb", lod=lod)
+    assert not (tmp_path / "x.glb").exists()
+
+
+def test_a_bundle_without_levels_of_detail_exports_its_own_cells_only(bundle, tmp_path, capsys):
+    import shutil
+
+    from treecore.cli import main
+    from treecore.jsonio import write_json
+
+    copy = tmp_path / "bundle"
+    shutil.copytree(bundle.path, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    del manifest["lod"]
+    write_json(copy / "manifest.json", manifest)
+    assert main(["export", str(copy), "--glb", str(tmp_path / "l1.glb"), "--lod", "1"]) == 2
+    assert "no level of detail 1: the bundle has only its own cells" in capsys.readouterr().err
+    assert main(["export", str(copy), "--glb", str(tmp_path / "l0.glb"), "--lod", "0"]) == 0
+    assert not (tmp_path / "l1.glb").exists() and (tmp_path / "l0.glb").is_file()
+    assert main(["export", str(bundle.path), "--glb", str(tmp_path / "b1.glb"), "--lod", "1"]) == 0
+    assert "level of detail 1 (grid level 2)" in capsys.readouterr().out
 
 
 def test_the_foot_is_below_the_lowest_cells_not_below_the_crown():

@@ -442,10 +442,11 @@ def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
     info = export_glb(Path(args.bundle), _glb_path(args.glb), planes=args.planes,
-                      view_dependent=args.view_dependent, height=args.height)
+                      view_dependent=args.view_dependent, height=args.height, lod=args.lod)
     tall = (f"{info['height_m']:.2f} m tall" if info["height_m"] is not None else
             f"{info['height']:.3g} scene units tall (--height METRES scales it to metres)")
-    print(f"{args.glb}: plain glTF 2.0, {info['cells']} cells as {info['quads']} billboard quads on "
+    level = "" if info["lod"] == 0 else f"level of detail {info['lod']} (grid level {info['grid_level']}): "
+    print(f"{args.glb}: plain glTF 2.0, {level}{info['cells']} cells as {info['quads']} billboard quads on "
           f"{info['faces']} faces, {info['pages']} mesh(es), {info['bytes']} bytes; the tree stands "
           f"on the origin, {tall}")
     return 0
@@ -543,6 +544,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--view-dependent", action="store_true",
                    help="also carry every input view's textures and the packing table in the extras, "
                         "for a renderer of our own (about 3x the file; engines do not read them)")
+    e.add_argument("--lod", type=int, default=0, metavar="K",
+                   help="the level of detail to export (default 0: the bundle's cells; K: the K-th "
+                        "coarser level, 3**K times the cell edge, about 10**K times fewer quads); "
+                        "every level stands and scales as level 0, so one file per level makes an "
+                        "engine's LOD group")
     e.set_defaults(func=cmd_export)
 
     w = sub.add_parser("view", help="serve the interactive WebGL viewer of a bundle")

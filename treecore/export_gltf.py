@@ -40,6 +40,9 @@ Layout
   tree at the origin (the lowest quad's height, below the mean of the lowest cells), its
   scale is ``extras.treecore.metres_per_unit`` (1 without ``height``). Every ``*_gltf``
   point and the views in the extras are in its local frame, before that transform.
+* Levels of detail: a file shows one level, the bundle's cells or (``lod`` K) the K-th
+  coarser level of its ``lod/``, placed and scaled as level 0 (its foot, its height), so
+  one file a level makes an engine's LOD group.
 """
 from __future__ import annotations
 
@@ -48,6 +51,7 @@ import logging
 import math
 import struct
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
 
@@ -70,8 +74,9 @@ FOOT_LAYER = 2.0
 """The lowest cells, whose mean gives the foot's horizontal place: within this many cell
 edges of the lowest cell's centre."""
 EXTRAS_FORMAT = "treecore-gltf-extras"
-EXTRAS_VERSION = 3
-"""3 (2026-12-24): the root node `tree` (foot at the origin, scale to metres) and its extras;
+EXTRAS_VERSION = 4
+"""4 (2026-12-24): ``lod``, the level of detail a file shows, and the view-dependent sets'
+``working_scale``; 3 (2026-12-24): the root node `tree` (foot at the origin, scale to metres) and its extras;
 2: one quad per cell and face; 1: an instanced quad with a shader patch."""
 
 
@@ -141,7 +146,6 @@ class _Scene:
         self.materials: list = []
         self.meshes: list = []
         self.nodes: list = []
-        self.lo, self.hi = np.full(3, np.inf), np.full(3, -np.inf)  # the quads' bounds, glTF axes
 
     def add_image(self, data: bytes, name: str) -> int:
         self.images.append({"bufferView": self.bin.add(data), "mimeType": "image/png", "name": name})
@@ -166,8 +170,6 @@ class _Scene:
             "attributes": attributes, "indices": a_idx, "material": len(self.materials) - 1, "mode": 4}]})
         self.nodes.append({"name": name, "mesh": len(self.meshes) - 1,
                            "translation": [float(v) for v in origin], "extras": extras})
-        self.lo = np.minimum(self.lo, origin + positions.min(axis=0))
-        self.hi = np.maximum(self.hi, origin + positions.max(axis=0))
 
     def add_root(self, foot: np.ndarray, scale: float) -> None:
         """The node ``tree`` over every mesh node: ``foot`` (glTF axes) to the origin, then
@@ -335,10 +337,10 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.
     return positions, uv, indices
 
 
-def _view_dependent(bundle, packed, scene: _Scene) -> dict:
-    """The bundle's packed atlas pages (images of ``scene``) and packing table (its
+def _view_dependent(bundle, level: "_Level", scene: _Scene) -> dict:
+    """The level's packed atlas pages (images of ``scene``) and packing table (its
     bufferViews): every input view's textures, for a renderer that blends views as §6 does."""
-    entry = bundle.manifest["textures"]
+    entry, packed = level.textures, level.packed
     folder = Path(bundle.path) / entry.get("folder", "textures")
     pages = {}
     for kind in ("rgb", "alpha"):
@@ -360,8 +362,75 @@ def _view_dependent(bundle, packed, scene: _Scene) -> dict:
         "working_scale": [None if np.isnan(v) else round(float(v), 6) for v in packed.working_scale]}
 
 
+@dataclass
+class _Level:
+    """The cells a GLB shows: the bundle's own (``index`` 0) or a coarser level of detail.
+
+    index : 0 the bundle's cells, k >= 1 the k-th coarser level of ``manifest.lod.levels``
+    grid_level : its grid level (3**grid_level cells per axis)
+    centres : np.ndarray [shape=(m, 3), dtype=float64], the cells' centres, scene units
+    cell_size : float, a cell's edge, scene units
+    packed : Packed, the textures of the m cells for every input view
+    textures : dict, their manifest entry (atlas files, ``folder`` relative to the bundle)
+    """
+
+    index: int
+    grid_level: int
+    centres: np.ndarray
+    cell_size: float
+    packed: object
+    textures: dict
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+
+def _levels(bundle, packed, lod: int) -> tuple[_Level, _Level]:
+    """(the bundle's own cells, the cells of level of detail ``lod``): the same level when
+    ``lod`` is 0; InputError naming the bundle when it has no such level."""
+    grid = bundle.grid
+    finest = _Level(0, int(grid.level), grid.centres(), float(grid.cell_size), packed,
+                    bundle.manifest["textures"])
+    if lod == 0:
+        return finest, finest
+    from .lod import read_lod
+
+    tree = read_lod(bundle)
+    count = 1 if tree is None else len(tree.levels)
+    if lod >= count:
+        raise InputError(f"{bundle.path}: no level of detail {lod}: the bundle has "
+                         + (f"levels 0 to {count - 1}" if tree is not None else
+                            "only its own cells (level 0; a bundle from treecore run has coarser ones)"))
+    chosen = tree.levels[lod]
+    return finest, _Level(lod, int(chosen.level), chosen.centres(), float(chosen.cell_size), chosen.packed,
+                          bundle.manifest["lod"]["levels"][lod]["textures"])
+
+
+def _faces_of(level: _Level, dirs: np.ndarray, normals: np.ndarray) -> tuple[dict, np.ndarray]:
+    """(``_quads`` of the level, the billboard edge per face [shape=(faces,)]: the cell's
+    edge, or its projected area's side seen along the face's normal)."""
+    edges = np.full(len(normals), level.cell_size)
+    if level.packed.billboard == "area":
+        edges *= np.sqrt(np.abs(normals).sum(axis=1))
+    return _quads(level.packed, level.centres, dirs, normals), edges
+
+
+def _placement(level: _Level, quads: dict, edges: np.ndarray, normals: np.ndarray, up: np.ndarray,
+               to_gltf: np.ndarray) -> tuple[np.ndarray, float]:
+    """(the foot [shape=(3,)], glTF axes: below the mean of the lowest textured cells, at
+    the lowest quad's height; the quads' extent along up, scene units) of the level's quads
+    as ``_add_pages`` lays them."""
+    face = quads["face"]
+    at = (level.centres[quads["cell"]] + FACE_OFFSET * level.cell_size * normals[face]) @ to_gltf.T
+    heights = at[:, 1]                                    # the quads stand upright: glTF +Y is up
+    half = 0.5 * edges[face] * float((to_gltf @ up)[1])
+    lowest, highest = float((heights - half).min()), float((heights + half).max())
+    cells = level.centres[np.unique(quads["cell"])] @ to_gltf.T
+    return _foot(cells, level.cell_size, lowest), highest - lowest
+
+
 def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, planes: int = 2,
-               view_dependent: bool = False, height: Optional[float] = None) -> dict:
+               view_dependent: bool = False, height: Optional[float] = None, lod: int = 0) -> dict:
     """Write the bundle as a binary glTF 2.0 file (layout: the module docstring).
 
     Parameters
@@ -374,44 +443,46 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         extras (the bundle's atlases: most of the file; engines do not read them)
     height : the tree's height in metres (the quads' extent along up), for the root's scale;
         None keeps the scene units (glTF readers take them for metres)
+    lod : int >= 0, the level of detail to show: 0 the bundle's cells, k the k-th coarser
+        level of ``manifest.lod`` (3**k times the cell edge). Every level is placed and
+        scaled as level 0 is (its foot, its height), so the files of one bundle's levels
+        line up in an engine's LOD group
 
     Returns
     -------
     dict: cells, quads, planes, faces, pages (atlas pages = meshes = mesh nodes), front_view,
-    bytes, height (the quads' extent along up, scene units), height_m (``height``)
+    bytes, height (level 0's quads' extent along up, scene units), height_m (``height``),
+    lod, grid_level
 
     Raises
     ------
-    InputError when the folder is not a bundle with textures, or ``planes`` or ``height`` is
-    out of range.
+    InputError when the folder is not a bundle with textures, or ``planes``, ``height`` or
+    ``lod`` is out of range.
     """
     if isinstance(planes, bool) or not isinstance(planes, int) or not 1 <= planes <= MAX_PLANES:
         raise InputError(f"planes must be an integer from 1 to {MAX_PLANES}, got {planes!r}")
+    if isinstance(lod, bool) or not isinstance(lod, int) or lod < 0:
+        raise InputError(f"lod must be a level of detail, an integer >= 0, got {lod!r}")
     check_height(height)
     bundle, packed = _exportable(bundle_dir)
-    grid = bundle.grid
+    finest, level = _levels(bundle, packed, lod)
     up = bundle_up(bundle)
     to_gltf = gltf_from_scene(up)
-    centres = grid.centres()
-    tree_centre = centres.mean(axis=0)
+    tree_centre = finest.centres.mean(axis=0)             # every level's view directions from it
     eyes = np.array([c.centre for c in bundle.cameras], np.float64).reshape(-1, 3)
     dirs = _unit_directions(tree_centre, eyes)
     front, f = _front(dirs, up)
     planes_n = plane_directions(f, up, planes)
     normals = np.stack([planes_n, -planes_n], axis=1).reshape(-1, 3)   # faces: +n0, -n0, +n1, ...
-    quads = _quads(packed, centres, dirs, normals)
+    quads, edges = _faces_of(level, dirs, normals)
     n_quads = len(quads["cell"])
     if n_quads == 0:
         raise InputError(f"{bundle.path}: no cell has a texture with texels to export")
-    # the billboard edge per face: the cell's edge, or its projected area's side seen along n
-    edges = np.full(len(normals), float(grid.cell_size))
-    if packed.billboard == "area":
-        edges *= np.sqrt(np.abs(normals).sum(axis=1))
+    placed = (quads, edges) if level is finest else _faces_of(finest, dirs, normals)
+    foot, tall = _placement(finest, *placed, normals, up, to_gltf)   # every level placed as level 0
     scene = _Scene()
-    pages = _add_pages(scene, quads, centres, float(grid.cell_size), normals, edges, up, to_gltf,
-                       packed.size)
-    foot = _foot(centres[np.unique(quads["cell"])] @ to_gltf.T, float(grid.cell_size), scene.lo[1])
-    tall = float(scene.hi[1] - scene.lo[1])
+    pages = _add_pages(scene, quads, level.centres, level.cell_size, normals, edges, up, to_gltf,
+                       level.packed.size)
     metres_per_unit = None if height is None else float(height) / tall
     scene.add_root(foot, 1.0 if metres_per_unit is None else metres_per_unit)
     extras = {
@@ -419,8 +490,12 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         "axes": "glTF (x, y, z) = gltf_from_bundle @ bundle (x, y, z); the bundle's up is glTF +Y",
         "gltf_from_bundle": to_gltf.tolist(), "bundle_up": up.tolist(),
         "units": bundle.manifest.get("units"),
-        "cell_count": len(grid), "cell_size": float(grid.cell_size), "texture_size": packed.size,
-        "billboard": packed.billboard, "front_view": front,
+        "cell_count": len(level), "cell_size": level.cell_size, "texture_size": level.packed.size,
+        "lod": {"index": level.index, "grid_level": level.grid_level,
+                "about": "the cells shown: index 0 the bundle's (cells.npz), k the k-th coarser "
+                         "level of detail (manifest lod.levels[k], lod/level_<grid_level>/cells.npz); "
+                         "every level of a bundle is placed and scaled as index 0"},
+        "billboard": level.packed.billboard, "front_view": front,
         "front_direction_gltf": [float(v) for v in to_gltf @ f],
         "tree_centre_gltf": [float(v) for v in to_gltf @ tree_centre],
         "planes": planes,
@@ -436,7 +511,7 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
         "quad_view": scene.bin.add(quads["view"].astype("<i4").tobytes()),
         "views": [{**cam.to_json(), "eye_gltf": [float(v) for v in to_gltf @ cam.centre]}
                   for cam in bundle.cameras],
-        "view_dependent": _view_dependent(bundle, packed, scene) if view_dependent else None,
+        "view_dependent": _view_dependent(bundle, level, scene) if view_dependent else None,
         "buffer_views": "quad_cell, quad_face, quad_view, rgb_slot, alpha_slot, valid are "
                         "bufferView indices (little-endian int32; quad_face and valid uint8)",
     }
@@ -446,10 +521,11 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     with atomic_file(out_path) as tmp:
         tmp.write_bytes(data)
     log.info("GLB %s: %d cells, %d quads on %d faces, %d atlas page(s), front view %d, %d bytes",
-             out_path, len(grid), n_quads, len(normals), pages, front, len(data))
-    return {"cells": len(grid), "quads": n_quads, "planes": planes, "faces": len(normals),
+             out_path, len(level), n_quads, len(normals), pages, front, len(data))
+    return {"cells": len(level), "quads": n_quads, "planes": planes, "faces": len(normals),
             "pages": pages, "front_view": front, "bytes": len(data), "height": tall,
-            "height_m": None if height is None else float(height)}
+            "height_m": None if height is None else float(height), "lod": level.index,
+            "grid_level": level.grid_level}
 
 
 def _foot(cells: np.ndarray, cell_size: float, lowest: float) -> np.ndarray:

@@ -26,6 +26,7 @@ from fastapi.security import HTTPAuthorizationCredentials
 
 from treecore.errors import InputError
 from treecore.export_gltf import MAX_HEIGHT_M, MAX_PLANES, MIN_HEIGHT_M
+from treecore.params import MAX_LEVEL
 from treecore.viewer.data import CONTENT_TYPES, ViewerData, index_html, static_file, viewer_data
 from worker.jobs import JobStore
 from worker.settings import Settings
@@ -155,7 +156,9 @@ def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_st
                                                             "in the extras (about 3x the file)"),
             height: Optional[float] = Query(None, ge=MIN_HEIGHT_M, le=MAX_HEIGHT_M,
                                             description="the tree's height in metres: the root node "
-                                                        "scales it (treecore export --height)")):
+                                                        "scales it (treecore export --height)"),
+            lod: int = Query(0, ge=0, le=MAX_LEVEL, description="the level of detail: 0 the bundle's "
+                                                                 "cells, K the K-th coarser (treecore export --lod)")):
     """The bundle as glTF 2.0 (.glb): billboard quads on 2 x ``planes`` faces (layout:
     docs/viewer.md). Made on the first request for each variant and kept in the job folder,
     one file per layout version (a job done before an upgrade gets the new layout)."""
@@ -163,12 +166,13 @@ def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_st
 
     folder = _bundle_dir(record, store, "GLB")
     height = None if height is None else round(height, 3)  # to the millimetre: one file a height
-    variant = f"p{planes}" + ("-vd" if view_dependent else "") + ("" if height is None else f"-h{height:.3f}")
+    variant = (f"p{planes}" + ("-vd" if view_dependent else "") + ("" if height is None else f"-h{height:.3f}")
+               + ("" if lod == 0 else f"-l{lod}"))
     out = store.job_dir(record["id"]) / "exports" / f"tree.layout{EXTRAS_VERSION}.{variant}.glb"
     manifest = folder / "manifest.json"
     if not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns:
         # written under a temporary name of its own, then renamed: concurrent requests are safe
-        export_glb(folder, out, planes=planes, view_dependent=view_dependent, height=height)
+        export_glb(folder, out, planes=planes, view_dependent=view_dependent, height=height, lod=lod)
         evict_oldest(out.parent, ".glb", settings.max_cached_files)
     name = f"tree-{record['id']}" + ("" if variant == "p2" else f"-{variant}")  # one name a variant
     return FileResponse(out, media_type="model/gltf-binary", headers={

@@ -106,3 +106,42 @@ def test_glb_loads_in_three_and_looks_like_the_bundle_from_front_side_and_back(b
 class _Quiet(http.server.SimpleHTTPRequestHandler):
     def log_message(self, *args):
         pass
+
+
+def test_a_coarser_level_of_detail_stands_where_the_finest_does_in_three(browser, glb, small_bundle, tmp_path):
+    """The GLB of the first coarser level (``--lod 1``) loads in three.js and, through the
+    front view (placed in each file's root frame, which is the same for every level:
+    tests/test_export_gltf.py), shows the finest level's tree: its outline overlaps and its
+    centre stays put, so an engine's LOD group can swap them. Measured on this tree (1,617
+    cells, 150 at level 1, 128 px): the outlines' IoU 0.725, their centres 0.83 px apart,
+    RGB PSNR between the two renders 24.38 dB."""
+    from tests.test_export_gltf import read_glb
+
+    coarse = tmp_path / "lod1.glb"
+    r = subprocess.run([sys.executable, "-m", "treecore", "export", str(small_bundle), "--glb", str(coarse),
+                        "--height", "7", "--lod", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "level of detail 1 (grid level 2)" in r.stdout and "on the origin, 7.00 m tall" in r.stdout
+    grey = np.full(3, 128 / 255)
+    shots = []
+    for name, path in (("finest", glb), ("lod1", coarse)):
+        site = tmp_path / name
+        site.mkdir()
+        (site / "node_modules").symlink_to(HERE / "node_modules", target_is_directory=True)
+        (site / "three_page.html").symlink_to(HERE / "three_page.html")
+        (site / "tree.glb").symlink_to(path)
+        ex = read_glb(path)[0]["extras"]["treecore"]
+        result = _three_render(browser, path, site, ex["front_view"], site / "shot.png")
+        assert "error" not in result, result
+        assert result["quads"] == ex["quad_count"]
+        shots.append((ex, read_image(site / "shot.png")[..., :3]))
+    (fine_ex, fine), (coarse_ex, lod1) = shots
+    assert coarse_ex["cell_count"] < fine_ex["cell_count"] / 3 and coarse_ex["lod"]["index"] == 1
+    covered = [np.abs(x - grey).sum(axis=2) > 12 / 255 for x in (fine, lod1)]
+    iou = (covered[0] & covered[1]).sum() / (covered[0] | covered[1]).sum()
+    centres = [np.argwhere(c).mean(axis=0) for c in covered]
+    shift = float(np.linalg.norm(centres[0] - centres[1]))
+    psnr = -10 * np.log10(np.mean((fine - lod1) ** 2))
+    print(f"three.js, front view: level of detail 1 ({coarse_ex['cell_count']} cells) against the finest "
+          f"({fine_ex['cell_count']}): coverage IoU {iou:.3f}, centres {shift:.2f} px apart, RGB PSNR {psnr:.2f} dB")
+    assert iou > 0.6 and shift < 0.02 * fine.shape[1]

@@ -115,8 +115,9 @@ def test_upload_poll_download(stack: Stack, photoset):
     from tests.test_export_gltf import read_glb
     extras = {}
     saved_as = {(): f"tree-{job_id}.glb", ("planes", "view_dependent"): f"tree-{job_id}-p1-vd.glb",
-                ("height",): f"tree-{job_id}-p2-h9.500.glb"}  # a name a variant: none overwrites another
-    for query in ({}, {"planes": 1, "view_dependent": "true"}, {"height": 9.5}):
+                ("height",): f"tree-{job_id}-p2-h9.500.glb",  # a name a variant: none overwrites another
+                ("lod",): f"tree-{job_id}-p2-l1.glb"}
+    for query in ({}, {"planes": 1, "view_dependent": "true"}, {"height": 9.5}, {"lod": 1}):
         r = stack.client.get(f"/jobs/{job_id}/glb", params=query)
         assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
         assert r.headers["content-disposition"] == f'attachment; filename="{saved_as[tuple(query)]}"'
@@ -126,9 +127,16 @@ def test_upload_poll_download(stack: Stack, photoset):
     vd = extras[("planes", "view_dependent")]
     assert len(vd["faces"]) == 2 and vd["view_dependent"]["table_shape"][1] == manifest["cell_count"]
     assert extras[("height",)]["metres_per_unit"] == pytest.approx(9.5 / extras[()]["height"])
-    assert len(list((stack.data_dir / job_id / "exports").glob("*.glb"))) == 3
+    coarser = extras[("lod",)]                            # the first coarser level, placed as level 0
+    assert coarser["lod"]["index"] == 1 and coarser["cell_count"] == manifest["lod"]["levels"][1]["cells"]
+    assert coarser["foot_gltf"] == extras[()]["foot_gltf"] and coarser["cell_count"] < extras[()]["cell_count"]
+    assert len(list((stack.data_dir / job_id / "exports").glob("*.glb"))) == 4
     bad = stack.client.get(f"/jobs/{job_id}/glb", params={"planes": 9})
     assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_request"
+    levels = len(manifest["lod"]["levels"])
+    bad = stack.client.get(f"/jobs/{job_id}/glb", params={"lod": levels})
+    assert bad.status_code == 422 and bad.json()["error"]["code"] == "bad_input"
+    assert f"no level of detail {levels}: the bundle has levels 0 to {levels - 1}" in bad.json()["error"]["message"]
 
     r = stack.client.delete(f"/jobs/{job_id}")
     assert r.status_code == 200 and r.json()["deleted"] and r.json()["state"] == "succeeded"
