@@ -137,15 +137,19 @@ def test_photos_with_alpha_are_skipped_and_outputs_are_16_bit(tmp_path):
     photo = composite(fg, alpha, sky(96, 72), noise=0.01)
     write_image(tmp_path / "plain.png", photo)
     write_image(tmp_path / "matted.png", np.dstack([fg, alpha]))
+    # an RGBA export of the plain photo: its alpha, opaque everywhere, is no matte
+    write_image(tmp_path / "opaque.png", np.dstack([photo, np.ones_like(alpha)]))
     calls = []
-    report = matte_folder([("plain", tmp_path / "plain.png"), ("matted", tmp_path / "matted.png")],
+    report = matte_folder([("plain", tmp_path / "plain.png"), ("matted", tmp_path / "matted.png"),
+                           ("opaque", tmp_path / "opaque.png")],
                           tmp_path / "out", progress=lambda d, t: calls.append((d, t)))
-    assert report["matted"] == ["plain"]
+    assert report["matted"] == ["plain", "opaque"]
     assert report["skipped"] == {"matted": "already has alpha"}
-    assert calls[-1] == (2, 2)
+    assert calls[-1] == (3, 3)
     out = tmp_path / "out"
-    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "plain.alpha.png",
-                                                     "plain.fg.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "opaque.alpha.png", "opaque.fg.png",
+                                                     "plain.alpha.png", "plain.fg.png"]
+    assert np.array_equal(read_image(out / "opaque.alpha.png"), read_image(out / "plain.alpha.png"))
     spec = oiio.ImageInput.open(str(out / "plain.alpha.png")).spec()
     assert spec.format == oiio.UINT16 and spec.nchannels == 1
     back = read_image(out / "plain.alpha.png")[:, :, 0]

@@ -57,6 +57,31 @@ def test_iterations_improve_the_fit_over_initialisation(tree128):
     assert final < errors[0]  # the solve improves on the §5 initialisation
 
 
+def test_an_rgba_photo_opaque_everywhere_is_matted_not_taken_for_a_matte(tmp_path):
+    """An RGBA export of a plain photo (alpha 1 everywhere) shows no background: taken for a
+    matte, it filled most of the grid (18,032 of 19,683 cells at level 3) with a fit error of
+    0. Its view is matted from its colour instead, the others keep their alpha."""
+    from treecore.cli import run_pipeline
+    from treecore.imageio import read_image, write_image
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    photos = write_photoset(tmp_path / "photos", n_train=8, n_test=0, width=96, height=96, samples=1)
+    params = parse_params({"reconstruct": {"grid": {"level": 3}}}, PipelineParams)
+    run_pipeline(photos, tmp_path / "exact", params, quiet=True)
+    first = sorted((photos / "train").glob("*.png"))[0]
+    img = read_image(first)
+    over_sky = img[..., :3] * img[..., 3:] + (1 - img[..., 3:]) * np.array([0.55, 0.7, 0.95])
+    write_image(first, np.dstack([over_sky, np.ones(img.shape[:2])]))
+    run_pipeline(photos, tmp_path / "bundle", params, quiet=True)
+    manifest = json.loads((tmp_path / "bundle" / "manifest.json").read_text())
+    matte = manifest["stages"]["matte"]
+    assert not matte["skipped"] and matte["info"]["matted"] == [first.stem]
+    exact = json.loads((tmp_path / "exact" / "manifest.json").read_text())
+    assert manifest["cell_count"] < 1.5 * exact["cell_count"]
+    assert manifest["reconstruct"]["fit_error"] > 0
+
+
 def test_cli_run_and_render(tree128, tmp_path):
     out = tmp_path / "bundle"
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),

@@ -227,6 +227,20 @@ def _header(path: str | os.PathLike):
         inp.close()
 
 
+def is_matte(alpha: np.ndarray | None) -> bool:
+    """Whether an image's alpha [shape=(h, w), float in [0, 1]] is a matte: some pixel is not
+    opaque. An alpha opaque everywhere (an RGBA export of a plain photo) shows no background,
+    so it says nothing of where the tree is: treecore mattes that photo as an RGB one."""
+    return alpha is not None and alpha.size > 0 and float(alpha.min()) < 1.0
+
+
+def matte_of(img: np.ndarray) -> np.ndarray | None:
+    """The alpha channel [shape=(h, w)] of an image [shape=(h, w, c)] when it is a matte
+    (``is_matte``; c = 2 or 4), else None."""
+    alpha = img[:, :, -1] if img.shape[2] in (2, 4) else None
+    return alpha if is_matte(alpha) else None
+
+
 def image_info(path: str | os.PathLike) -> tuple[int, int, int]:
     """(width, height, channels) of an image file from its header, without decoding pixels."""
     spec = _header(path)

@@ -141,7 +141,7 @@ def load_views(job_dir: Path, photoset, indices: Optional[list] = None) -> tuple
     Returns alphas (h, w) float32 and colours (h, w, 3) float32 straight C_f, for the views
     ``indices`` (default all).
     """
-    from .imageio import read_image
+    from .imageio import is_matte, read_image
     from .photoset import read_rgba
 
     matte = Path(job_dir) / "matte"
@@ -149,11 +149,12 @@ def load_views(job_dir: Path, photoset, indices: Optional[list] = None) -> tuple
     chosen = photoset.views if indices is None else [photoset.views[k] for k in indices]
     for view in chosen:
         rgb, alpha = read_rgba(view)
-        if alpha is None:
+        if not is_matte(alpha):
             name = view.camera.name
             a_path, f_path = matte / f"{name}.alpha.png", matte / f"{name}.fg.png"
             if not a_path.is_file():
-                raise InputError(f"{view.image_path}: the photo has no alpha channel and no matte "
+                raise InputError(f"{view.image_path}: the photo carries no matte (no alpha channel, or "
+                                 f"one opaque everywhere) and has none from the matte stage "
                                  f"({a_path.name}); run the matte stage first")
             alpha = read_image(a_path)[:, :, 0]
             rgb = read_image(f_path)[:, :, :3] if f_path.is_file() else rgb
@@ -166,10 +167,12 @@ def load_views(job_dir: Path, photoset, indices: Optional[list] = None) -> tuple
 
 
 def needs_matte(photoset) -> list:
-    """Views whose image has no alpha channel."""
-    from .imageio import image_info
+    """Views whose image carries no matte: no alpha channel, or one opaque everywhere
+    (``treecore.imageio.is_matte``; only those photos are decoded)."""
+    from .imageio import image_info, matte_of, read_image
 
-    return [v for v in photoset.views if image_info(v.image_path)[2] not in (2, 4)]
+    return [v for v in photoset.views
+            if image_info(v.image_path)[2] not in (2, 4) or matte_of(read_image(v.image_path)) is None]
 
 
 # --------------------------------------------------------------------------- stages

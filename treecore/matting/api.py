@@ -51,7 +51,7 @@ import numpy as np
 
 from .._threads import over_range
 from ..errors import InputError
-from ..imageio import check_image, image_orientation, read_image, stored_from_shown, write_image
+from ..imageio import check_image, image_orientation, matte_of, read_image, stored_from_shown, write_image
 from ..jsonio import write_json
 from ..params import MatteParams
 from ..progress import Progress
@@ -483,8 +483,10 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     coverage) and ``out_dir/<name>.fg.png`` (8-bit sRGB, the pure foreground colour C_f of
     Eq. 3), each atomically, then ``out_dir/manifest.json``. A user trimap beside the photo,
     ``<name><params.trimap_suffix>.png`` (default ``<name>.trimap.png``: 0 background,
-    255 foreground, grey unknown), replaces the automatic one. Photos that carry an alpha
-    channel are already matted and skipped; so are trimap files listed by mistake.
+    255 foreground, grey unknown), replaces the automatic one. Photos that carry a matte (an
+    alpha channel with some pixel not opaque: ``treecore.imageio.is_matte``) are already
+    matted and skipped; so are trimap files listed by mistake. A photo whose alpha is opaque
+    everywhere (an RGBA export of a plain photo) is matted from its colour.
 
     Parameters
     ----------
@@ -515,7 +517,8 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
         raise InputError(f"photos share the name(s) {', '.join(dup[:5])}")
     for name, path in photos:  # a bad photo or trimap found before any is matted: no half-matted folder
         width, height, channels = check_image(path)
-        tri_path = _trimap_of(str(name), Path(path), channels, params)
+        matted = channels in (2, 4) and matte_of(read_image(path)) is not None
+        tri_path = _trimap_of(str(name), Path(path), matted, params)
         if tri_path is not None:
             read_trimap(tri_path, (height, width), image_orientation(path))
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -527,13 +530,15 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
             progress(k + 1, len(photos))
             continue
         img = read_image(path)
-        if img.shape[2] in (2, 4):
+        if matte_of(img) is not None:
             report["skipped"][name] = "already has alpha"
             log.info("%s: has an alpha channel; not matted", path)
             progress(k + 1, len(photos))
             continue
-        rgb = np.repeat(img, 3, axis=2) if img.shape[2] == 1 else img[:, :, :3]
-        tri_path = _trimap_of(name, path, img.shape[2], params)
+        if img.shape[2] in (2, 4):
+            log.info("%s: its alpha channel is opaque everywhere, no matte: matted from its colour", path)
+        rgb = np.repeat(img[:, :, :1], 3, axis=2) if img.shape[2] <= 2 else img[:, :, :3]
+        tri_path = _trimap_of(name, path, False, params)
         trimap = (read_trimap(tri_path, rgb.shape[:2], image_orientation(path))
                   if tri_path is not None else None)
         try:
@@ -584,10 +589,11 @@ def _threads(parallel: bool) -> Iterator[None]:
         numba.set_num_threads(old)
 
 
-def _trimap_of(name: str, path: Path, channels: int, params: MatteParams) -> Optional[Path]:
+def _trimap_of(name: str, path: Path, matted: bool, params: MatteParams) -> Optional[Path]:
     """The user's trimap ``<name><trimap_suffix>.png`` beside photo ``path`` when the photo is
-    matted with it (a photo, not itself a trimap, without alpha), else None."""
-    if name.endswith(params.trimap_suffix) or channels in (2, 4):
+    matted with it (a photo, not itself a trimap, ``matted`` False: it carries no matte),
+    else None."""
+    if name.endswith(params.trimap_suffix) or matted:
         return None
     tri_path = path.with_name(f"{name}{params.trimap_suffix}.png")
     return tri_path if tri_path.is_file() else None
