@@ -82,6 +82,36 @@ def test_an_rgba_photo_opaque_everywhere_is_matted_not_taken_for_a_matte(tmp_pat
     assert manifest["reconstruct"]["fit_error"] > 0
 
 
+def test_a_render_that_fails_leaves_its_out_folder_as_it_was(tiny_bundle_dir, tmp_path, capsys):
+    """render wrote each frame before it read the frame's own image to score it: a corrupt
+    image of the fourth frame left the first four renders in --out. Every frame is rendered
+    and scored in a hidden folder of --out first, then moved in."""
+    from treecore.bundle import load_bundle
+    from treecore.cli import main
+    from treecore.imageio import write_image
+
+    bundle = load_bundle(tiny_bundle_dir)
+    frames = []
+    for k, cam in enumerate(bundle.cameras[:4]):
+        write_image(tmp_path / "photos" / f"f{k}.png", np.full((cam.height, cam.width, 4), 0.5, np.float32))
+        frames.append({**cam.to_json(), "file_path": f"photos/f{k}.png"})
+    (tmp_path / "t.json").write_text(json.dumps({"frames": frames}))
+    last = tmp_path / "photos" / "f3.png"
+    whole = last.read_bytes()
+    last.write_bytes(whole[: len(whole) // 2])
+    fresh, kept = tmp_path / "new", tmp_path / "kept"
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine")
+    for out in (fresh, kept):
+        assert main(["render", str(tiny_bundle_dir), "--transforms", str(tmp_path / "t.json"), "--out", str(out)]) == 2
+        assert "f3.png: image is truncated or corrupt" in capsys.readouterr().err
+    assert not fresh.exists() and sorted(p.name for p in kept.iterdir()) == ["notes.txt"]
+    last.write_bytes(whole)
+    assert main(["render", str(tiny_bundle_dir), "--transforms", str(tmp_path / "t.json"), "--out", str(kept)]) == 0
+    assert sorted(p.name for p in kept.iterdir()) == ["f0.png", "f1.png", "f2.png", "f3.png", "notes.txt"]
+    assert "against the 4 frames' own images" in capsys.readouterr().out
+
+
 def test_cli_run_and_render(tree128, tmp_path):
     out = tmp_path / "bundle"
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),

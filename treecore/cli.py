@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import shutil
 import signal
 import sys
@@ -328,17 +329,29 @@ def cmd_render(args) -> int:
             raise InputError(f"--out {args.out}: frame {cam.name!r}'s render would replace the "
                              f"image {out / f'{cam.name}.png'} that {tpath} names; render to a "
                              "folder of its own")
-    out = out_folder(args.out)
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
+    made = not check_out_folder(args.out).exists()
+    out = out_folder(args.out)
     bar = ProgressLine()
     bar.begin("render")
     errors = []
-    for k, view in enumerate(photoset.views):
-        cam = view.camera  # its size: the frame's w/h, else its image's, else --size
-        rgba = render_bundle(bundle, cam, mode=mode, lod=args.lod, guide=guide)
-        write_image(out / f"{cam.name}.png", rgba)
-        errors.append(_frame_error(view, rgba))
-        bar("render", k + 1, len(photoset.views))
+    try:
+        # every frame rendered and scored in a hidden folder of --out, then moved in: a failure
+        # (a bundle's textures unreadable, a frame's image corrupt) leaves --out as it was
+        remove_stale_work(out / "frames", "render")
+        with work_dir(out / "frames", "render") as tmp:
+            for k, view in enumerate(photoset.views):
+                cam = view.camera  # its size: the frame's w/h, else its image's, else --size
+                rgba = render_bundle(bundle, cam, mode=mode, lod=args.lod, guide=guide)
+                write_image(tmp / f"{cam.name}.png", rgba)
+                errors.append(_frame_error(view, rgba))
+                bar("render", k + 1, len(photoset.views))
+            for name in dict.fromkeys(cam.name for cam in photoset.cameras):
+                os.replace(tmp / f"{name}.png", out / f"{name}.png")
+    except BaseException:
+        if made and not any(out.iterdir()):
+            out.rmdir()
+        raise
     print(f"{len(photoset.views)} frames rendered ({mode}) to {out}")
     scored = [e for e in errors if e is not None]
     if scored:
