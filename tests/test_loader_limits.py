@@ -192,3 +192,42 @@ def test_a_rotation_scaled_unevenly_is_not_a_pose(tmp_path, scale, refused):
     else:
         got = load_transforms(path, require_images=False).cameras[0].world_from_cam[:3, :3]
         np.testing.assert_allclose(got, cam.world_from_cam[:3, :3], atol=5e-3)
+
+
+def _png_claiming(path, width: int, height: int) -> None:
+    """A PNG whose header claims width x height RGBA pixels, with one short IDAT: a few
+    hundred bytes that a reader decoding first would hold as width x height x 16 bytes."""
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+                     + chunk(b"IDAT", zlib.compress(b"\0" * (1 + 4 * width))) + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("command", ["run", "matte"])
+def test_a_photo_of_too_many_pixels_is_refused_from_its_header(tmp_path, command, capsys):
+    """A 16384² PNG of 1.3 MB asked for 4 GiB and ended in a MemoryError traceback: a photo's
+    pixels are counted from its header against MAX_PHOTO_PIXELS before it is decoded."""
+    from treecore.cli import main
+    from treecore.params import MAX_PHOTO_PIXELS
+
+    photos = tmp_path / "photos"
+    frames = []
+    for k in range(3):
+        cam = look_at(f"v{k}", [3 * np.cos(k), 3 * np.sin(k), 1.0], [0, 0, 0], [0, 0, 1], width=64, height=64,
+                      fov_x_rad=0.7)
+        frames.append({**cam.to_json(), "file_path": f"v{k}.png"})
+        write_image(photos / f"v{k}.png", np.full((64, 64, 4), 0.5, np.float32))
+    _png_claiming(photos / "v1.png", 9000, 9000)
+    del frames[1]["w"], frames[1]["h"]                     # its size: the image's
+    assert 9000 * 9000 > MAX_PHOTO_PIXELS
+    (photos / "transforms.json").write_text(json.dumps({"frames": frames}))
+    out = tmp_path / "out"
+    assert main([command, str(photos), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"v1.png: 9000x9000 pixels, more than {MAX_PHOTO_PIXELS:,} a photo" in err, err
+    assert not out.exists() or not any(out.iterdir())

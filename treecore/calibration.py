@@ -35,7 +35,7 @@ from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import write_json
 from .params import CalibrateParams
 from .paths import remove_stale_work, replace_dir, work_dir
-from .photoset import is_photo_name, is_trimap_name, list_photos, load_colmap
+from .photoset import check_photo_pixels, is_photo_name, is_trimap_name, list_photos, load_colmap
 from .progress import Progress
 
 log = logging.getLogger(__name__)
@@ -379,6 +379,8 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
         raise InputError(f"{photos_dir}: {len(unreadable)} of {len(photos)} photos cannot be read: "
                          + "; ".join(unreadable[:8]) + (" ..." if len(unreadable) > 8 else "")
                          + "; replace or remove them")
+    for p in photos:
+        check_photo_pixels(p)
     digests: dict[str, list[str]] = {}
     for p in photos:
         digests.setdefault(_digest(p), []).append(p.name)

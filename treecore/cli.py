@@ -17,7 +17,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import InputError, TreecoreError
+from .errors import InputError, TreecoreError, one_line
 from .paths import nearest_existing, remove_stale_work, replace_dir, work_dir
 
 log = logging.getLogger("treecore")
@@ -610,6 +610,10 @@ def main(argv=None) -> int:
     except (OSError, json.JSONDecodeError) as exc:
         print(f"treecore {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError as exc:
+        print(f"treecore {args.command}: error: out of memory ({one_line(str(exc)) or 'MemoryError'}): "
+              "the photos, the grid level or the frames are too large for this machine", file=sys.stderr)
+        return 1
     except Terminated:
         print(f"treecore {args.command}: terminated", file=sys.stderr)
         return 143

@@ -20,6 +20,10 @@ class _Params(BaseModel):
 _Unit = Annotated[float, Field(ge=0.0, le=1.0)]
 MAX_LEVEL = 5
 """Deepest grid level (243^3 finest cells; level 5 already takes 1.7 GB and 29 s here)."""
+MAX_PHOTO_PIXELS = 80_000_000
+"""Largest width x height of one photo, checked from its header before it is decoded: a
+photo is held as float32 RGBA (16 bytes a pixel: 1.3 GB at this size), and a small file
+can name a huge image (a 16384² PNG of 1.3 MB asked for 4 GiB)."""
 
 
 BillboardRule = Literal["cell", "area"]

@@ -25,7 +25,7 @@ from .camera import MAX_IMAGE_SIDE, Camera
 from .errors import InputError, one_line
 from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import read_json
-from .params import MAX_BOX_EXTENT, MatteParams
+from .params import MAX_BOX_EXTENT, MAX_PHOTO_PIXELS, MatteParams
 from .paths import is_file
 
 log = logging.getLogger(__name__)
@@ -539,11 +539,24 @@ def read_rgba(view: View) -> tuple[np.ndarray, np.ndarray | None]:
     """
     if view.image_path is None:
         raise InputError(f"frame {view.camera.name!r}: no image file")
+    check_photo_pixels(view.image_path)
     img = read_image(view.image_path)
     c = img.shape[2]
     rgb = np.repeat(img[:, :, :1], 3, axis=2) if c <= 2 else img[:, :, :3]
     alpha = img[:, :, c - 1] if c in (2, 4) else None
     return np.ascontiguousarray(rgb), (None if alpha is None else np.ascontiguousarray(alpha))
+
+
+def check_photo_pixels(path: str | os.PathLike) -> None:
+    """InputError naming the photo when its header gives more than ``MAX_PHOTO_PIXELS``
+    (nothing for a file whose header does not read: the decoder after names its problem)."""
+    try:
+        width, height = image_size(path)
+    except InputError:
+        return
+    if width * height > MAX_PHOTO_PIXELS:
+        raise InputError(f"{path}: {width}x{height} pixels, more than {MAX_PHOTO_PIXELS:,} a photo "
+                         "(treecore.params.MAX_PHOTO_PIXELS); downscale the photos")
 
 
 def view_orientations(views) -> list[int]:

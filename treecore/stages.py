@@ -169,10 +169,11 @@ def load_views(job_dir: Path, photoset, indices: Optional[list] = None) -> tuple
 def needs_matte(photoset) -> list:
     """Views whose image carries no matte: no alpha channel, or one opaque everywhere
     (``treecore.imageio.is_matte``; only those photos are decoded)."""
-    from .imageio import image_info, matte_of, read_image
+    from .imageio import image_info, is_matte
+    from .photoset import read_rgba
 
     return [v for v in photoset.views
-            if image_info(v.image_path)[2] not in (2, 4) or matte_of(read_image(v.image_path)) is None]
+            if image_info(v.image_path)[2] not in (2, 4) or not is_matte(read_rgba(v)[1])]
 
 
 # --------------------------------------------------------------------------- stages

@@ -12,7 +12,7 @@ from typing import Optional
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from treecore.params import PipelineParams
+from treecore.params import MAX_PHOTO_PIXELS, PipelineParams
 
 MiB = 1024 * 1024
 
@@ -38,8 +38,9 @@ class Settings(BaseSettings):
     """Largest single photo or cameras file, in bytes (zip entries: uncompressed)."""
     max_job_bytes: int = Field(4096 * MiB, ge=1)
     """Largest upload of one job in bytes: the request body, and the uncompressed zip contents."""
-    max_pixels: int = Field(80_000_000, ge=1)
-    """Largest width x height of one photo (checked from its header before decoding)."""
+    max_pixels: int = Field(MAX_PHOTO_PIXELS, ge=1, le=MAX_PHOTO_PIXELS)
+    """Largest width x height of one photo (checked from its header before decoding); at
+    most the pipeline's own ``treecore.params.MAX_PHOTO_PIXELS``."""
     max_preview_pixels: int = Field(4096 * 4096, ge=256)
     """Largest width x height of an on-demand preview."""
     max_cached_files: int = Field(64, ge=1)

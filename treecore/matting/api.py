@@ -54,6 +54,7 @@ from ..errors import InputError
 from ..imageio import check_image, image_orientation, matte_of, read_image, stored_from_shown, write_image
 from ..jsonio import write_json
 from ..params import MatteParams
+from ..photoset import check_photo_pixels
 from ..progress import Progress
 from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, NO_CONSTRAINT,
                        _classify, _final_classes, _matte)
@@ -516,6 +517,7 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(f"photos share the name(s) {', '.join(dup[:5])}")
     for name, path in photos:  # a bad photo or trimap found before any is matted: no half-matted folder
+        check_photo_pixels(path)
         width, height, channels = check_image(path)
         matted = channels in (2, 4) and matte_of(read_image(path)) is not None
         tri_path = _trimap_of(str(name), Path(path), matted, params)
