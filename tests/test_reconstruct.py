@@ -112,6 +112,28 @@ def test_a_render_that_fails_leaves_its_out_folder_as_it_was(tiny_bundle_dir, tm
     assert "against the 4 frames' own images" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("settings, cause", [
+    ({"cutoff": 0.0005}, "the cutoff 0.0005 (reconstruct.cutoff, --cutoff) took the last cells"),
+    ({"t_floor": 0.999999}, "none less than t_floor 0.999999): a higher cutoff or a lower t_floor"),
+    ({"grid": {"level": 3, "box_min": [100, 100, 100], "box_max": [101, 101, 101]}},
+     "the scene box [100.0, 100.0, 100.0] to [101.0, 101.0, 101.0] (reconstruct.grid) holds none"),
+])
+def test_a_reconstruction_that_keeps_no_cell_names_the_setting_that_took_them(tmp_path, settings, cause):
+    """A cutoff, a t_floor or a scene box that leaves no cell was blamed on the photos' alpha
+    ("hold no consistent foreground"): the error names the setting."""
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    photos = write_photoset(tmp_path / "photos", n_train=6, n_test=0, width=64, height=64, samples=1)
+    params = parse_params({"reconstruct": {"grid": {"level": 3}, **settings}}, PipelineParams)
+    with pytest.raises(InputError, match="reconstruction left no cell") as caught:
+        run_pipeline(photos, tmp_path / "bundle", params, quiet=True)
+    assert cause in str(caught.value) and "consistent foreground" not in str(caught.value)
+    assert not (tmp_path / "bundle").exists()
+
+
 def test_cli_run_and_render(tree128, tmp_path):
     out = tmp_path / "bundle"
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),

@@ -201,6 +201,25 @@ def _matte(job_dir: Path, params, progress: Progress) -> StageResult:
     return StageResult("matte", info=info if isinstance(info, dict) else {"photos": len(todo)})
 
 
+def _no_cell_left(folder: Path, rp, skips: dict) -> InputError:
+    """The error of a reconstruction that kept no cell, naming what took the last ones: the
+    cutoff (a setting), a scene box the user gave, else the photos' alpha."""
+    carved, init, over, cut = (int(skips.get(k, 0)) for k in (
+        "cells_carved", "cells_removed_by_init", "cells_over_cutoff_at_init", "cells_removed_by_cutoff"))
+    if over or cut:
+        why = (f"the cutoff {rp.cutoff:g} (reconstruct.cutoff, --cutoff) took the last cells, each more "
+               f"transparent than it (none less than t_floor {rp.t_floor:g}): a higher cutoff or a lower "
+               "t_floor keeps them")
+    elif rp.grid.box_min is not None:
+        why = (f"the scene box {list(rp.grid.box_min)} to {list(rp.grid.box_max)} (reconstruct.grid) "
+               "holds none of the foreground the photos see")
+    else:
+        why = "the alpha images hold no consistent foreground"
+    return InputError(f"{folder}: reconstruction left no cell ({carved} carved by background pixels, "
+                      f"{init} emptied by the first estimate, {over} of them for the cutoff, {cut} by "
+                      f"the cutoff after solving): {why}")
+
+
 def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
     from .opacity import reconstruct, views_without_foreground
 
@@ -222,8 +241,7 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
         raise InputError(f"{input_dir(job_dir)}: {exc}") from None
     rec.skips["views_dropped_without_foreground"] = len(dropped)
     if len(rec.grid) == 0:
-        raise InputError(f"{input_dir(job_dir)}: reconstruction left no cell: the alpha images "
-                         "hold no consistent foreground")
+        raise _no_cell_left(input_dir(job_dir), rp, rec.skips)
     with atomic_dir(Path(job_dir) / "reconstruct") as tmp:
         rec.grid.save(tmp / "grid.npz")
         np.save(tmp / "colour.npy", rec.colour)

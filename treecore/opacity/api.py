@@ -434,7 +434,9 @@ def reconstruct(cameras: list[Camera], alphas: list[np.ndarray], colours: list[O
         else:
             grid.t = fresh
         if final:
-            grid.t[grid.t > params.cutoff] = 1.0
+            over = grid.t > params.cutoff
+            skips["cells_over_cutoff_at_init"] = int((over & (grid.t < 1.0)).sum())   # of those removed
+            grid.t[over] = 1.0
         before = len(grid)
         grid = grid.compact()
         skips["cells_removed_by_init"] += before - len(grid)
