@@ -145,6 +145,7 @@ def test_cli_run_and_render(tree128, tmp_path):
     assert f"alpha MAE {fit['alpha_mae']:.4f}" in r.stdout and 0 <= fit["alpha_mae"] < 0.2
     assert fit["size_px"] == 128  # the size it rendered at: 128 px photos are not enlarged to 512
     assert (tmp_path / "tree.glb").read_bytes()[:4] == b"glTF" and "tree.glb: glTF 2.0" in r.stdout
+    assert "the tree stands on the origin, " in r.stdout and "scene units tall" in r.stdout  # as export says
     from treecore.imageio import read_image
     for name in ("opacity_slices", "fit_error", "cutoff_strip"):
         assert (out / "report" / f"{name}.png").is_file() and name in manifest["report"]

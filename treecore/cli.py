@@ -287,7 +287,7 @@ def cmd_run(args) -> int:
 
         info = export_glb(Path(args.out), glb, height=args.height)
         print(f"{glb}: glTF 2.0 of the bundle, {info['cells']} cells as {info['quads']} billboard quads, "
-              f"{info['bytes']} bytes")
+              f"{info['bytes']} bytes; the tree stands on the origin, {_glb_height(info)}")
     report = Path(args.out) / "report"
     if report.is_dir():
         print(f"report: {', '.join(str(p) for p in sorted(report.glob('*.png')))}")
@@ -326,7 +326,7 @@ def cmd_render(args) -> int:
               if v.image_path is not None}
     for cam in photoset.cameras:
         if out / f"{cam.name}.png" in images:  # the photo the renders are scored against
-            raise InputError(f"--out {args.out}: frame {cam.name!r}'s render would replace the "
+            raise InputError(f"--out {args.out}: the render of frame {cam.name!r} would replace the "
                              f"image {out / f'{cam.name}.png'} that {tpath} names; render to a "
                              "folder of its own")
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
@@ -451,13 +451,18 @@ def cmd_matte(args) -> int:
     return 0
 
 
+def _glb_height(info: dict) -> str:
+    """How tall ``export_glb``'s tree stands, for the summary line."""
+    return (f"{info['height_m']:.2f} m tall" if info["height_m"] is not None else
+            f"{info['height']:.3g} scene units tall (--height METRES scales it to metres)")
+
+
 def cmd_export(args) -> int:
     from .export_gltf import export_glb
 
     info = export_glb(Path(args.bundle), _glb_path(args.glb), planes=args.planes,
                       view_dependent=args.view_dependent, height=args.height, lod=args.lod)
-    tall = (f"{info['height_m']:.2f} m tall" if info["height_m"] is not None else
-            f"{info['height']:.3g} scene units tall (--height METRES scales it to metres)")
+    tall = _glb_height(info)
     level = "" if info["lod"] == 0 else f"level of detail {info['lod']} (grid level {info['grid_level']}): "
     print(f"{args.glb}: plain glTF 2.0, {level}{info['cells']} cells as {info['quads']} billboard quads on "
           f"{info['faces']} faces, {info['pages']} mesh(es), {info['bytes']} bytes; the tree stands "
@@ -539,7 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bench", help="run time against error table + plot")
-    b.add_argument("--out", required=True, help="folder for bench.csv, bench.md and bench.png")
+    b.add_argument("--out", required=True, help="folder for bench.csv, bench.md and bench.png (and the "
+                   "synthetic photo set it renders once, synthetic-<size>px/)")
     b.add_argument("--quick", action="store_true", help="256 px, fewer points (under 3 minutes)")
     b.add_argument("--lego", help="lego-25 folder (default: ../shared/data/lego-25 when present)")
     b.set_defaults(func=cmd_bench)

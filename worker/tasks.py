@@ -22,7 +22,7 @@ from celery.exceptions import Ignore
 from celery.utils.log import get_task_logger
 
 from treecore import stages
-from treecore.errors import TreecoreError
+from treecore.errors import CalibrationError, InputError, TreecoreError
 from treecore.params import parse_params
 from treecore.paths import fsync_path, fsync_tree, remove, temp_siblings
 from treecore.progress import Progress
@@ -57,6 +57,7 @@ class StageTask(Task):
 
     acks_late = True
     reject_on_worker_lost = True
+    throws = (InputError, CalibrationError)  # the user's photos or settings: one INFO line, no traceback
     autoretry_for = TRANSIENT
     max_retries = get_settings().task_max_retries
     retry_backoff = 2

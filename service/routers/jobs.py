@@ -166,7 +166,8 @@ def _require_succeeded(record: dict, what: str) -> None:
         extra = ""
         if record["state"] == "failed" and record.get("error"):
             extra = f": {record['error'].get('code')}: {record['error'].get('message')}"
-        raise ApiError(409, "not_finished", f"job {record['id']} is {record['state']}{extra}; "
+        state = {"failed": "failed", "cancelled": "was cancelled"}.get(record["state"], f"is {record['state']}")
+        raise ApiError(409, "not_finished", f"job {record['id']} {state}{extra}; "
                        f"its {what} exists once it has succeeded")
 
 

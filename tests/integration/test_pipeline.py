@@ -249,6 +249,7 @@ def test_a_failed_job_names_photos_not_server_paths(stack: Stack):
         out.write_image(np.full((80, 80, 3), grey, np.uint8))
         out.close()
         flat.append((name, path.read_bytes()))
+    logged = {log: log.stat().st_size for log in stack.logs}
     r = upload(stack.client, flat)
     assert r.status_code == 202, r.text
     job_id = r.json()["id"]
@@ -257,6 +258,10 @@ def test_a_failed_job_names_photos_not_server_paths(stack: Stack):
     assert job["state"] == "failed" and job["error"]["code"] == "calibration_failed", job
     assert all(name in message for name in ("front.png", "side.png", "back.png")), message
     assert str(stack.data_dir) not in message and job_id not in message, message
+    # the user's photos failed, not the worker: one line, no "ERROR ... raised unexpected" and traceback
+    time.sleep(0.5)
+    new = "".join(log.read_bytes()[start:].decode(errors="replace") for log, start in logged.items())
+    assert "raised expected: CalibrationError" in new and "Traceback" not in new, new[-3000:]
     stack.client.delete(f"/jobs/{job_id}")
 
 
