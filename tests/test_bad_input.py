@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import shutil
 import zipfile
 import zlib
@@ -437,3 +438,100 @@ def test_the_renaming_filter_lets_a_malformed_log_call_through_to_its_handler():
     assert (bad.msg, bad.args) == ("%d files", ("many",))   # left for the handler to report
     good = logging.LogRecord("x", logging.WARNING, __file__, 1, "%s: 50%% left out", ("/job/input/a",), None)
     assert _Renamed("/job/input", "/photos").filter(good) and good.getMessage() == "/photos/a: 50% left out"
+
+
+def _escaping_copy(bundle_dir, tmp_path, case):
+    """A copy of a textured bundle (tmp_path / "bundle") whose manifest, or a link in it, leads
+    an atlas name out of the bundle to a valid copy of the same file (tmp_path / "outside"),
+    so that only the confinement can refuse it; returns (folder, entry key, bad name)."""
+    folder, outside = tmp_path / "bundle", tmp_path / "outside"
+    shutil.copytree(bundle_dir, folder)
+    shutil.copytree(folder / "textures", outside)
+    mpath = folder / "manifest.json"
+    m = json.loads(mpath.read_text())
+    tex, level = m["textures"], m["lod"]["levels"][1]["textures"]
+    if case == "file_absolute":
+        key, name = "textures.rgb.files[0]", str(outside / tex["rgb"]["files"][0])
+        tex["rgb"]["files"][0] = name
+    elif case == "file_dotdot":
+        key, name = "textures.alpha.files[0]", "../../outside/" + tex["alpha"]["files"][0]
+        tex["alpha"]["files"][0] = name
+    elif case == "folder_absolute":
+        key, name = "textures.folder", str(outside)
+        tex["folder"] = name
+    elif case == "folder_dotdot":
+        key, name = "textures.folder", "../outside"
+        tex["folder"] = name
+    elif case == "lod_file_dotdot":
+        shutil.copy(folder / level["folder"] / level["rgb"]["files"][0], outside / "lod_rgb.png")
+        key, name = "lod.levels[1].textures.rgb.files[0]", "../../../../outside/lod_rgb.png"
+        level["rgb"]["files"][0] = name
+    elif case == "lod_folder_dotdot":
+        shutil.copytree(folder / level["folder"], outside / "lod")
+        key, name = "lod.levels[1].textures.folder", "../outside/lod"
+        level["folder"] = name
+    elif case == "file_link_out":  # a plain name, but a link that leads out
+        key, name = "textures.rgb.files[0]", tex["rgb"]["files"][0]
+        (folder / "textures" / name).unlink()
+        (folder / "textures" / name).symlink_to(outside / name)
+    mpath.write_text(json.dumps(m))
+    return folder, key, name
+
+
+ESCAPES = ["file_absolute", "file_dotdot", "folder_absolute", "folder_dotdot", "lod_file_dotdot",
+           "lod_folder_dotdot", "file_link_out"]
+
+
+@pytest.mark.parametrize("case", ESCAPES)
+def test_atlas_names_that_leave_the_bundle_are_refused(tiny_bundle_dir, tmp_path, case):
+    """The reviewer's D6: an absolute atlas name, a '../' one, a folder outside or a link out
+    was followed: render and export read the file (a GLB embedded it), view served it. Each
+    reader now refuses it with an InputError naming the manifest, the entry and the name."""
+    from treecore.export_gltf import export_glb
+    from treecore.lod import read_lod
+    from treecore.render import render_bundle
+    from treecore.render.billboards import _PACKED_CACHE
+    from treecore.viewer.data import viewer_data
+
+    folder, key, name = _escaping_copy(tiny_bundle_dir, tmp_path, case)
+    _PACKED_CACHE.clear()
+    bundle = load_bundle(folder)
+    calls = {"read_lod": lambda: read_lod(bundle), "view": lambda: viewer_data(folder),
+             "export --lod 1": lambda: export_glb(folder, tmp_path / "tree.glb", lod=1, view_dependent=True)}
+    if not case.startswith("lod_"):
+        calls.update({"render": lambda: render_bundle(bundle, bundle.cameras[0], guide=0.0),
+                      "export": lambda: export_glb(folder, tmp_path / "tree.glb", view_dependent=True)})
+    for what, call in calls.items():
+        with pytest.raises(InputError) as info:
+            call()
+        message = str(info.value)
+        assert message.startswith(f"{folder / 'manifest.json'}: {key} {name!r}"), (what, message)
+    assert not (tmp_path / "tree.glb").exists()
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda t: t["table"].update(rgb_slot=t["table"]["rgb_slot"][:-1]), "unreadable packing table"),
+    (lambda t: t.update(n_views=99), "unreadable packing table"),
+    (lambda t: t.update(texture_size=0), r"unreadable packing table \(texture_size"),
+    (lambda t: t["table"]["rgb_slot"][0].__setitem__(0, 10 ** 6), "points outside the atlases"),
+])
+def test_a_bad_packing_table_names_its_manifest_entry(tiny_bundle_dir, tmp_path, change, match):
+    """The reviewer's D5: "<bundle>/textures: unreadable packing table (...)", but since
+    bundle version 2 the table is in manifest.json, not in the textures folder."""
+    from treecore.lod import read_lod
+    from treecore.render import render_bundle
+    from treecore.render.billboards import _PACKED_CACHE
+
+    folder = tmp_path / "bundle"
+    shutil.copytree(tiny_bundle_dir, folder)
+    mpath = folder / "manifest.json"
+    for key in ("textures", "lod.levels[1].textures"):
+        m = json.loads((tiny_bundle_dir / "manifest.json").read_text())
+        change(m["textures"] if key == "textures" else m["lod"]["levels"][1]["textures"])
+        mpath.write_text(json.dumps(m))
+        _PACKED_CACHE.clear()
+        bundle = load_bundle(folder)
+        call = (lambda: render_bundle(bundle, bundle.cameras[0], guide=0.0)) if key == "textures" \
+            else (lambda: read_lod(bundle))
+        with pytest.raises(InputError, match=rf"^{re.escape(str(mpath))}: {re.escape(key)}: .*{match}"):
+            call()

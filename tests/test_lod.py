@@ -144,7 +144,7 @@ def test_lod_on_a_bundle_without_levels_is_a_clear_error(bundle, tmp_path):
     np.testing.assert_array_equal(render_bundle(bare, cam, guide=0.0), render_bundle_billboards(bundle, cam))
 
 
-def test_a_level_with_a_broken_table_names_its_folder_once(bundle):
+def test_a_level_with_a_broken_table_names_its_manifest_entry_once(bundle):
     import copy
     import dataclasses
 
@@ -154,8 +154,9 @@ def test_a_level_with_a_broken_table_names_its_folder_once(bundle):
     broken = dataclasses.replace(bundle, manifest=manifest)
     with pytest.raises(InputError, match="unreadable packing table") as err:
         read_lod(broken)
-    message = str(err.value)
-    assert level["folder"] in message and "unreadable LOD levels" not in message, message
+    message = str(err.value)  # the table is in the manifest (bundle version 2), not in the folder
+    assert message.startswith(f"{bundle.path / 'manifest.json'}: lod.levels[1].textures: unreadable "
+                              f"packing table") and "unreadable LOD levels" not in message, message
 
 
 def test_a_version_1_bundle_reads_and_renders_as_its_version_2_self(bundle, tmp_path):

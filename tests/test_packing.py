@@ -203,6 +203,35 @@ def test_read_packed_reports_a_missing_file(tmp_path):
         read_packed(tmp_path, entry)
 
 
+@pytest.mark.parametrize("name", [".", "..", "sub/rgb_0.png", "..\\rgb_0.png", "rgb\x00.png"])
+def test_an_atlas_name_that_is_not_a_plain_file_name_is_refused(tmp_path, name):
+    """The reviewer's D6: read_packed followed any name (an absolute path, '../'); a name
+    is now one file name in the folder, whatever is there."""
+    folder = tmp_path / "textures"
+    entry = manifest_copy(write_packed(pack(sparse_textures()), folder))
+    (folder / "sub").mkdir()
+    (folder / "sub" / "rgb_0.png").write_bytes((folder / "rgb_0.png").read_bytes())
+    entry["rgb"]["files"][0] = name
+    with pytest.raises(InputError) as err:
+        read_packed(folder, entry)
+    assert str(err.value).startswith(f"{folder}.rgb.files[0] {name!r} is not a plain file name")
+
+
+def test_an_atlas_page_that_links_out_of_its_root_is_refused(tmp_path):
+    folder = tmp_path / "bundle" / "textures"
+    entry = write_packed(pack(sparse_textures()), folder)
+    page = folder / entry["alpha"]["files"][0]
+    page.rename(tmp_path / "elsewhere.png")
+    page.symlink_to(tmp_path / "elsewhere.png")
+    with pytest.raises(InputError, match=r"alpha\.files\[0\] 'alpha_0\.png' leads out of"):
+        read_packed(folder, entry, root=tmp_path / "bundle")
+    (tmp_path / "bundle" / "atlas.png").write_bytes((tmp_path / "elsewhere.png").read_bytes())
+    page.unlink()
+    page.symlink_to(tmp_path / "bundle" / "atlas.png")  # a link within the root is followed
+    np.testing.assert_array_equal(read_packed(folder, entry, root=tmp_path / "bundle").alpha,
+                                  read_packed(folder, entry, root=tmp_path).alpha)
+
+
 def test_bad_textures_are_rejected():
     with pytest.raises(InputError, match="uint8"):
         pack(Textures(np.zeros((1, 2, 4, 4, 4), np.float32), np.ones((1, 2), bool)))

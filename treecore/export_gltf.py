@@ -60,6 +60,7 @@ import numpy as np
 from .bundle import bundle_up, load_bundle, orbit_axes
 from .errors import InputError
 from .imageio import write_image
+from .packing.api import atlas_folder, atlas_pages, entry_name
 from .paths import atomic_file
 
 log = logging.getLogger(__name__)
@@ -341,12 +342,14 @@ def _view_dependent(bundle, level: "_Level", scene: _Scene) -> dict:
     """The level's packed atlas pages (images of ``scene``) and packing table (its
     bufferViews): every input view's textures, for a renderer that blends views as §6 does."""
     entry, packed = level.textures, level.packed
-    folder = Path(bundle.path) / entry.get("folder", "textures")
+    key = "textures" if level.index == 0 else f"lod.levels[{level.index}].textures"
+    files = atlas_pages(atlas_folder(bundle.path, entry, key), entry, root=bundle.path,
+                        where=entry_name(bundle.path, key))
     pages = {}
     for kind in ("rgb", "alpha"):
         ids = []
-        for fname in entry[kind].get("files", []):
-            ids.append(scene.add_image((folder / fname).read_bytes(), f"view_{kind}_{fname}"))
+        for path in files[kind]:
+            ids.append(scene.add_image(path.read_bytes(), f"view_{kind}_{path.name}"))
         pages[kind] = {"images": ids, "columns": int(entry[kind]["columns"]),
                        "per_page": int(entry[kind]["per_page"]), "slots": int(entry[kind]["slots"])}
     return {

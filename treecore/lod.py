@@ -49,7 +49,7 @@ from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .jsonio import write_json
 from .paths import atomic_dir
-from .packing.api import Packed, pack, read_packed, unpack, write_packed
+from .packing.api import Packed, atlas_folder, entry_name, pack, read_packed, unpack, write_packed
 from .render.billboards import ALPHA_BLEND, TEXEL_SPREAD
 
 log = logging.getLogger(__name__)
@@ -259,7 +259,11 @@ def write_lod(folder: Union[str, Path], lod: Lod, *, name: Optional[str] = None)
 
 
 def read_lod(bundle) -> Optional[Lod]:
-    """The LOD levels of a loaded bundle (``manifest["lod"]``), or None when it has none."""
+    """The LOD levels of a loaded bundle (``manifest["lod"]``), or None when it has none.
+
+    Raises InputError naming a level's textures entry when it is malformed or names a file
+    outside the bundle (``packing.api.read_packed``).
+    """
     from .render.billboards import bundle_packed
 
     entry = bundle.manifest.get("lod")
@@ -274,11 +278,12 @@ def read_lod(bundle) -> Optional[Lod]:
         levels = [LodLevel(grid.level, grid.coords.astype(np.int32), grid.t.astype(np.float32),
                            bundle_packed(bundle), parent0, np.asarray(grid.box_min, np.float64),
                            float(grid.side))]
-        for e in entry["levels"][1:]:
+        for k, e in enumerate(entry["levels"][1:], start=1):
             with np.load(root / e["cells_file"]) as f:
                 coords, t, parent = f["coords"], f["t"], f["parent"]
+            key = f"lod.levels[{k}].textures"
             tex = e["textures"]
-            packed = read_packed(root / tex["folder"], tex)
+            packed = read_packed(atlas_folder(root, tex, key), tex, root=root, where=entry_name(root, key))
             levels.append(LodLevel(int(e["level"]), coords.astype(np.int32), t.astype(np.float32),
                                    packed, parent.astype(np.int32), levels[0].box_min, levels[0].side))
         tree_centre = np.asarray(entry.get("tree_centre", grid.centres().mean(axis=0)), np.float64)
@@ -289,7 +294,7 @@ def read_lod(bundle) -> Optional[Lod]:
             raise ValueError(f"texel_px must be a positive number, got {texel_px}")
         _check_levels(levels)
     except InputError:
-        raise  # a level's textures: read_packed names their folder and the problem
+        raise  # a level's textures: read_packed names their manifest entry and the problem
     except (*DAMAGED_NPZ, IndexError, TypeError) as exc:
         raise InputError(f"{root}: unreadable LOD levels ({exc})") from None
     return Lod(levels, tree_centre, texel_px)

@@ -38,6 +38,31 @@ def is_file(path: Path, what: str = "path") -> bool:
         raise InputError(f"{str(path)[:120]}: not a usable {what} ({getattr(exc, 'strerror', None) or exc})") from None
 
 
+def is_plain_name(name) -> bool:
+    """Whether ``name`` is one file or folder name: a non-empty str without '/', backslash or
+    NUL, and not '.' or '..'."""
+    return isinstance(name, str) and name not in ("", ".", "..") and not any(c in name for c in "/\\\0")
+
+
+def path_in(base: Path, relative, what: str, *, root: Path | None = None) -> Path:
+    """``base / relative`` for a relative path a file gives (a bundle manifest's file names).
+
+    Raises InputError ``"<what> '<relative>' ..."`` unless ``relative`` is '/'-separated
+    plain names (``is_plain_name``: no absolute path, no '..') and the path, its symbolic
+    links resolved, lies in ``root`` (default ``base``). A missing file passes: its reader
+    finds it missing.
+    """
+    shown = repr(relative)[:120]
+    if not isinstance(relative, str) or not all(is_plain_name(part) for part in relative.split("/")):
+        raise InputError(f"{what} {shown} is not a relative path of '/'-separated names without "
+                         f"'.' or '..'")
+    path = Path(base) / relative
+    real, top = os.path.realpath(path), os.path.realpath(base if root is None else root)
+    if os.path.commonpath([real, top]) != top:
+        raise InputError(f"{what} {shown} leads out of {base if root is None else root} (to {real[:160]})")
+    return path
+
+
 def nearest_existing(path: Path) -> Path | None:
     """``path`` itself or its nearest ancestor that exists (None when none does)."""
     path = Path(path)

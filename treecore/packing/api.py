@@ -33,6 +33,7 @@ from .._threads import over_range
 from ..billboard.api import Textures, occlusion_flags, working_scales
 from ..errors import DAMAGED_NPZ, InputError
 from ..imageio import read_image, write_image
+from ..paths import is_plain_name, path_in
 from . import _kernels
 
 log = logging.getLogger(__name__)
@@ -364,30 +365,41 @@ def _alpha_in_table_order(packed: Packed) -> np.ndarray:
     return packed.alpha[order]
 
 
-def read_packed(folder: str | Path, table: dict) -> Packed:
+def read_packed(folder: str | Path, table: dict, *, root: str | Path | None = None,
+                where: Optional[str] = None) -> Packed:
     """Read what ``write_packed`` wrote; ``table`` is the entry it returned (from the manifest).
 
-    Raises InputError when a file is missing or disagrees with the entry.
+    root : the folder that no file the entry names may leave (a bundle's; default ``folder``)
+    where : what messages call the entry (default ``folder``; a bundle's: ``entry_name``)
+
+    Raises InputError when a file is missing or disagrees with the entry, or when the entry
+    names a file that is not a plain file name in ``folder`` or whose links lead out of
+    ``root`` (``atlas_pages``).
     """
     folder = Path(folder)
+    root = folder if root is None else Path(root)
+    where = str(folder) if where is None else where
+    size, layouts = _checked_layouts(table, where)
+    paths = _page_paths(folder, layouts, root, where)
+    if isinstance(table.get("table"), str):  # format version 1: the table in a file beside the atlases
+        _file_in(folder, table["table"], root, f"{where}.table")
     try:
-        size, layouts = _atlas_layouts(table)
         rgb_slot, alpha_slot, valid, occluded = _read_table(folder, table)
     except (*DAMAGED_NPZ, TypeError) as exc:
-        raise InputError(f"{folder}: unreadable packing table ({exc})") from None
-    names = [fname for name in ("rgb", "alpha") for fname in layouts[name]["files"]]
-    with ThreadPoolExecutor(max_workers=max(1, min(len(names), os.cpu_count() or 1))) as pool:
-        decoded = dict(zip(names, pool.map(lambda f: read_image(folder / f, uint8=True), names)))
+        raise InputError(f"{where}: unreadable packing table ({exc})") from None
+    files = [path for name in ("rgb", "alpha") for path in paths[name]]
+    with ThreadPoolExecutor(max_workers=max(1, min(len(files), os.cpu_count() or 1))) as pool:
+        decoded = dict(zip(files, pool.map(lambda f: read_image(f, uint8=True), files)))
     slots = {}
     for name, c in (("rgb", 3), ("alpha", 1)):
         info = layouts[name]
         pages = []
-        for fname in info["files"]:
-            img = decoded[fname]
+        for path in paths[name]:
+            img = decoded[path]
             if img.shape[2] < c:
-                raise InputError(f"{folder / fname}: {img.shape[2]} channel(s), expected {c}")
+                raise InputError(f"{path}: {img.shape[2]} channel(s), expected {c}")
             if img.shape[0] % size or img.shape[1] != info["columns"] * size:
-                raise InputError(f"{folder / fname}: {img.shape[1]}x{img.shape[0]} px is not "
+                raise InputError(f"{path}: {img.shape[1]}x{img.shape[0]} px is not "
                                  f"{info['columns']} columns of {size} px textures (the table's layout)")
             pages.append(np.ascontiguousarray(img[:, :, :c]))
         s = _untile(pages, info, size, c) if pages else np.zeros((0, size, size, c), np.uint8)
@@ -396,7 +408,7 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
         slots[name] = s
     scales = table.get("working_scale")  # absent in bundles written before them: unknown, NaN
     if scales is not None and not isinstance(scales, list):
-        raise InputError(f"{folder}: working_scale must be a list, got {type(scales).__name__}")
+        raise InputError(f"{where}: working_scale must be a list, got {type(scales).__name__}")
     try:  # Packed checks the table against the atlases, and the working scales
         return Packed(rgb=slots["rgb"], alpha=np.ascontiguousarray(slots["alpha"][..., 0]),
                       rgb_slot=rgb_slot.astype(np.int32), alpha_slot=alpha_slot.astype(np.int32),
@@ -404,7 +416,62 @@ def read_packed(folder: str | Path, table: dict) -> Packed:
                       billboard=str(table.get("billboard", "cell")), occluded=occluded,
                       working_scale=scales)
     except InputError as exc:
-        raise InputError(f"{folder}: {exc}") from None
+        raise InputError(f"{where}: {exc}") from None
+
+
+def entry_name(root: str | Path, key: str) -> str:
+    """How messages name the manifest entry ``key`` of the bundle ``root``:
+    ``"<root>/manifest.json: <key>"`` (``key`` e.g. "textures", "lod.levels[1].textures")."""
+    return f"{Path(root) / 'manifest.json'}: {key}"
+
+
+def atlas_folder(root: str | Path, entry: dict, key: str) -> Path:
+    """The atlas folder of the textures entry ``key`` of the bundle ``root``: ``root /
+    entry["folder"]`` ("textures" when absent); InputError naming the bundle's manifest, the
+    entry and the name unless it is a folder in the bundle (``paths.path_in``), or the entry
+    when it is not an object."""
+    if not isinstance(entry, dict):
+        raise InputError(f"{entry_name(root, key)} must be an object, got {type(entry).__name__}")
+    return path_in(Path(root), entry.get("folder", "textures"), f"{entry_name(root, key)}.folder")
+
+
+def atlas_pages(folder: str | Path, table: dict, *, root: str | Path | None = None,
+                where: Optional[str] = None) -> dict[str, list[Path]]:
+    """The atlas pages of a ``write_packed`` entry: {"rgb" | "alpha": [Path]} in ``folder``,
+    in the entry's order.
+
+    Raises InputError (naming ``where``, as ``read_packed``) for a name that is not a plain
+    file name (a separator, '.' or '..') or whose file, links resolved, lies outside ``root``
+    (default ``folder``), and for an entry ``read_packed`` could not read.
+    """
+    folder = Path(folder)
+    where = str(folder) if where is None else where
+    _, layouts = _checked_layouts(table, where)
+    return _page_paths(folder, layouts, folder if root is None else Path(root), where)
+
+
+def _checked_layouts(table: dict, where: str) -> tuple[int, dict]:
+    """``_atlas_layouts(table)``; InputError ``"<where>: unreadable packing table (...)"``."""
+    try:
+        return _atlas_layouts(table)
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+        raise InputError(f"{where}: unreadable packing table ({exc})") from None
+
+
+def _page_paths(folder: Path, layouts: dict, root: Path, where: str) -> dict[str, list[Path]]:
+    """{"rgb" | "alpha": [Path]}: the page files of ``_atlas_layouts``' entries, each checked
+    by ``_file_in``."""
+    return {name: [_file_in(folder, fname, root, f"{where}.{name}.files[{k}]")
+                   for k, fname in enumerate(layouts[name]["files"])]
+            for name in ("rgb", "alpha")}
+
+
+def _file_in(folder: Path, name: str, root: Path, where: str) -> Path:
+    """``folder / name``; InputError ``"<where> '<name>' ..."`` unless ``name`` is a plain
+    file name (``paths.is_plain_name``) and that file, links resolved, lies in ``root``."""
+    if not is_plain_name(name):
+        raise InputError(f"{where} {repr(name)[:120]} is not a plain file name (of a file in {folder})")
+    return path_in(folder, name, where, root=root)
 
 
 def _atlas_layouts(table: dict) -> tuple[int, dict]:

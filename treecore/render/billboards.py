@@ -314,17 +314,15 @@ def bundle_packed(bundle) -> Packed:
     """The packed textures of a loaded bundle (the atlases are read once per bundle folder).
 
     ``bundle.manifest["textures"]`` is the entry ``treecore.packing.write_packed`` returned,
-    for the folder ``bundle.path / entry.get("folder", "textures")``.
+    for the folder ``bundle.path / entry.get("folder", "textures")``; InputError naming the
+    entry when it names a folder or file outside the bundle (``packing.api.atlas_folder``).
     """
-    from ..packing.api import read_packed
+    from ..packing.api import atlas_folder, entry_name, read_packed
 
     entry = bundle.manifest.get("textures")
     if not isinstance(entry, dict):
         raise InputError(f"{bundle.path}: the bundle has no billboard textures")
-    name = entry.get("folder", "textures")
-    if not isinstance(name, str) or not name:
-        raise InputError(f"{bundle.path}: textures.folder must be a folder name, got {name!r}")
-    folder = Path(bundle.path) / name
+    folder = atlas_folder(bundle.path, entry, "textures")
     try:  # the manifest holds the table and names the atlases: its stamp stands for both
         stat = (Path(bundle.path) / "manifest.json").stat()
         stamp = (stat.st_mtime_ns, stat.st_size)
@@ -334,7 +332,7 @@ def bundle_packed(bundle) -> Packed:
     hit = _PACKED_CACHE.get(key)
     if hit is not None and (stamp is not None or hit[0] is entry):
         return hit[1]
-    packed = read_packed(folder, entry)
+    packed = read_packed(folder, entry, root=bundle.path, where=entry_name(bundle.path, "textures"))
     if (packed.n_views, packed.n_cells) != (len(bundle.cameras), len(bundle.grid)):
         raise InputError(f"{bundle.path}: the textures are for {packed.n_views} views of "
                          f"{packed.n_cells} cells, the bundle has {len(bundle.cameras)} views of "

@@ -30,7 +30,7 @@ from ..bundle import bundle_up, load_bundle, orbit_axes, orbit_defaults
 from ..errors import InputError
 from ..hull import hull_fraction
 from ..lod import DEFAULT_TEXEL_PX, Lod, build_lod, bundle_lod
-from ..packing.api import write_packed
+from ..packing.api import atlas_folder, atlas_pages, entry_name, write_packed
 from ..render.guide import GUIDE
 from ..render.volume import bundle_volume_model
 
@@ -114,17 +114,17 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
     size = int(entry["texture_size"])
     levels = []
     for k, lv in enumerate(lod_obj.levels):
-        if k == 0:        # atlas pages: the bundle's own files where they exist
-            folder, tex_entry = Path(bundle.path) / entry.get("folder", "textures"), entry
-        elif lod_entry is not None and lod is True:
-            tex_entry = lod_entry["levels"][k]["textures"]
-            folder = Path(bundle.path) / tex_entry["folder"]
+        if k == 0 or (lod_entry is not None and lod is True):  # the bundle's own atlas pages
+            key = "textures" if k == 0 else f"lod.levels[{k}].textures"
+            tex_entry = entry if k == 0 else lod_entry["levels"][k]["textures"]
+            pages = _bundle_pages(bundle.path, tex_entry, key)
         else:             # else written to a temporary folder
             if data.tmp_dir is None:
                 data.tmp_dir = Path(tempfile.mkdtemp(prefix="treecore-viewer-"))
             folder = data.tmp_dir / f"level_{lv.level}"
             tex_entry = write_packed(lv.packed, folder)
-        levels.append(_level_entry(lv, folder, tex_entry, size, data))
+            pages = atlas_pages(folder, tex_entry)
+        levels.append(_level_entry(lv, pages, tex_entry, size, data))
     orbit = orbit_defaults(bundle)
     grid = bundle.grid
     data.header = {
@@ -149,10 +149,16 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
     return data
 
 
-def _level_entry(lv, folder: Path, tex_entry: dict, size: int, data: ViewerData) -> dict:
+def _bundle_pages(root: Path, entry: dict, key: str) -> dict[str, list[Path]]:
+    """The atlas pages {"rgb" | "alpha": [Path]} of the bundle ``root``'s textures entry
+    ``key``; InputError naming the entry for a folder or file outside the bundle."""
+    return atlas_pages(atlas_folder(root, entry, key), entry, root=root, where=entry_name(root, key))
+
+
+def _level_entry(lv, files: dict[str, list[Path]], tex_entry: dict, size: int, data: ViewerData) -> dict:
     """The header's entry of one LOD level ``lv``: its table blob (coords, parent, rgb_slot,
-    alpha_slot, valid; added to ``data.blobs``) and its atlas pages in ``folder`` as
-    ``tex_entry`` lists them (their URLs added to ``data.files``)."""
+    alpha_slot, valid; added to ``data.blobs``) and its atlas pages ``files`` (``atlas_pages``)
+    as ``tex_entry`` lists them (their URLs added to ``data.files``)."""
     pk = lv.packed
     parts = [np.ascontiguousarray(lv.coords, "<i4"), np.ascontiguousarray(lv.parent, "<i4"),
              np.ascontiguousarray(pk.rgb_slot, "<i4"), np.ascontiguousarray(pk.alpha_slot, "<i4"),
@@ -162,9 +168,9 @@ def _level_entry(lv, folder: Path, tex_entry: dict, size: int, data: ViewerData)
     atlases = {}
     for kind in ("rgb", "alpha"):
         pages = _pages(tex_entry[kind], size)
-        for pg in pages:
+        for pg, path in zip(pages, files[kind]):
             url = f"tex/{lv.level}/{pg['file']}"
-            data.files[url] = folder / pg["file"]
+            data.files[url] = path
             pg["url"] = url
         atlases[kind] = {"columns": int(tex_entry[kind]["columns"]),
                          "per_page": int(tex_entry[kind]["per_page"]), "pages": pages}
