@@ -535,3 +535,28 @@ def test_a_bad_packing_table_names_its_manifest_entry(tiny_bundle_dir, tmp_path,
             else (lambda: read_lod(bundle))
         with pytest.raises(InputError, match=rf"^{re.escape(str(mpath))}: {re.escape(key)}: .*{match}"):
             call()
+
+
+@pytest.mark.parametrize("entry", ["parents", "cells_file"])
+def test_an_unreadable_lod_file_is_named(tiny_bundle_dir, tmp_path, entry):
+    """The reviewer's D5: a cut lod/level_3.npz gave "<bundle>: unreadable LOD levels (File
+    is not a zip file)", which file left to guess. A name that leaves the bundle is refused
+    as the atlas names are."""
+    from treecore.lod import read_lod
+
+    folder = tmp_path / "bundle"
+    shutil.copytree(tiny_bundle_dir, folder)
+    mpath = folder / "manifest.json"
+    m = json.loads(mpath.read_text())
+    k = 0 if entry == "parents" else 1
+    path = folder / m["lod"]["levels"][k][entry]
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(InputError, match=rf"^{re.escape(str(path))}: unreadable LOD level file, "
+                                         rf"lod\.levels\[{k}\]\.{entry} \(BadZipFile"):
+        read_lod(load_bundle(folder))
+    shutil.copy(tiny_bundle_dir / path.relative_to(folder), tmp_path / "outside.npz")
+    m["lod"]["levels"][k][entry] = "../outside.npz"
+    mpath.write_text(json.dumps(m))
+    with pytest.raises(InputError, match=rf"^{re.escape(str(mpath))}: lod\.levels\[{k}\]\.{entry} "
+                                         rf"'\.\./outside\.npz' is not a relative path"):
+        read_lod(load_bundle(folder))

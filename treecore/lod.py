@@ -48,7 +48,7 @@ from .camera import Camera
 from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .jsonio import write_json
-from .paths import atomic_dir
+from .paths import atomic_dir, path_in
 from .packing.api import Packed, atlas_folder, entry_name, pack, read_packed, unpack, write_packed
 from .render.billboards import ALPHA_BLEND, TEXEL_SPREAD
 
@@ -261,8 +261,8 @@ def write_lod(folder: Union[str, Path], lod: Lod, *, name: Optional[str] = None)
 def read_lod(bundle) -> Optional[Lod]:
     """The LOD levels of a loaded bundle (``manifest["lod"]``), or None when it has none.
 
-    Raises InputError naming a level's textures entry when it is malformed or names a file
-    outside the bundle (``packing.api.read_packed``).
+    Raises InputError naming the file when a level's file is unreadable, the manifest
+    entry when it is malformed or names a file outside the bundle (``packing.api.read_packed``).
     """
     from .render.billboards import bundle_packed
 
@@ -273,14 +273,13 @@ def read_lod(bundle) -> Optional[Lod]:
     grid = bundle.grid
     try:
         first = entry["levels"][0]
-        with np.load(root / first["parents"]) as f:
-            parent0 = f["parent"].astype(np.int32)
+        (parent0,) = _level_arrays(root, first["parents"], "lod.levels[0].parents", ("parent",))
         levels = [LodLevel(grid.level, grid.coords.astype(np.int32), grid.t.astype(np.float32),
-                           bundle_packed(bundle), parent0, np.asarray(grid.box_min, np.float64),
-                           float(grid.side))]
+                           bundle_packed(bundle), parent0.astype(np.int32),
+                           np.asarray(grid.box_min, np.float64), float(grid.side))]
         for k, e in enumerate(entry["levels"][1:], start=1):
-            with np.load(root / e["cells_file"]) as f:
-                coords, t, parent = f["coords"], f["t"], f["parent"]
+            coords, t, parent = _level_arrays(root, e["cells_file"], f"lod.levels[{k}].cells_file",
+                                              ("coords", "t", "parent"))
             key = f"lod.levels[{k}].textures"
             tex = e["textures"]
             packed = read_packed(atlas_folder(root, tex, key), tex, root=root, where=entry_name(root, key))
@@ -294,10 +293,22 @@ def read_lod(bundle) -> Optional[Lod]:
             raise ValueError(f"texel_px must be a positive number, got {texel_px}")
         _check_levels(levels)
     except InputError:
-        raise  # a level's textures: read_packed names their manifest entry and the problem
+        raise  # a level's file, or its textures entry: named where it was found
     except (*DAMAGED_NPZ, IndexError, TypeError) as exc:
         raise InputError(f"{root}: unreadable LOD levels ({exc})") from None
     return Lod(levels, tree_centre, texel_px)
+
+
+def _level_arrays(root: Path, name, key: str, fields: tuple[str, ...]) -> list[np.ndarray]:
+    """The arrays ``fields`` of the .npz file ``name`` (the manifest entry ``key``) in the
+    bundle ``root``; InputError naming the file when it cannot be read or lacks one, the
+    entry when it names a file outside the bundle (``paths.path_in``)."""
+    path = path_in(root, name, entry_name(root, key))
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return [f[field] for field in fields]
+    except DAMAGED_NPZ as exc:
+        raise InputError(f"{path}: unreadable LOD level file, {key} ({type(exc).__name__}: {exc})") from None
 
 
 def _check_levels(levels: list[LodLevel]) -> None:
