@@ -1,4 +1,5 @@
-"""treecore.jsonio.format_json: the text every manifest is written as."""
+"""treecore.jsonio: format_json, the text every manifest is written as; parse_json, what users' JSON
+may be."""
 from __future__ import annotations
 
 import json
@@ -7,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from treecore.jsonio import format_json
+from treecore.errors import InputError
+from treecore.jsonio import format_json, parse_json, read_json
 
 
 def test_format_json_is_json_with_lists_of_numbers_on_one_line():
@@ -32,3 +34,28 @@ def test_format_json_refuses_what_json_cannot_hold():
         format_json({"x": [object()]})
     with pytest.raises(TypeError, match="not JSON serialisable"):
         format_json({"x": {1, 2}})
+
+
+@pytest.mark.parametrize("text, key", [
+    ('{"reconstruct": {"grid": {"level": 3}}, "reconstruct": {"grid": {"level": 5}}}', "reconstruct"),
+    ('{"reconstruct": {"grid": {"level": 3, "level": 5}}}', "level"),
+    ('[{"a": 1}, {"b": 2, "b": 2}]', "b"),
+    ('{"": 1, "": 1}', ""),
+])
+def test_a_key_given_twice_is_refused(text, key):
+    """The reviewer's D7: --params '{"reconstruct": {...}, "reconstruct": {...}}' kept the
+    last one and dropped the other without a word."""
+    with pytest.raises(InputError, match=rf"^--params: the key {key!r} is given twice in one object"):
+        parse_json(text, "--params")
+
+
+def test_duplicate_keys_are_refused_in_files_and_parameters_and_the_same_key_apart_is_not(tmp_path):
+    from treecore.cli import _params_json
+
+    path = tmp_path / "transforms.json"
+    path.write_bytes(b'\xef\xbb\xbf{"fl_x": 30, "frames": [], "fl_x": 40}')
+    with pytest.raises(InputError, match=rf"^{path}: the key 'fl_x' is given twice"):
+        read_json(path)
+    with pytest.raises(InputError, match=r"^--params: the key 'reconstruct' is given twice"):
+        _params_json('{"reconstruct": {"grid": {"level": 3}}, "reconstruct": {}}')
+    assert parse_json('{"a": {"a": 1}, "b": [{"a": 2}, {"a": 3}]}', "x") == {"a": {"a": 1}, "b": [{"a": 2}, {"a": 3}]}

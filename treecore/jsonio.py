@@ -2,7 +2,8 @@
 
 Read (``parse_json``, ``read_json``): JSON written by users (cameras, manifests, parameters);
 every way a text can fail to be JSON (invalid syntax or UTF-8, nesting too deep, an integer
-too long to convert) becomes one InputError naming where it came from.
+too long to convert) becomes one InputError naming where it came from. So does a key given
+twice in one object, which ``json`` would silently take the last of.
 
 Written (``format_json``, and ``write_json`` to a file atomically): indented, with each
 list of plain values on one line, so that a manifest's large tables (one row per view) stay
@@ -25,11 +26,15 @@ _NESTED = (dict, list, tuple, np.ndarray)
 def parse_json(text: str | bytes, where: str):
     """The JSON value of ``text`` (bytes: UTF-8, a byte-order mark allowed).
 
-    Raises InputError ``"<where>: ..."`` for anything that is not JSON."""
+    Raises InputError ``"<where>: ..."`` for anything that is not JSON, and for an object
+    that gives a key twice (``_unique_keys``)."""
     try:
         if isinstance(text, (bytes, bytearray)):
             text = bytes(text).decode("utf-8-sig")
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_unique_keys)
+    except _DuplicateKey as exc:
+        raise InputError(f"{where}: the key {exc.key!r} is given twice in one object (give it once; "
+                         f"JSON readers differ on which one counts)") from None
     except UnicodeDecodeError as exc:
         raise InputError(f"{where}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except json.JSONDecodeError as exc:
@@ -38,6 +43,27 @@ def parse_json(text: str | bytes, where: str):
         raise InputError(f"{where}: JSON nested too deeply") from None
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
         raise InputError(f"{where}: unreadable JSON ({exc})") from None
+
+
+class _DuplicateKey(Exception):
+    """A key ``_unique_keys`` found twice (not a ValueError: json would turn it into one)."""
+
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
+
+
+def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
+    """``json.loads``' object_pairs_hook: the object's dict; _DuplicateKey for a key given
+    twice (O(n) per object)."""
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _DuplicateKey(key)
+            seen.add(key)
+    return out
 
 
 def read_json(path: str | os.PathLike):
