@@ -121,3 +121,29 @@ def test_the_hull_box_must_lie_within_the_box_limits(radius, fov, match):
         reconstruct(cams, alphas, [None] * len(cams), params)
     cams = _ring(4.0, fov)  # the same views at a sensible scale
     assert len(reconstruct(cams, alphas, [None] * len(cams), params).grid) > 0
+
+
+def test_two_cells_at_the_same_coords_are_refused(bundle):
+    """The reviewer's D8a: cells.npz with two rows for one cell rendered and exported without
+    a word (each reader takes a row for a cell: the cell's opacity counted twice)."""
+    folder = bundle(lambda m: None)
+    cpath = folder / "cells.npz"
+    with np.load(cpath) as f:
+        arrays = {k: f[k].copy() for k in f.files}
+    arrays["coords"][0] = arrays["coords"][1]
+    np.savez(cpath, **arrays)
+    with pytest.raises(InputError, match=rf"^{cpath}: cells 0 and 1 both have coords \[1, 1, 1\]"):
+        load_bundle(folder)
+
+
+def test_a_repeated_cell_is_found_among_many():
+    from treecore.bundle import _check_unique_cells
+
+    rng = np.random.default_rng(0)
+    n = 3 ** 5
+    keys = rng.choice(n ** 3, 20000, replace=False)
+    coords = np.stack([keys // (n * n), keys // n % n, keys % n], axis=1).astype(np.int32)
+    _check_unique_cells(coords, n, "cells.npz")  # all distinct: no error
+    coords[17000] = coords[123]
+    with pytest.raises(InputError, match=r"^cells\.npz: cells 123 and 17000 both have coords"):
+        _check_unique_cells(coords, n, "cells.npz")

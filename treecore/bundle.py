@@ -239,6 +239,7 @@ def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, size: Optiona
         raise InputError(f"{mpath}: grid level {level!r} is not an integer in 1..{MAX_LEVEL}")
     if len(coords) and (coords.min() < 0 or coords.max() >= 3 ** level):
         raise InputError(f"{mpath}: cell coords lie outside the level-{level} grid")
+    _check_unique_cells(coords, 3 ** level, mpath.with_name("cells.npz"))
     cell = side / 3 ** level
     given = {"grid.cell_size": manifest["grid"].get("cell_size"), "the cell size of cells.npz": size}
     for what, value in given.items():
@@ -249,6 +250,18 @@ def _grid(manifest: dict, coords: np.ndarray, opacity: np.ndarray, size: Optiona
         raise InputError(f"{mpath}: grid.cells_per_axis {manifest['grid']['cells_per_axis']!r} is "
                          f"not 3 ** level ({3 ** level})")
     return Grid(box_min, side, level, coords, (1.0 - opacity).astype(np.float32))
+
+
+def _check_unique_cells(coords: np.ndarray, n: int, cpath: Path) -> None:
+    """InputError naming ``cpath`` when two rows of ``coords`` [shape=(m, 3), int, each in
+    [0, n)] are one cell: every reader takes a cell for one row (m log m, a sort)."""
+    keys = (coords[:, 0].astype(np.int64) * n + coords[:, 1]) * n + coords[:, 2]
+    order = np.argsort(keys, kind="stable")
+    same = np.flatnonzero(keys[order[1:]] == keys[order[:-1]])
+    if len(same):
+        i, j = sorted(int(k) for k in order[same[0]:same[0] + 2])
+        raise InputError(f"{cpath}: cells {i} and {j} both have coords {coords[i].tolist()}; "
+                         f"{len(same)} row(s) repeat a cell, and a cell is listed once")
 
 
 def _check_billboard_rules(manifest: dict, mpath: Path) -> None:
