@@ -199,7 +199,7 @@ def test_render_refuses_an_out_where_it_would_replace_the_frames_own_images(tiny
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "render", str(tiny_bundle_dir),
                         "--transforms", str(photos / "transforms_test.json"), "--out",
                         str(photos / "test")], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 2 and "render would replace the image" in r.stderr, r.stderr
+    assert r.returncode == 2 and "the render of frame" in r.stderr and "would replace the image" in r.stderr, r.stderr
     assert {p: p.read_bytes() for p in (photos / "test").iterdir()} == before
     # linked photos: the render would replace the link, so the link's folder entry counts
     linked = tmp_path / "linked"
@@ -209,7 +209,7 @@ def test_render_refuses_an_out_where_it_would_replace_the_frames_own_images(tiny
     r = subprocess.run([sys.executable, "-m", "treecore.cli", "render", str(tiny_bundle_dir),
                         "--transforms", str(linked / "transforms_test.json"), "--out",
                         str(linked / "test")], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 2 and "render would replace the image" in r.stderr, r.stderr
+    assert r.returncode == 2 and "the render of frame" in r.stderr and "would replace the image" in r.stderr, r.stderr
     assert all(p.is_symlink() for p in (linked / "test").glob("*.png"))
 
 
