@@ -37,4 +37,5 @@ fi
 
 # On 2 cores BLAS threads fight numba's (scipy's lsqr ran 2.5x slower): one BLAS thread.
 export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-exec python3 -m pytest -m "not slow" "$@" tests
+# --durations: the slowest tests named in every CI log, to keep the suite well under 15 minutes
+exec python3 -m pytest -m "not slow" --durations=25 "$@" tests
