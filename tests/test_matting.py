@@ -157,6 +157,20 @@ def test_photos_with_alpha_are_skipped_and_outputs_are_16_bit(tmp_path):
     assert np.abs(back - direct).max() <= 1 / 65535 + 1e-6
 
 
+@pytest.mark.parametrize("alpha_min, matte", [(0.0, True), (0.49, True), (0.5, False), (254 / 255, False),
+                                              (0.99998, False), (1.0, False)])
+def test_an_alpha_is_a_matte_when_some_pixel_is_at_least_half_background(alpha_min, matte):
+    """A float file's 0.99998 or an 8-bit 254 is opaque (it was taken for a matte and the view
+    for all tree); a matte of a photo of a tree shows its background somewhere."""
+    from treecore.imageio import is_matte, matte_of
+
+    alpha = np.ones((6, 8), np.float32)
+    alpha[2, 3] = alpha_min
+    assert is_matte(alpha) is matte and is_matte(None) is False
+    img = np.dstack([np.full((6, 8, 3), 0.3, np.float32), alpha])
+    assert (matte_of(img) is not None) is matte and matte_of(img[..., :3]) is None
+
+
 def test_a_bad_photo_stops_the_folder_before_any_photo_is_matted(tmp_path):
     fg, alpha = tree_rgba(96, 72, seed=2)
     write_image(tmp_path / "good.png", composite(fg, alpha, sky(96, 72), noise=0.01))

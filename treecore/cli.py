@@ -329,8 +329,14 @@ def cmd_render(args) -> int:
             raise InputError(f"--out {args.out}: the render of frame {cam.name!r} would replace the "
                              f"image {out / f'{cam.name}.png'} that {tpath} names; render to a "
                              "folder of its own")
+    names = list(dict.fromkeys(cam.name for cam in photoset.cameras))
+    for name in names:  # a folder where a frame goes would stop the moves half way
+        target = out / f"{name}.png"
+        if target.is_dir() and not target.is_symlink():
+            raise InputError(f"--out {args.out}: {target.name} is a folder, where the render of frame "
+                             f"{name!r} goes; move it or render to another folder")
     mode = args.mode or ("billboards" if "textures" in bundle.manifest else "volume")
-    made = not check_out_folder(args.out).exists()
+    made = [p for p in (out, *out.parents) if not p.exists()]   # to remove again if the render fails
     out = out_folder(args.out)
     bar = ProgressLine()
     bar.begin("render")
@@ -346,11 +352,14 @@ def cmd_render(args) -> int:
                 write_image(tmp / f"{cam.name}.png", rgba)
                 errors.append(_frame_error(view, rgba))
                 bar("render", k + 1, len(photoset.views))
-            for name in dict.fromkeys(cam.name for cam in photoset.cameras):
+            for name in names:
                 os.replace(tmp / f"{name}.png", out / f"{name}.png")
     except BaseException:
-        if made and not any(out.iterdir()):
-            out.rmdir()
+        for folder in made:  # --out, then the parents it was made with, while they are empty
+            try:
+                folder.rmdir()
+            except OSError:
+                break
         raise
     print(f"{len(photoset.views)} frames rendered ({mode}) to {out}")
     scored = [e for e in errors if e is not None]
@@ -363,13 +372,14 @@ def cmd_render(args) -> int:
 
 def _frame_error(view, rgba):
     """(alpha MAE, PSNR) of a render against the frame's own RGBA image, when it has one."""
+    from .imageio import is_matte
     from .metrics import alpha_mae, psnr_over_white
     from .photoset import read_rgba
 
     if view.image_path is None:
         return None
     rgb, alpha = read_rgba(view)
-    if alpha is None or alpha.shape != rgba.shape[:2]:
+    if not is_matte(alpha) or alpha.shape != rgba.shape[:2]:  # an opaque alpha is no reference
         return None
     import numpy as np
 

@@ -227,11 +227,16 @@ def _header(path: str | os.PathLike):
         inp.close()
 
 
+MATTE_BACKGROUND = 0.5
+"""An alpha channel is a matte when some pixel is below this: at least half background."""
+
+
 def is_matte(alpha: np.ndarray | None) -> bool:
-    """Whether an image's alpha [shape=(h, w), float in [0, 1]] is a matte: some pixel is not
-    opaque. An alpha opaque everywhere (an RGBA export of a plain photo) shows no background,
-    so it says nothing of where the tree is: treecore mattes that photo as an RGB one."""
-    return alpha is not None and alpha.size > 0 and float(alpha.min()) < 1.0
+    """Whether an image's alpha [shape=(h, w), float in [0, 1]] is a matte: some pixel is at
+    least half background (``MATTE_BACKGROUND``). An alpha opaque everywhere (an RGBA export of
+    a plain photo; in a float file 0.99998 is as opaque) shows no background, so it says
+    nothing of where the tree is: treecore mattes that photo as an RGB one."""
+    return alpha is not None and alpha.size > 0 and float(alpha.min()) < MATTE_BACKGROUND
 
 
 def matte_of(img: np.ndarray) -> np.ndarray | None:

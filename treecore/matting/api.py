@@ -485,8 +485,8 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     Eq. 3), each atomically, then ``out_dir/manifest.json``. A user trimap beside the photo,
     ``<name><params.trimap_suffix>.png`` (default ``<name>.trimap.png``: 0 background,
     255 foreground, grey unknown), replaces the automatic one. Photos that carry a matte (an
-    alpha channel with some pixel not opaque: ``treecore.imageio.is_matte``) are already
-    matted and skipped; so are trimap files listed by mistake. A photo whose alpha is opaque
+    alpha channel with some pixel at least half background: ``treecore.imageio.is_matte``)
+    are already matted and skipped; so are trimap files listed by mistake. A photo whose alpha is opaque
     everywhere (an RGBA export of a plain photo) is matted from its colour.
 
     Parameters
