@@ -93,22 +93,34 @@ def test_a_render_that_fails_leaves_its_out_folder_as_it_was(tiny_bundle_dir, tm
     bundle = load_bundle(tiny_bundle_dir)
     frames = []
     for k, cam in enumerate(bundle.cameras[:4]):
-        write_image(tmp_path / "photos" / f"f{k}.png", np.full((cam.height, cam.width, 4), 0.5, np.float32))
+        photo = np.full((cam.height, cam.width, 4), 0.5, np.float32)
+        photo[: cam.height // 2, :, 3] = 0.0                              # a matte: half background
+        write_image(tmp_path / "photos" / f"f{k}.png", photo)
         frames.append({**cam.to_json(), "file_path": f"photos/f{k}.png"})
+    opaque = np.full((bundle.cameras[4].height, bundle.cameras[4].width, 4), 0.5, np.float32)
+    opaque[..., 3] = 1.0                                     # an RGBA export of a plain photo: not scored
+    write_image(tmp_path / "photos" / "f4.png", opaque)
+    frames.append({**bundle.cameras[4].to_json(), "file_path": "photos/f4.png"})
     (tmp_path / "t.json").write_text(json.dumps({"frames": frames}))
     last = tmp_path / "photos" / "f3.png"
     whole = last.read_bytes()
     last.write_bytes(whole[: len(whole) // 2])
-    fresh, kept = tmp_path / "new", tmp_path / "kept"
+    fresh, kept = tmp_path / "new" / "nested", tmp_path / "kept"
     kept.mkdir()
     (kept / "notes.txt").write_text("mine")
     for out in (fresh, kept):
         assert main(["render", str(tiny_bundle_dir), "--transforms", str(tmp_path / "t.json"), "--out", str(out)]) == 2
         assert "f3.png: image is truncated or corrupt" in capsys.readouterr().err
-    assert not fresh.exists() and sorted(p.name for p in kept.iterdir()) == ["notes.txt"]
+    assert not fresh.parent.exists() and sorted(p.name for p in kept.iterdir()) == ["notes.txt"]
     last.write_bytes(whole)
+    (kept / "f1.png").mkdir()                     # a folder where a frame goes: refused before any work
+    assert main(["render", str(tiny_bundle_dir), "--transforms", str(tmp_path / "t.json"), "--out", str(kept)]) == 2
+    assert "f1.png is a folder, where the render of frame 'f1' goes" in capsys.readouterr().err
+    assert sorted(p.name for p in kept.iterdir()) == ["f1.png", "notes.txt"]
+    (kept / "f1.png").rmdir()
     assert main(["render", str(tiny_bundle_dir), "--transforms", str(tmp_path / "t.json"), "--out", str(kept)]) == 0
-    assert sorted(p.name for p in kept.iterdir()) == ["f0.png", "f1.png", "f2.png", "f3.png", "notes.txt"]
+    assert sorted(p.name for p in kept.iterdir()) == ["f0.png", "f1.png", "f2.png", "f3.png", "f4.png",
+                                                      "notes.txt"]
     assert "against the 4 frames' own images" in capsys.readouterr().out
 
 
@@ -132,6 +144,23 @@ def test_a_reconstruction_that_keeps_no_cell_names_the_setting_that_took_them(tm
         run_pipeline(photos, tmp_path / "bundle", params, quiet=True)
     assert cause in str(caught.value) and "consistent foreground" not in str(caught.value)
     assert not (tmp_path / "bundle").exists()
+
+
+def test_the_cutoff_is_blamed_only_when_it_took_cells():
+    """The solve counts as removed by the cutoff every cell that ended empty, its rays seeing
+    background too: with the cutoff at 1 the message told the user to raise it."""
+    from pathlib import Path as P
+
+    from treecore.params import ReconstructParams
+    from treecore.stages import _no_cell_left
+
+    seen_through = {"cells_carved": 3, "cells_removed_by_init": 40, "cells_over_cutoff_at_init": 0,
+                    "cells_removed_by_cutoff": 95}
+    message = str(_no_cell_left(P("/photos"), ReconstructParams(cutoff=1.0), seen_through))
+    assert "the solve emptied the last 95" in message and "a higher cutoff" not in message
+    by_cutoff = dict(seen_through, cells_over_cutoff_at_init=12)
+    assert "a higher cutoff or a lower t_floor" in str(_no_cell_left(P("/photos"), ReconstructParams(cutoff=0.5), by_cutoff))
+    assert "a higher cutoff" not in str(_no_cell_left(P("/photos"), ReconstructParams(cutoff=1.0), by_cutoff))
 
 
 def test_cli_run_and_render(tree128, tmp_path):

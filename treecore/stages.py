@@ -206,13 +206,16 @@ def _no_cell_left(folder: Path, rp, skips: dict) -> InputError:
     cutoff (a setting), a scene box the user gave, else the photos' alpha."""
     carved, init, over, cut = (int(skips.get(k, 0)) for k in (
         "cells_carved", "cells_removed_by_init", "cells_over_cutoff_at_init", "cells_removed_by_cutoff"))
-    if over or cut:
+    if over and rp.cutoff < 1.0:
         why = (f"the cutoff {rp.cutoff:g} (reconstruct.cutoff, --cutoff) took the last cells, each more "
                f"transparent than it (none less than t_floor {rp.t_floor:g}): a higher cutoff or a lower "
                "t_floor keeps them")
     elif rp.grid.box_min is not None:
         why = (f"the scene box {list(rp.grid.box_min)} to {list(rp.grid.box_max)} (reconstruct.grid) "
                "holds none of the foreground the photos see")
+    elif cut:  # emptied while solving: seen through (background), or past a cutoff below 1
+        why = (f"the solve emptied the last {cut}: the photos see their background through them, or "
+               f"they ended more transparent than the cutoff {rp.cutoff:g} (reconstruct.cutoff)")
     else:
         why = "the alpha images hold no consistent foreground"
     return InputError(f"{folder}: reconstruction left no cell ({carved} carved by background pixels, "
