@@ -51,3 +51,16 @@ def test_many_bad_photos_are_counted_and_the_first_ten_named(tmp_path):
     message = caught.value.message
     assert message.startswith("14 of 14 photos cannot be used:") and message.endswith(" ...")
     assert "('r_9.png')" in message and "('r_10.png')" not in message
+
+
+def test_a_pixel_limit_above_the_pipelines_is_taken_as_the_pipelines(monkeypatch, caplog):
+    """TREECORE_MAX_PIXELS above what the jobs can run (MAX_PHOTO_PIXELS) stopped the API and
+    the workers with a ValidationError traceback; it is taken as the limit, with a warning."""
+    from treecore.params import MAX_PHOTO_PIXELS
+
+    monkeypatch.setenv("TREECORE_MAX_PIXELS", str(MAX_PHOTO_PIXELS + 1))
+    with caplog.at_level("WARNING", logger="service"):
+        assert Settings().max_pixels == MAX_PHOTO_PIXELS
+    assert f"TREECORE_MAX_PIXELS={MAX_PHOTO_PIXELS + 1} is above the pipeline's limit" in caplog.text
+    monkeypatch.setenv("TREECORE_MAX_PIXELS", "1000")
+    assert Settings().max_pixels == 1000

@@ -374,13 +374,13 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
                          f"{_photos_below(photos_dir) if not photos else ''}")
     if passed_over:
         log.warning("calibrating %d photos%s", len(photos), passed_over)  # the folder may be a job's link
+    for p in photos:  # from the headers, before _unreadable decodes every photo
+        check_photo_pixels(p)
     unreadable = _unreadable(photos)
     if unreadable:
         raise InputError(f"{photos_dir}: {len(unreadable)} of {len(photos)} photos cannot be read: "
                          + "; ".join(unreadable[:8]) + (" ..." if len(unreadable) > 8 else "")
                          + "; replace or remove them")
-    for p in photos:
-        check_photo_pixels(p)
     digests: dict[str, list[str]] = {}
     for p in photos:
         digests.setdefault(_digest(p), []).append(p.name)

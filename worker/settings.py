@@ -5,6 +5,7 @@ Nested models use ``__``: ``TREECORE_PARAMS__PREVIEW_SIZE=256`` or
 """
 from __future__ import annotations
 
+import logging
 from functools import lru_cache
 from pathlib import Path
 from typing import Optional
@@ -38,9 +39,10 @@ class Settings(BaseSettings):
     """Largest single photo or cameras file, in bytes (zip entries: uncompressed)."""
     max_job_bytes: int = Field(4096 * MiB, ge=1)
     """Largest upload of one job in bytes: the request body, and the uncompressed zip contents."""
-    max_pixels: int = Field(MAX_PHOTO_PIXELS, ge=1, le=MAX_PHOTO_PIXELS)
+    max_pixels: int = Field(MAX_PHOTO_PIXELS, ge=1)
     """Largest width x height of one photo (checked from its header before decoding); at
-    most the pipeline's own ``treecore.params.MAX_PHOTO_PIXELS``."""
+    most the pipeline's own ``treecore.params.MAX_PHOTO_PIXELS``: a larger value is taken
+    as that, with a warning (the jobs could not run such photos)."""
     max_preview_pixels: int = Field(4096 * 4096, ge=256)
     """Largest width x height of an on-demand preview."""
     max_cached_files: int = Field(64, ge=1)
@@ -83,6 +85,16 @@ class Settings(BaseSettings):
     @classmethod
     def _empty_token_is_none(cls, value):
         return None if value is None or (isinstance(value, str) and not value.strip()) else value
+
+    @field_validator("max_pixels", mode="after")
+    @classmethod
+    def _pixels_the_pipeline_runs(cls, value: int) -> int:
+        if value > MAX_PHOTO_PIXELS:
+            logging.getLogger("service").warning(
+                "TREECORE_MAX_PIXELS=%d is above the pipeline's limit of %d pixels a photo "
+                "(treecore.params.MAX_PHOTO_PIXELS): using %d", value, MAX_PHOTO_PIXELS, MAX_PHOTO_PIXELS)
+            return MAX_PHOTO_PIXELS
+        return value
 
     @model_validator(mode="after")
     def _check(self) -> "Settings":
