@@ -292,7 +292,8 @@ def test_the_tree_stands_on_the_origin_at_its_height_in_metres(bundle, tmp_path,
     ex = gltf["extras"]["treecore"]
     world = _world_positions(gltf, binary)
     tall = world[:, 1].max() - world[:, 1].min()
-    np.testing.assert_allclose(world[:, 1].min(), 0, atol=1e-6 * tall)          # on the ground
+    # on the ground: the foot from the vertices as stored (float32 about each node), so exactly
+    np.testing.assert_allclose(world[:, 1].min(), 0, atol=1e-12 * tall)
     np.testing.assert_allclose(tall, ex["height"] if height is None else height, rtol=1e-6)
     assert info["height"] == pytest.approx(ex["height"])
     assert ex["metres_per_unit"] == (None if height is None else pytest.approx(height / ex["height"]))

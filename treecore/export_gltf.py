@@ -315,19 +315,21 @@ _CORNER_U = np.array([-0.5, -0.5, 0.5, 0.5])
 _QUAD_TRIANGLES = np.array([0, 1, 2, 2, 1, 3], np.uint32)
 
 
-def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.ndarray,
-               size: int, cols: int, w_px: int, h_px: int) -> tuple[np.ndarray, ...]:
-    """Vertices of one page: quad i centred on ``centres[i]`` showing tile i of the page.
+def _quad_positions(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.ndarray) -> np.ndarray:
+    """Vertices [shape=(4k, 3), float64] of k quads, quad i centred on ``centres[i]``.
 
     centres float64 (k, 3) and right float64 (k, 3) unit, up unit float64 (3,) (glTF axes),
-    edge float64 (k,) the billboard edges (scene units), size M, the page ``cols`` tiles of
-    M + 2 texels across, ``w_px`` x ``h_px``.
-    Returns positions float64 (4k, 3), uv uint16 (4k, 2) to be read normalized (value / 65535:
-    within 0.04 texel of the texel edges at 4096 px; 8 bytes a vertex fewer than float32),
-    indices uint32 (6k,)."""
-    k, tile = len(centres), size + 2
+    edge float64 (k,) the billboard edges (scene units)."""
     corner = _CORNER_R[None, :, None] * right[:, None, :] + _CORNER_U[None, :, None] * up  # (k, 4, 3)
-    positions = (centres[:, None, :] + edge[:, None, None] * corner).reshape(-1, 3)
+    return (centres[:, None, :] + edge[:, None, None] * corner).reshape(-1, 3)
+
+
+def _quad_uv(k: int, size: int, cols: int, w_px: int, h_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """(uv uint16 (4k, 2), indices uint32 (6k,)) of k quads, quad i showing tile i of a page
+    ``cols`` tiles of M + 2 texels across (``size`` M), ``w_px`` x ``h_px``. uv is read
+    normalized (value / 65535: within 0.04 texel of the texel edges at 4096 px; 8 bytes a
+    vertex fewer than float32)."""
+    tile = size + 2
     slot = np.arange(k)
     u0 = (slot % cols) * tile + 1.0                                          # texels, the gutter skipped
     v0 = (slot // cols) * tile + 1.0
@@ -335,7 +337,21 @@ def _quad_mesh(centres: np.ndarray, right: np.ndarray, up: np.ndarray, edge: np.
     v = (v0[:, None] + (0.5 - _CORNER_U) * size) / h_px
     uv = np.rint(np.stack([u, v], -1).reshape(-1, 2) * 65535.0).astype(np.uint16)
     indices = (4 * slot.astype(np.uint32)[:, None] + _QUAD_TRIANGLES[None]).reshape(-1)
-    return positions, uv, indices
+    return uv, indices
+
+
+def _page_positions(quads: dict, chunk: slice, centres: np.ndarray, cell_size: float, normals: np.ndarray,
+                    edges: np.ndarray, up: np.ndarray, to_gltf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices [shape=(4k, 3), float32] relative to the node, the node's origin [shape=(3,),
+    float64]: its bounds' centre) of the quads ``chunk`` of one page, glTF axes; arguments as
+    ``_add_pages``'."""
+    cells, face = quads["cell"][chunk], quads["face"][chunk]
+    rights = np.cross(up, normals)                         # a camera's right looking along -n
+    rights /= np.linalg.norm(rights, axis=1, keepdims=True)
+    at = (centres[cells] + FACE_OFFSET * cell_size * normals[face]) @ to_gltf.T
+    positions = _quad_positions(at, rights[face] @ to_gltf.T, to_gltf @ up, edges[face])
+    origin = 0.5 * (positions.min(axis=0) + positions.max(axis=0))
+    return (positions - origin).astype(np.float32), origin
 
 
 def _view_dependent(bundle, level: "_Level", scene: _Scene) -> dict:
@@ -421,15 +437,17 @@ def _faces_of(level: _Level, dirs: np.ndarray, normals: np.ndarray) -> tuple[dic
 def _placement(level: _Level, quads: dict, edges: np.ndarray, normals: np.ndarray, up: np.ndarray,
                to_gltf: np.ndarray) -> tuple[np.ndarray, float]:
     """(the foot [shape=(3,)], glTF axes: below the mean of the lowest textured cells, at
-    the lowest quad's height; the quads' extent along up, scene units) of the level's quads
-    as ``_add_pages`` lays them."""
-    face = quads["face"]
-    at = (level.centres[quads["cell"]] + FACE_OFFSET * level.cell_size * normals[face]) @ to_gltf.T
-    heights = at[:, 1]                                    # the quads stand upright: glTF +Y is up
-    half = 0.5 * edges[face] * float((to_gltf @ up)[1])
-    lowest, highest = float((heights - half).min()), float((heights + half).max())
+    the lowest quad's height; the quads' extent along up, scene units) of the level's quads,
+    from their vertices as the GLB stores them (``_page_positions``, page by page)."""
+    per_side = MAX_ATLAS_SIDE // (level.packed.size + 2)
+    lo, hi = np.inf, -np.inf
+    for chunk in _chunks(quads["face"], per_side * per_side):
+        positions, origin = _page_positions(quads, chunk, level.centres, level.cell_size, normals, edges,
+                                            up, to_gltf)
+        lo = min(lo, float(origin[1] + positions[:, 1].min()))
+        hi = max(hi, float(origin[1] + positions[:, 1].max()))
     cells = level.centres[np.unique(quads["cell"])] @ to_gltf.T
-    return _foot(cells, level.cell_size, lowest), highest - lowest
+    return _foot(cells, level.cell_size, lo), hi - lo
 
 
 def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, planes: int = 2,
@@ -480,7 +498,8 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     quads, edges = _faces_of(level, dirs, normals)
     n_quads = len(quads["cell"])
     if n_quads == 0:
-        raise InputError(f"{bundle.path}: no cell has a texture with texels to export")
+        shown = "" if level is finest else f" at level of detail {lod} (lod.levels[{lod}])"
+        raise InputError(f"{bundle.path}: no cell{shown} has a texture with texels to export")
     placed = (quads, edges) if level is finest else _faces_of(finest, dirs, normals)
     foot, tall = _placement(finest, *placed, normals, up, to_gltf)   # every level placed as level 0
     scene = _Scene()
@@ -573,18 +592,13 @@ def _add_pages(scene: "_Scene", quads: dict, centres: np.ndarray, cell_size: flo
     in bundle units; normals [shape=(faces, 3)] unit, bundle axes; edges [shape=(faces,)]
     the billboard edge per face; up [shape=(3,)] the bundle's up; to_gltf [shape=(3, 3)]
     glTF from bundle axes; size M, the texture side in texels."""
-    rights = np.cross(up, normals)                         # a camera's right looking along -n
-    rights /= np.linalg.norm(rights, axis=1, keepdims=True)
     per_side = MAX_ATLAS_SIDE // (size + 2)
     chunks = _chunks(quads["face"], per_side * per_side)
     for p, chunk in enumerate(chunks):
-        cells, face = quads["cell"][chunk], quads["face"][chunk]
         atlas, cols = _atlas(_gutter_tiles(quads["tex"][chunk]), per_side)
-        at = (centres[cells] + FACE_OFFSET * cell_size * normals[face]) @ to_gltf.T
-        positions, uv, indices = _quad_mesh(at, rights[face] @ to_gltf.T, to_gltf @ up, edges[face],
-                                            size, cols, atlas.shape[1], atlas.shape[0])
-        origin = 0.5 * (positions.min(axis=0) + positions.max(axis=0))   # the node: its bounds' centre
-        positions = (positions - origin).astype(np.float32)
+        positions, origin = _page_positions(quads, chunk, centres, cell_size, normals, edges, up, to_gltf)
+        uv, indices = _quad_uv(len(positions) // 4, size, cols, atlas.shape[1], atlas.shape[0])
+        face = quads["face"][chunk]
         scene.add_billboards(f"tree_face_{int(face[0])}_{p}", atlas, positions, uv, indices, origin,
                              {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
                                        "extras.treecore.quad_cell"})
