@@ -360,7 +360,8 @@ def _pack(job_dir: Path, params, progress: Progress) -> StageResult:
         write_json(tmp / "manifest.json", manifest)  # finalise_bundle adds the stage records
     progress(4, 4)
     return StageResult("pack", info={"cells": len(grid), "packed_fraction": packed.packed_fraction,
-                                     "atlas_bytes": packed.nbytes})
+                                     "atlas_bytes": packed.nbytes,
+                                     "lod_levels": len(manifest["lod"]["levels"])})  # the finest included
 
 
 def _stage_records(job_dir: Path) -> dict:

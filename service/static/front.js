@@ -9,7 +9,8 @@
   const stem = (name) => name.split('/').pop().replace(/\.[^.]*$/, '');
   const fail = (msg) => { $('error').textContent = msg; $('submit').disabled = false; };
   const headers = () => ($('token').value ? { Authorization: 'Bearer ' + $('token').value } : {});
-  const withToken = (url) => ($('token').value ? url + '?token=' + encodeURIComponent($('token').value) : url);
+  const withToken = (url) => ($('token').value
+    ? url + (url.includes('?') ? '&' : '?') + 'token=' + encodeURIComponent($('token').value) : url);
 
   $('photos').addEventListener('change', () => {
     const files = [...$('photos').files];
@@ -95,6 +96,11 @@
         link('viewer-link', 'Open the viewer', withToken(`/jobs/${id}/viewer`));
         link('bundle-link', 'Bundle (zip)', `/jobs/${id}/bundle`, `tree-${id}.zip`);
         link('glb-link', 'glTF (.glb)', withToken(`/jobs/${id}/glb`));
+        // the coarser levels of detail, one file each for an engine's LOD group (docs/viewer.md)
+        const pack = job.stages.find((s) => s.name === 'pack');
+        for (let k = 1; k < ((pack && pack.info && pack.info.lod_levels) || 1); k++) {
+          link(`glb-lod${k}-link`, `glTF, level of detail ${k}`, withToken(`/jobs/${id}/glb?lod=${k}`));
+        }
         link('preview-link', 'Preview (PNG)', `/jobs/${id}/preview`, `tree-${id}.png`);
         $('submit').disabled = false;
         return;

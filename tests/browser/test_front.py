@@ -56,6 +56,14 @@ def test_front_page_upload_to_viewer(browser, front_stack, front_photos, tmp_pat
     glb = c.get(links["glb-link"])
     assert glb.status_code == 200 and glb.headers["content-type"] == "model/gltf-binary"
     assert glb.content[:4] == b"glTF"
+    # a link per coarser level of detail the bundle has, each that level's GLB
+    levels = next(s for s in front_stack.job(job_id)["stages"] if s["name"] == "pack")["info"]["lod_levels"]
+    assert levels >= 2 and [k for k in links if k.startswith("glb-lod")] == [
+        f"glb-lod{k}-link" for k in range(1, levels)]
+    for k in range(1, levels):
+        assert links[f"glb-lod{k}-link"] == f"/jobs/{job_id}/glb?lod={k}"
+        coarse = c.get(links[f"glb-lod{k}-link"])
+        assert coarse.status_code == 200 and coarse.content[:4] == b"glTF"
     assert c.get(links["bundle-link"]).status_code == 200
     header = c.get(f"/jobs/{job_id}/viewer/data/header.json")
     assert header.status_code == 200 and header.json()["format"] == "treecore-viewer"
