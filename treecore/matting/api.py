@@ -519,8 +519,9 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     for name, path in photos:  # a bad photo or trimap found before any is matted: no half-matted folder
         check_photo_pixels(path)
         width, height, channels = check_image(path)
-        matted = channels in (2, 4) and matte_of(read_image(path)) is not None
-        tri_path = _trimap_of(str(name), Path(path), matted, params)
+        tri_path = _trimap_of(str(name), Path(path), False, params)
+        if tri_path is not None and channels in (2, 4) and matte_of(read_image(path)) is not None:
+            tri_path = None  # a photo with a matte of its own: its trimap is not used (decoded only then)
         if tri_path is not None:
             read_trimap(tri_path, (height, width), image_orientation(path))
     out_dir.mkdir(parents=True, exist_ok=True)
