@@ -60,7 +60,7 @@ import numpy as np
 from .bundle import bundle_up, load_bundle, orbit_axes
 from .errors import InputError
 from .imageio import write_image
-from .packing.api import atlas_folder, atlas_pages, entry_name
+from .packing.api import bundle_atlas_pages, textures_key
 from .paths import atomic_file
 
 log = logging.getLogger(__name__)
@@ -358,9 +358,7 @@ def _view_dependent(bundle, level: "_Level", scene: _Scene) -> dict:
     """The level's packed atlas pages (images of ``scene``) and packing table (its
     bufferViews): every input view's textures, for a renderer that blends views as §6 does."""
     entry, packed = level.textures, level.packed
-    key = "textures" if level.index == 0 else f"lod.levels[{level.index}].textures"
-    files = atlas_pages(atlas_folder(bundle.path, entry, key), entry, root=bundle.path,
-                        where=entry_name(bundle.path, key))
+    files = bundle_atlas_pages(bundle.path, entry, textures_key(level.index))
     pages = {}
     for kind in ("rgb", "alpha"):
         ids = []

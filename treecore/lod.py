@@ -49,7 +49,7 @@ from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .jsonio import write_json
 from .paths import atomic_dir, path_in
-from .packing.api import Packed, atlas_folder, entry_name, pack, read_packed, unpack, write_packed
+from .packing.api import Packed, atlas_folder, entry_name, pack, read_packed, textures_key, unpack, write_packed
 from .render.billboards import ALPHA_BLEND, TEXEL_SPREAD
 
 log = logging.getLogger(__name__)
@@ -280,7 +280,7 @@ def read_lod(bundle) -> Optional[Lod]:
         for k, e in enumerate(entry["levels"][1:], start=1):
             coords, t, parent = _level_arrays(root, e["cells_file"], f"lod.levels[{k}].cells_file",
                                               ("coords", "t", "parent"))
-            key = f"lod.levels[{k}].textures"
+            key = textures_key(k)
             tex = e["textures"]
             packed = read_packed(atlas_folder(root, tex, key), tex, root=root, where=entry_name(root, key))
             levels.append(LodLevel(int(e["level"]), coords.astype(np.int32), t.astype(np.float32),

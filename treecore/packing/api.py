@@ -425,6 +425,18 @@ def entry_name(root: str | Path, key: str) -> str:
     return f"{Path(root) / 'manifest.json'}: {key}"
 
 
+def textures_key(level: int) -> str:
+    """The manifest key of a bundle's textures entry at level of detail ``level``: 0 the
+    bundle's own (``textures``), k the k-th coarser (``lod.levels[k].textures``)."""
+    return "textures" if level == 0 else f"lod.levels[{level}].textures"
+
+
+def bundle_atlas_pages(root: str | Path, entry: dict, key: str) -> dict[str, list[Path]]:
+    """``atlas_pages`` of the textures entry ``key`` (``textures_key``) of the bundle
+    ``root``: its folder and files confined to the bundle, errors naming the entry."""
+    return atlas_pages(atlas_folder(root, entry, key), entry, root=root, where=entry_name(root, key))
+
+
 def atlas_folder(root: str | Path, entry: dict, key: str) -> Path:
     """The atlas folder of the textures entry ``key`` of the bundle ``root``: ``root /
     entry["folder"]`` ("textures" when absent); InputError naming the bundle's manifest, the

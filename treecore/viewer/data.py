@@ -30,7 +30,7 @@ from ..bundle import bundle_up, load_bundle, orbit_axes, orbit_defaults
 from ..errors import InputError
 from ..hull import hull_fraction
 from ..lod import DEFAULT_TEXEL_PX, Lod, build_lod, bundle_lod
-from ..packing.api import atlas_folder, atlas_pages, entry_name, write_packed
+from ..packing.api import atlas_pages, bundle_atlas_pages, textures_key, write_packed
 from ..render.guide import GUIDE
 from ..render.volume import bundle_volume_model
 
@@ -115,9 +115,8 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
     levels = []
     for k, lv in enumerate(lod_obj.levels):
         if k == 0 or (lod_entry is not None and lod is True):  # the bundle's own atlas pages
-            key = "textures" if k == 0 else f"lod.levels[{k}].textures"
             tex_entry = entry if k == 0 else lod_entry["levels"][k]["textures"]
-            pages = _bundle_pages(bundle.path, tex_entry, key)
+            pages = bundle_atlas_pages(bundle.path, tex_entry, textures_key(k))
         else:             # else written to a temporary folder
             if data.tmp_dir is None:
                 data.tmp_dir = Path(tempfile.mkdtemp(prefix="treecore-viewer-"))
@@ -147,12 +146,6 @@ def viewer_data(bundle_dir: Union[str, Path], *, lod: Union[bool, Lod] = True) -
     log.info("viewer data for %s: %s", bundle.path, ", ".join(f"level {lv['level']}: {lv['cells']} cells"
                                                                for lv in levels))
     return data
-
-
-def _bundle_pages(root: Path, entry: dict, key: str) -> dict[str, list[Path]]:
-    """The atlas pages {"rgb" | "alpha": [Path]} of the bundle ``root``'s textures entry
-    ``key``; InputError naming the entry for a folder or file outside the bundle."""
-    return atlas_pages(atlas_folder(root, entry, key), entry, root=root, where=entry_name(root, key))
 
 
 def _level_entry(lv, files: dict[str, list[Path]], tex_entry: dict, size: int, data: ViewerData) -> dict:
