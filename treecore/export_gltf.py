@@ -343,8 +343,12 @@ def _quad_uv(k: int, size: int, cols: int, w_px: int, h_px: int) -> tuple[np.nda
 def _page_positions(quads: dict, chunk: slice, centres: np.ndarray, cell_size: float, normals: np.ndarray,
                     edges: np.ndarray, up: np.ndarray, to_gltf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(vertices [shape=(4k, 3), float32] relative to the node, the node's origin [shape=(3,),
-    float64]: its bounds' centre) of the quads ``chunk`` of one page, glTF axes; arguments as
-    ``_add_pages``'."""
+    float64]: its bounds' centre) of the quads ``chunk`` of one page, glTF axes.
+
+    quads: ``_quads``' cell, face; centres [shape=(m, 3), float64] the cells' centres in
+    bundle units; normals [shape=(faces, 3)] unit, bundle axes; edges [shape=(faces,)] the
+    billboard edge per face; up [shape=(3,)] the bundle's up; to_gltf [shape=(3, 3)] glTF
+    from bundle axes."""
     cells, face = quads["cell"][chunk], quads["face"][chunk]
     rights = np.cross(up, normals)                         # a camera's right looking along -n
     rights /= np.linalg.norm(rights, axis=1, keepdims=True)
@@ -432,18 +436,22 @@ def _faces_of(level: _Level, dirs: np.ndarray, normals: np.ndarray) -> tuple[dic
     return _quads(level.packed, level.centres, dirs, normals), edges
 
 
-def _placement(level: _Level, quads: dict, edges: np.ndarray, normals: np.ndarray, up: np.ndarray,
-               to_gltf: np.ndarray) -> tuple[np.ndarray, float]:
+def _page_meshes(level: _Level, quads: dict, edges: np.ndarray, normals: np.ndarray, up: np.ndarray,
+                 to_gltf: np.ndarray) -> list[tuple[slice, np.ndarray, np.ndarray]]:
+    """The level's quads page by page, as the GLB stores them: (the page's quads, a slice of
+    ``quads``; ``_page_positions``' vertices and origin), one page at most MAX_ATLAS_SIDE
+    square and of one face."""
+    per_side = MAX_ATLAS_SIDE // (level.packed.size + 2)
+    return [(chunk, *_page_positions(quads, chunk, level.centres, level.cell_size, normals, edges, up, to_gltf))
+            for chunk in _chunks(quads["face"], per_side * per_side)]
+
+
+def _placement(level: _Level, quads: dict, meshes: list, to_gltf: np.ndarray) -> tuple[np.ndarray, float]:
     """(the foot [shape=(3,)], glTF axes: below the mean of the lowest textured cells, at
     the lowest quad's height; the quads' extent along up, scene units) of the level's quads,
-    from their vertices as the GLB stores them (``_page_positions``, page by page)."""
-    per_side = MAX_ATLAS_SIDE // (level.packed.size + 2)
-    lo, hi = np.inf, -np.inf
-    for chunk in _chunks(quads["face"], per_side * per_side):
-        positions, origin = _page_positions(quads, chunk, level.centres, level.cell_size, normals, edges,
-                                            up, to_gltf)
-        lo = min(lo, float(origin[1] + positions[:, 1].min()))
-        hi = max(hi, float(origin[1] + positions[:, 1].max()))
+    from their vertices as the GLB stores them (``_page_meshes``)."""
+    lo = min(float(origin[1] + positions[:, 1].min()) for _, positions, origin in meshes)
+    hi = max(float(origin[1] + positions[:, 1].max()) for _, positions, origin in meshes)
     cells = level.centres[np.unique(quads["cell"])] @ to_gltf.T
     return _foot(cells, level.cell_size, lo), hi - lo
 
@@ -498,11 +506,15 @@ def export_glb(bundle_dir: Union[str, Path], out_path: Union[str, Path], *, plan
     if n_quads == 0:
         shown = "" if level is finest else f" at level of detail {lod} (lod.levels[{lod}])"
         raise InputError(f"{bundle.path}: no cell{shown} has a texture with texels to export")
-    placed = (quads, edges) if level is finest else _faces_of(finest, dirs, normals)
-    foot, tall = _placement(finest, *placed, normals, up, to_gltf)   # every level placed as level 0
+    meshes = _page_meshes(level, quads, edges, normals, up, to_gltf)
+    if level is finest:
+        foot, tall = _placement(finest, quads, meshes, to_gltf)
+    else:                                                 # every level placed as level 0
+        finest_quads, finest_edges = _faces_of(finest, dirs, normals)
+        foot, tall = _placement(finest, finest_quads,
+                                _page_meshes(finest, finest_quads, finest_edges, normals, up, to_gltf), to_gltf)
     scene = _Scene()
-    pages = _add_pages(scene, quads, level.centres, level.cell_size, normals, edges, up, to_gltf,
-                       level.packed.size)
+    pages = _add_pages(scene, quads, meshes, level.packed.size)
     metres_per_unit = None if height is None else float(height) / tall
     scene.add_root(foot, 1.0 if metres_per_unit is None else metres_per_unit)
     extras = {
@@ -580,24 +592,17 @@ def _exportable(bundle_dir: Union[str, Path]):
     return bundle, packed
 
 
-def _add_pages(scene: "_Scene", quads: dict, centres: np.ndarray, cell_size: float,
-               normals: np.ndarray, edges: np.ndarray, up: np.ndarray, to_gltf: np.ndarray,
-               size: int) -> int:
-    """Add the quads to ``scene`` as meshes of up to MAX_ATLAS_SIDE-square atlas pages, one
-    face per page; returns the number of pages.
+def _add_pages(scene: "_Scene", quads: dict, meshes: list, size: int) -> int:
+    """Add the quads to ``scene`` as meshes of atlas pages (``_page_meshes``: up to
+    MAX_ATLAS_SIDE square, one face a page); returns the number of pages.
 
-    quads: ``_quads``' cell, face, tex; centres [shape=(m, 3), float64] the cells' centres
-    in bundle units; normals [shape=(faces, 3)] unit, bundle axes; edges [shape=(faces,)]
-    the billboard edge per face; up [shape=(3,)] the bundle's up; to_gltf [shape=(3, 3)]
-    glTF from bundle axes; size M, the texture side in texels."""
+    quads: ``_quads``' cell, face, tex; size M, the texture side in texels."""
     per_side = MAX_ATLAS_SIDE // (size + 2)
-    chunks = _chunks(quads["face"], per_side * per_side)
-    for p, chunk in enumerate(chunks):
+    for p, (chunk, positions, origin) in enumerate(meshes):
         atlas, cols = _atlas(_gutter_tiles(quads["tex"][chunk]), per_side)
-        positions, origin = _page_positions(quads, chunk, centres, cell_size, normals, edges, up, to_gltf)
         uv, indices = _quad_uv(len(positions) // 4, size, cols, atlas.shape[1], atlas.shape[0])
         face = quads["face"][chunk]
         scene.add_billboards(f"tree_face_{int(face[0])}_{p}", atlas, positions, uv, indices, origin,
                              {"quads": f"quad i (vertices 4i..4i+3) is quad {chunk.start} + i of "
                                        "extras.treecore.quad_cell"})
-    return len(chunks)
+    return len(meshes)
