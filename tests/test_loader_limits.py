@@ -199,13 +199,12 @@ def _png_claiming(path, width: int, height: int) -> None:
     hundred bytes that a reader decoding first would hold as width x height x 16 bytes."""
     import zlib
 
-    def chunk(kind: bytes, body: bytes) -> bytes:
-        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+    from tests.test_bad_input import _chunk
 
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
-                     + chunk(b"IDAT", zlib.compress(b"\0" * (1 + 4 * width))) + chunk(b"IEND", b""))
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr)
+                     + _chunk(b"IDAT", zlib.compress(b"\0" * (1 + 4 * width))) + _chunk(b"IEND", b""))
 
 
 @pytest.mark.parametrize("command", ["run", "matte"])
