@@ -49,7 +49,7 @@ from .errors import DAMAGED_NPZ, InputError
 from .grid import Grid
 from .jsonio import write_json
 from .paths import atomic_dir, path_in
-from .packing.api import Packed, atlas_folder, entry_name, pack, read_packed, textures_key, unpack, write_packed
+from .packing.api import Packed, entry_name, pack, read_bundle_packed, textures_key, unpack, write_packed
 from .render.billboards import ALPHA_BLEND, TEXEL_SPREAD
 
 log = logging.getLogger(__name__)
@@ -282,7 +282,7 @@ def read_lod(bundle) -> Optional[Lod]:
                                               ("coords", "t", "parent"))
             key = textures_key(k)
             tex = e["textures"]
-            packed = read_packed(atlas_folder(root, tex, key), tex, root=root, where=entry_name(root, key))
+            packed = read_bundle_packed(root, tex, key)
             levels.append(LodLevel(int(e["level"]), coords.astype(np.int32), t.astype(np.float32),
                                    packed, parent.astype(np.int32), levels[0].box_min, levels[0].side))
         tree_centre = np.asarray(entry.get("tree_centre", grid.centres().mean(axis=0)), np.float64)

@@ -437,6 +437,12 @@ def bundle_atlas_pages(root: str | Path, entry: dict, key: str) -> dict[str, lis
     return atlas_pages(atlas_folder(root, entry, key), entry, root=root, where=entry_name(root, key))
 
 
+def read_bundle_packed(root: str | Path, entry: dict, key: str) -> Packed:
+    """``read_packed`` of the textures entry ``key`` (``textures_key``) of the bundle
+    ``root``: its folder and files confined to the bundle, errors naming the entry."""
+    return read_packed(atlas_folder(root, entry, key), entry, root=root, where=entry_name(root, key))
+
+
 def atlas_folder(root: str | Path, entry: dict, key: str) -> Path:
     """The atlas folder of the textures entry ``key`` of the bundle ``root``: ``root /
     entry["folder"]`` ("textures" when absent); InputError naming the bundle's manifest, the

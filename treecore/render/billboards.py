@@ -317,7 +317,7 @@ def bundle_packed(bundle) -> Packed:
     for the folder ``bundle.path / entry.get("folder", "textures")``; InputError naming the
     entry when it names a folder or file outside the bundle (``packing.api.atlas_folder``).
     """
-    from ..packing.api import atlas_folder, entry_name, read_packed
+    from ..packing.api import atlas_folder, read_bundle_packed
 
     entry = bundle.manifest.get("textures")
     if not isinstance(entry, dict):
@@ -332,7 +332,7 @@ def bundle_packed(bundle) -> Packed:
     hit = _PACKED_CACHE.get(key)
     if hit is not None and (stamp is not None or hit[0] is entry):
         return hit[1]
-    packed = read_packed(folder, entry, root=bundle.path, where=entry_name(bundle.path, "textures"))
+    packed = read_bundle_packed(bundle.path, entry, "textures")
     if (packed.n_views, packed.n_cells) != (len(bundle.cameras), len(bundle.grid)):
         raise InputError(f"{bundle.path}: the textures are for {packed.n_views} views of "
                          f"{packed.n_cells} cells, the bundle has {len(bundle.cameras)} views of "
