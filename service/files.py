@@ -3,11 +3,21 @@ from __future__ import annotations
 
 import io
 import logging
+import threading
 import zipfile
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Callable, Iterator, Optional
+
+from starlette import responses
 
 from treecore.params import RenderParams
+
+from .errors import ApiError
+
+try:
+    from starlette.responses import MalformedRangeHeader, RangeNotSatisfiable
+except ImportError:  # starlette < 0.39 reads no Range header: the whole file, always
+    MalformedRangeHeader = RangeNotSatisfiable = ()
 
 
 log = logging.getLogger(__name__)
@@ -107,3 +117,54 @@ def _mtime_ns(path: Path) -> int:
         return path.stat().st_mtime_ns
     except FileNotFoundError:  # evicted meanwhile: first in line to go anyway
         return -1
+
+
+class FileResponse(responses.FileResponse):
+    """Starlette's ``FileResponse`` with its answers to a bad ``Range`` header in the API's
+    shape: it sent them as plain text (400 ``Range header: start must be less than end``, an
+    empty 416), where errors are always JSON. A Range it cannot parse (another unit, no
+    range, ``bytes=5-2``) is ignored, the whole file sent (RFC 9110 14.2: a server may ignore
+    it); a range starting past the end is 416 ``range_not_satisfiable``."""
+
+    @classmethod
+    def _parse_range_header(cls, http_range: str, file_size: int) -> list[tuple[int, int]]:
+        try:
+            return super()._parse_range_header(http_range, file_size)
+        except MalformedRangeHeader:
+            return []
+        except RangeNotSatisfiable:
+            raise ApiError(416, "range_not_satisfiable", f"Range {http_range[:80]!r}: the file has "
+                           f"{file_size} bytes", headers={"Content-Range": f"bytes */{file_size}"}) from None
+
+
+_making: dict[str, list] = {}
+_making_lock = threading.Lock()
+
+
+def made_once(out: Path, make: Callable[[], object], fresh: Callable[[], bool] = lambda: True) -> None:
+    """Call ``make`` (which writes ``out`` under a temporary name and renames it) unless ``out``
+    exists and is ``fresh()``, one call at a time for one ``out`` in this process: identical
+    requests arriving together make the file once and all serve it (each rendered its own copy,
+    eight requests for a 4096² preview eight renders of 270 MB of pixels each)."""
+    key = str(out)
+    with _making_lock:
+        entry = _making.setdefault(key, [threading.Lock(), 0])
+        entry[1] += 1
+    try:
+        with entry[0]:
+            if not (out.is_file() and fresh()):
+                make()
+    finally:
+        with _making_lock:
+            entry[1] -= 1
+            if entry[1] == 0:
+                del _making[key]
+
+
+def public_message(message: str, bundle_dir: Path) -> str:
+    """``message`` of an error about the files of a job's bundle without the server's path to
+    it (the API's users never see the disk): ``<bundle>: no level of detail 4: ...`` reads
+    ``no level of detail 4: ...``."""
+    for root in dict.fromkeys([str(bundle_dir), str(bundle_dir.resolve())]):
+        message = message.replace(f"{root}: ", "").replace(f"{root}/", "").replace(root, "the bundle")
+    return message

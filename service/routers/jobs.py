@@ -9,10 +9,11 @@ from typing import Optional
 from celery import Celery
 from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, StreamingResponse
+from fastapi.responses import StreamingResponse
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from treecore.errors import InputError
 from worker import pipeline
 from worker.jobs import TERMINAL, JobStore, now_iso
 from worker.settings import Settings
@@ -184,7 +185,7 @@ def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get
         "Content-Disposition": f'attachment; filename="tree-{record["id"]}.zip"'})
 
 
-@router.get("/{job_id}/preview", response_class=FileResponse,
+@router.get("/{job_id}/preview", response_class=files.FileResponse,
             responses={200: {"content": {"image/png": {}}, "description": "RGBA PNG"},
                        **_error_doc((409, "the job has not succeeded"),
                                     (413, "width x height over TREECORE_MAX_PREVIEW_PIXELS"))})
@@ -210,10 +211,14 @@ def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(ge
     job_dir = store.job_dir(record["id"])
     cached = job_dir / "previews" / files.preview_name(azimuth, elevation, distance, width, height)
     if not cached.is_file():
-        files.render_preview_png(job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation,
-                                 distance=distance, width=width, height=height)
+        try:
+            files.made_once(cached, lambda: files.render_preview_png(
+                job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation, distance=distance,
+                width=width, height=height))
+        except InputError as exc:
+            raise ApiError(422, exc.code, files.public_message(str(exc), job_dir / "bundle")) from None
         files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
-    return FileResponse(cached, media_type="image/png", headers={  # shown, and saved by its camera
+    return files.FileResponse(cached, media_type="image/png", headers={  # shown, and saved by its camera
         "Content-Disposition": f'inline; filename="tree-{record["id"]}-{cached.name}"'})
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Optional
 
 from fastapi import APIRouter, Depends, Query
-from fastapi.responses import FileResponse, HTMLResponse, Response
+from fastapi.responses import HTMLResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials
 
 from treecore.errors import InputError
@@ -33,7 +33,7 @@ from worker.settings import Settings
 
 from ..deps import _bearer, get_settings, get_store, job_record, require_token
 from ..errors import ERROR_RESPONSES, ApiError
-from ..files import evict_oldest
+from ..files import FileResponse, evict_oldest, made_once, public_message
 from .jobs import _error_doc, _require_succeeded
 
 log = logging.getLogger(__name__)
@@ -171,8 +171,13 @@ def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_st
     out = store.job_dir(record["id"]) / "exports" / f"tree.layout{EXTRAS_VERSION}.{variant}.glb"
     manifest = folder / "manifest.json"
     if not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns:
-        # written under a temporary name of its own, then renamed: concurrent requests are safe
-        export_glb(folder, out, planes=planes, view_dependent=view_dependent, height=height, lod=lod)
+        # written under a temporary name, then renamed; made once however many ask at once
+        try:
+            made_once(out, lambda: export_glb(folder, out, planes=planes, view_dependent=view_dependent,
+                                              height=height, lod=lod),
+                      fresh=lambda: out.stat().st_mtime_ns >= manifest.stat().st_mtime_ns)
+        except InputError as exc:  # a level of detail the bundle lacks: said without the server's folders
+            raise ApiError(422, exc.code, public_message(str(exc), folder)) from None
         evict_oldest(out.parent, ".glb", settings.max_cached_files)
     name = f"tree-{record['id']}" + ("" if variant == "p2" else f"-{variant}")  # one name a variant
     return FileResponse(out, media_type="model/gltf-binary", headers={

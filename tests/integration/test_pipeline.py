@@ -169,6 +169,45 @@ def test_the_preview_limit_and_cache_of_an_api(stack: Stack, photoset):
     assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
 
 
+def test_a_finished_jobs_downloads_answer_odd_requests_in_the_api_shape(stack: Stack, photoset):
+    """What a review's adversarial requests found: errors that were plain text or named the
+    server's folders, a 405 that left DELETE out of ``Allow``, and identical previews asked
+    for together each rendered."""
+    job_id = stack.submit(photoset)
+    stack.wait_done(job_id)
+    client = stack.client
+    for path in (f"/jobs/{job_id}/preview", f"/jobs/{job_id}/glb"):
+        whole = client.get(path)
+        assert whole.status_code == 200
+        part = client.get(path, headers={"Range": "bytes=0-9"})
+        assert part.status_code == 206 and part.content == whole.content[:10]
+        # a Range that cannot be parsed is ignored (RFC 9110 14.2): it was a text/plain 400
+        for bad in ("bytes=5-2", "bytes=abc", "items=0-9"):
+            r = client.get(path, headers={"Range": bad})
+            assert r.status_code == 200 and r.content == whole.content, (bad, r.status_code, r.text)
+        r = client.get(path, headers={"Range": f"bytes={len(whole.content) + 10}-"})
+        assert r.status_code == 416 and r.json()["error"]["code"] == "range_not_satisfiable", r.text
+        assert r.headers["content-range"] == f"bytes */{len(whole.content)}"
+    # a level of detail the bundle lacks is named without the job's folder on the server
+    r = client.get(f"/jobs/{job_id}/glb", params={"lod": 4})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "bad_input"
+    assert r.json()["error"]["message"].startswith("no level of detail 4: the bundle has")
+    assert str(stack.data_dir) not in r.text and job_id not in r.text
+    # 405 names every method of the path: GET and DELETE for a job (it said GET)
+    for method in ("OPTIONS", "PUT", "HEAD"):
+        r = client.request(method, f"/jobs/{job_id}")
+        assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET", (method, r.headers)
+    assert client.request("PATCH", "/jobs").headers["allow"] == "POST"
+    # identical previews asked for together: all served whole, rendered once
+    query = {"azimuth": 123.0, "width": 200, "height": 200}
+    with ThreadPoolExecutor(6) as pool:
+        answers = list(pool.map(lambda _: client.get(f"/jobs/{job_id}/preview", params=query), range(6)))
+    assert {r.status_code for r in answers} == {200} and len({r.content for r in answers}) == 1
+    log = stack.api.log.read_text()
+    assert "Traceback" not in log
+    assert client.delete(f"/jobs/{job_id}").status_code == 200
+
+
 def test_five_jobs_at_once_on_two_workers(stack: Stack, photoset):
     """Five jobs, three upload forms, two workers sharing the queue."""
     extra = stack.start_worker("second")
