@@ -76,7 +76,7 @@ async def create_job(request: Request, response: Response,
     try:
         unknown = sorted(set(form.keys()) - set(FIELDS))
         if unknown:
-            raise ApiError(400, "bad_request", f"unknown field(s) {', '.join(unknown)}; "
+            raise ApiError(400, "bad_request", f"unknown field(s) {', '.join(repr(name[:100]) for name in unknown)}; "
                            f"expected {', '.join(FIELDS)}")
         job_id = await run_in_threadpool(uploads.accept, _photos_field(form), _cameras_field(form),
                                          await _params_field(form), settings, store)

@@ -318,8 +318,10 @@ def test_not_multipart(api):
 
 def test_unknown_field(api, photoset):
     r = api.post("/jobs", files=[("photos", ("r_0.png", photo_files(photoset)[0][1]))],
-                 data={"colour": "green"})
-    assert r.status_code == 400 and "colour" in r.json()["error"]["message"]
+                 data={"colour": "green", "": "x"})
+    # each unknown name quoted, the empty one too (it read "unknown field(s) , colour")
+    assert r.status_code == 400 and r.json()["error"]["message"].startswith(
+        "unknown field(s) '', 'colour'; expected ")
     assert leftovers(api.data_dir) == []
 
 
