@@ -1,5 +1,6 @@
 """End to end on the synthetic tree: held-out alpha within a bound we can justify."""
 import json
+import re
 from pathlib import Path
 import subprocess
 import sys
@@ -468,3 +469,69 @@ def test_a_run_stopped_by_sigterm_cleans_up_as_ctrl_c_does(tree128, tiny_bundle_
     assert "Traceback" not in stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
     assert (out / "manifest.json").read_bytes() == before
+
+
+def _unwritable_folder(tmp_path) -> Path:
+    """A folder nothing can be made in: a read-only one of ours, or as root (who writes
+    anywhere a mode allows) /sys; skips where there is none."""
+    import os
+
+    if os.geteuid() != 0:
+        ro = tmp_path / "readonly"
+        ro.mkdir()
+        ro.chmod(0o555)
+        return ro
+    try:
+        (Path("/sys") / f"treecore-probe-{os.getpid()}").mkdir()
+    except OSError:
+        return Path("/sys")
+    pytest.skip("no folder here refuses root's writes")
+
+
+@pytest.mark.parametrize("args", [
+    ["run", "PHOTOS", "--out", "RO/bundle"],
+    ["run", "PHOTOS", "--out", "OUT", "--glb", "RO/tree.glb"],  # once failed after the whole run
+    ["export", "BUNDLE", "--glb", "RO/tree.glb"],
+    ["matte", "PHOTOS", "--out", "RO/mattes"],
+])
+def test_an_out_where_nothing_can_be_written_is_refused_before_any_work(tree128, tiny_bundle_dir,
+                                                                        tmp_path, args):
+    """An unwritable --out or --glb was a bare "[Errno 13] Permission denied:
+    '/x/.tree.tmp-host-123-ab12cd34.glb'", naming a temporary, and --glb was found only after
+    the bundle had been made."""
+    names = {"RO": _unwritable_folder(tmp_path), "PHOTOS": tree128, "BUNDLE": tiny_bundle_dir,
+             "OUT": tmp_path / "o"}
+
+    def path(arg):  # NAME or NAME/rest
+        name, _, rest = arg.partition("/")
+        return str(names[name]) + (f"/{rest}" if rest else "") if name in names else arg
+
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", *map(path, args)], capture_output=True,
+                       text=True, timeout=600)
+    lines = [l for l in r.stderr.strip().splitlines() if l]
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert re.search(r"--(out|glb) \S+: cannot write in \S+ \(", lines[0]), lines[0]
+    assert ".tmp-" not in lines[0] and ".new-" not in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_second_run_into_the_same_out_is_refused_while_the_first_runs(tree128, tmp_path):
+    """Two runs into one --out both said "bundle written to" it, and the one to finish last
+    replaced the other's bundle unseen."""
+    import time
+
+    out = tmp_path / "out"
+    first = subprocess.Popen([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),
+                              "--level", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".out.work-*/input")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert list(tmp_path.glob(".out.work-*")), "the first run never got going"
+    r = subprocess.run([sys.executable, "-m", "treecore.cli", "run", str(tree128), "--out", str(out),
+                        "--level", "3"], capture_output=True, text=True, timeout=600)
+    _, stderr = first.communicate(timeout=600)
+    assert r.returncode == 2 and "another treecore run is writing it" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert first.returncode == 0, stderr
+    assert (out / "manifest.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]

@@ -18,7 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import InputError, TreecoreError, one_line
-from .paths import nearest_existing, remove_stale_work, replace_dir, work_dir
+from .paths import (live_work, nearest_existing, remove_stale_work, replace_dir, temp_sibling,
+                    work_dir)
 
 log = logging.getLogger("treecore")
 
@@ -112,6 +113,22 @@ def _refuse_file_in_the_way(path: Path, option: str) -> None:
     parent = nearest_existing(path.parent)
     if parent is not None and not parent.is_dir():
         raise InputError(f"{option} {path}: {parent} is a file, not a folder")
+    if parent is not None:
+        _refuse_unwritable(path, parent, option)
+
+
+def _refuse_unwritable(path: Path, parent: Path, option: str) -> None:
+    """InputError when nothing can be made in ``parent``, the nearest existing folder above
+    ``path`` (a read-only mount, another user's folder): every output is written under a
+    temporary name there first, and that write failed only after the work, as a bare OSError
+    naming the temporary. A probe folder is made and removed (named as ``path``'s temporaries
+    when ``parent`` is its folder, so a killed probe goes with them)."""
+    probe = temp_sibling(path if parent == path.parent else parent / path.name, "tmp")
+    try:
+        probe.mkdir()
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot write in {parent} ({exc.strerror or exc})") from None
+    probe.rmdir()
 
 
 def check_out_folder(path) -> Path:
@@ -174,6 +191,14 @@ def run_pipeline(input_path: Path, out: Path, params, *, keep_work: bool = False
     remove_stale_work(out)  # what a killed run left beside --out
     # a kept folder is named so that no later run's clean-up takes it
     with work_dir(out, "kept" if keep_work else "work", keep=keep_work) as job:
+        # checked once this run's own folder is locked, so of two started at once neither
+        # misses the other: the later to finish would replace the other's bundle unseen
+        busy = live_work(out)
+        if busy:
+            if keep_work:  # nothing in it yet worth keeping
+                shutil.rmtree(job, ignore_errors=True)
+            raise InputError(f"--out {out}: another treecore run is writing it (work folder "
+                             f"{busy[0].name}); wait for it to finish or choose another --out")
         try:
             results = _run_stages(job, input_path, params, quiet)
             bundle = stages.finalise_bundle(job)

@@ -141,6 +141,29 @@ def remove_stale_work(target: Path, kind: str = "work") -> list[Path]:
     return removed
 
 
+def live_work(target: Path, kinds: tuple[str, ...] = ("work", "kept")) -> list[Path]:
+    """The ``work_dir(target, kind)`` folders of this host that another live process holds
+    (its ``.lock`` cannot be taken): a job that will replace ``target`` when it ends. This
+    process's own and those without a lock are not listed."""
+    live = []
+    for entry, m in _temps(Path(target), kinds):
+        if int(m["pid"]) == os.getpid() or entry.is_symlink():
+            continue
+        try:
+            lock = os.open(entry / WORK_LOCK, os.O_RDWR | os.O_NOFOLLOW)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            live.append(entry)
+        except OSError:
+            pass
+        finally:
+            os.close(lock)  # (closing it releases a lock this call took)
+    return live
+
+
 @contextmanager
 def atomic_file(path: Path, *, durable: bool = False) -> Iterator[Path]:
     """Yield a temporary sibling of the file ``path`` (``temp_sibling``: same folder, same
