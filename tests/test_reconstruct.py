@@ -535,3 +535,27 @@ def test_a_second_run_into_the_same_out_is_refused_while_the_first_runs(tree128,
     assert first.returncode == 0, stderr
     assert (out / "manifest.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_masks_that_disagree_after_automatic_matting_say_what_to_do(tmp_path):
+    """fox (a toy in a room, matted automatically) stopped with "the visual hull of the alpha
+    masks is empty ... (check cameras and alpha)" and no word of the mattes being automatic,
+    nor of the trimaps that fix them."""
+    from treecore.cli import run_pipeline
+    from treecore.errors import InputError
+    from treecore.imageio import write_image
+    from treecore.params import PipelineParams, parse_params
+    from treecore.synthetic import write_photoset
+
+    photos = write_photoset(tmp_path / "photos", n_train=6, n_test=0, width=48, height=48, samples=1)
+    meta = json.loads((photos / "transforms_train.json").read_text())
+    yy, xx = np.mgrid[:48, :48]
+    for k, frame in enumerate(meta["frames"]):  # plain RGB photos of a sky, a bush in a corner
+        rgb = np.empty((48, 48, 3), np.float32)
+        rgb[:] = [0.55, 0.7, 0.9]
+        cy, cx = (8, 8) if k % 2 else (8, 40) if k % 4 else (40, 40)
+        rgb[(yy - cy) ** 2 + (xx - cx) ** 2 < 36] = [0.1, 0.35, 0.1]
+        write_image(photos / f"{frame['file_path']}.png", rgb)
+    params = parse_params({"reconstruct": {"grid": {"level": 2}}, "preview_size": 32}, PipelineParams)
+    with pytest.raises(InputError, match=r"6 of 6 photos were matted automatically.*trimap\.png"):
+        run_pipeline(photos, tmp_path / "out", params, quiet=True)

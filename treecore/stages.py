@@ -223,6 +223,21 @@ def _no_cell_left(folder: Path, rp, skips: dict) -> InputError:
                       f"the cutoff after solving): {why}")
 
 
+def _automatic_mattes_hint(job_dir: Path) -> str:
+    """"; 66 of 67 photos were matted automatically ..." when the matte stage ran without a
+    user trimap for some photos, else "": what a user can do about masks that disagree."""
+    try:
+        photos = json.loads((Path(job_dir) / "matte" / "manifest.json").read_text())["photos"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    auto = [n for n, info in photos.items() if not (info or {}).get("user_trimap")]
+    if not auto:
+        return ""
+    return (f"; {len(auto)} of {len(photos)} photos were matted automatically, which takes a "
+            "cluttered background (a room, the ground) for foreground: look at the mattes "
+            "(treecore matte PHOTOS --out DIR) and give a <name>.trimap.png beside such photos")
+
+
 def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
     from .opacity import reconstruct, views_without_foreground
 
@@ -241,7 +256,8 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
     try:
         rec = reconstruct(photoset.cameras, alphas, colours, rp, progress=progress)
     except InputError as exc:  # about the scene as a whole (no scene box, an empty hull): say whose
-        raise InputError(f"{input_dir(job_dir)}: {exc}") from None
+        hint = _automatic_mattes_hint(job_dir) if "hull of the alpha masks is empty" in str(exc) else ""
+        raise InputError(f"{input_dir(job_dir)}: {exc}{hint}") from None
     rec.skips["views_dropped_without_foreground"] = len(dropped)
     if len(rec.grid) == 0:
         raise _no_cell_left(input_dir(job_dir), rp, rec.skips)
