@@ -43,3 +43,18 @@ def test_python_m_treecore_is_the_command_line():
     assert done.stdout.startswith("usage: treecore ") and "demo" in done.stdout
     done = subprocess.run([sys.executable, "-m", "treecore", "render"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "usage: treecore render" in done.stderr
+
+
+def test_the_readme_names_every_option_of_every_command():
+    # the README's synopsis showed `treecore view BUNDLE [--port P]` without --host and
+    # --no-lod, and `treecore demo --out DIR` without --size and --level
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("\n## Command line\n", 1)[1].split("\n## ", 1)[0]
+    missing = [f"{name} {opt}" for name, sub in _subcommands().items() for a in sub._actions
+               for opt in a.option_strings if opt.startswith("--") and opt != "--help"
+               and not re.search(rf"treecore {name} .*{re.escape(opt)}\b|`{re.escape(opt)}[ `]",
+                                 section)]
+    assert missing == []
