@@ -233,8 +233,8 @@ def _automatic_mattes_hint(job_dir: Path) -> str:
     auto = [n for n, info in photos.items() if not (info or {}).get("user_trimap")]
     if not auto:
         return ""
-    return (f"; {len(auto)} of {len(photos)} photos were matted automatically, which takes a "
-            "cluttered background (a room, the ground) for foreground: look at the mattes "
+    return (f"; {len(auto)} of {len(photos)} photos were matted automatically, which can take a "
+            "cluttered background (a room, the ground) for the tree or the tree for background: look at the mattes "
             "(treecore matte PHOTOS --out DIR) and give a <name>.trimap.png beside such photos")
 
 
