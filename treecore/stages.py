@@ -234,8 +234,9 @@ def _automatic_mattes_hint(job_dir: Path) -> str:
     if not auto:
         return ""
     return (f"; {len(auto)} of {len(photos)} photos were matted automatically, which can take a "
-            "cluttered background (a room, the ground) for the tree or the tree for background: look at the mattes "
-            "(treecore matte PHOTOS --out DIR) and give a <name>.trimap.png beside such photos")
+            "cluttered background (a room, the ground) for the tree or the tree for background: "
+            "look at the mattes (treecore matte PHOTOS --out DIR) and give a <name>.trimap.png "
+            "beside such photos")
 
 
 def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
