@@ -406,3 +406,19 @@ def test_photos_under_other_extensions_are_named_when_too_few_remain(tmp_path):
     with pytest.raises(InputError, match=r"only k0.png; .*passed over, by their extension: "
                                          r"k1.heic, k2.heic \(photos end in one of .png, .jpg"):
         calibrate_folder(tmp_path, tmp_path / "out")
+
+
+def test_the_warning_of_photos_passed_over_names_their_folder(tmp_path, caplog):
+    """"calibrating 11 photos; passed over, by their extension: IMG_1.HEIC" named no folder."""
+    import logging
+
+    from treecore.calibration import _check_photos
+
+    rng = np.random.default_rng(0)
+    for k in (0, 1):
+        write_image(tmp_path / f"k{k}.png", rng.random((64, 64, 3)).astype(np.float32))
+    shutil.copy(tmp_path / "k0.png", tmp_path / "IMG_1.HEIC")
+    with caplog.at_level(logging.WARNING, logger="treecore.calibration"):
+        assert [p.name for p in _check_photos(tmp_path)] == ["k0.png", "k1.png"]
+    (message,) = [r.getMessage() for r in caplog.records]
+    assert message.startswith(f"{tmp_path}: calibrating 2 photos; passed over, by their extension: IMG_1.HEIC")

@@ -373,7 +373,8 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
                          f"tree from different viewpoints (20-30 around it){passed_over}"
                          f"{_photos_below(photos_dir) if not photos else ''}")
     if passed_over:
-        log.warning("calibrating %d photos%s", len(photos), passed_over)  # the folder may be a job's link
+        # the folder an argument, not in the text: the CLI names the user's for a job's link
+        log.warning("%s: calibrating %d photos%s", photos_dir, len(photos), passed_over)
     for p in photos:  # from the headers, before _unreadable decodes every photo
         check_photo_pixels(p)
     unreadable = _unreadable(photos)
