@@ -198,9 +198,11 @@ def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(ge
                 elevation: Optional[float] = Query(None, ge=-89.0, le=89.0,
                                                    description="degrees (default: 15, or the "
                                                                "photos' side)"),
-                distance: Optional[float] = Query(None, gt=0.0, le=1e6,
+                # at least 1e-6: 5e-324 passed and put the eye on the target (a bad_input)
+                distance: Optional[float] = Query(None, ge=1e-6, le=1e6,
                                                   description="camera distance from the scene "
-                                                              "centre (default: frames the tree)"),
+                                                              "centre, scene units (default: "
+                                                              "frames the tree)"),
                 width: int = Query(512, ge=16, le=4096),
                 height: int = Query(512, ge=16, le=4096)):
     """A PNG render of the bundle from a camera on a sphere around it; cached per parameters."""

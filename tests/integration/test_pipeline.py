@@ -193,6 +193,10 @@ def test_a_finished_jobs_downloads_answer_odd_requests_in_the_api_shape(stack: S
     assert r.status_code == 422 and r.json()["error"]["code"] == "bad_input"
     assert r.json()["error"]["message"].startswith("no level of detail 4: the bundle has")
     assert str(stack.data_dir) not in r.text and job_id not in r.text
+    # a distance too small to part the eye from the target is the query's error, named
+    r = client.get(f"/jobs/{job_id}/preview", params={"distance": 5e-324})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "bad_request", r.text
+    assert r.json()["error"]["message"].startswith("query.distance: "), r.text
     # 405 names every method of the path: GET and DELETE for a job (it said GET)
     for method in ("OPTIONS", "PUT", "HEAD"):
         r = client.request(method, f"/jobs/{job_id}")
