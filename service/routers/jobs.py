@@ -191,15 +191,15 @@ def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get
                                     (413, "width x height over TREECORE_MAX_PREVIEW_PIXELS"))})
 def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
                 settings: Settings = Depends(get_settings),
-                azimuth: Optional[float] = Query(None, ge=-360.0, le=360.0,
+                azimuth: Optional[float] = Query(None, ge=-360.0, le=360.0, allow_inf_nan=False,
                                                  description="degrees about the bundle's up axis "
                                                              "(manifest up); default: 30, or the "
                                                              "photos' side when none saw it"),
-                elevation: Optional[float] = Query(None, ge=-89.0, le=89.0,
+                elevation: Optional[float] = Query(None, ge=-89.0, le=89.0, allow_inf_nan=False,
                                                    description="degrees (default: 15, or the "
                                                                "photos' side)"),
                 # at least 1e-6: 5e-324 passed and put the eye on the target (a bad_input)
-                distance: Optional[float] = Query(None, ge=1e-6, le=1e6,
+                distance: Optional[float] = Query(None, ge=1e-6, le=1e6, allow_inf_nan=False,
                                                   description="camera distance from the scene "
                                                               "centre, scene units (default: "
                                                               "frames the tree)"),

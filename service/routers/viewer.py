@@ -154,7 +154,7 @@ def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_st
                                                                     "each (treecore export --planes)"),
             view_dependent: bool = Query(False, description="also carry every input view's textures "
                                                             "in the extras (about 3x the file)"),
-            height: Optional[float] = Query(None, ge=MIN_HEIGHT_M, le=MAX_HEIGHT_M,
+            height: Optional[float] = Query(None, ge=MIN_HEIGHT_M, le=MAX_HEIGHT_M, allow_inf_nan=False,
                                             description="the tree's height in metres: the root node "
                                                         "scales it (treecore export --height)"),
             lod: int = Query(0, ge=0, le=MAX_LEVEL, description="the level of detail: 0 the bundle's "

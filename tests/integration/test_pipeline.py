@@ -197,6 +197,12 @@ def test_a_finished_jobs_downloads_answer_odd_requests_in_the_api_shape(stack: S
     r = client.get(f"/jobs/{job_id}/preview", params={"distance": 5e-324})
     assert r.status_code == 422 and r.json()["error"]["code"] == "bad_request", r.text
     assert r.json()["error"]["message"].startswith("query.distance: "), r.text
+    # nan is not a number in range: it was "Input should be less than or equal to 360"
+    for path, name in (("preview", "azimuth"), ("preview", "elevation"), ("preview", "distance"),
+                       ("glb", "height")):
+        r = client.get(f"/jobs/{job_id}/{path}", params={name: "nan"})
+        assert r.status_code == 422 and r.json()["error"]["message"] == (
+            f"query.{name}: Input should be a finite number"), r.text
     # 405 names every method of the path: GET and DELETE for a job (it said GET)
     for method in ("OPTIONS", "PUT", "HEAD"):
         r = client.request(method, f"/jobs/{job_id}")
