@@ -248,3 +248,51 @@ def test_add_lod_stopped_midway_leaves_a_whole_bundle(bundle, tmp_path, monkeypa
     monkeypatch.undo()
     lod_module.add_lod(copy, coarse_levels=1)
     assert len(load_bundle(copy).manifest["lod"]["levels"]) == len(read_lod(load_bundle(copy)).levels) == 2
+
+
+def test_parent_textures_match_the_numpy_reference():
+    """The LOD kernel against ``tests/reference/lod.py`` on hand-sized footprints: child
+    footprints whose edges fall on canvas texel centres (half-open: the low edge's centre is
+    in, the high edge's out), overlapping at several depths, one reaching past its parent, one
+    degenerate; children without a texture or off screen; a parent off screen, one with no
+    drawable child, one of zero width."""
+    from treecore._lod_kernels import _parent_textures
+
+    from .reference.lod import parent_textures
+
+    rng = np.random.default_rng(4)
+    size = 4                                      # canvas 12 x 12
+    rgba = rng.integers(0, 256, (11, size, size, 4)).astype(np.uint8)
+    rgba[..., 3][rng.uniform(size=(11, size, size)) < 0.3] = 0          # clear texels
+    rgba[2, ..., 3] = 255                                                # an opaque child
+    child_rect = np.array([
+        [2.5, 6.5, 2.5, 6.5], [4.5, 11.5, 0.5, 8.5], [-3.0, 4.0, 5.0, 14.0], [1.0, 9.0, 3.0, 7.0],
+        [0.0, 12.0, 0.0, 12.0], [3.0, 3.0, 0.0, 5.0],                    # parent 0 (5: degenerate)
+        [0.0, 5.0, 0.0, 5.0],                                            # parent 1 (off screen)
+        [0.0, 5.0, 0.0, 5.0],                                            # parent 2 (no texture)
+        [0.0, 5.0, 0.0, 5.0],                                            # parent 3 (zero width)
+        [10.3, 17.9, 20.2, 26.6], [12.7, 21.4, 18.9, 24.1],              # parent 4
+    ])
+    child_depth = np.array([3.0, 5.0, 4.0, 6.0, 2.0, 1.0, 1.0, 1.0, 1.0, 7.5, 7.25])
+    child_ok = np.array([1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1], np.uint8)
+    child_valid = np.array([1, 1, 1, 1, 1, 1, 1, 0, 1, 1, 1], np.uint8)
+    child_ok[4] = 0                               # child 4 off screen; child 3 has no texture
+    child_valid[3] = 0
+    parent_rect = np.array([[0.0, 12.0, 0.0, 12.0], [0.0, 6.0, 0.0, 6.0], [0.0, 6.0, 0.0, 6.0],
+                            [2.0, 2.0, 0.0, 6.0], [9.1, 22.3, 17.6, 27.0]])
+    parent_ok = np.array([1, 0, 1, 1, 1], np.uint8)
+    children = [[0, 1, 2, 3, 4, 5], [6], [7], [8], [9, 10]]
+    start = np.cumsum([0] + [len(k) for k in children]).astype(np.int64)
+    kids = np.concatenate(children).astype(np.int64)
+    out = np.full((5, size, size, 4), 7, np.uint8)                      # stale values are cleared
+    n_valid = np.full(5, -1, np.int32)
+    n_kids = np.full(5, -1, np.int32)
+    _parent_textures(child_rect, child_depth, child_ok, child_valid, rgba, parent_rect, parent_ok,
+                     start, kids, out, n_valid, n_kids)
+    want, want_valid, want_kids = parent_textures(child_rect, child_depth, child_ok, child_valid, rgba,
+                                                  parent_rect, parent_ok, children)
+    assert n_kids.tolist() == want_kids.tolist() == [6, 1, 1, 1, 2]
+    assert n_valid.tolist() == want_valid.tolist() == [4, 0, 0, 0, 2]
+    assert (want[0, ..., 3] > 0).mean() > 0.5 and (want[0, ..., 3] < 255).any() and not want[1:4].any()
+    assert (want[4, ..., 3] > 0).any()
+    np.testing.assert_array_equal(out, want)
