@@ -7,7 +7,7 @@ from treecore.errors import InputError
 from treecore.grid import Grid
 from treecore.opacity import api, reconstruct
 from treecore.params import GridParams, ReconstructParams
-from tests.reference.opacity import iterate_reference
+from tests.reference.opacity import box_means_reference, iterate_reference
 
 
 def _single_cell_grid(level=1, cells=((1, 1, 1),), t=0.5):
@@ -44,6 +44,7 @@ def test_kernel_matches_numpy_reference(update):
     rng = np.random.default_rng(0)
     g.t = rng.uniform(0.2, 1.0, len(g)).astype(np.float32)
     g.t[rng.random(len(g)) < 0.3] = 1.0
+    g.t[:27:4] = 0.0                                  # opaque cells: log t is log t_floor
     o = rng.uniform(-1, 2, (300, 3))
     d = rng.uniform(0.1, 0.9, (300, 3)) - o
     alpha = rng.choice([0.0, 1.0, 0.3, 0.7], 300).astype(np.float32)
@@ -51,6 +52,8 @@ def test_kernel_matches_numpy_reference(update):
     p = ReconstructParams(update=update, cutoff=0.94, parallel=True)
     want_t, want_err = iterate_reference(system, g.t.copy(), weighted=update == "weighted",
                                          t_floor=p.t_floor, cutoff=p.cutoff)
+    # fit_error (its own kernel, which picks the best iterate) is the reference's error before
+    assert api.fit_error(g, system, p) == pytest.approx(want_err, rel=1e-6)
     err, _ = api.iterate(g, system, p)
     np.testing.assert_allclose(g.t, want_t, atol=1e-5)
     assert err == pytest.approx(want_err, rel=1e-5)
@@ -188,6 +191,36 @@ def test_initialisation_takes_the_least_opacity_any_view_sees_in_the_cell():
     # looking away sees no cell and does not vote (its mean would be 0)
     np.testing.assert_allclose(t, 1 - np.array([0.3, 0.2, 0.5]), atol=1e-6)
     assert api.initialise(g, [away]).tolist() == [1.0, 1.0, 1.0]   # seen by none: alpha 0
+
+
+@pytest.mark.parametrize("distortion", [(0.0, 0.0, 0.0, 0.0), (0.08, -0.03, 0.002, -0.004)])
+def test_box_means_match_the_numpy_reference(distortion):
+    """The initialisation's and the colours' kernel against ``box_means_reference``: a box
+    inside the frame, boxes on the frame's edges with more and less than half of their area in
+    it (0.72, 0.4 and 0.45), one wholly out, cubes behind the camera and across its plane, a deep one near it; and
+    boxes narrower than a pixel (the pixel under the centre, in or out of frame)."""
+    from dataclasses import replace
+
+    cam = replace(_frontal_view(np.zeros((32, 32))).camera, distortion=np.array(distortion))
+    rng = np.random.default_rng(9)
+    image = rng.uniform(0, 1, (32, 32, 4)).astype(np.float32)
+    lo = np.array([[-0.33, 0.12, -0.21], [1.27, -0.41, 0.0], [1.6, 0.3, 0.0], [5.0, 0.0, 0.0],
+                   [0.0, 0.0, 10.5], [0.0, 0.0, 9.5], [-0.6, -0.45, 7.2], [0.2, -2.3, -3.0],
+                   [0.1, -2.55, 0.0]])
+    for size, corners in ((1.0, lo), (0.03, lo + [[0.4, 0.4, 0.0]]),
+                          (0.03, np.array([[1.9, 0.1, 0.0], [2.2, 0.1, 0.0]]))):
+        g = Grid(np.full(3, -1.5), 3.0, 1, np.zeros((len(corners), 3), np.int32),  # lo: one row a cell
+                 np.full(len(corners), 0.5, np.float32))
+        got, vis = api.box_means(g, cam, image, lo=corners, size=size)
+        want, want_vis = box_means_reference(corners, size, cam, image)
+        assert vis.tolist() == want_vis.tolist()
+        np.testing.assert_allclose(got, want, rtol=0, atol=2e-6)
+        alpha, alpha_vis = api.box_means(g, cam, image[..., 3], lo=corners, size=size)
+        assert alpha.shape == (len(corners), 1) and alpha_vis.tolist() == vis.tolist()
+        np.testing.assert_allclose(alpha[:, 0], want[:, 3], rtol=0, atol=2e-6)
+    assert want_vis.tolist() == [True, False]                # the narrow box just in frame, then out
+    _, vis = box_means_reference(lo, 1.0, cam, image)
+    assert vis.tolist() == [True, True, False, False, False, False, True, True, False]
 
 
 def test_a_view_carves_a_cell_only_where_all_of_its_core_is_background():

@@ -34,3 +34,35 @@ def iterate_reference(system, t, *, weighted, t_floor, cutoff):
     out = np.clip(out, t_floor, 1)
     out[out > cutoff] = 1
     return out, (err + system.alpha_untraced) / system.n_pixels
+
+
+def box_means_reference(lo, size, camera, image, min_visible=0.5):
+    """Mean of each channel of ``image`` (h, w[, c]) over each cube's projected bounding box
+    (lowest corners lo (m, 3), edge ``size``): the pixels whose centres fall in the box (at
+    least the one under its centre), on their in-frame part; a cube with a corner behind the
+    camera, a box with less than ``min_visible`` of its area in frame, or one whose centre
+    pixel is off the frame is not seen. Returns (means (m, c), visible (m,) bool), numpy slices."""
+    img = image[:, :, None] if image.ndim == 2 else image
+    h, w = img.shape[:2]
+    means = np.zeros((len(lo), img.shape[2]))
+    visible = np.zeros(len(lo), bool)
+    offsets = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float) * size
+    for c, corner in enumerate(np.asarray(lo, float)):
+        px, depth = camera.project(corner + offsets)
+        if (depth <= 0).any():
+            continue
+        (u_lo, v_lo), (u_hi, v_hi) = px.min(0), px.max(0)
+        cols = [j for j in range(w) if u_lo <= j + 0.5 < u_hi]
+        rows = [i for i in range(h) if v_lo <= i + 0.5 < v_hi]
+        if not cols or not rows:
+            uc, vc = int(np.floor((u_lo + u_hi) / 2)), int(np.floor((v_lo + v_hi) / 2))
+            if not (0 <= uc < w and 0 <= vc < h):
+                continue
+            cols, rows = [uc], [vc]
+        else:
+            in_frame = (min(u_hi, w) - max(u_lo, 0)) * (min(v_hi, h) - max(v_lo, 0))
+            if in_frame < min_visible * (u_hi - u_lo) * (v_hi - v_lo):
+                continue
+        visible[c] = True
+        means[c] = img[rows][:, cols].astype(np.float64).mean((0, 1))
+    return means, visible
