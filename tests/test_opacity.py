@@ -261,3 +261,20 @@ def test_a_rays_weight_factor_is_the_solid_angle_of_its_share_of_the_pixel():
     assert factor.min() < 0.25 * factor.max()   # the obliquity matters here (0.19 at the corners)
     _, _, _, f4, p4 = api.view_rays(view, rays_per_pixel=4)   # N rays share their pixel's
     np.testing.assert_allclose(np.bincount(p4, f4), omega, rtol=1e-3)
+
+
+def test_box_means_refuses_corners_that_are_not_one_per_cell():
+    """The kernel runs over len(grid) with no bounds check: a shorter ``lo`` was read past."""
+    from treecore.camera import look_at
+    from treecore.errors import InputError
+    from treecore.grid import Grid
+    from treecore.opacity.api import box_means
+
+    grid = Grid(np.zeros(3), 1.0, 1, np.array([[0, 0, 0], [1, 1, 1]], np.int32), np.ones(2, np.float32))
+    cam = look_at("v", [0.5, 0.5, 4.0], [0.5, 0.5, 0.5], [0, 1, 0], width=16, height=16, fov_x_rad=0.6)
+    image = np.ones((16, 16), np.float32)
+    for lo in (np.zeros((1, 3)), np.zeros((2, 2))):
+        with pytest.raises(InputError, match=r"lo has shape"):
+            box_means(grid, cam, image, lo=lo)
+    means, vis = box_means(grid, cam, image, lo=grid.corners())
+    assert means.shape[0] == 2 and vis.any()

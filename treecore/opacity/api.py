@@ -196,8 +196,11 @@ def box_means(grid: Grid, camera: Camera, image: np.ndarray, min_visible: float 
     """Mean of ``image`` over each cell's projected bounding box in one view.
 
     ``lo``/``size`` replace the cells' cubes (lowest corners (m, 3), edge) when given.
-    Returns means (m, c) float32 and visible (m,) bool.
+    Returns means (m, c) float32 and visible (m,) bool. InputError when ``lo`` is not (m, 3)
+    (the kernel, which numba does not bounds-check, would read past it).
     """
+    if lo is not None and np.shape(lo) != (len(grid), 3):
+        raise InputError(f"box_means: lo has shape {np.shape(lo)}, expected ({len(grid)}, 3)")
     sat = _sat(image)
     out = np.zeros((len(grid), sat.shape[2]), np.float32)
     vis = np.zeros(len(grid), np.uint8)
