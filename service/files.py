@@ -124,7 +124,9 @@ class FileResponse(responses.FileResponse):
     shape: it sent them as plain text (400 ``Range header: start must be less than end``, an
     empty 416), where errors are always JSON. A Range it cannot parse (another unit, no
     range, ``bytes=5-2``) is ignored, the whole file sent (RFC 9110 14.2: a server may ignore
-    it); a range starting past the end is 416 ``range_not_satisfiable``."""
+    it); one whose every range starts past the end is 416 ``range_not_satisfiable`` (those
+    that start in the file are served alone: a range-set is satisfiable when any of its
+    ranges is, RFC 9110 14.1.1)."""
 
     @classmethod
     def _parse_range_header(cls, http_range: str, file_size: int) -> list[tuple[int, int]]:
@@ -132,7 +134,12 @@ class FileResponse(responses.FileResponse):
             return super()._parse_range_header(http_range, file_size)
         except MalformedRangeHeader:
             return []
-        except RangeNotSatisfiable:
+        except RangeNotSatisfiable:  # Starlette's answer when any one range starts past the end
+            units, _, spec = http_range.partition("=")
+            kept = [part for part in spec.split(",")
+                    if all(start < file_size for start, _ in cls._parse_ranges(part, file_size))]
+            if kept and len(kept) < len(spec.split(",")):
+                return cls._parse_range_header(f"{units}={','.join(kept)}", file_size)
             raise ApiError(416, "range_not_satisfiable", f"Range {http_range[:80]!r}: the file has "
                            f"{file_size} bytes", headers={"Content-Range": f"bytes */{file_size}"}) from None
 

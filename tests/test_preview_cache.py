@@ -40,3 +40,29 @@ def test_a_file_asked_for_by_many_at_once_is_made_once(tmp_path):
     assert len(made) == 1
     made_once(out, make, fresh=lambda: False)  # stale (a newer bundle): made again
     assert len(made) == 2
+
+
+def test_a_range_set_with_a_range_in_the_file_is_served_and_one_without_is_416(tmp_path):
+    """A range-set is satisfiable when any of its ranges is (RFC 9110 14.1.1): "bytes=0-1,500-"
+    of a 100-byte file was a 416, where the range in the file is what a client asked for."""
+    from fastapi import FastAPI
+    from fastapi.testclient import TestClient
+
+    from service import errors, files
+
+    path = tmp_path / "tree.glb"
+    path.write_bytes(bytes(range(100)))
+    app = FastAPI()
+    errors.install(app)
+    app.get("/f")(lambda: files.FileResponse(path, media_type="model/gltf-binary"))
+    client = TestClient(app)
+    r = client.get("/f", headers={"Range": "bytes=0-1,500-"})
+    assert r.status_code == 206 and r.content == bytes([0, 1]), (r.status_code, r.text)
+    assert r.headers["content-range"] == "bytes 0-1/100"
+    r = client.get("/f", headers={"Range": "bytes=0-1,40-41,500-"})
+    assert r.status_code == 206 and r.headers["content-type"].startswith("multipart/byteranges")
+    assert b"Content-Range: bytes 40-41/100" in r.content and b"/100\r\n\r\n\x00\x01" in r.content
+    for none_in_it in ("bytes=100-", "bytes=500-,100-", "bytes=-0"):
+        r = client.get("/f", headers={"Range": none_in_it})
+        assert r.status_code == 416 and r.json()["error"]["code"] == "range_not_satisfiable", none_in_it
+        assert r.headers["content-range"] == "bytes */100"
