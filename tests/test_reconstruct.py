@@ -515,6 +515,42 @@ def test_an_out_where_nothing_can_be_written_is_refused_before_any_work(tree128,
     assert not (tmp_path / "o").exists()
 
 
+def test_an_out_is_probed_where_its_files_go(tmp_path, monkeypatch):
+    """The probe for a writable --out was made beside it, never in it: `calibrate --out .`
+    raised "ValueError: PosixPath('.') has an empty name", a folder of one's own in a folder
+    one cannot write in was refused though render, matte, calibrate, demo and bench write only
+    in it, and one that cannot be written in passed when its parent could. run, which
+    replaces --out, needs its parent."""
+    import errno
+    import os
+
+    from treecore.cli import check_bundle_target, check_out_folder
+    from treecore.errors import InputError
+
+    shared, mine, locked = tmp_path / "shared", tmp_path / "shared" / "mine", tmp_path / "locked"
+    mine.mkdir(parents=True)
+    locked.mkdir()
+    real_mkdir = os.mkdir
+
+    def mkdir(path, *args, **kwargs):  # shared and locked read-only, for root too
+        if Path(path).parent in (shared, locked):
+            raise PermissionError(errno.EACCES, "Permission denied", str(path))
+        return real_mkdir(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    assert check_out_folder(mine) == mine
+    with pytest.raises(InputError, match=r"--out \S+/locked: cannot write in \S+/locked \("):
+        check_out_folder(locked)
+    with pytest.raises(InputError, match=r"--out \S+/new: cannot write in \S+/shared \("):
+        check_out_folder(shared / "new")
+    with pytest.raises(InputError, match=r"--out \S+/mine: cannot write in \S+/shared \("):
+        check_bundle_target(tmp_path / "photos", mine)
+    monkeypatch.chdir(mine)
+    assert check_out_folder(".") == Path(".")
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == [
+        "locked", "shared", "shared/mine"]
+
+
 def test_a_second_run_into_the_same_out_is_refused_while_the_first_runs(tree128, tmp_path):
     """Two runs into one --out both said "bundle written to" it, and the one to finish last
     replaced the other's bundle unseen."""

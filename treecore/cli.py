@@ -107,23 +107,31 @@ def _params_json(value: str) -> dict:
     return data
 
 
-def _refuse_file_in_the_way(path: Path, option: str) -> None:
+def _refuse_file_in_the_way(path: Path, option: str, *, inside: bool = False) -> None:
     """InputError when the nearest existing ancestor of ``path`` is a file: nothing can be
-    made under it."""
+    made under it; or when nothing can be made where ``path``'s files go (``inside``: in the
+    folder ``path`` when it exists, as render, matte, calibrate, demo and bench write; else
+    beside it, as ``path`` is made or replaced there)."""
     parent = nearest_existing(path.parent)
     if parent is not None and not parent.is_dir():
         raise InputError(f"{option} {path}: {parent} is a file, not a folder")
-    if parent is not None:
+    if inside and path.is_dir():
+        _refuse_unwritable(path, path, option)
+    elif parent is not None:
         _refuse_unwritable(path, parent, option)
 
 
 def _refuse_unwritable(path: Path, parent: Path, option: str) -> None:
-    """InputError when nothing can be made in ``parent``, the nearest existing folder above
-    ``path`` (a read-only mount, another user's folder): every output is written under a
-    temporary name there first, and that write failed only after the work, as a bare OSError
-    naming the temporary. A probe folder is made and removed (named as ``path``'s temporaries
-    when ``parent`` is its folder, so a killed probe goes with them)."""
-    probe = temp_sibling(path if parent == path.parent else parent / path.name, "tmp")
+    """InputError when nothing can be made in ``parent``, the folder ``path`` itself or the
+    nearest existing folder above it (a read-only mount, another user's folder): every output
+    is written under a temporary name there first, and that write failed only after the
+    work, as a bare OSError naming the temporary. A probe folder is made and removed (named
+    as ``path``'s temporaries when ``parent`` is its folder, so a killed probe goes with
+    them)."""
+    if parent == path:
+        probe = temp_sibling(parent / "probe", "tmp")
+    else:
+        probe = temp_sibling(path if parent == path.parent else parent / path.name, "tmp")
     try:
         probe.mkdir()
     except OSError as exc:
@@ -131,16 +139,18 @@ def _refuse_unwritable(path: Path, parent: Path, option: str) -> None:
     probe.rmdir()
 
 
-def check_out_folder(path) -> Path:
+def check_out_folder(path, *, replaced: bool = False) -> Path:
     """``--out`` as a folder that exists or can be made, with a UTF-8 name (the images
-    written there could not be otherwise); InputError naming it otherwise."""
+    written there could not be otherwise), and where files can be made: in it when it exists
+    (what is written goes there), beside it when it is new or ``replaced`` (run's bundle
+    takes its place); InputError naming it otherwise."""
     from .imageio import utf8_name
 
     out = Path(path)
     utf8_name(out, "--out")
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
-    _refuse_file_in_the_way(out, "--out")
+    _refuse_file_in_the_way(out, "--out", inside=not replaced)
     return out
 
 
@@ -163,7 +173,7 @@ def check_bundle_target(input_path: Path, out: Path) -> None:
     if out == input_path or out in input_path.parents:
         raise InputError(f"--out {out}: it holds the input {input_path}; write the bundle "
                          "to a folder of its own")
-    check_out_folder(out)
+    check_out_folder(out, replaced=True)
     if out.is_dir() and any(out.iterdir()) and not is_bundle(out):
         raise InputError(f"--out {out}: exists and is not a treecore bundle (it would be "
                          "replaced); choose a new folder or remove it first")
