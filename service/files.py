@@ -144,7 +144,17 @@ class FileResponse(responses.FileResponse):
                            f"{file_size} bytes", headers={"Content-Range": f"bytes */{file_size}"}) from None
 
 
-_making: dict[str, list] = {}
+class _Making:
+    """One ``made_once`` call in flight: those who asked while it ran wait for its end and
+    share its outcome."""
+
+    def __init__(self):
+        self.done = threading.Event()
+        self.ended = False   # returned or raised an Exception (not stopped by a BaseException)
+        self.error: Optional[Exception] = None
+
+
+_making: dict[str, _Making] = {}
 _making_lock = threading.Lock()
 
 
@@ -152,20 +162,34 @@ def made_once(out: Path, make: Callable[[], object], fresh: Callable[[], bool] =
     """Call ``make`` (which writes ``out`` under a temporary name and renames it) unless ``out``
     exists and is ``fresh()``, one call at a time for one ``out`` in this process: identical
     requests arriving together make the file once and all serve it (each rendered its own copy,
-    eight requests for a 4096² preview eight renders of 270 MB of pixels each)."""
+    eight requests for a 4096² preview eight renders of 270 MB of pixels each). When ``make``
+    raises, those that waited for it raise its error too (each tried again in turn, eight
+    failing renders one after another); a request arriving after that tries again."""
     key = str(out)
-    with _making_lock:
-        entry = _making.setdefault(key, [threading.Lock(), 0])
-        entry[1] += 1
+    while True:
+        with _making_lock:
+            making = _making.get(key)
+            first = making is None
+            if first:
+                making = _making[key] = _Making()
+        if first:
+            break
+        making.done.wait()
+        if making.error is not None:
+            raise making.error
+        if making.ended:
+            return
     try:
-        with entry[0]:
-            if not (out.is_file() and fresh()):
-                make()
+        if not (out.is_file() and fresh()):
+            make()
+        making.ended = True
+    except Exception as exc:
+        making.error, making.ended = exc, True
+        raise
     finally:
         with _making_lock:
-            entry[1] -= 1
-            if entry[1] == 0:
-                del _making[key]
+            del _making[key]
+        making.done.set()
 
 
 def public_message(message: str, bundle_dir: Path) -> str:

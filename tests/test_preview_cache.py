@@ -4,6 +4,8 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import pytest
+
 from service.files import evict_oldest, made_once
 
 
@@ -66,3 +68,33 @@ def test_a_range_set_with_a_range_in_the_file_is_served_and_one_without_is_416(t
         r = client.get("/f", headers={"Range": none_in_it})
         assert r.status_code == 416 and r.json()["error"]["code"] == "range_not_satisfiable", none_in_it
         assert r.headers["content-range"] == "bytes */100"
+
+
+def test_those_waiting_on_a_make_that_fails_get_its_error_not_a_make_each(tmp_path):
+    """A preview whose render fails (a damaged bundle, a level of detail it lacks) asked for by
+    eight at once was rendered eight times, one after another, each waiter trying again once
+    the one before it had failed: eight times the CPU, the last answer eight renders late."""
+    from treecore.errors import InputError
+
+    out = tmp_path / "tree.layout3.p2-l4.glb"
+    tries = []
+    start = threading.Barrier(8)
+
+    def make():
+        tries.append(1)
+        time.sleep(0.3)
+        raise InputError("no level of detail 4: the bundle has levels 0-2")
+
+    def ask(_):
+        start.wait()
+        try:
+            made_once(out, make)
+        except InputError as exc:
+            return str(exc)
+
+    with ThreadPoolExecutor(8) as pool:
+        assert list(pool.map(ask, range(8))) == ["no level of detail 4: the bundle has levels 0-2"] * 8
+    assert len(tries) == 1
+    with pytest.raises(InputError, match="no level of detail 4"):  # a later request tries again
+        made_once(out, make)
+    assert len(tries) == 2
