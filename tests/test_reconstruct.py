@@ -593,5 +593,6 @@ def test_masks_that_disagree_after_automatic_matting_say_what_to_do(tmp_path):
         rgb[(yy - cy) ** 2 + (xx - cx) ** 2 < 36] = [0.1, 0.35, 0.1]
         write_image(photos / f"{frame['file_path']}.png", rgb)
     params = parse_params({"reconstruct": {"grid": {"level": 2}}, "preview_size": 32}, PipelineParams)
-    with pytest.raises(InputError, match=r"6 of 6 photos were matted automatically.*trimap\.png"):
+    with pytest.raises(InputError, match=r"6 photo\(s\) were matted automatically "
+                                         r"\(no trimap beside them\).*trimap\.png"):
         run_pipeline(photos, tmp_path / "out", params, quiet=True)

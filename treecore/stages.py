@@ -224,19 +224,19 @@ def _no_cell_left(folder: Path, rp, skips: dict) -> InputError:
 
 
 def _automatic_mattes_hint(job_dir: Path) -> str:
-    """"; 66 of 67 photos were matted automatically ..." when the matte stage ran without a
+    """"; 66 photo(s) were matted automatically ..." when the matte stage ran without a
     user trimap for some photos, else "": what a user can do about masks that disagree."""
-    try:
+    try:  # (its photos are those the stage matted: not those that brought their alpha)
         photos = json.loads((Path(job_dir) / "matte" / "manifest.json").read_text())["photos"]
     except (OSError, ValueError, KeyError, TypeError):
         return ""
     auto = [n for n, info in photos.items() if not (info or {}).get("user_trimap")]
     if not auto:
         return ""
-    return (f"; {len(auto)} of {len(photos)} photos were matted automatically, which can take a "
-            "cluttered background (a room, the ground) for the tree or the tree for background: "
-            "look at the mattes (treecore matte PHOTOS --out DIR) and give a <name>.trimap.png "
-            "beside such photos")
+    return (f"; {len(auto)} photo(s) were matted automatically (no trimap beside them), which "
+            "can take a cluttered background (a room, the ground) for the tree or the tree for "
+            "background: look at the mattes (treecore matte PHOTOS --out DIR) and give a "
+            "<name>.trimap.png beside such photos")
 
 
 def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:

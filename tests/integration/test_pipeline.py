@@ -208,7 +208,8 @@ def test_a_finished_jobs_downloads_answer_odd_requests_in_the_api_shape(stack: S
         r = client.request(method, f"/jobs/{job_id}")
         assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET", (method, r.headers)
     assert client.request("PATCH", "/jobs").headers["allow"] == "POST"
-    # identical previews asked for together: all served whole, rendered once
+    # identical previews asked for together: all served the same whole file (that they are
+    # rendered once is test_preview_cache's, which counts the renders)
     query = {"azimuth": 123.0, "width": 200, "height": 200}
     with ThreadPoolExecutor(6) as pool:
         answers = list(pool.map(lambda _: client.get(f"/jobs/{job_id}/preview", params=query), range(6)))
