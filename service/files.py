@@ -1,13 +1,16 @@
 """Serving job outputs: the bundle as a streamed zip, previews rendered on demand and cached."""
 from __future__ import annotations
 
+import asyncio
 import io
 import logging
 import threading
+import weakref
 import zipfile
 from pathlib import Path
 from typing import Callable, Iterator, Optional
 
+import anyio
 from starlette import responses
 
 from treecore.params import RenderParams
@@ -199,3 +202,22 @@ def public_message(message: str, bundle_dir: Path) -> str:
     for root in dict.fromkeys([str(bundle_dir), str(bundle_dir.resolve())]):
         message = message.replace(f"{root}: ", "").replace(f"{root}/", "").replace(root, "the bundle")
     return message
+
+
+_limiters: "weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, anyio.CapacityLimiter]" = \
+    weakref.WeakKeyDictionary()
+
+
+async def render_in_turn(make: Callable[[], object], at_once: int) -> None:
+    """Run ``make`` (a preview's or a GLB's render) in a thread, at most ``at_once`` of them
+    at a time (``TREECORE_MAX_RENDERS``; one limiter per event loop). Those waiting wait in
+    the event loop: sync endpoints and dependencies (status polls, ``/healthz``) run on
+    anyio's default 40 threads, which renders run past their turn would all take (48 new
+    previews at once held a status poll 19 s)."""
+    loop = asyncio.get_running_loop()
+    limiter = _limiters.get(loop)
+    if limiter is None:
+        limiter = _limiters[loop] = anyio.CapacityLimiter(at_once)
+    elif limiter.total_tokens != at_once:
+        limiter.total_tokens = at_once
+    await anyio.to_thread.run_sync(make, limiter=limiter)

@@ -48,6 +48,10 @@ class Settings(BaseSettings):
     max_cached_files: int = Field(64, ge=1)
     """Most previews, and most GLB variants, kept per job; the oldest go first (each camera or
     GLB variant a client asks for is a file: a preview up to 4 MB at 4096 px, a GLB 10-30 MB)."""
+    max_renders: int = Field(2, ge=1)
+    """Previews and GLBs one API process makes at once; more requests for new ones wait their
+    turn without holding one of the threads that answer every other request (status polls),
+    each of which they took, forty of them at most."""
 
     visibility_timeout_s: int = Field(3600, ge=1)
     """Redis broker: a task not acknowledged this long after delivery is given to another

@@ -189,22 +189,22 @@ def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get
             responses={200: {"content": {"image/png": {}}, "description": "RGBA PNG"},
                        **_error_doc((409, "the job has not succeeded"),
                                     (413, "width x height over TREECORE_MAX_PREVIEW_PIXELS"))})
-def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
-                settings: Settings = Depends(get_settings),
-                azimuth: Optional[float] = Query(None, ge=-360.0, le=360.0, allow_inf_nan=False,
-                                                 description="degrees about the bundle's up axis "
-                                                             "(manifest up); default: 30, or the "
-                                                             "photos' side when none saw it"),
-                elevation: Optional[float] = Query(None, ge=-89.0, le=89.0, allow_inf_nan=False,
-                                                   description="degrees (default: 15, or the "
-                                                               "photos' side)"),
-                # at least 1e-6: 5e-324 passed and put the eye on the target (a bad_input)
-                distance: Optional[float] = Query(None, ge=1e-6, le=1e6, allow_inf_nan=False,
-                                                  description="camera distance from the scene "
-                                                              "centre, scene units (default: "
-                                                              "frames the tree)"),
-                width: int = Query(512, ge=16, le=4096),
-                height: int = Query(512, ge=16, le=4096)):
+async def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
+                      settings: Settings = Depends(get_settings),
+                      azimuth: Optional[float] = Query(None, ge=-360.0, le=360.0, allow_inf_nan=False,
+                                                       description="degrees about the bundle's up axis "
+                                                                   "(manifest up); default: 30, or the "
+                                                                   "photos' side when none saw it"),
+                      elevation: Optional[float] = Query(None, ge=-89.0, le=89.0, allow_inf_nan=False,
+                                                         description="degrees (default: 15, or the "
+                                                                     "photos' side)"),
+                      # at least 1e-6: 5e-324 passed and put the eye on the target (a bad_input)
+                      distance: Optional[float] = Query(None, ge=1e-6, le=1e6, allow_inf_nan=False,
+                                                        description="camera distance from the scene "
+                                                                    "centre, scene units (default: "
+                                                                    "frames the tree)"),
+                      width: int = Query(512, ge=16, le=4096),
+                      height: int = Query(512, ge=16, le=4096)):
     """A PNG render of the bundle from a camera on a sphere around it; cached per parameters."""
     _require_succeeded(record, "preview")
     if width * height > settings.max_preview_pixels:
@@ -213,13 +213,16 @@ def get_preview(record: dict = Depends(job_record), store: JobStore = Depends(ge
     job_dir = store.job_dir(record["id"])
     cached = job_dir / "previews" / files.preview_name(azimuth, elevation, distance, width, height)
     if not cached.is_file():
-        try:
+        def make() -> None:  # in a thread, TREECORE_MAX_RENDERS at a time (files.render_in_turn)
             files.made_once(cached, lambda: files.render_preview_png(
                 job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation, distance=distance,
                 width=width, height=height))
+            files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
+
+        try:
+            await files.render_in_turn(make, settings.max_renders)
         except InputError as exc:
             raise ApiError(422, exc.code, files.public_message(str(exc), job_dir / "bundle")) from None
-        files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
     return files.FileResponse(cached, media_type="image/png", headers={  # shown, and saved by its camera
         "Content-Disposition": f'inline; filename="tree-{record["id"]}-{cached.name}"'})
 

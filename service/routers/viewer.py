@@ -33,7 +33,7 @@ from worker.settings import Settings
 
 from ..deps import _bearer, get_settings, get_store, job_record, require_token
 from ..errors import ERROR_RESPONSES, ApiError
-from ..files import FileResponse, evict_oldest, made_once, public_message
+from ..files import FileResponse, evict_oldest, made_once, public_message, render_in_turn
 from .jobs import _error_doc, _require_succeeded
 
 log = logging.getLogger(__name__)
@@ -148,17 +148,19 @@ def get_viewer_data(name: str, record: dict = Depends(job_record), store: JobSto
 @router.get("/jobs/{job_id}/glb", response_class=FileResponse, dependencies=[Depends(token_or_query)],
             responses={200: {"content": {"model/gltf-binary": {}}, "description": "glTF 2.0 binary"},
                        **_error_doc((409, "the job has not succeeded"))})
-def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
-            settings: Settings = Depends(get_settings),
-            planes: int = Query(2, ge=1, le=MAX_PLANES, description="planes of quads per cell, two faces "
-                                                                    "each (treecore export --planes)"),
-            view_dependent: bool = Query(False, description="also carry every input view's textures "
-                                                            "in the extras (about 3x the file)"),
-            height: Optional[float] = Query(None, ge=MIN_HEIGHT_M, le=MAX_HEIGHT_M, allow_inf_nan=False,
-                                            description="the tree's height in metres: the root node "
-                                                        "scales it (treecore export --height)"),
-            lod: int = Query(0, ge=0, le=MAX_LEVEL, description="the level of detail: 0 the bundle's "
-                                                                 "cells, K the K-th coarser (treecore export --lod)")):
+async def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_store),
+                  settings: Settings = Depends(get_settings),
+                  planes: int = Query(2, ge=1, le=MAX_PLANES, description="planes of quads per cell, two "
+                                                                          "faces each (treecore export --planes)"),
+                  view_dependent: bool = Query(False, description="also carry every input view's textures "
+                                                                  "in the extras (about 3x the file)"),
+                  height: Optional[float] = Query(None, ge=MIN_HEIGHT_M, le=MAX_HEIGHT_M,
+                                                  allow_inf_nan=False,
+                                                  description="the tree's height in metres: the root node "
+                                                              "scales it (treecore export --height)"),
+                  lod: int = Query(0, ge=0, le=MAX_LEVEL, description="the level of detail: 0 the "
+                                                                       "bundle's cells, K the K-th coarser "
+                                                                       "(treecore export --lod)")):
     """The bundle as glTF 2.0 (.glb): billboard quads on 2 x ``planes`` faces (layout:
     docs/viewer.md). Made on the first request for each variant and kept in the job folder,
     one file per layout version (a job done before an upgrade gets the new layout)."""
@@ -172,13 +174,16 @@ def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(get_st
     manifest = folder / "manifest.json"
     if not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns:
         # written under a temporary name, then renamed; made once however many ask at once
-        try:
+        def make() -> None:  # in a thread, TREECORE_MAX_RENDERS at a time (files.render_in_turn)
             made_once(out, lambda: export_glb(folder, out, planes=planes, view_dependent=view_dependent,
                                               height=height, lod=lod),
                       fresh=lambda: out.stat().st_mtime_ns >= manifest.stat().st_mtime_ns)
+            evict_oldest(out.parent, ".glb", settings.max_cached_files)
+
+        try:
+            await render_in_turn(make, settings.max_renders)
         except InputError as exc:  # a level of detail the bundle lacks: said without the server's folders
             raise ApiError(422, exc.code, public_message(str(exc), folder)) from None
-        evict_oldest(out.parent, ".glb", settings.max_cached_files)
     name = f"tree-{record['id']}" + ("" if variant == "p2" else f"-{variant}")  # one name a variant
     return FileResponse(out, media_type="model/gltf-binary", headers={
         "Content-Disposition": f'attachment; filename="{name}.glb"'})

@@ -169,6 +169,38 @@ def test_the_preview_limit_and_cache_of_an_api(stack: Stack, photoset):
     assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
 
 
+def test_previews_rendering_together_do_not_hold_up_status_polls(stack: Stack, photoset):
+    """48 clients each asking for a new camera at once (a load test's): previews are rendered
+    at most TREECORE_MAX_RENDERS at a time, and those waiting hold none of the threads that
+    answer the other requests. Each held one of anyio's 40 (every sync endpoint's): a status
+    poll queued behind the renders and waited 19 s here (a load test's: p50 0.83 s, p99 4.4
+    s, against 4.4 ms idle), and the API's RSS rose from 262 MB to 1.9 GB at its peak, forty
+    512 px renders at once."""
+    job_id = stack.submit(photoset)
+    stack.wait_done(job_id)
+    clients = 48
+
+    def preview(k: int) -> int:
+        with httpx.Client(base_url=stack.url, timeout=300) as client:
+            return client.get(f"/jobs/{job_id}/preview", params={
+                "azimuth": 7.5 * k, "elevation": 10, "width": 1024, "height": 1024}).status_code
+
+    with ThreadPoolExecutor(clients) as pool:
+        previews = [pool.submit(preview, k) for k in range(clients)]
+        time.sleep(1.0)  # all sent and rendering (or waiting to)
+        polls = []
+        for _ in range(8):
+            t = time.perf_counter()
+            assert stack.client.get(f"/jobs/{job_id}").status_code == 200
+            polls.append(time.perf_counter() - t)
+            assert stack.client.get("/healthz").status_code == 200
+        still_rendering = sum(not f.done() for f in previews)
+        assert [f.result() for f in previews] == [200] * clients
+    assert still_rendering > 0  # the polls were answered while previews were being made
+    assert max(polls) < 2.0, polls  # the first waited 19 s for a thread
+    assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
+
+
 def test_a_finished_jobs_downloads_answer_odd_requests_in_the_api_shape(stack: Stack, photoset):
     """What a review's adversarial requests found: errors that were plain text or named the
     server's folders, a 405 that left DELETE out of ``Allow``, and identical previews asked
