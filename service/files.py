@@ -221,3 +221,17 @@ async def render_in_turn(make: Callable[[], object], at_once: int) -> None:
     elif limiter.total_tokens != at_once:
         limiter.total_tokens = at_once
     await anyio.to_thread.run_sync(make, limiter=limiter)
+
+
+def job_deleted(job_dir: Path) -> bool:
+    """True once the job of ``job_dir`` was deleted (its record gone: ``JobStore.delete``
+    renames the folder away at once), as it may be while a preview or GLB of it waits its
+    turn or renders."""
+    from worker.jobs import RECORD_NAME
+
+    return not (job_dir / RECORD_NAME).is_file()
+
+
+def gone(job_id: str) -> ApiError:
+    """The 404 of a job deleted during the request (``deps.job_record``'s answer)."""
+    return ApiError(404, "not_found", f"no job {job_id!r}")

@@ -214,14 +214,23 @@ async def get_preview(record: dict = Depends(job_record), store: JobStore = Depe
     cached = job_dir / "previews" / files.preview_name(azimuth, elevation, distance, width, height)
     if not cached.is_file():
         def make() -> None:  # in a thread, TREECORE_MAX_RENDERS at a time (files.render_in_turn)
+            if files.job_deleted(job_dir):  # while this request waited its turn
+                raise files.gone(record["id"])
             files.made_once(cached, lambda: files.render_preview_png(
                 job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation, distance=distance,
                 width=width, height=height))
+            if files.job_deleted(job_dir):  # while it rendered: what it wrote made the folder again
+                store.remove_leftovers(record["id"])
+                raise files.gone(record["id"])
             files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
 
         try:
             await files.render_in_turn(make, settings.max_renders)
-        except InputError as exc:
+        except (InputError, OSError) as exc:
+            if files.job_deleted(job_dir):  # the bundle went from under the render: a delete
+                raise files.gone(record["id"]) from None
+            if isinstance(exc, OSError):
+                raise
             raise ApiError(422, exc.code, files.public_message(str(exc), job_dir / "bundle")) from None
     return files.FileResponse(cached, media_type="image/png", headers={  # shown, and saved by its camera
         "Content-Disposition": f'inline; filename="tree-{record["id"]}-{cached.name}"'})

@@ -201,6 +201,33 @@ def test_previews_rendering_together_do_not_hold_up_status_polls(stack: Stack, p
     assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
 
 
+def test_previews_of_a_job_deleted_while_they_wait_or_render_answer_404(stack: Stack, photoset):
+    """A job deleted while previews of it wait their turn or render: each answers 200 (done
+    before) or 404 not_found, as any request of a deleted job does; they answered 422
+    bad_input, "not a bundle (no manifest.json)" or "lod/level_2/cells.npz: unreadable LOD
+    level file", as if the job's bundle were broken; and one that finished after the delete made
+    the job's folder again (for the recovery sweep, 6 hours later)."""
+    job_id = stack.submit(photoset)
+    stack.wait_done(job_id)
+
+    def preview(k: int) -> tuple[int, str]:
+        with httpx.Client(base_url=stack.url, timeout=300) as client:
+            r = client.get(f"/jobs/{job_id}/preview", params={"azimuth": 3 * k + 1, "width": 1024,
+                                                              "height": 1024})
+            return r.status_code, "" if r.status_code == 200 else r.json()["error"]["code"]
+
+    with ThreadPoolExecutor(10) as pool:
+        previews = [pool.submit(preview, k) for k in range(10)]
+        time.sleep(0.5)
+        assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
+        answers = [f.result() for f in previews]
+    assert set(answers) <= {(200, ""), (404, "not_found")}, answers
+    assert (404, "not_found") in answers  # some were still waiting or rendering
+    assert stack.client.get(f"/jobs/{job_id}/preview").status_code == 404
+    # a render that finished after the delete does not leave the job's folder made again
+    assert not (stack.data_dir / job_id).exists(), leftovers(stack.data_dir / job_id)
+
+
 def test_a_finished_jobs_downloads_answer_odd_requests_in_the_api_shape(stack: Stack, photoset):
     """What a review's adversarial requests found: errors that were plain text or named the
     server's folders, a 405 that left DELETE out of ``Allow``, and identical previews asked
