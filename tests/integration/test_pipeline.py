@@ -183,7 +183,7 @@ def test_previews_rendering_together_do_not_hold_up_status_polls(stack: Stack, p
     def preview(k: int) -> int:
         with httpx.Client(base_url=stack.url, timeout=300) as client:
             return client.get(f"/jobs/{job_id}/preview", params={
-                "azimuth": 7.5 * k, "elevation": 10, "width": 1024, "height": 1024}).status_code
+                "azimuth": 7.5 * k, "elevation": 10, "width": 512, "height": 512}).status_code
 
     with ThreadPoolExecutor(clients) as pool:
         previews = [pool.submit(preview, k) for k in range(clients)]
@@ -197,7 +197,8 @@ def test_previews_rendering_together_do_not_hold_up_status_polls(stack: Stack, p
         still_rendering = sum(not f.done() for f in previews)
         assert [f.result() for f in previews] == [200] * clients
     assert still_rendering > 0  # the polls were answered while previews were being made
-    assert max(polls) < 2.0, polls  # the first waited 19 s for a thread
+    # the first waited 19 s for a thread at 1024 px, 2.9 s at 512 px (20 ms with the limit)
+    assert max(polls) < 1.0, polls
     assert stack.client.delete(f"/jobs/{job_id}").status_code == 200
 
 
