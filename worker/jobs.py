@@ -43,6 +43,7 @@ STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 TERMINAL = frozenset({"succeeded", "failed", "cancelled"})
 STAGE_STATES = ("pending", "running", "done", "skipped", "failed")
 RECORD_NAME = "job.json"
+HEALTH_PROBE = ".healthz-"  # the prefix of /healthz's probe files in the storage root
 RECORD_VERSION = 1
 _JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 _REDIS_BACKOFF_S = 5.0
@@ -313,7 +314,7 @@ class JobStore:
     def sweep(self, upload_expiry_s: float) -> int:
         """Remove what processes killed midway left: deleted jobs' trash, and for longer than
         ``upload_expiry_s`` (no request runs that long) uploads abandoned (API killed
-        mid-upload), the API's half-written previews and GLBs (``API_CACHES``) and job folders
+        mid-upload), ``/healthz``'s probe files, the API's half-written previews and GLBs (``API_CACHES``) and job folders
         that a writer running on after a delete made again (without a record). Returns the
         count of entries removed."""
         removed = 0
@@ -329,12 +330,15 @@ class JobStore:
             try:  # a job folder always holds its record (it is renamed into place with it): one
                 # without was made again by a preview or a stage that ran on after a delete
                 stale = p.name.startswith(".trash-") or (
-                    (p.name.startswith(".upload-") or is_job_id(p.name))
+                    (p.name.startswith((".upload-", HEALTH_PROBE)) or is_job_id(p.name))
                     and now - p.stat().st_mtime > upload_expiry_s)
             except FileNotFoundError:
                 continue
             if stale and p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
+                removed += 1
+            elif stale and p.name.startswith(HEALTH_PROBE):  # /healthz killed before its unlink
+                p.unlink(missing_ok=True)
                 removed += 1
         return removed
 

@@ -7,7 +7,7 @@ import uuid
 from fastapi import APIRouter, Depends
 from fastapi.responses import JSONResponse
 
-from worker.jobs import JobStore
+from worker.jobs import HEALTH_PROBE, JobStore
 
 from ..deps import get_store
 from ..schemas import Health
@@ -16,7 +16,7 @@ router = APIRouter(tags=["health"])
 
 
 def _storage_writable(store: JobStore) -> bool:
-    probe = store.root / f".healthz-{uuid.uuid4().hex}"
+    probe = store.root / f"{HEALTH_PROBE}{uuid.uuid4().hex}"
     try:
         probe.write_bytes(b"ok")
         os.unlink(probe)

@@ -240,7 +240,7 @@ def test_the_sweep_removes_what_killed_processes_left_and_nothing_live(tmp_path)
     """Deleted jobs' trash at once; abandoned uploads and the API's half-written previews and
     GLBs once older than the upload expiry; a live upload, a live request's temporary and
     every finished file stay."""
-    from worker.jobs import JobStore, new_job_id
+    from worker.jobs import HEALTH_PROBE, JobStore, new_job_id
     from worker.settings import Settings
 
     store = JobStore(Settings(data_dir=tmp_path / "jobs", redis_url=MAIN_REDIS_URL))  # files only
@@ -260,8 +260,10 @@ def test_the_sweep_removes_what_killed_processes_left_and_nothing_live(tmp_path)
 
     gone = [make(root / ".trash-abc", folder=True), make(root / ".upload-old", folder=True, old=True),
             make(temp_sibling(job / "previews" / "az0_el0_dauto_64x64.png"), old=True),
-            make(temp_sibling(job / "exports" / "tree.glb"), old=True)]
+            make(temp_sibling(job / "exports" / "tree.glb"), old=True),
+            make(root / f"{HEALTH_PROBE}0123abcd", old=True)]  # /healthz killed between write and unlink
     kept = [make(root / ".upload-live", folder=True), make(temp_sibling(job / "previews" / "live.png")),
+            make(root / f"{HEALTH_PROBE}live"),
             make(job / "previews" / "az0_el0_dauto_64x64.png", old=True), make(job / "job.json", old=True),
             make(job / "exports" / "tree.glb", old=True), make(temp_sibling(job / "bundle"), folder=True, old=True)]
     assert store.sweep(upload_expiry_s=600) == len(gone)
