@@ -1,6 +1,6 @@
-"""The passes around §6's texture selection (completion, shared alpha, hull scores), each
-kernel called on small made-up inputs and compared with its plain-numpy reference
-(``tests/reference/texture_passes.py``)."""
+"""The passes around §6's texture selection (completion, shared alpha, occlusion culling, hull
+scores), each kernel called on small made-up inputs and compared with its plain-numpy
+reference (``tests/reference/texture_passes.py``)."""
 from __future__ import annotations
 
 import math
@@ -154,6 +154,68 @@ def test_shared_alpha_matches_the_numpy_reference(seed):
     np.testing.assert_array_equal(got, want)
 
 
+# ---------------------------------------------------------------------------- culling
+def _cull_case(seed):
+    """Many small footprints crowded in a frame 2.2 M wide, texels of a few alphas (0 to 1):
+    the textures behind are seen at many levels."""
+    rng = np.random.default_rng(200 + seed)
+    size = (4, 8)[seed % 2]
+    h = w = int(2.2 * size)
+    rect, prange, status, order = layout(rng, 40, h, w, size, twins=3, spans=(0.6, 1.6))
+    m = len(rect)
+    valid = (status == VISIBLE).astype(np.uint8)
+    rgba = rng.integers(0, 256, (m, size, size, 4)).astype(np.uint8)
+    rgba[..., 3] = rng.choice([0, 90, 160, 255], (m, size, size), p=[0.2, 0.3, 0.3, 0.2])
+    rgba[valid == 0] = 0
+    rgba[order[valid[order] == 1][-1], ..., 3] = 0        # a texture without texels: kept
+    return order, rect, prange, size, h, w, rgba, valid
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_culling_matches_the_numpy_reference(seed):
+    order, rect, prange, size, h, w, rgba, valid = _cull_case(seed)
+    # thresholds about each texture's own: one at it (kept) and one just above it (dropped)
+    seen = ref.cull_occluded(order, rect, prange, size, 1e-300, h, w, rgba, valid)[3]
+    levels = np.unique(seen[np.isfinite(seen)])
+    hidden = levels[0]
+    counts = {}
+    mid = levels[len(levels) // 2]
+    for cull_below in (0.05, 0.3, hidden, np.nextafter(hidden, 1.0), mid, np.nextafter(mid, 1.0), 1.0):
+        want = ref.cull_occluded(order, rect, prange, size, cull_below, h, w, rgba, valid)
+        got_rgba, got_valid = rgba.copy(), valid.copy()
+        n = _kernels._cull_occluded(order, rect, prange, size, float(cull_below), h, w, got_rgba,
+                                    got_valid)
+        np.testing.assert_array_equal(got_valid, want[1], err_msg=f"cull_below {cull_below!r}")
+        np.testing.assert_array_equal(got_rgba, want[0])
+        assert n == want[2]
+        counts[cull_below] = n
+    # at the least-seen texture's own level nothing is dropped, just above it that one is
+    assert counts[hidden] == 0 and (counts[np.nextafter(hidden, 1.0)] >= 1 or hidden == 1.0)
+
+
+def test_a_texture_wholly_hidden_is_culled_and_one_just_above_the_threshold_kept():
+    # an opaque front billboard over pixels [2, 10)^2; behind it one wholly inside its shadow,
+    # and one reaching a column past it with one faint texel (alpha 3/255) over column 9,
+    # under the front, next to column 10, open: it is seen through the one-pixel window
+    size, h, w = 4, 14, 14
+    rect = np.array([[2.0, 10.0, 2.0, 10.0], [4.0, 8.0, 4.0, 8.0], [6.5, 10.5, 6.0, 10.0]])
+    prange = np.array([pixel_range(r[2], r[3], h) + pixel_range(r[0], r[1], w) for r in rect], np.int32)
+    rgba = np.zeros((3, size, size, 4), np.uint8)
+    rgba[0, ..., 3] = 255
+    rgba[1, ..., 3] = 200
+    rgba[2, 1, 2, 3] = 3
+    valid = np.ones(3, np.uint8)
+    order = np.arange(3, dtype=np.int64)
+    for cull_below, dropped in ((3 / 255, [1]), (np.nextafter(3 / 255, 1), [1, 2]), (1e-9, [1])):
+        want = ref.cull_occluded(order, rect, prange, size, cull_below, h, w, rgba, valid)
+        got_rgba, got_valid = rgba.copy(), valid.copy()
+        n = _kernels._cull_occluded(order, rect, prange, size, cull_below, h, w, got_rgba, got_valid)
+        np.testing.assert_array_equal(got_valid, want[1])
+        np.testing.assert_array_equal(got_rgba, want[0])
+        assert np.flatnonzero(got_valid == _kernels.TEXTURE_OCCLUDED).tolist() == dropped == \
+            np.flatnonzero(want[1] == ref.OCCLUDED).tolist() and n == len(dropped)
+
+
 # ---------------------------------------------------------------------------- hull scores
 def _scored(camera, centres, cell_size, t, size, billboard, rng, with_density):
     """The inputs ``_hull_scores`` takes (footprints from the reference's projection) and the
@@ -228,3 +290,24 @@ def test_hull_scores_along_an_axis_and_at_the_footprint_edge(billboard):
     assert status.tolist() == [VISIBLE, VISIBLE, VISIBLE, PARTIAL] and not want[3].any()
     np.testing.assert_array_equal(got, want)
 
+
+def test_a_texel_narrower_than_a_pixel_at_the_footprint_edge_is_weighed_where_it_is():
+    # the back cell's footprint spans columns [0.9, 3.4) (pixels 1 and 2); its last column of
+    # texels, [2.78, 3.4), holds no pixel centre and the pixel under its middle (3) is past
+    # the cell's: the texels are weighed over columns 2 and 3, under the opaque front
+    # billboard, so the texture is hidden. (Clipping them to the cell's end once put them in
+    # the frame's column 0, which the front leaves open, and kept the texture.)
+    size, h, w = 4, 8, 8
+    rect = np.array([[1.0, 7.0, 0.0, 8.0], [0.9, 3.4, 2.0, 6.0]])
+    prange = np.array([pixel_range(r[2], r[3], h) + pixel_range(r[0], r[1], w) for r in rect], np.int32)
+    assert prange[1].tolist() == [2, 6, 1, 3]
+    rgba = np.zeros((2, size, size, 4), np.uint8)
+    rgba[0, ..., 3] = 255
+    rgba[1, :, 3, 3] = 255
+    valid = np.ones(2, np.uint8)
+    order = np.arange(2, dtype=np.int64)
+    want = ref.cull_occluded(order, rect, prange, size, 0.01, h, w, rgba, valid)
+    n = _kernels._cull_occluded(order, rect, prange, size, 0.01, h, w, rgba, valid)
+    assert want[3][1] == 0.0 and want[1].tolist() == [1, ref.OCCLUDED]
+    assert n == 1 and valid.tolist() == want[1].tolist()
+    np.testing.assert_array_equal(rgba, want[0])

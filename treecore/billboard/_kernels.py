@@ -350,15 +350,20 @@ def _share_alpha(order, rect, prange_, status, alpha, size, times, out_rgba):
 
 
 @nb.njit(cache=True)
-def _texel_rect(c, rect, prange_, size, x):
-    """Pixels [i0, i1) x [j0, j1) whose centres lie in texel x of cell c (at least one)."""
+def _texel_rect(c, rect, prange_, size, x, h, w):
+    """Pixels [i0, i1) x [j0, j1) whose centres lie in texel x of cell c (else the one under
+    its middle), within the cell's pixels: empty, but in place, for a texel narrower than a
+    pixel at the footprint's edge whose middle pixel is past the cell's."""
     u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
     b, a = x // size, x % size
     dv = (v1 - v0) / size
     du = (u1 - u0) / size
-    i0, i1 = _pixel_range(v0 + b * dv, v0 + (b + 1) * dv, prange_[c, 1])
-    j0, j1 = _pixel_range(u0 + a * du, u0 + (a + 1) * du, prange_[c, 3])
-    return max(i0, prange_[c, 0]), i1, max(j0, prange_[c, 2]), j1
+    # clipped to the frame, not to the cell's end: _pixel_range gives (0, 0) for a range
+    # wholly past its end, which would put the texel at the frame's first row or column
+    i0, i1 = _pixel_range(v0 + b * dv, v0 + (b + 1) * dv, h)
+    j0, j1 = _pixel_range(u0 + a * du, u0 + (a + 1) * du, w)
+    return (max(i0, prange_[c, 0]), min(i1, prange_[c, 1]), max(j0, prange_[c, 2]),
+            min(j1, prange_[c, 3]))
 
 
 @nb.njit(cache=True)
@@ -391,7 +396,7 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
             if q == 0:
                 continue
             n_texels += 1
-            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
+            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x, h, w)
             tr[x, 0], tr[x, 1], tr[x, 2], tr[x, 3] = i0, i1, j0, j1
             for ii in range(max(i0 - 1, 0), min(i1 + 1, h)):
                 for jj in range(max(j0 - 1, 0), min(j1 + 1, w)):
