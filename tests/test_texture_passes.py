@@ -174,13 +174,18 @@ def _cull_case(seed):
 @pytest.mark.parametrize("seed", range(6))
 def test_culling_matches_the_numpy_reference(seed):
     order, rect, prange, size, h, w, rgba, valid = _cull_case(seed)
-    # thresholds about each texture's own: one at it (kept) and one just above it (dropped)
+    # thresholds at each level a texture is seen at and just above it: a texture's decision
+    # flips between the two, so any error in what a texture sees changes a decision. The
+    # levels with no culling, and those with culling at each of them (culled textures in
+    # front hide nothing)
     seen = ref.cull_occluded(order, rect, prange, size, 1e-300, h, w, rgba, valid)[3]
-    levels = np.unique(seen[np.isfinite(seen)])
-    hidden = levels[0]
+    levels = set(seen[np.isfinite(seen)])
+    for s in sorted(levels):
+        seen = ref.cull_occluded(order, rect, prange, size, s, h, w, rgba, valid)[3]
+        levels |= set(seen[np.isfinite(seen)])
+    hidden = min(levels)
     counts = {}
-    mid = levels[len(levels) // 2]
-    for cull_below in (0.05, 0.3, hidden, np.nextafter(hidden, 1.0), mid, np.nextafter(mid, 1.0), 1.0):
+    for cull_below in sorted(levels | {np.nextafter(s, 1.0) for s in levels} | {0.05, 0.3, 1.0}):
         want = ref.cull_occluded(order, rect, prange, size, cull_below, h, w, rgba, valid)
         got_rgba, got_valid = rgba.copy(), valid.copy()
         n = _kernels._cull_occluded(order, rect, prange, size, float(cull_below), h, w, got_rgba,
@@ -191,6 +196,7 @@ def test_culling_matches_the_numpy_reference(seed):
         counts[cull_below] = n
     # at the least-seen texture's own level nothing is dropped, just above it that one is
     assert counts[hidden] == 0 and (counts[np.nextafter(hidden, 1.0)] >= 1 or hidden == 1.0)
+    assert len(levels) >= 3 or hidden == 1.0
 
 
 def test_a_texture_wholly_hidden_is_culled_and_one_just_above_the_threshold_kept():
@@ -291,19 +297,23 @@ def test_hull_scores_along_an_axis_and_at_the_footprint_edge(billboard):
     np.testing.assert_array_equal(got, want)
 
 
-def test_a_texel_narrower_than_a_pixel_at_the_footprint_edge_is_weighed_where_it_is():
+@pytest.mark.parametrize("transpose", [False, True])
+def test_a_texel_narrower_than_a_pixel_at_the_footprint_edge_is_weighed_where_it_is(transpose):
     # the back cell's footprint spans columns [0.9, 3.4) (pixels 1 and 2); its last column of
     # texels, [2.78, 3.4), holds no pixel centre and the pixel under its middle (3) is past
     # the cell's: the texels are weighed over columns 2 and 3, under the opaque front
     # billboard, so the texture is hidden. (Clipping them to the cell's end once put them in
-    # the frame's column 0, which the front leaves open, and kept the texture.)
+    # the frame's column 0, which the front leaves open, and kept the texture.) Transposed:
+    # the same along the rows
     size, h, w = 4, 8, 8
     rect = np.array([[1.0, 7.0, 0.0, 8.0], [0.9, 3.4, 2.0, 6.0]])
-    prange = np.array([pixel_range(r[2], r[3], h) + pixel_range(r[0], r[1], w) for r in rect], np.int32)
-    assert prange[1].tolist() == [2, 6, 1, 3]
     rgba = np.zeros((2, size, size, 4), np.uint8)
     rgba[0, ..., 3] = 255
     rgba[1, :, 3, 3] = 255
+    if transpose:
+        rect, rgba = rect[:, [2, 3, 0, 1]], np.ascontiguousarray(rgba.transpose(0, 2, 1, 3))
+    prange = np.array([pixel_range(r[2], r[3], h) + pixel_range(r[0], r[1], w) for r in rect], np.int32)
+    assert prange[1].tolist() == ([1, 3, 2, 6] if transpose else [2, 6, 1, 3])
     valid = np.ones(2, np.uint8)
     order = np.arange(2, dtype=np.int64)
     want = ref.cull_occluded(order, rect, prange, size, 0.01, h, w, rgba, valid)
@@ -311,3 +321,29 @@ def test_a_texel_narrower_than_a_pixel_at_the_footprint_edge_is_weighed_where_it
     assert want[3][1] == 0.0 and want[1].tolist() == [1, ref.OCCLUDED]
     assert n == 1 and valid.tolist() == want[1].tolist()
     np.testing.assert_array_equal(rgba, want[0])
+
+
+def test_a_pixel_under_two_texels_of_a_billboard_is_darkened_once_by_the_more_opaque():
+    # the front billboard's columns [1, 4.2) in texels 0.8 pixel wide: texel column 2,
+    # [2.6, 3.4), holds no pixel centre and takes the pixel under its middle, 3, which is
+    # texel column 3's too. Columns 0 and 1 of texels are opaque, 2 has alpha 128/255, 3 has
+    # 64/255: pixel column 3 keeps T = 1 - 128/255. The back texture is one texel over pixel
+    # (3, 2), whose window, columns 1 to 3, sees that T at most
+    size, h, w = 4, 8, 8
+    rect = np.array([[1.0, 4.2, 0.0, 8.0], [2.0, 3.0, 3.0, 4.0]])
+    prange = np.array([pixel_range(r[2], r[3], h) + pixel_range(r[0], r[1], w) for r in rect], np.int32)
+    rgba = np.zeros((2, size, size, 4), np.uint8)
+    rgba[0, :, :2, 3] = 255
+    rgba[0, :, 2, 3] = 128
+    rgba[0, :, 3, 3] = 64
+    rgba[1, 0, 0, 3] = 255
+    valid = np.ones(2, np.uint8)
+    order = np.arange(2, dtype=np.int64)
+    t3 = 1.0 - 128 / 255.0
+    assert ref.cull_occluded(order, rect, prange, size, 1e-300, h, w, rgba, valid)[3][1] == t3
+    for cull_below, kept in ((t3, True), (np.nextafter(t3, 1.0), False)):
+        got_rgba, got_valid = rgba.copy(), valid.copy()
+        n = _kernels._cull_occluded(order, rect, prange, size, cull_below, h, w, got_rgba, got_valid)
+        want = ref.cull_occluded(order, rect, prange, size, cull_below, h, w, rgba, valid)
+        assert got_valid.tolist() == want[1].tolist() == [1, 1 if kept else ref.OCCLUDED]
+        assert n == want[2] == (0 if kept else 1)
