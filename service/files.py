@@ -208,19 +208,57 @@ _limiters: "weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, anyio.CapacityL
     weakref.WeakKeyDictionary()
 
 
-async def render_in_turn(make: Callable[[], object], at_once: int) -> None:
+class _Turn:
+    """One keyed render in flight in an event loop: requests for the same file wait for its
+    end there, without a turn, and share its outcome (as ``made_once``'s waiters)."""
+
+    def __init__(self):
+        self.done = anyio.Event()
+        self.ended = False   # returned or raised an Exception (not cancelled)
+        self.error: Optional[Exception] = None
+
+
+_turns: "weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, dict[str, _Turn]]" = \
+    weakref.WeakKeyDictionary()
+
+
+async def render_in_turn(make: Callable[[], object], at_once: int, key: Optional[str] = None) -> None:
     """Run ``make`` (a preview's or a GLB's render) in a thread, at most ``at_once`` of them
     at a time (``TREECORE_MAX_RENDERS``; one limiter per event loop). Those waiting wait in
     the event loop: sync endpoints and dependencies (status polls, ``/healthz``) run on
     anyio's default 40 threads, which renders run past their turn would all take (48 new
-    previews at once held a status poll 19 s)."""
+    previews at once held a status poll 19 s).
+
+    ``key`` (the file ``make`` makes): a request for a file whose render is in flight in
+    this loop waits for it without taking a turn and shares its outcome (its error, or the
+    file); it took a turn to sleep in ``made_once`` while the other rendered, so identical
+    requests left fewer turns, none with a crowd asking for one file, to the other renders."""
     loop = asyncio.get_running_loop()
     limiter = _limiters.get(loop)
     if limiter is None:
         limiter = _limiters[loop] = anyio.CapacityLimiter(at_once)
     elif limiter.total_tokens != at_once:
         limiter.total_tokens = at_once
-    await anyio.to_thread.run_sync(make, limiter=limiter)
+    if key is None:
+        await anyio.to_thread.run_sync(make, limiter=limiter)
+        return
+    turns = _turns.setdefault(loop, {})
+    while (turn := turns.get(key)) is not None:
+        await turn.done.wait()
+        if turn.error is not None:
+            raise turn.error
+        if turn.ended:
+            return
+    turn = turns[key] = _Turn()  # no await since the look-up: no other task got in between
+    try:
+        await anyio.to_thread.run_sync(make, limiter=limiter)
+        turn.ended = True
+    except Exception as exc:
+        turn.error, turn.ended = exc, True
+        raise
+    finally:
+        del turns[key]
+        turn.done.set()
 
 
 def job_deleted(job_dir: Path) -> bool:

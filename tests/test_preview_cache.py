@@ -98,3 +98,72 @@ def test_those_waiting_on_a_make_that_fails_get_its_error_not_a_make_each(tmp_pa
     with pytest.raises(InputError, match="no level of detail 4"):  # a later request tries again
         made_once(out, make)
     assert len(tries) == 2
+
+
+def _render_turns(tmp_path, names, key_of):
+    """Renders of ``names`` asked for 0.05 s apart through ``render_in_turn`` (2 at a time),
+    each a ``made_once`` of its file that holds until released: the names whose render
+    had started 0.3 s after the last was asked for, and how many renders ran in all."""
+    import anyio
+
+    from service.files import render_in_turn
+
+    release, started = threading.Event(), []
+
+    def job(name):
+        out = tmp_path / name
+
+        def make():
+            started.append(name)
+            release.wait(10)
+            out.write_bytes(b"png")
+        return lambda: made_once(out, make)
+
+    async def main():
+        async with anyio.create_task_group() as tg:
+            for name in names:
+                tg.start_soon(lambda n=name: render_in_turn(job(n), 2, **key_of(tmp_path / n)))
+                await anyio.sleep(0.05)
+            await anyio.sleep(0.3)
+            seen = list(started)
+            release.set()
+        return seen
+
+    return anyio.run(main), len(started)
+
+
+def test_a_request_waiting_for_an_identical_render_takes_no_render_turn(tmp_path):
+    """Of TREECORE_MAX_RENDERS (2) turns, a request for the same file as a render in flight
+    took one and slept in ``made_once`` on it: a new camera asked for next waited for the
+    first render to end, one render at a time where two were allowed (with a crowd asking
+    for one default preview, every turn held by a sleeper)."""
+    seen, renders = _render_turns(tmp_path, ["a.png", "a.png", "c.png"], lambda out: {"key": str(out)})
+    assert seen == ["a.png", "c.png"] and renders == 2
+
+
+def test_a_request_cancelled_in_its_turn_lets_its_render_end_and_frees_the_turn(tmp_path):
+    """A request cancelled while it waits for a turn takes none; one cancelled in its turn
+    (a shutdown) waits for its render's thread, which cannot be stopped, and then frees the
+    turn: the limiter counts what runs."""
+    import anyio
+
+    from service.files import _limiters, render_in_turn
+
+    release, ran = threading.Event(), []
+
+    def make():
+        release.wait(10)
+        ran.append(1)
+
+    async def main():
+        with anyio.move_on_after(0.2):
+            async with anyio.create_task_group() as tg:
+                for _ in range(3):
+                    tg.start_soon(render_in_turn, make, 2)
+                await anyio.sleep(0.05)
+                limiter = next(iter(_limiters.values()))
+                assert limiter.borrowed_tokens == 2 and limiter.statistics().tasks_waiting == 1
+                threading.Timer(0.4, release.set).start()  # after the cancel, at 0.2 s
+        assert len(ran) == 2 and limiter.borrowed_tokens == 0  # the third never ran
+
+    anyio.run(main)

@@ -225,7 +225,7 @@ async def get_preview(record: dict = Depends(job_record), store: JobStore = Depe
             files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
 
         try:
-            await files.render_in_turn(make, settings.max_renders)
+            await files.render_in_turn(make, settings.max_renders, key=str(cached))
         except (InputError, OSError) as exc:
             if files.job_deleted(job_dir):  # the bundle went from under the render: a delete
                 raise files.gone(record["id"]) from None

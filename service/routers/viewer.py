@@ -187,7 +187,7 @@ async def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(
             evict_oldest(out.parent, ".glb", settings.max_cached_files)
 
         try:
-            await render_in_turn(make, settings.max_renders)
+            await render_in_turn(make, settings.max_renders, key=str(out))
         except (InputError, OSError) as exc:
             if job_deleted(folder.parent):  # the bundle went from under the export: a delete
                 raise gone(record["id"]) from None
