@@ -323,6 +323,39 @@ def test_a_texel_narrower_than_a_pixel_at_the_footprint_edge_is_weighed_where_it
     np.testing.assert_array_equal(rgba, want[0])
 
 
+@pytest.mark.parametrize("transpose", [False, True])
+@pytest.mark.parametrize("size, w, back_u, front_u, kept", [(4, 8, (5.375, 8.375), (0.0, 7.0), True),
+                                                           (8, 6, (0.375, 6.375), (1.0, 6.0), False)])
+def test_a_texel_centred_on_the_frames_far_edge_is_weighed_at_the_frames_last_pixel(
+        transpose, size, w, back_u, front_u, kept):
+    # a textured cell may reach past the frame by up to half a texel (its texel centres are
+    # in the frame, edges included: VISIBLE). Its last texels here are 0.75 pixel wide and
+    # centred on the frame's end, w: the pixel under their middle, w, is past the frame, and
+    # clipped to the frame their pixels were "(0, 0)", i.e. nowhere ([5, 0) with the cell's
+    # start: the texture seen only through the open last column was dropped) or, for a cell
+    # from column 0, column 0 (the texture hidden behind the front billboard in the last
+    # column was kept because column 0 was open). They are weighed at column w - 1, as the
+    # pixel under them (the cell's last) and the reference have it
+    h = w
+    rect = np.array([[front_u[0], front_u[1], 0.0, float(h)], [back_u[0], back_u[1], 2.0, 6.0]])
+    rgba = np.zeros((2, size, size, 4), np.uint8)
+    rgba[0, ..., 3] = 255
+    rgba[1, :, size - 1, 3] = 255
+    if transpose:
+        rect, rgba = rect[:, [2, 3, 0, 1]], np.ascontiguousarray(rgba.transpose(0, 2, 1, 3))
+    prange = np.array([pixel_range(r[2], r[3], h) + pixel_range(r[0], r[1], w) for r in rect], np.int32)
+    u0, u1, v0, v1 = rect[1]
+    hu, hv = (u1 - u0) / (2 * size), (v1 - v0) / (2 * size)
+    assert u0 + hu >= 0 and u1 - hu <= w and v0 + hv >= 0 and v1 - hv <= h  # VISIBLE
+    valid = np.ones(2, np.uint8)
+    order = np.arange(2, dtype=np.int64)
+    want = ref.cull_occluded(order, rect, prange, size, 0.5, h, w, rgba, valid)
+    n = _kernels._cull_occluded(order, rect, prange, size, 0.5, h, w, rgba, valid)
+    assert want[1].tolist() == [1, 1 if kept else ref.OCCLUDED]
+    assert valid.tolist() == want[1].tolist() and n == want[2]
+    np.testing.assert_array_equal(rgba, want[0])
+
+
 def test_a_pixel_under_two_texels_of_a_billboard_is_darkened_once_by_the_more_opaque():
     # the front billboard's columns [1, 4.2) in texels 0.8 pixel wide: texel column 2,
     # [2.6, 3.4), holds no pixel centre and takes the pixel under its middle, 3, which is

@@ -349,19 +349,25 @@ def _share_alpha(order, rect, prange_, status, alpha, size, times, out_rgba):
             out_rgba[c, b, a, 3] = q
 
 
+_NO_END = 1 << 62
+"""An end past every pixel: ``_pixel_range`` clipped only at 0."""
+
+
 @nb.njit(cache=True)
-def _texel_rect(c, rect, prange_, size, x, h, w):
+def _texel_rect(c, rect, prange_, size, x):
     """Pixels [i0, i1) x [j0, j1) whose centres lie in texel x of cell c (else the one under
     its middle), within the cell's pixels: empty, but in place, for a texel narrower than a
-    pixel at the footprint's edge whose middle pixel is past the cell's."""
+    pixel at the footprint's edge whose middle pixel is past the cell's (or the frame's)."""
     u0, u1, v0, v1 = rect[c, 0], rect[c, 1], rect[c, 2], rect[c, 3]
     b, a = x // size, x % size
     dv = (v1 - v0) / size
     du = (u1 - u0) / size
-    # clipped to the frame, not to the cell's end: _pixel_range gives (0, 0) for a range
-    # wholly past its end, which would put the texel at the frame's first row or column
-    i0, i1 = _pixel_range(v0 + b * dv, v0 + (b + 1) * dv, h)
-    j0, j1 = _pixel_range(u0 + a * du, u0 + (a + 1) * du, w)
+    # clipped to the cell's pixels only, not first to an end (the cell's, or the frame's:
+    # a textured cell's last texels may be centred on the frame's end): _pixel_range gives
+    # (0, 0) for a range wholly past its end, which put the texel at the frame's first row
+    # or column (a cell from there) or nowhere
+    i0, i1 = _pixel_range(v0 + b * dv, v0 + (b + 1) * dv, _NO_END)
+    j0, j1 = _pixel_range(u0 + a * du, u0 + (a + 1) * du, _NO_END)
     return (max(i0, prange_[c, 0]), min(i1, prange_[c, 1]), max(j0, prange_[c, 2]),
             min(j1, prange_[c, 3]))
 
@@ -396,7 +402,7 @@ def _cull_occluded(order, rect, prange_, size, cull_below, h, w, rgba, valid):
             if q == 0:
                 continue
             n_texels += 1
-            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x, h, w)
+            i0, i1, j0, j1 = _texel_rect(c, rect, prange_, size, x)
             tr[x, 0], tr[x, 1], tr[x, 2], tr[x, 3] = i0, i1, j0, j1
             for ii in range(max(i0 - 1, 0), min(i1 + 1, h)):
                 for jj in range(max(j0 - 1, 0), min(j1 + 1, w)):
