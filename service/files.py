@@ -131,6 +131,32 @@ class FileResponse(responses.FileResponse):
     that start in the file are served alone: a range-set is satisfiable when any of its
     ranges is, RFC 9110 14.1.1)."""
 
+    def __init__(self, path, status_code: int = 200, headers=None, media_type: Optional[str] = None,
+                 *args, missing: Optional[Callable[[], Optional[ApiError]]] = None, **kwargs):
+        """``missing``: the answer (an ApiError, or None for Starlette's 500) when the file is
+        gone by the time it is sent: a cached preview or GLB of a job deleted in the moment
+        between the request's last look at its record and the send."""
+        super().__init__(path, status_code, headers, media_type, *args, **kwargs)
+        self.missing = missing
+
+    async def __call__(self, scope, receive, send) -> None:
+        started = False
+
+        async def sending(message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await super().__call__(scope, receive, sending)
+        except (RuntimeError, FileNotFoundError):  # Starlette's "File at path ... does not exist"
+            error = None if started or self.missing is None or Path(self.path).is_file() else self.missing()
+            if error is None:
+                raise
+            from .errors import error_response
+
+            await error_response(error.status, error.code, error.message, error.headers)(scope, receive, send)
+
     @classmethod
     def _parse_range_header(cls, http_range: str, file_size: int) -> list[tuple[int, int]]:
         try:

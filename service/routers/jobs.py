@@ -233,7 +233,8 @@ async def get_preview(record: dict = Depends(job_record), store: JobStore = Depe
                 raise
             raise ApiError(422, exc.code, files.public_message(str(exc), job_dir / "bundle")) from None
     return files.FileResponse(cached, media_type="image/png", headers={  # shown, and saved by its camera
-        "Content-Disposition": f'inline; filename="tree-{record["id"]}-{cached.name}"'})
+        "Content-Disposition": f'inline; filename="tree-{record["id"]}-{cached.name}"'},
+        missing=lambda: files.gone(record["id"]) if files.job_deleted(job_dir) else None)
 
 
 @router.delete("/{job_id}", response_model=JobOut)

@@ -173,7 +173,13 @@ async def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(
                + ("" if lod == 0 else f"-l{lod}"))
     out = store.job_dir(record["id"]) / "exports" / f"tree.layout{EXTRAS_VERSION}.{variant}.glb"
     manifest = folder / "manifest.json"
-    if not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns:
+    try:
+        stale = not out.is_file() or out.stat().st_mtime_ns < manifest.stat().st_mtime_ns
+    except FileNotFoundError:  # the job deleted since _bundle_dir looked (or the file evicted)
+        if job_deleted(folder.parent):
+            raise gone(record["id"]) from None
+        stale = True
+    if stale:
         # written under a temporary name, then renamed; made once however many ask at once
         def make() -> None:  # in a thread, TREECORE_MAX_RENDERS at a time (files.render_in_turn)
             if job_deleted(folder.parent):  # while this request waited its turn
@@ -197,4 +203,5 @@ async def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(
             raise ApiError(422, exc.code, public_message(str(exc), folder)) from None
     name = f"tree-{record['id']}" + ("" if variant == "p2" else f"-{variant}")  # one name a variant
     return FileResponse(out, media_type="model/gltf-binary", headers={
-        "Content-Disposition": f'attachment; filename="{name}.glb"'})
+        "Content-Disposition": f'attachment; filename="{name}.glb"'},
+        missing=lambda: gone(record["id"]) if job_deleted(folder.parent) else None)
