@@ -22,7 +22,7 @@ import socket
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Iterable, Iterator, Optional
 
 from .errors import InputError
 
@@ -120,22 +120,12 @@ def remove_stale_work(target: Path, kind: str = "work") -> list[Path]:
     process can take. (Another host's are left: on some network mounts a lock is seen only
     by the host that holds it.) A live process's, a folder without a lock and anything that
     will not delete are left too. Returns what went."""
-    entries = [e for e, m in _temps(Path(target), (kind,))
-               if int(m["pid"]) != os.getpid() and not e.is_symlink()]
     removed = []
-    for entry in entries:
-        try:
-            lock = os.open(entry / WORK_LOCK, os.O_RDWR | os.O_NOFOLLOW)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            shutil.rmtree(entry, ignore_errors=True)
-        except OSError:
-            continue
-        finally:
-            os.close(lock)
-        if not entry.exists():
+    for entry in _others_work(Path(target), (kind,)):
+        with _work_lock(entry) as ours:
+            if ours:
+                shutil.rmtree(entry, ignore_errors=True)
+        if ours and not entry.exists():
             log.info("removed %s, left by a process that was stopped", entry)
             removed.append(entry)
     return removed
@@ -146,22 +136,41 @@ def live_work(target: Path, kinds: tuple[str, ...] = ("work", "kept")) -> list[P
     (its ``.lock`` cannot be taken): a job that will replace ``target`` when it ends. This
     process's own and those without a lock are not listed."""
     live = []
-    for entry, m in _temps(Path(target), kinds):
-        if int(m["pid"]) == os.getpid() or entry.is_symlink():
-            continue
-        try:
-            lock = os.open(entry / WORK_LOCK, os.O_RDWR | os.O_NOFOLLOW)
-        except OSError:
-            continue
+    for entry in _others_work(Path(target), kinds):
+        with _work_lock(entry) as ours:
+            if ours is False:
+                live.append(entry)
+    return live
+
+
+def _others_work(target: Path, kinds: tuple[str, ...]) -> list[Path]:
+    """The ``work_dir(target, kind)`` folders of this host but not of this process (links
+    aside: a folder's lock is read through no link)."""
+    return [e for e, m in _temps(target, kinds) if int(m["pid"]) != os.getpid() and not e.is_symlink()]
+
+
+@contextmanager
+def _work_lock(folder: Path) -> Iterator[Optional[bool]]:
+    """Try the ``.lock`` of the work folder ``folder`` without waiting: yields True while this
+    process holds it (its owner has gone), False when another process holds it (its owner
+    lives), None when it has none or it cannot be opened or locked."""
+    try:
+        lock = os.open(folder / WORK_LOCK, os.O_RDWR | os.O_NOFOLLOW)
+    except OSError:
+        yield None
+        return
+    try:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            live.append(entry)
+            held: Optional[bool] = False
         except OSError:
-            pass
-        finally:
-            os.close(lock)  # (closing it releases a lock this call took)
-    return live
+            held = None
+        else:
+            held = True
+        yield held
+    finally:
+        os.close(lock)  # (closing it releases a lock this call took)
 
 
 @contextmanager

@@ -41,6 +41,20 @@ def pixel_range(lo, hi, n):
     return (a, b) if b > a else (0, 0)
 
 
+def texel_pixels(rect, prange, c, size):
+    """{texel x = b * size + a: (row, column) of the pixel under its centre}, clamped to the
+    cell's pixel range."""
+    u0, u1, v0, v1 = rect[c]
+    i0, i1, j0, j1 = prange[c]
+    out = {}
+    for b in range(size):
+        for a in range(size):
+            pi = min(max(math.floor(v0 + (b + 0.5) * (v1 - v0) / size), i0), i1 - 1)
+            pj = min(max(math.floor(u0 + (a + 0.5) * (u1 - u0) / size), j0), j1 - 1)
+            out[b * size + a] = (pi, pj)
+    return out
+
+
 def view_textures(centres, cell_size, t, camera, colour, alpha, size, *, mode="paper", eps=1e-6,
                   ties="dither", billboard="cell"):
     """§6 textures of one view at the camera's own resolution (pixels_per_texel=None).
@@ -81,12 +95,7 @@ def view_textures(centres, cell_size, t, camera, colour, alpha, size, *, mode="p
         tc = min(max(float(t[c]), 1e-6), 1 - 1e-9)
         if seen:
             valid[c] = True
-            pix = {}
-            for b in range(size):
-                for a in range(size):
-                    pi = min(max(math.floor(v0 + (b + 0.5) * (v1 - v0) / size), i0), i1 - 1)
-                    pj = min(max(math.floor(u0 + (a + 0.5) * (u1 - u0) / size), j0), j1 - 1)
-                    pix[b * size + a] = (pi, pj)
+            pix = texel_pixels([(u0, u1, v0, v1)], [(i0, i1, j0, j1)], 0, size)
             if mode == "naive":
                 for x, (pi, pj) in pix.items():
                     a_px = 1 - (1 - alpha[pi, pj]) ** (1 / max(n_total[pi, pj], 1))

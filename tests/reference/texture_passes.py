@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .billboard import pixel_range
+from .billboard import pixel_range, texel_pixels
 
 VISIBLE = 2                # STATUS_VISIBLE: the cell has a texture in this view
 OCCLUDED = 2               # the valid flag of a texture dropped as hidden
@@ -25,20 +25,6 @@ HULL_SAMPLES = 12          # points on a texel's ray inside its cell
 def u8(x: float) -> int:
     """A value in [0, 1] as the nearest of 0..255 (halves up), clamped."""
     return min(max(math.floor(x * 255.0 + 0.5), 0), 255)
-
-
-def texel_pixels(rect, prange, c, size):
-    """{texel x = b * size + a: (row, column) of the pixel under its centre}, clamped to the
-    cell's pixel range."""
-    u0, u1, v0, v1 = rect[c]
-    i0, i1, j0, j1 = prange[c]
-    out = {}
-    for b in range(size):
-        for a in range(size):
-            pi = min(max(math.floor(v0 + (b + 0.5) * (v1 - v0) / size), i0), i1 - 1)
-            pj = min(max(math.floor(u0 + (a + 0.5) * (u1 - u0) / size), j0), j1 - 1)
-            out[b * size + a] = (pi, pj)
-    return out
 
 
 # ---------------------------------------------------------------------------- completion
