@@ -20,25 +20,34 @@ def test_only_the_newest_previews_are_kept_and_half_written_ones_are_left(tmp_pa
     assert evict_oldest(tmp_path, ".png", keep=3) == []
 
 
+def _at_once(ask, n: int = 8) -> list:
+    """``ask()`` called by ``n`` threads released together; their answers in order."""
+    start = threading.Barrier(n)
+
+    def call(_):
+        start.wait()
+        return ask()
+
+    with ThreadPoolExecutor(n) as pool:
+        return list(pool.map(call, range(n)))
+
+
 def test_a_file_asked_for_by_many_at_once_is_made_once(tmp_path):
     """Eight identical preview requests arriving together rendered eight times (each its own
     temporary, renamed over the others'): CPU and memory times eight."""
     out = tmp_path / "az1_el0_dauto_64x64_guide0.5.png"
     made = []
-    start = threading.Barrier(8)
 
     def make():
         made.append(1)
         time.sleep(0.2)
         out.write_bytes(b"png")
 
-    def ask(_):
-        start.wait()
+    def ask():
         made_once(out, make)
         return out.read_bytes()
 
-    with ThreadPoolExecutor(8) as pool:
-        assert list(pool.map(ask, range(8))) == [b"png"] * 8
+    assert _at_once(ask) == [b"png"] * 8
     assert len(made) == 1
     made_once(out, make, fresh=lambda: False)  # stale (a newer bundle): made again
     assert len(made) == 2
@@ -78,22 +87,19 @@ def test_those_waiting_on_a_make_that_fails_get_its_error_not_a_make_each(tmp_pa
 
     out = tmp_path / "tree.layout3.p2-l4.glb"
     tries = []
-    start = threading.Barrier(8)
 
     def make():
         tries.append(1)
         time.sleep(0.3)
         raise InputError("no level of detail 4: the bundle has levels 0-2")
 
-    def ask(_):
-        start.wait()
+    def ask():
         try:
             made_once(out, make)
         except InputError as exc:
             return str(exc)
 
-    with ThreadPoolExecutor(8) as pool:
-        assert list(pool.map(ask, range(8))) == ["no level of detail 4: the bundle has levels 0-2"] * 8
+    assert _at_once(ask) == ["no level of detail 4: the bundle has levels 0-2"] * 8
     assert len(tries) == 1
     with pytest.raises(InputError, match="no level of detail 4"):  # a later request tries again
         made_once(out, make)
