@@ -4,7 +4,6 @@ from __future__ import annotations
 import asyncio
 import io
 import logging
-import threading
 import weakref
 import zipfile
 from pathlib import Path
@@ -13,6 +12,7 @@ from typing import Callable, Iterator, Optional
 import anyio
 from starlette import responses
 
+from treecore.errors import InputError
 from treecore.params import RenderParams
 
 from .errors import ApiError
@@ -173,54 +173,6 @@ class FileResponse(responses.FileResponse):
                            f"{file_size} bytes", headers={"Content-Range": f"bytes */{file_size}"}) from None
 
 
-class _Making:
-    """One ``made_once`` call in flight: those who asked while it ran wait for its end and
-    share its outcome."""
-
-    def __init__(self):
-        self.done = threading.Event()
-        self.ended = False   # returned or raised an Exception (not stopped by a BaseException)
-        self.error: Optional[Exception] = None
-
-
-_making: dict[str, _Making] = {}
-_making_lock = threading.Lock()
-
-
-def made_once(out: Path, make: Callable[[], object], fresh: Callable[[], bool] = lambda: True) -> None:
-    """Call ``make`` (which writes ``out`` under a temporary name and renames it) unless ``out``
-    exists and is ``fresh()``, one call at a time for one ``out`` in this process: identical
-    requests arriving together make the file once and all serve it (each rendered its own copy,
-    eight requests for a 4096² preview eight renders of 270 MB of pixels each). When ``make``
-    raises, those that waited for it raise its error too (each tried again in turn, eight
-    failing renders one after another); a request arriving after that tries again."""
-    key = str(out)
-    while True:
-        with _making_lock:
-            making = _making.get(key)
-            first = making is None
-            if first:
-                making = _making[key] = _Making()
-        if first:
-            break
-        making.done.wait()
-        if making.error is not None:
-            raise making.error
-        if making.ended:
-            return
-    try:
-        if not (out.is_file() and fresh()):
-            make()
-        making.ended = True
-    except Exception as exc:
-        making.error, making.ended = exc, True
-        raise
-    finally:
-        with _making_lock:
-            del _making[key]
-        making.done.set()
-
-
 def public_message(message: str, bundle_dir: Path) -> str:
     """``message`` of an error about the files of a job's bundle without the server's path to
     it (the API's users never see the disk): ``<bundle>: no level of detail 4: ...`` reads
@@ -236,7 +188,7 @@ _limiters: "weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, anyio.CapacityL
 
 class _Turn:
     """One keyed render in flight in an event loop: requests for the same file wait for its
-    end there, without a turn, and share its outcome (as ``made_once``'s waiters)."""
+    end there, without a turn, and share its outcome."""
 
     def __init__(self):
         self.done = anyio.Event()
@@ -257,8 +209,10 @@ async def render_in_turn(make: Callable[[], object], at_once: int, key: Optional
 
     ``key`` (the file ``make`` makes): a request for a file whose render is in flight in
     this loop waits for it without taking a turn and shares its outcome (its error, or the
-    file); it took a turn to sleep in ``made_once`` while the other rendered, so identical
-    requests left fewer turns, none with a crowd asking for one file, to the other renders."""
+    file): identical requests arriving together make the file once (each rendered its own
+    copy, eight requests for a 4096² preview eight renders of 270 MB of pixels each, and
+    each took a turn), and a failed render is not tried again by each waiter in turn; a
+    request arriving after it ended tries again."""
     loop = asyncio.get_running_loop()
     limiter = _limiters.get(loop)
     if limiter is None:
@@ -285,6 +239,42 @@ async def render_in_turn(make: Callable[[], object], at_once: int, key: Optional
     finally:
         del turns[key]
         turn.done.set()
+
+
+async def make_job_file(out: Path, make: Callable[[], object], *, job_id: str, store, settings,
+                        fresh: Callable[[], bool] = lambda: True) -> None:
+    """Make ``out``, a preview or a GLB variant of the job ``job_id``, by ``make`` (which
+    writes it under a temporary name and renames it) unless it is there and ``fresh()``
+    (made by a request stopped in its turn): in its turn, keyed by the file
+    (``render_in_turn``), then keep the newest ``settings.max_cached_files`` of its kind.
+    ApiError 404 when the job is deleted meanwhile (what the render wrote since is removed),
+    422 for an InputError (a level of detail the bundle lacks), its message without the
+    server's folders."""
+    job_dir = store.job_dir(job_id)
+
+    def in_turn() -> None:  # in a thread, TREECORE_MAX_RENDERS at a time
+        if job_deleted(job_dir):  # while this request waited its turn
+            raise gone(job_id)
+        if not (out.is_file() and fresh()):
+            make()
+        if job_deleted(job_dir):  # while it rendered: what it wrote made the folder again
+            store.remove_leftovers(job_id)
+            raise gone(job_id)
+        evict_oldest(out.parent, out.suffix, settings.max_cached_files)
+
+    try:
+        await render_in_turn(in_turn, settings.max_renders, key=str(out))
+    except (InputError, OSError) as exc:
+        if job_deleted(job_dir):  # the bundle went from under the render: a delete
+            raise gone(job_id) from None
+        if isinstance(exc, OSError):
+            raise
+        raise ApiError(422, exc.code, public_message(str(exc), job_dir / "bundle")) from None
+
+
+def gone_if_deleted(job_dir: Path, job_id: str) -> Callable[[], Optional[ApiError]]:
+    """``FileResponse``'s ``missing``: the job's 404 once it was deleted, else None."""
+    return lambda: gone(job_id) if job_deleted(job_dir) else None
 
 
 def job_deleted(job_dir: Path) -> bool:

@@ -2,11 +2,12 @@
 import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 
+import anyio
 import pytest
 
-from service.files import evict_oldest, made_once
+from service.errors import ApiError
+from service.files import evict_oldest, make_job_file
 
 
 def test_only_the_newest_previews_are_kept_and_half_written_ones_are_left(tmp_path):
@@ -21,21 +22,40 @@ def test_only_the_newest_previews_are_kept_and_half_written_ones_are_left(tmp_pa
 
 
 def _at_once(ask, n: int = 8) -> list:
-    """``ask()`` called by ``n`` threads released together; their answers in order."""
-    start = threading.Barrier(n)
+    """``await ask()`` by ``n`` requests started together in one event loop (as uvicorn's);
+    their answers in order."""
+    answers = [None] * n
 
-    def call(_):
-        start.wait()
-        return ask()
+    async def main():
+        async def one(k):
+            answers[k] = await ask()
 
-    with ThreadPoolExecutor(n) as pool:
-        return list(pool.map(call, range(n)))
+        async with anyio.create_task_group() as tg:
+            for k in range(n):
+                tg.start_soon(one, k)
+
+    anyio.run(main)
+    return answers
+
+
+def _job(tmp_path):
+    """A job's folder with its record, and the store and settings that serve it (files only)."""
+    from worker.jobs import JobStore, new_job_id
+    from worker.settings import Settings
+
+    settings = Settings(data_dir=tmp_path / "jobs", redis_url="redis://127.0.0.1:1/0")
+    store, job_id = JobStore(settings), new_job_id()
+    store.job_dir(job_id).mkdir(parents=True)
+    (store.job_dir(job_id) / "job.json").write_text("{}")
+    return dict(job_id=job_id, store=store, settings=settings)
 
 
 def test_a_file_asked_for_by_many_at_once_is_made_once(tmp_path):
     """Eight identical preview requests arriving together rendered eight times (each its own
     temporary, renamed over the others'): CPU and memory times eight."""
-    out = tmp_path / "az1_el0_dauto_64x64_guide0.5.png"
+    job = _job(tmp_path)
+    out = job["store"].job_dir(job["job_id"]) / "previews" / "az1_el0_dauto_64x64_guide0.5.png"
+    out.parent.mkdir()
     made = []
 
     def make():
@@ -43,13 +63,15 @@ def test_a_file_asked_for_by_many_at_once_is_made_once(tmp_path):
         time.sleep(0.2)
         out.write_bytes(b"png")
 
-    def ask():
-        made_once(out, make)
+    async def ask():
+        await make_job_file(out, make, **job)
         return out.read_bytes()
 
     assert _at_once(ask) == [b"png"] * 8
     assert len(made) == 1
-    made_once(out, make, fresh=lambda: False)  # stale (a newer bundle): made again
+    anyio.run(lambda: make_job_file(out, make, **job))  # there and fresh: not made again
+    assert len(made) == 1
+    anyio.run(lambda: make_job_file(out, make, **job, fresh=lambda: False))  # stale (a newer bundle)
     assert len(made) == 2
 
 
@@ -85,7 +107,8 @@ def test_those_waiting_on_a_make_that_fails_get_its_error_not_a_make_each(tmp_pa
     the one before it had failed: eight times the CPU, the last answer eight renders late."""
     from treecore.errors import InputError
 
-    out = tmp_path / "tree.layout3.p2-l4.glb"
+    job = _job(tmp_path)
+    out = job["store"].job_dir(job["job_id"]) / "exports" / "tree.layout3.p2-l4.glb"
     tries = []
 
     def make():
@@ -93,22 +116,22 @@ def test_those_waiting_on_a_make_that_fails_get_its_error_not_a_make_each(tmp_pa
         time.sleep(0.3)
         raise InputError("no level of detail 4: the bundle has levels 0-2")
 
-    def ask():
+    async def ask():
         try:
-            made_once(out, make)
-        except InputError as exc:
-            return str(exc)
+            await make_job_file(out, make, **job)
+        except ApiError as exc:
+            return exc.status, exc.message
 
-    assert _at_once(ask) == ["no level of detail 4: the bundle has levels 0-2"] * 8
+    assert _at_once(ask) == [(422, "no level of detail 4: the bundle has levels 0-2")] * 8
     assert len(tries) == 1
-    with pytest.raises(InputError, match="no level of detail 4"):  # a later request tries again
-        made_once(out, make)
+    with pytest.raises(ApiError, match="no level of detail 4"):  # a later request tries again
+        anyio.run(lambda: make_job_file(out, make, **job))
     assert len(tries) == 2
 
 
 def _render_turns(tmp_path, names, key_of):
     """Renders of ``names`` asked for 0.05 s apart through ``render_in_turn`` (2 at a time),
-    each a ``made_once`` of its file that holds until released: the names whose render
+    each a render of its file that holds until released: the names whose render
     had started 0.3 s after the last was asked for, and how many renders ran in all."""
     import anyio
 
@@ -123,7 +146,7 @@ def _render_turns(tmp_path, names, key_of):
             started.append(name)
             release.wait(10)
             out.write_bytes(b"png")
-        return lambda: made_once(out, make)
+        return make
 
     async def main():
         async with anyio.create_task_group() as tg:
@@ -140,7 +163,7 @@ def _render_turns(tmp_path, names, key_of):
 
 def test_a_request_waiting_for_an_identical_render_takes_no_render_turn(tmp_path):
     """Of TREECORE_MAX_RENDERS (2) turns, a request for the same file as a render in flight
-    took one and slept in ``made_once`` on it: a new camera asked for next waited for the
+    took one and slept on it: a new camera asked for next waited for the
     first render to end, one render at a time where two were allowed (with a crowd asking
     for one default preview, every turn held by a sleeper)."""
     seen, renders = _render_turns(tmp_path, ["a.png", "a.png", "c.png"], lambda out: {"key": str(out)})

@@ -314,9 +314,9 @@ class JobStore:
     def sweep(self, upload_expiry_s: float) -> int:
         """Remove what processes killed midway left: deleted jobs' trash, and for longer than
         ``upload_expiry_s`` (no request runs that long) uploads abandoned (API killed
-        mid-upload), ``/healthz``'s probe files, the API's half-written previews and GLBs (``API_CACHES``) and job folders
-        that a writer running on after a delete made again (without a record). Returns the
-        count of entries removed."""
+        mid-upload), ``/healthz``'s probe files, the API's half-written previews and GLBs
+        (``API_CACHES``) and job folders that a writer running on after a delete made again
+        (without a record). Returns the count of entries removed."""
         removed = 0
         now = time.time()
         try:

@@ -13,7 +13,6 @@ from fastapi.responses import StreamingResponse
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from treecore.errors import InputError
 from worker import pipeline
 from worker.jobs import TERMINAL, JobStore, now_iso
 from worker.settings import Settings
@@ -213,28 +212,12 @@ async def get_preview(record: dict = Depends(job_record), store: JobStore = Depe
     job_dir = store.job_dir(record["id"])
     cached = job_dir / "previews" / files.preview_name(azimuth, elevation, distance, width, height)
     if not cached.is_file():
-        def make() -> None:  # in a thread, TREECORE_MAX_RENDERS at a time (files.render_in_turn)
-            if files.job_deleted(job_dir):  # while this request waited its turn
-                raise files.gone(record["id"])
-            files.made_once(cached, lambda: files.render_preview_png(
-                job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation, distance=distance,
-                width=width, height=height))
-            if files.job_deleted(job_dir):  # while it rendered: what it wrote made the folder again
-                store.remove_leftovers(record["id"])
-                raise files.gone(record["id"])
-            files.evict_oldest(cached.parent, ".png", settings.max_cached_files)
-
-        try:
-            await files.render_in_turn(make, settings.max_renders, key=str(cached))
-        except (InputError, OSError) as exc:
-            if files.job_deleted(job_dir):  # the bundle went from under the render: a delete
-                raise files.gone(record["id"]) from None
-            if isinstance(exc, OSError):
-                raise
-            raise ApiError(422, exc.code, files.public_message(str(exc), job_dir / "bundle")) from None
+        await files.make_job_file(cached, lambda: files.render_preview_png(
+            job_dir / "bundle", cached, azimuth=azimuth, elevation=elevation, distance=distance,
+            width=width, height=height), job_id=record["id"], store=store, settings=settings)
     return files.FileResponse(cached, media_type="image/png", headers={  # shown, and saved by its camera
         "Content-Disposition": f'inline; filename="tree-{record["id"]}-{cached.name}"'},
-        missing=lambda: files.gone(record["id"]) if files.job_deleted(job_dir) else None)
+        missing=files.gone_if_deleted(job_dir, record["id"]))
 
 
 @router.delete("/{job_id}", response_model=JobOut)

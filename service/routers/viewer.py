@@ -33,8 +33,7 @@ from worker.settings import Settings
 
 from ..deps import _bearer, get_settings, get_store, job_record, require_token
 from ..errors import ERROR_RESPONSES, ApiError
-from ..files import (FileResponse, evict_oldest, gone, job_deleted, made_once, public_message,
-                     render_in_turn)
+from ..files import FileResponse, gone, gone_if_deleted, job_deleted, make_job_file
 from .jobs import _error_doc, _require_succeeded
 
 log = logging.getLogger(__name__)
@@ -179,29 +178,12 @@ async def get_glb(record: dict = Depends(job_record), store: JobStore = Depends(
         if job_deleted(folder.parent):
             raise gone(record["id"]) from None
         stale = True
-    if stale:
-        # written under a temporary name, then renamed; made once however many ask at once
-        def make() -> None:  # in a thread, TREECORE_MAX_RENDERS at a time (files.render_in_turn)
-            if job_deleted(folder.parent):  # while this request waited its turn
-                raise gone(record["id"])
-            made_once(out, lambda: export_glb(folder, out, planes=planes, view_dependent=view_dependent,
-                                              height=height, lod=lod),
-                      fresh=lambda: out.stat().st_mtime_ns >= manifest.stat().st_mtime_ns)
-            if job_deleted(folder.parent):  # while it exported: what it wrote made the folder again
-                store.remove_leftovers(record["id"])
-                raise gone(record["id"])
-            evict_oldest(out.parent, ".glb", settings.max_cached_files)
-
-        try:
-            await render_in_turn(make, settings.max_renders, key=str(out))
-        except (InputError, OSError) as exc:
-            if job_deleted(folder.parent):  # the bundle went from under the export: a delete
-                raise gone(record["id"]) from None
-            if isinstance(exc, OSError):
-                raise
-            # a level of detail the bundle lacks: said without the server's folders
-            raise ApiError(422, exc.code, public_message(str(exc), folder)) from None
+    if stale:  # made once however many ask at once
+        await make_job_file(out, lambda: export_glb(folder, out, planes=planes, height=height, lod=lod,
+                                                    view_dependent=view_dependent),
+                            job_id=record["id"], store=store, settings=settings,
+                            fresh=lambda: out.stat().st_mtime_ns >= manifest.stat().st_mtime_ns)
     name = f"tree-{record['id']}" + ("" if variant == "p2" else f"-{variant}")  # one name a variant
     return FileResponse(out, media_type="model/gltf-binary", headers={
         "Content-Disposition": f'attachment; filename="{name}.glb"'},
-        missing=lambda: gone(record["id"]) if job_deleted(folder.parent) else None)
+        missing=gone_if_deleted(folder.parent, record["id"]))
