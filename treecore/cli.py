@@ -128,10 +128,7 @@ def _refuse_unwritable(path: Path, parent: Path, option: str) -> None:
     work, as a bare OSError naming the temporary. A probe folder is made and removed (named
     as ``path``'s temporaries when ``parent`` is its folder, so a killed probe goes with
     them)."""
-    if parent == path:
-        probe = temp_sibling(parent / "probe", "tmp")
-    else:
-        probe = temp_sibling(path if parent == path.parent else parent / path.name, "tmp")
+    probe = temp_sibling(parent / ("probe" if parent == path else path.name), "tmp")
     try:
         probe.mkdir()
     except OSError as exc:

@@ -28,6 +28,11 @@ class InputError(TreecoreError, ValueError):
     code = "bad_input"
 
 
+class EmptyHullError(InputError):
+    """The alpha masks' visual hull is empty: the views disagree on where the tree is (bad
+    cameras, or mattes that took the background for the tree or the tree for background)."""
+
+
 class CalibrationError(TreecoreError):
     """Structure from motion could not register enough views."""
 

@@ -29,7 +29,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .errors import InputError
+from .errors import EmptyHullError, InputError
 from .jsonio import write_json
 from .paths import atomic_dir, atomic_file
 from .progress import Progress
@@ -257,7 +257,7 @@ def _reconstruct(job_dir: Path, params, progress: Progress) -> StageResult:
     try:
         rec = reconstruct(photoset.cameras, alphas, colours, rp, progress=progress)
     except InputError as exc:  # about the scene as a whole (no scene box, an empty hull): say whose
-        hint = _automatic_mattes_hint(job_dir) if "hull of the alpha masks is empty" in str(exc) else ""
+        hint = _automatic_mattes_hint(job_dir) if isinstance(exc, EmptyHullError) else ""
         raise InputError(f"{input_dir(job_dir)}: {exc}{hint}") from None
     rec.skips["views_dropped_without_foreground"] = len(dropped)
     if len(rec.grid) == 0:

@@ -519,7 +519,7 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
     for name, path in photos:  # a bad photo or trimap found before any is matted: no half-matted folder
         check_photo_pixels(path)
         width, height, channels = check_image(path)
-        tri_path = _trimap_of(str(name), Path(path), False, params)
+        tri_path = _trimap_of(str(name), Path(path), params)
         if tri_path is not None and channels in (2, 4) and matte_of(read_image(path)) is not None:
             tri_path = None  # a photo with a matte of its own: its trimap is not used (decoded only then)
         if tri_path is not None:
@@ -541,7 +541,7 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
         if img.shape[2] in (2, 4):
             log.info("%s: its alpha channel is opaque everywhere, no matte: matted from its colour", path)
         rgb = np.repeat(img[:, :, :1], 3, axis=2) if img.shape[2] <= 2 else img[:, :, :3]
-        tri_path = _trimap_of(name, path, False, params)
+        tri_path = _trimap_of(name, path, params)
         trimap = (read_trimap(tri_path, rgb.shape[:2], image_orientation(path))
                   if tri_path is not None else None)
         try:
@@ -592,11 +592,10 @@ def _threads(parallel: bool) -> Iterator[None]:
         numba.set_num_threads(old)
 
 
-def _trimap_of(name: str, path: Path, matted: bool, params: MatteParams) -> Optional[Path]:
-    """The user's trimap ``<name><trimap_suffix>.png`` beside photo ``path`` when the photo is
-    matted with it (a photo, not itself a trimap, ``matted`` False: it carries no matte),
-    else None."""
-    if name.endswith(params.trimap_suffix) or matted:
+def _trimap_of(name: str, path: Path, params: MatteParams) -> Optional[Path]:
+    """The user's trimap ``<name><trimap_suffix>.png`` beside photo ``path`` (a photo, not
+    itself a trimap), else None; the caller passes over a photo that carries a matte."""
+    if name.endswith(params.trimap_suffix):
         return None
     tri_path = path.with_name(f"{name}{params.trimap_suffix}.png")
     return tri_path if tri_path.is_file() else None

@@ -18,7 +18,7 @@ import numpy as np
 
 from .._threads import over_range
 from ..camera import Camera
-from ..errors import InputError
+from ..errors import EmptyHullError, InputError
 from ..grid import Grid
 from ..hull import hull_bits
 from ..params import ReconstructParams, box_problem
@@ -118,7 +118,7 @@ def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int 
                              mask.shape[0] / cam.height, np.ascontiguousarray(mask, np.uint8), keep, seen)
     keep = keep.astype(bool) & (seen >= max(2, (len(cameras) + 1) // 2))  # in frame for at least half the views
     if not keep.any():
-        raise InputError("the visual hull of the alpha masks is empty: the views disagree on "
+        raise EmptyHullError("the visual hull of the alpha masks is empty: the views disagree on "
                          "where the tree is (check cameras and alpha)")
     voxel = 2 * radius / resolution
     lo = pts[keep].min(0) - voxel
