@@ -7,6 +7,7 @@ import logging
 from fastapi import FastAPI
 
 from . import errors
+from .head import HeadAsGet
 from .routers import health, jobs, viewer
 
 
@@ -41,6 +42,7 @@ def create_app() -> FastAPI:
     app.include_router(health.router)
     app.include_router(jobs.router)
     app.include_router(viewer.router)
+    app.add_middleware(HeadAsGet)
     return app
 
 

@@ -86,10 +86,11 @@ _METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
 def allowed_methods(app: FastAPI, request: Request) -> str:
     """Every method some route takes at the request's path, for a 405's ``Allow``: Starlette
     names only the first route's (``Allow: GET`` for ``/jobs/{id}``, which takes DELETE too).
-    Asked of each route as a request of that method (``matches``, whatever routers nest)."""
+    Asked of each route as a request of that method (``matches``, whatever routers nest);
+    HEAD wherever GET is, as ``head.HeadAsGet`` answers it."""
     allowed = []
     for method in _METHODS:
-        scope = dict(request.scope, method=method)
+        scope = dict(request.scope, method="GET" if method == "HEAD" else method)
         if any(route.matches(scope)[0] == Match.FULL for route in app.router.routes):
             allowed.append(method)
     return ", ".join(allowed)

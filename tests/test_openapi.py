@@ -10,13 +10,8 @@ def test_the_preview_documents_its_413_for_too_many_pixels():
         "$ref": "#/components/schemas/ErrorResponse"}
 
 
-def test_head_is_answered_on_the_paths_docs_service_md_names_and_no_other():
-    # docs/service.md said "HEAD is not answered but on /docs and /openapi.json": /redoc and
-    # /docs/oauth2-redirect answer it too
-    import re
-    from pathlib import Path
-
-    text = (Path(__file__).resolve().parents[1] / "docs" / "service.md").read_text()
-    named = set(re.findall(r"`(/[^`]*)`", re.search(r"`HEAD` is answered\s+only on ([^)]*)\)", text)[1]))
-    answered = {r.path for r in create_app().router.routes if "HEAD" in (getattr(r, "methods", None) or ())}
-    assert answered == named
+def test_head_is_not_documented_as_operations_of_its_own():
+    # every GET path answers HEAD (service.head.HeadAsGet): /docs would list each one twice
+    spec = create_app().openapi()
+    assert "/jobs/{job_id}/glb" in spec["paths"]
+    assert not [path for path, operations in spec["paths"].items() if "head" in operations]

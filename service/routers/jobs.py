@@ -20,6 +20,7 @@ from worker.settings import Settings
 from .. import files, uploads
 from ..deps import get_celery, get_settings, get_store, job_record, require_token
 from ..errors import ERROR_RESPONSES, ApiError
+from ..head import is_head
 from ..schemas import ErrorResponse, JobOut, job_out
 
 log = logging.getLogger(__name__)
@@ -174,13 +175,14 @@ def _require_succeeded(record: dict, what: str) -> None:
 @router.get("/{job_id}/bundle", response_class=StreamingResponse,
             responses={200: {"content": {"application/zip": {}}, "description": "the bundle"},
                        **_error_doc((409, "the job has not succeeded"))})
-def get_bundle(record: dict = Depends(job_record), store: JobStore = Depends(get_store)):
+def get_bundle(request: Request, record: dict = Depends(job_record), store: JobStore = Depends(get_store)):
     """The packed tree asset as a zip (streamed; ``manifest.json`` at its root)."""
     _require_succeeded(record, "bundle")
     folder = store.job_dir(record["id"]) / "bundle"
     if not folder.is_dir():
         raise ApiError(409, "not_finished", f"job {record['id']} has no bundle folder")
-    return StreamingResponse(files.iter_zip(folder), media_type="application/zip", headers={
+    body = iter(()) if is_head(request) else files.iter_zip(folder)  # no zip made for a HEAD
+    return StreamingResponse(body, media_type="application/zip", headers={
         "Content-Disposition": f'attachment; filename="tree-{record["id"]}.zip"'})
 
 

@@ -263,11 +263,22 @@ def test_a_finished_jobs_downloads_answer_odd_requests_in_the_api_shape(stack: S
         r = client.get(f"/jobs/{job_id}/{path}", params={name: "nan"})
         assert r.status_code == 422 and r.json()["error"]["message"] == (
             f"query.{name}: Input should be a finite number"), r.text
-    # 405 names every method of the path: GET and DELETE for a job (it said GET)
-    for method in ("OPTIONS", "PUT", "HEAD"):
+    # 405 names every method of the path: GET, HEAD and DELETE for a job (it said GET)
+    for method in ("OPTIONS", "PUT"):
         r = client.request(method, f"/jobs/{job_id}")
-        assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET", (method, r.headers)
-    assert client.request("PATCH", "/jobs").headers["allow"] == "POST"
+        assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET, HEAD", (method, r.headers)
+    for method in ("PATCH", "HEAD"):
+        r = client.request(method, "/jobs")
+        assert r.status_code == 405 and r.headers["allow"] == "POST", (method, r.headers)
+    # HEAD answers as GET without the body (it was a 405 on every job route: curl -I)
+    for path in (f"/jobs/{job_id}", f"/jobs/{job_id}/bundle", f"/jobs/{job_id}/preview",
+                 f"/jobs/{job_id}/glb", f"/jobs/{job_id}/viewer", "/jobs/nosuchjob", "/"):
+        got, head = client.get(path), client.head(path)
+        assert head.status_code == got.status_code and head.content == b"", (path, head.status_code)
+        same = ("content-type", "content-length", "content-disposition", "etag", "accept-ranges")
+        assert {k: head.headers.get(k) for k in same} == {k: got.headers.get(k) for k in same}, path
+    r = client.head(f"/jobs/{job_id}/glb", headers={"Range": "bytes=0-9"})
+    assert r.status_code == 206 and r.headers["content-length"] == "10" and r.content == b""
     # identical previews asked for together: all served the same whole file (that they are
     # rendered once is test_preview_cache's, which counts the renders)
     query = {"azimuth": 123.0, "width": 200, "height": 200}
