@@ -43,6 +43,11 @@ class Settings(BaseSettings):
     """Largest width x height of one photo (checked from its header before decoding); at
     most the pipeline's own ``treecore.params.MAX_PHOTO_PIXELS``: a larger value is taken
     as that, with a warning (the jobs could not run such photos)."""
+    upload_idle_s: float = Field(60.0, gt=0)
+    """Longest an upload may send nothing (between two reads of its body): then it is
+    answered 408 ``upload_stalled`` and nothing of it is kept. Without it, a client that
+    stalled held its connection and spooled parts for ever (uvicorn sets no limit on reading
+    a body; one that sends a little more often than this is not stopped)."""
     max_preview_pixels: int = Field(4096 * 4096, ge=256)
     """Largest width x height of an on-demand preview."""
     max_cached_files: int = Field(64, ge=1)

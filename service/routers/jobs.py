@@ -6,6 +6,7 @@ import io
 import logging
 from typing import Optional
 
+import anyio
 from celery import Celery
 from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
@@ -63,7 +64,8 @@ def _error_doc(*pairs: tuple[int, str]) -> dict:
 
 
 @router.post("", status_code=202, response_model=JobOut, openapi_extra=_UPLOAD_DOC,
-             responses=_error_doc((400, "malformed request"), (411, "no Content-Length"),
+             responses=_error_doc((400, "malformed request"), (408, "the upload stalled"),
+                                  (411, "no Content-Length"),
                                   (413, "too many or too large files"),
                                   (422, "bad photos, cameras or params")))
 async def create_job(request: Request, response: Response,
@@ -72,7 +74,8 @@ async def create_job(request: Request, response: Response,
                      celery: Celery = Depends(get_celery)) -> JobOut:
     """Upload a photo set; the job is queued and its record returned (202)."""
     _check_upload_headers(request, settings)
-    form = await _read_form(request, settings)
+    form = await _read_form(Request(request.scope, _stall_limited(request.receive, settings.upload_idle_s)),
+                            settings)
     try:
         unknown = sorted(set(form.keys()) - set(FIELDS))
         if unknown:
@@ -105,6 +108,18 @@ def _check_upload_headers(request: Request, settings: Settings) -> None:
     if int(length) > settings.max_job_bytes:
         raise ApiError(413, "job_too_large", f"the upload is {length} bytes, more than "
                        f"{settings.max_job_bytes} (TREECORE_MAX_JOB_BYTES)")
+
+
+def _stall_limited(receive, seconds: float):
+    """``receive`` (the ASGI callable) that raises 408 ``upload_stalled`` when the client sends
+    nothing for ``seconds`` (``TREECORE_UPLOAD_IDLE_S``); Starlette then closes the parts it
+    spooled, and uvicorn the connection."""
+    async def limited():
+        with anyio.move_on_after(seconds):
+            return await receive()
+        raise ApiError(408, "upload_stalled", f"the upload sent nothing for {seconds:g} s "
+                           "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again")
+    return limited
 
 
 async def _read_form(request: Request, settings: Settings):

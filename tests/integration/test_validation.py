@@ -569,3 +569,38 @@ def test_an_upload_the_client_abandons_leaves_nothing_and_no_traceback(redis_db,
             assert leftovers(data_dir) == []
         finally:
             proc.stop()
+
+
+def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_path):
+    """A client that sends part of an upload and then nothing (a stalled link, a client that
+    hung) held its connection and its spooled parts for as long as it liked: uvicorn
+    sets no limit on reading a body. After ``TREECORE_UPLOAD_IDLE_S`` of silence it is now
+    answered 408 ``upload_stalled``, nothing of it stays, and the API goes on answering."""
+    import socket
+
+    from .conftest import service_env, start_api, tail
+
+    data_dir = tmp_path / "jobs"
+    proc, url = start_api(service_env(REDIS_URL, data_dir, TREECORE_UPLOAD_IDLE_S="1.5"), tmp_path)
+    try:
+        host, port = url.removeprefix("http://").split(":")
+        head = (b'--b\r\nContent-Disposition: form-data; name="photos"; filename="r_0.png"\r\n'
+                b"Content-Type: image/png\r\n\r\n\x89PNG" + b"x" * 200_000)
+        with socket.create_connection((host, int(port)), timeout=20) as conn:
+            conn.sendall(b"POST /jobs HTTP/1.1\r\nHost: x\r\n"
+                         b"Content-Type: multipart/form-data; boundary=b\r\n"
+                         b"Content-Length: %d\r\n\r\n" % (len(head) + 1_000_000) + head)
+            start = time.monotonic()
+            answer = b""
+            while chunk := conn.recv(65536):   # until the API closes the connection
+                answer += chunk
+            waited = time.monotonic() - start
+        status, _, body = answer.partition(b"\r\n\r\n")
+        assert status.startswith(b"HTTP/1.1 408"), answer[:500]
+        assert json.loads(body)["error"]["code"] == "upload_stalled", body
+        assert 1.4 < waited < 10, waited
+        assert httpx.get(url + "/healthz", timeout=5).status_code == 200
+        assert leftovers(data_dir) == []
+        assert "Traceback" not in tail(proc.log, 400)
+    finally:
+        proc.stop()
