@@ -113,12 +113,15 @@ def _check_upload_headers(request: Request, settings: Settings) -> None:
 def _stall_limited(receive, seconds: float):
     """``receive`` (the ASGI callable) that raises 408 ``upload_stalled`` when the client sends
     nothing for ``seconds`` (``TREECORE_UPLOAD_IDLE_S``); Starlette then closes the parts it
-    spooled, and uvicorn the connection."""
+    spooled. The 408 closes the connection (``Connection: close``, RFC 9110 15.5.9): uvicorn
+    would keep it, reading and dropping the rest of the body for as long as the client sent
+    it."""
     async def limited():
         with anyio.move_on_after(seconds):
             return await receive()
         raise ApiError(408, "upload_stalled", f"the upload sent nothing for {seconds:g} s "
-                           "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again")
+                           "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again",
+                       headers={"Connection": "close"})
     return limited
 
 

@@ -571,6 +571,13 @@ def test_an_upload_the_client_abandons_leaves_nothing_and_no_traceback(redis_db,
             proc.stop()
 
 
+_STALLING_PART = (b'--b\r\nContent-Disposition: form-data; name="photos"; filename="r_0.png"\r\n'
+                  b"Content-Type: image/png\r\n\r\n\x89PNG" + b"x" * 200_000)
+_STALLING_UPLOAD = (b"POST /jobs HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; boundary=b\r\n"
+                    b"Content-Length: %d\r\n\r\n" % (len(_STALLING_PART) + 1_000_000) + _STALLING_PART)
+"""The start of an upload whose body is a megabyte short: a client that stalls after it."""
+
+
 def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_path):
     """A client that sends part of an upload and then nothing (a stalled link, a client that
     hung) held its connection and its spooled parts for as long as it liked: uvicorn
@@ -584,12 +591,8 @@ def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_
     proc, url = start_api(service_env(REDIS_URL, data_dir, TREECORE_UPLOAD_IDLE_S="1.5"), tmp_path)
     try:
         host, port = url.removeprefix("http://").split(":")
-        head = (b'--b\r\nContent-Disposition: form-data; name="photos"; filename="r_0.png"\r\n'
-                b"Content-Type: image/png\r\n\r\n\x89PNG" + b"x" * 200_000)
         with socket.create_connection((host, int(port)), timeout=20) as conn:
-            conn.sendall(b"POST /jobs HTTP/1.1\r\nHost: x\r\n"
-                         b"Content-Type: multipart/form-data; boundary=b\r\n"
-                         b"Content-Length: %d\r\n\r\n" % (len(head) + 1_000_000) + head)
+            conn.sendall(_STALLING_UPLOAD)
             start = time.monotonic()
             answer = b""
             while chunk := conn.recv(65536):   # until the API closes the connection
@@ -602,5 +605,37 @@ def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_
         assert httpx.get(url + "/healthz", timeout=5).status_code == 200
         assert leftovers(data_dir) == []
         assert "Traceback" not in tail(proc.log, 400)
+    finally:
+        proc.stop()
+
+
+def test_a_408_closes_the_connection_though_the_client_sends_again(redis_db, tmp_path):
+    """After its 408 an upload's connection stayed open: uvicorn read and dropped the rest of
+    the body for as long as the client sent it (each byte put off its 5 s keep-alive close),
+    so a client that stalled, then sent a few bytes now and then, held the connection for
+    ever. The 408 says ``Connection: close`` and the API closes the connection with it."""
+    import socket
+
+    from .conftest import service_env, start_api
+
+    proc, url = start_api(service_env(REDIS_URL, tmp_path / "jobs", TREECORE_UPLOAD_IDLE_S="1"), tmp_path)
+    try:
+        host, port = url.removeprefix("http://").split(":")
+        with socket.create_connection((host, int(port)), timeout=10) as conn:
+            conn.sendall(_STALLING_UPLOAD)
+            answer = conn.recv(65536)
+            assert answer.startswith(b"HTTP/1.1 408"), answer[:500]
+            assert b"\r\nconnection: close\r\n" in answer.lower(), answer[:500]
+            conn.settimeout(0.5)
+            closed, start = False, time.monotonic()
+            while not closed and time.monotonic() - start < 8:
+                try:
+                    conn.sendall(b"x" * 10)     # the client goes on with its body
+                    closed = conn.recv(65536) == b""
+                except socket.timeout:
+                    continue
+                except OSError:                 # reset: closed while bytes were in flight
+                    closed = True
+            assert closed, "the connection was open 8 s after its 408"
     finally:
         proc.stop()
