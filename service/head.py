@@ -13,8 +13,9 @@ class HeadAsGet:
     """ASGI middleware: a HEAD is answered as its GET without the body (RFC 9110 9.3.2: the
     same status and headers), on every path, as Starlette's own routes answer it: a FastAPI
     route takes only the methods it names, so ``curl -I`` of a job, its preview or its GLB
-    was a 405. The GET's body is dropped as it is sent; a route whose body costs work to make
-    (the bundle's zip) asks ``is_head(request)`` and makes none. Not in the OpenAPI spec,
+    was a 405. The GET's body is dropped as it is sent (a file's too, where the server offers
+    Starlette the ``pathsend`` extension); a route whose body costs work to make (the
+    bundle's zip) asks ``is_head(request)`` and makes none. Not in the OpenAPI spec,
     which would list HEAD as a second operation of every GET."""
 
     def __init__(self, app):
@@ -27,7 +28,7 @@ class HeadAsGet:
 
         async def headers_only(message):
             nonlocal ended
-            if message["type"] == "http.response.body":
+            if message["type"] in ("http.response.body", "http.response.pathsend"):
                 if ended:
                     return
                 ended = True

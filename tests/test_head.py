@@ -62,3 +62,28 @@ def test_a_head_of_a_post_only_path_is_405_naming_post_and_a_put_names_head(fini
     assert r.status_code == 405 and r.headers["allow"] == "POST"
     r = client.put(f"/jobs/{job_id}/glb")
     assert r.status_code == 405 and r.headers["allow"] == "GET, HEAD"
+
+
+def test_a_file_a_server_would_send_by_its_path_is_not_sent_for_a_head():
+    """A server offering ASGI's ``http.response.pathsend`` gets a file's path from Starlette's
+    FileResponse, not its bytes: HeadAsGet passed that message on, so the server sent the
+    file for a HEAD."""
+    import anyio
+
+    from service.head import HeadAsGet
+    from starlette.responses import FileResponse
+
+    sent = []
+
+    async def server_send(message):
+        sent.append(message)
+
+    async def receive():
+        return {"type": "http.disconnect"}
+
+    scope = {"type": "http", "method": "HEAD", "path": "/f", "headers": [], "query_string": b"",
+             "extensions": {"http.response.pathsend": {}}, "asgi": {"spec_version": "2.4"}}
+    app = HeadAsGet(FileResponse(__file__))
+    anyio.run(app, scope, receive, server_send)
+    assert [m["type"] for m in sent] == ["http.response.start", "http.response.body"]
+    assert sent[1]["body"] == b"" and not sent[1]["more_body"]
