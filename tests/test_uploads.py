@@ -64,3 +64,24 @@ def test_a_pixel_limit_above_the_pipelines_is_taken_as_the_pipelines(monkeypatch
     assert f"TREECORE_MAX_PIXELS={MAX_PHOTO_PIXELS + 1} is above the pipeline's limit" in caplog.text
     monkeypatch.setenv("TREECORE_MAX_PIXELS", "1000")
     assert Settings().max_pixels == 1000
+
+
+def test_a_body_past_its_content_length_is_refused_as_it_arrives():
+    """Whatever frames a body (a server that reads past its Content-Length), the upload's
+    reader stops at the length the size checks passed, so no more is spooled."""
+    import anyio
+
+    from service.errors import ApiError
+    from service.routers.jobs import _guarded_body
+
+    messages = iter([{"type": "http.request", "body": b"x" * 60, "more_body": True}] * 3)
+
+    async def receive():
+        return next(messages)
+
+    body = _guarded_body(receive, 5.0, 100)
+    assert anyio.run(body)["body"] == b"x" * 60          # 60 of 100
+    with pytest.raises(ApiError) as raised:                # 120 of 100
+        anyio.run(body)
+    assert raised.value.status == 400 and "past its Content-Length of 100" in raised.value.message
+    assert raised.value.headers == {"Connection": "close"}

@@ -74,8 +74,8 @@ async def create_job(request: Request, response: Response,
                      celery: Celery = Depends(get_celery)) -> JobOut:
     """Upload a photo set; the job is queued and its record returned (202)."""
     _check_upload_headers(request, settings)
-    form = await _read_form(Request(request.scope, _stall_limited(request.receive, settings.upload_idle_s)),
-                            settings)
+    body = _guarded_body(request.receive, settings.upload_idle_s, int(request.headers["content-length"]))
+    form = await _read_form(Request(request.scope, body), settings)
     try:
         unknown = sorted(set(form.keys()) - set(FIELDS))
         if unknown:
@@ -105,22 +105,34 @@ def _check_upload_headers(request: Request, settings: Settings) -> None:
     length = request.headers.get("content-length")
     if length is None or not length.isdigit():
         raise ApiError(411, "length_required", "the upload needs a Content-Length header")
+    if "transfer-encoding" in request.headers:  # it frames the body, whatever the length says
+        raise ApiError(400, "bad_request", "send the upload with a Content-Length and no "
+                       "Transfer-Encoding (RFC 9112 6.3)")
     if int(length) > settings.max_job_bytes:
         raise ApiError(413, "job_too_large", f"the upload is {length} bytes, more than "
                        f"{settings.max_job_bytes} (TREECORE_MAX_JOB_BYTES)")
 
 
-def _stall_limited(receive, seconds: float):
+def _guarded_body(receive, seconds: float, length: int):
     """``receive`` (the ASGI callable) that raises 408 ``upload_stalled`` when the client sends
-    nothing for ``seconds`` (``TREECORE_UPLOAD_IDLE_S``); Starlette then closes the parts it
-    spooled. The 408 closes the connection (``Connection: close``, RFC 9110 15.5.9): uvicorn
-    would keep it, reading and dropping the rest of the body for as long as the client sent
-    it."""
+    nothing for ``seconds`` (``TREECORE_UPLOAD_IDLE_S``), and 400 when the body runs past its
+    ``length`` bytes (the checked Content-Length: so whatever frames the body, no more than
+    ``TREECORE_MAX_JOB_BYTES`` is spooled); Starlette then closes the parts it spooled. Both
+    close the connection (``Connection: close``, RFC 9110 15.5.9): uvicorn would keep it,
+    reading and dropping the rest of the body for as long as the client sent it."""
+    received = 0
+
     async def limited():
+        nonlocal received
         with anyio.move_on_after(seconds):
-            return await receive()
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > length:
+                raise ApiError(400, "bad_request", f"the body runs past its Content-Length of "
+                               f"{length} bytes", headers={"Connection": "close"})
+            return message
         raise ApiError(408, "upload_stalled", f"the upload sent nothing for {seconds:g} s "
-                           "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again",
+                       "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again",
                        headers={"Connection": "close"})
     return limited
 

@@ -639,3 +639,34 @@ def test_a_408_closes_the_connection_though_the_client_sends_again(redis_db, tmp
             assert closed, "the connection was open 8 s after its 408"
     finally:
         proc.stop()
+
+
+def test_an_upload_framed_by_chunks_beside_a_content_length_is_refused(redis_db, tmp_path):
+    """h11 takes a request with both a Content-Length and ``Transfer-Encoding: chunked`` and
+    frames its body by the chunks, so the 413 check of the declared length let through a
+    body of any size: it was spooled to disk whole, and only then refused by its size (here
+    300 kB past a limit of 2 kB; a client could fill the disk). Such an upload is now refused
+    before its body is read (RFC 9112 6.3)."""
+    import socket
+
+    from .conftest import service_env, start_api
+
+    data_dir = tmp_path / "jobs"
+    proc, url = start_api(service_env(REDIS_URL, data_dir, TREECORE_MAX_JOB_BYTES="2000"), tmp_path)
+    try:
+        host, port = url.removeprefix("http://").split(":")
+        part = _STALLING_PART + b"\r\n--b--\r\n"
+        chunks = b"".join(b"%x\r\n%s\r\n" % (len(part[k:k + 65536]), part[k:k + 65536])
+                          for k in range(0, len(part), 65536)) + b"0\r\n\r\n"
+        with socket.create_connection((host, int(port)), timeout=20) as conn:
+            conn.sendall(b"POST /jobs HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; boundary=b\r\n"
+                         b"Content-Length: 100\r\nTransfer-Encoding: chunked\r\n\r\n" + chunks)
+            answer = conn.recv(65536)
+            while answer.count(b"}") < 2 and (more := conn.recv(65536)):  # the whole JSON
+                answer += more
+        status, _, body = answer.partition(b"\r\n\r\n")
+        assert status.startswith(b"HTTP/1.1 400"), answer[:500]
+        assert "Transfer-Encoding" in json.loads(body)["error"]["message"], body
+        assert leftovers(data_dir) == []
+    finally:
+        proc.stop()
