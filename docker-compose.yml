@@ -26,7 +26,14 @@ services:
     build: .
     image: treecore:latest
     command: ["uvicorn", "service.app:app", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
-    environment: *treecore-env
+    environment:
+      <<: *treecore-env
+      # Two glibc malloc arenas instead of 8 per core: previews and GLBs render in anyio's
+      # threads and the kernels' pool, each thread's arena kept what its renders freed. With
+      # the heap trimmed after each render (service.files.release_heap) a burst of 48
+      # previews and 4 GLBs left an API process at about 350 MB, not 480 (trimmed, 16
+      # arenas) or 600-730 (neither); previews as fast. The workers keep glibc's default.
+      MALLOC_ARENA_MAX: "2"
     volumes:
       - jobs:/data/jobs
     ports:

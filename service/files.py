@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import ctypes.util
 import io
 import logging
 import weakref
@@ -200,6 +202,47 @@ _turns: "weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, dict[str, _Turn]]"
     weakref.WeakKeyDictionary()
 
 
+def _load_malloc_trim() -> Optional[Callable[[int], int]]:
+    """glibc's ``malloc_trim``, or None (another libc: musl, macOS)."""
+    try:
+        fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return fn
+
+
+_malloc_trim = _load_malloc_trim()
+
+
+def release_heap() -> bool:
+    """Give the C heap's free pages back to the system (glibc ``malloc_trim(0)``: every
+    arena, free pages inside the heaps too, not just at their tops); False without glibc.
+
+    A render frees its pixel and per-cell buffers when it ends, but glibc keeps the pages:
+    in the arena of the thread that allocated them (anyio's threads, the kernels' pool; up
+    to 8 arenas per core), and buffers under the mmap threshold, which rises to the largest
+    buffer freed so far (32 MB at most), come from those arenas. After two bursts of 48 new
+    512 px previews and 4 GLBs an API process had 700 MB resident, of which malloc held 481
+    MB in 16 arenas and used 124 (Python's objects, the cached atlases among them, stayed at
+    59 MB burst after burst), and it grew burst by burst to about 1 GB. Trimmed after each
+    render it stays near 450-500 MB, about 350 MB with MALLOC_ARENA_MAX=2 (docker-compose's
+    API). The trim takes 2-7 ms; previews are no slower."""
+    if _malloc_trim is None:
+        return False
+    _malloc_trim(0)
+    return True
+
+
+def _then_release_heap(make: Callable[[], object]) -> Callable[[], None]:
+    def run() -> None:
+        try:
+            make()
+        finally:
+            release_heap()  # in the render's thread, before the next render takes its turn
+    return run
+
+
 async def render_in_turn(make: Callable[[], object], at_once: int, key: Optional[str] = None) -> None:
     """Run ``make`` (a preview's or a GLB's render) in a thread, at most ``at_once`` of them
     at a time (``TREECORE_MAX_RENDERS``; one limiter per event loop). Those waiting wait in
@@ -219,6 +262,7 @@ async def render_in_turn(make: Callable[[], object], at_once: int, key: Optional
         limiter = _limiters[loop] = anyio.CapacityLimiter(at_once)
     elif limiter.total_tokens != at_once:
         limiter.total_tokens = at_once
+    make = _then_release_heap(make)
     if key is None:
         await anyio.to_thread.run_sync(make, limiter=limiter)
         return
