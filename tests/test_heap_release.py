@@ -54,6 +54,7 @@ def test_release_heap_gives_back_free_pages_that_a_live_block_pins_in_a_threads_
         blocks = [libc.malloc(64 << 10) for _ in range(3200)]
         for b in blocks:
             ctypes.memset(b, 1, 64 << 10)  # touched: resident
+        seen["allocated"] = _rss_mb()
         pin = libc.malloc(64 << 10)
         for b in blocks:
             libc.free(b)
@@ -61,9 +62,10 @@ def test_release_heap_gives_back_free_pages_that_a_live_block_pins_in_a_threads_
         seen["trimmed"] = _rss_mb() if files.release_heap() else None
         libc.free(pin)
 
-    before = _rss_mb()
     t = threading.Thread(target=in_thread)
     t.start()
     t.join()
-    assert seen["freed"] - before > 150, seen  # free() kept them
-    assert seen["freed"] - seen["trimmed"] > 150, (before, seen)
+    # free() kept them: RSS as high as with the blocks in use (measured from there, not from
+    # before they were taken: in a suite's process they may reuse pages glibc kept already)
+    assert seen["allocated"] - seen["freed"] < 50, seen
+    assert seen["freed"] - seen["trimmed"] > 150, seen
