@@ -1,4 +1,5 @@
 """The API's caches (previews, GLB variants) keep the newest files of a job, a bounded number."""
+import asyncio
 import os
 import threading
 import time
@@ -190,7 +191,7 @@ def test_a_request_cancelled_in_its_turn_lets_its_render_end_and_frees_the_turn(
                 for _ in range(3):
                     tg.start_soon(render_in_turn, make, 2)
                 await anyio.sleep(0.05)
-                limiter = next(iter(_limiters.values()))
+                limiter = _limiters[asyncio.get_running_loop()]  # not an earlier test's loop's
                 assert limiter.borrowed_tokens == 2 and limiter.statistics().tasks_waiting == 1
                 threading.Timer(0.4, release.set).start()  # after the cancel, at 0.2 s
         assert len(ran) == 2 and limiter.borrowed_tokens == 0  # the third never ran
