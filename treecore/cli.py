@@ -640,14 +640,61 @@ class Terminated(KeyboardInterrupt):
     keeps the last whole bundle."""
 
 
-def _raise_terminated(signum, frame) -> None:
-    raise Terminated()
+class _StopWhenSafe:
+    """Stops (SIGTERM as ``Terminated``, SIGINT as KeyboardInterrupt) raised in the main
+    thread at once, or, while it holds numba's compiler lock (compiling, loading or saving a
+    kernel), as soon as it lets go. Raised inside numba's compiler a stop left it half-way:
+    "RuntimeError: no compiled object yet" and a traceback instead of "terminated" (1 of 16
+    stops of a run on an empty numba cache), or LLVM objects whose ``__del__`` failed."""
+
+    def __init__(self):
+        self.depth = 0          # the main thread's nested holds of the compiler lock
+        self.pending = None     # the stop to raise when it lets go
+        self.listening = False
+
+    def install(self) -> None:
+        """In the main thread: the signal handlers, and (once) numba's lock listener."""
+        if not self.listening:
+            from numba.core import event
+
+            stops = self
+
+            class CompilerLock(event.Listener):
+                def on_start(self, _event):
+                    stops.held(+1)
+
+                def on_end(self, _event):
+                    stops.held(-1)
+
+            event.register("numba:compiler_lock", CompilerLock())
+            self.listening = True
+        signal.signal(signal.SIGTERM, self.stop)
+        signal.signal(signal.SIGINT, self.stop)
+
+    def stop(self, signum, frame) -> None:
+        stop = Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+        if self.depth:
+            self.pending = stop
+            return
+        raise stop()
+
+    def held(self, change: int) -> None:
+        """numba's compiler lock taken (+1) or let go (-1), in any thread."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        self.depth += change
+        if self.depth == 0 and self.pending is not None:
+            stop, self.pending = self.pending, None
+            raise stop()
+
+
+_stops = _StopWhenSafe()
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _raise_terminated)
+        _stops.install()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
