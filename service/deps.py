@@ -13,6 +13,7 @@ from worker.jobs import JobStore
 from worker.settings import Settings, get_settings
 
 from .errors import ApiError
+from .files import gone
 
 __all__ = ["get_settings", "get_store", "get_celery", "require_token", "job_record"]
 
@@ -45,5 +46,5 @@ def job_record(job_id: str, store: JobStore = Depends(get_store)) -> dict:
     """The record of job ``job_id``; 404 for an unknown (or deleted) job."""
     record = store.get(job_id)
     if record is None:
-        raise ApiError(404, "not_found", f"no job {job_id!r}")
+        raise gone(job_id)
     return record

@@ -17,7 +17,7 @@ from starlette import responses
 from treecore.errors import InputError
 from treecore.params import RenderParams
 
-from .errors import ApiError
+from .errors import ApiError, error_response
 
 try:
     from starlette.responses import MalformedRangeHeader, RangeNotSatisfiable
@@ -155,8 +155,6 @@ class FileResponse(responses.FileResponse):
             error = None if started or self.missing is None or Path(self.path).is_file() else self.missing()
             if error is None:
                 raise
-            from .errors import error_response
-
             await error_response(error.status, error.code, error.message, error.headers)(scope, receive, send)
 
     @classmethod
@@ -331,5 +329,6 @@ def job_deleted(job_dir: Path) -> bool:
 
 
 def gone(job_id: str) -> ApiError:
-    """The 404 of a job deleted during the request (``deps.job_record``'s answer)."""
+    """The 404 of a job unknown or deleted (``deps.job_record``'s, and that of a job
+    deleted during the request)."""
     return ApiError(404, "not_found", f"no job {job_id!r}")

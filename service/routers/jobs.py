@@ -73,8 +73,8 @@ async def create_job(request: Request, response: Response,
                      store: JobStore = Depends(get_store),
                      celery: Celery = Depends(get_celery)) -> JobOut:
     """Upload a photo set; the job is queued and its record returned (202)."""
-    _check_upload_headers(request, settings)
-    body = _guarded_body(request.receive, settings.upload_idle_s, int(request.headers["content-length"]))
+    length = _check_upload_headers(request, settings)
+    body = _guarded_body(request.receive, settings.upload_idle_s, length)
     form = await _read_form(Request(request.scope, body), settings)
     try:
         unknown = sorted(set(form.keys()) - set(FIELDS))
@@ -95,9 +95,10 @@ async def create_job(request: Request, response: Response,
     return job_out(record)
 
 
-def _check_upload_headers(request: Request, settings: Settings) -> None:
-    """400 unless multipart, 411 without a Content-Length, 413 over TREECORE_MAX_JOB_BYTES:
-    before a byte of the body is read."""
+def _check_upload_headers(request: Request, settings: Settings) -> int:
+    """The upload's Content-Length, checked before a byte of the body is read: 400 unless
+    multipart or with a Transfer-Encoding, 411 without a Content-Length, 413 over
+    TREECORE_MAX_JOB_BYTES."""
     content_type = request.headers.get("content-type", "")
     if not content_type.lower().startswith("multipart/form-data"):
         raise ApiError(400, "bad_request", "send multipart/form-data with the fields photos "
@@ -111,6 +112,7 @@ def _check_upload_headers(request: Request, settings: Settings) -> None:
     if int(length) > settings.max_job_bytes:
         raise ApiError(413, "job_too_large", f"the upload is {length} bytes, more than "
                        f"{settings.max_job_bytes} (TREECORE_MAX_JOB_BYTES)")
+    return int(length)
 
 
 def _guarded_body(receive, seconds: float, length: int):

@@ -119,7 +119,7 @@ def hull_box(cameras: list[Camera], masks: list[np.ndarray], *, resolution: int 
     keep = keep.astype(bool) & (seen >= max(2, (len(cameras) + 1) // 2))  # in frame for at least half the views
     if not keep.any():
         raise EmptyHullError("the visual hull of the alpha masks is empty: the views disagree on "
-                         "where the tree is (check cameras and alpha)")
+                             "where the tree is (check cameras and alpha)")
     voxel = 2 * radius / resolution
     lo = pts[keep].min(0) - voxel
     hi = pts[keep].max(0) + voxel
