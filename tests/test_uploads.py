@@ -79,9 +79,63 @@ def test_a_body_past_its_content_length_is_refused_as_it_arrives():
     async def receive():
         return next(messages)
 
-    body = _guarded_body(receive, 5.0, 100)
+    body = _guarded_body(receive, Settings(upload_idle_s=5.0), 100)
     assert anyio.run(body)["body"] == b"x" * 60          # 60 of 100
     with pytest.raises(ApiError) as raised:                # 120 of 100
         anyio.run(body)
     assert raised.value.status == 400 and "past its Content-Length of 100" in raised.value.message
     assert raised.value.headers == {"Connection": "close"}
+
+
+def _paced_body(settings: Settings, chunk: int, every_s: float, chunks: int):
+    """What ``_guarded_body`` does with a client that sends ``chunk`` bytes every ``every_s``
+    seconds, ``chunks`` times: ``(bytes it took, seconds, the ApiError or None)``."""
+    import time
+
+    import anyio
+
+    from service.routers.jobs import _guarded_body
+
+    async def receive():
+        await anyio.sleep(every_s)
+        return {"type": "http.request", "body": b"x" * chunk, "more_body": True}
+
+    async def read():
+        body, taken = _guarded_body(receive, settings, chunk * chunks), 0
+        for _ in range(chunks):
+            taken += len((await body())["body"])
+        return taken
+
+    start = time.monotonic()
+    try:
+        return anyio.run(read), time.monotonic() - start, None
+    except ApiError as exc:
+        return None, time.monotonic() - start, exc
+
+
+def test_an_upload_that_trickles_is_answered_408_once_under_its_rate():
+    """A client that sent a byte a little more often than ``TREECORE_UPLOAD_IDLE_S`` held its
+    connection for ever. Past the idle time, an upload's average since its start must stay
+    at ``TREECORE_UPLOAD_MIN_BPS``: here 10 bytes every 0.1 s (100 B/s) against 400 B/s
+    after 0.3 s, so the body falls behind at 0.3 + received / 400 s, about 0.4 s."""
+    _, seconds, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=400), 10, 0.1, 100)
+    assert error is not None and error.status == 408 and error.code == "upload_too_slow", error
+    assert "TREECORE_UPLOAD_MIN_BPS" in error.message and error.headers == {"Connection": "close"}
+    assert 0.35 < seconds < 1.0, seconds
+
+
+def test_an_upload_at_its_rate_is_read_whole():
+    """The same client at 1000 B/s, over the limit, is read to its end though it takes far
+    longer than the idle time; with no rate limit (0) so is the trickle."""
+    taken, seconds, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=400), 50, 0.05, 20)
+    assert error is None and taken == 1000 and seconds > 0.9, (error, seconds)
+    taken, _, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=0), 1, 0.05, 20)
+    assert error is None and taken == 20, error
+
+
+def test_an_upload_that_goes_silent_is_answered_stalled_not_slow():
+    """Silence is named as such: ``upload_stalled`` after the idle time, while the body is
+    still ahead of its rate."""
+    _, seconds, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=1), 10, 0.5, 3)
+    assert error is not None and error.code == "upload_stalled", error
+    assert 0.25 < seconds < 0.45, seconds

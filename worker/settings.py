@@ -47,7 +47,14 @@ class Settings(BaseSettings):
     """Longest an upload may send nothing (between two reads of its body): then it is
     answered 408 ``upload_stalled`` and nothing of it is kept. Without it, a client that
     stalled held its connection and spooled parts for ever (uvicorn sets no limit on reading
-    a body; one that sends a little more often than this is not stopped)."""
+    a body)."""
+    upload_min_bps: int = Field(4096, ge=0)
+    """Slowest an upload may average, in bytes a second: from ``upload_idle_s`` after its
+    start on, the body must have brought at least this much a second since the start, or it
+    is answered 408 ``upload_too_slow`` and nothing of it is kept. This stops a client that
+    trickles a byte a little more often than ``upload_idle_s`` and so held its connection
+    for ever; 4096 (32 kbit/s) is slower than any link that would send 20 photos. 0: no
+    such limit."""
     max_preview_pixels: int = Field(4096 * 4096, ge=256)
     """Largest width x height of an on-demand preview."""
     max_cached_files: int = Field(64, ge=1)

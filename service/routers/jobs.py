@@ -64,7 +64,7 @@ def _error_doc(*pairs: tuple[int, str]) -> dict:
 
 
 @router.post("", status_code=202, response_model=JobOut, openapi_extra=_UPLOAD_DOC,
-             responses=_error_doc((400, "malformed request"), (408, "the upload stalled"),
+             responses=_error_doc((400, "malformed request"), (408, "the upload stalled or trickled"),
                                   (411, "no Content-Length"),
                                   (413, "too many or too large files"),
                                   (422, "bad photos, cameras or params")))
@@ -74,7 +74,7 @@ async def create_job(request: Request, response: Response,
                      celery: Celery = Depends(get_celery)) -> JobOut:
     """Upload a photo set; the job is queued and its record returned (202)."""
     length = _check_upload_headers(request, settings)
-    body = _guarded_body(request.receive, settings.upload_idle_s, length)
+    body = _guarded_body(request.receive, settings, length)
     form = await _read_form(Request(request.scope, body), settings)
     try:
         unknown = sorted(set(form.keys()) - set(FIELDS))
@@ -115,25 +115,39 @@ def _check_upload_headers(request: Request, settings: Settings) -> int:
     return int(length)
 
 
-def _guarded_body(receive, seconds: float, length: int):
+def _guarded_body(receive, settings: Settings, length: int):
     """``receive`` (the ASGI callable) that raises 408 ``upload_stalled`` when the client sends
-    nothing for ``seconds`` (``TREECORE_UPLOAD_IDLE_S``), and 400 when the body runs past its
-    ``length`` bytes (the checked Content-Length: so whatever frames the body, no more than
-    ``TREECORE_MAX_JOB_BYTES`` is spooled); Starlette then closes the parts it spooled. Both
+    nothing for ``TREECORE_UPLOAD_IDLE_S``, 408 ``upload_too_slow`` when, that long after the
+    start, the body has averaged less than ``TREECORE_UPLOAD_MIN_BPS`` since it (a client
+    trickling a byte now and then), and 400 when the body runs past its ``length`` bytes (the
+    checked Content-Length: so whatever frames the body, no more than
+    ``TREECORE_MAX_JOB_BYTES`` is spooled); Starlette then closes the parts it spooled. All
     close the connection (``Connection: close``, RFC 9110 15.5.9): uvicorn would keep it,
     reading and dropping the rest of the body for as long as the client sent it."""
-    received = 0
+    idle, rate = settings.upload_idle_s, settings.upload_min_bps
+    start, received = None, 0
 
     async def limited():
-        nonlocal received
-        with anyio.move_on_after(seconds):
+        nonlocal start, received
+        now = anyio.current_time()
+        start = now if start is None else start
+        # the body is on time while received >= rate * (elapsed - idle)
+        due = start + idle + received / rate if rate else now + idle
+        slow = due < now + idle
+        with anyio.move_on_at(min(due, now + idle)):
             message = await receive()
             received += len(message.get("body", b""))
             if received > length:
                 raise ApiError(400, "bad_request", f"the body runs past its Content-Length of "
                                f"{length} bytes", headers={"Connection": "close"})
             return message
-        raise ApiError(408, "upload_stalled", f"the upload sent nothing for {seconds:g} s "
+        if slow:
+            elapsed = anyio.current_time() - start
+            raise ApiError(408, "upload_too_slow", f"the upload brought {received} bytes in "
+                           f"{elapsed:.0f} s: under {rate} bytes a second since its start, once "
+                           f"{idle:g} s had passed (TREECORE_UPLOAD_MIN_BPS); nothing of it was "
+                           "kept: send it again", headers={"Connection": "close"})
+        raise ApiError(408, "upload_stalled", f"the upload sent nothing for {idle:g} s "
                        "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again",
                        headers={"Connection": "close"})
     return limited

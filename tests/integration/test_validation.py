@@ -609,6 +609,45 @@ def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_
         proc.stop()
 
 
+def test_an_upload_that_trickles_is_answered_408_and_leaves_nothing(redis_db, tmp_path):
+    """A client that sent a byte a little more often than ``TREECORE_UPLOAD_IDLE_S`` was never
+    stopped: it held its connection and spooled parts for as long as it liked. Past the idle
+    time an upload must average ``TREECORE_UPLOAD_MIN_BPS`` since its start: here 200 kB at
+    once, then a byte every 0.3 s, against 100 kB/s after 1 s, is answered at about 3 s."""
+    import socket
+
+    from .conftest import service_env, start_api, tail
+
+    data_dir = tmp_path / "jobs"
+    proc, url = start_api(service_env(REDIS_URL, data_dir, TREECORE_UPLOAD_IDLE_S="1",
+                                      TREECORE_UPLOAD_MIN_BPS="100000"), tmp_path)
+    try:
+        host, port = url.removeprefix("http://").split(":")
+        with socket.create_connection((host, int(port)), timeout=20) as conn:
+            conn.sendall(_STALLING_UPLOAD)
+            start, answer = time.monotonic(), b""
+            conn.settimeout(0.3)
+            while time.monotonic() - start < 15:
+                try:
+                    chunk = conn.recv(65536)
+                except socket.timeout:
+                    conn.sendall(b"x")          # the trickle: never silent for the idle time
+                    continue
+                if not chunk:                   # the API closed the connection
+                    break
+                answer += chunk
+            waited = time.monotonic() - start
+        status, _, body = answer.partition(b"\r\n\r\n")
+        assert status.startswith(b"HTTP/1.1 408"), answer[:500]
+        assert json.loads(body)["error"]["code"] == "upload_too_slow", body
+        assert 2.5 < waited < 10, waited
+        assert httpx.get(url + "/healthz", timeout=5).status_code == 200
+        assert leftovers(data_dir) == []
+        assert "Traceback" not in tail(proc.log, 400)
+    finally:
+        proc.stop()
+
+
 def test_a_408_closes_the_connection_though_the_client_sends_again(redis_db, tmp_path):
     """After its 408 an upload's connection stayed open: uvicorn read and dropped the rest of
     the body for as long as the client sent it (each byte put off its 5 s keep-alive close),
