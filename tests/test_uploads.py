@@ -87,9 +87,10 @@ def test_a_body_past_its_content_length_is_refused_as_it_arrives():
     assert raised.value.headers == {"Connection": "close"}
 
 
-def _paced_body(settings: Settings, chunk: int, every_s: float, chunks: int):
+def _paced_body(settings: Settings, chunk: int, every_s: float, chunks: int, server_s: float = 0.0):
     """What ``_guarded_body`` does with a client that sends ``chunk`` bytes every ``every_s``
-    seconds, ``chunks`` times: ``(bytes it took, seconds, the ApiError or None)``."""
+    seconds, ``chunks`` times, read by a server that takes ``server_s`` seconds between two
+    reads: ``(bytes it took, seconds, the ApiError or None)``."""
     import time
 
     import anyio
@@ -104,6 +105,7 @@ def _paced_body(settings: Settings, chunk: int, every_s: float, chunks: int):
         body, taken = _guarded_body(receive, settings, chunk * chunks), 0
         for _ in range(chunks):
             taken += len((await body())["body"])
+            await anyio.sleep(server_s)
         return taken
 
     start = time.monotonic()
@@ -131,6 +133,14 @@ def test_an_upload_at_its_rate_is_read_whole():
     assert error is None and taken == 1000 and seconds > 0.9, (error, seconds)
     taken, _, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=0), 1, 0.05, 20)
     assert error is None and taken == 20, error
+
+
+def test_a_server_slow_to_read_does_not_count_against_the_upload():
+    """Only the time spent waiting for the client counts: a server busy between its reads
+    (its disk, its threads) leaves a prompt client on time, here 10 bytes at once per read,
+    0.1 s apart, against 400 B/s after 0.3 s."""
+    taken, seconds, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=400), 10, 0.0, 10, 0.1)
+    assert error is None and taken == 100 and seconds > 0.9, (error, seconds)
 
 
 def test_an_upload_that_goes_silent_is_answered_stalled_not_slow():

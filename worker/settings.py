@@ -49,9 +49,10 @@ class Settings(BaseSettings):
     stalled held its connection and spooled parts for ever (uvicorn sets no limit on reading
     a body)."""
     upload_min_bps: int = Field(4096, ge=0)
-    """Slowest an upload may average, in bytes a second: from ``upload_idle_s`` after its
-    start on, the body must have brought at least this much a second since the start, or it
-    is answered 408 ``upload_too_slow`` and nothing of it is kept. This stops a client that
+    """Slowest an upload may average, in bytes a second: once the API has waited
+    ``upload_idle_s`` for its body, the body must have brought at least this much a second of
+    the waiting (the time the API spends between reads is not counted), or it is answered
+    408 ``upload_too_slow`` and nothing of it is kept. This stops a client that
     trickles a byte a little more often than ``upload_idle_s`` and so held its connection
     for ever; 4096 (32 kbit/s) is slower than any link that would send 20 photos. 0: no
     such limit."""

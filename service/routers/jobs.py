@@ -117,36 +117,35 @@ def _check_upload_headers(request: Request, settings: Settings) -> int:
 
 def _guarded_body(receive, settings: Settings, length: int):
     """``receive`` (the ASGI callable) that raises 408 ``upload_stalled`` when the client sends
-    nothing for ``TREECORE_UPLOAD_IDLE_S``, 408 ``upload_too_slow`` when, that long after the
-    start, the body has averaged less than ``TREECORE_UPLOAD_MIN_BPS`` since it (a client
-    trickling a byte now and then), and 400 when the body runs past its ``length`` bytes (the
-    checked Content-Length: so whatever frames the body, no more than
-    ``TREECORE_MAX_JOB_BYTES`` is spooled); Starlette then closes the parts it spooled. All
+    nothing for ``TREECORE_UPLOAD_IDLE_S``; 408 ``upload_too_slow`` when, that long into the
+    body, it has averaged less than ``TREECORE_UPLOAD_MIN_BPS`` (a client trickling a byte now
+    and then; the time counted is the time spent waiting for the body, so a server slow to
+    read it does not count against the client); and 400 when the body runs past its
+    ``length`` bytes (the checked Content-Length: so whatever frames the body, no more than
+    ``TREECORE_MAX_JOB_BYTES`` is spooled). Starlette then closes the parts it spooled. All
     close the connection (``Connection: close``, RFC 9110 15.5.9): uvicorn would keep it,
     reading and dropping the rest of the body for as long as the client sent it."""
     idle, rate = settings.upload_idle_s, settings.upload_min_bps
-    start, received = None, 0
+    waited, received = 0.0, 0   # seconds spent in receive (the client's time, not ours), bytes
 
     async def limited():
-        nonlocal start, received
-        now = anyio.current_time()
-        start = now if start is None else start
-        # the body is on time while received >= rate * (elapsed - idle)
-        due = start + idle + received / rate if rate else now + idle
-        slow = due < now + idle
-        with anyio.move_on_at(min(due, now + idle)):
+        nonlocal waited, received
+        # the seconds this read may take: the body is on time while received >= rate * (waited - idle)
+        budget = idle + received / rate - waited if rate else idle
+        start = anyio.current_time()
+        with anyio.move_on_after(max(0.0, min(idle, budget))):
             message = await receive()
+            waited += anyio.current_time() - start
             received += len(message.get("body", b""))
             if received > length:
                 raise ApiError(400, "bad_request", f"the body runs past its Content-Length of "
                                f"{length} bytes", headers={"Connection": "close"})
             return message
-        if slow:
-            elapsed = anyio.current_time() - start
+        if budget < idle:
             raise ApiError(408, "upload_too_slow", f"the upload brought {received} bytes in "
-                           f"{elapsed:.0f} s: under {rate} bytes a second since its start, once "
-                           f"{idle:g} s had passed (TREECORE_UPLOAD_MIN_BPS); nothing of it was "
-                           "kept: send it again", headers={"Connection": "close"})
+                           f"{waited + max(budget, 0.0):.0f} s: under {rate} bytes a second once {idle:g} s "
+                           "had passed (TREECORE_UPLOAD_MIN_BPS); nothing of it was kept: send "
+                           "it again", headers={"Connection": "close"})
         raise ApiError(408, "upload_stalled", f"the upload sent nothing for {idle:g} s "
                        "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again",
                        headers={"Connection": "close"})
