@@ -97,6 +97,36 @@ def test_kermit_stored_sideways_with_its_exif_tag_calibrates_upright(tmp_path):
     assert estimate_up(cams, view_orientations(photoset.views)) @ [0, 0, 1] > 0.9
 
 
+def test_photos_named_with_spaces_or_hashes_and_webp_photos_register(tmp_path):
+    """COLMAP's pair list splits a line at spaces and skips one starting with '#': photos
+    named "Photo 1.jpg" or "#3.jpg" were never matched, and the run failed or left them out
+    with a warning about overlap. pycolmap decodes no WebP: a set of them ended in a
+    traceback (IndexError), or a WebP photo was dropped as featureless. COLMAP now sees
+    stand-ins (links, a WebP as PNG) and the model and transforms.json name the photos."""
+    import cv2
+    import pycolmap
+
+    odd = tmp_path / "odd"
+    odd.mkdir()
+    names = []
+    for k, path in enumerate(sorted(_kermit().glob("*.jpg"))):
+        name = (f"Photo {k}.webp" if k < 4 else f"#{k}.jpg" if k % 2 else f"IMG {k} (copy).jpg")
+        if name.endswith(".webp"):
+            assert cv2.imwrite(str(odd / name), cv2.imread(str(path)))
+        else:
+            shutil.copy(path, odd / name)
+        names.append(name)
+    report = calibrate_folder(odd, tmp_path / "calib", CalibrateParams())
+    assert report["total"] == 11 and report["registered"] >= 10, report
+    meta = json.loads((tmp_path / "calib" / "transforms.json").read_text())
+    assert {Path(f["file_path"]).name for f in meta["frames"]} <= set(names)
+    model = pycolmap.Reconstruction(str(tmp_path / "calib" / "sparse" / "0"))
+    assert {image.name for image in model.images.values()} <= set(names)
+    photoset = load_transforms(tmp_path / "calib" / "transforms.json")
+    assert {v.image_path.name for v in photoset.views} <= set(names)
+    assert any(v.image_path.suffix == ".webp" for v in photoset.views)
+
+
 def test_one_photo_is_an_input_error(tmp_path):
     photos = _kermit()
     (tmp_path / "one").mkdir()

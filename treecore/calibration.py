@@ -23,6 +23,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from dataclasses import dataclass
 from itertools import combinations
 from pathlib import Path
 from typing import Iterator, Optional
@@ -31,7 +32,7 @@ import numpy as np
 
 from .camera import Camera, shown_axes
 from .errors import CalibrationError, InputError
-from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
+from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image, write_image
 from .jsonio import write_json
 from .params import CalibrateParams
 from .paths import remove_stale_work, replace_dir, work_dir
@@ -44,6 +45,9 @@ __all__ = ["calibrate_folder", "match_pairs", "normalise_scene"]
 
 _MIN_KEYPOINTS = 64
 """A photo with fewer SIFT keypoints than this is reported as featureless."""
+
+_COLMAP_CANNOT_READ = (".webp",)
+"""Photo extensions pycolmap 4.2 does not decode (``Bitmap.read`` gives None): staged as PNG."""
 
 
 # --------------------------------------------------------------------------- public API
@@ -155,19 +159,51 @@ def _reconstruct(pycolmap, photos_dir: Path, names: list[str], work: Path,
             pycolmap.set_random_seed(params.seed)
         database = work / "database.db"
         t = time.perf_counter()
-        _extract(pycolmap, database, photos_dir, names, params, lambda k: progress(k, 3 * n))
+        staged = _stage(photos_dir, names, work / "images")
+        _extract(pycolmap, database, photos_dir, staged, names, params,
+                 lambda k: progress(k, 3 * n))
         seconds["extract"] = time.perf_counter() - t
 
         t = time.perf_counter()
         pairs, kind = match_pairs(names, params)
-        _match(pycolmap, database, work, pairs, params, lambda k: progress(n + k, 3 * n), n)
+        _match(pycolmap, database, work, [(staged.of[a], staged.of[b]) for a, b in pairs],
+               params, lambda k: progress(n + k, 3 * n), n)
         seconds["match"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        rec = _map(pycolmap, database, photos_dir, work / "sparse", params, n,
+        rec = _map(pycolmap, database, photos_dir, staged.folder, work / "sparse", params, n,
                    lambda k: progress(2 * n + k, 3 * n))
+        for image in rec.images.values():  # the model names the photos, not their stand-ins
+            image.name = staged.photo[image.name]
         seconds["map"] = time.perf_counter() - t
     return rec, pairs, kind, seconds
+
+
+@dataclass(frozen=True)
+class _Staged:
+    """The photos as COLMAP is given them: ``folder`` holds a stand-in for each, named
+    ``0000.jpg``, ``0001.png``, ... (``of``: photo name -> stand-in name; ``photo``: back).
+    COLMAP's pair list splits a line at spaces and skips one starting with '#', so photos
+    named "Photo 1.jpg" or "#3.jpg" were never matched; and pycolmap decodes no WebP."""
+    folder: Path
+    of: dict[str, str]
+    photo: dict[str, str]
+
+
+def _stage(photos_dir: Path, names: list[str], folder: Path) -> _Staged:
+    """A symbolic link in ``folder`` to each photo COLMAP reads, and a PNG of the stored
+    pixels of each it cannot (``_COLMAP_CANNOT_READ``)."""
+    folder.mkdir()
+    of = {}
+    for k, name in enumerate(names):
+        source, suffix = photos_dir / name, Path(name).suffix.lower()
+        if suffix in _COLMAP_CANNOT_READ:
+            of[name] = f"{k:04d}.png"
+            write_image(folder / of[name], read_image(source, uint8=True))
+        else:
+            of[name] = f"{k:04d}{suffix}"
+            os.symlink(os.path.realpath(source), folder / of[name])
+    return _Staged(folder, of, {v: k for k, v in of.items()})
 
 
 def _registered(rec, names: list[str], photos_dir: Path,
@@ -418,9 +454,10 @@ def _digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def _extract(pycolmap, database: Path, photos_dir: Path, names: list[str],
+def _extract(pycolmap, database: Path, photos_dir: Path, staged: _Staged, names: list[str],
              params: CalibrateParams, progress) -> None:
-    """SIFT features into ``database``, a few photos per call to report progress."""
+    """SIFT features of the photos ``names`` of ``photos_dir`` (their stand-ins ``staged``)
+    into ``database``, a few photos per call to report progress."""
     sizes = {image_size(photos_dir / name) for name in names}
     single = params.single_camera and len(sizes) == 1
     reader = pycolmap.ImageReaderOptions()
@@ -439,23 +476,29 @@ def _extract(pycolmap, database: Path, photos_dir: Path, names: list[str],
     for start in range(0, len(names), chunk):
         batch = names[start:start + chunk]
         try:
-            pycolmap.extract_features(database, photos_dir, image_names=batch, camera_mode=mode,
-                                      reader_options=reader, extraction_options=extraction,
-                                      device=pycolmap.Device.cpu)
+            pycolmap.extract_features(database, staged.folder,
+                                      image_names=[staged.of[name] for name in batch],
+                                      camera_mode=mode, reader_options=reader,
+                                      extraction_options=extraction, device=pycolmap.Device.cpu)
         except Exception as exc:  # pycolmap raises RuntimeError/ValueError
             raise CalibrationError(f"{photos_dir}: feature extraction failed on "
                                    f"{_names(batch)} ({exc})") from None
         if single and start == 0:  # later batches join the first batch's camera
             db = pycolmap.Database.open(database)
             try:
-                reader.existing_camera_id = db.read_all_cameras()[0].camera_id
+                cameras = db.read_all_cameras()
             finally:
                 db.close()
+            if not cameras:
+                raise CalibrationError(f"{photos_dir}: COLMAP read none of the photos "
+                                       f"{_names(batch)}")
+            reader.existing_camera_id = cameras[0].camera_id
         done += len(batch)
         progress(done)
     db = pycolmap.Database.open(database)
     try:
-        counts = {im.name: db.num_keypoints_for_image(im.image_id) for im in db.read_all_images()}
+        counts = {staged.photo[im.name]: db.num_keypoints_for_image(im.image_id)
+                  for im in db.read_all_images()}
     finally:
         db.close()
     poor = [name for name in names if counts.get(name, 0) < _MIN_KEYPOINTS]
@@ -505,9 +548,10 @@ def _match(pycolmap, database: Path, work: Path, pairs, params: CalibrateParams,
                                "recognisable from one to the next")
 
 
-def _map(pycolmap, database: Path, photos_dir: Path, sparse: Path, params: CalibrateParams,
-         n_images: int, progress):
-    """Incremental mapping; the largest model."""
+def _map(pycolmap, database: Path, photos_dir: Path, images: Path, sparse: Path,
+         params: CalibrateParams, n_images: int, progress):
+    """Incremental mapping of the photos of ``photos_dir`` (the folder ``images`` of their
+    stand-ins); the largest model."""
     sparse.mkdir(exist_ok=True)
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = params.num_threads
@@ -529,7 +573,7 @@ def _map(pycolmap, database: Path, photos_dir: Path, sparse: Path, params: Calib
         progress(min(count[0], n_images))
 
     try:
-        models = pycolmap.incremental_mapping(database, photos_dir, sparse, opts,
+        models = pycolmap.incremental_mapping(database, images, sparse, opts,
                                               initial_image_pair_callback=next_image,
                                               next_image_callback=next_image)
     except Exception as exc:
