@@ -127,6 +127,23 @@ def test_photos_named_with_spaces_or_hashes_and_webp_photos_register(tmp_path):
     assert any(v.image_path.suffix == ".webp" for v in photoset.views)
 
 
+def test_photos_named_alike_but_for_their_extension_are_refused_before_any_work(tmp_path):
+    """``kermit000.jpg`` beside ``kermit000.png`` (an edited copy; renders written into the
+    photo folder) calibrated, and the run failed only after the structure from motion,
+    naming a transforms.json in a deleted work folder; ``treecore calibrate`` wrote a
+    transforms.json that treecore itself refused. Both are now refused at once, naming the
+    photos, and nothing is written."""
+    photos = tmp_path / "photos"
+    shutil.copytree(_kermit(), photos)
+    shutil.copy(photos / "kermit005.jpg", photos / "kermit000.png")
+    shutil.copy(photos / "kermit006.jpg", photos / "kermit001.TIF")
+    with pytest.raises(InputError, match=r"photos share a name but for their extension: "
+                                         r"kermit000.jpg and kermit000.png; kermit001.TIF and "
+                                         r"kermit001.jpg"):
+        calibrate_folder(photos, tmp_path / "calib", CalibrateParams())
+    assert not (tmp_path / "calib").exists()
+
+
 def test_one_photo_is_an_input_error(tmp_path):
     photos = _kermit()
     (tmp_path / "one").mkdir()

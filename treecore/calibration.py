@@ -36,7 +36,8 @@ from .imageio import IMAGE_EXTENSIONS, image_orientation, image_size, read_image
 from .jsonio import write_json
 from .params import CalibrateParams
 from .paths import remove_stale_work, replace_dir, work_dir
-from .photoset import check_photo_pixels, is_photo_name, is_trimap_name, list_photos, load_colmap
+from .photoset import (check_photo_pixels, is_photo_name, is_trimap_name, list_photos, load_colmap,
+                       stem)
 from .progress import Progress
 
 log = logging.getLogger(__name__)
@@ -408,6 +409,11 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
         raise InputError(f"{photos_dir}: {found}; calibration needs at least {min_photos} photos of the "
                          f"tree from different viewpoints (20-30 around it){passed_over}"
                          f"{_photos_below(photos_dir) if not photos else ''}")
+    same = _same_stems(photos)
+    if same:
+        raise InputError(f"{photos_dir}: photos share a name but for their extension: {same}; "
+                         "a photo's frame and outputs are named without it: rename or remove "
+                         "one of each")
     if passed_over:
         # the folder an argument, not in the text: the CLI names the user's for a job's link
         log.warning("%s: calibrating %d photos%s", photos_dir, len(photos), passed_over)
@@ -429,6 +435,16 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
         log.warning("%s: photos %s are identical copies; at most one of them can register",
                     photos_dir, ", ".join(group))
     return photos
+
+
+def _same_stems(photos: list[Path]) -> str:
+    """"a.jpg and a.png; b.JPG and b.tif" for the photos whose names differ only in their
+    extension (``photoset.stem``), the first five groups; "" when there are none."""
+    by_stem: dict[str, list[str]] = {}
+    for p in photos:
+        by_stem.setdefault(stem(p.name), []).append(p.name)
+    groups = [" and ".join(group) for group in by_stem.values() if len(group) > 1]
+    return "; ".join(groups[:5]) + (" ..." if len(groups) > 5 else "")
 
 
 def _unreadable(photos: list[Path]) -> list[str]:
