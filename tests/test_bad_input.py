@@ -426,6 +426,32 @@ def test_a_runs_warnings_name_the_photo_folder_not_the_jobs_link_to_it(tmp_path,
     assert caplog.records[-1].args == ("x",)
 
 
+def test_a_runs_errors_after_calibration_name_the_photo_as_the_user_gave_it(tmp_path, monkeypatch, caplog):
+    """A calibrated frame's file_path leads from the job's calibrate/ folder to the photo
+    (``calibrate/../../../photos/a.jpg``): an error of the matte stage named
+    "/tmp/.b.work-vm-1-ab/calibrate/../../../photos/a.trimap.png", a folder the run deleted,
+    not "photos/a.trimap.png"."""
+    import logging
+    import os
+
+    from treecore import cli, stages
+    from treecore.errors import InputError
+
+    def run(name, job, params, progress):
+        photo = job / "calibrate" / os.path.relpath(os.path.realpath(job / "input"),
+                                                    os.path.realpath(job / "calibrate")) / "a.jpg"
+        logging.getLogger("treecore.stages").warning("%s: a view is left out", photo)
+        raise InputError(f"{photo.with_name('a.trimap.png')}: trimap is 320x240 but its photo is 640x480")
+
+    monkeypatch.setattr(stages, "run", run)
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "work" / "job").mkdir(parents=True)
+    with caplog.at_level(logging.WARNING), pytest.raises(InputError) as raised:
+        cli._run_stages(tmp_path / "work" / "job", tmp_path / "photos", None, quiet=True)
+    assert str(raised.value) == f"{tmp_path / 'photos' / 'a.trimap.png'}: trimap is 320x240 but its photo is 640x480"
+    assert [r.getMessage() for r in caplog.records] == [f"{tmp_path / 'photos' / 'a.jpg'}: a view is left out"]
+
+
 def test_the_renaming_filter_lets_a_malformed_log_call_through_to_its_handler():
     """A library's "%d files" % "many" raised out of the filter (filters run outside the
     handler's own error handling) and stopped the run; the handler reports it instead."""
@@ -434,10 +460,10 @@ def test_the_renaming_filter_lets_a_malformed_log_call_through_to_its_handler():
     from treecore.cli import _Renamed
 
     bad = logging.LogRecord("somelib", logging.WARNING, __file__, 1, "%d files", ("many",), None)
-    assert _Renamed("/job/input", "/photos").filter(bad) is True
+    assert _Renamed({"/job/input": "/photos"}).filter(bad) is True
     assert (bad.msg, bad.args) == ("%d files", ("many",))   # left for the handler to report
     good = logging.LogRecord("x", logging.WARNING, __file__, 1, "%s: 50%% left out", ("/job/input/a",), None)
-    assert _Renamed("/job/input", "/photos").filter(good) and good.getMessage() == "/photos/a: 50% left out"
+    assert _Renamed({"/job/input": "/photos"}).filter(good) and good.getMessage() == "/photos/a: 50% left out"
 
 
 def _escaping_copy(bundle_dir, tmp_path, case):

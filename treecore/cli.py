@@ -226,13 +226,14 @@ def _run_stages(job: Path, input_path: Path, params, quiet: bool) -> list:
     (job / "input").symlink_to(input_path, target_is_directory=True)
     bar = ProgressLine()
     results = []
-    with _logged_as(str(job / "input"), str(input_path)):
+    names = _user_names(job, input_path)
+    with _logged_as(names):
         for name in stages.STAGES:
             bar.begin(name)
             try:
                 result = stages.run(name, job, params, None if quiet else (lambda d, t, n=name: bar(n, d, t)))
             except TreecoreError as exc:
-                raise type(exc)(str(exc).replace(str(job / "input"), str(input_path))) from None
+                raise type(exc)(_renamed(str(exc), names)) from None
             stages.record(job, result)
             results.append(result)
             if not quiet:
@@ -240,28 +241,52 @@ def _run_stages(job: Path, input_path: Path, params, quiet: bool) -> list:
     return results
 
 
-class _Renamed(logging.Filter):
-    """Rewrites ``link`` as ``real`` in every record a handler emits."""
+def _user_names(job: Path, input_path: Path) -> dict[str, str]:
+    """{how the stages name the input folder: how the user gave it}: by the job's link
+    ``input``, and, once calibrated, by the path from ``calibrate/`` that a frame's
+    ``file_path`` holds (``calibration._path_from``: ``calibrate/../../photos``). Both are
+    gone when the run ends."""
+    calibrate = job / "calibrate"
+    try:
+        via_calibrate = os.path.relpath(os.path.realpath(input_path), os.path.realpath(calibrate))
+    except ValueError:  # another drive: file_path is absolute, the user's own path
+        via_calibrate = None
+    names = {str(job / "input"): str(input_path)}
+    if via_calibrate is not None:
+        names[str(calibrate / via_calibrate)] = str(input_path)
+    return names
 
-    def __init__(self, link: str, real: str):
+
+def _renamed(text: str, names: dict[str, str]) -> str:
+    """``text`` with each key of ``names`` written as its value, the longest first."""
+    for seen in sorted(names, key=len, reverse=True):
+        text = text.replace(seen, names[seen])
+    return text
+
+
+class _Renamed(logging.Filter):
+    """Rewrites the keys of ``names`` as their values in every record a handler emits."""
+
+    def __init__(self, names: dict[str, str]):
         super().__init__()
-        self.link, self.real = link, real
+        self.names = names
 
     def filter(self, record: logging.LogRecord) -> bool:
         try:
             message = record.getMessage()
         except Exception:  # a malformed call: the handler reports it, as without the filter
             return True
-        if self.link in message:
-            record.msg, record.args = message.replace(self.link, self.real), None
+        renamed = _renamed(message, self.names)
+        if renamed != message:
+            record.msg, record.args = renamed, None
         return True
 
 
 @contextmanager
-def _logged_as(link: str, real: str):
-    """While the stages run, their warnings name the photos as the user gave them
-    (``real``), not by the job folder's link to them, which is gone when the run ends."""
-    renamed = _Renamed(link, real)
+def _logged_as(names: dict[str, str]):
+    """While the stages run, their warnings name the photos as the user gave them, not by
+    the job folder's paths to them (``_user_names``), which are gone when the run ends."""
+    renamed = _Renamed(names)
     handlers = list(logging.getLogger().handlers)
     for handler in handlers:
         handler.addFilter(renamed)
