@@ -115,6 +115,33 @@ def test_user_trimap_overrides_the_automatic_one(trees, tmp_path):
     assert out[left].max() == 0.0 and out[square].min() == 1.0
 
 
+@pytest.mark.parametrize("name", ["tree.trimap.PNG", "tree.trimap.jpg", "tree.trimap.tif"])
+def test_a_user_trimap_in_another_format_or_case_is_used(trees, tmp_path, name):
+    """The photo listing passes over ``tree.trimap.PNG`` or ``.jpg`` as a trimap, but only
+    ``tree.trimap.png`` was looked for: such a trimap was used for nothing, without a word.
+    Any image extension is taken now (JPEG's ringing stays within the 0.1 / 0.9 thresholds)."""
+    fg, alpha = trees["crown"]
+    photo = composite(fg, alpha, sky(W, H, seed=1), noise=0.01, seed=1)
+    user = np.full((H, W), 0.5, np.float32)
+    user[:, : W // 3] = 0.0           # "that is background", although the tree is there
+    write_image(tmp_path / "tree.png", photo)
+    write_image(tmp_path / name, user)
+    report = matte_folder([("tree", tmp_path / "tree.png")], tmp_path / "out")
+    assert report["photos"]["tree"]["trimap"].endswith(name) and report["photos"]["tree"]["user_trimap"]
+    assert read_image(tmp_path / "out" / "tree.alpha.png")[:, : W // 3].max() == 0.0
+
+
+def test_two_trimaps_for_one_photo_are_refused(trees, tmp_path):
+    fg, alpha = trees["crown"]
+    write_image(tmp_path / "tree.png", composite(fg, alpha, sky(W, H, seed=1), noise=0.01, seed=1))
+    for name in ("tree.trimap.png", "tree.trimap.jpg"):
+        write_image(tmp_path / name, np.full((H, W), 0.5, np.float32) * (np.arange(W) > 5))
+    with pytest.raises(InputError, match=r"tree\.png: two trimaps for this photo, tree\.trimap\.jpg "
+                                         r"and tree\.trimap\.png: keep one"):
+        matte_folder([("tree", tmp_path / "tree.png")], tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
 SHOWN = {2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
          5: lambda a: a.T, 6: lambda a: np.rot90(a, -1), 7: lambda a: a[::-1, ::-1].T,
          8: lambda a: np.rot90(a, 1)}  # EXIF orientation: the stored pixels as shown

@@ -54,7 +54,7 @@ from ..errors import InputError
 from ..imageio import check_image, image_orientation, matte_of, read_image, stored_from_shown, write_image
 from ..jsonio import write_json
 from ..params import MatteParams
-from ..photoset import check_photo_pixels
+from ..photoset import check_photo_pixels, is_photo_name
 from ..progress import Progress
 from ._kernels import (CLASS_BACKGROUND, CLASS_FOREGROUND, CLASS_UNKNOWN, NO_CONSTRAINT,
                        _classify, _final_classes, _matte)
@@ -593,12 +593,21 @@ def _threads(parallel: bool) -> Iterator[None]:
 
 
 def _trimap_of(name: str, path: Path, params: MatteParams) -> Optional[Path]:
-    """The user's trimap ``<name><trimap_suffix>.png`` beside photo ``path`` (a photo, not
-    itself a trimap), else None; the caller passes over a photo that carries a matte."""
+    """The user's trimap ``<name><trimap_suffix>.<image extension, any case>`` beside photo
+    ``path`` (a photo, not itself a trimap), else None; InputError when there are two. The
+    caller passes over a photo that carries a matte. (Only ``.png`` was looked for, while
+    the photo listing passed over ``a.trimap.PNG`` or ``a.trimap.jpg`` as a trimap: such a
+    file was used for nothing, without a word.)"""
     if name.endswith(params.trimap_suffix):
         return None
-    tri_path = path.with_name(f"{name}{params.trimap_suffix}.png")
-    return tri_path if tri_path.is_file() else None
+    wanted = f"{name}{params.trimap_suffix}"
+    found = sorted(p for p in path.parent.iterdir()
+                   if p.name.startswith(wanted) and is_photo_name(p.name)
+                   and p.name[:-len(p.suffix)] == wanted and p.is_file())
+    if len(found) > 1:
+        raise InputError(f"{path}: two trimaps for this photo, {found[0].name} and "
+                         f"{found[1].name}: keep one")
+    return found[0] if found else None
 
 
 def _user_classes(trimap, shape) -> np.ndarray | None:
