@@ -586,3 +586,26 @@ def test_an_unreadable_lod_file_is_named(tiny_bundle_dir, tmp_path, entry):
     with pytest.raises(InputError, match=rf"^{re.escape(str(mpath))}: lod\.levels\[{k}\]\.{entry} "
                                          rf"'\.\./outside\.npz' is not a relative path"):
         read_lod(load_bundle(folder))
+
+
+def test_photos_beside_cameras_that_do_not_name_them_are_named_in_a_warning(tmp_path, caplog):
+    """A folder calibrated in place (``treecore calibrate F --out F``) and given more photos
+    afterwards: the run used the photos its transforms.json names and left the others out
+    without a word."""
+    import logging
+
+    from treecore import stages
+
+    _transforms(tmp_path)
+    write_image(tmp_path / "b.png", np.zeros((20, 30, 4), np.float32))
+    write_image(tmp_path / "b.trimap.png", np.zeros((20, 30), np.float32))   # not a photo
+    with caplog.at_level(logging.WARNING, logger="treecore.stages"):
+        stages._warn_of_photos_without_cameras(tmp_path)
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{tmp_path}: 1 photo(s) that its cameras do not name are not used: b.png (calibrate "
+        "the folder again to use them)"]
+    caplog.clear()
+    (tmp_path / "b.png").unlink()
+    with caplog.at_level(logging.WARNING, logger="treecore.stages"):
+        stages._warn_of_photos_without_cameras(tmp_path)
+    assert caplog.records == []

@@ -144,6 +144,22 @@ def test_photos_named_alike_but_for_their_extension_are_refused_before_any_work(
     assert not (tmp_path / "calib").exists()
 
 
+def test_photos_a_calibration_passes_over_are_named_in_a_warning(tmp_path, caplog):
+    """Photos in a subfolder beside those at the top, and a photo name that links to
+    nothing, were left out without a word."""
+    photos = tmp_path / "photos"
+    (photos / "more").mkdir(parents=True)
+    for k, path in enumerate(sorted(_kermit().glob("*.jpg"))):
+        shutil.copy(path, photos / ("more" if k >= 8 else "") / path.name)
+    (photos / "gone.jpg").symlink_to(tmp_path / "nothing.jpg")
+    with caplog.at_level("WARNING", logger="treecore.calibration"):
+        calibrate_folder(photos, tmp_path / "calib", CalibrateParams())
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert f"{photos}: calibrating 8 photos; passed over, links to nothing: gone.jpg" in warnings
+    assert (f"{photos}: calibrating the 8 photos in it; its subfolder more holds 3 more, not used "
+            "(a photo set is one flat folder)") in warnings
+
+
 def test_one_photo_is_an_input_error(tmp_path):
     photos = _kermit()
     (tmp_path / "one").mkdir()

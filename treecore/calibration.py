@@ -372,27 +372,34 @@ def normalise_scene(cameras: list[Camera], points_in_world: np.ndarray, *,
 # --------------------------------------------------------------------------- steps
 def _not_photos_by_name(photos_dir: Path) -> str:
     """"; passed over, by their extension: a.heic, b.gif (photos end in ...)" for the files
-    in ``photos_dir`` that are not photos by name (JSON and text files aside), else ""."""
+    in ``photos_dir`` that are not photos by name (JSON and text files aside), and "; passed
+    over, links to nothing: c.jpg" for its photo names that are broken links; else ""."""
     others = sorted(p.name for p in photos_dir.iterdir()
                     if p.is_file() and not p.name.startswith(".")
                     and not is_photo_name(p) and p.suffix.lower() not in (".json", ".txt", ".md", ".tsv"))
-    if not others:
-        return ""
-    return (f"; passed over, by their extension: {', '.join(others[:6])}{' ...' if len(others) > 6 else ''}"
-            f" (photos end in one of {', '.join(IMAGE_EXTENSIONS)})")
+    broken = sorted(p.name for p in photos_dir.iterdir()
+                    if is_photo_name(p) and p.is_symlink() and not p.exists())
+    text = ""
+    if others:
+        text += (f"; passed over, by their extension: {', '.join(others[:6])}"
+                 f"{' ...' if len(others) > 6 else ''} (photos end in one of {', '.join(IMAGE_EXTENSIONS)})")
+    if broken:
+        text += (f"; passed over, links to nothing: {', '.join(broken[:6])}"
+                 f"{' ...' if len(broken) > 6 else ''}")
+    return text
 
 
-def _photos_below(photos_dir: Path) -> str:
-    """"; its subfolder images holds 24 photos: give that folder" for the first subfolder of
-    ``photos_dir`` (by name) that holds photos, else "": a photo set is one flat folder."""
+def _subfolder_with_photos(photos_dir: Path) -> Optional[tuple[str, int]]:
+    """(name, photo count) of the first subfolder of ``photos_dir`` (by name) that holds
+    photos, else None: a photo set is one flat folder."""
     try:
         for sub in sorted(p for p in photos_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
             count = len(list_photos(sub))
             if count:
-                return f"; its subfolder {sub.name} holds {count} photo(s): give that folder"
+                return sub.name, count
     except OSError:  # only a hint
         pass
-    return ""
+    return None
 
 
 def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
@@ -406,9 +413,11 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
     min_photos = max(2, min_photos)
     if len(photos) < min_photos:
         found = f"only {_names([p.name for p in photos])}" if photos else "no photos"
+        below = _subfolder_with_photos(photos_dir) if not photos else None
         raise InputError(f"{photos_dir}: {found}; calibration needs at least {min_photos} photos of the "
                          f"tree from different viewpoints (20-30 around it){passed_over}"
-                         f"{_photos_below(photos_dir) if not photos else ''}")
+                         + (f"; its subfolder {below[0]} holds {below[1]} photo(s): give that folder"
+                            if below else ""))
     same = _same_stems(photos)
     if same:
         raise InputError(f"{photos_dir}: photos share a name but for their extension: {same}; "
@@ -417,6 +426,10 @@ def _check_photos(photos_dir: Path, min_photos: int = 2) -> list[Path]:
     if passed_over:
         # the folder an argument, not in the text: the CLI names the user's for a job's link
         log.warning("%s: calibrating %d photos%s", photos_dir, len(photos), passed_over)
+    below = _subfolder_with_photos(photos_dir)
+    if below:
+        log.warning("%s: calibrating the %d photos in it; its subfolder %s holds %d more, not "
+                    "used (a photo set is one flat folder)", photos_dir, len(photos), *below)
     for p in photos:  # from the headers, before _unreadable decodes every photo
         check_photo_pixels(p)
     unreadable = _unreadable(photos)

@@ -180,12 +180,30 @@ def needs_matte(photoset) -> list:
 def _calibrate(job_dir: Path, params, progress: Progress) -> StageResult:
     folder = input_dir(job_dir)
     if has_cameras(folder):
+        _warn_of_photos_without_cameras(folder)
         return StageResult("calibrate", skipped=True, reason="cameras given with the photos")
     from .calibration import calibrate_folder
 
     with atomic_dir(Path(job_dir) / "calibrate") as tmp:
         info = calibrate_folder(folder, tmp, params.calibrate, progress=progress)
     return StageResult("calibrate", info=info)
+
+
+def _warn_of_photos_without_cameras(folder: Path) -> None:
+    """A warning naming the photos directly in ``folder`` that its cameras do not name (added
+    after ``treecore calibrate FOLDER --out FOLDER``, say): they are not used, and were left
+    out without a word."""
+    import os
+
+    from .photoset import is_trimap_name, list_photos, open_photoset
+
+    named = {os.path.realpath(v.image_path) for v in open_photoset(folder).views}
+    left = [p.name for p in list_photos(folder)
+            if not is_trimap_name(p.name) and os.path.realpath(p) not in named]
+    if left:
+        log.warning("%s: %d photo(s) that its cameras do not name are not used: %s%s (calibrate "
+                    "the folder again to use them)", folder, len(left), ", ".join(left[:8]),
+                    " ..." if len(left) > 8 else "")
 
 
 def _matte(job_dir: Path, params, progress: Progress) -> StageResult:
