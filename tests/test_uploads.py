@@ -119,11 +119,15 @@ def test_an_upload_that_trickles_is_answered_408_once_under_its_rate():
     """A client that sent a byte a little more often than ``TREECORE_UPLOAD_IDLE_S`` held its
     connection for ever. Past the idle time, an upload's average since its start must stay
     at ``TREECORE_UPLOAD_MIN_BPS``: here 10 bytes every 0.1 s (100 B/s) against 400 B/s
-    after 0.3 s, so the body falls behind at 0.3 + received / 400 s, about 0.4 s."""
+    after 0.3 s, so the body is behind once 0.3 s have passed; and a client at 90 % of the
+    rate is answered as soon (a head start of idle x rate bytes held it ten times longer)."""
     _, seconds, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=400), 10, 0.1, 100)
     assert error is not None and error.status == 408 and error.code == "upload_too_slow", error
     assert "TREECORE_UPLOAD_MIN_BPS" in error.message and error.headers == {"Connection": "close"}
-    assert 0.35 < seconds < 1.0, seconds
+    assert 0.25 < seconds < 0.6, seconds
+    _, seconds, error = _paced_body(Settings(upload_idle_s=0.3, upload_min_bps=400), 36, 0.1, 100)
+    assert error is not None and error.code == "upload_too_slow", error
+    assert 0.25 < seconds < 0.7, seconds
 
 
 def test_an_upload_at_its_rate_is_read_whole():

@@ -117,10 +117,10 @@ def _check_upload_headers(request: Request, settings: Settings) -> int:
 
 def _guarded_body(receive, settings: Settings, length: int):
     """``receive`` (the ASGI callable) that raises 408 ``upload_stalled`` when the client sends
-    nothing for ``TREECORE_UPLOAD_IDLE_S``; 408 ``upload_too_slow`` when, that long into the
-    body, it has averaged less than ``TREECORE_UPLOAD_MIN_BPS`` (a client trickling a byte now
-    and then; the time counted is the time spent waiting for the body, so a server slow to
-    read it does not count against the client); and 400 when the body runs past its
+    nothing for ``TREECORE_UPLOAD_IDLE_S``; 408 ``upload_too_slow`` when, past that long of
+    waiting for the body, it has averaged less than ``TREECORE_UPLOAD_MIN_BPS`` over the
+    waiting (a client trickling a byte now and then; only the time spent waiting for the
+    body counts, so a server slow to read it does not count against the client); and 400 when the body runs past its
     ``length`` bytes (the checked Content-Length: so whatever frames the body, no more than
     ``TREECORE_MAX_JOB_BYTES`` is spooled). Starlette then closes the parts it spooled. All
     close the connection (``Connection: close``, RFC 9110 15.5.9): uvicorn would keep it,
@@ -130,8 +130,9 @@ def _guarded_body(receive, settings: Settings, length: int):
 
     async def limited():
         nonlocal waited, received
-        # the seconds this read may take: the body is on time while received >= rate * (waited - idle)
-        budget = idle + received / rate - waited if rate else idle
+        # the seconds this read may take: the body is on time while waited <= idle, or it has
+        # averaged the rate: received >= rate * waited
+        budget = max(idle, received / rate) - waited if rate else idle
         start = anyio.current_time()
         with anyio.move_on_after(max(0.0, min(idle, budget))):
             message = await receive()
@@ -143,9 +144,9 @@ def _guarded_body(receive, settings: Settings, length: int):
             return message
         if budget < idle:
             raise ApiError(408, "upload_too_slow", f"the upload brought {received} bytes in "
-                           f"{waited + max(budget, 0.0):.0f} s: under {rate} bytes a second once {idle:g} s "
-                           "had passed (TREECORE_UPLOAD_MIN_BPS); nothing of it was kept: send "
-                           "it again", headers={"Connection": "close"})
+                           f"{waited + max(budget, 0.0):.0f} s of waiting for it: under {rate} a "
+                           f"second, past its first {idle:g} s (TREECORE_UPLOAD_MIN_BPS); nothing "
+                           "of it was kept: send it again", headers={"Connection": "close"})
         raise ApiError(408, "upload_stalled", f"the upload sent nothing for {idle:g} s "
                        "(TREECORE_UPLOAD_IDLE_S); nothing of it was kept: send it again",
                        headers={"Connection": "close"})

@@ -612,8 +612,8 @@ def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_
 def test_an_upload_that_trickles_is_answered_408_and_leaves_nothing(redis_db, tmp_path):
     """A client that sent a byte a little more often than ``TREECORE_UPLOAD_IDLE_S`` was never
     stopped: it held its connection and spooled parts for as long as it liked. Past the idle
-    time an upload must average ``TREECORE_UPLOAD_MIN_BPS`` since its start: here 200 kB at
-    once, then a byte every 0.3 s, against 100 kB/s after 1 s, is answered at about 3 s."""
+    time an upload must average ``TREECORE_UPLOAD_MIN_BPS``: here 200 kB at once, then a
+    byte every 0.3 s, against 100 kB/s after 1 s, is answered at about 2 s."""
     import socket
 
     from .conftest import service_env, start_api, tail
@@ -640,7 +640,7 @@ def test_an_upload_that_trickles_is_answered_408_and_leaves_nothing(redis_db, tm
         status, _, body = answer.partition(b"\r\n\r\n")
         assert status.startswith(b"HTTP/1.1 408"), answer[:500]
         assert json.loads(body)["error"]["code"] == "upload_too_slow", body
-        assert 2.5 < waited < 10, waited
+        assert 1.5 < waited < 10, waited
         assert httpx.get(url + "/healthz", timeout=5).status_code == 200
         assert leftovers(data_dir) == []
         assert "Traceback" not in tail(proc.log, 400)
