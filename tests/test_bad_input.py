@@ -609,3 +609,28 @@ def test_photos_beside_cameras_that_do_not_name_them_are_named_in_a_warning(tmp_
     with caplog.at_level(logging.WARNING, logger="treecore.stages"):
         stages._warn_of_photos_without_cameras(tmp_path)
     assert caplog.records == []
+
+
+def test_photos_beside_those_in_images_or_left_unregistered_are_named_as_such(tmp_path, caplog):
+    """A set whose photos live in images/ (instant-ngp, COLMAP) got no word of a photo added
+    there; a photo that the calibration could not register (its transforms.json lists it)
+    was called one to calibrate again, which cannot help."""
+    import logging
+
+    from treecore import stages
+
+    (tmp_path / "images").mkdir()
+    for name in ("a", "b", "c"):
+        write_image(tmp_path / "images" / f"{name}.png", np.zeros((20, 30, 4), np.float32))
+    meta = {"fl_x": 30, "w": 30, "h": 20, "treecore": {"unregistered": ["b.png"]},
+            "frames": [{"file_path": "images/a.png", "transform_matrix": np.eye(4).tolist()}]}
+    (tmp_path / "transforms.json").write_text(json.dumps(meta))
+    (tmp_path / "job").mkdir()
+    (tmp_path / "job" / "input").symlink_to(tmp_path)       # as a run sees it
+    with caplog.at_level(logging.WARNING, logger="treecore.stages"):
+        stages._warn_of_photos_without_cameras(tmp_path / "job" / "input")
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{tmp_path / 'job' / 'input'}: 1 photo(s) did not register when it was calibrated and are "
+        "not used: b.png",
+        f"{tmp_path / 'job' / 'input'}: 1 photo(s) that its cameras do not name are not used: "
+        "images/c.png (calibrate the folder again to use them)"]

@@ -152,12 +152,36 @@ def test_photos_a_calibration_passes_over_are_named_in_a_warning(tmp_path, caplo
     for k, path in enumerate(sorted(_kermit().glob("*.jpg"))):
         shutil.copy(path, photos / ("more" if k >= 8 else "") / path.name)
     (photos / "gone.jpg").symlink_to(tmp_path / "nothing.jpg")
+    (photos / "bundle").mkdir()                       # treecore's own output: not counted
+    shutil.copy(photos / "kermit000.jpg", photos / "bundle" / "preview.jpg")
+    (photos / "bundle" / "manifest.json").write_text("{}")
     with caplog.at_level("WARNING", logger="treecore.calibration"):
         calibrate_folder(photos, tmp_path / "calib", CalibrateParams())
     warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
     assert f"{photos}: calibrating 8 photos; passed over, links to nothing: gone.jpg" in warnings
     assert (f"{photos}: calibrating the 8 photos in it; its subfolder more holds 3 more, not used "
             "(a photo set is one flat folder)") in warnings
+
+
+def test_a_stand_in_is_a_hard_link_or_a_copy_where_symbolic_links_fail(tmp_path, monkeypatch):
+    """COLMAP's stand-ins were symbolic links only: on a file system without them (exFAT,
+    some network shares) calibration failed with EPERM naming a deleted work folder."""
+    import os
+
+    from treecore import calibration
+
+    (tmp_path / "a.jpg").write_bytes(b"photo")
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "symlink", refuse)
+    calibration._stand_in(tmp_path / "a.jpg", tmp_path / "linked.jpg")
+    assert (tmp_path / "linked.jpg").stat().st_ino == (tmp_path / "a.jpg").stat().st_ino
+    monkeypatch.setattr(os, "link", refuse)
+    calibration._stand_in(tmp_path / "a.jpg", tmp_path / "copied.jpg")
+    assert (tmp_path / "copied.jpg").read_bytes() == b"photo"
+    assert not (tmp_path / "copied.jpg").is_symlink()
 
 
 def test_one_photo_is_an_input_error(tmp_path):

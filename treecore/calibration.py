@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -203,8 +204,20 @@ def _stage(photos_dir: Path, names: list[str], folder: Path) -> _Staged:
             write_image(folder / of[name], read_image(source, uint8=True))
         else:
             of[name] = f"{k:04d}{suffix}"
-            os.symlink(os.path.realpath(source), folder / of[name])
+            _stand_in(source, folder / of[name])
     return _Staged(folder, of, {v: k for k, v in of.items()})
+
+
+def _stand_in(source: Path, target: Path) -> None:
+    """``target`` as ``source``: a symbolic link, else a hard link, else a copy (a file
+    system without links: exFAT, some network shares)."""
+    try:
+        os.symlink(os.path.realpath(source), target)
+    except OSError:
+        try:
+            os.link(source, target)
+        except OSError:
+            shutil.copyfile(source, target)
 
 
 def _registered(rec, names: list[str], photos_dir: Path,
@@ -391,9 +404,11 @@ def _not_photos_by_name(photos_dir: Path) -> str:
 
 def _subfolder_with_photos(photos_dir: Path) -> Optional[tuple[str, int]]:
     """(name, photo count) of the first subfolder of ``photos_dir`` (by name) that holds
-    photos, else None: a photo set is one flat folder."""
+    photos, else None: a photo set is one flat folder. A folder treecore wrote (a bundle,
+    mattes, a calibration: a ``manifest.json`` in it) is not counted."""
     try:
-        for sub in sorted(p for p in photos_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        for sub in sorted(p for p in photos_dir.iterdir() if p.is_dir() and not p.name.startswith(".")
+                          and not (p / "manifest.json").is_file()):
             count = len(list_photos(sub))
             if count:
                 return sub.name, count

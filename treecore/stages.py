@@ -190,20 +190,50 @@ def _calibrate(job_dir: Path, params, progress: Progress) -> StageResult:
 
 
 def _warn_of_photos_without_cameras(folder: Path) -> None:
-    """A warning naming the photos directly in ``folder`` that its cameras do not name (added
-    after ``treecore calibrate FOLDER --out FOLDER``, say): they are not used, and were left
-    out without a word."""
+    """A warning naming the photos beside those the cameras of ``folder`` name (in the folders
+    those lie in, ``folder`` itself or ``images/``, say) that they do not: added after
+    ``treecore calibrate F --out F``, they are not used, and were left out without a word.
+    Those that calibration could not register (its transforms.json lists them) are named as
+    such."""
     import os
 
     from .photoset import is_trimap_name, list_photos, open_photoset
 
-    named = {os.path.realpath(v.image_path) for v in open_photoset(folder).views}
-    left = [p.name for p in list_photos(folder)
+    views = open_photoset(folder).views
+    named = {os.path.realpath(v.image_path) for v in views}
+    folders = {os.path.realpath(folder)} | {os.path.dirname(p) for p in named}
+    left = [p for where in sorted(folders) for p in list_photos(Path(where))
             if not is_trimap_name(p.name) and os.path.realpath(p) not in named]
-    if left:
-        log.warning("%s: %d photo(s) that its cameras do not name are not used: %s%s (calibrate "
-                    "the folder again to use them)", folder, len(left), ", ".join(left[:8]),
-                    " ..." if len(left) > 8 else "")
+    if not left:
+        return
+    unregistered = _unregistered(folder)
+    failed = [p.name for p in left if p.name in unregistered]
+    added = [os.path.relpath(p, os.path.realpath(folder)) for p in left if p.name not in unregistered]
+    if failed:
+        log.warning("%s: %d photo(s) did not register when it was calibrated and are not used: "
+                    "%s", folder, len(failed), _some(failed))
+    if added:
+        log.warning("%s: %d photo(s) that its cameras do not name are not used: %s (calibrate "
+                    "the folder again to use them)", folder, len(added), _some(added))
+
+
+def _unregistered(folder: Path) -> set:
+    """The photo names a treecore calibration of ``folder`` could not register (its
+    transforms file's ``treecore.unregistered``), else an empty set."""
+    from .jsonio import read_json
+    from .photoset import TRANSFORMS_NAMES
+
+    for name in TRANSFORMS_NAMES:
+        if (Path(folder) / name).is_file():
+            meta = read_json(Path(folder) / name)
+            info = meta.get("treecore") if isinstance(meta, dict) else None
+            found = info.get("unregistered") if isinstance(info, dict) else None
+            return {n for n in found if isinstance(n, str)} if isinstance(found, list) else set()
+    return set()
+
+
+def _some(names: list[str], limit: int = 8) -> str:
+    return ", ".join(names[:limit]) + (" ..." if len(names) > limit else "")
 
 
 def _matte(job_dir: Path, params, progress: Progress) -> StageResult:
