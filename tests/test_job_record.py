@@ -29,3 +29,16 @@ def test_views_done_counts_only_finished_views():
     assert (textures.views_done, textures.views_total) == (2, 4)
     other = next(s for s in job_out(record).stages if s.name == "pack")
     assert (other.views_done, other.views_total) == (None, None)
+
+
+def test_a_failed_jobs_message_names_a_calibrated_photo_by_its_upload_name(tmp_path):
+    """After calibration a photo's path leads from the job's calibrate/ folder (its frame's
+    file_path is ../input/a.jpg): a matte stage's error reached the API's users as
+    "calibrate/../input/kermit000.trimap.png: ...", a path on the server's disk."""
+    from worker.tasks import public_message
+
+    job = tmp_path / "0123456789abcdef0123456789abcdef"
+    raw = f"{job}/calibrate/../input/kermit000.trimap.png: trimap is 320x240 but its photo is 640x480"
+    assert public_message(raw, job) == "kermit000.trimap.png: trimap is 320x240 but its photo is 640x480"
+    assert public_message(f"{job}/input: no photos", job) == "the uploaded photos: no photos"
+    assert public_message(f"{job}/reconstruct/cells.npz: bad", job) == "reconstruct/cells.npz: bad"

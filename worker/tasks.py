@@ -92,8 +92,11 @@ class StageTask(Task):
 
 def public_message(message: str, job_dir: Path) -> str:
     """``message`` without the server's paths of the job folder: the uploaded photos by their
-    names, the folder itself as "the uploaded photos" (the API's users never see the disk)."""
+    names, the folder itself as "the uploaded photos" (the API's users never see the disk).
+    A calibrated photo's path leads from ``calibrate/`` (its frame's file_path is
+    ``../input/a.jpg``) and is named as the photo too."""
     for root in dict.fromkeys([str(job_dir), str(job_dir.resolve())]):
+        message = message.replace(f"{root}/calibrate/../input/", f"{root}/input/")
         message = message.replace(f"{root}/input/", "").replace(f"{root}/input", "the uploaded photos")
         message = message.replace(f"{root}/", "").replace(root, "the job folder")
     return message
