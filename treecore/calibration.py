@@ -183,29 +183,39 @@ def _reconstruct(pycolmap, photos_dir: Path, names: list[str], work: Path,
 
 @dataclass(frozen=True)
 class _Staged:
-    """The photos as COLMAP is given them: ``folder`` holds a stand-in for each, named
-    ``0000.jpg``, ``0001.png``, ... (``of``: photo name -> stand-in name; ``photo``: back).
-    COLMAP's pair list splits a line at spaces and skips one starting with '#', so photos
-    named "Photo 1.jpg" or "#3.jpg" were never matched; and pycolmap decodes no WebP."""
+    """The photos of ``photos_dir`` as COLMAP is given them: ``folder`` holds a stand-in for
+    each, named ``0000.jpg``, ``0001.png``, ... (``of``: photo name -> stand-in name;
+    ``photo``: back), made a batch at a time (``write``). COLMAP's pair list splits a line
+    at spaces and skips one starting with '#', so photos named "Photo 1.jpg" or "#3.jpg"
+    were never matched; and pycolmap decodes no WebP."""
+    photos_dir: Path
     folder: Path
     of: dict[str, str]
     photo: dict[str, str]
 
+    def write(self, names: list[str]) -> list[str]:
+        """The stand-ins of the photos ``names``, made now, by name: a link to each photo
+        COLMAP reads, a PNG of the stored pixels of each it cannot (``_COLMAP_CANNOT_READ``;
+        2 s for 12 MP, so in threads: decoding and encoding release the GIL)."""
+        def make(name: str) -> None:
+            source, target = self.photos_dir / name, self.folder / self.of[name]
+            if Path(name).suffix.lower() in _COLMAP_CANNOT_READ:
+                write_image(target, read_image(source, uint8=True))
+            else:
+                _stand_in(source, target)
+
+        with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+            list(pool.map(make, names))
+        return [self.of[name] for name in names]
+
 
 def _stage(photos_dir: Path, names: list[str], folder: Path) -> _Staged:
-    """A symbolic link in ``folder`` to each photo COLMAP reads, and a PNG of the stored
-    pixels of each it cannot (``_COLMAP_CANNOT_READ``)."""
+    """The stand-ins' folder (made, empty) and names for the photos ``names``."""
     folder.mkdir()
-    of = {}
-    for k, name in enumerate(names):
-        source, suffix = photos_dir / name, Path(name).suffix.lower()
-        if suffix in _COLMAP_CANNOT_READ:
-            of[name] = f"{k:04d}.png"
-            write_image(folder / of[name], read_image(source, uint8=True))
-        else:
-            of[name] = f"{k:04d}{suffix}"
-            _stand_in(source, folder / of[name])
-    return _Staged(folder, of, {v: k for k, v in of.items()})
+    suffixes = [Path(name).suffix.lower() for name in names]
+    of = {name: f"{k:04d}{'.png' if suffix in _COLMAP_CANNOT_READ else suffix}"
+          for k, (name, suffix) in enumerate(zip(names, suffixes))}
+    return _Staged(photos_dir, folder, of, {v: k for k, v in of.items()})
 
 
 def _stand_in(source: Path, target: Path) -> None:
@@ -519,9 +529,9 @@ def _extract(pycolmap, database: Path, photos_dir: Path, staged: _Staged, names:
     done = 0
     for start in range(0, len(names), chunk):
         batch = names[start:start + chunk]
+        stand_ins = staged.write(batch)
         try:
-            pycolmap.extract_features(database, staged.folder,
-                                      image_names=[staged.of[name] for name in batch],
+            pycolmap.extract_features(database, staged.folder, image_names=stand_ins,
                                       camera_mode=mode, reader_options=reader,
                                       extraction_options=extraction, device=pycolmap.Device.cpu)
         except Exception as exc:  # pycolmap raises RuntimeError/ValueError
