@@ -34,7 +34,7 @@ from typing import BinaryIO, Optional
 from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, check_image, image_size
 from treecore.jsonio import parse_json
-from treecore.params import parse_params
+from treecore.params import MatteParams, parse_params
 from treecore.paths import fsync_path, fsync_tree
 from treecore.photoset import (find_colmap_model, is_photo_name, is_trimap_name, load_colmap,
                                load_transforms, model_image_path, read_colmap_model, stem)
@@ -153,7 +153,7 @@ def _is_zip(item: Incoming) -> bool:
 def _safe_member(info: zipfile.ZipInfo, archive: str) -> Optional[PurePosixPath]:
     """The member's relative path, or an ``unsafe_zip`` error (zip slip, absolute path,
     symbolic link, encryption)."""
-    raw = info.filename
+    raw = _member_name(info)
     where = f"{archive}: entry {raw!r}"
     if "\x00" in raw:
         raise _bad("unsafe_zip", f"{where}: NUL character in the name")
@@ -173,6 +173,19 @@ def _safe_member(info: zipfile.ZipInfo, archive: str) -> Optional[PurePosixPath]
     if stat.S_IFMT(mode) not in (0, stat.S_IFREG):
         raise _bad("unsafe_zip", f"{where}: not a regular file")
     return PurePosixPath(*parts)
+
+
+def _member_name(info: zipfile.ZipInfo) -> str:
+    """The entry's name as its maker wrote it. Info-ZIP's ``zip`` and macOS's Archive Utility
+    store UTF-8 names without the UTF-8 flag (bit 11), which ``zipfile`` then reads as cp437:
+    "Bäume 0.jpg" came out "B├ñume 0.jpg", and a cameras file naming it found no photo. Such
+    a name is read as UTF-8 when its bytes are UTF-8, else left as cp437."""
+    if info.flag_bits & 0x800:
+        return info.filename
+    try:
+        return info.filename.encode("cp437").decode("utf-8")
+    except UnicodeError:
+        return info.filename
 
 
 def _extract_zip(item: Incoming, staging: Path, settings: Settings, budget: _Budget,
@@ -200,7 +213,7 @@ def _extract_zip(item: Incoming, staging: Path, settings: Settings, budget: _Bud
         n_images = 0
         for k, (info, rel) in enumerate(members):
             what = f"{archive}:{rel}"
-            if str(rel).startswith(_IGNORED_PREFIXES) or rel.name.startswith("."):
+            if str(rel).startswith(_IGNORED_PREFIXES) or any(p.startswith(".") for p in rel.parts):
                 staged.ignored.append(str(rel))
                 continue
             is_image = is_photo_name(rel)
@@ -373,7 +386,8 @@ def _match(frames: list[str], by_stem: dict[str, _Photo], what: str) -> list[_Ph
     return [by_stem[k] for k in keys]
 
 
-def _layout_transforms(path: Path, by_stem: dict[str, _Photo], input_dir: Path) -> None:
+def _layout_transforms(path: Path, by_stem: dict[str, _Photo], input_dir: Path) -> dict[str, Path]:
+    """The photos ``by_stem`` in ``input_dir`` with its transforms file; {photo stem: folder}."""
     what = "the cameras file"
     try:
         meta = parse_json(path.read_bytes(), what)
@@ -397,6 +411,7 @@ def _layout_transforms(path: Path, by_stem: dict[str, _Photo], input_dir: Path) 
         load_transforms(target)
     except InputError as exc:
         raise _bad("bad_cameras", str(exc).replace(str(input_dir) + os.sep, "")) from None
+    return {stem(photo.name): input_dir for photo in photos}
 
 
 MAX_IMAGE_DEPTH = 9
@@ -404,7 +419,9 @@ MAX_IMAGE_DEPTH = 9
 ``MAX_NAME_BYTES``, the job folder's paths stay far below the system's 4096-byte limit."""
 
 
-def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir: Path) -> None:
+def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir: Path) -> dict[str, Path]:
+    """The photos ``by_stem`` and the COLMAP model in ``input_dir``, each photo where the
+    model's image path puts it under ``images/``; {photo stem: folder}."""
     model_dir = input_dir / "sparse" / "0"
     model_dir.mkdir(parents=True)
     for name, p in files.items():
@@ -430,18 +447,44 @@ def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir
             raise _bad("bad_name", f"the COLMAP model's image {name[:80]!r} lies {len(rel.parts) - 1} "
                        f"folders deep; at most {MAX_IMAGE_DEPTH - 1} are allowed")
     photos = _match(names, by_stem, "the COLMAP model")
+    folders = {}
     for rel, photo in zip(relative, photos):
         dst = images_dir / rel
         if not dst.resolve().is_relative_to(images_dir.resolve()):  # belt and braces
             raise _bad("bad_cameras", f"the COLMAP model names an unsafe image path {str(rel)!r}")
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(photo.path, dst)
+        folders[stem(photo.name)] = dst.parent
     if find_colmap_model(input_dir) is None:
         raise _bad("bad_cameras", "the COLMAP model needs cameras and images files")
     try:
         load_colmap(model_dir, images_dir)
     except InputError as exc:
         raise _bad("bad_cameras", str(exc).replace(str(input_dir) + os.sep, "")) from None
+    return folders
+
+
+def _place_trimaps(trimaps: list[_Photo], folders: dict[str, Path], staged: _Staged) -> None:
+    """Each user trimap ``<photo stem>.trimap.<ext>`` beside its photo (``folders``: photo
+    stem -> the folder it was put in), where the matte stage looks for it; one whose photo
+    was not uploaded is listed as ignored. (With cameras, trimaps were refused as photos no
+    frame names; without, an orphan one was kept, unused and unsaid.)"""
+    suffix = MatteParams().trimap_suffix
+    for trimap in trimaps:
+        folder = folders.get(stem(trimap.name)[:-len(suffix)])
+        if folder is None:
+            staged.ignored.append(f"{trimap.name} (a trimap of no uploaded photo)")
+            continue
+        os.replace(trimap.path, folder / trimap.name)
+
+
+def _passed_over(ignored: list[str]) -> str:
+    """"; passed over: a.heic, notes.txt (photos end in ...)" for the files an upload held
+    that are not photos, else ""."""
+    if not ignored:
+        return ""
+    return (f"; passed over: {', '.join(repr(n) for n in ignored[:6])}{' ...' if len(ignored) > 6 else ''} "
+            f"(photos end in one of {', '.join(IMAGE_EXTENSIONS)})")
 
 
 # --------------------------------------------------------------------------- params
@@ -501,27 +544,31 @@ def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Opt
         _stage_photos(photos, staging, settings, budget, staged)
         if cameras is not None:
             _stage_cameras_field(cameras, staging, settings, budget, staged)
-        if len(staged.photos) < settings.min_files:
-            raise _bad("too_few_photos", f"{len(staged.photos)} photo(s); a job needs at least "
-                       f"{settings.min_files}")
-        by_stem = _check_names(staged.photos)
+        trimaps = [p for p in staged.photos if is_trimap_name(p.name)]
+        photos = [p for p in staged.photos if not is_trimap_name(p.name)]
+        if len(photos) < settings.min_files:
+            raise _bad("too_few_photos", f"{len(photos)} photo(s); a job needs at least "
+                       f"{settings.min_files}" + _passed_over(staged.ignored))
+        _check_names(staged.photos)  # trimaps too: one name, one file
         kind, source = _pick_cameras(staged)  # cheap checks before decoding every image
         if kind == "none":
             _check_listed(staged.photos)
-            _check_calibratable(sum(not is_trimap_name(p.name) for p in staged.photos),
-                                params["calibrate"]["min_registered"])
+            _check_calibratable(len(photos), params["calibrate"]["min_registered"])
         _check_images(staged.photos, settings)
+        photo_stems = {stem(p.name): p for p in photos}
         if kind == "transforms":
-            _layout_transforms(source, by_stem, input_dir)
+            folders = _layout_transforms(source, photo_stems, input_dir)
         elif kind == "colmap":
-            _layout_colmap(source, by_stem, input_dir)
+            folders = _layout_colmap(source, photo_stems, input_dir)
         else:
-            for photo in staged.photos:
+            for photo in photos:
                 os.replace(photo.path, input_dir / photo.name)
+            folders = {key: input_dir for key in photo_stems}
+        _place_trimaps(trimaps, folders, staged)
         shutil.rmtree(staging)
         job_id = new_job_id()
         record = new_record(job_id, params, {
-            "photos": len(staged.photos), "cameras": kind, "bytes": budget.used,
+            "photos": len(photos), "cameras": kind, "bytes": budget.used,
             "ignored": staged.ignored[:50]})
         store.write_initial(tmp, record)
         fsync_tree(tmp)  # the photos on the disk before the 202 says the job is safe

@@ -110,7 +110,7 @@ def test_user_trimap_overrides_the_automatic_one(trees, tmp_path):
     write_image(tmp_path / "tree.trimap.png", user)
     assert np.array_equal(read_trimap(tmp_path / "tree.trimap.png", (H, W)), user)
     report = matte_folder([("tree", tmp_path / "tree.png")], tmp_path / "out")
-    assert report["photos"]["tree"]["trimap"].endswith("tree.trimap.png")
+    assert report["photos"]["tree"]["trimap"] == "tree.trimap.png"  # its name: no server path in a job record
     out = read_image(tmp_path / "out" / "tree.alpha.png")[:, :, 0]
     assert out[left].max() == 0.0 and out[square].min() == 1.0
 
@@ -127,7 +127,7 @@ def test_a_user_trimap_in_another_format_or_case_is_used(trees, tmp_path, name):
     write_image(tmp_path / "tree.png", photo)
     write_image(tmp_path / name, user)
     report = matte_folder([("tree", tmp_path / "tree.png")], tmp_path / "out")
-    assert report["photos"]["tree"]["trimap"].endswith(name) and report["photos"]["tree"]["user_trimap"]
+    assert report["photos"]["tree"]["trimap"] == name and report["photos"]["tree"]["user_trimap"]
     assert read_image(tmp_path / "out" / "tree.alpha.png")[:, : W // 3].max() == 0.0
 
 

@@ -709,3 +709,73 @@ def test_an_upload_framed_by_chunks_beside_a_content_length_is_refused(redis_db,
         assert leftovers(data_dir) == []
     finally:
         proc.stop()
+
+
+def _without_utf8_flags(data: bytes) -> bytes:
+    """``data``, a zip, with the UTF-8 flag (bit 11) cleared in every header, as Info-ZIP's
+    ``zip`` and macOS's Archive Utility write UTF-8 names."""
+    raw = bytearray(data)
+    for signature, flag_at in ((b"PK\x03\x04", 6), (b"PK\x01\x02", 8)):
+        start = raw.find(signature)
+        while start >= 0:
+            raw[start + flag_at + 1] &= ~0x08 & 0xFF       # bit 11: the high byte's 0x08
+            start = raw.find(signature, start + 4)
+    return bytes(raw)
+
+
+def test_a_zip_of_utf8_names_without_the_utf8_flag_keeps_its_names(api, photoset):
+    """``zip`` and macOS store UTF-8 names without the flag, which zipfile reads as cp437:
+    "Bäume 0.png" arrived as "B├ñume 0.png", and the cameras file naming it was refused
+    (missing_photo) though the photo was there."""
+    frames = _frames(photoset)
+    entries, names = {}, []
+    for k, (frame, (name, data)) in enumerate(zip(frames["frames"], photo_files(photoset))):
+        names.append(f"Bäume {k}.png")
+        frame["file_path"] = f"train/Bäume {k}"
+        entries[f"tree/train/{names[-1]}"] = data
+    entries["tree/transforms_train.json"] = json.dumps(frames).encode()
+    zipped = _without_utf8_flags(zip_of(entries))
+    assert "B├ñume 0.png" in zipfile.ZipFile(io.BytesIO(zipped)).namelist()[0]  # as zipfile reads it
+    r = upload(api, [("tree.zip", zipped)])
+    assert r.status_code == 202, r.text
+    folder = api.data_dir / r.json()["id"] / "input"
+    assert sorted(p.name for p in folder.iterdir()) == sorted(names + ["transforms.json"])
+
+
+def test_a_zips_hidden_folders_are_ignored(api, photoset):
+    """Files under a hidden folder of a zip (macOS's .AppleDouble/, a .thumbs/) were taken as
+    photos: a duplicate_name refusal, or a thumbnail sent to calibration as one more photo."""
+    zipped = zipfile.ZipFile(io.BytesIO(zipped_photoset(photoset)))
+    entries = {i.filename: zipped.read(i) for i in zipped.infolist()}
+    extra = {"tree/train/.AppleDouble/r_0.png": b"\0\5\26\7Mac OS X", "tree/.thumbs/t.png": png(8, 8)}
+    r = upload(api, [("tree.zip", zip_of(dict(entries, **extra)))])
+    assert r.status_code == 202, r.text
+    assert r.json()["input"]["photos"] == 6 and sorted(r.json()["input"]["ignored"]) == sorted(extra)
+
+
+def test_a_trimap_sent_with_cameras_is_put_beside_its_photo(api, photoset):
+    """A user trimap with cameras was refused as a photo no frame names (unmatched_photo); one
+    of no uploaded photo was kept without a word; and trimaps counted as photos."""
+    photos = photo_files(photoset)
+    trimap = png(80, 80, channels=1, noise=False)
+    r = upload(api, photos + [("r_0.trimap.png", trimap), ("zz.trimap.png", trimap)],
+               cameras=cameras_bytes(photoset))
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert job["input"]["photos"] == 6
+    assert job["input"]["ignored"] == ["zz.trimap.png (a trimap of no uploaded photo)"]
+    folder = api.data_dir / job["id"] / "input"
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        [n for n, _ in photos] + ["r_0.trimap.png", "transforms.json"])
+
+
+def test_a_zip_without_a_photo_names_what_it_passed_over(api):
+    """A zip of HEIC photos and a note was refused as "0 photo(s); a job needs at least 2",
+    which did not say why its files were not photos."""
+    r = upload(api, [("phone.zip", zip_of({"IMG/IMG_0001.HEIC": b"x", "IMG/IMG_0002.HEIC": b"x",
+                                           "notes.txt": b"noon"}))])
+    assert r.status_code == 422 and r.json()["error"]["code"] == "too_few_photos", r.text
+    message = r.json()["error"]["message"]
+    assert "passed over: 'IMG/IMG_0001.HEIC', 'IMG/IMG_0002.HEIC', 'notes.txt'" in message, message
+    assert "photos end in one of .png" in message, message
+    assert leftovers(api.data_dir) == []

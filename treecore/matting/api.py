@@ -553,7 +553,7 @@ def matte_folder(photos: list[tuple[str, str | os.PathLike]], out_dir: str | os.
         write_image(out_dir / f"{name}.alpha.png", matte.alpha, bits=16)
         write_image(out_dir / f"{name}.fg.png", matte.foreground, bits=8)
         report["matted"].append(name)
-        report["photos"][name] = {"trimap": str(tri_path) if trimap is not None else None,
+        report["photos"][name] = {"trimap": tri_path.name if trimap is not None else None,
                                   **matte.info}
         log.info("%s: matted (%s trimap, %.0f %% unknown) in %.2f s", path,
                  "user" if trimap is not None else "automatic", 100 * matte.info["unknown"],
