@@ -83,11 +83,10 @@ class StageTask(Task):
             store.clear_marker(job_id)
             return
         code = getattr(exc, "code", None) if isinstance(exc, TreecoreError) else None
-        message = str(exc) if code else f"{type(exc).__name__}: {exc}"
-        if jobs.is_job_id(job_id):
-            message = public_message(message, store.job_dir(job_id))
+        full = str(exc) if code else f"{type(exc).__name__}: {exc}"
+        message = public_message(full, store.job_dir(job_id)) if jobs.is_job_id(job_id) else full
         jobs.fail(store, job_id, code or "internal_error", message)
-        logger.error("job %s failed in %s: %s", job_id, self.name, message)
+        logger.error("job %s failed in %s: %s", job_id, self.name, full)  # the server's paths too
 
 
 def public_message(message: str, job_dir: Path) -> str:

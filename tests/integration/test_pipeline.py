@@ -383,6 +383,8 @@ def test_a_failed_job_names_photos_not_server_paths(stack: Stack):
     time.sleep(0.5)
     new = "".join(log.read_bytes()[start:].decode(errors="replace") for log, start in logged.items())
     assert "raised expected: CalibrationError" in new and "Traceback" not in new, new[-3000:]
+    # while the worker's log keeps the full text, the server's paths too (docs/service.md)
+    assert f"job {job_id} failed in treecore.calibrate: {stack.data_dir}" in new, new[-3000:]
     stack.client.delete(f"/jobs/{job_id}")
 
 
