@@ -34,9 +34,9 @@ from typing import BinaryIO, Optional
 from treecore.errors import InputError
 from treecore.imageio import IMAGE_EXTENSIONS, check_image, image_size
 from treecore.jsonio import parse_json
-from treecore.params import MatteParams, parse_params
+from treecore.params import parse_params
 from treecore.paths import fsync_path, fsync_tree
-from treecore.photoset import (find_colmap_model, is_photo_name, is_trimap_name, load_colmap,
+from treecore.photoset import (find_colmap_model, is_photo_name, load_colmap,
                                load_transforms, model_image_path, read_colmap_model, stem)
 
 from worker.jobs import JobStore, new_job_id, new_record
@@ -464,26 +464,34 @@ def _layout_colmap(files: dict[str, Path], by_stem: dict[str, _Photo], input_dir
     return folders
 
 
-def _place_trimaps(trimaps: list[_Photo], folders: dict[str, Path], staged: _Staged) -> None:
-    """Each user trimap ``<photo stem>.trimap.<ext>`` beside its photo (``folders``: photo
+def _is_trimap(name: str, suffix: str) -> bool:
+    """Whether an uploaded file is a user trimap, ``<photo stem><suffix>.<image extension>``
+    (``matte.trimap_suffix``, default ".trimap"), as the matte stage looks for it."""
+    return is_photo_name(name) and stem(name).endswith(suffix)
+
+
+def _place_trimaps(trimaps: list[_Photo], suffix: str, folders: dict[str, Path],
+                   staged: _Staged) -> None:
+    """Each user trimap ``<photo stem><suffix>.<ext>`` beside its photo (``folders``: photo
     stem -> the folder it was put in), where the matte stage looks for it; one whose photo
-    was not uploaded is listed as ignored. (With cameras, trimaps were refused as photos no
-    frame names; without, an orphan one was kept, unused and unsaid.)"""
-    suffix = MatteParams().trimap_suffix
+    was not uploaded is listed first among the ignored. (With cameras, trimaps were refused
+    as photos no frame names; without, an orphan one was kept, unused and unsaid.)"""
     for trimap in trimaps:
         folder = folders.get(stem(trimap.name)[:-len(suffix)])
         if folder is None:
-            staged.ignored.append(f"{trimap.name} (a trimap of no uploaded photo)")
+            staged.ignored.insert(0, f"{trimap.name} (a trimap of no uploaded photo)")
             continue
         os.replace(trimap.path, folder / trimap.name)
 
 
 def _passed_over(ignored: list[str]) -> str:
-    """"; passed over: a.heic, notes.txt (photos end in ...)" for the files an upload held
-    that are not photos, else ""."""
-    if not ignored:
+    """"; passed over: a.heic, notes.txt (photos end in ...)" for the files a zip held that
+    are not photos by their extension (not its hidden files and __MACOSX/), else ""."""
+    others = [n for n in ignored if not is_photo_name(n) and not n.startswith(_IGNORED_PREFIXES)
+              and not any(part.startswith(".") for part in PurePosixPath(n).parts)]
+    if not others:
         return ""
-    return (f"; passed over: {', '.join(repr(n) for n in ignored[:6])}{' ...' if len(ignored) > 6 else ''} "
+    return (f"; passed over: {', '.join(repr(n) for n in others[:6])}{' ...' if len(others) > 6 else ''} "
             f"(photos end in one of {', '.join(IMAGE_EXTENSIONS)})")
 
 
@@ -544,31 +552,32 @@ def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Opt
         _stage_photos(photos, staging, settings, budget, staged)
         if cameras is not None:
             _stage_cameras_field(cameras, staging, settings, budget, staged)
-        trimaps = [p for p in staged.photos if is_trimap_name(p.name)]
-        photos = [p for p in staged.photos if not is_trimap_name(p.name)]
-        if len(photos) < settings.min_files:
-            raise _bad("too_few_photos", f"{len(photos)} photo(s); a job needs at least "
+        suffix = params["matte"]["trimap_suffix"]
+        trimaps = [p for p in staged.photos if _is_trimap(p.name, suffix)]
+        pictures = [p for p in staged.photos if not _is_trimap(p.name, suffix)]  # the photos proper
+        if len(pictures) < settings.min_files:
+            raise _bad("too_few_photos", f"{len(pictures)} photo(s); a job needs at least "
                        f"{settings.min_files}" + _passed_over(staged.ignored))
         _check_names(staged.photos)  # trimaps too: one name, one file
         kind, source = _pick_cameras(staged)  # cheap checks before decoding every image
         if kind == "none":
             _check_listed(staged.photos)
-            _check_calibratable(len(photos), params["calibrate"]["min_registered"])
+            _check_calibratable(len(pictures), params["calibrate"]["min_registered"])
         _check_images(staged.photos, settings)
-        photo_stems = {stem(p.name): p for p in photos}
+        photo_stems = {stem(p.name): p for p in pictures}
         if kind == "transforms":
             folders = _layout_transforms(source, photo_stems, input_dir)
         elif kind == "colmap":
             folders = _layout_colmap(source, photo_stems, input_dir)
         else:
-            for photo in photos:
+            for photo in pictures:
                 os.replace(photo.path, input_dir / photo.name)
             folders = {key: input_dir for key in photo_stems}
-        _place_trimaps(trimaps, folders, staged)
+        _place_trimaps(trimaps, suffix, folders, staged)
         shutil.rmtree(staging)
         job_id = new_job_id()
         record = new_record(job_id, params, {
-            "photos": len(photos), "cameras": kind, "bytes": budget.used,
+            "photos": len(pictures), "cameras": kind, "bytes": budget.used,
             "ignored": staged.ignored[:50]})
         store.write_initial(tmp, record)
         fsync_tree(tmp)  # the photos on the disk before the 202 says the job is safe
@@ -577,6 +586,6 @@ def accept(photos: list[Incoming], cameras: Optional[Incoming], params_text: Opt
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    log.info("job %s: %d photos (%s cameras, %d bytes) accepted", job_id, len(staged.photos), kind,
+    log.info("job %s: %d photos (%s cameras, %d bytes) accepted", job_id, len(pictures), kind,
              budget.used)
     return job_id

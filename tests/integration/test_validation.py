@@ -767,12 +767,25 @@ def test_a_trimap_sent_with_cameras_is_put_beside_its_photo(api, photoset):
     folder = api.data_dir / job["id"] / "input"
     assert sorted(p.name for p in folder.iterdir()) == sorted(
         [n for n, _ in photos] + ["r_0.trimap.png", "transforms.json"])
+    # the job's own matte.trimap_suffix, and a trimap's notice before a zip's junk
+    junk = {f"__MACOSX/._r_{k}.png": b"\0" for k in range(60)}
+    r = upload(api, [("p.zip", zip_of(dict({n: d for n, d in photos}, **junk, **{
+        "r_1_mask.png": trimap, "zz_mask.png": trimap, "transforms_train.json": cameras_bytes(photoset)})))],
+        params='{"matte": {"trimap_suffix": "_mask"}}')
+    assert r.status_code == 202, r.text
+    assert r.json()["input"]["photos"] == 6
+    assert r.json()["input"]["ignored"][0] == "zz_mask.png (a trimap of no uploaded photo)"
+    assert (api.data_dir / r.json()["id"] / "input" / "r_1_mask.png").is_file()
+    # a "trimap" without an image extension is no trimap: refused, as any file no frame names
+    r = upload(api, photos + [("r_0.trimap", trimap)], cameras=cameras_bytes(photoset))
+    assert r.status_code == 422 and r.json()["error"]["code"] == "unmatched_photo", r.text
 
 
 def test_a_zip_without_a_photo_names_what_it_passed_over(api):
     """A zip of HEIC photos and a note was refused as "0 photo(s); a job needs at least 2",
     which did not say why its files were not photos."""
-    r = upload(api, [("phone.zip", zip_of({"IMG/IMG_0001.HEIC": b"x", "IMG/IMG_0002.HEIC": b"x",
+    r = upload(api, [("phone.zip", zip_of({"__MACOSX/IMG/._IMG_0001.HEIC": b"x", "IMG/.DS_Store": b"x",
+                                           "IMG/IMG_0001.HEIC": b"x", "IMG/IMG_0002.HEIC": b"x",
                                            "notes.txt": b"noon"}))])
     assert r.status_code == 422 and r.json()["error"]["code"] == "too_few_photos", r.text
     message = r.json()["error"]["message"]
