@@ -585,7 +585,7 @@ def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_
     answered 408 ``upload_stalled``, nothing of it stays, and the API goes on answering."""
     import socket
 
-    from .conftest import service_env, start_api, tail
+    from .conftest import service_env, start_api
 
     data_dir = tmp_path / "jobs"
     proc, url = start_api(service_env(REDIS_URL, data_dir, TREECORE_UPLOAD_IDLE_S="1.5"), tmp_path)
@@ -598,15 +598,23 @@ def test_an_upload_that_stalls_is_answered_408_and_leaves_nothing(redis_db, tmp_
             while chunk := conn.recv(65536):   # until the API closes the connection
                 answer += chunk
             waited = time.monotonic() - start
-        status, _, body = answer.partition(b"\r\n\r\n")
-        assert status.startswith(b"HTTP/1.1 408"), answer[:500]
-        assert json.loads(body)["error"]["code"] == "upload_stalled", body
+        _answered_408(answer, "upload_stalled", url, data_dir, proc)
         assert 1.4 < waited < 10, waited
-        assert httpx.get(url + "/healthz", timeout=5).status_code == 200
-        assert leftovers(data_dir) == []
-        assert "Traceback" not in tail(proc.log, 400)
     finally:
         proc.stop()
+
+
+def _answered_408(answer: bytes, code: str, url: str, data_dir, proc) -> None:
+    """``answer`` (the raw HTTP response) is a 408 ``code``, and the API kept nothing of the
+    upload and goes on answering, with no traceback in its log."""
+    from .conftest import tail
+
+    status, _, body = answer.partition(b"\r\n\r\n")
+    assert status.startswith(b"HTTP/1.1 408"), answer[:500]
+    assert json.loads(body)["error"]["code"] == code, body
+    assert httpx.get(url + "/healthz", timeout=5).status_code == 200
+    assert leftovers(data_dir) == []
+    assert "Traceback" not in tail(proc.log, 400)
 
 
 def test_an_upload_that_trickles_is_answered_408_and_leaves_nothing(redis_db, tmp_path):
@@ -616,7 +624,7 @@ def test_an_upload_that_trickles_is_answered_408_and_leaves_nothing(redis_db, tm
     byte every 0.3 s, against 100 kB/s after 1 s, is answered at about 2 s."""
     import socket
 
-    from .conftest import service_env, start_api, tail
+    from .conftest import service_env, start_api
 
     data_dir = tmp_path / "jobs"
     proc, url = start_api(service_env(REDIS_URL, data_dir, TREECORE_UPLOAD_IDLE_S="1",
@@ -637,13 +645,8 @@ def test_an_upload_that_trickles_is_answered_408_and_leaves_nothing(redis_db, tm
                     break
                 answer += chunk
             waited = time.monotonic() - start
-        status, _, body = answer.partition(b"\r\n\r\n")
-        assert status.startswith(b"HTTP/1.1 408"), answer[:500]
-        assert json.loads(body)["error"]["code"] == "upload_too_slow", body
+        _answered_408(answer, "upload_too_slow", url, data_dir, proc)
         assert 1.5 < waited < 10, waited
-        assert httpx.get(url + "/healthz", timeout=5).status_code == 200
-        assert leftovers(data_dir) == []
-        assert "Traceback" not in tail(proc.log, 400)
     finally:
         proc.stop()
 
