@@ -18,10 +18,11 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 import redis
+from celery import Celery
 from fastapi.testclient import TestClient
 
 from service.app import create_app
-from service.deps import get_settings
+from service.deps import get_celery, get_settings
 from treecore.photoset import open_photoset
 from worker.settings import Settings
 
@@ -47,9 +48,14 @@ def api(redis_db, tmp_path):
     settings = Settings(redis_url=REDIS_URL, data_dir=tmp_path / "jobs", **LIMITS)
     app = create_app()
     app.dependency_overrides[get_settings] = lambda: settings
+    # the jobs it accepts are enqueued on the test's database: the app's own Celery, made
+    # from the environment, sent them to the machine's database 0 (a dozen each suite run)
+    broker = Celery("treecore", broker=REDIS_URL)
+    app.dependency_overrides[get_celery] = lambda: broker
     with TestClient(app) as client:
         client.data_dir = settings.data_root
         yield client
+    broker.close()
 
 
 def png(width: int, height: int, channels: int = 4, ext: str = ".png", noise: bool = True) -> bytes:
